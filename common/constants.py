@@ -1,0 +1,45 @@
+"""Fixed constants of the tightly coupled multi-rover domain and the experiment (SPEC 1, 2, 6)."""
+
+from typing import Final
+
+GRID_ROWS: Final = 10
+GRID_COLS: Final = 10
+N_CELLS: Final = GRID_ROWS * GRID_COLS
+N_ROVERS: Final = 4
+N_POIS: Final = 4
+ROVERS_PER_CAPTURE: Final = 2
+N_STEPS: Final = 100
+START_ROW: Final = GRID_ROWS // 2
+START_COL: Final = GRID_COLS // 2
+
+# Actions (SPEC 1.1).
+LEFT: Final = 0
+RIGHT: Final = 1
+UP: Final = 2
+DOWN: Final = 3
+STAY: Final = 4
+N_MOVES: Final = 5
+N_TARGET_TYPES: Final = 4  # 0 = POI, 1..3 = 1st..3rd ranked rover
+
+# Observation (SPEC 1.2): target_type * 20 + quadrant * 5 + distance_bin.
+N_QUADRANTS: Final = 4
+N_DISTANCE_BINS: Final = 5
+N_OBS: Final = N_TARGET_TYPES * N_QUADRANTS * N_DISTANCE_BINS  # 80
+
+# CEM (SPEC 2).
+POPULATION_SIZE: Final = 50
+N_TEAMS: Final = POPULATION_SIZE
+N_ELITES: Final = 25
+SMOOTHING: Final = 10.0
+N_REINSERTED: Final = 3 * POPULATION_SIZE // 4  # 37
+N_SURVIVORS: Final = POPULATION_SIZE - N_REINSERTED  # 13
+N_POPULATIONS: Final = 2 * N_ROVERS  # moving and targeting population per rover
+
+# Experiment (SPEC 5).
+DEFAULT_GENERATIONS: Final = 6000
+CONVERGED_WINDOW: Final = 250
+
+# Random draws per episode step: per rover [coin_top, coin_left, move, target], then one
+# respawn draw per POI slot. See common/domain.py.
+DRAWS_PER_ROVER_STEP: Final = 4
+DRAWS_PER_STEP: Final = N_ROVERS * DRAWS_PER_ROVER_STEP + N_POIS  # 20

@@ -1,0 +1,286 @@
+"""The wire protocol between coordinator and workers (DESIGN 2): msgpack maps, never pickle.
+
+Every message is a map with ``"v"`` (PROTOCOL_VERSION), ``"exp"`` (the experiment id) and
+``"type"``. numpy arrays travel as ``{"dtype", "shape", "data"}`` with a dtype from a short
+whitelist. Decoding validates everything (version, ids, types, shapes, dtypes, value ranges)
+and raises ProtocolError, so nothing malformed reaches the core.
+
+Messages (worker -> coordinator is a Zenoh ``get`` payload; the reply is the answer):
+- ``work_request`` {worker_id}  ->  ``batch`` | ``idle`` | ``stop``
+- ``result`` {worker_id, batch_id, obs, moves, targets, rewards, compute_seconds}
+  | ``failure`` {worker_id, batch_id, error}  ->  ``ack`` {accepted, reason}
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from common.constants import N_MOVES, N_OBS, N_ROVERS, N_STEPS, N_TARGET_TYPES
+from common.errors import ProtocolError
+from common.trajectories import Trajectories
+
+PROTOCOL_VERSION = 1
+MAX_EPISODES_PER_BATCH = 1024
+MAX_MEMBERS = 1024
+_ALLOWED_DTYPES = {"uint8", "int32", "int64", "uint64", "float32", "float64"}
+_MAX_ID_LENGTH = 128
+
+
+def key_coordinator(experiment: str) -> str:
+    """Liveliness token of the coordinator serving ``experiment``."""
+    return f"bfc/{experiment}/coordinator"
+
+
+def key_worker(experiment: str, worker_id: str) -> str:
+    """Liveliness token of one worker."""
+    return f"bfc/{experiment}/workers/{worker_id}"
+
+
+def key_workers(experiment: str) -> str:
+    return f"bfc/{experiment}/workers/*"
+
+
+def key_work(experiment: str) -> str:
+    return f"bfc/{experiment}/work"
+
+
+def key_result(experiment: str) -> str:
+    return f"bfc/{experiment}/result"
+
+
+def key_status(experiment: str) -> str:
+    return f"bfc/{experiment}/status"
+
+
+COORDINATOR_DISCOVERY_KEY = "bfc/*/coordinator"
+
+
+def experiment_from_coordinator_key(key: str) -> str:
+    parts = key.split("/")
+    if len(parts) != 3 or parts[0] != "bfc" or parts[2] != "coordinator":
+        raise ProtocolError(f"not a coordinator token key: {key!r}")
+    return parts[1]
+
+
+# ---------------------------------------------------------------------------------------------
+# arrays
+
+
+def encode_array(array: np.ndarray) -> dict[str, Any]:
+    array = np.ascontiguousarray(array)
+    if array.dtype.name not in _ALLOWED_DTYPES:
+        raise ProtocolError(f"dtype {array.dtype} cannot be sent")
+    return {"dtype": array.dtype.name, "shape": list(array.shape), "data": array.tobytes()}
+
+
+def decode_array(value: Any, name: str, dtype: str, shape: tuple[int | None, ...]) -> np.ndarray:
+    """Decode and check one array field; ``None`` in ``shape`` accepts any length there."""
+    if not isinstance(value, dict):
+        raise ProtocolError(f"field {name!r} is not an array")
+    if value.get("dtype") != dtype:
+        raise ProtocolError(f"field {name!r} has dtype {value.get('dtype')!r}, expected {dtype}")
+    got_shape = value.get("shape")
+    if not isinstance(got_shape, list) or len(got_shape) != len(shape):
+        raise ProtocolError(f"field {name!r} has shape {got_shape!r}, expected rank {len(shape)}")
+    for got, expected in zip(got_shape, shape, strict=True):
+        if not isinstance(got, int) or got < 0 or (expected is not None and got != expected):
+            raise ProtocolError(f"field {name!r} has shape {got_shape}, expected {list(shape)}")
+    data = value.get("data")
+    if not isinstance(data, bytes):
+        raise ProtocolError(f"field {name!r} has no byte data")
+    expected_bytes = int(np.prod(got_shape, dtype=np.int64)) * np.dtype(dtype).itemsize
+    if len(data) != expected_bytes:
+        raise ProtocolError(f"field {name!r} has {len(data)} bytes, expected {expected_bytes}")
+    return np.frombuffer(data, dtype=dtype).reshape(got_shape)
+
+
+# ---------------------------------------------------------------------------------------------
+# envelopes
+
+
+def pack(experiment: str, message_type: str, **fields: Any) -> bytes:
+    body = {"v": PROTOCOL_VERSION, "exp": experiment, "type": message_type}
+    body.update(fields)
+    return msgpack.packb(body, use_bin_type=True)
+
+
+def unpack(payload: bytes, experiment: str | None) -> dict[str, Any]:
+    """Parse an envelope, check version and (if given) experiment id. Raises ProtocolError."""
+    try:
+        body = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except Exception as error:  # msgpack raises several unrelated types on garbage
+        raise ProtocolError(f"not a msgpack message: {error}") from None
+    if not isinstance(body, dict):
+        raise ProtocolError("message is not a map")
+    if body.get("v") != PROTOCOL_VERSION:
+        raise ProtocolError(f"protocol version {body.get('v')!r}, expected {PROTOCOL_VERSION}")
+    if experiment is not None and body.get("exp") != experiment:
+        raise ProtocolError(f"message for experiment {body.get('exp')!r}, not {experiment!r}")
+    if not isinstance(body.get("type"), str):
+        raise ProtocolError("message has no type")
+    return body
+
+
+def _text(body: dict[str, Any], name: str) -> str:
+    value = body.get(name)
+    if not isinstance(value, str) or not 0 < len(value) <= _MAX_ID_LENGTH:
+        raise ProtocolError(f"field {name!r} must be a non-empty string")
+    return value
+
+
+def _integer(body: dict[str, Any], name: str, low: int, high: int) -> int:
+    value = body.get(name)
+    if not isinstance(value, int) or isinstance(value, bool) or not low <= value <= high:
+        raise ProtocolError(f"field {name!r} must be an integer in [{low}, {high}]")
+    return value
+
+
+# ---------------------------------------------------------------------------------------------
+# messages
+
+
+@dataclass(frozen=True)
+class Batch:
+    """One rollout task: E episodes of teams drawn from one run's populations.
+
+    move_populations float32[4, P, 80, 5]; target_populations float32[4, P, 80, 4];
+    move_members, target_members int64[E, 4] (indices < P); seeds uint64[E].
+    """
+
+    batch_id: str
+    sensing: int
+    move_populations: np.ndarray
+    target_populations: np.ndarray
+    move_members: np.ndarray
+    target_members: np.ndarray
+    seeds: np.ndarray
+
+
+def encode_batch(experiment: str, batch: Batch) -> bytes:
+    return pack(
+        experiment,
+        "batch",
+        batch_id=batch.batch_id,
+        sensing=batch.sensing,
+        move_populations=encode_array(batch.move_populations),
+        target_populations=encode_array(batch.target_populations),
+        move_members=encode_array(batch.move_members),
+        target_members=encode_array(batch.target_members),
+        seeds=encode_array(batch.seeds),
+    )
+
+
+def decode_batch(body: dict[str, Any]) -> Batch:
+    move_populations = decode_array(
+        body.get("move_populations"),
+        "move_populations",
+        "float32",
+        (N_ROVERS, None, N_OBS, N_MOVES),
+    )
+    members = move_populations.shape[1]
+    if not 0 < members <= MAX_MEMBERS:
+        raise ProtocolError(f"batch has {members} members per population")
+    target_populations = decode_array(
+        body.get("target_populations"),
+        "target_populations",
+        "float32",
+        (N_ROVERS, members, N_OBS, N_TARGET_TYPES),
+    )
+    seeds = decode_array(body.get("seeds"), "seeds", "uint64", (None,))
+    episodes = seeds.shape[0]
+    if not 0 < episodes <= MAX_EPISODES_PER_BATCH:
+        raise ProtocolError(f"batch has {episodes} episodes")
+    move_members = decode_array(
+        body.get("move_members"), "move_members", "int64", (episodes, N_ROVERS)
+    )
+    target_members = decode_array(
+        body.get("target_members"), "target_members", "int64", (episodes, N_ROVERS)
+    )
+    for name, indices in (("move_members", move_members), ("target_members", target_members)):
+        if indices.size and (indices.min() < 0 or indices.max() >= members):
+            raise ProtocolError(f"field {name!r} indexes outside the populations")
+    for name, tables in (
+        ("move_populations", move_populations),
+        ("target_populations", target_populations),
+    ):
+        if not np.all(np.isfinite(tables)) or tables.min() < 0:
+            raise ProtocolError(f"field {name!r} holds negative or non-finite probabilities")
+    return Batch(
+        batch_id=_text(body, "batch_id"),
+        sensing=_integer(body, "sensing", 0, 1),
+        move_populations=move_populations,
+        target_populations=target_populations,
+        move_members=move_members,
+        target_members=target_members,
+        seeds=seeds,
+    )
+
+
+def encode_result(
+    experiment: str,
+    worker_id: str,
+    batch_id: str,
+    trajectories: Trajectories,
+    compute_seconds: float,
+) -> bytes:
+    return pack(
+        experiment,
+        "result",
+        worker_id=worker_id,
+        batch_id=batch_id,
+        obs=encode_array(trajectories.obs),
+        moves=encode_array(trajectories.moves),
+        targets=encode_array(trajectories.targets),
+        rewards=encode_array(trajectories.rewards),
+        compute_seconds=float(compute_seconds),
+    )
+
+
+@dataclass(frozen=True)
+class Result:
+    worker_id: str
+    batch_id: str
+    trajectories: Trajectories
+    compute_seconds: float
+
+
+def decode_result(body: dict[str, Any], episodes: int) -> Result:
+    """Validate a result for a batch of ``episodes`` episodes (the caller knows the batch)."""
+    shape = (episodes, N_ROVERS, N_STEPS)
+    obs = decode_array(body.get("obs"), "obs", "uint8", shape)
+    moves = decode_array(body.get("moves"), "moves", "uint8", shape)
+    targets = decode_array(body.get("targets"), "targets", "uint8", shape)
+    rewards = decode_array(body.get("rewards"), "rewards", "uint8", (episodes, N_STEPS))
+    if obs.size and obs.max() >= N_OBS:
+        raise ProtocolError("obs out of range (must be < 80)")
+    if moves.size and moves.max() >= N_MOVES:
+        raise ProtocolError("moves out of range (must be < 5)")
+    if targets.size and targets.max() >= N_TARGET_TYPES:
+        raise ProtocolError("targets out of range (must be < 4)")
+    if rewards.size and rewards.max() > N_ROVERS:
+        raise ProtocolError("rewards out of range (at most 4 captures per step)")
+    compute_seconds = body.get("compute_seconds")
+    if not isinstance(compute_seconds, float) or not 0.0 <= compute_seconds < 1e6:
+        raise ProtocolError("field 'compute_seconds' must be a non-negative float")
+    return Result(
+        worker_id=_text(body, "worker_id"),
+        batch_id=_text(body, "batch_id"),
+        trajectories=Trajectories(obs=obs, moves=moves, targets=targets, rewards=rewards),
+        compute_seconds=compute_seconds,
+    )
+
+
+def decode_worker_id(body: dict[str, Any]) -> str:
+    return _text(body, "worker_id")
+
+
+def decode_failure(body: dict[str, Any]) -> tuple[str, str, str]:
+    """(worker_id, batch_id, error text) of a ``failure`` message."""
+    error = body.get("error")
+    if not isinstance(error, str):
+        raise ProtocolError("field 'error' must be a string")
+    return _text(body, "worker_id"), _text(body, "batch_id"), error[:2000]

@@ -1,0 +1,33 @@
+"""No fitness critic: every policy's fitness is its episode's team score G (SPEC 4.4)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from common.constants import N_ROVERS
+from common.trajectories import Trajectories
+from coordinator.critics.base import FitnessCritic, register
+
+
+@register
+class NoCritic(FitnessCritic):
+    name = "no_critic"
+    paper_row = "No Fitness Critic"
+    paper_score = (0.9, 0.08)
+
+    def train_and_score(
+        self, trajectories: Trajectories, generation: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        return self.evaluate(trajectories)
+
+    def evaluate(self, trajectories: Trajectories) -> tuple[np.ndarray, np.ndarray]:
+        returns = trajectories.returns()
+        fitness = np.repeat(returns[:, None], N_ROVERS, axis=1)
+        return fitness, fitness.copy()
+
+    def state(self) -> dict[str, np.ndarray]:
+        return {}
+
+    def load_state(self, state: dict[str, np.ndarray]) -> None:
+        if state:
+            raise ValueError("no_critic has no state to load")

@@ -1,0 +1,83 @@
+"""Local worker processes started by ``bfc-coordinator start`` (DESIGN 2: spawn, never fork).
+
+Each worker is a separate ``python -m workers.cli`` process with its own Zenoh session. A local
+worker that dies unexpectedly is started again (a bounded number of times), so a crash costs
+one batch's re-queue, not the run's throughput.
+"""
+
+from __future__ import annotations
+
+import logging
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+
+log = logging.getLogger("bfc.coordinator")
+
+MAX_RESTARTS = 10
+
+
+def connect_endpoint(listen: str) -> str:
+    """Where a local worker connects to reach a coordinator listening on ``listen``."""
+    protocol, _, address = listen.partition("/")
+    host, _, port = address.rpartition(":")
+    if host in {"0.0.0.0", "[::]", "::"}:
+        host = "127.0.0.1"
+    return f"{protocol}/{host}:{port}"
+
+
+@dataclass
+class LocalWorkers:
+    """A pool of ``count`` local worker processes serving ``experiment`` at ``connect``."""
+
+    count: int
+    connect: str
+    experiment: str
+    processes: list[subprocess.Popen] = field(default_factory=list)
+    restarts: int = 0
+
+    def command(self) -> list[str]:
+        return [
+            sys.executable,
+            "-m",
+            "workers.cli",
+            "--connect",
+            self.connect,
+            "--experiment",
+            self.experiment,
+            "--procs",
+            "1",
+            "--quiet",
+        ]
+
+    def start(self) -> None:
+        for _ in range(self.count):
+            self.processes.append(self._spawn())
+
+    def _spawn(self) -> subprocess.Popen:
+        return subprocess.Popen(self.command(), stdin=subprocess.DEVNULL)
+
+    def watch(self) -> None:
+        """Restart workers that exited on their own (called from the service loop's tick)."""
+        for index, process in enumerate(self.processes):
+            code = process.poll()
+            if code is None:
+                continue
+            if self.restarts >= MAX_RESTARTS:
+                continue
+            self.restarts += 1
+            log.warning("local worker %d exited with %s; starting another", process.pid, code)
+            self.processes[index] = self._spawn()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        for process in self.processes:
+            if process.poll() is None:
+                process.terminate()
+        until = time.monotonic() + timeout
+        for process in self.processes:
+            try:
+                process.wait(max(0.0, until - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()

@@ -1,0 +1,95 @@
+"""Progress of long runs on the terminal (rich), and plain log lines when not a terminal."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from types import TracebackType
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+from common.constants import CONVERGED_WINDOW
+from coordinator.run import Run
+from coordinator.service import Progress as ServiceProgress
+
+
+class ProgressDisplay:
+    """One bar for all generations of all runs, with workers and the latest scores."""
+
+    def __init__(
+        self, runs: list[Run], enabled: bool, experiment_id: str, listen: str, db_path: Path
+    ) -> None:
+        self.runs = runs
+        self.enabled = enabled
+        self.console = Console(stderr=True, soft_wrap=True)
+        self.total = sum(run.config.generations for run in runs)
+        self._started = time.monotonic()
+        self._last_line = 0.0
+        self._progress: Progress | None = None
+        self._task = None
+        self._scores: dict[int, list[float]] = {}
+        if enabled:
+            self.console.print(
+                f"[bold]bfc[/] experiment {experiment_id}: {len(runs)} run(s), listening on "
+                f"{listen}, results in {db_path}"
+            )
+
+    def __enter__(self) -> ProgressDisplay:
+        if self.enabled and self.console.is_terminal:
+            self._progress = Progress(
+                TextColumn("[bold]{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("{task.fields[rate]} gen/s"),
+                TimeRemainingColumn(),
+                TextColumn("{task.fields[info]}"),
+                console=self.console,
+            )
+            self._progress.start()
+            self._task = self._progress.add_task("generations", total=self.total, rate="-", info="")
+        return self
+
+    def __exit__(
+        self,
+        kind: type[BaseException] | None,
+        value: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
+        if self._progress is not None:
+            self._progress.stop()
+
+    def update(self, progress: ServiceProgress) -> None:
+        if not self.enabled:
+            return
+        done = sum(progress.done.values())
+        elapsed = max(1e-9, time.monotonic() - self._started)
+        rate = f"{done / elapsed:.0f}"
+        scores = list(progress.last_score.values())
+        mean_score = f"{sum(scores) / len(scores):.2f}" if scores else "-"
+        info = f"workers {progress.workers}  latest score (mean over runs) {mean_score}"
+        if self._progress is not None:
+            self._progress.update(self._task, completed=done, rate=rate, info=info)
+        elif time.monotonic() - self._last_line >= 10.0 or done == self.total:
+            self._last_line = time.monotonic()
+            self.console.print(f"{done}/{self.total} generations, {rate} gen/s, {info}")
+
+    def summary(self, db_path: Path) -> None:
+        """Each run's converged score (SPEC 5: mean of the last 250 logged scores)."""
+        if not self.enabled:
+            return
+        from coordinator.results_queries import run_summaries
+        from coordinator.storage import open_database
+
+        db = open_database(db_path)
+        try:
+            ids = {run.run_id for run in self.runs}
+            for row in run_summaries(db):
+                if row["run_id"] in ids:
+                    self.console.print(
+                        f"run {row['run_id']}: {row['variant']} seed {row['seed']} "
+                        f"{row['status']}, {row['generations']} generations, converged score "
+                        f"(last {CONVERGED_WINDOW}) {row['converged_score']:.3f}"
+                    )
+        finally:
+            db.close()

@@ -1,0 +1,31 @@
+"""Plain records shared by the run state machine, the storage and the CLI."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """What a run is a function of (with its code version)."""
+
+    variant: str  #: critic variant CLI name (SPEC 4.4)
+    seed: int  #: root seed; every random draw of the run derives from it
+    sensing: int  #: sensing mode code (common.domain.SENSING_MODES)
+    generations: int  #: number of generations G (SPEC 5: 6000)
+
+
+@dataclass(frozen=True)
+class GenerationRecord:
+    """One row of the ``generations`` table (all deterministic but ``train_seconds``)."""
+
+    generation: int
+    score: float  #: G of the logging episode (SPEC 3), the paper's logged score
+    trace_lambda: float | None
+    mean_fitness: float  #: mean over the 400 policy fitnesses of the generation
+    best_fitness: float
+    mean_return: float  #: mean team score G of the 50 training episodes
+    best_return: float
+    critic_f: float | None  #: rover 0's moving critic F of the logging trajectory
+    critic_error: float | None  #: (critic_f - score) ** 2
+    train_seconds: float  #: coordinator time spent on this generation (wall clock)

@@ -1,0 +1,189 @@
+"""One run of the experiment as a pure state machine: the generation loop of SPEC 3.
+
+A run alternates ``next_batch()`` (what to roll out) and ``apply(trajectories)`` (train the
+critics, score, evolve). Step s of a run rolls out, in one batch:
+- the 50 training teams of generation s (if s < generations), and
+- the logging episode of generation s - 1 (if s >= 1). That team is drawn from the populations
+  left by generation s - 1's CEM update and reinsertion, which are exactly the populations of
+  step s, so it travels in the same batch and costs no extra round trip.
+So a run of G generations takes G + 1 batches. Everything random is derived from the run's root
+seed and the generation (common/rng.py), so the results do not depend on who rolled out what.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.constants import N_ROVERS, N_STEPS, N_TEAMS, POPULATION_SIZE
+from common.protocol import Batch
+from common.rng import (
+    PURPOSE_CEM_SAMPLING,
+    PURPOSE_EPISODES,
+    PURPOSE_INITIAL_POPULATION,
+    PURPOSE_LOGGING_TEAM,
+    PURPOSE_SHUFFLE,
+    generator,
+    stream_seeds,
+)
+from common.trajectories import Trajectories
+from coordinator import cem
+from coordinator.critics import FitnessCritic, create_critic
+from coordinator.records import GenerationRecord, RunConfig
+
+
+@dataclass(frozen=True)
+class _PendingStatistics:
+    trace_lambda: float
+    mean_fitness: float
+    best_fitness: float
+    mean_return: float
+    best_return: float
+    train_seconds: float
+
+
+class Run:
+    """The mutable state of one run: CEM populations, critics, step counter."""
+
+    def __init__(self, run_id: int, config: RunConfig) -> None:
+        self.run_id = run_id
+        self.config = config
+        self.critic: FitnessCritic = create_critic(config.variant)
+        initial = stream_seeds(config.seed, PURPOSE_INITIAL_POPULATION, -1, 2 * N_ROVERS)
+        self.cem_state = cem.initial_state(initial[:N_ROVERS], initial[N_ROVERS:])
+        self.step = 0
+        self._pending: _PendingStatistics | None = None
+        #: set when the run cannot go on (a batch failed on every worker that tried it)
+        self.failed = False
+
+    # -- what to roll out --------------------------------------------------------------------
+
+    @property
+    def finished(self) -> bool:
+        return self.failed or self.step > self.config.generations
+
+    @property
+    def generations_done(self) -> int:
+        """Generations whose row is complete (logged score known)."""
+        return min(max(0, self.step - 1), self.config.generations)
+
+    def batch_id(self) -> str:
+        return f"{self.run_id}:{self.step}"
+
+    def _has_training(self) -> bool:
+        return self.step < self.config.generations
+
+    def _has_logging(self) -> bool:
+        return self.step >= 1
+
+    def next_batch(self) -> Batch:
+        """The batch of the current step. Pure: the same state always gives the same batch."""
+        if self.finished:
+            raise RuntimeError(f"run {self.run_id} is finished")
+        seed, step = self.config.seed, self.step
+        move_members, target_members, seeds = [], [], []
+        if self._has_training():
+            move_order, target_order = self._shuffle_orders(step)
+            move_members.append(move_order.T)  # team k, rover i -> member order[i, k]
+            target_members.append(target_order.T)
+            seeds.append(stream_seeds(seed, PURPOSE_EPISODES, step, N_TEAMS))
+        if self._has_logging():
+            logging = generator(seed, PURPOSE_LOGGING_TEAM, step - 1)
+            members = logging.integers(0, POPULATION_SIZE, size=2 * N_ROVERS)
+            move_members.append(members[None, :N_ROVERS])
+            target_members.append(members[None, N_ROVERS:])
+            seeds.append(logging.integers(0, 2**64, size=1, dtype=np.uint64))
+        state = self.cem_state
+        return Batch(
+            batch_id=self.batch_id(),
+            sensing=self.config.sensing,
+            move_populations=state.move_policies.astype(np.float32),
+            target_populations=state.target_policies.astype(np.float32),
+            move_members=np.ascontiguousarray(np.concatenate(move_members), dtype=np.int64),
+            target_members=np.ascontiguousarray(np.concatenate(target_members), dtype=np.int64),
+            seeds=np.concatenate(seeds).astype(np.uint64),
+        )
+
+    def _shuffle_orders(self, generation: int) -> tuple[np.ndarray, np.ndarray]:
+        """int64[4, 50] each: team k of ``generation`` uses member order[i, k] of rover i."""
+        shuffle = generator(self.config.seed, PURPOSE_SHUFFLE, generation)
+        orders = np.stack([shuffle.permutation(POPULATION_SIZE) for _ in range(2 * N_ROVERS)])
+        return orders[:N_ROVERS], orders[N_ROVERS:]
+
+    def expected_episodes(self) -> int:
+        return (N_TEAMS if self._has_training() else 0) + (1 if self._has_logging() else 0)
+
+    # -- what came back ----------------------------------------------------------------------
+
+    def apply(self, trajectories: Trajectories) -> GenerationRecord | None:
+        """Consume the current step's trajectories; return the finished generation's row."""
+        started = time.perf_counter()
+        if trajectories.episodes != self.expected_episodes():
+            raise ValueError(
+                f"run {self.run_id} step {self.step}: expected {self.expected_episodes()} "
+                f"episodes, got {trajectories.episodes}"
+            )
+        record = None
+        if self._has_logging():
+            record = self._log(trajectories.select(slice(-1, None)))
+        if self._has_training():
+            self._train(trajectories.select(slice(0, N_TEAMS)), started)
+        self.step += 1
+        return record
+
+    def _log(self, logging: Trajectories) -> GenerationRecord:
+        # The logging episode trains nothing; the critic is read as generation step-1 left it.
+        pending = self._pending
+        assert pending is not None
+        score = float(logging.returns()[0])
+        critic_f: float | None = None
+        critic_error: float | None = None
+        if self.config.variant != "no_critic":
+            move_fitness, _ = self.critic.evaluate(logging)
+            critic_f = float(move_fitness[0, 0])
+            critic_error = (critic_f - score) ** 2
+        self._pending = None
+        return GenerationRecord(
+            generation=self.step - 1,
+            score=score,
+            trace_lambda=None if math.isnan(pending.trace_lambda) else pending.trace_lambda,
+            mean_fitness=pending.mean_fitness,
+            best_fitness=pending.best_fitness,
+            mean_return=pending.mean_return,
+            best_return=pending.best_return,
+            critic_f=critic_f,
+            critic_error=critic_error,
+            train_seconds=pending.train_seconds,
+        )
+
+    def _train(self, training: Trajectories, started: float) -> None:
+        generation = self.step
+        move_order, target_order = self._shuffle_orders(generation)
+        trace_lambda = self.critic.lambda_for(generation)
+        move_fitness, target_fitness = self.critic.train_and_score(training, generation)
+        sampling = stream_seeds(self.config.seed, PURPOSE_CEM_SAMPLING, generation, 2 * N_ROVERS)
+        self.cem_state = cem.update(
+            self.cem_state,
+            move_fitness,
+            target_fitness,
+            move_order,
+            target_order,
+            sampling[:N_ROVERS],
+            sampling[N_ROVERS:],
+        )
+        returns = training.returns()
+        both = np.concatenate([move_fitness.ravel(), target_fitness.ravel()])
+        self._pending = _PendingStatistics(
+            trace_lambda=trace_lambda,
+            mean_fitness=float(both.mean()),
+            best_fitness=float(both.max()),
+            mean_return=float(returns.mean()),
+            best_return=float(returns.max()),
+            train_seconds=time.perf_counter() - started,
+        )
+
+
+assert N_STEPS == 100  # the critics' F divides by the episode length of SPEC 1

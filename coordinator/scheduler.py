@@ -1,0 +1,134 @@
+"""The coordinator's batch scheduler: which batch goes to which worker, and what comes back.
+
+Pure bookkeeping, no I/O, driven by the service loop with an explicit clock:
+- ``submit`` queues a run's next batch (at most one per run is outstanding: a run's
+  generation g + 1 depends on generation g);
+- ``lease`` hands the oldest queued batch to an asking worker, with a deadline;
+- ``complete`` accepts the first result of a leased batch; duplicates and late results of a
+  batch already completed (or never known) are reported as such and must be ignored;
+- ``worker_lost`` and ``expire`` put a lost worker's or an overdue batch back at the front.
+Because a batch carries seeds, a re-queued batch rolled out again gives the same trajectories:
+re-queuing never changes results (DESIGN 3).
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass
+from enum import Enum
+
+
+class Outcome(Enum):
+    ACCEPTED = "accepted"
+    DUPLICATE = "duplicate"  # completed already, or unknown batch id
+    NOT_LEASED = "not_leased"  # known, queued again after a loss; still accepted below
+
+
+@dataclass
+class Lease:
+    batch_id: str
+    worker_id: str
+    deadline: float
+
+
+@dataclass
+class SchedulerCounters:
+    leased: int = 0
+    completed: int = 0
+    duplicates: int = 0
+    requeued_lost: int = 0
+    requeued_expired: int = 0
+
+
+class Scheduler:
+    """Batches keyed by id; payloads are opaque to the scheduler."""
+
+    def __init__(self, deadline_seconds: float) -> None:
+        if deadline_seconds <= 0:
+            raise ValueError("deadline_seconds must be positive")
+        self.deadline_seconds = deadline_seconds
+        self._queued: OrderedDict[str, object] = OrderedDict()
+        self._leases: dict[str, Lease] = {}
+        self._payloads: dict[str, object] = {}
+        self.counters = SchedulerCounters()
+
+    # -- queries -------------------------------------------------------------------------------
+
+    def queued(self) -> int:
+        return len(self._queued)
+
+    def outstanding(self) -> int:
+        """Batches submitted and not yet completed."""
+        return len(self._payloads)
+
+    def leases_of(self, worker_id: str) -> list[str]:
+        return [lease.batch_id for lease in self._leases.values() if lease.worker_id == worker_id]
+
+    def is_outstanding(self, batch_id: str) -> bool:
+        return batch_id in self._payloads
+
+    def payload(self, batch_id: str) -> object:
+        return self._payloads[batch_id]
+
+    # -- transitions ---------------------------------------------------------------------------
+
+    def submit(self, batch_id: str, payload: object) -> None:
+        if batch_id in self._payloads:
+            raise ValueError(f"batch {batch_id} submitted twice")
+        self._payloads[batch_id] = payload
+        self._queued[batch_id] = payload
+
+    def lease(self, worker_id: str, now: float) -> tuple[str, object] | None:
+        """Hand the oldest queued batch to ``worker_id``; None if nothing is queued."""
+        if not self._queued:
+            return None
+        batch_id, payload = self._queued.popitem(last=False)
+        self._leases[batch_id] = Lease(batch_id, worker_id, now + self.deadline_seconds)
+        self.counters.leased += 1
+        return batch_id, payload
+
+    def complete(self, batch_id: str) -> Outcome:
+        """Record a result for ``batch_id``. Only ACCEPTED / NOT_LEASED results are applied."""
+        if batch_id not in self._payloads:
+            self.counters.duplicates += 1
+            return Outcome.DUPLICATE
+        outcome = Outcome.ACCEPTED if batch_id in self._leases else Outcome.NOT_LEASED
+        # A result for a batch we re-queued is as good as any: same seeds, same trajectories.
+        self._leases.pop(batch_id, None)
+        self._queued.pop(batch_id, None)
+        del self._payloads[batch_id]
+        self.counters.completed += 1
+        return outcome
+
+    def release(self, batch_id: str) -> None:
+        """Put a leased batch back at the front (e.g. its worker reported a failure)."""
+        lease = self._leases.pop(batch_id, None)
+        if lease is not None:
+            self._requeue_front(batch_id)
+
+    def worker_lost(self, worker_id: str) -> list[str]:
+        """Re-queue every batch leased to ``worker_id``; returns their ids."""
+        lost = self.leases_of(worker_id)
+        for batch_id in lost:
+            del self._leases[batch_id]
+            self._requeue_front(batch_id)
+        self.counters.requeued_lost += len(lost)
+        return lost
+
+    def expire(self, now: float) -> list[str]:
+        """Re-queue every leased batch past its deadline; returns their ids."""
+        overdue = [lease.batch_id for lease in self._leases.values() if lease.deadline <= now]
+        for batch_id in overdue:
+            del self._leases[batch_id]
+            self._requeue_front(batch_id)
+        self.counters.requeued_expired += len(overdue)
+        return overdue
+
+    def next_deadline(self) -> float | None:
+        if not self._leases:
+            return None
+        return min(lease.deadline for lease in self._leases.values())
+
+    def _requeue_front(self, batch_id: str) -> None:
+        self._queued[batch_id] = self._payloads[batch_id]
+        self._queued.move_to_end(batch_id, last=False)

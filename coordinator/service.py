@@ -1,0 +1,371 @@
+"""The coordinator's service loop over Zenoh (DESIGN 2): pull model, leases, liveliness.
+
+Zenoh callbacks only enqueue events; one thread (the caller of :meth:`Coordinator.serve`)
+owns every run, the scheduler and the store, so the core needs no locks. Work queries are held
+open (long-poll) until a batch is ready or ``hold_seconds`` pass (then answered ``idle``).
+Result queries are validated and acknowledged before they are applied, so the worker can ask
+for its next batch while the coordinator trains critics.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from common import protocol
+from common.errors import ProtocolError
+from coordinator.run import Run
+from coordinator.scheduler import Outcome, Scheduler
+from coordinator.storage import DatabaseLockedError, ResultsStore
+
+log = logging.getLogger("bfc.coordinator")
+
+MAX_FAILURES_PER_BATCH = 3
+#: a locked database at the end is retried this many times (each waits the busy timeout)
+FINAL_FLUSH_ATTEMPTS = 60
+
+
+@dataclass
+class ServiceOptions:
+    hold_seconds: float = 1.0  #: longest a work query is held before the answer ``idle``
+    deadline_seconds: float = 30.0  #: a leased batch not returned by then is handed out again
+    flush_seconds: float = 0.5  #: how often buffered rows are committed
+    stop_grace_seconds: float = 0.5  #: how long ``stop`` is answered after the last run ends
+
+
+@dataclass
+class Progress:
+    """What the CLI shows: per run (run id -> generations done)."""
+
+    done: dict[int, int]
+    total: dict[int, int]
+    last_score: dict[int, float]
+    workers: int
+    batches_in_flight: int
+
+
+class Coordinator:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        experiment_id: str,
+        runs: list[Run],
+        store: ResultsStore,
+        options: ServiceOptions | None = None,
+        on_progress: Callable[[Progress], None] | None = None,
+    ) -> None:
+        self.session = session
+        self.experiment = experiment_id
+        self.runs = {run.run_id: run for run in runs}
+        self.store = store
+        self.options = options or ServiceOptions()
+        self.on_progress = on_progress
+        self.scheduler = Scheduler(self.options.deadline_seconds)
+        self._events: queue.Queue[tuple[str, Any]] = queue.Queue()
+        self._held: deque[tuple[float, str, zenoh.Query]] = deque()
+        self._workers: set[str] = set()
+        self._failures: dict[str, int] = {}
+        self._last_score: dict[int, float] = {}
+        self.stop_requested = threading.Event()
+
+    # -- zenoh callbacks (other threads): enqueue only -----------------------------------------
+
+    def _on_work(self, query: zenoh.Query) -> None:
+        self._events.put(("work", query))
+
+    def _on_result(self, query: zenoh.Query) -> None:
+        self._events.put(("result", query))
+
+    def _on_worker_token(self, sample: zenoh.Sample) -> None:
+        self._events.put(("token", (str(sample.key_expr), sample.kind)))
+
+    def _on_status(self, query: zenoh.Query) -> None:
+        self._events.put(("status", query))
+
+    # -- the loop --------------------------------------------------------------------------------
+
+    def serve(self) -> bool:
+        """Run until every run finished (True) or a stop was requested (False)."""
+        exp = self.experiment
+        declared = [
+            self.session.declare_queryable(protocol.key_work(exp), self._on_work),
+            self.session.declare_queryable(protocol.key_result(exp), self._on_result),
+            self.session.declare_queryable(protocol.key_status(exp), self._on_status),
+            self.session.liveliness().declare_subscriber(
+                protocol.key_workers(exp), self._on_worker_token, history=True
+            ),
+        ]
+        token = self.session.liveliness().declare_token(protocol.key_coordinator(exp))
+        try:
+            for run in self.runs.values():
+                if not run.finished:
+                    self._submit(run)
+            completed = self._loop()
+            self._flush(final=True)
+            self._answer_stop()
+            return completed
+        finally:
+            token.undeclare()
+            for entity in declared:
+                entity.undeclare()
+            while self._held:
+                _, _, query = self._held.popleft()
+                query.drop()
+
+    def _loop(self) -> bool:
+        next_flush = time.monotonic() + self.options.flush_seconds
+        while not self.stop_requested.is_set():
+            if all(run.finished for run in self.runs.values()):
+                return True
+            now = time.monotonic()
+            wake = min(next_flush, now + 0.25)
+            if self._held:
+                wake = min(wake, self._held[0][0] + self.options.hold_seconds)
+            deadline = self.scheduler.next_deadline()
+            if deadline is not None:
+                wake = min(wake, deadline)
+            self._handle_events(max(0.0, wake - now))
+            now = time.monotonic()
+            for batch_id in self.scheduler.expire(now):
+                log.warning("batch %s passed its deadline; handing it out again", batch_id)
+                self.store.add_event("requeue_deadline", batch_id)
+            self._serve_held(now)
+            if now >= next_flush:
+                self._flush()
+                next_flush = now + self.options.flush_seconds
+        return False
+
+    def _handle_events(self, timeout: float) -> None:
+        try:
+            events = [self._events.get(timeout=timeout)]
+        except queue.Empty:
+            return
+        while True:
+            try:
+                events.append(self._events.get_nowait())
+            except queue.Empty:
+                break
+        to_apply = []
+        for kind, value in events:
+            if kind == "token":
+                self._token_changed(*value)
+        for kind, value in events:
+            if kind == "result":
+                accepted = self._receive_result(value)
+                if accepted is not None:
+                    to_apply.append(accepted)
+            elif kind == "work":
+                self._held.append((time.monotonic(), "", value))
+            elif kind == "status":
+                self._answer_status(value)
+        self._serve_held(time.monotonic())
+        for run, trajectories in to_apply:
+            self._apply(run, trajectories)
+            self._serve_held(time.monotonic())
+
+    # -- workers ---------------------------------------------------------------------------------
+
+    def _token_changed(self, key: str, kind: zenoh.SampleKind) -> None:
+        worker_id = key.rsplit("/", 1)[-1]
+        if kind == zenoh.SampleKind.PUT:
+            if worker_id not in self._workers:
+                self._workers.add(worker_id)
+                log.info("worker %s joined", worker_id)
+                self.store.add_event("worker_joined", worker_id=worker_id)
+        else:
+            self._workers.discard(worker_id)
+            lost = self.scheduler.worker_lost(worker_id)
+            log.info("worker %s left; re-queued %d batch(es)", worker_id, len(lost))
+            self.store.add_event("worker_lost", ",".join(lost), worker_id=worker_id)
+
+    def _serve_held(self, now: float) -> None:
+        while self._held:
+            arrived, _, query = self._held[0]
+            worker_id = self._worker_of(query)
+            if worker_id is None:
+                self._held.popleft()
+                query.drop()
+                continue
+            leased = self.scheduler.lease(worker_id, now)
+            if leased is not None:
+                self._held.popleft()
+                _, payload = leased
+                _, encoded = payload
+                query.reply(protocol.key_work(self.experiment), encoded)
+                query.drop()
+            elif now - arrived >= self.options.hold_seconds:
+                self._held.popleft()
+                query.reply(
+                    protocol.key_work(self.experiment), protocol.pack(self.experiment, "idle")
+                )
+                query.drop()
+            else:
+                break
+
+    def _worker_of(self, query: zenoh.Query) -> str | None:
+        """The asking worker's id, or None (the bad query is answered with an error)."""
+        try:
+            body = protocol.unpack(_payload(query), self.experiment)
+            if body["type"] != "work_request":
+                raise ProtocolError(f"unexpected {body['type']!r} on the work key")
+            return protocol.decode_worker_id(body)
+        except ProtocolError as error:
+            self._reject(query, "work", error)
+            return None
+
+    def _reject(self, query: zenoh.Query, where: str, error: Exception) -> None:
+        log.warning("rejected a %s message: %s", where, error)
+        self.store.add_event("rejected_message", f"{where}: {error}")
+        query.reply_err(protocol.pack(self.experiment, "error", reason=str(error)))
+
+    # -- results ---------------------------------------------------------------------------------
+
+    def _receive_result(self, query: zenoh.Query) -> tuple[Run, Any] | None:
+        """Validate and acknowledge one result query; return what to apply, if anything."""
+        try:
+            body = protocol.unpack(_payload(query), self.experiment)
+            if body["type"] == "failure":
+                worker_id, batch_id, error = protocol.decode_failure(body)
+                self._worker_failed(worker_id, batch_id, error)
+                self._ack(query, accepted=False, reason="failure recorded")
+                return None
+            if body["type"] != "result":
+                raise ProtocolError(f"unexpected {body['type']!r} on the result key")
+            batch_id = body.get("batch_id")
+            if not isinstance(batch_id, str) or not self.scheduler.is_outstanding(batch_id):
+                self.scheduler.complete(str(batch_id))  # counts the duplicate
+                self._ack(query, accepted=False, reason="duplicate or late result")
+                return None
+            run, _ = self.scheduler.payload(batch_id)
+            result = protocol.decode_result(body, run.expected_episodes())
+        except ProtocolError as error:
+            self._reject(query, "result", error)
+            query.drop()
+            return None
+        outcome = self.scheduler.complete(batch_id)
+        self._ack(query, accepted=True, reason=outcome.value)
+        assert outcome in (Outcome.ACCEPTED, Outcome.NOT_LEASED)
+        return run, result.trajectories
+
+    def _ack(self, query: zenoh.Query, accepted: bool, reason: str) -> None:
+        query.reply(
+            protocol.key_result(self.experiment),
+            protocol.pack(self.experiment, "ack", accepted=accepted, reason=reason),
+        )
+        query.drop()
+
+    def _worker_failed(self, worker_id: str, batch_id: str, error: str) -> None:
+        log.error("worker %s failed on batch %s: %s", worker_id, batch_id, error)
+        self.store.add_event("worker_failure", f"{batch_id}: {error}", worker_id=worker_id)
+        if not self.scheduler.is_outstanding(batch_id):
+            return
+        self._failures[batch_id] = self._failures.get(batch_id, 0) + 1
+        if self._failures[batch_id] < MAX_FAILURES_PER_BATCH:
+            self.scheduler.release(batch_id)
+            return
+        run, _ = self.scheduler.payload(batch_id)
+        self.scheduler.complete(batch_id)
+        run.failed = True
+        self.store.set_status(run.run_id, "failed")
+        self.store.add_event(
+            "run_failed",
+            f"batch {batch_id} failed {MAX_FAILURES_PER_BATCH} times; last error: {error}",
+            run_id=run.run_id,
+        )
+
+    def _apply(self, run: Run, trajectories: Any) -> None:
+        try:
+            record = run.apply(trajectories)
+        except Exception as error:  # a bug in one run must not take the other runs down
+            log.exception("run %d failed at step %d", run.run_id, run.step)
+            run.failed = True
+            self.store.set_status(run.run_id, "failed")
+            self.store.add_event("run_failed", f"step {run.step}: {error!r}", run_id=run.run_id)
+            return
+        if record is not None:
+            self.store.add_generation(run.run_id, record, run.generations_done)
+            self._last_score[run.run_id] = record.score
+        if run.finished:
+            self.store.set_status(run.run_id, "completed")
+        else:
+            self._submit(run)
+
+    def _submit(self, run: Run) -> None:
+        batch = run.next_batch()
+        self.scheduler.submit(batch.batch_id, (run, protocol.encode_batch(self.experiment, batch)))
+
+    # -- storage, status, shutdown -----------------------------------------------------------
+
+    def _flush(self, final: bool = False) -> None:
+        attempts = FINAL_FLUSH_ATTEMPTS if final else 1
+        for attempt in range(attempts):
+            try:
+                self.store.flush()
+                break
+            except DatabaseLockedError as error:
+                if attempt == attempts - 1 and final:
+                    raise
+                log.warning("%s; keeping %d rows in memory and retrying", error,
+                            self.store.pending())
+        if self.on_progress is not None:
+            self.on_progress(self.progress())
+
+    def progress(self) -> Progress:
+        return Progress(
+            done={run_id: run.generations_done for run_id, run in self.runs.items()},
+            total={run_id: run.config.generations for run_id, run in self.runs.items()},
+            last_score=dict(self._last_score),
+            workers=len(self._workers),
+            batches_in_flight=self.scheduler.outstanding(),
+        )
+
+    def _answer_status(self, query: zenoh.Query) -> None:
+        progress = self.progress()
+        body = protocol.pack(
+            self.experiment,
+            "status",
+            workers=progress.workers,
+            runs=[
+                [run_id, progress.done[run_id], progress.total[run_id]]
+                for run_id in sorted(progress.done)
+            ],
+        )
+        query.reply(protocol.key_status(self.experiment), body)
+        query.drop()
+
+    def _answer_stop(self) -> None:
+        """Tell asking workers to stop, for a short grace period."""
+        stop = protocol.pack(self.experiment, "stop")
+        until = time.monotonic() + self.options.stop_grace_seconds
+        while True:
+            while self._held:
+                _, _, query = self._held.popleft()
+                query.reply(protocol.key_work(self.experiment), stop)
+                query.drop()
+            remaining = until - time.monotonic()
+            if remaining <= 0:
+                return
+            try:
+                kind, value = self._events.get(timeout=remaining)
+            except queue.Empty:
+                return
+            if kind == "work":
+                self._held.append((0.0, "", value))
+            elif kind == "result":
+                self._ack(value, accepted=False, reason="coordinator stopping")
+            elif kind == "status":
+                self._answer_status(value)
+
+
+def _payload(query: zenoh.Query) -> bytes:
+    if query.payload is None:
+        raise ProtocolError("query has no payload")
+    return query.payload.to_bytes()

@@ -1,0 +1,93 @@
+"""Helpers that start real coordinator and worker processes for integration tests."""
+
+from __future__ import annotations
+
+import os
+import socket
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+DETERMINISTIC_COLUMNS = (
+    "run_id, generation, score, trace_lambda, mean_fitness, best_fitness, mean_return, "
+    "best_return, critic_f, critic_error"
+)
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def environment() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def coordinator_command(db: Path, port: int, *arguments: str) -> list[str]:
+    return [
+        sys.executable, "-m", "coordinator.cli", "start", "--db", str(db),
+        "--listen", f"tcp/127.0.0.1:{port}", "--quiet", *arguments,
+    ]
+
+
+def start_coordinator(db: Path, port: int, *arguments: str, log: Path | None = None
+                      ) -> subprocess.Popen:
+    output = open(log, "wb") if log else subprocess.DEVNULL
+    return subprocess.Popen(coordinator_command(db, port, *arguments), stdout=output,
+                            stderr=subprocess.STDOUT, env=environment(),
+                            stdin=subprocess.DEVNULL)
+
+
+def start_worker(port: int, *arguments: str, log: Path | None = None) -> subprocess.Popen:
+    output = open(log, "wb") if log else subprocess.DEVNULL
+    command = [sys.executable, "-m", "workers.cli", "--connect", f"tcp/127.0.0.1:{port}",
+               "--quiet", *arguments]
+    return subprocess.Popen(command, stdout=output, stderr=subprocess.STDOUT,
+                            env=environment(), stdin=subprocess.DEVNULL)
+
+
+def run_coordinator(db: Path, *arguments: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    port = free_port()
+    return subprocess.run(coordinator_command(db, port, *arguments), capture_output=True,
+                          text=True, timeout=timeout, env=environment(),
+                          stdin=subprocess.DEVNULL)
+
+
+def generation_rows(db: Path) -> list[tuple]:
+    """Every deterministic column of every generations row, keyed by (variant, seed)."""
+    connection = sqlite3.connect(db)
+    try:
+        return connection.execute(
+            "select runs.variant, runs.seed, g.generation, g.score, g.trace_lambda, "
+            "g.mean_fitness, g.best_fitness, g.mean_return, g.best_return, g.critic_f, "
+            "g.critic_error from generations g join runs on runs.id = g.run_id "
+            "order by runs.variant, runs.seed, g.generation"
+        ).fetchall()
+    finally:
+        connection.close()
+
+
+def count(db: Path, sql: str, parameters: tuple = ()) -> int:
+    if not db.exists():
+        return 0
+    connection = sqlite3.connect(db, timeout=5)
+    try:
+        return int(connection.execute(sql, parameters).fetchone()[0])
+    except sqlite3.OperationalError:
+        return 0
+    finally:
+        connection.close()
+
+
+def wait_for(predicate, timeout: float, interval: float = 0.05) -> bool:
+    until = time.monotonic() + timeout
+    while time.monotonic() < until:
+        if predicate():
+            return True
+        time.sleep(interval)
+    return False

@@ -1,0 +1,131 @@
+"""The wire protocol: round trips, golden bytes, and rejection of bad messages."""
+
+from __future__ import annotations
+
+import hashlib
+
+import msgpack
+import numpy as np
+import pytest
+
+from common import protocol
+from common.errors import ProtocolError
+from common.trajectories import Trajectories
+
+EXP = "etest"
+
+
+def small_batch(episodes: int = 3, members: int = 2) -> protocol.Batch:
+    rng = np.random.default_rng(0)
+    move = rng.dirichlet(np.ones(5), size=(4, members, 80)).astype(np.float32)
+    target = rng.dirichlet(np.ones(4), size=(4, members, 80)).astype(np.float32)
+    indices = rng.integers(0, members, size=(episodes, 4)).astype(np.int64)
+    return protocol.Batch("7:3", 1, move, target, indices, indices[::-1].copy(),
+                          np.arange(episodes, dtype=np.uint64))
+
+
+def small_trajectories(episodes: int = 3) -> Trajectories:
+    rng = np.random.default_rng(1)
+    shape = (episodes, 4, 100)
+    return Trajectories(
+        obs=rng.integers(0, 80, size=shape, dtype=np.uint8),
+        moves=rng.integers(0, 5, size=shape, dtype=np.uint8),
+        targets=rng.integers(0, 4, size=shape, dtype=np.uint8),
+        rewards=rng.integers(0, 3, size=(episodes, 100), dtype=np.uint8),
+    )
+
+
+def test_batch_round_trip() -> None:
+    batch = small_batch()
+    body = protocol.unpack(protocol.encode_batch(EXP, batch), EXP)
+    decoded = protocol.decode_batch(body)
+    assert decoded.batch_id == batch.batch_id and decoded.sensing == 1
+    for name in ("move_populations", "target_populations", "move_members", "target_members",
+                 "seeds"):
+        np.testing.assert_array_equal(getattr(decoded, name), getattr(batch, name))
+
+
+def test_result_round_trip() -> None:
+    trajectories = small_trajectories()
+    payload = protocol.encode_result(EXP, "w1", "7:3", trajectories, 0.25)
+    result = protocol.decode_result(protocol.unpack(payload, EXP), 3)
+    assert (result.worker_id, result.batch_id, result.compute_seconds) == ("w1", "7:3", 0.25)
+    np.testing.assert_array_equal(result.trajectories.obs, trajectories.obs)
+    np.testing.assert_array_equal(result.trajectories.rewards, trajectories.rewards)
+
+
+def test_golden_result_message_is_stable() -> None:
+    """The bytes of a fixed message pin the wire format: a change here is a protocol change
+    and needs a PROTOCOL_VERSION bump."""
+    payload = protocol.encode_result(EXP, "w1", "7:3", small_trajectories(2), 0.5)
+    assert protocol.PROTOCOL_VERSION == 1
+    assert hashlib.sha256(payload).hexdigest()[:16] == GOLDEN_RESULT_SHA256_PREFIX
+
+
+GOLDEN_RESULT_SHA256_PREFIX = "7842499e028406d6"
+
+
+@pytest.mark.parametrize(
+    "payload, message",
+    [
+        (b"\xc1garbage", "msgpack"),
+        (msgpack.packb([1, 2, 3]), "not a map"),
+        (msgpack.packb({"v": 99, "exp": EXP, "type": "result"}), "version"),
+        (msgpack.packb({"v": 1, "exp": "other", "type": "result"}), "experiment"),
+        (msgpack.packb({"v": 1, "exp": EXP}), "no type"),
+    ],
+)
+def test_bad_envelopes_are_rejected(payload: bytes, message: str) -> None:
+    with pytest.raises(ProtocolError, match=message):
+        protocol.unpack(payload, EXP)
+
+
+def _result_body(**changes) -> dict:
+    body = protocol.unpack(protocol.encode_result(EXP, "w1", "1:0", small_trajectories(), 0.1),
+                           EXP)
+    body.update(changes)
+    return body
+
+
+@pytest.mark.parametrize(
+    "field, array, message",
+    [
+        ("obs", np.full((3, 4, 100), 80, dtype=np.uint8), "obs out of range"),
+        ("moves", np.full((3, 4, 100), 5, dtype=np.uint8), "moves out of range"),
+        ("targets", np.full((3, 4, 100), 4, dtype=np.uint8), "targets out of range"),
+        ("rewards", np.full((3, 100), 5, dtype=np.uint8), "rewards out of range"),
+        ("obs", np.zeros((2, 4, 100), dtype=np.uint8), "shape"),
+        ("obs", np.zeros((3, 4, 100), dtype=np.int64), "dtype"),
+    ],
+)
+def test_out_of_range_or_misshapen_results_are_rejected(field, array, message) -> None:
+    body = _result_body(**{field: protocol.encode_array(array)})
+    with pytest.raises(ProtocolError, match=message):
+        protocol.decode_result(body, 3)
+
+
+def test_truncated_array_data_is_rejected() -> None:
+    body = _result_body()
+    body["obs"]["data"] = body["obs"]["data"][:-1]
+    with pytest.raises(ProtocolError, match="bytes"):
+        protocol.decode_result(body, 3)
+
+
+def test_missing_ids_are_rejected() -> None:
+    with pytest.raises(ProtocolError, match="worker_id"):
+        protocol.decode_result(_result_body(worker_id=""), 3)
+
+
+def test_batch_with_out_of_range_members_is_rejected() -> None:
+    batch = small_batch()
+    body = protocol.unpack(protocol.encode_batch(EXP, batch), EXP)
+    body["move_members"] = protocol.encode_array(np.full((3, 4), 9, dtype=np.int64))
+    with pytest.raises(ProtocolError, match="outside"):
+        protocol.decode_batch(body)
+
+
+def test_pickle_is_never_accepted() -> None:
+    import pickle
+
+    with pytest.raises(ProtocolError):
+        protocol.unpack(pickle.dumps({"v": 1, "exp": EXP, "type": "result"}), EXP)

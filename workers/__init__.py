@@ -1,0 +1,1 @@
+"""Stateless rollout workers: batch in, trajectories out (DESIGN 1). Never touch the database."""

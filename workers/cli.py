@@ -1,0 +1,130 @@
+"""``bfc-worker``: join a running coordinator from any machine (DESIGN 5)."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from common.endpoints import validate_endpoint
+from common.errors import BfcError, ConfigurationError
+
+app = typer.Typer(add_completion=False)
+log = logging.getLogger("bfc.worker")
+
+
+@app.command()
+def serve(
+    connect: Annotated[
+        str, typer.Option(help="Coordinator endpoint, e.g. tcp/HOST:7447.")
+    ] = "tcp/127.0.0.1:7447",
+    procs: Annotated[int, typer.Option(min=1, help="Worker processes to run.")] = 1,
+    experiment: Annotated[
+        str | None, typer.Option(help="Serve only this experiment id (default: discover).")
+    ] = None,
+    stay: Annotated[
+        bool, typer.Option(help="Keep waiting for new work after a coordinator finishes.")
+    ] = False,
+    idle_exit: Annotated[
+        float | None,
+        typer.Option(min=0.0, help="Exit after this many seconds without a coordinator."),
+    ] = None,
+    zenoh_config: Annotated[
+        Path | None, typer.Option(exists=True, dir_okay=False, help="Zenoh config (JSON5).")
+    ] = None,
+    quiet: Annotated[bool, typer.Option(help="Log warnings only.")] = False,
+) -> None:
+    """Roll out batches for a coordinator until it has no more work."""
+    try:
+        validate_endpoint(connect)
+    except ConfigurationError as error:
+        raise typer.BadParameter(str(error), param_hint="--connect") from None
+    logging.basicConfig(
+        level=logging.WARNING if quiet else logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s[%(process)d]: %(message)s",
+        stream=sys.stderr,
+    )
+    if procs > 1:
+        raise typer.Exit(_supervise(procs))
+    try:
+        _serve_one(connect, experiment, stay, idle_exit, zenoh_config)
+    except BfcError as error:
+        typer.echo(f"error: {error}", err=True)
+        raise typer.Exit(2) from None
+
+
+def _serve_one(
+    connect: str,
+    experiment: str | None,
+    stay: bool,
+    idle_exit: float | None,
+    zenoh_config: Path | None,
+) -> None:
+    from workers.transport import worker_config
+    from workers.worker import Worker, WorkerOptions, warm_up
+
+    warm_up()
+    options = WorkerOptions(
+        experiment=experiment, exit_on_stop=not stay, idle_exit_seconds=idle_exit
+    )
+    session = _open_with_retry(worker_config(connect, zenoh_config), connect, idle_exit)
+    worker = Worker(session, options)
+    for number in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(number, lambda *_: worker.stop.set())
+    try:
+        worker.run()
+    finally:
+        session.close()
+    log.info("worker %s done after %d batches", worker.worker_id, worker.batches_done)
+
+
+def _open_with_retry(config, connect: str, idle_exit: float | None):
+    """Open the session, waiting for the coordinator to come up (it may start later)."""
+    from workers.transport import open_session
+
+    started = time.monotonic()
+    delay = 0.2
+    while True:
+        try:
+            return open_session(config, connect)
+        except ConfigurationError as error:
+            if idle_exit is not None and time.monotonic() - started > idle_exit:
+                raise
+            log.warning("%s; retrying in %.1f s", error, delay)
+            time.sleep(delay)
+            delay = min(5.0, delay * 2)
+
+
+def _supervise(procs: int) -> int:
+    """Run ``procs`` single-process workers and wait for them; signals are passed on."""
+    arguments = [a for a in sys.argv[1:]]
+    if "--procs" in arguments:
+        index = arguments.index("--procs")
+        del arguments[index : index + 2]
+    arguments = [a for a in arguments if not a.startswith("--procs=")]
+    command = [sys.executable, "-m", "workers.cli", *arguments, "--procs", "1"]
+    children = [subprocess.Popen(command, stdin=subprocess.DEVNULL) for _ in range(procs)]
+
+    def forward(number: int, _frame: object) -> None:
+        for child in children:
+            if child.poll() is None:
+                child.send_signal(number)
+
+    signal.signal(signal.SIGINT, forward)
+    signal.signal(signal.SIGTERM, forward)
+    codes = [child.wait() for child in children]
+    return max(codes, default=0)
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,181 @@
+"""The worker loop: pull a batch, roll it out, return the trajectories (DESIGN 2).
+
+A worker keeps no state that matters: the batch carries the policies and the seeds. It finds
+its coordinator through the coordinator's liveliness token (``bfc/*/coordinator``) unless told
+the experiment id, announces itself with its own token, and asks for work with long-polling
+``get`` queries. If the coordinator goes away the worker waits for one to come back (a resumed
+coordinator, for example) unless it was told to exit.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import threading
+import time
+import traceback
+import uuid
+from dataclasses import dataclass
+
+import numpy as np
+import zenoh
+
+from common import protocol
+from common.domain import rollout
+from common.errors import ProtocolError
+
+log = logging.getLogger("bfc.worker")
+
+
+@dataclass
+class WorkerOptions:
+    experiment: str | None = None  #: serve this experiment only; None = discover
+    exit_on_stop: bool = True  #: exit when the coordinator says its runs are done
+    idle_exit_seconds: float | None = None  #: exit after this long without a coordinator
+    request_timeout_seconds: float = 10.0  #: longer than the coordinator's hold time
+
+
+def new_worker_id() -> str:
+    host = socket.gethostname().replace("/", "-")[:40] or "host"
+    return f"{host}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
+
+
+def warm_up() -> None:
+    """Compile the rollout kernel (or load it from numba's cache) before taking work, so the
+    first batch is not charged the compile time and does not overrun its deadline."""
+    populations = np.full((4, 1, 80, 5), 0.2, dtype=np.float32)
+    targets = np.full((4, 1, 80, 4), 0.25, dtype=np.float32)
+    members = np.zeros((1, 4), dtype=np.int64)
+    rollout(populations, targets, members, members, np.zeros(1, dtype=np.uint64), 0)
+
+
+class Worker:
+    def __init__(
+        self, session: zenoh.Session, options: WorkerOptions, worker_id: str | None = None
+    ) -> None:
+        self.session = session
+        self.options = options
+        self.worker_id = worker_id or new_worker_id()
+        self.stop = threading.Event()
+        self.batches_done = 0
+        self._token: zenoh.LivelinessToken | None = None
+        self._experiment: str | None = None
+
+    def run(self) -> None:
+        """Serve until told to stop (``stop`` message or :attr:`stop` set)."""
+        last_contact = time.monotonic()
+        try:
+            while not self.stop.is_set():
+                experiment = self._find_experiment()
+                if experiment is None:
+                    idle = self.options.idle_exit_seconds
+                    if idle is not None and time.monotonic() - last_contact > idle:
+                        log.info("no coordinator for %.0f s; exiting", idle)
+                        return
+                    self.stop.wait(0.5)
+                    continue
+                last_contact = time.monotonic()
+                answer = self._ask_for_work(experiment)
+                if answer == "stop":
+                    if self.options.exit_on_stop:
+                        return
+                    self._leave()
+                    self.stop.wait(1.0)
+        finally:
+            self._leave()
+
+    # -- discovery -------------------------------------------------------------------------------
+
+    def _find_experiment(self) -> str | None:
+        if self._experiment is not None:
+            return self._experiment
+        wanted = self.options.experiment
+        key = protocol.key_coordinator(wanted) if wanted else protocol.COORDINATOR_DISCOVERY_KEY
+        found = []
+        for reply in self.session.liveliness().get(key, timeout=1.0):
+            if reply.ok is not None:
+                found.append(protocol.experiment_from_coordinator_key(str(reply.ok.key_expr)))
+        if not found:
+            return None
+        self._experiment = sorted(found)[0]
+        self._token = self.session.liveliness().declare_token(
+            protocol.key_worker(self._experiment, self.worker_id)
+        )
+        log.info("worker %s serving experiment %s", self.worker_id, self._experiment)
+        return self._experiment
+
+    def _leave(self) -> None:
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+        self._experiment = None
+
+    # -- work ------------------------------------------------------------------------------------
+
+    def _ask_for_work(self, experiment: str) -> str:
+        """One work request; returns 'batch', 'idle', 'stop' or 'lost'."""
+        request = protocol.pack(experiment, "work_request", worker_id=self.worker_id)
+        replies = list(
+            self.session.get(
+                protocol.key_work(experiment),
+                payload=request,
+                timeout=self.options.request_timeout_seconds,
+            )
+        )
+        answers = [reply.ok for reply in replies if reply.ok is not None]
+        if not answers:
+            log.warning("no answer from coordinator of %s; looking for it again", experiment)
+            self._leave()
+            return "lost"
+        try:
+            body = protocol.unpack(answers[0].payload.to_bytes(), experiment)
+        except ProtocolError as error:
+            log.error("bad answer from coordinator: %s", error)
+            return "idle"
+        if body["type"] == "batch":
+            self._do_batch(experiment, body)
+            return "batch"
+        if body["type"] == "stop":
+            log.info("coordinator of %s has no more work", experiment)
+            return "stop"
+        return "idle"
+
+    def _do_batch(self, experiment: str, body: dict) -> None:
+        batch_id = body.get("batch_id") if isinstance(body.get("batch_id"), str) else "?"
+        try:
+            batch = protocol.decode_batch(body)
+            started = time.perf_counter()
+            trajectories = rollout(
+                batch.move_populations,
+                batch.target_populations,
+                batch.move_members,
+                batch.target_members,
+                batch.seeds,
+                batch.sensing,
+            )
+            elapsed = time.perf_counter() - started
+            payload = protocol.encode_result(
+                experiment, self.worker_id, batch.batch_id, trajectories, elapsed
+            )
+        except Exception as error:  # report any failure to the coordinator, never drop silently
+            log.error("batch %s failed: %s", batch_id, error)
+            payload = protocol.pack(
+                experiment,
+                "failure",
+                worker_id=self.worker_id,
+                batch_id=batch_id or "?",
+                error="".join(traceback.format_exception_only(error)).strip(),
+            )
+        for reply in self.session.get(
+            protocol.key_result(experiment),
+            payload=payload,
+            timeout=self.options.request_timeout_seconds,
+        ):
+            if reply.ok is None:
+                log.warning(
+                    "coordinator rejected result of %s: %s",
+                    batch_id,
+                    reply.err.payload.to_bytes()[:200] if reply.err else "?",
+                )
+        self.batches_done += 1
