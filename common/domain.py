@@ -1,0 +1,404 @@
+"""The tightly coupled multi-rover domain, batched and compiled (SPEC 1).
+
+:func:`rollout` plays E episodes of 100 steps, each with its own team of policies (picked out of
+per-rover populations by member indices) and its own random stream, and returns their
+trajectories. The hot loop is one numba kernel over episodes; what a rover senses lives in
+common/sensing.py. tests/reference_domain.py is the slow step-by-step transcription of SPEC 1
+that this module must equal bit for bit.
+
+Random-stream contract (shared with the reference; changing it changes every result):
+episode e uses stream ``seeds[e]`` of :func:`common.rng.uniform`, and
+
+- draws 0..3: initial cell of POI slot j, ``int(u * 100)``, row = cell // 10, col = cell % 10;
+- step t uses draws ``4 + 20 t + k``: for rover i, k = 4i is the is_top coin, 4i + 1 the is_left
+  coin (each read only on an equal coordinate, but its index is always reserved), 4i + 2 the
+  move draw and 4i + 3 the target-type draw; k = 16 + j is the respawn draw of POI slot j, read
+  only if slot j is captured at step t.
+
+Categorical sampling (:func:`sample_categorical`) renormalises over the allowed actions by
+scaling the uniform by their float64 total instead of dividing every probability.
+
+Caveat of ``cache=True``: numba keys a cached kernel on this file only, so after editing
+common/sensing.py, common/rng.py or common/constants.py (whose code and values are compiled into
+the kernel) the stale kernel is still loaded until common/__pycache__/domain.*.nbi is deleted.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from common.constants import (
+    DRAWS_PER_ROVER_STEP,
+    DRAWS_PER_STEP,
+    GRID_COLS,
+    GRID_ROWS,
+    N_CELLS,
+    N_MOVES,
+    N_OBS,
+    N_POIS,
+    N_ROVERS,
+    N_STEPS,
+    N_TARGET_TYPES,
+    ROVERS_PER_CAPTURE,
+    START_COL,
+    START_ROW,
+)
+from common.errors import UnknownSensingError
+from common.rng import uniform
+from common.sensing import (
+    corrected_ranking,
+    distance_bin,
+    initial_corrected_previous,
+    initial_published_previous,
+    manhattan,
+    nearest_poi,
+    observation_index,
+    published_ranking,
+    quadrant,
+)
+from common.trajectories import Trajectories
+
+# Sensing modes by name (SPEC 1.3); the codes are part of the wire protocol, never renumber.
+SENSING_MODES: dict[str, int] = {"published": 0, "corrected": 1}
+SENSING_PUBLISHED = SENSING_MODES["published"]
+SENSING_CORRECTED = SENSING_MODES["corrected"]
+
+# Cell change of each move LEFT, RIGHT, UP, DOWN, STAY (SPEC 1.1); numba freezes these globals.
+MOVE_ROW_DELTA = np.array([0, 0, -1, 1, 0], dtype=np.int64)
+MOVE_COL_DELTA = np.array([-1, 1, 0, 0, 0], dtype=np.int64)
+# Allowed-action bitmask with every target type allowed.
+ALL_TARGET_TYPES_MASK = (1 << N_TARGET_TYPES) - 1
+
+# Offsets of a rover's draws inside its block of DRAWS_PER_ROVER_STEP, and of the respawn block.
+_DRAW_COIN_TOP = 0
+_DRAW_COIN_LEFT = 1
+_DRAW_MOVE = 2
+_DRAW_TARGET = 3
+_DRAW_RESPAWN = N_ROVERS * DRAWS_PER_ROVER_STEP
+
+
+def sensing_code(name: str) -> int:
+    """The integer code of a sensing mode name; raises UnknownSensingError listing valid names."""
+    try:
+        return SENSING_MODES[name]
+    except KeyError:
+        valid = ", ".join(sorted(SENSING_MODES))
+        raise UnknownSensingError(f"unknown sensing mode {name!r}; valid modes: {valid}") from None
+
+
+@numba.njit(cache=True, inline="always")
+def _draw(seed: np.uint64, index: int) -> float:
+    # rng.uniform needs a uint64 index: int64 + uint64 would silently promote to float64.
+    return uniform(seed, np.uint64(index))
+
+
+@numba.njit(cache=True, inline="always")
+def step_draw_index(step: int, offset: int) -> int:
+    """Index in the episode's stream of draw ``offset`` (0..19) of step ``step``."""
+    return N_POIS + step * DRAWS_PER_STEP + offset
+
+
+def _valid_move_masks() -> np.ndarray:
+    masks = np.zeros((GRID_ROWS, GRID_COLS), dtype=np.int64)
+    for row in range(GRID_ROWS):
+        for col in range(GRID_COLS):
+            for move in range(N_MOVES):
+                new_row = row + MOVE_ROW_DELTA[move]
+                new_col = col + MOVE_COL_DELTA[move]
+                if 0 <= new_row < GRID_ROWS and 0 <= new_col < GRID_COLS:
+                    masks[row, col] |= 1 << move
+    return masks
+
+
+# VALID_MOVE_MASKS[row, col]: bit a set iff move a from (row, col) stays on the grid.
+VALID_MOVE_MASKS = _valid_move_masks()
+
+
+@numba.njit(cache=True, inline="always")
+def valid_move_mask(row: int, col: int) -> int:
+    """Bitmask (bit a = move a) of the moves from (row, col) that stay on the grid."""
+    return VALID_MOVE_MASKS[row, col]
+
+
+@numba.njit(cache=True, inline="always")
+def sample_categorical(probabilities: np.ndarray, allowed_mask: int, u: float) -> int:
+    """Sample an action from float32[A] probabilities restricted to the allowed bitmask.
+
+    The allowed total is accumulated in float64 in index order and the first allowed action
+    whose running sum exceeds ``u * total`` is taken; if rounding leaves none, the last allowed
+    action with positive probability. If the total is not positive the choice is uniform over
+    the allowed actions, ``int(u * n_allowed)`` into them in index order.
+    """
+    n_actions = probabilities.shape[0]
+    total = 0.0
+    n_allowed = 0
+    last_allowed = -1
+    for action in range(n_actions):
+        allowed = ((allowed_mask >> action) & 1) == 1
+        # Adding 0.0 for a disallowed action leaves the sum bit-identical to skipping it.
+        total += np.float64(probabilities[action]) if allowed else 0.0
+        n_allowed += allowed
+        last_allowed = action if allowed else last_allowed
+    if total <= 0.0:
+        remaining = int(u * n_allowed)
+        for action in range(n_actions):
+            if (allowed_mask >> action) & 1:
+                if remaining == 0:
+                    return action
+                remaining -= 1
+        return last_allowed
+    # The walk stops at a random action, so it is written with selects rather than an early
+    # return: a mispredicted exit branch costs more than finishing the (<= 5) iterations.
+    threshold = u * total
+    cumulative = 0.0
+    chosen = -1
+    last_positive = -1
+    for action in range(n_actions):
+        allowed = ((allowed_mask >> action) & 1) == 1
+        probability = np.float64(probabilities[action]) if allowed else 0.0
+        cumulative += probability
+        chosen = action if (chosen < 0) & allowed & (cumulative > threshold) else chosen
+        last_positive = action if probability > 0.0 else last_positive
+    if chosen >= 0:
+        return chosen
+    # Validated inputs always have a positive entry here; the guard only keeps the index sane.
+    return last_positive if last_positive >= 0 else last_allowed
+
+
+@numba.njit(cache=True, inline="always")
+def resolve_captures(
+    rover_row: np.ndarray,
+    rover_col: np.ndarray,
+    poi_row: np.ndarray,
+    poi_col: np.ndarray,
+    seed: np.uint64,
+    step: int,
+) -> int:
+    """Captures of step ``step`` after the moves (SPEC 1.4 step 3); returns the step reward.
+
+    rover_row, rover_col: int64[4]. poi_row, poi_col: int64[4], updated in place: a captured
+    slot respawns at once, from its own respawn draw, and is not checked again this step.
+    """
+    reward = 0
+    for slot in range(N_POIS):
+        row = poi_row[slot]
+        col = poi_col[slot]
+        present = 0
+        for rover in range(N_ROVERS):
+            present += (rover_row[rover] == row) & (rover_col[rover] == col)
+        if present >= ROVERS_PER_CAPTURE:
+            reward += 1
+            cell = int(_draw(seed, step_draw_index(step, _DRAW_RESPAWN + slot)) * N_CELLS)
+            poi_row[slot] = cell // GRID_COLS
+            poi_col[slot] = cell % GRID_COLS
+    return reward
+
+
+@numba.njit(cache=True, nogil=True)
+def _rollout_kernel(
+    move_populations: np.ndarray,
+    target_populations: np.ndarray,
+    move_members: np.ndarray,
+    target_members: np.ndarray,
+    seeds: np.ndarray,
+    sensing: int,
+    obs_out: np.ndarray,
+    moves_out: np.ndarray,
+    targets_out: np.ndarray,
+    rewards_out: np.ndarray,
+) -> None:
+    """Play every episode into the preallocated uint8 outputs; shapes as in :func:`rollout`."""
+    # Per-episode state, allocated once per call and reset per episode.
+    rover_row = np.empty(N_ROVERS, dtype=np.int64)
+    rover_col = np.empty(N_ROVERS, dtype=np.int64)
+    target_type = np.empty(N_ROVERS, dtype=np.int64)
+    ranking = np.empty((N_ROVERS, N_ROVERS - 1), dtype=np.int64)  # also the next step's P
+    previous_poi = np.empty(N_ROVERS, dtype=np.int64)
+    poi_row = np.empty(N_POIS, dtype=np.int64)
+    poi_col = np.empty(N_POIS, dtype=np.int64)
+    distances = np.empty(N_ROVERS, dtype=np.int64)
+    poi_distances = np.empty(N_POIS, dtype=np.int64)
+    step_obs = np.empty(N_ROVERS, dtype=np.int64)
+
+    for episode in range(seeds.shape[0]):
+        seed = seeds[episode]
+        for slot in range(N_POIS):
+            cell = int(_draw(seed, slot) * N_CELLS)
+            poi_row[slot] = cell // GRID_COLS
+            poi_col[slot] = cell % GRID_COLS
+        for rover in range(N_ROVERS):
+            rover_row[rover] = START_ROW
+            rover_col[rover] = START_COL
+            target_type[rover] = 0
+            previous_poi[rover] = -1
+            if sensing == SENSING_PUBLISHED:
+                initial_published_previous(rover, ranking[rover])
+            else:
+                initial_corrected_previous(rover, ranking[rover])
+
+        for step in range(N_STEPS):
+            # Sense first for every rover, from the positions at the start of the step.
+            for rover in range(N_ROVERS):
+                my_row = rover_row[rover]
+                my_col = rover_col[rover]
+                for other in range(N_ROVERS):
+                    distances[other] = manhattan(my_row, my_col, rover_row[other], rover_col[other])
+                if sensing == SENSING_PUBLISHED:
+                    published_ranking(rover, distances, ranking[rover], ranking[rover])
+                    poi_slot = N_POIS - 1
+                else:
+                    corrected_ranking(rover, distances, ranking[rover], ranking[rover])
+                    for slot in range(N_POIS):
+                        poi_distances[slot] = manhattan(
+                            my_row, my_col, poi_row[slot], poi_col[slot]
+                        )
+                    poi_slot = nearest_poi(poi_distances, previous_poi[rover])
+                    previous_poi[rover] = poi_slot
+                kind = target_type[rover]
+                if kind == 0:
+                    goal_row = poi_row[poi_slot]
+                    goal_col = poi_col[poi_slot]
+                else:
+                    goal = ranking[rover, kind - 1]
+                    goal_row = rover_row[goal]
+                    goal_col = rover_col[goal]
+                # Both coins are drawn even when unread: a draw is cheaper than the
+                # mispredicted branch that would skip it, and the stream is counter-based.
+                block = rover * DRAWS_PER_ROVER_STEP
+                u_top = _draw(seed, step_draw_index(step, block + _DRAW_COIN_TOP))
+                u_left = _draw(seed, step_draw_index(step, block + _DRAW_COIN_LEFT))
+                seen_quadrant = quadrant(my_row, my_col, goal_row, goal_col, u_top, u_left)
+                bin_index = distance_bin(manhattan(my_row, my_col, goal_row, goal_col))
+                step_obs[rover] = observation_index(kind, seen_quadrant, bin_index)
+
+            # Then act: observations are fixed, so the order of the moves does not matter.
+            for rover in range(N_ROVERS):
+                observation = step_obs[rover]
+                block = rover * DRAWS_PER_ROVER_STEP
+                move = sample_categorical(
+                    move_populations[rover, move_members[episode, rover], observation],
+                    valid_move_mask(rover_row[rover], rover_col[rover]),
+                    _draw(seed, step_draw_index(step, block + _DRAW_MOVE)),
+                )
+                chosen_type = sample_categorical(
+                    target_populations[rover, target_members[episode, rover], observation],
+                    ALL_TARGET_TYPES_MASK,
+                    _draw(seed, step_draw_index(step, block + _DRAW_TARGET)),
+                )
+                obs_out[episode, rover, step] = observation
+                moves_out[episode, rover, step] = move
+                targets_out[episode, rover, step] = chosen_type
+                target_type[rover] = chosen_type
+                rover_row[rover] += MOVE_ROW_DELTA[move]
+                rover_col[rover] += MOVE_COL_DELTA[move]
+
+            rewards_out[episode, step] = resolve_captures(
+                rover_row, rover_col, poi_row, poi_col, seed, step
+            )
+
+
+def _check_populations(name: str, populations: object, n_actions: int) -> np.ndarray:
+    if not isinstance(populations, np.ndarray) or populations.dtype != np.float32:
+        raise ValueError(f"{name} must be a float32 numpy array, got {_describe(populations)}")
+    expected = (N_ROVERS, "P", N_OBS, n_actions)
+    shape = populations.shape
+    if populations.ndim != 4 or shape[0] != N_ROVERS or shape[2:] != (N_OBS, n_actions):
+        raise ValueError(f"{name} must have shape {expected}, got {shape}")
+    if shape[1] < 1:
+        raise ValueError(f"{name} must hold at least one policy per rover, got shape {shape}")
+    # A NaN or negative entry would make the sampler's choice meaningless, so refuse it here.
+    if not (np.isfinite(populations).all() and populations.min() >= 0.0):
+        raise ValueError(f"{name} must hold finite, non-negative probabilities")
+    return _read_only(populations)
+
+
+def _check_members(name: str, members: object, n_episodes: int, n_policies: int) -> np.ndarray:
+    if not isinstance(members, np.ndarray) or members.dtype != np.int64:
+        raise ValueError(f"{name} must be an int64 numpy array, got {_describe(members)}")
+    if members.shape != (n_episodes, N_ROVERS):
+        raise ValueError(
+            f"{name} must have shape (E, {N_ROVERS}) = {(n_episodes, N_ROVERS)}, "
+            f"got {members.shape}"
+        )
+    # The kernel indexes without bounds checks, so an out-of-range member must stop here.
+    if members.size and (members.min() < 0 or members.max() >= n_policies):
+        raise ValueError(f"{name} must lie in 0..{n_policies - 1} (the population size)")
+    return _read_only(members)
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    """A C-contiguous, read-only view (a copy only if not contiguous).
+
+    Numba compiles one kernel per input flavour, and decoded batches arrive as read-only
+    buffers while local callers pass writable arrays: presenting every input as read-only
+    keeps it to one compiled (and cached) kernel, so no batch pays a surprise compile.
+    """
+    view = np.ascontiguousarray(array).view()
+    view.flags.writeable = False
+    return view
+
+
+def _describe(value: object) -> str:
+    if isinstance(value, np.ndarray):
+        return f"{value.dtype} array of shape {value.shape}"
+    return type(value).__name__
+
+
+def rollout(
+    move_populations: np.ndarray,
+    target_populations: np.ndarray,
+    move_members: np.ndarray,
+    target_members: np.ndarray,
+    seeds: np.ndarray,
+    sensing: int,
+) -> Trajectories:
+    """Play E episodes of the rover domain (SPEC 1.4) and return their trajectories.
+
+    move_populations:   float32[4, P, 80, 5], per rover P moving policies, a probability row
+                        per observation (rows need not sum to 1; they are renormalised).
+    target_populations: float32[4, P', 80, 4], the targeting policies likewise.
+    move_members:       int64[E, 4], episode e's rover i moves with
+                        ``move_populations[i, move_members[e, i]]``.
+    target_members:     int64[E, 4], likewise for ``target_populations``.
+    seeds:              uint64[E], the random stream of each episode.
+    sensing:            a code from SENSING_MODES (see :func:`sensing_code`).
+
+    Returns Trajectories with obs, moves, targets uint8[E, 4, 100] and rewards uint8[E, 100].
+    Raises ValueError on a bad shape, dtype, member index, probability or sensing code.
+    """
+    if isinstance(sensing, bool) or not isinstance(sensing, int | np.integer):
+        raise ValueError(f"sensing must be an int code, got {type(sensing).__name__}")
+    if int(sensing) not in SENSING_MODES.values():
+        raise ValueError(f"sensing must be one of {SENSING_MODES}, got {sensing}")
+    if not isinstance(seeds, np.ndarray) or seeds.dtype != np.uint64 or seeds.ndim != 1:
+        raise ValueError(f"seeds must be a 1-D uint64 numpy array, got {_describe(seeds)}")
+    n_episodes = seeds.shape[0]
+    move_populations = _check_populations("move_populations", move_populations, N_MOVES)
+    target_populations = _check_populations(
+        "target_populations", target_populations, N_TARGET_TYPES
+    )
+    move_members = _check_members(
+        "move_members", move_members, n_episodes, move_populations.shape[1]
+    )
+    target_members = _check_members(
+        "target_members", target_members, n_episodes, target_populations.shape[1]
+    )
+
+    obs = np.empty((n_episodes, N_ROVERS, N_STEPS), dtype=np.uint8)
+    moves = np.empty((n_episodes, N_ROVERS, N_STEPS), dtype=np.uint8)
+    targets = np.empty((n_episodes, N_ROVERS, N_STEPS), dtype=np.uint8)
+    rewards = np.empty((n_episodes, N_STEPS), dtype=np.uint8)
+    _rollout_kernel(
+        move_populations,
+        target_populations,
+        move_members,
+        target_members,
+        _read_only(seeds),
+        int(sensing),
+        obs,
+        moves,
+        targets,
+        rewards,
+    )
+    return Trajectories(obs=obs, moves=moves, targets=targets, rewards=rewards)
