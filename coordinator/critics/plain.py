@@ -1,0 +1,243 @@
+"""The non-ensemble fitness critics: Step-Wise, SARSA TD(lambda), Bidirectional TD(lambda) and
+Trajectory-Wise (SPEC 4.2, 4.4, 4.5, 4.6; training order of SPEC 3).
+
+Each class holds the 8 critics of one run (the kernels and their memory layout are in
+coordinator/critics/tables.py). :meth:`PlainTableCritic.state` names their tables:
+
+- ``move_value``, ``move_variance`` float64[4, 400] and ``move_last_generation`` int64[4, 400]:
+  rover i's moving critic in row i, key obs * 5 + move;
+- ``target_value``, ``target_variance`` float64[4, 320], ``target_last_generation`` int64[4, 320]:
+  the targeting critics, key obs * 4 + target;
+- Bidirectional only: ``u_value``, ``u_variance`` float64[4, 80], ``u_last_generation``
+  int64[4, 80], key obs: row i is the U (reverse value) table of both critics of rover i. The
+  moving and the targeting critic of a rover train their U on the same obs, rewards, lambda and
+  generation, so their two U tables are identical at all times; they are stored and trained once.
+
+Values start at 0; variances at +inf (SPEC 4.2) or 1 (Trajectory-Wise, SPEC 4.5);
+last_generation at 0. All the arithmetic is in one numba kernel call per generation.
+Trajectory arrays must be uint8 (coordinator/critics/base.py, common/trajectories.py); any T >= 1
+is accepted, F being the mean over the T steps.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import ClassVar
+
+import numpy as np
+
+from common.constants import N_MOVES, N_OBS, N_ROVERS, N_STEPS, N_TARGET_TYPES
+from common.trajectories import Trajectories
+from coordinator.critics.base import FitnessCritic, register
+from coordinator.critics.schedules import lambda_td_lambda
+from coordinator.critics.tables import (
+    BIDIRECTIONAL,
+    LAST,
+    N_CRITICS,
+    N_FIELDS,
+    PROCESS_NOISE,
+    Q_KEYS,
+    SARSA,
+    STEPWISE,
+    TRAJWISE,
+    U_OFFSET,
+    VALUE,
+    VARIANCE,
+    evaluate_generation,
+    train_generation,
+)
+
+#: Named tables of state() -> record field.
+_FIELDS = {"value": VALUE, "variance": VARIANCE, "last_generation": LAST}
+
+
+def trajectory_arrays(
+    trajectories: Trajectories,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(obs, moves, targets, rewards) as C-contiguous uint8 arrays, checked for the kernels.
+
+    The kernels index tables without bounds checks, so shapes and ranges are checked here:
+    obs, moves, targets uint8[E, 4, T] with obs < 80, moves < 5, targets < 4; rewards uint8[E, T].
+    Raises ValueError otherwise.
+    """
+    arrays = (trajectories.obs, trajectories.moves, trajectories.targets, trajectories.rewards)
+    if any(np.asarray(array).dtype != np.uint8 for array in arrays):
+        # A cast could wrap out-of-range values into range; the wire format is uint8 anyway.
+        raise ValueError("trajectory arrays must be uint8")
+    obs, moves, targets, rewards = (np.ascontiguousarray(array) for array in arrays)
+    if obs.ndim != 3 or obs.shape[1] != N_ROVERS or obs.shape[2] < 1:
+        raise ValueError(f"obs must be uint8[E, {N_ROVERS}, T >= 1], got shape {obs.shape}")
+    if moves.shape != obs.shape or targets.shape != obs.shape:
+        raise ValueError(f"moves {moves.shape} and targets {targets.shape} must match obs")
+    if rewards.shape != (obs.shape[0], obs.shape[2]):
+        raise ValueError(f"rewards must be uint8[E, T] = {obs.shape[::2]}, got {rewards.shape}")
+    if obs.size:
+        bounds = (
+            (obs, N_OBS, "obs"),
+            (moves, N_MOVES, "moves"),
+            (targets, N_TARGET_TYPES, "targets"),
+        )
+        for array, bound, what in bounds:
+            if int(array.max()) >= bound:
+                raise ValueError(f"{what} must be < {bound}")
+    return obs, moves, targets, rewards
+
+
+class PlainTableCritic(FitnessCritic):
+    """Shared bookkeeping of the table critics; a subclass states only its variant's maths.
+
+    The kernels work on one array of records float64[N, 4] holding every table (see
+    coordinator/critics/tables.py); :meth:`state` names its parts as in the module docstring.
+    """
+
+    #: Kernel variant code (coordinator/critics/tables.py).
+    variant: ClassVar[int]
+    #: Whether the critics have a U table (C = Q + U).
+    with_u: ClassVar[bool] = False
+    #: Initial variance of every key.
+    initial_variance: ClassVar[float] = math.inf
+    #: Process noise per generation passed to the kernel (read by Trajectory-Wise only; the
+    #: SPEC 4.2 tables use tables.PROCESS_NOISE).
+    process_noise: ClassVar[float] = PROCESS_NOISE
+
+    def __init__(self) -> None:
+        self._records = self._fresh()
+        self._latest_generation = 0
+
+    def _fresh(self) -> np.ndarray:
+        """Records float64[N, 4] at their initial values (value 0, variance, last 0)."""
+        n_keys = U_OFFSET + (N_ROVERS * N_OBS if self.with_u else 0)
+        records = np.zeros((n_keys, N_FIELDS), np.float64)
+        records[:, VARIANCE] = self.initial_variance
+        return records
+
+    def _named_parts(self) -> dict[str, np.ndarray]:
+        """The [4, K] parts of the records named by :meth:`state` (float64 views)."""
+        q_tables = self._records[:U_OFFSET].reshape(N_CRITICS, Q_KEYS, N_FIELDS)
+        u_tables = self._records[U_OFFSET:].reshape(N_ROVERS, -1, N_FIELDS)
+        parts = {}
+        for field, code in _FIELDS.items():
+            parts[f"move_{field}"] = q_tables[:N_ROVERS, :, code]
+            parts[f"target_{field}"] = q_tables[N_ROVERS:, : N_OBS * N_TARGET_TYPES, code]
+            if self.with_u:
+                parts[f"u_{field}"] = u_tables[:, :, code]
+        return parts
+
+    def train_and_score(
+        self, trajectories: Trajectories, generation: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        if generation < self._latest_generation:
+            # Lazy decay needs a clock that never runs backwards.
+            raise ValueError(
+                f"generation {generation} precedes the last trained one, {self._latest_generation}"
+            )
+        obs, moves, targets, rewards = trajectory_arrays(trajectories)
+        move_fitness = np.empty((obs.shape[0], N_ROVERS), np.float64)
+        target_fitness = np.empty_like(move_fitness)
+        lam = self.lambda_for(generation)
+        train_generation(
+            self.variant,
+            obs,
+            moves,
+            targets,
+            rewards,
+            0.0 if math.isnan(lam) else lam,  # untraced variants do not read it
+            int(generation),
+            self.process_noise,
+            self._records,
+            move_fitness,
+            target_fitness,
+        )
+        self._latest_generation = int(generation)
+        return move_fitness, target_fitness
+
+    def evaluate(self, trajectories: Trajectories) -> tuple[np.ndarray, np.ndarray]:
+        obs, moves, targets, _ = trajectory_arrays(trajectories)
+        move_fitness = np.empty((obs.shape[0], N_ROVERS), np.float64)
+        target_fitness = np.empty_like(move_fitness)
+        evaluate_generation(
+            obs, moves, targets, self._records, self.with_u, move_fitness, target_fitness
+        )
+        return move_fitness, target_fitness
+
+    def state(self) -> dict[str, np.ndarray]:
+        return {
+            name: np.array(
+                part, np.int64 if name.endswith("_generation") else np.float64, order="C"
+            )
+            for name, part in self._named_parts().items()
+        }
+
+    def load_state(self, state: dict[str, np.ndarray]) -> None:
+        parts = self._named_parts()
+        if set(state) != set(parts):
+            raise ValueError(f"{self.name} state needs tables {sorted(parts)}, got {sorted(state)}")
+        for name, part in parts.items():
+            array = np.asarray(state[name])
+            dtype = np.dtype(np.int64 if name.endswith("_generation") else np.float64)
+            if array.shape != part.shape or array.dtype != dtype:
+                raise ValueError(
+                    f"{self.name} table {name} must be {dtype}{list(part.shape)}, "
+                    f"got {array.dtype}{list(array.shape)}"
+                )
+        # Validated in full first, so a bad state leaves the critic untouched.
+        self._records = self._fresh()
+        for name, part in self._named_parts().items():
+            part[...] = state[name]  # int64 generations < 2**53 are exact in float64
+        self._latest_generation = int(self._records[:, LAST].max())
+
+
+@register
+class StepWise(PlainTableCritic):
+    """Step-Wise: every step's value regresses to the episode's G (SPEC 4.2, 4.4)."""
+
+    name = "stepwise"
+    paper_row = "Step-Wise"
+    paper_score = (3.5, 0.15)
+    variant = STEPWISE
+
+
+@register
+class SarsaTdLambda(PlainTableCritic):
+    """SARSA TD(lambda): Q on (obs, action) with forward lambda-returns bootstrapping on the
+    next (obs, action) actually taken (SPEC 4.1, 4.2, 4.4)."""
+
+    name = "sarsa_td_lambda"
+    paper_row = "SARSA TD(lambda)"
+    paper_score = (3.6, 0.13)
+    variant = SARSA
+
+    def lambda_for(self, generation: int) -> float:
+        return lambda_td_lambda(generation)
+
+
+@register
+class BidirectionalTdLambda(PlainTableCritic):
+    """Bidirectional TD(lambda): Q with forward targets plus U on obs with reverse targets,
+    C = Q + U (SPEC 4.1, 4.2, 4.4).
+
+    U is trained with *reverse* targets as the paper describes; the code behind the published
+    1.3 used forward targets by mistake (SPEC 4.4).
+    """
+
+    name = "bidi_td_lambda"
+    paper_row = "Bidirectional TD(lambda)"
+    paper_score = (1.3, 0.72)
+    variant = BIDIRECTIONAL
+    with_u = True
+
+    def lambda_for(self, generation: int) -> float:
+        return lambda_td_lambda(generation)
+
+
+@register
+class TrajectoryWise(PlainTableCritic):
+    """Trajectory-Wise: one Kalman step per trajectory for the measurement G (SPEC 4.5)."""
+
+    name = "trajwise"
+    paper_row = "Trajectory-Wise"
+    paper_score = (0.7, 0.16)
+    variant = TRAJWISE
+    initial_variance = 1.0
+    # SPEC 4.5: q / 100 per generation (100 = steps per episode).
+    process_noise = PROCESS_NOISE / N_STEPS

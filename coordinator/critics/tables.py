@@ -1,0 +1,366 @@
+"""Numba kernels of the plain (non-ensemble) critic tables (SPEC 4.2, 4.5; order of SPEC 3).
+
+Layout. Every key of a table is one record of 4 float64: (value, variance, last generation,
+scratch count), fields VALUE, VARIANCE, LAST, COUNT. Value starts at 0, variance at +inf (SPEC
+4.2 tables) or 1 (Trajectory-Wise), last at 0; COUNT holds a key's occurrences in the
+trajectory being processed, is zero between teams and is not state. A key's fields share one
+cache line: updates touch random keys, and separate arrays would cost a line per field. (The
+last generation is an integer below 2**53, so a float64 holds it exactly.)
+
+All the tables of a run are one array ``records`` float64[N, 4], N = 8 * 400 (+ 4 * 80):
+
+- records[c * 400 + key] for c < 4: the moving critic of rover c, key obs * 5 + move;
+- records[(4 + i) * 400 + key]: the targeting critic of rover i, key obs * 4 + target (keys
+  320..399 unused);
+- Bidirectional only, records[U_OFFSET + i * 80 + obs] (U_OFFSET = 3200): the U table of rover
+  i, serving both critics of rover i: they train their U on the same obs, rewards, lambda and
+  generation, so they would hold identical copies.
+
+The last generation makes the per-generation process noise lazy: a key's variance grows by
+q (g - g_last) only when the key is next visited, which is the same as growing every finite
+variance by q every generation (tests/reference_plain_critics.py does it eagerly).
+
+The SPEC 4.2 gain rule in closed form: for a key with m occurrences in a trajectory and decayed
+prior variance p0, the m measurements of variance 1 leave p = p0 / (1 + m p0), which is also the
+gain k* of the key's last occurrence; with p0 = inf both are 1/m. Every step computes its key's
+k* from the untouched table, and the update pass writes variance = k* and last = g at every
+occurrence (the same values each time). So no data-dependent "first occurrence" branch is
+needed, which random keys mispredict (the per-occurrence transcription is in the reference).
+
+Speed: the tables of a team's critics are independent, so every pass steps all of the team's
+trajectories together, as the columns of [T, C] arrays of flat keys into ``records``: the 8 Q
+trajectories, then (Bidirectional) the 4 U trajectories. Their recursions (lambda returns,
+sequential TD updates, sums) then overlap in the CPU instead of waiting on each other.
+``train_generation`` takes a generation's E episodes in one call and walks SPEC 3 literally:
+for team k in order, train every critic on team k, then score team k.
+
+Shapes: obs, moves, targets uint8[E, 4, T]; rewards uint8[E, T]; fitness outputs float64[E, 4].
+Kernels accept any T >= 1 (T = 100 in a run) and compute F = (1/T) sum_t C (eq. 2).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from common.constants import N_MOVES, N_OBS, N_ROVERS, N_TARGET_TYPES
+from coordinator.critics.returns import (
+    forward_lambda_returns_columns,
+    reverse_lambda_returns_columns,
+)
+
+#: Process noise q per generation of the plain tables (SPEC 4); Trajectory-Wise uses q / 100.
+PROCESS_NOISE = 0.001
+#: Critics per run and the row width of the Q-type tables.
+N_CRITICS = 2 * N_ROVERS
+Q_KEYS = N_OBS * N_MOVES
+#: Where the U tables start in ``records``.
+U_OFFSET = N_CRITICS * Q_KEYS
+#: Fields of a key's record.
+VALUE = 0
+VARIANCE = 1
+LAST = 2
+COUNT = 3
+N_FIELDS = 4
+
+# Variant codes of train_generation.
+STEPWISE = 0
+SARSA = 1
+BIDIRECTIONAL = 2
+TRAJWISE = 3
+
+
+# --- passes over the C trajectories of one team ----------------------------------------------
+# keys uint64[T, C] index records float64[N, 4]; "counted" means team_keys set their COUNT.
+
+
+@numba.njit(cache=True)
+def team_keys(
+    obs: np.ndarray,
+    moves: np.ndarray,
+    targets: np.ndarray,
+    keys: np.ndarray,
+    records: np.ndarray,
+    count: bool,
+) -> None:
+    """Flat keys of one team's trajectories into ``records``; with ``count``, their counts.
+
+    obs, moves, targets uint8[4, T] (one episode). keys uint64[T, 8] or [T, 12]: column i < 4 is
+    i * 400 + obs * 5 + move, column 4 + i is (4 + i) * 400 + obs * 4 + target, and if present
+    column 8 + i is U_OFFSET + i * 80 + obs. Keys are unsigned because numba then skips the
+    negative-index wraparound on every table access (measured: about 20 % of the run time).
+    With ``count``, records[x, COUNT] += 1 per occurrence of x: COUNT is zero between teams
+    (:func:`team_fitness` clears it), so it ends as the key's occurrences in its trajectory.
+    """
+    steps = obs.shape[1]
+    with_u = keys.shape[1] > N_CRITICS
+    for t in range(steps):
+        for i in range(N_ROVERS):  # a constant bound: the loop unrolls
+            o = np.uint64(obs[i, t])
+            move_row = np.uint64(i * Q_KEYS)
+            target_row = np.uint64((N_ROVERS + i) * Q_KEYS)
+            move_key = move_row + o * np.uint64(N_MOVES) + np.uint64(moves[i, t])
+            target_key = target_row + o * np.uint64(N_TARGET_TYPES) + np.uint64(targets[i, t])
+            keys[t, i] = move_key
+            keys[t, N_ROVERS + i] = target_key
+            if count:
+                records[move_key, COUNT] += 1.0
+                records[target_key, COUNT] += 1.0
+            if with_u:
+                u_key = np.uint64(U_OFFSET + i * N_OBS) + o
+                keys[t, N_CRITICS + i] = u_key
+                if count:
+                    records[u_key, COUNT] += 1.0
+
+
+@numba.njit(cache=True, inline="always")
+def plain_gain(
+    records: np.ndarray, key: np.uint64, generation: int, reciprocals: np.ndarray
+) -> float:
+    """SPEC 4.2 k* of a (counted) key: p0 / (1 + m p0), or 1/m when p0 = inf.
+
+    p0 = p + q (g - g_last) (inf stays inf); reciprocals[m] = 1/m.
+    """
+    prior = records[key, VARIANCE] + PROCESS_NOISE * (generation - records[key, LAST])
+    m = records[key, COUNT]
+    # On a first visit (p0 = inf) the closed form would read inf / inf.
+    return reciprocals[np.int64(m)] if prior == np.inf else prior / (1.0 + m * prior)
+
+
+@numba.njit(cache=True)
+def td_update(
+    keys: np.ndarray,
+    n_forward: int,
+    rewards: np.ndarray,
+    lam: float,
+    generation: int,
+    reciprocals: np.ndarray,
+    bootstrap: np.ndarray,
+    returns: np.ndarray,
+    gains: np.ndarray,
+    records: np.ndarray,
+) -> None:
+    """SPEC 4.1 + 4.2 TD(lambda) on the C trajectories in keys uint64[T, C] (counted).
+
+    Targets from the values before the update: columns c < n_forward take forward
+    lambda-returns bootstrapping on the next key actually taken (SARSA, Q), the others reverse
+    ones bootstrapping on the previous key (U). Then, in step order, v <- v + k* (z_t - v) on
+    the already-updated value, and each key present takes variance k* and last = g.
+    rewards float64[T]; bootstrap, returns, gains float64[T, C] are scratch.
+    """
+    steps, columns = keys.shape
+    for c in range(columns):
+        bootstrap[steps - 1 if c < n_forward else 0, c] = 0.0  # never read
+    # The bootstrap gather and the gains read the same untouched tables: one pass.
+    for t in range(steps):
+        if t + 1 < steps:
+            for c in range(n_forward):
+                bootstrap[t, c] = records[keys[t + 1, c], VALUE]
+        if t > 0:
+            for c in range(n_forward, columns):
+                bootstrap[t, c] = records[keys[t - 1, c], VALUE]
+        for c in range(columns):
+            gains[t, c] = plain_gain(records, keys[t, c], generation, reciprocals)
+    forward_lambda_returns_columns(rewards, bootstrap[:, :n_forward], lam, returns[:, :n_forward])
+    reverse_lambda_returns_columns(rewards, bootstrap[:, n_forward:], lam, returns[:, n_forward:])
+    for t in range(steps):
+        for c in range(columns):
+            key = keys[t, c]
+            records[key, VALUE] += gains[t, c] * (returns[t, c] - records[key, VALUE])
+            records[key, VARIANCE] = gains[t, c]
+            records[key, LAST] = generation
+
+
+@numba.njit(cache=True)
+def stepwise_update(
+    keys: np.ndarray,
+    score: float,
+    generation: int,
+    reciprocals: np.ndarray,
+    old: np.ndarray,
+    gains: np.ndarray,
+    records: np.ndarray,
+) -> None:
+    """SPEC 4.2 Step-Wise (keys counted): each key present, once, v <- v + m k* (G - v_old).
+
+    Every occurrence writes the same value, computed from v_old. old, gains float64[T, C] are
+    scratch.
+    """
+    steps, columns = keys.shape
+    for t in range(steps):
+        for c in range(columns):
+            key = keys[t, c]
+            old[t, c] = records[key, VALUE]
+            gains[t, c] = plain_gain(records, key, generation, reciprocals)
+    for t in range(steps):
+        for c in range(columns):
+            key = keys[t, c]
+            records[key, VALUE] = old[t, c] + records[key, COUNT] * gains[t, c] * (
+                score - old[t, c]
+            )
+            records[key, VARIANCE] = gains[t, c]
+            records[key, LAST] = generation
+
+
+@numba.njit(cache=True)
+def trajwise_update(
+    keys: np.ndarray,
+    score: float,
+    generation: int,
+    process_noise: float,
+    prior: np.ndarray,
+    old: np.ndarray,
+    sums: np.ndarray,
+    records: np.ndarray,
+) -> None:
+    """SPEC 4.5 Trajectory-Wise Kalman step for the measurement G of F = sum_x h_x v_x.
+
+    Keys counted; h_x = m_x / T; process_noise per generation (q / 100 in SPEC 4.5). Per
+    trajectory (column): e = G - F (F before the update) and S = 1 + sum_x h_x^2 p_x over its
+    distinct keys, summed as sum_t h_t^2 p_t / m_t = sum_t m_t p_t / T^2 (each of a key's m
+    occurrences adds 1/m of its term); then v_x <- v_x + e h_x p_x / S and
+    p_x <- p_x (1 - h_x^2 p_x / S). prior, old float64[T, C] and sums float64[2, C] are scratch.
+    """
+    steps, columns = keys.shape
+    per_step = 1.0 / steps
+    for c in range(columns):
+        sums[0, c] = 0.0  # sum_t v(x_t)
+        sums[1, c] = 0.0  # sum_t m_t p_t
+    for t in range(steps):
+        for c in range(columns):
+            key = keys[t, c]
+            old[t, c] = records[key, VALUE]
+            prior[t, c] = records[key, VARIANCE] + process_noise * (generation - records[key, LAST])
+            sums[0, c] += old[t, c]
+            sums[1, c] += records[key, COUNT] * prior[t, c]
+    for c in range(columns):
+        innovation = 1.0 + sums[1, c] * per_step * per_step  # S
+        sums[0, c] = (score - sums[0, c] * per_step) / innovation  # e / S
+        sums[1, c] = 1.0 / innovation  # 1 / S
+    for t in range(steps):
+        for c in range(columns):
+            key = keys[t, c]
+            h = records[key, COUNT] * per_step
+            records[key, VALUE] = old[t, c] + sums[0, c] * h * prior[t, c]
+            records[key, VARIANCE] = prior[t, c] * (1.0 - h * h * prior[t, c] * sums[1, c])
+            records[key, LAST] = generation
+
+
+@numba.njit(cache=True)
+def team_fitness(
+    keys: np.ndarray, records: np.ndarray, clear_counts: bool, out: np.ndarray
+) -> None:
+    """out[c] = F of critic c = (1/T) sum_t C(x_t): C = Q, or Q + U with its rover's U.
+
+    keys uint64[T, 8] (C = Q) or [T, 12] (C = Q + U, from team_keys); out float64[8]. With
+    ``clear_counts``, zero records[x, COUNT] of every key, ready for the next team.
+    """
+    steps, columns = keys.shape
+    for c in range(N_CRITICS):
+        out[c] = 0.0
+    if columns > N_CRITICS:
+        for t in range(steps):
+            for c in range(N_CRITICS):
+                out[c] += (
+                    records[keys[t, c], VALUE] + records[keys[t, N_CRITICS + c % N_ROVERS], VALUE]
+                )
+    else:
+        for t in range(steps):
+            for c in range(N_CRITICS):
+                out[c] += records[keys[t, c], VALUE]
+    for c in range(N_CRITICS):
+        out[c] /= steps
+    if clear_counts:
+        for t in range(steps):
+            for c in range(columns):
+                records[keys[t, c], COUNT] = 0.0
+
+
+# --- one generation --------------------------------------------------------------------------
+
+
+@numba.njit(cache=True)
+def train_generation(
+    variant: int,
+    obs: np.ndarray,
+    moves: np.ndarray,
+    targets: np.ndarray,
+    rewards: np.ndarray,
+    lam: float,
+    generation: int,
+    process_noise: float,
+    records: np.ndarray,
+    move_fitness: np.ndarray,
+    target_fitness: np.ndarray,
+) -> None:
+    """Train and score every critic of a run on one generation's episodes (records in place).
+
+    variant: STEPWISE, SARSA, BIDIRECTIONAL or TRAJWISE. records float64[N, 4] (module
+    docstring), N = 3200 + 320 for BIDIRECTIONAL, else 3200. lam is read by the TD variants,
+    process_noise by TRAJWISE (the SPEC 4.2 tables use PROCESS_NOISE).
+    move_fitness, target_fitness: float64[E, 4] out.
+    """
+    episodes, _, steps = obs.shape
+    columns = N_CRITICS + N_ROVERS if variant == BIDIRECTIONAL else N_CRITICS
+    reciprocals = np.empty(steps + 1, np.float64)
+    reciprocals[0] = 0.0  # never read: a key present occurs at least once
+    for m in range(1, steps + 1):
+        reciprocals[m] = 1.0 / m
+    reward = np.empty(steps, np.float64)
+    keys = np.empty((steps, columns), np.uint64)
+    work = np.empty((3, steps, columns), np.float64)
+    sums = np.empty((2, columns), np.float64)
+    totals = np.empty(N_CRITICS, np.float64)
+    for e in range(episodes):
+        score = 0.0
+        for t in range(steps):
+            reward[t] = np.float64(rewards[e, t])
+            score += reward[t]
+        team_keys(obs[e], moves[e], targets[e], keys, records, True)
+        if variant == TRAJWISE:
+            trajwise_update(keys, score, generation, process_noise, work[0], work[1], sums, records)
+        elif variant == STEPWISE:
+            stepwise_update(keys, score, generation, reciprocals, work[0], work[1], records)
+        else:
+            # Q columns forward (SARSA), U columns (Bidirectional only) reverse.
+            td_update(
+                keys,
+                N_CRITICS,
+                reward,
+                lam,
+                generation,
+                reciprocals,
+                work[0],
+                work[1],
+                work[2],
+                records,
+            )
+        team_fitness(keys, records, True, totals)
+        for i in range(N_ROVERS):
+            move_fitness[e, i] = totals[i]
+            target_fitness[e, i] = totals[N_ROVERS + i]
+
+
+@numba.njit(cache=True)
+def evaluate_generation(
+    obs: np.ndarray,
+    moves: np.ndarray,
+    targets: np.ndarray,
+    records: np.ndarray,
+    with_u: bool,
+    move_fitness: np.ndarray,
+    target_fitness: np.ndarray,
+) -> None:
+    """F of every trajectory under the current values (C = Q, or Q + U when with_u); reads only.
+
+    records float64[N, 4] as for train_generation; fitness outputs float64[E, 4].
+    """
+    episodes, _, steps = obs.shape
+    keys = np.empty((steps, N_CRITICS + N_ROVERS if with_u else N_CRITICS), np.uint64)
+    totals = np.empty(N_CRITICS, np.float64)
+    for e in range(episodes):
+        team_keys(obs[e], moves[e], targets[e], keys, records, False)
+        team_fitness(keys, records, False, totals)
+        for i in range(N_ROVERS):
+            move_fitness[e, i] = totals[i]
+            target_fitness[e, i] = totals[N_ROVERS + i]
