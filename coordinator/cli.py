@@ -8,6 +8,7 @@ import signal
 import socket
 import sys
 import uuid
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
@@ -61,6 +62,60 @@ def parse_variants(values: list[str]) -> list[str]:
     return chosen
 
 
+WorkersOption = Annotated[
+    int | None,
+    typer.Option(
+        min=0, help="Local worker processes (default: one per core; 0: none, remote only)."
+    ),
+]
+ListenOption = Annotated[str, typer.Option(help="Zenoh endpoint to listen on.")]
+DbOption = Annotated[Path, typer.Option(help="Results database (SQLite).")]
+ZenohConfigOption = Annotated[
+    Path | None,
+    typer.Option(
+        exists=True, dir_okay=False, help="Zenoh config file (JSON5); --listen is applied on top."
+    ),
+]
+DeadlineOption = Annotated[
+    float, typer.Option(min=0.1, help="Seconds before an unanswered batch is handed out again.")
+]
+CheckpointOption = Annotated[
+    float,
+    typer.Option(min=1.0, help="Seconds between checkpoints of each run (also saved on stop)."),
+]
+QuietOption = Annotated[bool, typer.Option(help="No progress display.")]
+
+
+@dataclass(frozen=True)
+class ServeSettings:
+    workers: int
+    listen: str
+    db: Path
+    zenoh_config: Path | None
+    deadline: float
+    checkpoint_seconds: float
+    quiet: bool
+
+
+def _settings(
+    workers: int | None,
+    listen: str,
+    db: Path,
+    zenoh_config: Path | None,
+    deadline: float,
+    checkpoint_seconds: float,
+    quiet: bool,
+) -> ServeSettings:
+    try:
+        validate_endpoint(listen)
+    except ConfigurationError as error:
+        raise typer.BadParameter(str(error), param_hint="--listen") from None
+    local_workers = (os.cpu_count() or 1) if workers is None else workers
+    return ServeSettings(
+        local_workers, listen, db, zenoh_config, deadline, checkpoint_seconds, quiet
+    )
+
+
 @app.command()
 def start(
     variant: Annotated[
@@ -79,92 +134,136 @@ def start(
     sensing: Annotated[
         str, typer.Option(help=f"Sensing mode: {', '.join(SENSING_MODES)}.")
     ] = "published",
-    workers: Annotated[
-        int | None,
-        typer.Option(
-            min=0,
-            help="Local worker processes (default: one per core; 0: none, remote workers only).",
-        ),
-    ] = None,
-    listen: Annotated[str, typer.Option(help="Zenoh endpoint to listen on.")] = DEFAULT_LISTEN,
-    db: Annotated[Path, typer.Option(help="Results database (SQLite).")] = Path("results.db"),
-    zenoh_config: Annotated[
-        Path | None,
-        typer.Option(
-            exists=True,
-            dir_okay=False,
-            help="Zenoh config file (JSON5); --listen is applied on top.",
-        ),
-    ] = None,
-    deadline: Annotated[
-        float, typer.Option(min=0.1, help="Seconds before an unanswered batch is re-issued.")
-    ] = 30.0,
-    quiet: Annotated[bool, typer.Option(help="No progress display.")] = False,
+    evaluation_episodes: Annotated[
+        int, typer.Option(min=0, help="Episodes of the final evaluation of each run (SPEC 5).")
+    ] = 100,
+    workers: WorkersOption = None,
+    listen: ListenOption = DEFAULT_LISTEN,
+    db: DbOption = Path("results.db"),
+    zenoh_config: ZenohConfigOption = None,
+    deadline: DeadlineOption = 30.0,
+    checkpoint_seconds: CheckpointOption = 300.0,
+    quiet: QuietOption = False,
 ) -> None:
-    """Start runs and serve them until they complete (Ctrl-C stops cleanly, keeping results)."""
+    """Start runs and serve them until they complete (Ctrl-C stops cleanly, keeping results;
+    `bfc-coordinator resume` continues)."""
     variants = parse_variants(variant)
     try:
         sensing_value = sensing_code(sensing)
     except ConfigurationError as error:
         raise typer.BadParameter(str(error), param_hint="--sensing") from None
-    try:
-        validate_endpoint(listen)
-    except ConfigurationError as error:
-        raise typer.BadParameter(str(error), param_hint="--listen") from None
-    local_workers = (os.cpu_count() or 1) if workers is None else workers
+    settings = _settings(workers, listen, db, zenoh_config, deadline, checkpoint_seconds, quiet)
     configs = [
-        RunConfig(variant=name, seed=seed + offset, sensing=sensing_value, generations=generations)
+        RunConfig(
+            variant=name,
+            seed=seed + offset,
+            sensing=sensing_value,
+            generations=generations,
+            evaluation_episodes=evaluation_episodes,
+        )
         for name in variants
         for offset in range(runs)
     ]
     _setup_logging(quiet)
+
+    def create(store) -> list:
+        from coordinator.run import Run
+
+        run_ids = store.create_runs(((c, sensing) for c in configs), code_version())
+        return [Run(run_id, config) for run_id, config in zip(run_ids, configs, strict=True)]
+
+    _exit_with(lambda: _serve(settings, create))
+
+
+@app.command()
+def resume(
+    workers: WorkersOption = None,
+    listen: ListenOption = DEFAULT_LISTEN,
+    db: DbOption = Path("results.db"),
+    zenoh_config: ZenohConfigOption = None,
+    deadline: DeadlineOption = 30.0,
+    checkpoint_seconds: CheckpointOption = 300.0,
+    quiet: QuietOption = False,
+) -> None:
+    """Continue every unfinished run in the database from its last checkpoint; the results are
+    identical to those of an uninterrupted run."""
+    if not db.exists():
+        raise typer.BadParameter(f"{db} does not exist", param_hint="--db")
+    settings = _settings(workers, listen, db, zenoh_config, deadline, checkpoint_seconds, quiet)
+    _setup_logging(quiet)
+
+    def load(store) -> list:
+        from coordinator.resume import load_unfinished_runs
+
+        runs = load_unfinished_runs(store.db)
+        if not runs:
+            raise NothingToResume(f"every run in {db} is finished; nothing to resume")
+        for run in runs:
+            store.add_event("resumed", f"from step {run.step}", run_id=run.run_id)
+            store.set_status(run.run_id, "running")
+        return runs
+
+    _exit_with(lambda: _serve(settings, load))
+
+
+class NothingToResume(BfcError):
+    """resume found no unfinished run."""
+
+
+def _exit_with(serve) -> None:
     try:
-        code = _serve_new(
-            configs, sensing, local_workers, listen, db, zenoh_config, deadline, quiet
-        )
+        code = serve()
+    except NothingToResume as error:
+        typer.echo(str(error), err=True)
+        raise typer.Exit(0) from None
     except BfcError as error:
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(2) from None
     raise typer.Exit(code)
 
 
-def _serve_new(
-    configs: list[RunConfig],
-    sensing_name: str,
-    local_workers: int,
-    listen: str,
-    db_path: Path,
-    zenoh_config: Path | None,
-    deadline: float,
-    quiet: bool,
-) -> int:
+def _serve(settings: ServeSettings, make_runs) -> int:
     from coordinator.local_workers import LocalWorkers, connect_endpoint
-    from coordinator.run import Run
     from coordinator.service import Coordinator, ServiceOptions
     from coordinator.storage import ResultsStore, open_database
     from coordinator.transport import coordinator_config, open_session
 
     # A short busy timeout keeps a reader's lock from stalling the service loop; a locked
     # flush keeps its rows and is retried (coordinator/storage.py).
-    db = open_database(db_path, busy_timeout_seconds=1.0)
+    db = open_database(settings.db, busy_timeout_seconds=1.0)
     experiment_id = "e" + uuid.uuid4().hex[:10]
     store = ResultsStore(db, experiment_id)
-    session = open_session(coordinator_config(listen, zenoh_config), listen)
-    pool = LocalWorkers(local_workers, connect_endpoint(listen), experiment_id)
+    store.create_experiment(" ".join(sys.argv), code_version(), socket.gethostname())
+    runs = make_runs(store)
+    store.flush()
+    from coordinator.run import warm_up
+
+    if not settings.quiet:
+        typer.echo("preparing kernels (compiled on first use, then loaded from numba's cache)",
+                   err=True)
+    warm_up([run.config.variant for run in runs])
+    session = open_session(
+        coordinator_config(settings.listen, settings.zenoh_config), settings.listen
+    )
+    pool = LocalWorkers(settings.workers, connect_endpoint(settings.listen), experiment_id)
     try:
-        store.create_experiment(" ".join(sys.argv), code_version(), socket.gethostname())
-        run_ids = store.create_runs(((c, sensing_name) for c in configs), code_version())
-        runs = [Run(run_id, config) for run_id, config in zip(run_ids, configs, strict=True)]
         pool.start()
         display = ProgressDisplay(
-            runs, enabled=not quiet, experiment_id=experiment_id, listen=listen, db_path=db_path
+            runs,
+            enabled=not settings.quiet,
+            experiment_id=experiment_id,
+            listen=settings.listen,
+            db_path=settings.db,
+        )
+        options = ServiceOptions(
+            deadline_seconds=settings.deadline, checkpoint_seconds=settings.checkpoint_seconds
         )
         coordinator = Coordinator(
             session,
             experiment_id,
             runs,
             store,
-            ServiceOptions(deadline_seconds=deadline),
+            options,
             on_progress=lambda progress: (pool.watch(), display.update(progress)),
         )
         previous = _install_stop_handlers(coordinator.stop_requested.set)
@@ -178,10 +277,22 @@ def _serve_new(
                 if not run.finished:
                     store.set_status(run.run_id, "interrupted")
             store.flush()
-            typer.echo(f"stopped; results so far are in {db_path}", err=True)
+            typer.echo(
+                f"stopped; results so far are in {settings.db}; continue with "
+                f"`bfc-coordinator resume --db {settings.db}`",
+                err=True,
+            )
             return 130
         store.flush()
-        display.summary(db_path)
+        display.summary(settings.db)
+        failed = [run.run_id for run in runs if run.failed]
+        if failed:
+            typer.echo(
+                f"error: run(s) {', '.join(map(str, failed))} failed; see the events "
+                f"table of {settings.db}",
+                err=True,
+            )
+            return 1
         return 0
     finally:
         pool.stop()

@@ -36,6 +36,7 @@ class LocalWorkers:
     experiment: str
     processes: list[subprocess.Popen] = field(default_factory=list)
     restarts: int = 0
+    gave_up: bool = False
 
     def command(self) -> list[str]:
         return [
@@ -65,6 +66,13 @@ class LocalWorkers:
             if code is None:
                 continue
             if self.restarts >= MAX_RESTARTS:
+                if not self.gave_up:
+                    self.gave_up = True
+                    log.error(
+                        "local workers keep failing (last exit code %s); not starting more. "
+                        "Runs continue only if remote workers join (bfc-worker --connect %s)",
+                        code, self.connect,
+                    )
                 continue
             self.restarts += 1
             log.warning("local worker %d exited with %s; starting another", process.pid, code)

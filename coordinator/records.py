@@ -13,6 +13,8 @@ class RunConfig:
     seed: int  #: root seed; every random draw of the run derives from it
     sensing: int  #: sensing mode code (common.domain.SENSING_MODES)
     generations: int  #: number of generations G (SPEC 5: 6000)
+    #: episodes of the final evaluation: teams of fresh samples of the final distributions
+    evaluation_episodes: int = 100
 
 
 @dataclass(frozen=True)
@@ -29,3 +31,12 @@ class GenerationRecord:
     critic_f: float | None  #: rover 0's moving critic F of the logging trajectory
     critic_error: float | None  #: (critic_f - score) ** 2
     train_seconds: float  #: coordinator time spent on this generation (wall clock)
+
+
+@dataclass(frozen=True)
+class EvaluationRecord:
+    """The final multi-episode evaluation of a run (SPEC 5's stronger score)."""
+
+    episodes: int
+    mean_return: float
+    sd_return: float  #: sample standard deviation of the episodes' G

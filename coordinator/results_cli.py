@@ -34,6 +34,12 @@ def _open(db: Path):
         raise typer.Exit(2) from None
 
 
+def _console() -> Console:
+    """A terminal's own width; wide enough for whole rows when piped."""
+    console = Console()
+    return console if console.is_terminal else Console(width=200)
+
+
 @app.command()
 def runs(db: DbOption = Path("results.db"), as_json: JsonOption = False) -> None:
     """List the runs: variant, seed, status, generations done, converged score."""
@@ -56,7 +62,7 @@ def runs(db: DbOption = Path("results.db"), as_json: JsonOption = False) -> None
             f"{row['generations']}/{row['generations_planned']}",
             "-" if score is None else f"{score:.3f}",
         )
-    Console().print(table)
+    _console().print(table)
 
 
 @app.command()
@@ -93,7 +99,75 @@ def generations(
         table.add_column(column, justify="right")
     for row in rows:
         table.add_row(*("-" if row[c] is None else f"{row[c]:.4g}" for c in columns))
-    Console().print(table)
+    _console().print(table)
+
+
+@app.command()
+def table(
+    db: DbOption = Path("results.db"),
+    as_json: JsonOption = False,
+    markdown: Annotated[bool, typer.Option("--markdown", help="Print GitHub Markdown.")] = False,
+    sensing: Annotated[str | None, typer.Option(help="Only this sensing mode.")] = None,
+    include_unfinished: Annotated[
+        bool, typer.Option(help="Count runs that are not completed too.")
+    ] = False,
+) -> None:
+    """The paper's Table 1: converged score (mean +- 1.96 SE over runs) beside the paper's."""
+    from coordinator import results_table
+
+    database = _open(db)
+    rows = results_table.table_rows(database, sensing, include_unfinished)
+    if as_json:
+        typer.echo(json.dumps(rows, indent=2))
+        return
+    if markdown:
+        typer.echo(results_table.markdown(rows), nl=False)
+        return
+    if not rows:
+        typer.echo(f"no completed runs in {db} (try --include-unfinished)", err=True)
+        raise typer.Exit(1)
+    view = Table(title=f"converged scores in {db} (mean over runs ± 1.96 SE)")
+    for column in (
+        "variant",
+        "paper row",
+        "sensing",
+        "runs",
+        "converged",
+        "evaluation",
+        "paper",
+        "overlap",
+    ):
+        view.add_column(column, justify="right" if column == "runs" else "left")
+    for row in rows:
+        view.add_row(
+            row["variant"],
+            row["paper_row"] or "-",
+            row["sensing"],
+            str(row["runs"]),
+            results_table.format_interval(row["converged_mean"], row["converged_ci95"]),
+            results_table.format_interval(row["evaluation_mean"], row["evaluation_ci95"]),
+            results_table.format_interval(row["paper_mean"], row["paper_ci95"]),
+            {True: "yes", False: "no", None: "-"}[row["agrees_with_paper"]],
+        )
+    _console().print(view)
+
+
+@app.command()
+def curves(
+    out: Annotated[Path, typer.Option(help="PNG file to write.")],
+    db: DbOption = Path("results.db"),
+    window: Annotated[int, typer.Option(min=1, help="Moving-average window (generations).")] = 100,
+    title: Annotated[str | None, typer.Option(help="Figure title.")] = None,
+) -> None:
+    """Learning curves of the completed runs as a PNG: mean over runs, smoothed, 95 % band."""
+    from coordinator.results_curves import plot_curves
+
+    database = _open(db)
+    labels = plot_curves(database, out, window, title)
+    if not labels:
+        typer.echo(f"no completed runs in {db}; nothing to plot", err=True)
+        raise typer.Exit(1)
+    typer.echo(f"wrote {out} ({len(labels)} curves)")
 
 
 def main() -> None:

@@ -3,9 +3,11 @@
 A run alternates ``next_batch()`` (what to roll out) and ``apply(trajectories)`` (train the
 critics, score, evolve). Step s of a run rolls out, in one batch:
 - the 50 training teams of generation s (if s < generations), and
-- the logging episode of generation s - 1 (if s >= 1). That team is drawn from the populations
-  left by generation s - 1's CEM update and reinsertion, which are exactly the populations of
-  step s, so it travels in the same batch and costs no extra round trip.
+- at the last step (s = G), the final evaluation: ``evaluation_episodes`` teams of fresh
+  samples of the final distributions (SPEC 5), then
+- the logging episode of generation s - 1 (if s >= 1), always last. That team is drawn from
+  the populations left by generation s - 1's CEM update and reinsertion, which are exactly
+  the populations of step s, so it travels in the same batch and costs no extra round trip.
 So a run of G generations takes G + 1 batches. Everything random is derived from the run's root
 seed and the generation (common/rng.py), so the results do not depend on who rolled out what.
 """
@@ -18,11 +20,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.constants import N_ROVERS, N_STEPS, N_TEAMS, POPULATION_SIZE
+from common.constants import (
+    N_MOVES,
+    N_OBS,
+    N_ROVERS,
+    N_TARGET_TYPES,
+    N_TEAMS,
+    POPULATION_SIZE,
+)
 from common.protocol import Batch
 from common.rng import (
     PURPOSE_CEM_SAMPLING,
     PURPOSE_EPISODES,
+    PURPOSE_EVALUATION,
+    PURPOSE_EVALUATION_POLICIES,
     PURPOSE_INITIAL_POPULATION,
     PURPOSE_LOGGING_TEAM,
     PURPOSE_SHUFFLE,
@@ -32,7 +43,8 @@ from common.rng import (
 from common.trajectories import Trajectories
 from coordinator import cem
 from coordinator.critics import FitnessCritic, create_critic
-from coordinator.records import GenerationRecord, RunConfig
+from coordinator.dirichlet import sample_into
+from coordinator.records import EvaluationRecord, GenerationRecord, RunConfig
 
 
 @dataclass(frozen=True)
@@ -56,6 +68,8 @@ class Run:
         self.cem_state = cem.initial_state(initial[:N_ROVERS], initial[N_ROVERS:])
         self.step = 0
         self._pending: _PendingStatistics | None = None
+        #: the final evaluation, once the last step has been applied
+        self.evaluation: EvaluationRecord | None = None
         #: set when the run cannot go on (a batch failed on every worker that tried it)
         self.failed = False
 
@@ -96,12 +110,22 @@ class Run:
             move_members.append(members[None, :N_ROVERS])
             target_members.append(members[None, N_ROVERS:])
             seeds.append(logging.integers(0, 2**64, size=1, dtype=np.uint64))
-        state = self.cem_state
+        move_populations = self.cem_state.move_policies
+        target_populations = self.cem_state.target_policies
+        if self._has_evaluation():
+            move_extra, target_extra = self._evaluation_policies()
+            move_populations = np.concatenate([move_populations, move_extra], axis=1)
+            target_populations = np.concatenate([target_populations, target_extra], axis=1)
+            extra = POPULATION_SIZE + np.arange(self.config.evaluation_episodes)
+            team = np.repeat(extra[:, None], N_ROVERS, axis=1)
+            move_members.insert(0, team)
+            target_members.insert(0, team)
+            seeds.insert(0, stream_seeds(seed, PURPOSE_EVALUATION, step, len(extra)))
         return Batch(
             batch_id=self.batch_id(),
             sensing=self.config.sensing,
-            move_populations=state.move_policies.astype(np.float32),
-            target_populations=state.target_policies.astype(np.float32),
+            move_populations=move_populations.astype(np.float32),
+            target_populations=target_populations.astype(np.float32),
             move_members=np.ascontiguousarray(np.concatenate(move_members), dtype=np.int64),
             target_members=np.ascontiguousarray(np.concatenate(target_members), dtype=np.int64),
             seeds=np.concatenate(seeds).astype(np.uint64),
@@ -113,8 +137,27 @@ class Run:
         orders = np.stack([shuffle.permutation(POPULATION_SIZE) for _ in range(2 * N_ROVERS)])
         return orders[:N_ROVERS], orders[N_ROVERS:]
 
+    def _has_evaluation(self) -> bool:
+        return self.step == self.config.generations and self.config.evaluation_episodes > 0
+
+    def _evaluation_policies(self) -> tuple[np.ndarray, np.ndarray]:
+        """Fresh samples of the final distributions: float64[4, N, 80, 5] and [4, N, 80, 4];
+        evaluation team k is sample k of every population."""
+        count = self.config.evaluation_episodes
+        seeds = stream_seeds(self.config.seed, PURPOSE_EVALUATION_POLICIES, self.step, 2 * N_ROVERS)
+        move = np.empty((N_ROVERS, count, N_OBS, N_MOVES))
+        target = np.empty((N_ROVERS, count, N_OBS, N_TARGET_TYPES))
+        for rover in range(N_ROVERS):
+            sample_into(self.cem_state.move_alpha[rover], seeds[rover], move[rover])
+            sample_into(self.cem_state.target_alpha[rover], seeds[N_ROVERS + rover], target[rover])
+        return move, target
+
     def expected_episodes(self) -> int:
-        return (N_TEAMS if self._has_training() else 0) + (1 if self._has_logging() else 0)
+        return (
+            (N_TEAMS if self._has_training() else 0)
+            + (self.config.evaluation_episodes if self._has_evaluation() else 0)
+            + (1 if self._has_logging() else 0)
+        )
 
     # -- what came back ----------------------------------------------------------------------
 
@@ -127,6 +170,13 @@ class Run:
                 f"episodes, got {trajectories.episodes}"
             )
         record = None
+        if self._has_evaluation():
+            returns = trajectories.select(slice(0, self.config.evaluation_episodes)).returns()
+            self.evaluation = EvaluationRecord(
+                episodes=len(returns),
+                mean_return=float(returns.mean()),
+                sd_return=float(returns.std(ddof=1)) if len(returns) > 1 else 0.0,
+            )
         if self._has_logging():
             record = self._log(trajectories.select(slice(-1, None)))
         if self._has_training():
@@ -186,4 +236,23 @@ class Run:
         )
 
 
-assert N_STEPS == 100  # the critics' F divides by the episode length of SPEC 1
+def warm_up(variants: list[str]) -> None:
+    """Compile (or load from numba's cache) every kernel the given variants use, by driving a
+    one-generation throwaway run of each in-process, so the service loop never stalls on a
+    compile while workers wait (and batches pass their deadline)."""
+    from common.domain import rollout
+
+    for variant in dict.fromkeys(variants):
+        run = Run(0, RunConfig(variant, seed=0, sensing=0, generations=1, evaluation_episodes=1))
+        while not run.finished:
+            batch = run.next_batch()
+            run.apply(
+                rollout(
+                    batch.move_populations,
+                    batch.target_populations,
+                    batch.move_members,
+                    batch.target_members,
+                    batch.seeds,
+                    batch.sensing,
+                )
+            )

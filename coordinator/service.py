@@ -22,6 +22,7 @@ import zenoh
 
 from common import protocol
 from common.errors import ProtocolError
+from coordinator import checkpoint
 from coordinator.run import Run
 from coordinator.scheduler import Outcome, Scheduler
 from coordinator.storage import DatabaseLockedError, ResultsStore
@@ -38,6 +39,8 @@ class ServiceOptions:
     hold_seconds: float = 1.0  #: longest a work query is held before the answer ``idle``
     deadline_seconds: float = 30.0  #: a leased batch not returned by then is handed out again
     flush_seconds: float = 0.5  #: how often buffered rows are committed
+    #: how often each run's full state is saved for resume (see bench/README.md for the cost)
+    checkpoint_seconds: float = 300.0
     stop_grace_seconds: float = 0.5  #: how long ``stop`` is answered after the last run ends
 
 
@@ -74,6 +77,7 @@ class Coordinator:
         self._workers: set[str] = set()
         self._failures: dict[str, int] = {}
         self._last_score: dict[int, float] = {}
+        self._checkpointed: dict[int, float] = {}
         self.stop_requested = threading.Event()
 
     # -- zenoh callbacks (other threads): enqueue only -----------------------------------------
@@ -294,6 +298,8 @@ class Coordinator:
             self.store.add_generation(run.run_id, record, run.generations_done)
             self._last_score[run.run_id] = record.score
         if run.finished:
+            if run.evaluation is not None:
+                self.store.add_evaluation(run.run_id, run.evaluation)
             self.store.set_status(run.run_id, "completed")
         else:
             self._submit(run)
@@ -304,7 +310,23 @@ class Coordinator:
 
     # -- storage, status, shutdown -----------------------------------------------------------
 
+    def _checkpoint(self, everything: bool = False) -> None:
+        """Queue checkpoints of the runs whose last one is older than checkpoint_seconds
+        (of every unfinished run when ``everything``); they land with the next flush."""
+        now = time.monotonic()
+        for run in self.runs.values():
+            if run.finished:
+                continue
+            last = self._checkpointed.setdefault(run.run_id, now)
+            if everything or now - last >= self.options.checkpoint_seconds:
+                self.store.add_checkpoint(run.run_id, run.step, checkpoint.dump(run))
+                self._checkpointed[run.run_id] = now
+
     def _flush(self, final: bool = False) -> None:
+        if final:
+            self._checkpoint(everything=True)
+        else:
+            self._checkpoint()
         attempts = FINAL_FLUSH_ATTEMPTS if final else 1
         for attempt in range(attempts):
             try:
@@ -313,8 +335,9 @@ class Coordinator:
             except DatabaseLockedError as error:
                 if attempt == attempts - 1 and final:
                     raise
-                log.warning("%s; keeping %d rows in memory and retrying", error,
-                            self.store.pending())
+                log.warning(
+                    "%s; keeping %d rows in memory and retrying", error, self.store.pending()
+                )
         if self.on_progress is not None:
             self.on_progress(self.progress())
 

@@ -25,7 +25,7 @@ from typing import Any
 import sqlite_utils
 
 from common.errors import StorageError
-from coordinator.records import GenerationRecord, RunConfig
+from coordinator.records import EvaluationRecord, GenerationRecord, RunConfig
 
 MIGRATIONS_TABLE = "bfc_migrations"
 _MIGRATIONS: list[tuple[int, str, Callable[[sqlite_utils.Database], None]]] = []
@@ -191,6 +191,7 @@ class ResultsStore:
         self._run_updates: dict[int, dict[str, Any]] = {}
         self._events: list[dict[str, Any]] = []
         self._checkpoints: dict[int, dict[str, Any]] = {}
+        self._evaluations: dict[int, dict[str, Any]] = {}
 
     # -- immediate writes (rare) ------------------------------------------------------------------
 
@@ -248,6 +249,9 @@ class ResultsStore:
         if status == "completed":
             update["finished_at"] = now_text()
 
+    def add_evaluation(self, run_id: int, record: EvaluationRecord) -> None:
+        self._evaluations[run_id] = {"run_id": run_id, **asdict(record)}
+
     def add_checkpoint(self, run_id: int, step: int, state: bytes) -> None:
         self._checkpoints[run_id] = {"run_id": run_id, "step": step, "state": state}
 
@@ -270,7 +274,13 @@ class ResultsStore:
 
     def flush(self) -> None:
         """Commit everything buffered in one transaction; on failure keep the buffer."""
-        if not (self._generation_rows or self._run_updates or self._events or self._checkpoints):
+        if not (
+            self._generation_rows
+            or self._run_updates
+            or self._events
+            or self._checkpoints
+            or self._evaluations
+        ):
             return
         stamp = now_text()
 
@@ -283,12 +293,15 @@ class ResultsStore:
                 self.db["events"].insert_all(self._events)
             for checkpoint in self._checkpoints.values():
                 self.db["checkpoints"].insert({**checkpoint, "created_at": stamp}, replace=True)
+            for evaluation in self._evaluations.values():
+                self.db["evaluations"].insert({**evaluation, "created_at": stamp}, replace=True)
 
         self._write(write)
         self._generation_rows.clear()
         self._run_updates.clear()
         self._events.clear()
         self._checkpoints.clear()
+        self._evaluations.clear()
 
     def _write(self, operation: Callable[[], None]) -> None:
         try:

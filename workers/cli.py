@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import subprocess
 import sys
@@ -39,6 +40,9 @@ def serve(
         Path | None, typer.Option(exists=True, dir_okay=False, help="Zenoh config (JSON5).")
     ] = None,
     quiet: Annotated[bool, typer.Option(help="Log warnings only.")] = False,
+    exit_with_parent: Annotated[
+        bool, typer.Option(hidden=True, help="Exit when the parent process dies (local workers).")
+    ] = False,
 ) -> None:
     """Roll out batches for a coordinator until it has no more work."""
     try:
@@ -53,7 +57,8 @@ def serve(
     if procs > 1:
         raise typer.Exit(_supervise(procs))
     try:
-        _serve_one(connect, experiment, stay, idle_exit, zenoh_config)
+        parent = os.getppid() if exit_with_parent else None
+        _serve_one(connect, experiment, stay, idle_exit, zenoh_config, parent)
     except BfcError as error:
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(2) from None
@@ -65,13 +70,17 @@ def _serve_one(
     stay: bool,
     idle_exit: float | None,
     zenoh_config: Path | None,
+    parent_pid: int | None,
 ) -> None:
     from workers.transport import worker_config
     from workers.worker import Worker, WorkerOptions, warm_up
 
     warm_up()
     options = WorkerOptions(
-        experiment=experiment, exit_on_stop=not stay, idle_exit_seconds=idle_exit
+        experiment=experiment,
+        exit_on_stop=not stay,
+        idle_exit_seconds=idle_exit,
+        parent_pid=parent_pid,
     )
     session = _open_with_retry(worker_config(connect, zenoh_config), connect, idle_exit)
     worker = Worker(session, options)

@@ -34,6 +34,8 @@ class WorkerOptions:
     exit_on_stop: bool = True  #: exit when the coordinator says its runs are done
     idle_exit_seconds: float | None = None  #: exit after this long without a coordinator
     request_timeout_seconds: float = 10.0  #: longer than the coordinator's hold time
+    #: exit when this process is no longer our parent (local workers of a coordinator that died)
+    parent_pid: int | None = None
 
 
 def new_worker_id() -> str:
@@ -67,6 +69,9 @@ class Worker:
         last_contact = time.monotonic()
         try:
             while not self.stop.is_set():
+                if self.options.parent_pid is not None and os.getppid() != self.options.parent_pid:
+                    log.warning("parent coordinator %d is gone; exiting", self.options.parent_pid)
+                    return
                 experiment = self._find_experiment()
                 if experiment is None:
                     idle = self.options.idle_exit_seconds

@@ -1,0 +1,80 @@
+"""Checkpoints: a run's whole state as bytes, and back (for resume; DESIGN 4).
+
+A run is (step, CEM state, critic tables, the pending statistics of the last trained
+generation, failed flag); every random draw derives from (root seed, purpose, generation), so no
+RNG state needs saving. The blob is a msgpack map of arrays (common/protocol.py's array
+encoding) with its format version and the run's config, so that a checkpoint cannot be loaded
+into the wrong run. It is not compressed: zlib level 1 took 0.7 s for the 15 MB of a combined
+ensemble's tables and saved only 40 %, while packing takes about 15 ms.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, fields
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from common.errors import ProtocolError, RunStateError
+from common.protocol import decode_array, encode_array
+from coordinator.cem import CemState
+from coordinator.records import EvaluationRecord, RunConfig
+from coordinator.run import Run, _PendingStatistics
+
+CHECKPOINT_FORMAT = 1
+_CEM_FIELDS = ("move_alpha", "target_alpha", "move_policies", "target_policies")
+
+
+def _array(value: np.ndarray) -> dict[str, Any]:
+    return encode_array(np.ascontiguousarray(value))
+
+
+def _decode(value: Any, name: str) -> np.ndarray:
+    if not isinstance(value, dict) or not isinstance(value.get("shape"), list):
+        raise RunStateError(f"checkpoint field {name!r} is not an array")
+    try:
+        return decode_array(value, name, str(value.get("dtype")), tuple(value["shape"])).copy()
+    except ProtocolError as error:
+        raise RunStateError(f"checkpoint field {name!r}: {error}") from None
+
+
+def dump(run: Run) -> bytes:
+    """The run's full state as bytes."""
+    body = {
+        "format": CHECKPOINT_FORMAT,
+        "config": asdict(run.config),
+        "step": run.step,
+        "failed": run.failed,
+        "cem": {name: _array(getattr(run.cem_state, name)) for name in _CEM_FIELDS},
+        "critic": {name: _array(array) for name, array in run.critic.state().items()},
+        "pending": None if run._pending is None else asdict(run._pending),
+        "evaluation": None if run.evaluation is None else asdict(run.evaluation),
+    }
+    return msgpack.packb(body, use_bin_type=True)
+
+
+def load(run_id: int, config: RunConfig, blob: bytes) -> Run:
+    """A Run restored from ``dump``'s bytes; raises RunStateError if they do not fit."""
+    try:
+        body = msgpack.unpackb(blob, raw=False)
+    except (ValueError, msgpack.UnpackException) as error:
+        raise RunStateError(f"run {run_id}: checkpoint is damaged ({error})") from None
+    if not isinstance(body, dict) or body.get("format") != CHECKPOINT_FORMAT:
+        raise RunStateError(f"run {run_id}: unknown checkpoint format")
+    if body.get("config") != asdict(config):
+        raise RunStateError(f"run {run_id}: checkpoint belongs to another config")
+    run = Run(run_id, config)
+    run.step = int(body["step"])
+    run.failed = bool(body["failed"])
+    run.cem_state = CemState(**{name: _decode(body["cem"][name], name) for name in _CEM_FIELDS})
+    run.critic.load_state({name: _decode(value, name) for name, value in body["critic"].items()})
+    pending = body["pending"]
+    if pending is not None:
+        names = {field.name for field in fields(_PendingStatistics)}
+        if set(pending) != names:
+            raise RunStateError(f"run {run_id}: checkpoint statistics do not fit")
+        run._pending = _PendingStatistics(**pending)
+    if body.get("evaluation") is not None:
+        run.evaluation = EvaluationRecord(**body["evaluation"])
+    return run

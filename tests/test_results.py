@@ -1,0 +1,94 @@
+"""bfc-results on hand-made databases: the table arithmetic and the curves PNG."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+from coordinator.records import EvaluationRecord, GenerationRecord, RunConfig
+from coordinator.results_table import mean_and_half_width, table_rows
+from coordinator.storage import ResultsStore, open_database
+from tests.processes import environment
+
+
+def make_database(path: Path) -> None:
+    """Two stepwise runs and one no_critic run with known scores.
+
+    stepwise seed 0: 300 generations, score 1 for g < 50 and 2 after: last 250 all 2 -> 2.0
+    stepwise seed 1: 300 generations, score 4 everywhere -> 4.0
+    no_critic seed 0: only 10 generations of 0.5 -> 0.5 (fewer than 250: mean of those)
+    """
+    db = open_database(path)
+    store = ResultsStore(db, "etest")
+    store.create_experiment("test", "0", "host")
+    configs = [(RunConfig("stepwise", 0, 0, 300), "published"),
+               (RunConfig("stepwise", 1, 0, 300), "published"),
+               (RunConfig("no_critic", 0, 0, 10), "published")]
+    ids = store.create_runs(configs, "0")
+    scores = {ids[0]: lambda g: 1.0 if g < 50 else 2.0, ids[1]: lambda g: 4.0,
+              ids[2]: lambda g: 0.5}
+    for run_id, (config, _) in zip(ids, configs, strict=True):
+        for generation in range(config.generations):
+            score = scores[run_id](generation)
+            store.add_generation(run_id, GenerationRecord(
+                generation, score, None, 0.0, 0.0, 0.0, 0.0, None, None, 0.0), generation + 1)
+        store.set_status(run_id, "completed")
+    store.add_evaluation(ids[0], EvaluationRecord(100, 1.5, 1.0))
+    store.add_evaluation(ids[1], EvaluationRecord(100, 3.5, 1.0))
+    store.flush()
+    db.close()
+
+
+def test_mean_and_half_width_by_hand() -> None:
+    # values 2 and 4: mean 3, sample SD sqrt(2), half-width 1.96 * sqrt(2) / sqrt(2) = 1.96
+    mean, half = mean_and_half_width([2.0, 4.0])
+    assert mean == 3.0 and math.isclose(half, 1.96, rel_tol=1e-15)
+    assert mean_and_half_width([5.0]) == (5.0, None)
+    assert mean_and_half_width([]) == (None, None)
+
+
+def test_table_rows_on_a_known_database(tmp_path: Path) -> None:
+    path = tmp_path / "known.db"
+    make_database(path)
+    rows = table_rows(open_database(path))
+    assert [row["variant"] for row in rows] == ["stepwise", "no_critic"]  # Table 1 order
+    stepwise, no_critic = rows
+    assert stepwise["runs"] == 2 and stepwise["converged_mean"] == 3.0
+    assert math.isclose(stepwise["converged_ci95"], 1.96, rel_tol=1e-12)
+    assert stepwise["evaluation_mean"] == 2.5
+    assert math.isclose(stepwise["evaluation_ci95"], 1.96 * math.sqrt(2) / math.sqrt(2))
+    assert (stepwise["paper_mean"], stepwise["paper_ci95"]) == (3.5, 0.15)
+    assert stepwise["agrees_with_paper"] is True  # |3.0 - 3.5| <= 1.96 + 0.15
+    assert no_critic["converged_mean"] == 0.5 and no_critic["converged_ci95"] is None
+    assert no_critic["agrees_with_paper"] is None
+
+
+def test_table_json_and_curves_png_from_the_cli(tmp_path: Path) -> None:
+    path = tmp_path / "known.db"
+    make_database(path)
+    command = [sys.executable, "-m", "coordinator.results_cli"]
+    listing = subprocess.run([*command, "table", "--db", str(path), "--json"],
+                             capture_output=True, text=True, env=environment(), check=True)
+    rows = json.loads(listing.stdout)
+    for row in rows:
+        assert {"variant", "runs", "converged_mean", "converged_ci95", "paper_mean",
+                "paper_ci95"} <= set(row)
+    png = tmp_path / "curves.png"
+    subprocess.run([*command, "curves", "--db", str(path), "--out", str(png)], check=True,
+                   capture_output=True, env=environment())
+    data = png.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    import matplotlib.image
+
+    image = matplotlib.image.imread(png)
+    assert image.shape[0] > 400 and image.shape[1] > 600
+
+
+def test_results_on_a_missing_database_is_a_clear_error(tmp_path: Path) -> None:
+    done = subprocess.run(
+        [sys.executable, "-m", "coordinator.results_cli", "runs", "--db",
+         str(tmp_path / "none.db")], capture_output=True, text=True, env=environment())
+    assert done.returncode == 2 and "does not exist" in done.stderr
