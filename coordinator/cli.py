@@ -239,8 +239,9 @@ def _serve(settings: ServeSettings, make_runs) -> int:
     from coordinator.run import warm_up
 
     if not settings.quiet:
-        typer.echo("preparing kernels (compiled on first use, then loaded from numba's cache)",
-                   err=True)
+        typer.echo(
+            "preparing kernels (compiled on first use, then loaded from numba's cache)", err=True
+        )
     warm_up([run.config.variant for run in runs])
     session = open_session(
         coordinator_config(settings.listen, settings.zenoh_config), settings.listen
@@ -256,7 +257,9 @@ def _serve(settings: ServeSettings, make_runs) -> int:
             db_path=settings.db,
         )
         options = ServiceOptions(
-            deadline_seconds=settings.deadline, checkpoint_seconds=settings.checkpoint_seconds
+            deadline_seconds=settings.deadline,
+            checkpoint_seconds=settings.checkpoint_seconds,
+            apply_threads=max(1, os.cpu_count() or 1),
         )
         coordinator = Coordinator(
             session,

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import sqlite_utils
 
-from coordinator.results_table import TABLE_ORDER
+from coordinator.critics.base import TABLE_ORDER
 
 
 def score_matrix(db: sqlite_utils.Database, variant: str, sensing: str) -> np.ndarray:

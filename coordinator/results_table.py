@@ -14,22 +14,8 @@ from typing import Any
 import sqlite_utils
 
 from coordinator.critics import critic_class, variant_names
+from coordinator.critics.base import TABLE_ORDER
 from coordinator.results_queries import run_summaries
-
-#: Table 1's row order (SPEC 4.4).
-TABLE_ORDER = (
-    "bidi_ens_td_lambda",
-    "bidi_ens_td0",
-    "bidi_ens_td1",
-    "bidi_td_lambda",
-    "sarsa_ens_td_lambda",
-    "sarsa_td_lambda",
-    "adv_ens_td_lambda",
-    "stepwise_ens",
-    "stepwise",
-    "trajwise",
-    "no_critic",
-)
 
 
 def mean_and_half_width(values: list[float]) -> tuple[float | None, float | None]:

@@ -15,6 +15,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -41,6 +42,8 @@ class ServiceOptions:
     flush_seconds: float = 0.5  #: how often buffered rows are committed
     #: how often each run's full state is saved for resume (see bench/README.md for the cost)
     checkpoint_seconds: float = 300.0
+    #: threads that train critics and run the CEM of different runs at once
+    apply_threads: int = 2
     stop_grace_seconds: float = 0.5  #: how long ``stop`` is answered after the last run ends
 
 
@@ -78,6 +81,10 @@ class Coordinator:
         self._failures: dict[str, int] = {}
         self._last_score: dict[int, float] = {}
         self._checkpointed: dict[int, float] = {}
+        self._busy: set[int] = set()
+        self._pool = ThreadPoolExecutor(
+            max_workers=self.options.apply_threads, thread_name_prefix="bfc-apply"
+        )
         self.stop_requested = threading.Event()
 
     # -- zenoh callbacks (other threads): enqueue only -----------------------------------------
@@ -113,6 +120,7 @@ class Coordinator:
                 if not run.finished:
                     self._submit(run)
             completed = self._loop()
+            self._drain_applies()
             self._flush(final=True)
             self._answer_stop()
             return completed
@@ -127,7 +135,7 @@ class Coordinator:
     def _loop(self) -> bool:
         next_flush = time.monotonic() + self.options.flush_seconds
         while not self.stop_requested.is_set():
-            if all(run.finished for run in self.runs.values()):
+            if not self._busy and all(run.finished for run in self.runs.values()):
                 return True
             now = time.monotonic()
             wake = min(next_flush, now + 0.25)
@@ -172,8 +180,11 @@ class Coordinator:
                 self._answer_status(value)
         self._serve_held(time.monotonic())
         for run, trajectories in to_apply:
-            self._apply(run, trajectories)
-            self._serve_held(time.monotonic())
+            self._start_apply(run, trajectories)
+        for kind, value in events:
+            if kind == "applied":
+                self._finish_apply(*value)
+        self._serve_held(time.monotonic())
 
     # -- workers ---------------------------------------------------------------------------------
 
@@ -285,11 +296,32 @@ class Coordinator:
             run_id=run.run_id,
         )
 
-    def _apply(self, run: Run, trajectories: Any) -> None:
+    def _start_apply(self, run: Run, trajectories: Any) -> None:
+        """Train, evolve and encode the run's next batch on a pool thread (the kernels release
+        the GIL), so this thread keeps serving workers meanwhile. A run has at most one batch
+        outstanding, so it is never applied twice at once."""
+        self._busy.add(run.run_id)
+        future = self._pool.submit(self._apply_and_prepare, run, trajectories)
+        future.add_done_callback(
+            lambda done, run=run: self._events.put(("applied", (run, done.result())))
+        )
+
+    def _apply_and_prepare(self, run: Run, trajectories: Any) -> tuple:
+        """(record, (batch id, encoded next batch) or None, error or None); on a pool thread."""
         try:
             record = run.apply(trajectories)
+            if run.finished:
+                return record, None, None
+            batch = run.next_batch()
+            return record, (batch.batch_id, protocol.encode_batch(self.experiment, batch)), None
         except Exception as error:  # a bug in one run must not take the other runs down
             log.exception("run %d failed at step %d", run.run_id, run.step)
+            return None, None, error
+
+    def _finish_apply(self, run: Run, outcome: tuple) -> None:
+        record, prepared, error = outcome
+        self._busy.discard(run.run_id)
+        if error is not None:
             run.failed = True
             self.store.set_status(run.run_id, "failed")
             self.store.add_event("run_failed", f"step {run.step}: {error!r}", run_id=run.run_id)
@@ -302,7 +334,23 @@ class Coordinator:
                 self.store.add_evaluation(run.run_id, run.evaluation)
             self.store.set_status(run.run_id, "completed")
         else:
-            self._submit(run)
+            batch_id, encoded = prepared
+            self.scheduler.submit(batch_id, (run, encoded))
+
+    def _drain_applies(self) -> None:
+        """Wait for the applies in flight and record their outcomes (on stop)."""
+        self._pool.shutdown(wait=True)
+        pending = []
+        while True:
+            try:
+                pending.append(self._events.get_nowait())
+            except queue.Empty:
+                break
+        for kind, value in pending:
+            if kind == "applied":
+                self._finish_apply(*value)
+            else:
+                self._events.put((kind, value))  # still answered by _answer_stop
 
     def _submit(self, run: Run) -> None:
         batch = run.next_batch()
@@ -315,8 +363,8 @@ class Coordinator:
         (of every unfinished run when ``everything``); they land with the next flush."""
         now = time.monotonic()
         for run in self.runs.values():
-            if run.finished:
-                continue
+            if run.finished or run.run_id in self._busy:
+                continue  # a run being applied on a pool thread is not in a consistent state
             last = self._checkpointed.setdefault(run.run_id, now)
             if everything or now - last >= self.options.checkpoint_seconds:
                 self.store.add_checkpoint(run.run_id, run.step, checkpoint.dump(run))

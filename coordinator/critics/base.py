@@ -70,9 +70,26 @@ def register(cls: type[FitnessCritic]) -> type[FitnessCritic]:
     return cls
 
 
+#: The row order of the paper's Table 1 (SPEC 4.4); variants not in it follow, by name.
+TABLE_ORDER = (
+    "bidi_ens_td_lambda",
+    "bidi_ens_td0",
+    "bidi_ens_td1",
+    "bidi_td_lambda",
+    "sarsa_ens_td_lambda",
+    "sarsa_td_lambda",
+    "adv_ens_td_lambda",
+    "stepwise_ens",
+    "stepwise",
+    "trajwise",
+    "no_critic",
+)
+
+
 def variant_names() -> list[str]:
-    """Every registered CLI name, in Table 1 order where known."""
-    return list(_REGISTRY)
+    """Every registered CLI name, in Table 1 order (others after, by name)."""
+    rank = {name: index for index, name in enumerate(TABLE_ORDER)}
+    return sorted(_REGISTRY, key=lambda name: (rank.get(name, len(rank)), name))
 
 
 def create_critic(name: str) -> FitnessCritic:

@@ -23,7 +23,7 @@ import numba
 import numpy as np
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def forward_lambda_returns_into(
     rewards: np.ndarray, next_values: np.ndarray, lam: float, out: np.ndarray
 ) -> None:
@@ -38,7 +38,7 @@ def forward_lambda_returns_into(
         out[t] = rewards[t] + (1.0 - lam) * next_values[t] + lam * out[t + 1]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def reverse_lambda_returns_into(
     rewards: np.ndarray, previous_values: np.ndarray, lam: float, out: np.ndarray
 ) -> None:
@@ -53,7 +53,7 @@ def reverse_lambda_returns_into(
         out[t] = rewards[t - 1] + (1.0 - lam) * previous_values[t] + lam * out[t - 1]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def forward_lambda_returns(rewards: np.ndarray, next_values: np.ndarray, lam: float) -> np.ndarray:
     """Forward lambda-returns: float64[T] from rewards, next_values float64[T] (see module)."""
     out = np.empty(rewards.shape[0], dtype=np.float64)
@@ -61,7 +61,7 @@ def forward_lambda_returns(rewards: np.ndarray, next_values: np.ndarray, lam: fl
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def reverse_lambda_returns(
     rewards: np.ndarray, previous_values: np.ndarray, lam: float
 ) -> np.ndarray:
@@ -71,7 +71,7 @@ def reverse_lambda_returns(
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def forward_lambda_returns_columns(
     rewards: np.ndarray, next_values: np.ndarray, lam: float, out: np.ndarray
 ) -> None:
@@ -90,7 +90,7 @@ def forward_lambda_returns_columns(
             out[t, c] = rewards[t] + (1.0 - lam) * next_values[t, c] + lam * out[t + 1, c]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def reverse_lambda_returns_columns(
     rewards: np.ndarray, previous_values: np.ndarray, lam: float, out: np.ndarray
 ) -> None:

@@ -74,7 +74,7 @@ TRAJWISE = 3
 # keys uint64[T, C] index records float64[N, 4]; "counted" means team_keys set their COUNT.
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def team_keys(
     obs: np.ndarray,
     moves: np.ndarray,
@@ -127,7 +127,7 @@ def plain_gain(
     return reciprocals[np.int64(m)] if prior == np.inf else prior / (1.0 + m * prior)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def td_update(
     keys: np.ndarray,
     n_forward: int,
@@ -171,7 +171,7 @@ def td_update(
             records[key, LAST] = generation
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def stepwise_update(
     keys: np.ndarray,
     score: float,
@@ -202,7 +202,7 @@ def stepwise_update(
             records[key, LAST] = generation
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def trajwise_update(
     keys: np.ndarray,
     score: float,
@@ -246,7 +246,7 @@ def trajwise_update(
             records[key, LAST] = generation
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def team_fitness(
     keys: np.ndarray, records: np.ndarray, clear_counts: bool, out: np.ndarray
 ) -> None:
@@ -279,7 +279,7 @@ def team_fitness(
 # --- one generation --------------------------------------------------------------------------
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def train_generation(
     variant: int,
     obs: np.ndarray,
@@ -341,7 +341,7 @@ def train_generation(
             target_fitness[e, i] = totals[N_ROVERS + i]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def evaluate_generation(
     obs: np.ndarray,
     moves: np.ndarray,
