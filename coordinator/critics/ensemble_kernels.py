@@ -1,0 +1,294 @@
+"""One generation of training and scoring of the ensemble critics, as numba kernels (SPEC 3, 4.3).
+
+Each kernel runs the whole generation in one call: for team k = 0..E-1 in order, every rover's
+critics are updated with that team's trajectories, and the rover's moving and targeting
+fitness F = (1/T) sum_t C(o_t, a_t) are read from the just-updated tables (SPEC 3).
+
+Inputs shared by both kernels:
+
+- observations, moves, target_types: uint8[E, R, T]; rewards: uint8[E, T] (Trajectories)
+- lam: the trace factor of this generation; generation: g, the clock of every decay
+- move_fitness, target_fitness: float64[E, R], written
+- tables: the (aggregate, subs) arrays of an EnsembleTables; moving tables have K = 400 keys
+  (obs * 5 + move), targeting tables K = 320 (obs * 4 + target), obs-keyed tables K = 80.
+  Critic index = rover.
+
+Targets are computed from the tables as they were before the trajectory's updates (SPEC 4.1):
+all of a trajectory's targets for a table are formed before that table is touched. Bootstraps
+use the time-specific sub-values v_{t+1} = v_{t+1}(x_{t+1}) and u_{t-1} = u_{t-1}(o_{t-1}).
+
+The obs-keyed U (or V) ensemble of rover i is stored once, not once per policy: the moving and
+the targeting critic of a rover see the same observations and rewards, so their U ensembles
+would receive identical updates and stay bit-for-bit equal (the slow reference keeps 8 separate
+ones and checks this).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from common.constants import N_MOVES, N_TARGET_TYPES
+from coordinator.critics.ensemble import (
+    SCRATCH_ROWS,
+    caught_up_weight,
+    mean_value,
+    update_trajectory,
+)
+from coordinator.critics.ensemble_tables import LOG_DECAY, SUB_LOG_DECAY, SUB_VALUE, SUB_WEIGHT
+from coordinator.critics.returns import forward_lambda_returns_into, reverse_lambda_returns_into
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill_keys(
+    observations: np.ndarray,
+    actions: np.ndarray,
+    episode: int,
+    rover: int,
+    n_actions: int,
+    out: np.ndarray,
+) -> None:
+    """out[t] = obs_t * n_actions + a_t, the (obs, action) key of step t; int64[T]."""
+    for t in range(out.shape[0]):
+        out[t] = np.int64(observations[episode, rover, t]) * n_actions + np.int64(
+            actions[episode, rover, t]
+        )
+
+
+@numba.njit(cache=True, nogil=True)
+def _lambda_targets(
+    subs: np.ndarray,
+    critic: int,
+    keys: np.ndarray,
+    rewards: np.ndarray,
+    lam: float,
+    reverse: bool,
+    scratch: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Forward (or reverse) lambda-returns into ``out``, float64[T], from the current tables.
+
+    Forward bootstraps on sub-critic t+1 of key x_{t+1}, reverse on sub-critic t-1 of x_{t-1}.
+    """
+    steps = keys.shape[0]
+    if reverse:
+        for t in range(1, steps):
+            scratch[t] = subs[critic, keys[t - 1], t - 1, SUB_VALUE]
+        reverse_lambda_returns_into(rewards, scratch, lam, out)
+    else:
+        for t in range(steps - 1):
+            scratch[t] = subs[critic, keys[t + 1], t + 1, SUB_VALUE]
+        forward_lambda_returns_into(rewards, scratch, lam, out)
+
+
+@numba.njit(cache=True, nogil=True)
+def _combined_targets(
+    q_aggregate: np.ndarray,
+    q_subs: np.ndarray,
+    obs_aggregate: np.ndarray,
+    obs_subs: np.ndarray,
+    critic: int,
+    keys: np.ndarray,
+    obs_keys: np.ndarray,
+    advantage: bool,
+    targets: np.ndarray,
+    omegas: np.ndarray,
+) -> None:
+    """The combined ensemble's z_t and omega_t from the just-updated sub-entries t (SPEC 4.3).
+
+    z = q_t(x_t) + u_t(o_t) (advantage: q_t - v_t); omega = 1 / (1/w_q + 1/w_u), 0 if either
+    weight is 0, with both weights caught up to their key's M.
+    """
+    for t in range(keys.shape[0]):
+        key = keys[t]
+        obs = obs_keys[t]
+        q_weight = caught_up_weight(
+            q_subs[critic, key, t, SUB_WEIGHT],
+            q_subs[critic, key, t, SUB_LOG_DECAY],
+            q_aggregate[critic, key, LOG_DECAY],
+        )
+        obs_weight = caught_up_weight(
+            obs_subs[critic, obs, t, SUB_WEIGHT],
+            obs_subs[critic, obs, t, SUB_LOG_DECAY],
+            obs_aggregate[critic, obs, LOG_DECAY],
+        )
+        if advantage:
+            targets[t] = q_subs[critic, key, t, SUB_VALUE] - obs_subs[critic, obs, t, SUB_VALUE]
+        else:
+            targets[t] = q_subs[critic, key, t, SUB_VALUE] + obs_subs[critic, obs, t, SUB_VALUE]
+        if q_weight == 0.0 or obs_weight == 0.0:
+            omegas[t] = 0.0
+        else:
+            omegas[t] = 1.0 / (1.0 / q_weight + 1.0 / obs_weight)
+
+
+@numba.njit(cache=True, nogil=True)
+def train_single_generation(
+    observations: np.ndarray,
+    moves: np.ndarray,
+    target_types: np.ndarray,
+    rewards: np.ndarray,
+    lam: float,
+    generation: int,
+    stepwise: bool,
+    move_aggregate: np.ndarray,
+    move_subs: np.ndarray,
+    target_aggregate: np.ndarray,
+    target_subs: np.ndarray,
+    noise: float,
+    move_fitness: np.ndarray,
+    target_fitness: np.ndarray,
+) -> None:
+    """One generation of one plain ensemble per critic, C = V.
+
+    ``stepwise`` False: SARSA (forward lambda-returns on the ensemble's own sub-values);
+    True: Step-Wise, z_t = G at every step (lam unused).
+    """
+    episodes, rovers, steps = observations.shape
+    keys = np.empty(steps, dtype=np.int64)
+    step_rewards = np.empty(steps)
+    scratch = np.empty((SCRATCH_ROWS, steps))
+    bootstrap = scratch[0]  # free again once the targets are formed
+    targets = np.empty(steps)
+    ones = np.ones(steps)
+    for episode in range(episodes):
+        score = 0.0
+        for t in range(steps):
+            step_rewards[t] = rewards[episode, t]
+            score += step_rewards[t]
+        for rover in range(rovers):
+            for policy in range(2):
+                if policy == 0:
+                    aggregate, subs = move_aggregate, move_subs
+                    _fill_keys(observations, moves, episode, rover, N_MOVES, keys)
+                else:
+                    aggregate, subs = target_aggregate, target_subs
+                    _fill_keys(observations, target_types, episode, rover, N_TARGET_TYPES, keys)
+                if stepwise:
+                    targets[:] = score
+                else:
+                    _lambda_targets(subs, rover, keys, step_rewards, lam, False, bootstrap, targets)
+                update_trajectory(
+                    aggregate, subs, rover, keys, targets, ones, False, generation, noise, scratch
+                )
+                fitness = mean_value(aggregate, rover, keys)
+                if policy == 0:
+                    move_fitness[episode, rover] = fitness
+                else:
+                    target_fitness[episode, rover] = fitness
+
+
+@numba.njit(cache=True, nogil=True)
+def train_combined_generation(
+    observations: np.ndarray,
+    moves: np.ndarray,
+    target_types: np.ndarray,
+    rewards: np.ndarray,
+    lam: float,
+    generation: int,
+    advantage: bool,
+    move_q_aggregate: np.ndarray,
+    move_q_subs: np.ndarray,
+    target_q_aggregate: np.ndarray,
+    target_q_subs: np.ndarray,
+    obs_aggregate: np.ndarray,
+    obs_subs: np.ndarray,
+    move_combined_aggregate: np.ndarray,
+    move_combined_subs: np.ndarray,
+    target_combined_aggregate: np.ndarray,
+    target_combined_subs: np.ndarray,
+    noise: float,
+    move_fitness: np.ndarray,
+    target_fitness: np.ndarray,
+) -> None:
+    """One generation of Q ensemble + obs ensemble + combined ensemble per critic, C = combined V.
+
+    ``advantage`` False: Bidirectional (Q forward, U reverse, z = q + u);
+    True: Advantage (Q and V forward, z = q - v).
+    """
+    episodes, rovers, steps = observations.shape
+    keys = np.empty(steps, dtype=np.int64)
+    obs_keys = np.empty(steps, dtype=np.int64)
+    step_rewards = np.empty(steps)
+    scratch = np.empty((SCRATCH_ROWS, steps))
+    bootstrap = scratch[0]  # free again once the targets are formed
+    targets = np.empty(steps)
+    omegas = np.empty(steps)
+    ones = np.ones(steps)
+    for episode in range(episodes):
+        for t in range(steps):
+            step_rewards[t] = rewards[episode, t]
+        for rover in range(rovers):
+            # U (or V), shared by the rover's two critics (module docstring).
+            for t in range(steps):
+                obs_keys[t] = observations[episode, rover, t]
+            _lambda_targets(
+                obs_subs, rover, obs_keys, step_rewards, lam, not advantage, bootstrap, targets
+            )
+            update_trajectory(
+                obs_aggregate,
+                obs_subs,
+                rover,
+                obs_keys,
+                targets,
+                ones,
+                False,
+                generation,
+                noise,
+                scratch,
+            )
+            for policy in range(2):
+                if policy == 0:
+                    q_aggregate, q_subs = move_q_aggregate, move_q_subs
+                    combined_aggregate = move_combined_aggregate
+                    combined_subs = move_combined_subs
+                    _fill_keys(observations, moves, episode, rover, N_MOVES, keys)
+                else:
+                    q_aggregate, q_subs = target_q_aggregate, target_q_subs
+                    combined_aggregate = target_combined_aggregate
+                    combined_subs = target_combined_subs
+                    _fill_keys(observations, target_types, episode, rover, N_TARGET_TYPES, keys)
+                _lambda_targets(q_subs, rover, keys, step_rewards, lam, False, bootstrap, targets)
+                update_trajectory(
+                    q_aggregate,
+                    q_subs,
+                    rover,
+                    keys,
+                    targets,
+                    ones,
+                    False,
+                    generation,
+                    noise,
+                    scratch,
+                )
+                # The combined ensemble reads only Q and U, so all its (z, omega) can be formed
+                # before its own updates without changing anything.
+                _combined_targets(
+                    q_aggregate,
+                    q_subs,
+                    obs_aggregate,
+                    obs_subs,
+                    rover,
+                    keys,
+                    obs_keys,
+                    advantage,
+                    targets,
+                    omegas,
+                )
+                update_trajectory(
+                    combined_aggregate,
+                    combined_subs,
+                    rover,
+                    keys,
+                    targets,
+                    omegas,
+                    True,
+                    generation,
+                    noise,
+                    scratch,
+                )
+                fitness = mean_value(combined_aggregate, rover, keys)
+                if policy == 0:
+                    move_fitness[episode, rover] = fitness
+                else:
+                    target_fitness[episode, rover] = fitness

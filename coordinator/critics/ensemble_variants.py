@@ -1,0 +1,285 @@
+"""The six ensemble (EEFCLT) critic variants of Table 1 (SPEC 4.3, 4.4).
+
+| CLI name              | tables                         | targets              | C(o, a)    |
+|-----------------------|--------------------------------|----------------------|------------|
+| `bidi_ens_td_lambda`  | Q-ens, U-ens, combined         | Q forward, U reverse | combined V |
+| `bidi_ens_td0`        | same, TD(0) schedule           |                      |            |
+| `bidi_ens_td1`        | same, TD(1) schedule           |                      |            |
+| `sarsa_ens_td_lambda` | Q-ens                          | forward              | V          |
+| `adv_ens_td_lambda`   | Q-ens, V-ens, combined (q - v) | both forward         | combined V |
+| `stepwise_ens`        | ens                            | G at every step      | V          |
+
+Each variant owns :class:`~coordinator.critics.ensemble_tables.EnsembleTables` of its 8
+critics (critic index = rover): "move" / "target" (single-ensemble variants) or "move_q",
+"target_q", "move_combined", "target_combined" on (obs, action) keys (400 moving, 320
+targeting), and for the combined variants "u" (Bidirectional) or "v" (Advantage) on the 80
+obs keys, one per rover, shared by its two critics (see ensemble_kernels). Each Q ensemble
+is stored interleaved with its combined ensemble (EnsembleTables.zeros_interleaved). A
+generation is one numba kernel call (ensemble_kernels); state() names arrays
+"table.field" (ensemble_tables.TABLE_FIELDS).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import ClassVar
+
+import numpy as np
+
+from common.constants import N_MOVES, N_OBS, N_ROVERS, N_STEPS, N_TARGET_TYPES
+from common.trajectories import Trajectories
+from coordinator.critics.base import FitnessCritic, register
+from coordinator.critics.ensemble import evaluate_kernel
+from coordinator.critics.ensemble_kernels import (
+    train_combined_generation,
+    train_single_generation,
+)
+from coordinator.critics.ensemble_tables import PROCESS_NOISE, EnsembleTables
+from coordinator.critics.schedules import lambda_td0, lambda_td1, lambda_td_lambda
+
+
+def _checked_arrays(trajectories: Trajectories) -> tuple[np.ndarray, ...]:
+    """(obs, moves, targets, rewards) as C-contiguous uint8, validated.
+
+    The kernels index tables with these values unchecked, so an out-of-range entry would
+    write outside an array: refuse it here.
+    """
+    arrays = []
+    limits = (N_OBS, N_MOVES, N_TARGET_TYPES, None)
+    names = ("obs", "moves", "targets", "rewards")
+    episodes = trajectories.episodes
+    for name, limit in zip(names, limits, strict=True):
+        array = np.ascontiguousarray(getattr(trajectories, name))
+        expected = (episodes, N_STEPS) if limit is None else (episodes, N_ROVERS, N_STEPS)
+        if array.dtype != np.uint8 or array.shape != expected:
+            raise ValueError(
+                f"trajectories.{name}: expected uint8{list(expected)}, got "
+                f"{array.dtype}{list(array.shape)}"
+            )
+        if limit is not None and array.size and int(array.max()) >= limit:
+            raise ValueError(f"trajectories.{name}: values must be < {limit}")
+        arrays.append(array)
+    return tuple(arrays)
+
+
+class _EnsembleCritic(FitnessCritic):
+    """Shared bookkeeping: the tables, the generation clock check, evaluate and state."""
+
+    #: Table names -> number of keys; "move*" / "target*" tables are the policy critics'.
+    table_keys: ClassVar[dict[str, int]]
+    #: Lambda schedule (SPEC 4.6); None for the variants without traces (lambda_for is NaN).
+    schedule: ClassVar[Callable[[int], float] | None] = None
+    #: Name of the moving / targeting table whose V is C(o, a).
+    move_output: ClassVar[str]
+    target_output: ClassVar[str]
+
+    def __init__(self) -> None:
+        self._tables = self._fresh_tables()
+        # Generation of the last train_and_score (None: never trained), to refuse a clock that
+        # runs backwards, which would make q (g - g_last) negative.
+        self._latest_generation: int | None = None
+
+    def _fresh_tables(self) -> dict[str, EnsembleTables]:
+        interleaved = self._interleaved_tables()
+        return {
+            name: interleaved.get(name) or EnsembleTables.zeros(N_ROVERS, keys)
+            for name, keys in self.table_keys.items()
+        }
+
+    def _interleaved_tables(self) -> dict[str, EnsembleTables]:
+        """Tables to allocate side by side instead (see EnsembleTables.zeros_interleaved)."""
+        return {}
+
+    def lambda_for(self, generation: int) -> float:
+        schedule = type(self).schedule
+        return math.nan if schedule is None else schedule(generation)
+
+    def _start_generation(self, generation: int) -> None:
+        if generation < 0:
+            raise ValueError(f"generation must be >= 0, got {generation}")
+        if self._latest_generation is not None and generation < self._latest_generation:
+            raise ValueError(
+                f"generation {generation} precedes the last one trained ({self._latest_generation})"
+            )
+        self._latest_generation = int(generation)
+
+    def _outputs(self, episodes: int) -> tuple[np.ndarray, np.ndarray]:
+        return np.zeros((episodes, N_ROVERS)), np.zeros((episodes, N_ROVERS))
+
+    def evaluate(self, trajectories: Trajectories) -> tuple[np.ndarray, np.ndarray]:
+        obs, moves, targets, _ = _checked_arrays(trajectories)
+        move_fitness, target_fitness = self._outputs(trajectories.episodes)
+        move_aggregate = self._tables[self.move_output].aggregate
+        target_aggregate = self._tables[self.target_output].aggregate
+        evaluate_kernel(obs, moves, N_MOVES, move_aggregate, move_fitness)
+        evaluate_kernel(obs, targets, N_TARGET_TYPES, target_aggregate, target_fitness)
+        return move_fitness, target_fitness
+
+    def tables(self, name: str) -> EnsembleTables:
+        """The live tables ``name`` (for tests and inspection; mutating them changes the critic)."""
+        return self._tables[name]
+
+    def state(self) -> dict[str, np.ndarray]:
+        state: dict[str, np.ndarray] = {}
+        for name, tables in self._tables.items():
+            state.update(tables.to_state(name))
+        return state
+
+    def load_state(self, state: dict[str, np.ndarray]) -> None:
+        expected = set(self.state())
+        if set(state) != expected:
+            missing = sorted(expected - set(state))
+            extra = sorted(set(state) - expected)
+            raise ValueError(f"{self.name} state: missing {missing}, unexpected {extra}")
+        # Into fresh tables first, so that a bad state leaves this critic as it was.
+        tables = self._fresh_tables()
+        for name, table in tables.items():
+            table.load_state(name, state)
+        self._tables = tables
+        latest = max(table.last_generation() for table in tables.values())
+        trained = any(table.weight.any() for table in tables.values())
+        self._latest_generation = latest if trained else None
+
+
+class _SingleEnsembleCritic(_EnsembleCritic):
+    """One plain ensemble per critic, C = V (SARSA or Step-Wise targets)."""
+
+    stepwise: ClassVar[bool]
+    move_output = "move"
+    target_output = "target"
+    table_keys = {"move": N_OBS * N_MOVES, "target": N_OBS * N_TARGET_TYPES}
+
+    def train_and_score(
+        self, trajectories: Trajectories, generation: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        obs, moves, targets, rewards = _checked_arrays(trajectories)
+        self._start_generation(generation)
+        move_fitness, target_fitness = self._outputs(trajectories.episodes)
+        train_single_generation(
+            obs,
+            moves,
+            targets,
+            rewards,
+            self.lambda_for(generation),
+            generation,
+            self.stepwise,
+            *self._tables["move"].arrays(),
+            *self._tables["target"].arrays(),
+            PROCESS_NOISE,
+            move_fitness,
+            target_fitness,
+        )
+        return move_fitness, target_fitness
+
+
+class _CombinedEnsembleCritic(_EnsembleCritic):
+    """Q ensemble, obs-keyed U (or V) ensemble and the combined ensemble, C = combined V."""
+
+    advantage: ClassVar[bool]
+    move_output = "move_combined"
+    target_output = "target_combined"
+
+    def _interleaved_tables(self) -> dict[str, EnsembleTables]:
+        # The combined ensemble is fed at exactly the (key, t) the Q ensemble just updated.
+        tables = {}
+        for policy, n_actions in (("move", N_MOVES), ("target", N_TARGET_TYPES)):
+            q, combined = EnsembleTables.zeros_interleaved(2, N_ROVERS, N_OBS * n_actions)
+            tables[f"{policy}_q"] = q
+            tables[f"{policy}_combined"] = combined
+        return tables
+
+    def train_and_score(
+        self, trajectories: Trajectories, generation: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        obs, moves, targets, rewards = _checked_arrays(trajectories)
+        self._start_generation(generation)
+        move_fitness, target_fitness = self._outputs(trajectories.episodes)
+        obs_table = "v" if self.advantage else "u"
+        train_combined_generation(
+            obs,
+            moves,
+            targets,
+            rewards,
+            self.lambda_for(generation),
+            generation,
+            self.advantage,
+            *self._tables["move_q"].arrays(),
+            *self._tables["target_q"].arrays(),
+            *self._tables[obs_table].arrays(),
+            *self._tables["move_combined"].arrays(),
+            *self._tables["target_combined"].arrays(),
+            PROCESS_NOISE,
+            move_fitness,
+            target_fitness,
+        )
+        return move_fitness, target_fitness
+
+
+_BIDI_TABLES = {
+    "move_q": N_OBS * N_MOVES,
+    "target_q": N_OBS * N_TARGET_TYPES,
+    "u": N_OBS,
+    "move_combined": N_OBS * N_MOVES,
+    "target_combined": N_OBS * N_TARGET_TYPES,
+}
+_ADVANTAGE_TABLES = {("v" if name == "u" else name): keys for name, keys in _BIDI_TABLES.items()}
+
+
+@register
+class BidiEnsTdLambda(_CombinedEnsembleCritic):
+    name = "bidi_ens_td_lambda"
+    paper_row = "Bidirectional Ensemble TD(lambda)"
+    paper_score = (5.2, 0.23)
+    advantage = False
+    schedule = staticmethod(lambda_td_lambda)
+    table_keys = _BIDI_TABLES
+
+
+@register
+class BidiEnsTd0(_CombinedEnsembleCritic):
+    name = "bidi_ens_td0"
+    paper_row = "Bidirectional Ensemble TD(0)"
+    paper_score = (0.7, 0.07)
+    advantage = False
+    schedule = staticmethod(lambda_td0)
+    table_keys = _BIDI_TABLES
+
+
+@register
+class BidiEnsTd1(_CombinedEnsembleCritic):
+    name = "bidi_ens_td1"
+    paper_row = "Bidirectional Ensemble TD(1)"
+    paper_score = (3.6, 0.22)
+    advantage = False
+    schedule = staticmethod(lambda_td1)
+    table_keys = _BIDI_TABLES
+
+
+@register
+class SarsaEnsTdLambda(_SingleEnsembleCritic):
+    name = "sarsa_ens_td_lambda"
+    paper_row = "SARSA Ensemble TD(lambda)"
+    paper_score = (3.8, 0.12)
+    stepwise = False
+    schedule = staticmethod(lambda_td_lambda)
+
+
+@register
+class AdvEnsTdLambda(_CombinedEnsembleCritic):
+    name = "adv_ens_td_lambda"
+    paper_row = "Advantage Ensemble TD(lambda)"
+    paper_score = (3.6, 0.29)
+    advantage = True
+    schedule = staticmethod(lambda_td_lambda)
+    table_keys = _ADVANTAGE_TABLES
+
+
+@register
+class StepwiseEns(_SingleEnsembleCritic):
+    """Step-Wise Ensemble: no traces, so lambda_for is NaN."""
+
+    name = "stepwise_ens"
+    paper_row = "Step-Wise Ensemble"
+    paper_score = (3.6, 0.16)
+    stepwise = True
