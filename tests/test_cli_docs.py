@@ -1,0 +1,45 @@
+"""Every command has help text and is mentioned in the README (as sqlite-utils' test_docs)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from coordinator.cli import app as coordinator_app
+from coordinator.cli import parse_variants
+from coordinator.results_cli import app as results_app
+from workers.cli import app as worker_app
+
+README = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+COMMANDS = [("bfc-coordinator", coordinator_app, name) for name in ("start", "resume", "status")]
+COMMANDS += [("bfc-results", results_app, name) for name in ("runs", "generations", "table",
+                                                             "curves")]
+
+
+@pytest.mark.parametrize("program, app, command", COMMANDS)
+def test_command_has_help_and_is_documented(program: str, app: typer.Typer, command: str) -> None:
+    result = CliRunner().invoke(app, [command, "--help"])
+    assert result.exit_code == 0
+    registered = {info.name or info.callback.__name__ for info in app.registered_commands}
+    assert command in registered
+    info = next(i for i in app.registered_commands if (i.name or i.callback.__name__) == command)
+    assert (info.callback.__doc__ or "").strip(), f"{program} {command} has no docstring"
+    assert f"{program} {command}" in README, f"README does not mention `{program} {command}`"
+
+
+def test_worker_help_lists_its_options() -> None:
+    result = CliRunner().invoke(worker_app, ["--help"])
+    assert result.exit_code == 0
+    for option in ("--connect", "--procs", "--experiment", "--stay", "--idle-exit"):
+        assert option in result.output
+    assert "bfc-worker --connect" in README
+
+
+def test_variant_lists_and_all() -> None:
+    assert parse_variants(["all"])[0] == "bidi_ens_td_lambda" and len(parse_variants(["all"])) == 11
+    assert parse_variants(["stepwise,no_critic", "stepwise"]) == ["stepwise", "no_critic"]
+    with pytest.raises(typer.BadParameter, match="valid variants"):
+        parse_variants(["stepwise,bogus"])
