@@ -266,10 +266,14 @@ def decode_result(body: dict[str, Any], episodes: int) -> Result:
     compute_seconds = body.get("compute_seconds")
     if not isinstance(compute_seconds, float) or not 0.0 <= compute_seconds < 1e6:
         raise ProtocolError("field 'compute_seconds' must be a non-negative float")
+    # Writable copies (60 KB a batch): numba compiles a separate specialisation of every
+    # critic kernel for read-only buffers, which would stall the coordinator on first use.
     return Result(
         worker_id=_text(body, "worker_id"),
         batch_id=_text(body, "batch_id"),
-        trajectories=Trajectories(obs=obs, moves=moves, targets=targets, rewards=rewards),
+        trajectories=Trajectories(
+            obs=obs.copy(), moves=moves.copy(), targets=targets.copy(), rewards=rewards.copy()
+        ),
         compute_seconds=compute_seconds,
     )
 
