@@ -71,7 +71,8 @@ class LocalWorkers:
                     log.error(
                         "local workers keep failing (last exit code %s); not starting more. "
                         "Runs continue only if remote workers join (bfc-worker --connect %s)",
-                        code, self.connect,
+                        code,
+                        self.connect,
                     )
                 continue
             self.restarts += 1

@@ -71,6 +71,12 @@ def test_external_worker_and_sigkilled_worker_change_nothing(tmp_path: Path) -> 
     workers = [start_worker(port, log=tmp_path / f"worker{i}.log") for i in range(2)]
     try:
         assert wait_for(lambda: count(db, "select count(*) from generations") >= 20, 120)
+        status = subprocess.run(
+            [sys.executable, "-m", "coordinator.cli", "status", "--connect",
+             f"tcp/127.0.0.1:{port}"], capture_output=True, text=True, env=environment(),
+            timeout=60,
+        )
+        assert status.returncode == 0 and "2 run(s)" in status.stdout, status.stderr
         workers[0].send_signal(signal.SIGKILL)
         workers[0].wait(10)
         assert coordinator.wait(300) == 0
