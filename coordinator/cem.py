@@ -1,0 +1,267 @@
+"""The cross-entropy method over Dirichlet-distributed policies (SPEC 2).
+
+A run has 8 populations (4 rovers x {moving, targeting}) of 50 policies. A policy is one
+categorical distribution per observation (80 of them) over 5 moves or 4 target types, and each
+population samples its policies from an independent Dir(alpha_o) per observation. One
+generation's :func:`update`, per population:
+
+1. rank the 50 teams by the fitness this population's members earned, best first; ties keep the
+   shuffled team order (a stable sort, ``np.argsort(-fitness, kind="stable")``);
+2. elites = the members of the best 25 teams; per observation and action,
+   m_k = mean over the elites of ln(p_ok + TINY), TINY = 5e-324, the smallest positive
+   (subnormal) double, so that an exact 0 gives ln(TINY) = -744.44 instead of -inf;
+3. alpha_new solves psi(alpha_k) - psi(sum alpha) = [m_k + s (psi(alpha_old_k) -
+   psi(sum alpha_old))] / (1 + s), s = 10 (coordinator/dirichlet.py);
+4. the new population: positions 0..12 are the members of the best 13 teams (best first,
+   tables copied unchanged), positions 13..49 are 37 fresh draws from Dir(alpha_new) (draw index
+   0..36 in order) from the population's own sampling stream.
+
+State is data: :class:`CemState` is a frozen dataclass of read-only arrays, and every function
+returns new arrays (never writes its inputs).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from common.constants import (
+    N_ELITES,
+    N_MOVES,
+    N_OBS,
+    N_ROVERS,
+    N_SURVIVORS,
+    N_TARGET_TYPES,
+    POPULATION_SIZE,
+    SMOOTHING,
+)
+from coordinator.dirichlet import sample_into, solve_row
+
+#: The smallest positive double (subnormal), added before taking logs of policy entries.
+TINY = 5e-324
+
+_SHAPES = {
+    "move_alpha": (N_ROVERS, N_OBS, N_MOVES),
+    "target_alpha": (N_ROVERS, N_OBS, N_TARGET_TYPES),
+    "move_policies": (N_ROVERS, POPULATION_SIZE, N_OBS, N_MOVES),
+    "target_policies": (N_ROVERS, POPULATION_SIZE, N_OBS, N_TARGET_TYPES),
+}
+
+
+@dataclass(frozen=True)
+class CemState:
+    """One run's 8 populations (all float64, read-only).
+
+    move_alpha:      float64[4, 80, 5]      Dirichlet parameters of rover i's moving population
+    target_alpha:    float64[4, 80, 4]      same for its targeting population
+    move_policies:   float64[4, 50, 80, 5]  the 50 members of each moving population
+    target_policies: float64[4, 50, 80, 4]  the 50 members of each targeting population
+    """
+
+    move_alpha: np.ndarray
+    target_alpha: np.ndarray
+    move_policies: np.ndarray
+    target_policies: np.ndarray
+
+    def __post_init__(self) -> None:
+        # Read-only and C-contiguous, so that no caller can change a state in place and every
+        # kernel sees one memory layout. Arrays that already qualify are kept, not copied.
+        for name, shape in _SHAPES.items():
+            array = np.asarray(getattr(self, name))
+            if array.shape != shape or array.dtype != np.float64:
+                raise ValueError(
+                    f"CemState.{name} must be float64{list(shape)}, "
+                    f"got {array.dtype}{list(array.shape)}"
+                )
+            if array.flags.writeable or not array.flags.c_contiguous:
+                array = np.array(array, order="C")
+                array.flags.writeable = False
+            object.__setattr__(self, name, array)
+
+
+def _frozen(*arrays: np.ndarray) -> list[np.ndarray]:
+    """Mark freshly made arrays read-only (so CemState need not copy them)."""
+    for array in arrays:
+        array.flags.writeable = False
+    return list(arrays)
+
+
+def _seeds(seeds: np.ndarray, name: str) -> np.ndarray:
+    seeds = np.asarray(seeds)
+    if seeds.shape != (N_ROVERS,) or seeds.dtype != np.uint64:
+        raise ValueError(f"{name} must be uint64[{N_ROVERS}], got {seeds.dtype}{list(seeds.shape)}")
+    return seeds
+
+
+def initial_state(stream_seed_move: np.ndarray, stream_seed_target: np.ndarray) -> CemState:
+    """alpha = 1 everywhere; each population's 50 members drawn from Dir(1).
+
+    stream_seed_move, stream_seed_target: uint64[4], one sampling stream per population.
+    """
+    move_seeds = _seeds(stream_seed_move, "stream_seed_move")
+    target_seeds = _seeds(stream_seed_target, "stream_seed_target")
+    move_alpha = np.ones(_SHAPES["move_alpha"])
+    target_alpha = np.ones(_SHAPES["target_alpha"])
+    move_policies = np.empty(_SHAPES["move_policies"])
+    target_policies = np.empty(_SHAPES["target_policies"])
+    for rover in range(N_ROVERS):
+        sample_into(move_alpha[rover], move_seeds[rover], move_policies[rover])
+        sample_into(target_alpha[rover], target_seeds[rover], target_policies[rover])
+    return CemState(*_frozen(move_alpha, target_alpha, move_policies, target_policies))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def rank_teams(fitness: np.ndarray) -> np.ndarray:
+    """Team indices (int64[n]) by fitness (float64[n], no NaN) descending, ties by team index.
+
+    Equals ``np.argsort(-fitness, kind="stable")``; an insertion sort, since n = 50.
+    """
+    ranking = np.arange(fitness.shape[0])
+    for position in range(1, fitness.shape[0]):
+        team = ranking[position]
+        value = fitness[team]
+        slot = position
+        while slot > 0 and fitness[ranking[slot - 1]] < value:
+            ranking[slot] = ranking[slot - 1]
+            slot -= 1
+        ranking[slot] = team
+    return ranking
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _elite_mean_log(policies: np.ndarray, members: np.ndarray, out: np.ndarray) -> None:
+    """out[o, k] = mean over members (int64[E]) of ln(policies[member, o, k] + TINY).
+
+    policies: float64[N, O, K] (C-contiguous); out: float64[O, K]. The sum of logs is taken as
+    the log of running products, one log per product instead of one per entry (25 x 80 x K
+    logs a population otherwise). Factors below 2e-16 are logged on their own, and a product
+    is logged and restarted once below 1e-280, so products never leave the normal range and
+    lose nothing to underflow (an exact 0 still counts as ln(TINY) = -744.44). Member by
+    member, a vectorised pass multiplies all O K products; the rare factors and restarts are
+    then handled in a second pass, only for members that have one (per entry, the same
+    operations in the same order as a member-innermost loop).
+    """
+    n_obs, n_actions = out.shape
+    size = n_obs * n_actions
+    log_sum = np.zeros(size)
+    product = np.ones(size)
+    for member in members:
+        row = policies[member].reshape(size)
+        rare = 0
+        for entry in range(size):
+            value = row[entry] + TINY
+            small = value < 2e-16
+            factor = product[entry] * (1.0 if small else value)
+            product[entry] = factor
+            rare += small | (factor < 1e-280)
+        if rare > 0:
+            for entry in range(size):
+                value = row[entry] + TINY
+                if value < 2e-16:
+                    log_sum[entry] += math.log(value)
+                elif product[entry] < 1e-280:
+                    log_sum[entry] += math.log(product[entry])
+                    product[entry] = 1.0
+    flat = out.reshape(size)
+    for entry in range(size):
+        flat[entry] = (log_sum[entry] + math.log(product[entry])) / members.shape[0]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _update_kind(
+    alpha_old: np.ndarray,
+    policies: np.ndarray,
+    fitness: np.ndarray,
+    order: np.ndarray,
+    seeds: np.ndarray,
+    alpha_new: np.ndarray,
+    policies_new: np.ndarray,
+) -> float:
+    """Update the 4 populations of one kind (moving or targeting) into the *_new arrays.
+
+    alpha_old float64[R, O, K], policies float64[R, N, O, K], fitness float64[N, R] (team k,
+    rover i), order int64[R, N], seeds uint64[R]. Returns the largest final residual.
+    """
+    n_rovers, _, n_obs, n_actions = policies.shape
+    mean_log = np.empty((n_obs, n_actions))
+    work = np.empty((7, n_actions))
+    largest = 0.0
+    for rover in range(n_rovers):
+        ranking = rank_teams(fitness[:, rover])
+        members = np.empty(N_ELITES, dtype=np.int64)
+        for rank in range(N_ELITES):
+            members[rank] = order[rover, ranking[rank]]
+        _elite_mean_log(policies[rover], members, mean_log)
+        for o in range(n_obs):
+            residual, _, _ = solve_row(
+                alpha_old[rover, o], mean_log[o], SMOOTHING, alpha_new[rover, o], work
+            )
+            if not residual <= largest:
+                largest = residual
+        for rank in range(N_SURVIVORS):
+            policies_new[rover, rank] = policies[rover, members[rank]]
+        sample_into(alpha_new[rover], seeds[rover], policies_new[rover, N_SURVIVORS:])
+    return largest
+
+
+def _fitness(fitness: np.ndarray, name: str) -> np.ndarray:
+    fitness = np.asarray(fitness, dtype=np.float64)
+    if fitness.shape != (POPULATION_SIZE, N_ROVERS) or not np.all(np.isfinite(fitness)):
+        raise ValueError(f"{name} must be finite float64[{POPULATION_SIZE}, {N_ROVERS}]")
+    return fitness
+
+
+def _order(order: np.ndarray, name: str) -> np.ndarray:
+    order = np.asarray(order)
+    if order.shape != (N_ROVERS, POPULATION_SIZE) or order.dtype.kind not in "iu":
+        raise ValueError(f"{name} must be int64[{N_ROVERS}, {POPULATION_SIZE}]")
+    order = order.astype(np.int64, copy=False)
+    if not np.array_equal(
+        np.sort(order, axis=1), np.broadcast_to(np.arange(POPULATION_SIZE), order.shape)
+    ):
+        raise ValueError(f"every row of {name} must be a permutation of 0..{POPULATION_SIZE - 1}")
+    return order
+
+
+def update(
+    state: CemState,
+    move_fitness: np.ndarray,
+    target_fitness: np.ndarray,
+    move_order: np.ndarray,
+    target_order: np.ndarray,
+    sample_seeds_move: np.ndarray,
+    sample_seeds_target: np.ndarray,
+) -> CemState:
+    """One generation's CEM update and reinsertion of all 8 populations (SPEC 2, 3).
+
+    move_fitness, target_fitness: float64[50, 4], fitness of team k's member of rover i.
+    move_order, target_order: int64[4, 50], team k used member order[i, k] of rover i.
+    sample_seeds_move, sample_seeds_target: uint64[4], this generation's sampling streams.
+    Returns a new CemState; ``state`` is not modified.
+    """
+    arguments = {
+        "move": (
+            state.move_alpha,
+            state.move_policies,
+            _fitness(move_fitness, "move_fitness"),
+            _order(move_order, "move_order"),
+            _seeds(sample_seeds_move, "sample_seeds_move"),
+        ),
+        "target": (
+            state.target_alpha,
+            state.target_policies,
+            _fitness(target_fitness, "target_fitness"),
+            _order(target_order, "target_order"),
+            _seeds(sample_seeds_target, "sample_seeds_target"),
+        ),
+    }
+    new = {}
+    for kind, (alpha, policies, fitness, order, seeds) in arguments.items():
+        alpha_new = np.empty_like(alpha)
+        policies_new = np.empty_like(policies)
+        _update_kind(alpha, policies, fitness, order, seeds, alpha_new, policies_new)
+        new[kind] = (alpha_new, policies_new)
+    return CemState(*_frozen(new["move"][0], new["target"][0], new["move"][1], new["target"][1]))
