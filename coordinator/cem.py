@@ -38,7 +38,7 @@ from common.constants import (
     POPULATION_SIZE,
     SMOOTHING,
 )
-from coordinator.dirichlet import sample_into, solve_row
+from coordinator.dirichlet import sample_into, solve_rows
 
 #: The smallest positive double (subnormal), added before taking logs of policy entries.
 TINY = 5e-324
@@ -186,23 +186,26 @@ def _update_kind(
     rover i), order int64[R, N], seeds uint64[R]. Returns the largest final residual.
     """
     n_rovers, _, n_obs, n_actions = policies.shape
-    mean_log = np.empty((n_obs, n_actions))
-    work = np.empty((7, n_actions))
-    largest = 0.0
+    mean_log = np.empty((n_rovers, n_obs, n_actions))
+    members = np.empty((n_rovers, N_ELITES), dtype=np.int64)
     for rover in range(n_rovers):
         ranking = rank_teams(fitness[:, rover])
-        members = np.empty(N_ELITES, dtype=np.int64)
         for rank in range(N_ELITES):
-            members[rank] = order[rover, ranking[rank]]
-        _elite_mean_log(policies[rover], members, mean_log)
-        for o in range(n_obs):
-            residual, _, _ = solve_row(
-                alpha_old[rover, o], mean_log[o], SMOOTHING, alpha_new[rover, o], work
-            )
-            if not residual <= largest:
-                largest = residual
+            members[rover, rank] = order[rover, ranking[rank]]
+        _elite_mean_log(policies[rover], members[rover], mean_log[rover])
+    # The 4 populations' rows in one solve (its psi evaluations vectorise across rows).
+    rows = n_rovers * n_obs
+    alpha, residual, _, _ = solve_rows(
+        alpha_old.reshape(rows, n_actions), mean_log.reshape(rows, n_actions), SMOOTHING
+    )
+    largest = 0.0
+    for row in range(rows):
+        if not residual[row] <= largest:
+            largest = residual[row]
+    alpha_new[:] = alpha.reshape(n_rovers, n_obs, n_actions)
+    for rover in range(n_rovers):
         for rank in range(N_SURVIVORS):
-            policies_new[rover, rank] = policies[rover, members[rank]]
+            policies_new[rover, rank] = policies[rover, members[rover, rank]]
         sample_into(alpha_new[rover], seeds[rover], policies_new[rover, N_SURVIVORS:])
     return largest
 

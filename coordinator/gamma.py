@@ -1,19 +1,15 @@
-"""The Dirichlet sampler of coordinator/dirichlet.py, whose module docstring specifies its draws
-exactly: Marsaglia-Tsang Gamma variates on ziggurat normals, computed in vectorised batches.
+"""The Dirichlet sampler of coordinator/dirichlet.py (whose docstring specifies its draws
+exactly): Marsaglia-Tsang Gamma variates on ziggurat normals, in vectorised batches.
 
-Ziggurat tables (Marsaglia and Tsang, "The ziggurat method for generating random variables",
-2000): 256 layers of area v under f(x) = exp(-x^2 / 2), x >= 0,
-
-    x_1 = R, y_1 = f(R), x_0 = v / y_1;
-    y_{i+1} = y_i + v / x_i,  x_{i+1} = sqrt(-2 ln y_{i+1})   (i = 1..254);  x_256 = 0, y_256 = 1.
-
-Layer i is the box [0, x_i] x [y_i, y_{i+1}] (layer 0: [0, x_0] x [0, y_1], whose part beyond R
-stands for the tail). R and v close the recursion (x_255 (1 - y_255) = v; v = R f(R) + the
+Ziggurat (Marsaglia and Tsang, "The ziggurat method for generating random variables", 2000):
+256 layers of area v under f(x) = exp(-x^2 / 2), x >= 0: x_1 = R, y_1 = f(R), x_0 = v / y_1,
+y_{i+1} = y_i + v / x_i and x_{i+1} = sqrt(-2 ln y_{i+1}) for i = 1..254, x_256 = 0, y_256 = 1.
+Layer i is the box [0, x_i] x [y_i, y_{i+1}] (layer 0: [0, x_0] x [0, y_1], its part beyond R
+standing for the tail). R and v close the recursion (x_255 (1 - y_255) = v, v = R f(R) + the
 integral of f beyond R), solved offline to 70 digits. The recursion runs at import in Python's
-decimal arithmetic at 40 digits (exp, ln, sqrt and division correctly rounded there), and each
-entry is rounded once to a double: the same bits on every platform, unlike a libm or numpy
-exp/log. WIDTH[i] = x_i 2^-52, INNER[i] = floor(2^52 x_{i+1} / x_i) (INNER[255] = 0), HEIGHT[i]
-= y_i (HEIGHT[256] = 1).
+decimal arithmetic at 40 digits (exp, ln, sqrt and division are correctly rounded there), each
+entry rounded once to a double: the same bits on every platform, unlike a libm or numpy exp/log.
+WIDTH[i] = x_i 2^-52, INNER[i] = floor(2^52 x_{i+1} / x_i) (INNER[255] = 0), HEIGHT[i] = y_i.
 
 The squeeze. Marsaglia-Tsang accept iff ln u < x^2/2 + d (1 - v + ln v) = 3 d psi(t), t = c x,
 psi(t) = ln(1 + t) - t + t^2/2 - t^3/3 = integral_0^t -s^3 / (1 + s) ds <= 0. For t >= 0,
@@ -23,10 +19,9 @@ psi(t) = ln(1 + t) - t + t^2/2 - t^3/3 = integral_0^t -s^3 / (1 + s) ds <= 0. Fo
 1 + y <= e^y, u < s = 1 + 3 d L(t) implies acceptance, without a logarithm. It takes 93.4 % of
 first attempts at d = 2/3 and 96.5 % at d = 7/6 (Marsaglia-Tsang's 1 - 0.0331 x^4: 91.7 %).
 
-Batches. A call's components are independent (each owns its draws), so the common case, a
-normal from the inner box and an attempt passing the squeeze (G takes exactly 2 draws), is a
-branch-free loop that vectorises; the other 4 to 8 % go through rounds of vectorised attempts
-(:func:`gamma_batch`); only the ziggurat's tail runs the scalar :func:`gamma_from`.
+Batches. Each component owns its draws, so the common case (an inner-box normal, then the
+squeeze passes: 2 draws) is a branch-free loop that vectorises; the other 4 to 8 % go through
+rounds of vectorised attempts (:func:`gamma_batch`), the ziggurat's tail through gamma_from.
 """
 
 from __future__ import annotations
@@ -361,22 +356,14 @@ def sample_into(alpha: np.ndarray, seed: np.uint64, out: np.ndarray) -> None:
     for q in range(count * size):
         pending[n_pending] = q
         n_pending += not flat_done[q]
-    open_d = np.empty(n_pending)
-    open_c = np.empty(n_pending)
-    open_first = np.empty(n_pending, dtype=np.uint64)
-    for i in range(n_pending):
-        q = pending[i]
-        open_d[i] = d[q % size]
-        open_c[i] = c[q % size]
-        open_first[i] = np.uint64(q) << COMPONENT_SHIFT
+    pending = pending[:n_pending]
     open_value = np.empty(n_pending)
     open_w = np.empty(n_pending)
-    gamma_batch(open_d, open_c, seed, open_first, open_value, open_w)
-    for i in range(n_pending):
-        q = pending[i]
-        flat_value[q] = open_value[i]
-        flat_slack[q] = open_w[i]
-        flat_squeeze[q] = 1.0
+    open_first = pending.astype(np.uint64) << COMPONENT_SHIFT
+    gamma_batch(d[pending % size], c[pending % size], seed, open_first, open_value, open_w)
+    flat_value[pending] = open_value
+    flat_slack[pending] = open_w
+    flat_squeeze[pending] = 1.0
     factor = np.empty(n_boosted)
     divisor = np.empty(n_boosted)
     for n in range(count):

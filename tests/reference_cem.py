@@ -1,10 +1,13 @@
 """Slow reference of the CEM (SPEC 2), transcribed from the SPEC and the docstrings of
-coordinator/cem.py and coordinator/dirichlet.py.
+coordinator/cem.py, coordinator/dirichlet.py and coordinator/gamma.py.
 
-Plain Python floats for the sampler (draw for draw, with common.rng.uniform_reference), numpy
-and scipy.special for the rest: the elite mean by np.log(...).mean, the SPEC objective written
-out with gammaln, and a row-by-row Newton solver with a dense Hessian, np.linalg.solve and a
-line search on the objective. Used only by tests, to check the fast kernels.
+Plain Python for the sampler, draw for draw: SplitMix64 on Python ints, the ziggurat tables
+rebuilt from their documented construction (decimal arithmetic, as coordinator/gamma.py), and
+fdlibm's log and exp on Python floats with struct for the bit operations, so that it gives the
+same doubles as the kernels. numpy and scipy.special for the rest: the elite mean by
+np.log(...).mean, the SPEC objective written out with gammaln, and a row-by-row Newton solver
+with a dense Hessian, np.linalg.solve and a line search on the objective. Used only by tests, to
+check the fast kernels.
 """
 
 from __future__ import annotations

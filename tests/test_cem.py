@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from scipy import optimize, stats
 
 from coordinator import cem, gamma
-from coordinator.dirichlet import ALPHA_FLOOR, sample_dirichlet, solve_rows
+from coordinator.dirichlet import ALPHA_FLOOR, sample_dirichlet, solve_row, solve_rows
 from tests import reference_cem as reference
 
 QUICK = settings(max_examples=20, deadline=None)
@@ -89,8 +89,7 @@ def test_ziggurat_tables_follow_their_construction() -> None:
     assert gamma.ZIGGURAT_INNER[255] == 0 and gamma.ZIGGURAT_HEIGHT[256] == 1.0
     assert np.all(np.diff(x) < 0) and x[1] == gamma.ZIGGURAT_TAIL
     # Every layer has area v, the last one included (R and v close the recursion).
-    areas = x * (np.append(gamma.ZIGGURAT_HEIGHT[2:], 1.0) - gamma.ZIGGURAT_HEIGHT[1:])[:256]
-    areas[0] = x[0] * gamma.ZIGGURAT_HEIGHT[1]
+    areas = x * np.diff(gamma.ZIGGURAT_HEIGHT)
     assert np.abs(areas / float(gamma.ZIGGURAT_V) - 1.0).max() < 1e-12
 
 
@@ -124,8 +123,9 @@ def test_rare_paths_of_the_gamma_variates_equal_the_reference(shape: float) -> N
         "tail": np.flatnonzero(outer & (layer == 0))[:6],
         "wedge": np.flatnonzero(outer & (layer > 0))[:6],
         "squeeze fails": np.flatnonzero(~outer[:20000] & (u[:20000] >= squeeze))[:12],
-        "v <= 0": np.flatnonzero(~outer & (t <= -1.0))[:6],
     }
+    if shape < 2.0:  # else v = 1 + c x > 0 for every x of the inner boxes
+        cases["v <= 0"] = np.flatnonzero(~outer & (t <= -1.0))[:6]
     for name, chosen in cases.items():
         assert len(chosen) > 0, name
         first = chosen.astype(np.uint64) << np.uint64(32)
@@ -226,9 +226,14 @@ def test_sample_means_and_marginals_match_the_dirichlet() -> None:
 @pytest.mark.parametrize("size", [2, 4, 5])
 def test_fit_meets_the_stationarity_residual_on_hard_random_cases(size: int) -> None:
     alpha_old, mean_log = hard_rows(size, 300, size)
-    alpha, residual, _, _ = solve_rows(alpha_old, mean_log, 10.0)
+    alpha, residual, iterations, safeguarded = solve_rows(alpha_old, mean_log, 10.0)
     assert np.all(np.isfinite(alpha)) and np.all(alpha >= ALPHA_FLOOR)
-    assert residual.max() < 1e-9
+    assert residual.max() < 1e-9 and safeguarded.any()
+    single, work = np.empty(size), np.empty((7, size))  # the lockstep gives solve_row's numbers
+    for row in range(300):
+        outcome = solve_row(alpha_old[row], mean_log[row], 10.0, single, work)
+        assert outcome == (residual[row], iterations[row], safeguarded[row])
+        assert np.array_equal(single, alpha[row])
     target = reference.stationarity_target(alpha_old, mean_log)
     # Judged with scipy's digamma. At alpha ~ 1e-6, psi ~ -1e6 carries 1e-10 of rounding.
     assert np.abs(reference.residual(alpha, target)).max() < 1e-9

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+from decimal import Context, Decimal, localcontext
+
 import numba
 import numpy as np
 import pytest
 from scipy import special
 
+from coordinator import gamma
 from coordinator import special as fast
+from tests import reference_cem as reference
 
 # Arguments: every decade from 1e-300 to 1e300 densely, the region where the recurrence and the
 # asymptotic series meet, and both sides of the positive root of psi.
@@ -96,3 +100,65 @@ def test_root_taylor_coefficients_are_hurwitz_zeta_values() -> None:
 def test_scalar_and_array_versions_agree(x: float) -> None:
     assert fast.digamma(x) == fast.digamma_array(np.array([x]))[0]
     assert fast.trigamma(x) == fast.trigamma_array(np.array([x]))[0]
+
+
+@numba.njit(cache=True)
+def _log_exp(x: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    logs = np.empty(x.shape[0])
+    exps = np.empty(t.shape[0])
+    for index in range(x.shape[0]):
+        logs[index] = fast.log(x[index])
+    for index in range(t.shape[0]):
+        exps[index] = fast.exp(t[index])
+    return logs, exps
+
+
+def _log_exp_arguments() -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(12)
+    x = np.concatenate(
+        [
+            rng.random(100_000),
+            np.exp(rng.uniform(-708.0, 709.0, 100_000)),
+            1.0 + rng.normal(0.0, 1e-9, 2000),
+            np.array([2.0**-1022, 2.0**-53, 0.5, 1.0 - 2.0**-53, 1.0, 2.0, 1.7e308]),
+        ]
+    )
+    t = np.concatenate(
+        [-745.0 * rng.random(100_000), -rng.random(20_000) * 1e-6, np.array([0.0, -0.0, -1.0])]
+    )
+    return x, t
+
+
+def test_portable_log_and_exp_are_within_one_ulp() -> None:
+    x, t = _log_exp_arguments()
+    logs, exps = _log_exp(x, t)
+    assert np.all(np.abs(logs - np.log(x)) <= np.spacing(np.abs(np.log(x))))
+    normal = np.exp(t) > 2.3e-308  # below, the result is subnormal: compare absolutely
+    assert np.all(np.abs(exps - np.exp(t))[normal] <= np.spacing(np.exp(t))[normal])
+    assert np.all(np.abs(exps - np.exp(t))[~normal] <= 2.0**-1074)
+    special_values = _log_exp(np.array([0.0]), np.array([0.0, -745.2, -800.0, -1e300, -np.inf]))
+    assert special_values[0][0] == -np.inf
+    assert list(special_values[1]) == [1.0, 0.0, 0.0, 0.0, 0.0]
+
+
+def test_portable_log_and_exp_equal_their_plain_python_transcription() -> None:
+    x, t = _log_exp_arguments()
+    logs, exps = _log_exp(x[::50], t[::50])
+    assert [reference.log(float(value)) for value in x[::50]] == list(logs)
+    assert [reference.exp(float(value)) for value in t[::50]] == list(exps)
+
+
+@pytest.mark.parametrize("d", [2.0 / 3.0, 1.0, 7.0 / 6.0, 5.0, 1e4])
+def test_the_gamma_squeeze_lies_below_the_acceptance_probability(d: float) -> None:
+    # Accept iff ln u < 3 d psi(t), psi(t) = ln(1 + t) - t + t^2/2 - t^3/3 (coordinator/gamma.py):
+    # the squeeze s = 1 + 3 d L(t) must not exceed exp(3 d psi(t)), here at 40 digits.
+    small = np.geomspace(1e-6, 0.1, 200)
+    with localcontext(Context(prec=40)):
+        for t in np.concatenate([np.linspace(-0.75, 3.0, 3001), small, -small]):
+            exact = Decimal(float(t))
+            psi = (1 + exact).ln() - exact + exact**2 / 2 - exact**3 / 3
+            assert gamma._squeeze(d, float(t)) == reference.squeeze(d, float(t))
+            squeeze = Decimal(reference.squeeze(d, float(t)))
+            # Up to the rounding of the double squeeze (it tends to 1 as t -> 0).
+            assert squeeze <= (3 * Decimal(d) * psi).exp() * (1 + Decimal(1e-15)), t
+    assert reference.squeeze(d, -0.7500001) == -np.inf
