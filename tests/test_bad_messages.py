@@ -51,8 +51,7 @@ def test_garbage_on_every_key_is_rejected_and_the_run_is_unharmed(tmp_path: Path
     try:
         assert wait_for(lambda: _can_connect(port), 120, interval=0.2)
         session = client(port)
-        experiment = None
-        assert wait_for(lambda: (experiment := find_experiment(session)) is not None, 60)
+        assert wait_for(lambda: find_experiment(session) is not None, 60)
         experiment = find_experiment(session)
         bad_payloads = [
             b"\xc1 not msgpack",

@@ -18,8 +18,8 @@ from coordinator.critics import variant_names
 from coordinator.records import RunConfig
 from coordinator.run import Run
 from tests.processes import (
-    count,
     coordinator_command,
+    count,
     environment,
     free_port,
     generation_rows,
