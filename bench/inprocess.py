@@ -1,0 +1,230 @@
+"""Per-generation cost of every variant, in one process, split into its pieces.
+
+The bench drives a real :class:`coordinator.run.Run` and times one *step* (one batch: the 50
+training episodes of generation g plus the logging episode of g - 1) by calling exactly what
+``Run.next_batch`` / ``Run.apply`` / ``Run._train`` call, in the same order, on the same data,
+with ``time.perf_counter`` around each piece:
+
+- ``batch``:   ``run.next_batch()`` (shuffle, seeds, float32 copies of the populations);
+- ``rollout``: ``common.domain.rollout`` of that batch (51 episodes = 20,400 rover-steps);
+- ``log``:     ``run._log`` (the critic's F of the logging episode, the generation row);
+- ``critic``:  ``run.critic.train_and_score`` (critic update + scoring of 50 teams);
+- ``cem``:     ``coordinator.cem.update`` (8 Dirichlet fits + resampling);
+- ``other``:   the rest of ``apply``/``_train`` (shuffle orders again, lambda, seeds, stats);
+- ``total``:   the whole step, ``next_batch`` to the end of ``apply``.
+
+After the timed generations, a second Run of the same config is driven by the plain
+``next_batch``/``apply`` loop and its GenerationRecords (all but ``train_seconds``), CEM state
+and critic tables must equal the bench's bit for bit: the bench measures the real thing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import statistics
+import time
+
+import numpy as np
+
+from common.constants import N_ROVERS, N_STEPS, N_TEAMS
+from common.domain import rollout
+from common.rng import PURPOSE_CEM_SAMPLING, stream_seeds
+from coordinator import cem, checkpoint
+from coordinator.records import GenerationRecord, RunConfig
+from coordinator.run import Run, _PendingStatistics, warm_up
+
+PHASES = ("batch", "rollout", "log", "critic", "cem", "other", "total")
+_clock = time.perf_counter
+
+
+def roll(batch) -> object:
+    return rollout(
+        batch.move_populations,
+        batch.target_populations,
+        batch.move_members,
+        batch.target_members,
+        batch.seeds,
+        batch.sensing,
+    )
+
+
+def timed_step(
+    run: Run, marks: dict[str, tuple[float, float]] | None = None
+) -> tuple[GenerationRecord | None, dict[str, float], int]:
+    """One step of ``run`` as Run.next_batch + Run.apply do it, timed piece by piece.
+
+    Returns (the generation row or None, seconds per phase, rover-steps rolled out); fills
+    ``marks`` (if given) with each phase's (start, end) clock readings.
+    """
+    t_start = _clock()
+    batch = run.next_batch()
+    t_batch = _clock()
+    trajectories = roll(batch)
+    t_rollout = _clock()
+    # --- Run.apply, line for line (the final-evaluation step is never timed) ---
+    started = _clock()
+    if trajectories.episodes != run.expected_episodes():
+        raise AssertionError("episode count mismatch")
+    if run._has_evaluation():
+        raise AssertionError("the bench must stop before the final evaluation step")
+    record = None
+    t_log0 = _clock()
+    if run._has_logging():
+        record = run._log(trajectories.select(slice(-1, None)))
+    t_log = _clock()
+    critic_s = cem_s = 0.0
+    t0 = t1 = t2 = t3 = t_log
+    if run._has_training():
+        # --- Run._train, line for line ---
+        training = trajectories.select(slice(0, N_TEAMS))
+        generation = run.step
+        move_order, target_order = run._shuffle_orders(generation)
+        trace_lambda = run.critic.lambda_for(generation)
+        t0 = _clock()
+        move_fitness, target_fitness = run.critic.train_and_score(training, generation)
+        t1 = _clock()
+        sampling = stream_seeds(run.config.seed, PURPOSE_CEM_SAMPLING, generation, 2 * N_ROVERS)
+        t2 = _clock()
+        run.cem_state = cem.update(
+            run.cem_state,
+            move_fitness,
+            target_fitness,
+            move_order,
+            target_order,
+            sampling[:N_ROVERS],
+            sampling[N_ROVERS:],
+        )
+        t3 = _clock()
+        critic_s, cem_s = t1 - t0, t3 - t2
+        returns = training.returns()
+        both = np.concatenate([move_fitness.ravel(), target_fitness.ravel()])
+        run._pending = _PendingStatistics(
+            trace_lambda=trace_lambda,
+            mean_fitness=float(both.mean()),
+            best_fitness=float(both.max()),
+            mean_return=float(returns.mean()),
+            best_return=float(returns.max()),
+            train_seconds=_clock() - started,
+        )
+    run.step += 1
+    t_end = _clock()
+    seconds = {
+        "batch": t_batch - t_start,
+        "rollout": t_rollout - t_batch,
+        "log": t_log - t_log0,
+        "critic": critic_s,
+        "cem": cem_s,
+        "total": t_end - t_start,
+    }
+    seconds["other"] = seconds["total"] - sum(seconds[p] for p in PHASES[:5])
+    if marks is not None:
+        marks.update(batch=(t_start, t_batch), rollout=(t_batch, t_rollout), log=(t_log0, t_log),
+                     critic=(t0, t1), cem=(t2, t3), total=(t_start, t_end))
+    return record, seconds, trajectories.episodes * N_ROVERS * N_STEPS
+
+
+def plain_step(run: Run) -> GenerationRecord | None:
+    """The coordinator's own loop: next_batch, rollout, apply."""
+    return run.apply(roll(run.next_batch()))
+
+
+def _strip(record: GenerationRecord | None) -> GenerationRecord | None:
+    return None if record is None else dataclasses.replace(record, train_seconds=0.0)
+
+
+def _same_state(a: Run, b: Run) -> bool:
+    for name in ("move_alpha", "target_alpha", "move_policies", "target_policies"):
+        if not np.array_equal(getattr(a.cem_state, name), getattr(b.cem_state, name)):
+            return False
+    sa, sb = a.critic.state(), b.critic.state()
+    return sa.keys() == sb.keys() and all(np.array_equal(sa[k], sb[k]) for k in sa)
+
+
+def measure_variant(
+    variant: str, burn_in: int, generations: int, rounds: int, verify: bool = True
+) -> dict[str, object]:
+    """Median ms per phase over ``generations`` timed steps (after ``burn_in``), ``rounds``
+    times with different seeds; round 0 is checked against a plain Run."""
+    warm_up([variant])
+    per_phase: dict[str, list[float]] = {phase: [] for phase in PHASES}
+    rover_steps: list[int] = []
+    round_totals: list[float] = []
+    verified = None
+    checkpoint_ms = checkpoint_bytes = None
+    for round_index in range(rounds):
+        config = RunConfig(variant, seed=1000 + round_index, sensing=0,
+                           generations=burn_in + generations + 2)
+        run = Run(1, config)
+        records = []
+        for _ in range(burn_in):
+            records.append(_strip(timed_step(run)[0]))
+        totals = []
+        for _ in range(generations):
+            record, seconds, steps = timed_step(run)
+            records.append(_strip(record))
+            for phase in PHASES:
+                per_phase[phase].append(seconds[phase])
+            totals.append(seconds["total"])
+            rover_steps.append(steps)
+        round_totals.append(statistics.median(totals) * 1e3)
+        if round_index == 0:
+            if verify:
+                reference = Run(1, config)
+                expected = [_strip(plain_step(reference)) for _ in range(len(records))]
+                verified = expected == records and _same_state(run, reference)
+                if not verified:
+                    raise AssertionError(f"{variant}: bench step differs from Run.apply")
+            checkpoint_ms, checkpoint_bytes = _checkpoint_cost(run)
+    medians = {phase: statistics.median(values) * 1e3 for phase, values in per_phase.items()}
+    steps = statistics.median(rover_steps)
+    rollout_s = statistics.median(per_phase["rollout"])
+    return {
+        "variant": variant,
+        "generations_timed": generations * rounds,
+        "burn_in": burn_in,
+        "rounds": rounds,
+        "median_ms": medians,
+        "p90_total_ms": float(np.percentile(np.array(per_phase["total"]) * 1e3, 90)),
+        "round_median_total_ms": round_totals,
+        "compute_ms": medians["rollout"] + medians["critic"] + medians["cem"],
+        "rover_steps_per_batch": steps,
+        "rover_steps_per_s": steps / rollout_s,
+        "identical_to_run_apply": verified,
+        "checkpoint_dump_ms": checkpoint_ms,
+        "checkpoint_bytes": checkpoint_bytes,
+    }
+
+
+def _checkpoint_cost(run: Run) -> tuple[float, int]:
+    """What a checkpoint of this run costs the service loop (coordinator/checkpoint.dump)."""
+    samples = []
+    blob = b""
+    for _ in range(3):
+        started = _clock()
+        blob = checkpoint.dump(run)
+        samples.append((_clock() - started) * 1e3)
+    return statistics.median(samples), len(blob)
+
+
+def measure_all(
+    variants: list[str], burn_in: int, generations: int, rounds: int, progress=None
+) -> dict[str, dict[str, object]]:
+    results = {}
+    for variant in variants:
+        if progress is not None:
+            progress(f"in-process: {variant}")
+        results[variant] = measure_variant(variant, burn_in, generations, rounds)
+    return results
+
+
+def rollout_summary(results: dict[str, dict[str, object]]) -> dict[str, float]:
+    """Rover-steps per second over every variant's batches (median of per-variant medians)."""
+    rates = [float(r["rover_steps_per_s"]) for r in results.values()]
+    return {
+        "rover_steps_per_s_median": statistics.median(rates),
+        "rover_steps_per_s_min": min(rates),
+        "rover_steps_per_s_max": max(rates),
+        "rover_steps_per_batch": float(
+            statistics.median(float(r["rover_steps_per_batch"]) for r in results.values())
+        ),
+    }

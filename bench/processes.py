@@ -1,0 +1,238 @@
+"""End-to-end figures: ``bfc-coordinator start`` as a subprocess, watched from outside.
+
+Each measured run is ``[sys.executable, "-m", "coordinator.cli", "start", ...]`` with ``--quiet``,
+a free loopback port and a database in a temp folder. While it runs the bench polls, every
+0.1 s:
+
+- the database (read-only SQLite connection, WAL) until the first ``generations`` row is
+  visible: *time to first generation* (it includes up to one flush interval, 0.5 s, of the
+  coordinator buffering rows: what a user querying the database sees);
+- ``/proc/<pid>/stat`` of the coordinator (utime + stime: its own CPU, all threads) and of its
+  children (found by the ppid field of every ``/proc/*/stat``: the local workers, which are
+  ``python -m workers.cli`` processes it starts and waits for). The last sample of each
+  process before it exits is its CPU time (at most one 0.1 s poll early); the sample taken at
+  the first generation row splits off the start-up (imports, kernel loading, spawning).
+
+When the coordinator exits, ``os.wait4`` returns its rusage, which is exact and covers the
+coordinator plus every child it waited for (the workers): a cross-check of the sampled sum.
+CPU share = CPU seconds / wall seconds (1.0 = one core busy), and / (wall x cores) of the
+machine.
+"""
+
+from __future__ import annotations
+
+import os
+import sqlite3
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from bench.machine import REPO, source_digest
+from bench.messaging import free_port
+
+_POLL = 0.1
+_TICKS = os.sysconf("SC_CLK_TCK")
+
+
+def read_stat(pid: int) -> tuple[int, float] | None:
+    """(ppid, utime + stime in seconds) of a live process, None if it is gone."""
+    try:
+        data = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = data[data.rindex(")") + 2 :].split()  # fields 3.. (comm may hold spaces)
+    return int(fields[1]), (int(fields[11]) + int(fields[12])) / _TICKS
+
+
+def children_of(pid: int) -> dict[int, float]:
+    """CPU seconds of every live child of ``pid``."""
+    found = {}
+    for entry in os.scandir("/proc"):
+        if entry.name.isdigit():
+            stat = read_stat(int(entry.name))
+            if stat is not None and stat[0] == pid:
+                found[int(entry.name)] = stat[1]
+    return found
+
+
+def _generation_rows(db_path: Path) -> int:
+    """Generation rows visible in the database now (0 if it or its schema is not there yet)."""
+    if not db_path.exists():
+        return 0
+    try:
+        connection = sqlite3.connect(f"file:{db_path}?mode=ro", uri=True, timeout=0.2)
+        try:
+            return int(connection.execute("SELECT count(*) FROM generations").fetchone()[0])
+        finally:
+            connection.close()
+    except sqlite3.Error:
+        return 0
+
+
+def _run_summary(db_path: Path) -> dict[str, object]:
+    connection = sqlite3.connect(f"file:{db_path}?mode=ro", uri=True, timeout=5.0)
+    try:
+        generations = connection.execute("SELECT count(*) FROM generations").fetchone()[0]
+        statuses = dict(connection.execute("SELECT status, count(*) FROM runs GROUP BY status"))
+        train = connection.execute(
+            "SELECT avg(train_seconds) * 1000, max(train_seconds) * 1000 FROM generations"
+        ).fetchone()
+    finally:
+        connection.close()
+    return {
+        "generation_rows": int(generations),
+        "run_statuses": statuses,
+        "train_ms_mean": train[0],
+        "train_ms_max": train[1],
+    }
+
+
+def run_coordinator(
+    arguments: list[str],
+    workdir: Path,
+    env: dict[str, str] | None = None,
+    timeout: float = 900.0,
+    launcher: list[str] | None = None,
+) -> dict[str, object]:
+    """Run ``bfc-coordinator start ARGUMENTS --quiet --listen ... --db ...`` and measure it
+    (``launcher`` replaces ``-m coordinator.cli``, e.g. to run it under a profiler)."""
+    db_path = workdir / "results.db"
+    listen = f"tcp/127.0.0.1:{free_port()}"
+    command = [sys.executable, *(launcher or ["-m", "coordinator.cli"]), "start", *arguments,
+               "--quiet", "--listen", listen, "--db", str(db_path)]
+    log_path = workdir / "coordinator.log"
+    with open(log_path, "wb") as log:
+        started = time.perf_counter()
+        process = subprocess.Popen(command, cwd=REPO, env=env, stdin=subprocess.DEVNULL,
+                                   stdout=log, stderr=subprocess.STDOUT)
+        first_row = None
+        own = 0.0
+        workers: dict[int, float] = {}
+        at_first_row: tuple[float, float] | None = None
+        while True:
+            pid, status, usage = os.wait4(process.pid, os.WNOHANG)
+            now = time.perf_counter()
+            if pid:
+                break
+            if now - started > timeout:
+                process.kill()  # only the process this function started
+                pid, status, usage = os.wait4(process.pid, 0)
+                process.returncode = os.waitstatus_to_exitcode(status)
+                raise TimeoutError(f"{' '.join(command)} took longer than {timeout} s")
+            stat = read_stat(process.pid)
+            if stat is not None:
+                own = stat[1]
+            workers.update(children_of(process.pid))
+            if first_row is None and _generation_rows(db_path) > 0:
+                first_row = now
+                at_first_row = (own, sum(workers.values()))
+            time.sleep(_POLL)
+        ended = time.perf_counter()
+    process.returncode = os.waitstatus_to_exitcode(status)
+    if process.returncode != 0:
+        tail = log_path.read_text(errors="replace")[-3000:]
+        raise RuntimeError(f"coordinator exited with {process.returncode}:\n{tail}")
+    exact = usage.ru_utime + usage.ru_stime
+    worker_cpu = sum(workers.values())
+    result: dict[str, object] = {
+        "command": command,
+        "wall_start_to_exit_s": ended - started,
+        "time_to_first_generation_s": None if first_row is None else first_row - started,
+        "cpu_coordinator_s": own,
+        "cpu_workers_s": worker_cpu,
+        "worker_processes": len(workers),
+        "cpu_total_wait4_s": exact,
+        "cpu_unaccounted_s": exact - own - worker_cpu,
+        "cores": os.cpu_count(),
+        **_run_summary(db_path),
+    }
+    wall = ended - started
+    result["coordinator_cores_used"] = own / wall
+    result["workers_cores_used"] = worker_cpu / wall
+    if first_row is not None and at_first_row is not None:
+        window = ended - first_row
+        result["serving_window_s"] = window
+        result["serving_coordinator_cores_used"] = (own - at_first_row[0]) / window
+        result["serving_workers_cores_used"] = (worker_cpu - at_first_row[1]) / window
+        result["serving_coordinator_cpu_ms_per_generation"] = (
+            1e3 * (own - at_first_row[0]) / max(1, int(result["generation_rows"]))
+        )
+    return result
+
+
+def ensure_warm(variants: list[str], initial_digest: str) -> dict[str, object]:
+    """If someone edited bfc's sources since the bench started (numba then recompiles the
+    edited files' kernels), load/compile these variants' kernels into the inherited numba cache
+    in an untimed child first, so that the timed run finds a warm cache."""
+    digest = source_digest()
+    if digest == initial_digest:
+        return {"digest": digest, "source_changed_since_start": False, "prewarm_s": 0.0}
+    started = time.perf_counter()
+    code = "import sys; from coordinator.run import warm_up; warm_up(sys.argv[1:])"
+    subprocess.run([sys.executable, "-c", code, *variants], cwd=REPO, check=True,
+                   stdin=subprocess.DEVNULL, capture_output=True)
+    return {"digest": digest, "source_changed_since_start": True,
+            "prewarm_s": time.perf_counter() - started}
+
+
+def sweep(variants: list[str], runs: int, generations: int, workers: int,
+          initial_digest: str) -> dict[str, object]:
+    """An R-runs-per-variant sweep: aggregate generations per second."""
+    cache = ensure_warm(variants, initial_digest)
+    with tempfile.TemporaryDirectory(prefix="bfc-bench-sweep-") as folder:
+        result = run_coordinator(
+            ["--variant", ",".join(variants), "--runs", str(runs),
+             "--generations", str(generations), "--workers", str(workers)],
+            Path(folder),
+        )
+    total = int(result["generation_rows"])
+    result.update(
+        variants=variants, runs=len(variants) * runs, generations_per_run=generations,
+        workers=workers, cache=cache,
+        generations_per_s=total / result["serving_window_s"],
+        generations_per_s_start_to_exit=total / result["wall_start_to_exit_s"],
+    )
+    return result
+
+
+def start_times(warm_repeats: int, empty_cache: Path | None = None) -> dict[str, object]:
+    """Time to first generation with an empty numba cache (``empty_cache``, else a fresh temp
+    folder), then ``warm_repeats`` times with that cache warm."""
+    arguments = ["--variant", "bidi_ens_td_lambda", "--generations", "5"]
+    with tempfile.TemporaryDirectory(prefix="bfc-bench-numba-") as temporary:
+        cache = str(empty_cache or temporary)
+        if any(path.is_file() for path in Path(cache).rglob("*")):
+            raise RuntimeError(f"{cache} is not empty: no cold start possible")
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        attempts = []
+        for index in range(1 + warm_repeats):
+            with tempfile.TemporaryDirectory(prefix="bfc-bench-start-") as folder:
+                attempts.append(run_coordinator(arguments, Path(folder), env=env))
+            attempts[-1]["cache"] = "cold" if index == 0 else "warm"
+            attempts[-1]["numba_cache_dir"] = cache
+    warm = [a["time_to_first_generation_s"] for a in attempts[1:]]
+    return {
+        "command": attempts[0]["command"],
+        "cold_first_generation_s": attempts[0]["time_to_first_generation_s"],
+        "cold_start_to_exit_s": attempts[0]["wall_start_to_exit_s"],
+        "warm_first_generation_s": min(warm),
+        "warm_first_generation_all_s": warm,
+        "warm_start_to_exit_s": min(a["wall_start_to_exit_s"] for a in attempts[1:]),
+        "attempts": attempts,
+    }
+
+
+def single_run(initial_digest: str, generations: int | None = None) -> dict[str, object]:
+    """The README's main job: one bidi_ens_td_lambda run with defaults (6000 generations,
+    one local worker per core), warm cache, wall time from start to exit."""
+    cache = ensure_warm(["bidi_ens_td_lambda"], initial_digest)
+    arguments = ["--variant", "bidi_ens_td_lambda"]
+    if generations is not None:
+        arguments += ["--generations", str(generations)]
+    with tempfile.TemporaryDirectory(prefix="bfc-bench-single-") as folder:
+        result = run_coordinator(arguments, Path(folder), timeout=1800.0)
+    result["cache"] = cache
+    result["generations_per_s"] = result["generation_rows"] / result["serving_window_s"]
+    return result
