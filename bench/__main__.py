@@ -21,6 +21,7 @@ import argparse
 import json
 import os
 import shutil
+import signal
 import sys
 import tempfile
 import time
@@ -91,6 +92,8 @@ def main(argv: list[str] | None = None) -> int:
         cache, owned = Path(tempfile.mkdtemp(prefix="bfc-bench-numba-")), True
     # Before any bfc module is imported: common/numba_cache.py lets this setting win.
     os.environ["NUMBA_CACHE_DIR"] = str(cache)
+    # SIGTERM unwinds like Ctrl-C, so that child coordinators are stopped and temp folders go.
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     try:
         return run(args, cache)
     finally:

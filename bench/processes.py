@@ -8,10 +8,12 @@ a free loopback port and a database in a temp folder. While it runs the bench po
   visible: *time to first generation* (it includes up to one flush interval, 0.5 s, of the
   coordinator buffering rows: what a user querying the database sees);
 - ``/proc/<pid>/stat`` of the coordinator (utime + stime: its own CPU, all threads) and of its
-  children (found by the ppid field of every ``/proc/*/stat``: the local workers, which are
-  ``python -m workers.cli`` processes it starts and waits for). The last sample of each
-  process before it exits is its CPU time (at most one 0.1 s poll early); the sample taken at
-  the first generation row splits off the start-up (imports, kernel loading, spawning).
+  children (the local workers, ``python -m workers.cli`` processes it starts and waits for),
+  listed by ``/proc/<pid>/task/*/children`` (or, without it, by the ppid field of every
+  ``/proc/*/stat``). The last sample of each process before it exits is its CPU time (at most
+  one 0.1 s poll early); the sample taken at the first generation row splits off the start-up
+  (imports, kernel loading, spawning). The bench's own CPU while watching is reported
+  (``bench_monitor_cpu_s``): it competes for the same cores.
 
 When the coordinator exits, ``os.wait4`` returns its rusage, which is exact and covers the
 coordinator plus every child it waited for (the workers): a cross-check of the sampled sum.
@@ -22,6 +24,7 @@ machine.
 from __future__ import annotations
 
 import os
+import resource
 import sqlite3
 import subprocess
 import sys
@@ -47,13 +50,25 @@ def read_stat(pid: int) -> tuple[int, float] | None:
 
 
 def children_of(pid: int) -> dict[int, float]:
-    """CPU seconds of every live child of ``pid``."""
+    """CPU seconds of every live child of ``pid``: the kernel's list of each of its threads'
+    children (``/proc/PID/task/TID/children``), else a scan of every ``/proc/*/stat``."""
+    pids: set[int] = set()
+    try:
+        for task in os.scandir(f"/proc/{pid}/task"):
+            try:
+                pids.update(int(c) for c in Path(task.path, "children").read_text().split())
+            except OSError:  # the thread ended meanwhile
+                continue
+        listed = True
+    except OSError:
+        listed = False
+    if not listed or not Path(f"/proc/{pid}/task/{pid}/children").exists():
+        pids = {int(e.name) for e in os.scandir("/proc") if e.name.isdigit()}
     found = {}
-    for entry in os.scandir("/proc"):
-        if entry.name.isdigit():
-            stat = read_stat(int(entry.name))
-            if stat is not None and stat[0] == pid:
-                found[int(entry.name)] = stat[1]
+    for child in pids:
+        stat = read_stat(child)
+        if stat is not None and stat[0] == pid:
+            found[child] = stat[1]
     return found
 
 
@@ -103,6 +118,7 @@ def run_coordinator(
     command = [sys.executable, *(launcher or ["-m", "coordinator.cli"]), "start", *arguments,
                "--quiet", "--listen", listen, "--db", str(db_path)]
     log_path = workdir / "coordinator.log"
+    monitor = resource.getrusage(resource.RUSAGE_SELF)
     with open(log_path, "wb") as log:
         started = time.perf_counter()
         process = subprocess.Popen(command, cwd=REPO, env=env, stdin=subprocess.DEVNULL,
@@ -111,25 +127,32 @@ def run_coordinator(
         own = 0.0
         workers: dict[int, float] = {}
         at_first_row: tuple[float, float] | None = None
-        while True:
-            pid, status, usage = os.wait4(process.pid, os.WNOHANG)
-            now = time.perf_counter()
-            if pid:
-                break
-            if now - started > timeout:
-                process.kill()  # only the process this function started
-                pid, status, usage = os.wait4(process.pid, 0)
-                process.returncode = os.waitstatus_to_exitcode(status)
-                raise TimeoutError(f"{' '.join(command)} took longer than {timeout} s")
-            stat = read_stat(process.pid)
-            if stat is not None:
-                own = stat[1]
-            workers.update(children_of(process.pid))
-            if first_row is None and _generation_rows(db_path) > 0:
-                first_row = now
-                at_first_row = (own, sum(workers.values()))
-            time.sleep(_POLL)
+        try:
+            while True:
+                pid, status, usage = os.wait4(process.pid, os.WNOHANG)
+                now = time.perf_counter()
+                if pid:
+                    break
+                if now - started > timeout:
+                    raise TimeoutError(f"{' '.join(command)} took longer than {timeout} s")
+                stat = read_stat(process.pid)
+                if stat is not None:
+                    own = stat[1]
+                workers.update(children_of(process.pid))
+                if first_row is None and _generation_rows(db_path) > 0:
+                    first_row = now
+                    at_first_row = (own, sum(workers.values()))
+                time.sleep(_POLL)
+        except BaseException:  # timeout, Ctrl-C, SIGTERM: stop the coordinator we started
+            process.terminate()  # it stops its workers and exits cleanly
+            try:
+                process.wait(15)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+            raise
         ended = time.perf_counter()
+    after = resource.getrusage(resource.RUSAGE_SELF)
     process.returncode = os.waitstatus_to_exitcode(status)
     if process.returncode != 0:
         tail = log_path.read_text(errors="replace")[-3000:]
@@ -145,6 +168,8 @@ def run_coordinator(
         "worker_processes": len(workers),
         "cpu_total_wait4_s": exact,
         "cpu_unaccounted_s": exact - own - worker_cpu,
+        "bench_monitor_cpu_s": (after.ru_utime + after.ru_stime)
+        - (monitor.ru_utime + monitor.ru_stime),
         "cores": os.cpu_count(),
         **_run_summary(db_path),
     }
