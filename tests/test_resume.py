@@ -73,10 +73,11 @@ def test_stopped_and_resumed_sweep_equals_an_uninterrupted_one(tmp_path: Path, h
     assert run_coordinator(reference, *ARGUMENTS, "--workers", "2").returncode == 0
 
     db = tmp_path / "stopped.db"
+    stopped_log = (tmp_path / "stopped.log").open("w")
     process = subprocess.Popen(
         coordinator_command(db, free_port(), *ARGUMENTS, "--workers", "2"),
         env=environment(), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL, start_new_session=True,
+        stderr=stopped_log, start_new_session=True,
     )
     try:
         assert wait_for(lambda: count(db, "select count(*) from checkpoints") >= 2
@@ -93,11 +94,20 @@ def test_stopped_and_resumed_sweep_equals_an_uninterrupted_one(tmp_path: Path, h
             os.killpg(process.pid, signal.SIGKILL)
     assert count(db, "select count(*) from generations") < 600
 
-    resumed = subprocess.run(
-        [sys.executable, "-m", "coordinator.cli", "resume", "--db", str(db), "--listen",
-         f"tcp/127.0.0.1:{free_port()}", "--workers", "2", "--quiet"],
-        capture_output=True, text=True, timeout=300, env=environment(), stdin=subprocess.DEVNULL,
-    )
+    stopped_log.close()
+    try:
+        resumed = subprocess.run(
+            [sys.executable, "-m", "coordinator.cli", "resume", "--db", str(db), "--listen",
+             f"tcp/127.0.0.1:{free_port()}", "--workers", "2", "--quiet"],
+            capture_output=True, text=True, timeout=300, env=environment(),
+            stdin=subprocess.DEVNULL,
+        )
+    except subprocess.TimeoutExpired as error:  # say what both coordinators logged
+        stderr = error.stderr.decode(errors="replace") if error.stderr else ""
+        stopped = (tmp_path / "stopped.log").read_text(errors="replace")
+        pytest.fail(f"resume did not finish in 300 s.\n--- stopped coordinator (tail):\n"
+                    f"{stopped[-3000:]}\n--- resumed coordinator:\n{stderr[:6000]}\n...\n"
+                    f"{stderr[-3000:]}")
     assert resumed.returncode == 0, resumed.stderr
     assert count(db, "select count(*) from runs where status = 'completed'") == 2
     assert generation_rows(db) == generation_rows(reference)

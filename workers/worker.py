@@ -26,6 +26,8 @@ from common.domain import rollout
 from common.errors import ProtocolError
 
 log = logging.getLogger("bfc.worker")
+#: how many times a result is sent when its answer does not arrive
+RESULT_ATTEMPTS = 3
 
 
 @dataclass
@@ -172,15 +174,34 @@ class Worker:
                 batch_id=batch_id or "?",
                 error="".join(traceback.format_exception_only(error)).strip(),
             )
-        for reply in self.session.get(
-            protocol.key_result(experiment),
-            payload=payload,
-            timeout=self.options.request_timeout_seconds,
-        ):
-            if reply.ok is None:
-                log.warning(
-                    "coordinator rejected result of %s: %s",
-                    batch_id,
-                    reply.err.payload.to_bytes()[:200] if reply.err else "?",
-                )
+        self._send_result(experiment, batch_id, payload)
         self.batches_done += 1
+
+    def _send_result(self, experiment: str, batch_id: str, payload: bytes) -> None:
+        """Send a result until the coordinator answers it. A result whose answer is lost (the
+        query timed out) is sent again, up to ``RESULT_ATTEMPTS`` times: the coordinator
+        acknowledges a repeat as a duplicate, so sending twice is harmless, while giving up
+        would leave the batch to its deadline."""
+        for attempt in range(1, RESULT_ATTEMPTS + 1):
+            if self.stop.is_set():
+                return
+            for reply in self.session.get(
+                protocol.key_result(experiment),
+                payload=payload,
+                timeout=self.options.request_timeout_seconds,
+            ):
+                if reply.ok is not None:
+                    return
+                error = reply.err.payload.to_bytes() if reply.err else b""
+                try:
+                    reason = protocol.unpack(error, experiment).get("reason", "?")
+                except ProtocolError:
+                    reason = None  # not the coordinator's answer: Zenoh's own (a timeout)
+                if reason is not None:
+                    log.warning("coordinator rejected result of %s: %s", batch_id, reason)
+                    return
+            then = "sending it again" if attempt < RESULT_ATTEMPTS else "leaving it to its deadline"
+            log.warning(
+                "no answer to the result of %s (attempt %d of %d); %s",
+                batch_id, attempt, RESULT_ATTEMPTS, then,
+            )
