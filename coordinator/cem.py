@@ -39,6 +39,7 @@ from common.constants import (
     SMOOTHING,
 )
 from coordinator.dirichlet import sample_into, solve_rows
+from coordinator.parallel import Split, run_pieces
 
 #: The smallest positive double (subnormal), added before taking logs of policy entries.
 TINY = 5e-324
@@ -237,12 +238,14 @@ def update(
     target_order: np.ndarray,
     sample_seeds_move: np.ndarray,
     sample_seeds_target: np.ndarray,
+    split: Split | None = None,
 ) -> CemState:
     """One generation's CEM update and reinsertion of all 8 populations (SPEC 2, 3).
 
     move_fitness, target_fitness: float64[50, 4], fitness of team k's member of rover i.
     move_order, target_order: int64[4, 50], team k used member order[i, k] of rover i.
     sample_seeds_move, sample_seeds_target: uint64[4], this generation's sampling streams.
+    split: run the moving and the targeting update on two threads (same numbers).
     Returns a new CemState; ``state`` is not modified.
     """
     arguments = {
@@ -261,10 +264,10 @@ def update(
             _seeds(sample_seeds_target, "sample_seeds_target"),
         ),
     }
-    new = {}
-    for kind, (alpha, policies, fitness, order, seeds) in arguments.items():
-        alpha_new = np.empty_like(alpha)
-        policies_new = np.empty_like(policies)
-        _update_kind(alpha, policies, fitness, order, seeds, alpha_new, policies_new)
-        new[kind] = (alpha_new, policies_new)
+    new = {kind: (np.empty_like(alpha), np.empty_like(policies))
+           for kind, (alpha, policies, *_) in arguments.items()}
+    # The two kinds are independent: with a split they run on two threads (coordinator/parallel).
+    run_pieces(split, [
+        lambda kind=kind: _update_kind(*arguments[kind], *new[kind]) for kind in arguments
+    ])
     return CemState(*_frozen(new["move"][0], new["target"][0], new["move"][1], new["target"][1]))

@@ -44,6 +44,7 @@ from common.trajectories import Trajectories
 from coordinator import cem
 from coordinator.critics import FitnessCritic, create_critic
 from coordinator.dirichlet import sample_into
+from coordinator.parallel import Split
 from coordinator.records import EvaluationRecord, GenerationRecord, RunConfig
 
 
@@ -161,8 +162,13 @@ class Run:
 
     # -- what came back ----------------------------------------------------------------------
 
-    def apply(self, trajectories: Trajectories) -> GenerationRecord | None:
-        """Consume the current step's trajectories; return the finished generation's row."""
+    def apply(
+        self, trajectories: Trajectories, split: Split | None = None
+    ) -> GenerationRecord | None:
+        """Consume the current step's trajectories; return the finished generation's row.
+
+        ``split``: run the critic and CEM kernels in independent pieces on more threads when
+        cores are idle (coordinator/parallel.py); the results are the same either way."""
         started = time.perf_counter()
         if trajectories.episodes != self.expected_episodes():
             raise ValueError(
@@ -180,7 +186,7 @@ class Run:
         if self._has_logging():
             record = self._log(trajectories.select(slice(-1, None)))
         if self._has_training():
-            self._train(trajectories.select(slice(0, N_TEAMS)), started)
+            self._train(trajectories.select(slice(0, N_TEAMS)), started, split)
         self.step += 1
         return record
 
@@ -209,11 +215,11 @@ class Run:
             train_seconds=pending.train_seconds,
         )
 
-    def _train(self, training: Trajectories, started: float) -> None:
+    def _train(self, training: Trajectories, started: float, split: Split | None) -> None:
         generation = self.step
         move_order, target_order = self._shuffle_orders(generation)
         trace_lambda = self.critic.lambda_for(generation)
-        move_fitness, target_fitness = self.critic.train_and_score(training, generation)
+        move_fitness, target_fitness = self.critic.train_and_score(training, generation, split)
         sampling = stream_seeds(self.config.seed, PURPOSE_CEM_SAMPLING, generation, 2 * N_ROVERS)
         self.cem_state = cem.update(
             self.cem_state,
@@ -223,6 +229,7 @@ class Run:
             target_order,
             sampling[:N_ROVERS],
             sampling[N_ROVERS:],
+            split,
         )
         returns = training.returns()
         both = np.concatenate([move_fitness.ravel(), target_fitness.ravel()])

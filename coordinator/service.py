@@ -24,6 +24,7 @@ import zenoh
 from common import protocol
 from common.errors import ProtocolError
 from coordinator import checkpoint
+from coordinator.parallel import Split
 from coordinator.run import Run
 from coordinator.scheduler import Outcome, Scheduler
 from coordinator.storage import DatabaseLockedError, ResultsStore
@@ -84,6 +85,14 @@ class Coordinator:
         self._busy: set[int] = set()
         self._pool = ThreadPoolExecutor(
             max_workers=self.options.apply_threads, thread_name_prefix="bfc-apply"
+        )
+        # A second pool for the pieces of a split apply (coordinator/parallel.py): a piece
+        # queued on the apply pool could wait behind the very apply that is waiting for it.
+        helpers = self.options.apply_threads - 1
+        self._split = (
+            Split(ThreadPoolExecutor(max_workers=helpers, thread_name_prefix="bfc-split"))
+            if helpers > 0
+            else None
         )
         self.stop_requested = threading.Event()
 
@@ -300,16 +309,20 @@ class Coordinator:
         """Train, evolve and encode the run's next batch on a pool thread (the kernels release
         the GIL), so this thread keeps serving workers meanwhile. A run has at most one batch
         outstanding, so it is never applied twice at once."""
+        # Split a run's apply over the idle cores while other applies use under half of them:
+        # a single run's chain, or a sweep's last runs. Same numbers either way.
+        idle = 2 * len(self._busy) < self.options.apply_threads
+        split = self._split if idle else None
         self._busy.add(run.run_id)
-        future = self._pool.submit(self._apply_and_prepare, run, trajectories)
+        future = self._pool.submit(self._apply_and_prepare, run, trajectories, split)
         future.add_done_callback(
             lambda done, run=run: self._events.put(("applied", (run, done.result())))
         )
 
-    def _apply_and_prepare(self, run: Run, trajectories: Any) -> tuple:
+    def _apply_and_prepare(self, run: Run, trajectories: Any, split: Split | None) -> tuple:
         """(record, (batch id, encoded next batch) or None, error or None); on a pool thread."""
         try:
-            record = run.apply(trajectories)
+            record = run.apply(trajectories, split)
             if run.finished:
                 return record, None, None
             batch = run.next_batch()
@@ -340,6 +353,8 @@ class Coordinator:
     def _drain_applies(self) -> None:
         """Wait for the applies in flight and record their outcomes (on stop)."""
         self._pool.shutdown(wait=True)
+        if self._split is not None:
+            self._split.executor.shutdown(wait=True)
         pending = []
         while True:
             try:

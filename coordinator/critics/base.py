@@ -16,6 +16,7 @@ from typing import ClassVar
 import numpy as np
 
 from common.trajectories import Trajectories
+from coordinator.parallel import Split
 
 
 class FitnessCritic(ABC):
@@ -34,7 +35,7 @@ class FitnessCritic(ABC):
 
     @abstractmethod
     def train_and_score(
-        self, trajectories: Trajectories, generation: int
+        self, trajectories: Trajectories, generation: int, split: Split | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """Train on the teams in episode order and score each right after its own update.
 

@@ -8,7 +8,11 @@ Inputs shared by both kernels:
 
 - observations, moves, target_types: uint8[E, R, T]; rewards: uint8[E, T] (Trajectories)
 - lam: the trace factor of this generation; generation: g, the clock of every decay
-- move_fitness, target_fitness: float64[E, R], written
+- move_fitness, target_fitness: float64[E, R], written (the columns of rovers
+  first_rover..stop_rover-1 only)
+- first_rover, stop_rover: the critics (rovers) to train. Rovers' critics never read each
+  other's tables, so disjoint rover ranges may run on different threads at once and give the
+  same numbers as one call over all rovers (coordinator/parallel.py).
 - tables: the (aggregate, subs) arrays of an EnsembleTables; moving tables have K = 400 keys
   (obs * 5 + move), targeting tables K = 320 (obs * 4 + target), obs-keyed tables K = 80.
   Critic index = rover.
@@ -138,13 +142,15 @@ def train_single_generation(
     noise: float,
     move_fitness: np.ndarray,
     target_fitness: np.ndarray,
+    first_rover: int,
+    stop_rover: int,
 ) -> None:
     """One generation of one plain ensemble per critic, C = V.
 
     ``stepwise`` False: SARSA (forward lambda-returns on the ensemble's own sub-values);
     True: Step-Wise, z_t = G at every step (lam unused).
     """
-    episodes, rovers, steps = observations.shape
+    episodes, _, steps = observations.shape
     keys = np.empty(steps, dtype=np.int64)
     step_rewards = np.empty(steps)
     scratch = np.empty((SCRATCH_ROWS, steps))
@@ -156,7 +162,7 @@ def train_single_generation(
         for t in range(steps):
             step_rewards[t] = rewards[episode, t]
             score += step_rewards[t]
-        for rover in range(rovers):
+        for rover in range(first_rover, stop_rover):
             for policy in range(2):
                 if policy == 0:
                     aggregate, subs = move_aggregate, move_subs
@@ -200,13 +206,15 @@ def train_combined_generation(
     noise: float,
     move_fitness: np.ndarray,
     target_fitness: np.ndarray,
+    first_rover: int,
+    stop_rover: int,
 ) -> None:
     """One generation of Q ensemble + obs ensemble + combined ensemble per critic, C = combined V.
 
     ``advantage`` False: Bidirectional (Q forward, U reverse, z = q + u);
     True: Advantage (Q and V forward, z = q - v).
     """
-    episodes, rovers, steps = observations.shape
+    episodes, _, steps = observations.shape
     keys = np.empty(steps, dtype=np.int64)
     obs_keys = np.empty(steps, dtype=np.int64)
     step_rewards = np.empty(steps)
@@ -218,7 +226,7 @@ def train_combined_generation(
     for episode in range(episodes):
         for t in range(steps):
             step_rewards[t] = rewards[episode, t]
-        for rover in range(rovers):
+        for rover in range(first_rover, stop_rover):
             # U (or V), shared by the rover's two critics (module docstring).
             for t in range(steps):
                 obs_keys[t] = observations[episode, rover, t]

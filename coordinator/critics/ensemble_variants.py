@@ -37,6 +37,7 @@ from coordinator.critics.ensemble_kernels import (
 )
 from coordinator.critics.ensemble_tables import PROCESS_NOISE, EnsembleTables
 from coordinator.critics.schedules import lambda_td0, lambda_td1, lambda_td_lambda
+from coordinator.parallel import Split, rover_ranges, run_pieces
 
 
 def _checked_arrays(trajectories: Trajectories) -> tuple[np.ndarray, ...]:
@@ -151,12 +152,12 @@ class _SingleEnsembleCritic(_EnsembleCritic):
     table_keys = {"move": N_OBS * N_MOVES, "target": N_OBS * N_TARGET_TYPES}
 
     def train_and_score(
-        self, trajectories: Trajectories, generation: int
+        self, trajectories: Trajectories, generation: int, split: Split | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         obs, moves, targets, rewards = _checked_arrays(trajectories)
         self._start_generation(generation)
         move_fitness, target_fitness = self._outputs(trajectories.episodes)
-        train_single_generation(
+        arguments = (
             obs,
             moves,
             targets,
@@ -170,6 +171,10 @@ class _SingleEnsembleCritic(_EnsembleCritic):
             move_fitness,
             target_fitness,
         )
+        run_pieces(split, [
+            lambda rovers=rovers: train_single_generation(*arguments, *rovers)
+            for rovers in rover_ranges(split)
+        ])
         return move_fitness, target_fitness
 
 
@@ -190,13 +195,13 @@ class _CombinedEnsembleCritic(_EnsembleCritic):
         return tables
 
     def train_and_score(
-        self, trajectories: Trajectories, generation: int
+        self, trajectories: Trajectories, generation: int, split: Split | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         obs, moves, targets, rewards = _checked_arrays(trajectories)
         self._start_generation(generation)
         move_fitness, target_fitness = self._outputs(trajectories.episodes)
         obs_table = "v" if self.advantage else "u"
-        train_combined_generation(
+        arguments = (
             obs,
             moves,
             targets,
@@ -213,6 +218,10 @@ class _CombinedEnsembleCritic(_EnsembleCritic):
             move_fitness,
             target_fitness,
         )
+        run_pieces(split, [
+            lambda rovers=rovers: train_combined_generation(*arguments, *rovers)
+            for rovers in rover_ranges(split)
+        ])
         return move_fitness, target_fitness
 
 

@@ -7,6 +7,7 @@ import numpy as np
 from common.constants import N_ROVERS
 from common.trajectories import Trajectories
 from coordinator.critics.base import FitnessCritic, register
+from coordinator.parallel import Split
 
 
 @register
@@ -16,7 +17,7 @@ class NoCritic(FitnessCritic):
     paper_score = (0.9, 0.08)
 
     def train_and_score(
-        self, trajectories: Trajectories, generation: int
+        self, trajectories: Trajectories, generation: int, split: Split | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         return self.evaluate(trajectories)
 

@@ -46,6 +46,7 @@ from coordinator.critics.tables import (
     evaluate_generation,
     train_generation,
 )
+from coordinator.parallel import Split
 
 #: Named tables of state() -> record field.
 _FIELDS = {"value": VALUE, "variance": VARIANCE, "last_generation": LAST}
@@ -124,7 +125,7 @@ class PlainTableCritic(FitnessCritic):
         return parts
 
     def train_and_score(
-        self, trajectories: Trajectories, generation: int
+        self, trajectories: Trajectories, generation: int, split: Split | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         if generation < self._latest_generation:
             # Lazy decay needs a clock that never runs backwards.
