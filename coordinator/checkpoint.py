@@ -78,3 +78,16 @@ def load(run_id: int, config: RunConfig, blob: bytes) -> Run:
     if body.get("evaluation") is not None:
         run.evaluation = EvaluationRecord(**body["evaluation"])
     return run
+
+
+def staggered_clocks(run_ids: list[int], interval: float, now: float) -> dict[int, float]:
+    """When each run counts as last checkpointed, so that the checkpoints come due spread
+    evenly over ``interval`` instead of all in one flush: the k-th of n runs (by id, k from 1)
+    is first due k/n x interval after ``now``, then every interval. A 110-run sweep holds
+    about 0.9 GB of state; written at once, it stalls the service loop for seconds."""
+    ordered = sorted(run_ids)
+    count = len(ordered)
+    return {
+        run_id: now - interval + interval * (position + 1) / count
+        for position, run_id in enumerate(ordered)
+    }

@@ -377,10 +377,14 @@ class Coordinator:
         """Queue checkpoints of the runs whose last one is older than checkpoint_seconds
         (of every unfinished run when ``everything``); they land with the next flush."""
         now = time.monotonic()
+        if not self._checkpointed:  # the first call spreads the runs' due times
+            self._checkpointed = checkpoint.staggered_clocks(
+                list(self.runs), self.options.checkpoint_seconds, now
+            )
         for run in self.runs.values():
             if run.finished or run.run_id in self._busy:
                 continue  # a run being applied on a pool thread is not in a consistent state
-            last = self._checkpointed.setdefault(run.run_id, now)
+            last = self._checkpointed[run.run_id]
             if everything or now - last >= self.options.checkpoint_seconds:
                 self.store.add_checkpoint(run.run_id, run.step, checkpoint.dump(run))
                 self._checkpointed[run.run_id] = now

@@ -122,3 +122,10 @@ def test_resume_with_nothing_to_do_says_so(tmp_path: Path) -> None:
         [sys.executable, "-m", "coordinator.cli", "resume", "--db", str(db), "--quiet"],
         capture_output=True, text=True, timeout=60, env=environment())
     assert done.returncode == 0 and "nothing to resume" in done.stderr
+
+
+def test_checkpoints_come_due_spread_over_the_interval() -> None:
+    clocks = checkpoint.staggered_clocks([7, 3, 5, 9], interval=100.0, now=1000.0)
+    due = {run_id: clock + 100.0 for run_id, clock in clocks.items()}
+    assert due == {3: 1025.0, 5: 1050.0, 7: 1075.0, 9: 1100.0}
+    assert checkpoint.staggered_clocks([1], 300.0, 50.0) == {1: 50.0}
