@@ -12,7 +12,9 @@ a free loopback port and a database in a temp folder. While it runs the bench po
   listed by ``/proc/<pid>/task/*/children`` (or, without it, by the ppid field of every
   ``/proc/*/stat``). The last sample of each process before it exits is its CPU time (at most
   one 0.1 s poll early); the sample taken at the first generation row splits off the start-up
-  (imports, kernel loading, spawning). The bench's own CPU while watching is reported
+  (imports, kernel loading, spawning). The same is sampled per thread
+  (``/proc/<pid>/task/<tid>/stat``) and grouped into the main thread, other Python threads (the
+  apply pool) and Zenoh's named Rust threads. The bench's own CPU while watching is reported
   (``bench_monitor_cpu_s``): it competes for the same cores.
 
 When the coordinator exits, ``os.wait4`` returns its rusage, which is exact and covers the
@@ -72,6 +74,40 @@ def children_of(pid: int) -> dict[int, float]:
     return found
 
 
+def threads_of(pid: int) -> dict[int, tuple[str, float]]:
+    """(thread name, utime + stime) of every live thread of ``pid``: Python threads keep the
+    process name (3.11 does not name OS threads), Zenoh's Rust runtime names its own."""
+    found = {}
+    try:
+        tasks = list(os.scandir(f"/proc/{pid}/task"))
+    except OSError:
+        return found
+    for task in tasks:
+        try:
+            data = Path(task.path, "stat").read_text()
+        except OSError:
+            continue
+        name = data[data.index("(") + 1 : data.rindex(")")]
+        fields = data[data.rindex(")") + 2 :].split()
+        found[int(task.name)] = (name, (int(fields[11]) + int(fields[12])) / _TICKS)
+    return found
+
+
+def _by_thread(pid: int, samples: dict[int, tuple[str, float]]) -> dict[str, float]:
+    """CPU seconds per group: the main thread, other Python threads, each Rust thread name
+    (numbered pools such as ``rx-1`` merged as ``rx-*``)."""
+    groups: dict[str, float] = {}
+    for tid, (name, seconds) in samples.items():
+        if tid == pid:
+            group = "main thread"
+        elif name.startswith("python"):
+            group = "other Python threads"
+        else:
+            group = name.rstrip("0123456789").rstrip("-_") + "-*" if name[-1:].isdigit() else name
+        groups[group] = groups.get(group, 0.0) + seconds
+    return dict(sorted(groups.items(), key=lambda item: -item[1]))
+
+
 def _generation_rows(db_path: Path) -> int:
     """Generation rows visible in the database now (0 if it or its schema is not there yet)."""
     if not db_path.exists():
@@ -126,6 +162,9 @@ def run_coordinator(
         first_row = None
         own = 0.0
         workers: dict[int, float] = {}
+        threads: dict[int, tuple[str, float]] = {}  # coordinator threads, last sample
+        threads_at_first_row: dict[int, tuple[str, float]] = {}
+        worker_threads: dict[int, dict[int, tuple[str, float]]] = {}
         at_first_row: tuple[float, float] | None = None
         try:
             while True:
@@ -139,9 +178,13 @@ def run_coordinator(
                 if stat is not None:
                     own = stat[1]
                 workers.update(children_of(process.pid))
+                threads.update(threads_of(process.pid))
+                for worker in workers:
+                    worker_threads.setdefault(worker, {}).update(threads_of(worker))
                 if first_row is None and _generation_rows(db_path) > 0:
                     first_row = now
                     at_first_row = (own, sum(workers.values()))
+                    threads_at_first_row = dict(threads)
                 time.sleep(_POLL)
         except BaseException:  # timeout, Ctrl-C, SIGTERM: stop the coordinator we started
             process.terminate()  # it stops its workers and exits cleanly
@@ -171,6 +214,10 @@ def run_coordinator(
         "bench_monitor_cpu_s": (after.ru_utime + after.ru_stime)
         - (monitor.ru_utime + monitor.ru_stime),
         "cores": os.cpu_count(),
+        "coordinator_cpu_by_thread_s": _by_thread(process.pid, threads),
+        "workers_cpu_by_thread_s": _merge(
+            [_by_thread(worker, samples) for worker, samples in worker_threads.items()]
+        ),
         **_run_summary(db_path),
     }
     wall = ended - started
@@ -184,21 +231,35 @@ def run_coordinator(
         result["serving_coordinator_cpu_ms_per_generation"] = (
             1e3 * (own - at_first_row[0]) / max(1, int(result["generation_rows"]))
         )
+        serving = {
+            tid: (name, seconds - threads_at_first_row.get(tid, (name, 0.0))[1])
+            for tid, (name, seconds) in threads.items()
+        }
+        result["serving_coordinator_cpu_by_thread_ms_per_generation"] = {
+            group: 1e3 * seconds / max(1, int(result["generation_rows"]))
+            for group, seconds in _by_thread(process.pid, serving).items()
+        }
     return result
 
 
+def _merge(tables: list[dict[str, float]]) -> dict[str, float]:
+    merged: dict[str, float] = {}
+    for table in tables:
+        for key, value in table.items():
+            merged[key] = merged.get(key, 0.0) + value
+    return dict(sorted(merged.items(), key=lambda item: -item[1]))
+
+
 def ensure_warm(variants: list[str], initial_digest: str) -> dict[str, object]:
-    """If someone edited bfc's sources since the bench started (numba then recompiles the
-    edited files' kernels), load/compile these variants' kernels into the inherited numba cache
-    in an untimed child first, so that the timed run finds a warm cache."""
-    digest = source_digest()
-    if digest == initial_digest:
-        return {"digest": digest, "source_changed_since_start": False, "prewarm_s": 0.0}
+    """Load these variants' kernels into the inherited numba cache in an untimed child, so the
+    timed run finds a warm cache: compiling them there if no earlier section did (``--sections``
+    without ``inprocess``) or if someone edited bfc's sources since the bench started."""
     started = time.perf_counter()
     code = "import sys; from coordinator.run import warm_up; warm_up(sys.argv[1:])"
     subprocess.run([sys.executable, "-c", code, *variants], cwd=REPO, check=True,
                    stdin=subprocess.DEVNULL, capture_output=True)
-    return {"digest": digest, "source_changed_since_start": True,
+    digest = source_digest()
+    return {"digest": digest, "source_changed_since_start": digest != initial_digest,
             "prewarm_s": time.perf_counter() - started}
 
 
