@@ -69,6 +69,7 @@ class Run:
         self.cem_state = cem.initial_state(initial[:N_ROVERS], initial[N_ROVERS:])
         self.step = 0
         self._pending: _PendingStatistics | None = None
+        self._orders: tuple[int, np.ndarray, np.ndarray] | None = None  # see _shuffle_orders
         #: the final evaluation, once the last step has been applied
         self.evaluation: EvaluationRecord | None = None
         #: set when the run cannot go on (a batch failed on every worker that tried it)
@@ -133,10 +134,17 @@ class Run:
         )
 
     def _shuffle_orders(self, generation: int) -> tuple[np.ndarray, np.ndarray]:
-        """int64[4, 50] each: team k of ``generation`` uses member order[i, k] of rover i."""
+        """int64[4, 50] each: team k of ``generation`` uses member order[i, k] of rover i.
+
+        A pure function of (seed, generation), needed by both next_batch and _train of a step:
+        the last one computed is kept (it is not state; a checkpoint does not need it)."""
+        cached = self._orders
+        if cached is not None and cached[0] == generation:
+            return cached[1], cached[2]
         shuffle = generator(self.config.seed, PURPOSE_SHUFFLE, generation)
         orders = np.stack([shuffle.permutation(POPULATION_SIZE) for _ in range(2 * N_ROVERS)])
-        return orders[:N_ROVERS], orders[N_ROVERS:]
+        self._orders = (generation, orders[:N_ROVERS], orders[N_ROVERS:])
+        return self._orders[1], self._orders[2]
 
     def _has_evaluation(self) -> bool:
         return self.step == self.config.generations and self.config.evaluation_episodes > 0
