@@ -238,17 +238,20 @@ def _serve(settings: ServeSettings, make_runs) -> int:
     store.flush()
     from coordinator.run import warm_up
 
-    if not settings.quiet:
-        typer.echo(
-            "preparing kernels (compiled on first use, then loaded from numba's cache)", err=True
-        )
-    warm_up([run.config.variant for run in runs])
     session = open_session(
         coordinator_config(settings.listen, settings.zenoh_config), settings.listen
     )
     pool = LocalWorkers(settings.workers, connect_endpoint(settings.listen), experiment_id)
     try:
+        # The local workers import and load their rollout kernel while this process loads the
+        # critics' and CEM's kernels: the two start-ups overlap instead of adding up.
         pool.start()
+        if not settings.quiet:
+            typer.echo(
+                "preparing kernels (compiled on first use, then loaded from numba's cache)",
+                err=True,
+            )
+        warm_up([run.config.variant for run in runs])
         display = ProgressDisplay(
             runs,
             enabled=not settings.quiet,
