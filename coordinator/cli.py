@@ -65,7 +65,17 @@ def parse_variants(values: list[str]) -> list[str]:
 WorkersOption = Annotated[
     int | None,
     typer.Option(
-        min=0, help="Local worker processes (default: one per core; 0: none, remote only)."
+        min=0,
+        help="Local workers: rollout threads in this process (default: one per core; "
+        "0: none, remote workers only).",
+    ),
+]
+WorkerProcessesOption = Annotated[
+    int,
+    typer.Option(
+        min=0,
+        help="Also start this many bfc-worker processes here, connected over Zenoh like "
+        "remote workers (to exercise that path on one machine; slower than --workers).",
     ),
 ]
 ListenOption = Annotated[str, typer.Option(help="Zenoh endpoint to listen on.")]
@@ -89,6 +99,7 @@ QuietOption = Annotated[bool, typer.Option(help="No progress display.")]
 @dataclass(frozen=True)
 class ServeSettings:
     workers: int
+    worker_processes: int
     listen: str
     db: Path
     zenoh_config: Path | None
@@ -99,6 +110,7 @@ class ServeSettings:
 
 def _settings(
     workers: int | None,
+    worker_processes: int,
     listen: str,
     db: Path,
     zenoh_config: Path | None,
@@ -112,7 +124,8 @@ def _settings(
         raise typer.BadParameter(str(error), param_hint="--listen") from None
     local_workers = (os.cpu_count() or 1) if workers is None else workers
     return ServeSettings(
-        local_workers, listen, db, zenoh_config, deadline, checkpoint_seconds, quiet
+        local_workers, worker_processes, listen, db, zenoh_config, deadline,
+        checkpoint_seconds, quiet,
     )
 
 
@@ -138,6 +151,7 @@ def start(
         int, typer.Option(min=0, help="Episodes of the final evaluation of each run (SPEC 5).")
     ] = 100,
     workers: WorkersOption = None,
+    worker_processes: WorkerProcessesOption = 0,
     listen: ListenOption = DEFAULT_LISTEN,
     db: DbOption = Path("results.db"),
     zenoh_config: ZenohConfigOption = None,
@@ -152,7 +166,9 @@ def start(
         sensing_value = sensing_code(sensing)
     except ConfigurationError as error:
         raise typer.BadParameter(str(error), param_hint="--sensing") from None
-    settings = _settings(workers, listen, db, zenoh_config, deadline, checkpoint_seconds, quiet)
+    settings = _settings(
+        workers, worker_processes, listen, db, zenoh_config, deadline, checkpoint_seconds, quiet
+    )
     configs = [
         RunConfig(
             variant=name,
@@ -178,6 +194,7 @@ def start(
 @app.command()
 def resume(
     workers: WorkersOption = None,
+    worker_processes: WorkerProcessesOption = 0,
     listen: ListenOption = DEFAULT_LISTEN,
     db: DbOption = Path("results.db"),
     zenoh_config: ZenohConfigOption = None,
@@ -189,7 +206,9 @@ def resume(
     identical to those of an uninterrupted run."""
     if not db.exists():
         raise typer.BadParameter(f"{db} does not exist", param_hint="--db")
-    settings = _settings(workers, listen, db, zenoh_config, deadline, checkpoint_seconds, quiet)
+    settings = _settings(
+        workers, worker_processes, listen, db, zenoh_config, deadline, checkpoint_seconds, quiet
+    )
     _setup_logging(quiet)
 
     def load(store) -> list:
@@ -241,7 +260,9 @@ def _serve(settings: ServeSettings, make_runs) -> int:
     session = open_session(
         coordinator_config(settings.listen, settings.zenoh_config), settings.listen
     )
-    pool = LocalWorkers(settings.workers, connect_endpoint(settings.listen), experiment_id)
+    pool = LocalWorkers(
+        settings.worker_processes, connect_endpoint(settings.listen), experiment_id
+    )
     try:
         # The local workers import and load their rollout kernel while this process loads the
         # critics' and CEM's kernels: the two start-ups overlap instead of adding up.
@@ -263,6 +284,7 @@ def _serve(settings: ServeSettings, make_runs) -> int:
             deadline_seconds=settings.deadline,
             checkpoint_seconds=settings.checkpoint_seconds,
             apply_threads=max(1, os.cpu_count() or 1),
+            local_threads=settings.workers,
         )
         coordinator = Coordinator(
             session,
@@ -330,7 +352,8 @@ def status(
         total = sum(run[2] for run in runs_list)
         typer.echo(
             f"experiment {body['exp']}: {len(runs_list)} run(s), "
-            f"{done}/{total} generations, {body.get('workers', 0)} worker(s)"
+            f"{done}/{total} generations, {body.get('local_threads', 0)} local and "
+            f"{body.get('workers', 0)} remote worker(s)"
         )
         for run_id, run_done, run_total in runs_list:
             typer.echo(f"  run {run_id}: {run_done}/{run_total}")

@@ -67,7 +67,8 @@ class ProgressDisplay:
         rate = f"{done / elapsed:.0f}"
         scores = list(progress.last_score.values())
         mean_score = f"{sum(scores) / len(scores):.2f}" if scores else "-"
-        info = f"workers {progress.workers}  latest score (mean over runs) {mean_score}"
+        workers = f"workers {progress.local_threads} local + {progress.workers} remote"
+        info = f"{workers}  latest score (mean over runs) {mean_score}"
         if self._progress is not None:
             self._progress.update(self._task, completed=done, rate=rate, info=info)
         elif time.monotonic() - self._last_line >= 10.0 or done == self.total:

@@ -24,6 +24,7 @@ import zenoh
 from common import protocol
 from common.errors import ProtocolError
 from coordinator import checkpoint
+from coordinator.local_rollout import LOCAL_WORKER_ID, LocalRollouts
 from coordinator.parallel import Split
 from coordinator.run import Run
 from coordinator.scheduler import Outcome, Scheduler
@@ -46,6 +47,23 @@ class ServiceOptions:
     #: threads that train critics and run the CEM of different runs at once
     apply_threads: int = 2
     stop_grace_seconds: float = 0.5  #: how long ``stop`` is answered after the last run ends
+    #: rollout threads in this process (coordinator/local_rollout.py); 0 = remote workers only
+    local_threads: int = 0
+
+
+@dataclass
+class Prepared:
+    """A run's next batch, as the scheduler holds it. It is encoded for the wire only when a
+    remote worker leases it: local rollout threads take the batch object itself."""
+
+    run: Run
+    batch: protocol.Batch
+    encoded: bytes | None = None
+
+    def wire(self, experiment: str) -> bytes:
+        if self.encoded is None:
+            self.encoded = protocol.encode_batch(experiment, self.batch)
+        return self.encoded
 
 
 @dataclass
@@ -55,8 +73,9 @@ class Progress:
     done: dict[int, int]
     total: dict[int, int]
     last_score: dict[int, float]
-    workers: int
+    workers: int  #: remote workers (bfc-worker processes) that announced themselves
     batches_in_flight: int
+    local_threads: int = 0  #: rollout threads in the coordinator's process
 
 
 class Coordinator:
@@ -94,6 +113,7 @@ class Coordinator:
             if helpers > 0
             else None
         )
+        self._local = LocalRollouts(self.options.local_threads)
         self.stop_requested = threading.Event()
 
     # -- zenoh callbacks (other threads): enqueue only -----------------------------------------
@@ -183,6 +203,10 @@ class Coordinator:
                 accepted = self._receive_result(value)
                 if accepted is not None:
                     to_apply.append(accepted)
+            elif kind == "rolled":
+                accepted = self._receive_local(*value)
+                if accepted is not None:
+                    to_apply.append(accepted)
             elif kind == "work":
                 self._held.append((time.monotonic(), "", value))
             elif kind == "status":
@@ -211,6 +235,9 @@ class Coordinator:
             self.store.add_event("worker_lost", ",".join(lost), worker_id=worker_id)
 
     def _serve_held(self, now: float) -> None:
+        """Hand queued batches out: to idle local rollout threads first, then to the remote
+        workers' held work queries (answered ``idle`` once held for ``hold_seconds``)."""
+        self._serve_local(now)
         while self._held:
             arrived, _, query = self._held[0]
             worker_id = self._worker_of(query)
@@ -221,9 +248,8 @@ class Coordinator:
             leased = self.scheduler.lease(worker_id, now)
             if leased is not None:
                 self._held.popleft()
-                _, payload = leased
-                _, encoded = payload
-                query.reply(protocol.key_work(self.experiment), encoded)
+                _, prepared = leased
+                query.reply(protocol.key_work(self.experiment), prepared.wire(self.experiment))
                 query.drop()
             elif now - arrived >= self.options.hold_seconds:
                 self._held.popleft()
@@ -233,6 +259,36 @@ class Coordinator:
                 query.drop()
             else:
                 break
+
+    def _serve_local(self, now: float) -> None:
+        while self._local.idle() > 0:
+            leased = self.scheduler.lease(LOCAL_WORKER_ID, now)
+            if leased is None:
+                return
+            batch_id, prepared = leased
+            # Split the episodes over two threads while cores would otherwise idle: nothing
+            # else is queued and other applies use under half of the cores.
+            alone = self.scheduler.queued() == 0 and 2 * len(self._busy) < self.options.apply_threads
+            split = self._split if alone else None
+            self._local.start(
+                prepared.batch,
+                split,
+                lambda done, batch_id=batch_id: self._events.put(("rolled", (batch_id, done))),
+            )
+
+    def _receive_local(self, batch_id: str, done: Any) -> tuple[Run, Any] | None:
+        """A local rollout thread's outcome; return what to apply, if anything."""
+        self._local.finished()
+        error = done.exception()
+        if error is not None:
+            self._worker_failed(LOCAL_WORKER_ID, batch_id, repr(error))
+            return None
+        if not self.scheduler.is_outstanding(batch_id):
+            self.scheduler.complete(batch_id)  # counts the duplicate
+            return None
+        prepared = self.scheduler.payload(batch_id)
+        self.scheduler.complete(batch_id)
+        return prepared.run, done.result()
 
     def _worker_of(self, query: zenoh.Query) -> str | None:
         """The asking worker's id, or None (the bad query is answered with an error)."""
@@ -268,7 +324,7 @@ class Coordinator:
                 self.scheduler.complete(str(batch_id))  # counts the duplicate
                 self._ack(query, accepted=False, reason="duplicate or late result")
                 return None
-            run, _ = self.scheduler.payload(batch_id)
+            run = self.scheduler.payload(batch_id).run
             result = protocol.decode_result(body, run.expected_episodes())
         except ProtocolError as error:
             self._reject(query, "result", error)
@@ -295,7 +351,7 @@ class Coordinator:
         if self._failures[batch_id] < MAX_FAILURES_PER_BATCH:
             self.scheduler.release(batch_id)
             return
-        run, _ = self.scheduler.payload(batch_id)
+        run = self.scheduler.payload(batch_id).run
         self.scheduler.complete(batch_id)
         run.failed = True
         self.store.set_status(run.run_id, "failed")
@@ -320,13 +376,16 @@ class Coordinator:
         )
 
     def _apply_and_prepare(self, run: Run, trajectories: Any, split: Split | None) -> tuple:
-        """(record, (batch id, encoded next batch) or None, error or None); on a pool thread."""
+        """(record, the next batch Prepared or None, error or None); on a pool thread. The
+        batch is encoded here, off the loop thread, unless local threads will take it."""
         try:
             record = run.apply(trajectories, split)
             if run.finished:
                 return record, None, None
-            batch = run.next_batch()
-            return record, (batch.batch_id, protocol.encode_batch(self.experiment, batch)), None
+            prepared = Prepared(run, run.next_batch())
+            if self._local.threads == 0:
+                prepared.wire(self.experiment)
+            return record, prepared, None
         except Exception as error:  # a bug in one run must not take the other runs down
             log.exception("run %d failed at step %d", run.run_id, run.step)
             return None, None, error
@@ -347,12 +406,12 @@ class Coordinator:
                 self.store.add_evaluation(run.run_id, run.evaluation)
             self.store.set_status(run.run_id, "completed")
         else:
-            batch_id, encoded = prepared
-            self.scheduler.submit(batch_id, (run, encoded))
+            self.scheduler.submit(prepared.batch.batch_id, prepared)
 
     def _drain_applies(self) -> None:
         """Wait for the applies in flight and record their outcomes (on stop)."""
         self._pool.shutdown(wait=True)
+        self._local.shutdown()
         if self._split is not None:
             self._split.executor.shutdown(wait=True)
         pending = []
@@ -369,7 +428,7 @@ class Coordinator:
 
     def _submit(self, run: Run) -> None:
         batch = run.next_batch()
-        self.scheduler.submit(batch.batch_id, (run, protocol.encode_batch(self.experiment, batch)))
+        self.scheduler.submit(batch.batch_id, Prepared(run, batch))
 
     # -- storage, status, shutdown -----------------------------------------------------------
 
@@ -415,6 +474,7 @@ class Coordinator:
             last_score=dict(self._last_score),
             workers=len(self._workers),
             batches_in_flight=self.scheduler.outstanding(),
+            local_threads=self._local.threads,
         )
 
     def _answer_status(self, query: zenoh.Query) -> None:
@@ -423,6 +483,7 @@ class Coordinator:
             self.experiment,
             "status",
             workers=progress.workers,
+            local_threads=progress.local_threads,
             runs=[
                 [run_id, progress.done[run_id], progress.total[run_id]]
                 for run_id in sorted(progress.done)

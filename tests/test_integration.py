@@ -24,9 +24,10 @@ from tests.processes import (
 pytestmark = pytest.mark.integration
 
 
-def test_two_local_workers_run_twenty_generations(tmp_path: Path) -> None:
+def test_two_local_worker_processes_run_twenty_generations(tmp_path: Path) -> None:
     db = tmp_path / "results.db"
-    done = run_coordinator(db, "--variant", "no_critic", "--generations", "20", "--workers", "2")
+    done = run_coordinator(db, "--variant", "no_critic", "--generations", "20", "--workers", "0",
+                           "--worker-processes", "2")
     assert done.returncode == 0, done.stderr
     assert count(db, "select count(*) from generations") == 20
     assert count(db, "select count(*) from runs where status = 'completed'") == 1
@@ -50,14 +51,34 @@ def test_contract_two_runs_fifty_generations_and_results_json(tmp_path: Path) ->
         assert run["variant"] == "no_critic" and run["converged_score"] >= 0
 
 
-def test_same_seed_same_rows_with_one_and_three_workers(tmp_path: Path) -> None:
-    arguments = ("--variant", "stepwise", "--generations", "20", "--runs", "2", "--seed", "7")
-    one, three = tmp_path / "one.db", tmp_path / "three.db"
+@pytest.mark.parametrize(
+    "workers",
+    [
+        ("--workers", "3"),  # local rollout threads only
+        ("--workers", "0", "--worker-processes", "3"),  # worker processes over Zenoh only
+        ("--workers", "2", "--worker-processes", "1"),  # both, sharing the queue
+    ],
+    ids=["three-threads", "three-processes", "mixed"],
+)
+def test_same_seed_same_rows_whoever_rolls_out(tmp_path: Path, workers) -> None:
+    arguments = ("--variant", "stepwise", "--generations", "20", "--runs", "2", "--seed", "7",
+                 "--evaluation-episodes", "10")
+    one, other = tmp_path / "one.db", tmp_path / "other.db"
     assert run_coordinator(one, *arguments, "--workers", "1").returncode == 0
-    assert run_coordinator(three, *arguments, "--workers", "3").returncode == 0
+    assert run_coordinator(other, *arguments, *workers).returncode == 0
     rows = generation_rows(one)
     assert len(rows) == 40
-    assert rows == generation_rows(three)
+    assert rows == generation_rows(other)
+    evaluations = "select run_id, episodes, mean_return, sd_return from evaluations order by run_id"
+    assert count(one, "select count(*) from evaluations") == 2
+    assert _rows(one, evaluations) == _rows(other, evaluations)
+
+
+def _rows(db: Path, sql: str) -> list[tuple]:
+    import sqlite3
+
+    with sqlite3.connect(db) as connection:
+        return connection.execute(sql).fetchall()
 
 
 def test_external_worker_and_sigkilled_worker_change_nothing(tmp_path: Path) -> None:
