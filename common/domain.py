@@ -298,7 +298,9 @@ def _rollout_kernel(
             )
 
 
-def _check_populations(name: str, populations: object, n_actions: int) -> np.ndarray:
+def _check_populations(
+    name: str, populations: object, n_actions: int, check_values: bool = True
+) -> np.ndarray:
     if not isinstance(populations, np.ndarray) or populations.dtype != np.float32:
         raise ValueError(f"{name} must be a float32 numpy array, got {_describe(populations)}")
     expected = (N_ROVERS, "P", N_OBS, n_actions)
@@ -308,7 +310,7 @@ def _check_populations(name: str, populations: object, n_actions: int) -> np.nda
     if shape[1] < 1:
         raise ValueError(f"{name} must hold at least one policy per rover, got shape {shape}")
     # A NaN or negative entry would make the sampler's choice meaningless, so refuse it here.
-    if not (np.isfinite(populations).all() and populations.min() >= 0.0):
+    if check_values and not (np.isfinite(populations).all() and populations.min() >= 0.0):
         raise ValueError(f"{name} must hold finite, non-negative probabilities")
     return _read_only(populations)
 
@@ -352,6 +354,7 @@ def rollout(
     target_members: np.ndarray,
     seeds: np.ndarray,
     sensing: int,
+    check_values: bool = True,
 ) -> Trajectories:
     """Play E episodes of the rover domain (SPEC 1.4) and return their trajectories.
 
@@ -364,6 +367,10 @@ def rollout(
     seeds:              uint64[E], the random stream of each episode.
     sensing:            a code from SENSING_MODES (see :func:`sensing_code`).
 
+    check_values: False skips the scan of every probability for NaN or a negative (0.2 ms of
+                        a 2.5 ms rollout), for populations this process made itself (the
+                        coordinator's local rollouts); shapes, dtypes and members are checked.
+
     Returns Trajectories with obs, moves, targets uint8[E, 4, 100] and rewards uint8[E, 100].
     Raises ValueError on a bad shape, dtype, member index, probability or sensing code.
     """
@@ -374,9 +381,11 @@ def rollout(
     if not isinstance(seeds, np.ndarray) or seeds.dtype != np.uint64 or seeds.ndim != 1:
         raise ValueError(f"seeds must be a 1-D uint64 numpy array, got {_describe(seeds)}")
     n_episodes = seeds.shape[0]
-    move_populations = _check_populations("move_populations", move_populations, N_MOVES)
+    move_populations = _check_populations(
+        "move_populations", move_populations, N_MOVES, check_values
+    )
     target_populations = _check_populations(
-        "target_populations", target_populations, N_TARGET_TYPES
+        "target_populations", target_populations, N_TARGET_TYPES, check_values
     )
     move_members = _check_members(
         "move_members", move_members, n_episodes, move_populations.shape[1]

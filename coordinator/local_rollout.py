@@ -55,6 +55,7 @@ def _roll_out_range(batch: Batch, first: int, stop: int) -> Trajectories:
         batch.target_members[first:stop],
         batch.seeds[first:stop],
         batch.sensing,
+        check_values=False,  # made by this process's CEM: Dirichlet draws, finite, >= 0
     )
 
 
