@@ -268,7 +268,8 @@ class Coordinator:
             batch_id, prepared = leased
             # Split the episodes over two threads while cores would otherwise idle: nothing
             # else is queued and other applies use under half of the cores.
-            alone = self.scheduler.queued() == 0 and 2 * len(self._busy) < self.options.apply_threads
+            queued = self.scheduler.queued()
+            alone = queued == 0 and 2 * len(self._busy) < self.options.apply_threads
             split = self._split if alone else None
             self._local.start(
                 prepared.batch,
