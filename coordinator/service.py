@@ -1,10 +1,11 @@
 """The coordinator's service loop over Zenoh (DESIGN 2): pull model, leases, liveliness.
 
-Zenoh callbacks only enqueue events; one thread (the caller of :meth:`Coordinator.serve`)
-owns every run, the scheduler and the store, so the core needs no locks. Work queries are held
-open (long-poll) until a batch is ready or ``hold_seconds`` pass (then answered ``idle``).
-Result queries are validated and acknowledged before they are applied, so the worker can ask
-for its next batch while the coordinator trains critics.
+Zenoh callbacks and the pool threads only enqueue events; one thread (the caller of
+:meth:`Coordinator.serve`) owns every run, the scheduler and the store, so the core needs no
+locks. Applies (critics, CEM, the next batch) run on a pool of threads, since the kernels
+release the GIL; local rollouts on threads of their own. Handing batches out and taking
+results back is coordinator/dispatch.py. Result queries are validated and acknowledged before
+they are applied, so a worker can ask for its next batch while the coordinator trains critics.
 """
 
 from __future__ import annotations
@@ -22,17 +23,18 @@ from typing import Any
 import zenoh
 
 from common import protocol
-from common.errors import ProtocolError
 from coordinator import checkpoint
-from coordinator.local_rollout import LOCAL_WORKER_ID, LocalRollouts
+from coordinator.dispatch import MAX_FAILURES_PER_BATCH, Dispatch, Prepared
+from coordinator.local_rollout import LocalRollouts
 from coordinator.parallel import Split
 from coordinator.run import Run
-from coordinator.scheduler import Outcome, Scheduler
+from coordinator.scheduler import Scheduler
 from coordinator.storage import DatabaseLockedError, ResultsStore
 
 log = logging.getLogger("bfc.coordinator")
 
-MAX_FAILURES_PER_BATCH = 3
+__all__ = ["MAX_FAILURES_PER_BATCH", "Coordinator", "Progress", "ServiceOptions"]
+
 #: a locked database at the end is retried this many times (each waits the busy timeout)
 FINAL_FLUSH_ATTEMPTS = 60
 
@@ -52,21 +54,6 @@ class ServiceOptions:
 
 
 @dataclass
-class Prepared:
-    """A run's next batch, as the scheduler holds it. It is encoded for the wire only when a
-    remote worker leases it: local rollout threads take the batch object itself."""
-
-    run: Run
-    batch: protocol.Batch
-    encoded: bytes | None = None
-
-    def wire(self, experiment: str) -> bytes:
-        if self.encoded is None:
-            self.encoded = protocol.encode_batch(experiment, self.batch)
-        return self.encoded
-
-
-@dataclass
 class Progress:
     """What the CLI shows: per run (run id -> generations done)."""
 
@@ -78,7 +65,7 @@ class Progress:
     local_threads: int = 0  #: rollout threads in the coordinator's process
 
 
-class Coordinator:
+class Coordinator(Dispatch):
     def __init__(
         self,
         session: zenoh.Session,
@@ -220,147 +207,6 @@ class Coordinator:
         self._serve_held(time.monotonic())
 
     # -- workers ---------------------------------------------------------------------------------
-
-    def _token_changed(self, key: str, kind: zenoh.SampleKind) -> None:
-        worker_id = key.rsplit("/", 1)[-1]
-        if kind == zenoh.SampleKind.PUT:
-            if worker_id not in self._workers:
-                self._workers.add(worker_id)
-                log.info("worker %s joined", worker_id)
-                self.store.add_event("worker_joined", worker_id=worker_id)
-        else:
-            self._workers.discard(worker_id)
-            lost = self.scheduler.worker_lost(worker_id)
-            log.info("worker %s left; re-queued %d batch(es)", worker_id, len(lost))
-            self.store.add_event("worker_lost", ",".join(lost), worker_id=worker_id)
-
-    def _serve_held(self, now: float) -> None:
-        """Hand queued batches out: to idle local rollout threads first, then to the remote
-        workers' held work queries (answered ``idle`` once held for ``hold_seconds``)."""
-        self._serve_local(now)
-        while self._held:
-            arrived, _, query = self._held[0]
-            worker_id = self._worker_of(query)
-            if worker_id is None:
-                self._held.popleft()
-                query.drop()
-                continue
-            leased = self.scheduler.lease(worker_id, now)
-            if leased is not None:
-                self._held.popleft()
-                _, prepared = leased
-                query.reply(protocol.key_work(self.experiment), prepared.wire(self.experiment))
-                query.drop()
-            elif now - arrived >= self.options.hold_seconds:
-                self._held.popleft()
-                query.reply(
-                    protocol.key_work(self.experiment), protocol.pack(self.experiment, "idle")
-                )
-                query.drop()
-            else:
-                break
-
-    def _serve_local(self, now: float) -> None:
-        while self._local.idle() > 0:
-            leased = self.scheduler.lease(LOCAL_WORKER_ID, now)
-            if leased is None:
-                return
-            batch_id, prepared = leased
-            # Split the episodes over two threads while cores would otherwise idle: nothing
-            # else is queued and other applies use under half of the cores.
-            queued = self.scheduler.queued()
-            alone = queued == 0 and 2 * len(self._busy) < self.options.apply_threads
-            split = self._split if alone else None
-            self._local.start(
-                prepared.batch,
-                split,
-                lambda done, batch_id=batch_id: self._events.put(("rolled", (batch_id, done))),
-            )
-
-    def _receive_local(self, batch_id: str, done: Any) -> tuple[Run, Any] | None:
-        """A local rollout thread's outcome; return what to apply, if anything."""
-        self._local.finished()
-        error = done.exception()
-        if error is not None:
-            self._worker_failed(LOCAL_WORKER_ID, batch_id, repr(error))
-            return None
-        if not self.scheduler.is_outstanding(batch_id):
-            self.scheduler.complete(batch_id)  # counts the duplicate
-            return None
-        prepared = self.scheduler.payload(batch_id)
-        self.scheduler.complete(batch_id)
-        return prepared.run, done.result()
-
-    def _worker_of(self, query: zenoh.Query) -> str | None:
-        """The asking worker's id, or None (the bad query is answered with an error)."""
-        try:
-            body = protocol.unpack(_payload(query), self.experiment)
-            if body["type"] != "work_request":
-                raise ProtocolError(f"unexpected {body['type']!r} on the work key")
-            return protocol.decode_worker_id(body)
-        except ProtocolError as error:
-            self._reject(query, "work", error)
-            return None
-
-    def _reject(self, query: zenoh.Query, where: str, error: Exception) -> None:
-        log.warning("rejected a %s message: %s", where, error)
-        self.store.add_event("rejected_message", f"{where}: {error}")
-        query.reply_err(protocol.pack(self.experiment, "error", reason=str(error)))
-
-    # -- results ---------------------------------------------------------------------------------
-
-    def _receive_result(self, query: zenoh.Query) -> tuple[Run, Any] | None:
-        """Validate and acknowledge one result query; return what to apply, if anything."""
-        try:
-            body = protocol.unpack(_payload(query), self.experiment)
-            if body["type"] == "failure":
-                worker_id, batch_id, error = protocol.decode_failure(body)
-                self._worker_failed(worker_id, batch_id, error)
-                self._ack(query, accepted=False, reason="failure recorded")
-                return None
-            if body["type"] != "result":
-                raise ProtocolError(f"unexpected {body['type']!r} on the result key")
-            batch_id = body.get("batch_id")
-            if not isinstance(batch_id, str) or not self.scheduler.is_outstanding(batch_id):
-                self.scheduler.complete(str(batch_id))  # counts the duplicate
-                self._ack(query, accepted=False, reason="duplicate or late result")
-                return None
-            run = self.scheduler.payload(batch_id).run
-            result = protocol.decode_result(body, run.expected_episodes())
-        except ProtocolError as error:
-            self._reject(query, "result", error)
-            query.drop()
-            return None
-        outcome = self.scheduler.complete(batch_id)
-        self._ack(query, accepted=True, reason=outcome.value)
-        assert outcome in (Outcome.ACCEPTED, Outcome.NOT_LEASED)
-        return run, result.trajectories
-
-    def _ack(self, query: zenoh.Query, accepted: bool, reason: str) -> None:
-        query.reply(
-            protocol.key_result(self.experiment),
-            protocol.pack(self.experiment, "ack", accepted=accepted, reason=reason),
-        )
-        query.drop()
-
-    def _worker_failed(self, worker_id: str, batch_id: str, error: str) -> None:
-        log.error("worker %s failed on batch %s: %s", worker_id, batch_id, error)
-        self.store.add_event("worker_failure", f"{batch_id}: {error}", worker_id=worker_id)
-        if not self.scheduler.is_outstanding(batch_id):
-            return
-        self._failures[batch_id] = self._failures.get(batch_id, 0) + 1
-        if self._failures[batch_id] < MAX_FAILURES_PER_BATCH:
-            self.scheduler.release(batch_id)
-            return
-        run = self.scheduler.payload(batch_id).run
-        self.scheduler.complete(batch_id)
-        run.failed = True
-        self.store.set_status(run.run_id, "failed")
-        self.store.add_event(
-            "run_failed",
-            f"batch {batch_id} failed {MAX_FAILURES_PER_BATCH} times; last error: {error}",
-            run_id=run.run_id,
-        )
 
     def _start_apply(self, run: Run, trajectories: Any) -> None:
         """Train, evolve and encode the run's next batch on a pool thread (the kernels release
@@ -515,9 +361,3 @@ class Coordinator:
                 self._ack(value, accepted=False, reason="coordinator stopping")
             elif kind == "status":
                 self._answer_status(value)
-
-
-def _payload(query: zenoh.Query) -> bytes:
-    if query.payload is None:
-        raise ProtocolError("query has no payload")
-    return query.payload.to_bytes()

@@ -1,0 +1,218 @@
+"""Handing batches out and taking results back: the worker side of the coordinator.
+
+:class:`Dispatch` is the part of :class:`coordinator.service.Coordinator` that talks to
+workers. It runs on the service loop's thread only, like the rest of the coordinator, and
+uses the coordinator's scheduler, store, options and event queue:
+
+- queued batches go to idle local rollout threads first (coordinator/local_rollout.py), then
+  to remote workers' held work queries (long-poll; answered ``idle`` after ``hold_seconds``);
+- a remote result is validated, acknowledged and returned for applying; a duplicate or late
+  one is acknowledged as such and ignored; a bad message is rejected with a logged event;
+- a worker's failure releases its batch for another try, up to MAX_FAILURES_PER_BATCH;
+- a worker's lost liveliness token re-queues its batches at once.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import deque
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import zenoh
+
+from common import protocol
+from common.errors import ProtocolError
+from coordinator.local_rollout import LOCAL_WORKER_ID, LocalRollouts
+from coordinator.parallel import Split
+from coordinator.run import Run
+from coordinator.scheduler import Outcome, Scheduler
+from coordinator.storage import ResultsStore
+
+if TYPE_CHECKING:
+    import queue
+
+    from coordinator.service import ServiceOptions
+
+log = logging.getLogger("bfc.coordinator")
+
+MAX_FAILURES_PER_BATCH = 3
+
+
+@dataclass
+class Prepared:
+    """A run's next batch, as the scheduler holds it. It is encoded for the wire only when a
+    remote worker leases it: local rollout threads take the batch object itself."""
+
+    run: Run
+    batch: protocol.Batch
+    encoded: bytes | None = None
+
+    def wire(self, experiment: str) -> bytes:
+        if self.encoded is None:
+            self.encoded = protocol.encode_batch(experiment, self.batch)
+        return self.encoded
+
+
+class Dispatch:
+    """Worker-facing half of the coordinator (a mixin of Coordinator, which sets these)."""
+
+    experiment: str
+    options: ServiceOptions
+    scheduler: Scheduler
+    store: ResultsStore
+    _events: queue.Queue[tuple[str, Any]]
+    _held: deque[tuple[float, str, zenoh.Query]]
+    _workers: set[str]
+    _failures: dict[str, int]
+    _busy: set[int]
+    _local: LocalRollouts
+    _split: Split | None
+
+    def _token_changed(self, key: str, kind: zenoh.SampleKind) -> None:
+        worker_id = key.rsplit("/", 1)[-1]
+        if kind == zenoh.SampleKind.PUT:
+            if worker_id not in self._workers:
+                self._workers.add(worker_id)
+                log.info("worker %s joined", worker_id)
+                self.store.add_event("worker_joined", worker_id=worker_id)
+        else:
+            self._workers.discard(worker_id)
+            lost = self.scheduler.worker_lost(worker_id)
+            log.info("worker %s left; re-queued %d batch(es)", worker_id, len(lost))
+            self.store.add_event("worker_lost", ",".join(lost), worker_id=worker_id)
+
+    def _serve_held(self, now: float) -> None:
+        """Hand queued batches out: to idle local rollout threads first, then to the remote
+        workers' held work queries (answered ``idle`` once held for ``hold_seconds``)."""
+        self._serve_local(now)
+        while self._held:
+            arrived, _, query = self._held[0]
+            worker_id = self._worker_of(query)
+            if worker_id is None:
+                self._held.popleft()
+                query.drop()
+                continue
+            leased = self.scheduler.lease(worker_id, now)
+            if leased is not None:
+                self._held.popleft()
+                _, prepared = leased
+                query.reply(protocol.key_work(self.experiment), prepared.wire(self.experiment))
+                query.drop()
+            elif now - arrived >= self.options.hold_seconds:
+                self._held.popleft()
+                query.reply(
+                    protocol.key_work(self.experiment), protocol.pack(self.experiment, "idle")
+                )
+                query.drop()
+            else:
+                break
+
+    def _serve_local(self, now: float) -> None:
+        while self._local.idle() > 0:
+            leased = self.scheduler.lease(LOCAL_WORKER_ID, now)
+            if leased is None:
+                return
+            batch_id, prepared = leased
+            # Split the episodes over two threads while cores would otherwise idle: nothing
+            # else is queued and other applies use under half of the cores.
+            queued = self.scheduler.queued()
+            alone = queued == 0 and 2 * len(self._busy) < self.options.apply_threads
+            split = self._split if alone else None
+            self._local.start(
+                prepared.batch,
+                split,
+                lambda done, batch_id=batch_id: self._events.put(("rolled", (batch_id, done))),
+            )
+
+    def _receive_local(self, batch_id: str, done: Any) -> tuple[Run, Any] | None:
+        """A local rollout thread's outcome; return what to apply, if anything."""
+        self._local.finished()
+        error = done.exception()
+        if error is not None:
+            self._worker_failed(LOCAL_WORKER_ID, batch_id, repr(error))
+            return None
+        if not self.scheduler.is_outstanding(batch_id):
+            self.scheduler.complete(batch_id)  # counts the duplicate
+            return None
+        prepared = self.scheduler.payload(batch_id)
+        self.scheduler.complete(batch_id)
+        return prepared.run, done.result()
+
+    def _worker_of(self, query: zenoh.Query) -> str | None:
+        """The asking worker's id, or None (the bad query is answered with an error)."""
+        try:
+            body = protocol.unpack(payload_of(query), self.experiment)
+            if body["type"] != "work_request":
+                raise ProtocolError(f"unexpected {body['type']!r} on the work key")
+            return protocol.decode_worker_id(body)
+        except ProtocolError as error:
+            self._reject(query, "work", error)
+            return None
+
+    def _reject(self, query: zenoh.Query, where: str, error: Exception) -> None:
+        log.warning("rejected a %s message: %s", where, error)
+        self.store.add_event("rejected_message", f"{where}: {error}")
+        query.reply_err(protocol.pack(self.experiment, "error", reason=str(error)))
+
+    # -- results ---------------------------------------------------------------------------------
+
+    def _receive_result(self, query: zenoh.Query) -> tuple[Run, Any] | None:
+        """Validate and acknowledge one result query; return what to apply, if anything."""
+        try:
+            body = protocol.unpack(payload_of(query), self.experiment)
+            if body["type"] == "failure":
+                worker_id, batch_id, error = protocol.decode_failure(body)
+                self._worker_failed(worker_id, batch_id, error)
+                self._ack(query, accepted=False, reason="failure recorded")
+                return None
+            if body["type"] != "result":
+                raise ProtocolError(f"unexpected {body['type']!r} on the result key")
+            batch_id = body.get("batch_id")
+            if not isinstance(batch_id, str) or not self.scheduler.is_outstanding(batch_id):
+                self.scheduler.complete(str(batch_id))  # counts the duplicate
+                self._ack(query, accepted=False, reason="duplicate or late result")
+                return None
+            run = self.scheduler.payload(batch_id).run
+            result = protocol.decode_result(body, run.expected_episodes())
+        except ProtocolError as error:
+            self._reject(query, "result", error)
+            query.drop()
+            return None
+        outcome = self.scheduler.complete(batch_id)
+        self._ack(query, accepted=True, reason=outcome.value)
+        assert outcome in (Outcome.ACCEPTED, Outcome.NOT_LEASED)
+        return run, result.trajectories
+
+    def _ack(self, query: zenoh.Query, accepted: bool, reason: str) -> None:
+        query.reply(
+            protocol.key_result(self.experiment),
+            protocol.pack(self.experiment, "ack", accepted=accepted, reason=reason),
+        )
+        query.drop()
+
+    def _worker_failed(self, worker_id: str, batch_id: str, error: str) -> None:
+        log.error("worker %s failed on batch %s: %s", worker_id, batch_id, error)
+        self.store.add_event("worker_failure", f"{batch_id}: {error}", worker_id=worker_id)
+        if not self.scheduler.is_outstanding(batch_id):
+            return
+        self._failures[batch_id] = self._failures.get(batch_id, 0) + 1
+        if self._failures[batch_id] < MAX_FAILURES_PER_BATCH:
+            self.scheduler.release(batch_id)
+            return
+        run = self.scheduler.payload(batch_id).run
+        self.scheduler.complete(batch_id)
+        run.failed = True
+        self.store.set_status(run.run_id, "failed")
+        self.store.add_event(
+            "run_failed",
+            f"batch {batch_id} failed {MAX_FAILURES_PER_BATCH} times; last error: {error}",
+            run_id=run.run_id,
+        )
+
+
+def payload_of(query: zenoh.Query) -> bytes:
+    """A query's payload bytes; ProtocolError if it has none."""
+    if query.payload is None:
+        raise ProtocolError("query has no payload")
+    return query.payload.to_bytes()
