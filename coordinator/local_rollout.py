@@ -91,7 +91,14 @@ class LocalRollouts:
         future = self._pool.submit(roll_out, batch, split)
         future.add_done_callback(on_done)
 
+    def reserve(self) -> None:
+        """Count a rollout that another thread runs itself (see the service's applies)."""
+        if self._running >= self.threads:
+            raise RuntimeError("no idle local rollout thread")
+        self._running += 1
+
     def finished(self) -> None:
+        """One rollout, started or reserved, is over."""
         self._running -= 1
 
     def shutdown(self) -> None:

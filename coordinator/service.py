@@ -25,7 +25,7 @@ import zenoh
 from common import protocol
 from coordinator import checkpoint
 from coordinator.dispatch import MAX_FAILURES_PER_BATCH, Dispatch, Prepared
-from coordinator.local_rollout import LocalRollouts
+from coordinator.local_rollout import LocalRollouts, roll_out
 from coordinator.parallel import Split
 from coordinator.run import Run
 from coordinator.scheduler import Scheduler
@@ -101,6 +101,7 @@ class Coordinator(Dispatch):
             else None
         )
         self._local = LocalRollouts(self.options.local_threads)
+        self._draining = False  # set on stop: applies in flight start no new ones
         self.stop_requested = threading.Event()
 
     # -- zenoh callbacks (other threads): enqueue only -----------------------------------------
@@ -216,30 +217,48 @@ class Coordinator(Dispatch):
         # a single run's chain, or a sweep's last runs. Same numbers either way.
         idle = 2 * len(self._busy) < self.options.apply_threads
         split = self._split if idle else None
+        # Nothing else is waiting for a local thread: this apply's thread rolls the next batch
+        # out itself, which saves a single run two thread hand-offs per generation.
+        roll_next = self._local.idle() > 0 and self.scheduler.queued() == 0
+        if roll_next:
+            self._local.reserve()
         self._busy.add(run.run_id)
-        future = self._pool.submit(self._apply_and_prepare, run, trajectories, split)
+        future = self._pool.submit(self._apply_and_prepare, run, trajectories, split, roll_next)
         future.add_done_callback(
-            lambda done, run=run: self._events.put(("applied", (run, done.result())))
+            lambda done, run=run, roll_next=roll_next: self._events.put(
+                ("applied", (run, done.result(), roll_next))
+            )
         )
 
-    def _apply_and_prepare(self, run: Run, trajectories: Any, split: Split | None) -> tuple:
-        """(record, the next batch Prepared or None, error or None); on a pool thread. The
-        batch is encoded here, off the loop thread, unless local threads will take it."""
+    def _apply_and_prepare(
+        self, run: Run, trajectories: Any, split: Split | None, roll_next: bool
+    ) -> tuple:
+        """(record, the next batch Prepared or None, its trajectories or None, error or None);
+        on a pool thread. The batch is rolled out here when ``roll_next``, else encoded here,
+        off the loop thread, unless local threads will take it."""
         try:
             record = run.apply(trajectories, split)
             if run.finished:
-                return record, None, None
+                return record, None, None, None
             prepared = Prepared(run, run.next_batch())
-            if self._local.threads == 0:
-                prepared.wire(self.experiment)
-            return record, prepared, None
         except Exception as error:  # a bug in one run must not take the other runs down
             log.exception("run %d failed at step %d", run.run_id, run.step)
-            return None, None, error
+            return None, None, None, error
+        rolled = None
+        if roll_next:
+            try:
+                rolled = roll_out(prepared.batch, split)
+            except Exception:  # then it goes through the queue, to be tried again
+                log.exception("local rollout of batch %s failed", prepared.batch.batch_id)
+        elif self._local.threads == 0:
+            prepared.wire(self.experiment)
+        return record, prepared, rolled, None
 
-    def _finish_apply(self, run: Run, outcome: tuple) -> None:
-        record, prepared, error = outcome
+    def _finish_apply(self, run: Run, outcome: tuple, roll_next: bool) -> None:
+        record, prepared, rolled, error = outcome
         self._busy.discard(run.run_id)
+        if roll_next:
+            self._local.finished()
         if error is not None:
             run.failed = True
             self.store.set_status(run.run_id, "failed")
@@ -252,11 +271,17 @@ class Coordinator(Dispatch):
             if run.evaluation is not None:
                 self.store.add_evaluation(run.run_id, run.evaluation)
             self.store.set_status(run.run_id, "completed")
+        elif rolled is not None and not self._draining:
+            # A chained run is never idle at a flush, so its checkpoint is taken here, between
+            # two applies, where its state is consistent.
+            self._checkpoint_run(run, time.monotonic())
+            self._start_apply(run, rolled)  # the batch never needed the queue
         else:
             self.scheduler.submit(prepared.batch.batch_id, prepared)
 
     def _drain_applies(self) -> None:
         """Wait for the applies in flight and record their outcomes (on stop)."""
+        self._draining = True
         self._pool.shutdown(wait=True)
         self._local.shutdown()
         if self._split is not None:
@@ -283,17 +308,22 @@ class Coordinator(Dispatch):
         """Queue checkpoints of the runs whose last one is older than checkpoint_seconds
         (of every unfinished run when ``everything``); they land with the next flush."""
         now = time.monotonic()
+        for run in self.runs.values():
+            if run.run_id not in self._busy:
+                # a run being applied on a pool thread is not in a consistent state
+                self._checkpoint_run(run, now, everything)
+
+    def _checkpoint_run(self, run: Run, now: float, everything: bool = False) -> None:
+        """Queue the run's checkpoint if it is due; the run must not be mid-apply."""
         if not self._checkpointed:  # the first call spreads the runs' due times
             self._checkpointed = checkpoint.staggered_clocks(
                 list(self.runs), self.options.checkpoint_seconds, now
             )
-        for run in self.runs.values():
-            if run.finished or run.run_id in self._busy:
-                continue  # a run being applied on a pool thread is not in a consistent state
-            last = self._checkpointed[run.run_id]
-            if everything or now - last >= self.options.checkpoint_seconds:
-                self.store.add_checkpoint(run.run_id, run.step, checkpoint.dump(run))
-                self._checkpointed[run.run_id] = now
+        if run.finished:
+            return
+        if everything or now - self._checkpointed[run.run_id] >= self.options.checkpoint_seconds:
+            self.store.add_checkpoint(run.run_id, run.step, checkpoint.dump(run))
+            self._checkpointed[run.run_id] = now
 
     def _flush(self, final: bool = False) -> None:
         if final:

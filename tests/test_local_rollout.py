@@ -56,6 +56,11 @@ def test_threads_are_counted_and_results_come_back() -> None:
     local.finished()
     local.finished()
     assert local.idle() == 2
+    local.reserve()  # a rollout another thread runs itself counts too
+    assert local.idle() == 1
+    local.reserve()
+    with pytest.raises(RuntimeError, match="no idle"):
+        local.reserve()
 
 
 def test_no_threads_means_no_local_work() -> None:
