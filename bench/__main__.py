@@ -138,6 +138,7 @@ def run(args: argparse.Namespace, cache: Path) -> int:
         if name not in args.sections:
             return
         say(f"{name} ...")
+        cpu_before = machine.cpu_times()
         started = time.perf_counter()
         try:
             results[name] = function()
@@ -146,6 +147,9 @@ def run(args: argparse.Namespace, cache: Path) -> int:
             say(f"[red]{name} failed: {error!r}[/red]")
         results["section_seconds"][name] = time.perf_counter() - started
         results.setdefault("loadavg", {})[name] = os.getloadavg()[0]
+        results.setdefault("cpu_shares", {})[name] = machine.cpu_shares(
+            cpu_before, machine.cpu_times()
+        )
 
     from bench import breakdown, inprocess, memory, messaging, processes
 

@@ -68,6 +68,33 @@ def _median_ms(function, *args) -> float:
     return statistics.median(samples)
 
 
+_CPU_STATES = ("user", "nice", "system", "idle", "iowait", "irq", "softirq", "steal")
+
+
+def cpu_times() -> list[int] | None:
+    """The machine's CPU time per state (jiffies, all CPUs) from /proc/stat; None elsewhere."""
+    try:
+        fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()
+    except OSError:
+        return None
+    return [int(value) for value in fields[1 : 1 + len(_CPU_STATES)]]
+
+
+def cpu_shares(before: list[int] | None, after: list[int] | None) -> dict[str, float] | None:
+    """Percent of the machine's CPU time in each state between two :func:`cpu_times`.
+
+    ``steal`` is time the hypervisor gave our vCPUs to other guests: on this shared VM it
+    comes and goes, and a section measured under steal runs slower by about that share."""
+    if before is None or after is None:
+        return None
+    deltas = [b - a for a, b in zip(before, after, strict=True)]
+    total = sum(deltas)
+    if total <= 0:
+        return None
+    pairs = zip(_CPU_STATES, deltas, strict=True)
+    return {name: round(100.0 * delta / total, 1) for name, delta in pairs}
+
+
 def calibrate() -> dict[str, float]:
     """Median ms of each calibration workload, now, in this process."""
     rng = np.random.default_rng(12345)

@@ -216,6 +216,11 @@ def _extra_rows(results: dict):
     single = results.get("single_run") or {}
     if single:
         yield "single run: gen/s while serving", _fmt(single["generations_per_s"])
+    shares = {name: value for name, value in (results.get("cpu_shares") or {}).items() if value}
+    if shares:
+        yield "CPU stolen by the hypervisor, % per section", ", ".join(
+            f"{name} {value['steal']:.0f}" for name, value in shares.items()
+        )
     load = results.get("machine", {}).get("loadavg_start")
     if load:
         yield "load average at start / end", (
