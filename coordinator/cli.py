@@ -6,6 +6,7 @@ import logging
 import os
 import signal
 import socket
+import subprocess
 import sys
 import uuid
 from dataclasses import dataclass
@@ -32,12 +33,28 @@ DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
 
 def code_version() -> str:
+    """The package version, plus the git commit when running from a checkout (``0.1.0+g1a2b3c4``,
+    ``.dirty`` with uncommitted changes): stored with every experiment and run, so results can
+    be traced to the code that made them."""
     from importlib.metadata import PackageNotFoundError, version
 
     try:
-        return version("bfc")
+        release = version("bfc")
     except PackageNotFoundError:
-        return "unknown"
+        release = "unknown"
+    folder = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(
+            ["git", "-C", str(folder), "rev-parse", "--short", "HEAD"],
+            capture_output=True, text=True, timeout=5, check=True,
+        ).stdout.strip()
+        changes = subprocess.run(
+            ["git", "-C", str(folder), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True, text=True, timeout=5, check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return release  # not a checkout, or no git: the release is all we know
+    return f"{release}+g{commit}" + (".dirty" if changes else "")
 
 
 def parse_variants(values: list[str]) -> list[str]:

@@ -43,3 +43,25 @@ def test_variant_lists_and_all() -> None:
     assert parse_variants(["stepwise,no_critic", "stepwise"]) == ["stepwise", "no_critic"]
     with pytest.raises(typer.BadParameter, match="valid variants"):
         parse_variants(["stepwise,bogus"])
+
+
+def test_code_version_names_the_release_and_the_commit(tmp_path: Path, monkeypatch) -> None:
+    import re
+    import subprocess
+
+    from coordinator import cli
+
+    version = cli.code_version()
+    inside_checkout = subprocess.run(
+        ["git", "-C", str(Path(cli.__file__).parent), "rev-parse", "HEAD"], capture_output=True
+    ).returncode == 0
+    if inside_checkout:
+        assert re.fullmatch(r"[\w.]+\+g[0-9a-f]{4,40}(\.dirty)?", version), version
+    else:
+        assert "+g" not in version
+
+    def no_git(*args, **kwargs):
+        raise FileNotFoundError("git")
+
+    monkeypatch.setattr(subprocess, "run", no_git)
+    assert "+g" not in cli.code_version()
