@@ -153,6 +153,72 @@ def table(
 
 
 @app.command()
+def compare(
+    db: DbOption = Path("results.db"),
+    baseline_db: Annotated[
+        Path | None,
+        typer.Option(help="Pair with the runs of this database (default: --db itself)."),
+    ] = None,
+    variant: Annotated[
+        str | None, typer.Option(help="Only this variant (required with --baseline-variant).")
+    ] = None,
+    baseline_variant: Annotated[
+        str | None, typer.Option(help="Compare --variant with this variant, seed by seed.")
+    ] = None,
+    as_json: JsonOption = False,
+    markdown: Annotated[bool, typer.Option("--markdown", help="Print GitHub Markdown.")] = False,
+    include_unfinished: Annotated[
+        bool, typer.Option(help="Count runs that are not completed too.")
+    ] = False,
+) -> None:
+    """Paired differences of converged scores, seed by seed: one variant against another, or
+    every variant against the same variant in --baseline-db (mean ± 1.96 SE of the pairs)."""
+    from coordinator import results_compare
+
+    if baseline_db is None and baseline_variant is None:
+        raise typer.BadParameter(
+            "give --baseline-db (the same variants in another database) or --baseline-variant",
+            param_hint="--baseline-db",
+        )
+    if baseline_variant is not None and variant is None:
+        raise typer.BadParameter("--baseline-variant needs --variant", param_hint="--variant")
+    database = _open(db)
+    baseline = _open(baseline_db) if baseline_db is not None else None
+    try:
+        rows = results_compare.compare_rows(
+            database, baseline, variant, baseline_variant, include_unfinished
+        )
+    except BfcError as error:
+        typer.echo(f"error: {error}", err=True)
+        raise typer.Exit(2) from None
+    if as_json:
+        typer.echo(json.dumps(rows, indent=2))
+        return
+    if not rows:
+        typer.echo("no runs to pair: no seed is on both sides (try --include-unfinished)",
+                   err=True)
+        raise typer.Exit(1)
+    if markdown:
+        typer.echo(results_compare.markdown(rows), nl=False)
+        return
+    view = Table(title="converged score, first minus baseline, paired by seed (± 1.96 SE)")
+    for column in ("variant", "baseline", "pairs", "mean", "baseline mean", "difference",
+                   "higher / lower"):
+        view.add_column(column, justify="left" if column in ("variant", "baseline") else "right")
+    for row in rows:
+        view.add_row(
+            f"{row['variant']} ({', '.join(row['sensing'])})",
+            f"{row['baseline_variant']} ({', '.join(row['baseline_sensing'])})",
+            str(row["pairs"]),
+            f"{row['mean']:.2f}",
+            f"{row['baseline_mean']:.2f}",
+            results_compare.format_interval(row["difference_mean"], row["difference_ci95"]),
+            f"{row['higher']} / {row['lower']}",
+        )
+    _console().print(view)
+
+
+@app.command()
 def curves(
     out: Annotated[Path, typer.Option(help="PNG file to write.")],
     db: DbOption = Path("results.db"),

@@ -16,7 +16,7 @@ from workers.cli import app as worker_app
 README = (Path(__file__).resolve().parent.parent / "README.md").read_text()
 COMMANDS = [("bfc-coordinator", coordinator_app, name) for name in ("start", "resume", "status")]
 COMMANDS += [("bfc-results", results_app, name) for name in ("runs", "generations", "table",
-                                                             "curves")]
+                                                             "compare", "curves")]
 
 
 @pytest.mark.parametrize("program, app, command", COMMANDS)

@@ -6,6 +6,7 @@ import json
 import math
 import subprocess
 import sys
+import uuid
 from pathlib import Path
 
 from coordinator.records import EvaluationRecord, GenerationRecord, RunConfig
@@ -92,3 +93,69 @@ def test_results_on_a_missing_database_is_a_clear_error(tmp_path: Path) -> None:
         [sys.executable, "-m", "coordinator.results_cli", "runs", "--db",
          str(tmp_path / "none.db")], capture_output=True, text=True, env=environment())
     assert done.returncode == 2 and "does not exist" in done.stderr
+
+
+def _constant_database(path: Path, scores: dict[tuple[str, int], float], sensing: str) -> None:
+    """One completed 250-generation run per (variant, seed), logging a constant score."""
+    db = open_database(path)
+    store = ResultsStore(db, "e" + uuid.uuid4().hex[:10])
+    store.create_experiment("test", "0", "host")
+    keys = list(scores)
+    code = {"published": 0, "corrected": 1}[sensing]
+    ids = store.create_runs(((RunConfig(v, s, code, 250), sensing) for v, s in keys), "0")
+    for run_id, key in zip(ids, keys, strict=True):
+        for generation in range(250):
+            store.add_generation(run_id, GenerationRecord(
+                generation, scores[key], None, 0.0, 0.0, 0.0, 0.0, None, None, 0.0), generation + 1)
+        store.set_status(run_id, "completed")
+    store.flush()
+    db.close()
+
+
+def test_compare_pairs_seeds_across_databases_and_variants(tmp_path: Path) -> None:
+    from coordinator.results_compare import compare_rows
+
+    first, baseline = tmp_path / "first.db", tmp_path / "baseline.db"
+    _constant_database(first, {("stepwise", 0): 3.0, ("stepwise", 1): 4.5, ("stepwise", 7): 9.0,
+                               ("no_critic", 0): 1.0, ("no_critic", 1): 2.0}, "corrected")
+    _constant_database(baseline, {("stepwise", 0): 2.0, ("stepwise", 1): 4.0,
+                                  ("no_critic", 0): 1.5, ("no_critic", 1): 1.0}, "published")
+    rows = compare_rows(open_database(first), open_database(baseline))
+    assert [row["variant"] for row in rows] == ["stepwise", "no_critic"]  # Table 1 order
+    stepwise, no_critic = rows
+    # stepwise: differences 1.0 and 0.5 (seed 7 has no partner): mean 0.75, sample SD
+    # sqrt(0.125), half-width 1.96 * sqrt(0.125) / sqrt(2) = 0.49
+    assert stepwise["pairs"] == 2 and stepwise["seeds"] == [0, 1] and stepwise["unpaired"] == 1
+    assert stepwise["difference_mean"] == 0.75
+    assert math.isclose(stepwise["difference_ci95"], 0.49, rel_tol=1e-12)
+    assert (stepwise["mean"], stepwise["baseline_mean"]) == (3.75, 3.0)
+    assert (stepwise["higher"], stepwise["lower"]) == (2, 0)
+    assert (stepwise["sensing"], stepwise["baseline_sensing"]) == (["corrected"], ["published"])
+    # no_critic: -0.5 and +1.0
+    assert no_critic["difference_mean"] == 0.25
+    assert (no_critic["higher"], no_critic["lower"]) == (1, 1)
+    # one variant against another in one database: stepwise - no_critic = 2.0, 2.5
+    (row,) = compare_rows(open_database(first), variant="stepwise", baseline_variant="no_critic")
+    assert row["pairs"] == 2 and row["difference_mean"] == 2.25
+
+
+def test_compare_from_the_cli_and_its_errors(tmp_path: Path) -> None:
+    first, baseline = tmp_path / "first.db", tmp_path / "baseline.db"
+    _constant_database(first, {("stepwise", 0): 3.0, ("stepwise", 1): 4.5}, "corrected")
+    _constant_database(baseline, {("stepwise", 0): 2.0, ("stepwise", 1): 4.0}, "published")
+    command = [sys.executable, "-m", "coordinator.results_cli", "compare", "--db", str(first)]
+    done = subprocess.run([*command, "--baseline-db", str(baseline), "--json"],
+                          capture_output=True, text=True, env=environment(), check=True)
+    (row,) = json.loads(done.stdout)
+    assert row["variant"] == "stepwise" and row["difference_mean"] == 0.75
+    done = subprocess.run([*command, "--baseline-db", str(baseline), "--markdown"],
+                          capture_output=True, text=True, env=environment(), check=True)
+    assert "| `stepwise` (corrected) | `stepwise` (published) | 2 |" in done.stdout
+    neither = subprocess.run(command, capture_output=True, text=True, env=environment())
+    assert neither.returncode == 2 and "--baseline-db" in neither.stderr
+    # two runs of one (variant, seed) on a side cannot be paired by seed
+    _constant_database(first, {("stepwise", 0): 5.0}, "corrected")
+    ambiguous = subprocess.run([*command, "--baseline-db", str(baseline)],
+                               capture_output=True, text=True, env=environment())
+    assert ambiguous.returncode == 2
+    assert "more than one run of stepwise with seed 0" in ambiguous.stderr
