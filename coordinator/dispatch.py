@@ -114,16 +114,18 @@ class Dispatch:
             if leased is None:
                 return
             batch_id, prepared = leased
-            # Split the episodes over two threads while cores would otherwise idle: nothing
-            # else is queued and other applies use under half of the cores.
-            queued = self.scheduler.queued()
-            alone = queued == 0 and 2 * len(self._busy) < self.options.apply_threads
-            split = self._split if alone else None
+            # Split the episodes over two threads while cores would otherwise idle.
+            split = self._idle_split() if self.scheduler.queued() == 0 else None
             self._local.start(
                 prepared.batch,
                 split,
                 lambda done, batch_id=batch_id: self._events.put(("rolled", (batch_id, done))),
             )
+
+    def _idle_split(self) -> Split | None:
+        """The split pool while other applies use under half of the cores, else None: a
+        single run's chain, or a sweep's last runs (coordinator/parallel.py)."""
+        return self._split if 2 * len(self._busy) < self.options.apply_threads else None
 
     def _receive_local(self, batch_id: str, done: Any) -> tuple[Run, Any] | None:
         """A local rollout thread's outcome; return what to apply, if anything."""

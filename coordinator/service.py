@@ -25,7 +25,7 @@ import zenoh
 from common import protocol
 from coordinator import checkpoint
 from coordinator.dispatch import MAX_FAILURES_PER_BATCH, Dispatch, Prepared
-from coordinator.local_rollout import LocalRollouts, roll_out
+from coordinator.local_rollout import LOCAL_WORKER_ID, LocalRollouts, roll_out
 from coordinator.parallel import Split
 from coordinator.run import Run
 from coordinator.scheduler import Scheduler
@@ -213,10 +213,7 @@ class Coordinator(Dispatch):
         """Train, evolve and encode the run's next batch on a pool thread (the kernels release
         the GIL), so this thread keeps serving workers meanwhile. A run has at most one batch
         outstanding, so it is never applied twice at once."""
-        # Split a run's apply over the idle cores while other applies use under half of them:
-        # a single run's chain, or a sweep's last runs. Same numbers either way.
-        idle = 2 * len(self._busy) < self.options.apply_threads
-        split = self._split if idle else None
+        split = self._idle_split()  # same numbers either way
         # This apply's thread rolls the run's next batch out itself, saving two thread
         # hand-offs per generation, when nothing else waits for a local thread, or when no
         # remote worker is there to take the batch anyway (a 20-run sweep on 2 cores: +6 %).
@@ -235,9 +232,9 @@ class Coordinator(Dispatch):
     def _apply_and_prepare(
         self, run: Run, trajectories: Any, split: Split | None, roll_next: bool
     ) -> tuple:
-        """(record, the next batch Prepared or None, its trajectories or None, error or None);
-        on a pool thread. The batch is rolled out here when ``roll_next``, else encoded here,
-        off the loop thread, unless local threads will take it."""
+        """(record, the next batch Prepared or None, its trajectories (or the rollout's error)
+        or None, error or None); on a pool thread. The batch is rolled out here when
+        ``roll_next``, else encoded here, off the loop thread, unless local threads take it."""
         try:
             record = run.apply(trajectories, split)
             if run.finished:
@@ -250,8 +247,8 @@ class Coordinator(Dispatch):
         if roll_next:
             try:
                 rolled = roll_out(prepared.batch, split)
-            except Exception:  # then it goes through the queue, to be tried again
-                log.exception("local rollout of batch %s failed", prepared.batch.batch_id)
+            except Exception as error:  # counted as a failed try; the queue tries it again
+                rolled = error
         elif self._local.threads == 0:
             prepared.wire(self.experiment)
         return record, prepared, rolled, None
@@ -273,6 +270,9 @@ class Coordinator(Dispatch):
             if run.evaluation is not None:
                 self.store.add_evaluation(run.run_id, run.evaluation)
             self.store.set_status(run.run_id, "completed")
+        elif isinstance(rolled, Exception):
+            self.scheduler.submit(prepared.batch.batch_id, prepared)
+            self._worker_failed(LOCAL_WORKER_ID, prepared.batch.batch_id, repr(rolled))
         elif rolled is not None and not self._draining:
             # A chained run is never idle at a flush, so its checkpoint is taken here, between
             # two applies, where its state is consistent.
