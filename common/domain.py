@@ -19,8 +19,9 @@ Categorical sampling (:func:`sample_categorical`) renormalises over the allowed 
 scaling the uniform by their float64 total instead of dividing every probability.
 
 Caveat of ``cache=True``: numba keys a cached kernel on this file only, so after editing
-common/sensing.py, common/rng.py or common/constants.py (whose code and values are compiled into
-the kernel) the stale kernel is still loaded until common/__pycache__/domain.*.nbi is deleted.
+common/sensing.py, common/branchless.py, common/rng.py or common/constants.py (whose code and
+values are compiled into the kernel) the stale kernel is still loaded until
+common/__pycache__/domain.*.nbi is deleted.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from common.branchless import select, trailing_zeros
 from common.constants import (
     DRAWS_PER_ROVER_STEP,
     DRAWS_PER_STEP,
@@ -122,48 +124,66 @@ def valid_move_mask(row: int, col: int) -> int:
 
 
 @numba.njit(cache=True, inline="always")
-def sample_categorical(probabilities: np.ndarray, allowed_mask: int, u: float) -> int:
-    """Sample an action from float32[A] probabilities restricted to the allowed bitmask.
+def sample_categorical(
+    probabilities: np.ndarray, n_actions: int, allowed_mask: int, u: float
+) -> int:
+    """Sample an action from float32[n_actions] probabilities restricted to the allowed bitmask.
 
     The allowed total is accumulated in float64 in index order and the first allowed action
     whose running sum exceeds ``u * total`` is taken; if rounding leaves none, the last allowed
     action with positive probability. If the total is not positive the choice is uniform over
     the allowed actions, ``int(u * n_allowed)`` into them in index order.
+
+    n_actions is N_MOVES or N_TARGET_TYPES at the kernel's call sites, a constant there, so
+    the loops unroll into straight-line code. The running sums are the same float64 additions
+    in the same order as a plain loop; which of them passes the threshold is collected as a
+    bitmask, and the chosen action is its lowest set bit (common/branchless.py: coin-flip
+    comparisons as data, not as branches).
     """
-    n_actions = probabilities.shape[0]
     total = 0.0
-    n_allowed = 0
-    last_allowed = -1
     for action in range(n_actions):
         allowed = ((allowed_mask >> action) & 1) == 1
         # Adding 0.0 for a disallowed action leaves the sum bit-identical to skipping it.
-        total += np.float64(probabilities[action]) if allowed else 0.0
-        n_allowed += allowed
-        last_allowed = action if allowed else last_allowed
+        total += select(allowed, np.float64(probabilities[action]), 0.0)
     if total <= 0.0:
-        remaining = int(u * n_allowed)
-        for action in range(n_actions):
-            if (allowed_mask >> action) & 1:
-                if remaining == 0:
-                    return action
-                remaining -= 1
-        return last_allowed
-    # The walk stops at a random action, so it is written with selects rather than an early
-    # return: a mispredicted exit branch costs more than finishing the (<= 5) iterations.
+        return _uniform_allowed(n_actions, allowed_mask, u)
     threshold = u * total
     cumulative = 0.0
-    chosen = -1
-    last_positive = -1
+    passed = 0
     for action in range(n_actions):
         allowed = ((allowed_mask >> action) & 1) == 1
-        probability = np.float64(probabilities[action]) if allowed else 0.0
-        cumulative += probability
-        chosen = action if (chosen < 0) & allowed & (cumulative > threshold) else chosen
-        last_positive = action if probability > 0.0 else last_positive
-    if chosen >= 0:
-        return chosen
-    # Validated inputs always have a positive entry here; the guard only keeps the index sane.
+        cumulative += select(allowed, np.float64(probabilities[action]), 0.0)
+        passed |= np.int64(allowed & (cumulative > threshold)) << action
+    if passed != 0:
+        return trailing_zeros(passed)
+    # Rounding left no running sum above the threshold: the last allowed action with positive
+    # probability (validated inputs always have one; the guard only keeps the index sane).
+    last_positive = -1
+    last_allowed = -1
+    for action in range(n_actions):
+        allowed = ((allowed_mask >> action) & 1) == 1
+        probability = select(allowed, np.float64(probabilities[action]), 0.0)
+        last_positive = select(probability > 0.0, action, last_positive)
+        last_allowed = select(allowed, action, last_allowed)
     return last_positive if last_positive >= 0 else last_allowed
+
+
+@numba.njit(cache=True, inline="always")
+def _uniform_allowed(n_actions: int, allowed_mask: int, u: float) -> int:
+    """Action ``int(u * n_allowed)`` among the allowed ones, in index order."""
+    n_allowed = 0
+    last_allowed = -1
+    for action in range(n_actions):
+        if (allowed_mask >> action) & 1:
+            n_allowed += 1
+            last_allowed = action
+    remaining = int(u * n_allowed)
+    for action in range(n_actions):
+        if (allowed_mask >> action) & 1:
+            if remaining == 0:
+                return action
+            remaining -= 1
+    return last_allowed
 
 
 @numba.njit(cache=True, inline="always")
@@ -255,14 +275,13 @@ def _rollout_kernel(
                         )
                     poi_slot = nearest_poi(poi_distances, previous_poi[rover])
                     previous_poi[rover] = poi_slot
+                # Target type 0 looks at the POI, type k at the k-th ranked rover (a select:
+                # the type is a random draw, so a branch on it would mispredict).
                 kind = target_type[rover]
-                if kind == 0:
-                    goal_row = poi_row[poi_slot]
-                    goal_col = poi_col[poi_slot]
-                else:
-                    goal = ranking[rover, kind - 1]
-                    goal_row = rover_row[goal]
-                    goal_col = rover_col[goal]
+                goal = ranking[rover, max(kind - 1, 0)]
+                is_poi = kind == 0
+                goal_row = select(is_poi, poi_row[poi_slot], rover_row[goal])
+                goal_col = select(is_poi, poi_col[poi_slot], rover_col[goal])
                 # Both coins are drawn even when unread: a draw is cheaper than the
                 # mispredicted branch that would skip it, and the stream is counter-based.
                 block = rover * DRAWS_PER_ROVER_STEP
@@ -278,11 +297,13 @@ def _rollout_kernel(
                 block = rover * DRAWS_PER_ROVER_STEP
                 move = sample_categorical(
                     move_populations[rover, move_members[episode, rover], observation],
+                    N_MOVES,
                     valid_move_mask(rover_row[rover], rover_col[rover]),
                     _draw(seed, step_draw_index(step, block + _DRAW_MOVE)),
                 )
                 chosen_type = sample_categorical(
                     target_populations[rover, target_members[episode, rover], observation],
+                    N_TARGET_TYPES,
                     ALL_TARGET_TYPES_MASK,
                     _draw(seed, step_draw_index(step, block + _DRAW_TARGET)),
                 )

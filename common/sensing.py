@@ -11,7 +11,8 @@ ranking[0]/[1]/[2].
 
 The comparisons here are close to coin flips for the branch predictor, and a mispredicted branch
 costs more than all the arithmetic of a step, so the functions are written branch-free: sorts
-compare packed keys ``distance * 4 + tie_breaker`` with min/max, and updates use selects.
+compare packed keys ``distance * 4 + tie_breaker`` with min/max, and updates use selects
+(common/branchless.py: numba would lower ``a if c else b`` to a jump).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from common.branchless import select
 from common.constants import GRID_COLS, GRID_ROWS, N_DISTANCE_BINS, N_POIS, N_QUADRANTS, N_ROVERS
 
 
@@ -137,11 +139,11 @@ def published_ranking(
         into_0 = into_1 & (distance <= distance_0)
         # into_1 only: (x, d) -> slot 1, old slot 1 -> slot 2.
         # into_0 too:  then old slot 0 -> slot 1 and (x, d) -> slot 0.
-        rank_2 = rank_1 if into_1 else rank_2
-        rank_1 = rank_0 if into_0 else (candidate if into_1 else rank_1)
-        distance_1 = distance_0 if into_0 else (distance if into_1 else distance_1)
-        rank_0 = candidate if into_0 else rank_0
-        distance_0 = distance if into_0 else distance_0
+        rank_2 = select(into_1, rank_1, rank_2)
+        rank_1 = select(into_0, rank_0, select(into_1, candidate, rank_1))
+        distance_1 = select(into_0, distance_0, select(into_1, distance, distance_1))
+        rank_0 = select(into_0, candidate, rank_0)
+        distance_0 = select(into_0, distance, distance_0)
     out[0] = rank_0
     out[1] = rank_1
     out[2] = rank_2
@@ -186,4 +188,4 @@ def nearest_poi(poi_distances: np.ndarray, previous_slot: int) -> int:
         best_key = min(best_key, poi_distances[slot] * KEY_SCALE + slot)
     best_slot = best_key % KEY_SCALE
     keep = (previous_slot >= 0) & (poi_distances[max(previous_slot, 0)] == best_key // KEY_SCALE)
-    return previous_slot if keep else best_slot
+    return select(keep, previous_slot, best_slot)

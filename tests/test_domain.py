@@ -51,7 +51,8 @@ def fast_nearest_poi(my: Cell, pois: list[Cell], previous_slot: int | None) -> i
 
 def fast_sample(probabilities: list[float], allowed: list[int], u: float) -> int:
     mask = sum(1 << action for action in allowed)
-    return int(domain.sample_categorical(np.array(probabilities, dtype=np.float32), mask, u))
+    row = np.array(probabilities, dtype=np.float32)
+    return int(domain.sample_categorical(row, len(probabilities), mask, u))
 
 
 def fast_valid_moves(cell: Cell) -> list[int]:
