@@ -278,7 +278,7 @@ def _rollout_kernel(
                 # Target type 0 looks at the POI, type k at the k-th ranked rover (a select:
                 # the type is a random draw, so a branch on it would mispredict).
                 kind = target_type[rover]
-                goal = ranking[rover, max(kind - 1, 0)]
+                goal = np.uint64(ranking[rover, max(kind - 1, 0)])
                 is_poi = kind == 0
                 goal_row = select(is_poi, poi_row[poi_slot], rover_row[goal])
                 goal_col = select(is_poi, poi_col[poi_slot], rover_col[goal])
@@ -293,16 +293,18 @@ def _rollout_kernel(
 
             # Then act: observations are fixed, so the order of the moves does not matter.
             for rover in range(N_ROVERS):
-                observation = step_obs[rover]
+                observation = np.uint64(step_obs[rover])
                 block = rover * DRAWS_PER_ROVER_STEP
                 move = sample_categorical(
-                    move_populations[rover, move_members[episode, rover], observation],
+                    move_populations[rover, np.uint64(move_members[episode, rover]), observation],
                     N_MOVES,
                     valid_move_mask(rover_row[rover], rover_col[rover]),
                     _draw(seed, step_draw_index(step, block + _DRAW_MOVE)),
                 )
                 chosen_type = sample_categorical(
-                    target_populations[rover, target_members[episode, rover], observation],
+                    target_populations[
+                        rover, np.uint64(target_members[episode, rover]), observation
+                    ],
                     N_TARGET_TYPES,
                     ALL_TARGET_TYPES_MASK,
                     _draw(seed, step_draw_index(step, block + _DRAW_TARGET)),

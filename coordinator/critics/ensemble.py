@@ -153,52 +153,57 @@ def update_trajectory(
     steps = keys.shape[0]
     g = float(generation)
     factors = scratch[0, :steps]
+    # This critic's tables, and unsigned keys: an unsigned index skips numba's negative-index
+    # wraparound code (keys are obs * n_actions + action, never negative).
+    table = aggregate[critic]
+    entries = subs[critic]
     for t in range(steps):
-        key = keys[t]
-        elapsed = g - aggregate[critic, key, LAST_GENERATION]
+        key = np.uint64(keys[t])
+        elapsed = g - table[key, LAST_GENERATION]
         if elapsed != 0.0:
-            weight = aggregate[critic, key, WEIGHT]
+            weight = table[key, WEIGHT]
             if weight > 0.0:
                 growth = noise * elapsed * weight
-                aggregate[critic, key, WEIGHT] = weight / (1.0 + growth)
-                aggregate[critic, key, LOG_DECAY] -= math.log1p(growth)
-            aggregate[critic, key, LAST_GENERATION] = g
-        factors[t] = aggregate[critic, key, LOG_DECAY] - subs[critic, key, t, SUB_LOG_DECAY]
+                table[key, WEIGHT] = weight / (1.0 + growth)
+                table[key, LOG_DECAY] -= math.log1p(growth)
+            table[key, LAST_GENERATION] = g
+        factors[t] = table[key, LOG_DECAY] - entries[key, t, SUB_LOG_DECAY]
     exp_nonpositive_into(factors, scratch[1, :steps].view(np.int64))
     for t in range(steps):
-        key = keys[t]
-        old_value = subs[critic, key, t, SUB_VALUE]
-        old_weight = subs[critic, key, t, SUB_WEIGHT] * factors[t]
+        key = np.uint64(keys[t])
+        old_value = entries[key, t, SUB_VALUE]
+        old_weight = entries[key, t, SUB_WEIGHT] * factors[t]
         if replace:
             new_value = targets[t]
             new_weight = omegas[t]
         else:
             new_weight = old_weight + omegas[t]
             new_value = (old_weight * old_value + omegas[t] * targets[t]) / new_weight
-        total = aggregate[critic, key, WEIGHT]
+        total = table[key, WEIGHT]
         new_total = total - old_weight + new_weight
         if new_total > 0.0:
-            aggregate[critic, key, VALUE] = (
-                aggregate[critic, key, VALUE] * total
+            table[key, VALUE] = (
+                table[key, VALUE] * total
                 - old_value * old_weight
                 + new_value * new_weight
             ) / new_total
         else:
             # No sub-critic keeps any weight (module docstring): an empty ensemble's V is 0.
-            aggregate[critic, key, VALUE] = 0.0
+            table[key, VALUE] = 0.0
             new_total = 0.0
-        aggregate[critic, key, WEIGHT] = new_total
-        subs[critic, key, t, SUB_VALUE] = new_value
-        subs[critic, key, t, SUB_WEIGHT] = new_weight
-        subs[critic, key, t, SUB_LOG_DECAY] = aggregate[critic, key, LOG_DECAY]
+        table[key, WEIGHT] = new_total
+        entries[key, t, SUB_VALUE] = new_value
+        entries[key, t, SUB_WEIGHT] = new_weight
+        entries[key, t, SUB_LOG_DECAY] = table[key, LOG_DECAY]
 
 
 @numba.njit(cache=True, nogil=True)
 def mean_value(aggregate: np.ndarray, critic: int, keys: np.ndarray) -> float:
     """F = (1/n) sum_t V(keys[t]) of one trajectory (eq. 2); keys: int64[n]."""
     total = 0.0
+    table = aggregate[critic]
     for t in range(keys.shape[0]):
-        total += aggregate[critic, keys[t], VALUE]
+        total += table[np.uint64(keys[t]), VALUE]
     return total / keys.shape[0]
 
 

@@ -75,13 +75,14 @@ def _lambda_targets(
     Forward bootstraps on sub-critic t+1 of key x_{t+1}, reverse on sub-critic t-1 of x_{t-1}.
     """
     steps = keys.shape[0]
+    entries = subs[critic]  # unsigned keys index without wraparound code (ensemble.py)
     if reverse:
         for t in range(1, steps):
-            scratch[t] = subs[critic, keys[t - 1], t - 1, SUB_VALUE]
+            scratch[t] = entries[np.uint64(keys[t - 1]), t - 1, SUB_VALUE]
         reverse_lambda_returns_into(rewards, scratch, lam, out)
     else:
         for t in range(steps - 1):
-            scratch[t] = subs[critic, keys[t + 1], t + 1, SUB_VALUE]
+            scratch[t] = entries[np.uint64(keys[t + 1]), t + 1, SUB_VALUE]
         forward_lambda_returns_into(rewards, scratch, lam, out)
 
 
@@ -103,23 +104,26 @@ def _combined_targets(
     z = q_t(x_t) + u_t(o_t) (advantage: q_t - v_t); omega = 1 / (1/w_q + 1/w_u), 0 if either
     weight is 0, with both weights caught up to their key's M.
     """
+    # This critic's tables, indexed by unsigned keys (no wraparound code; ensemble.py).
+    q_table, q_entries = q_aggregate[critic], q_subs[critic]
+    obs_table, obs_entries = obs_aggregate[critic], obs_subs[critic]
     for t in range(keys.shape[0]):
-        key = keys[t]
-        obs = obs_keys[t]
+        key = np.uint64(keys[t])
+        obs = np.uint64(obs_keys[t])
         q_weight = caught_up_weight(
-            q_subs[critic, key, t, SUB_WEIGHT],
-            q_subs[critic, key, t, SUB_LOG_DECAY],
-            q_aggregate[critic, key, LOG_DECAY],
+            q_entries[key, t, SUB_WEIGHT],
+            q_entries[key, t, SUB_LOG_DECAY],
+            q_table[key, LOG_DECAY],
         )
         obs_weight = caught_up_weight(
-            obs_subs[critic, obs, t, SUB_WEIGHT],
-            obs_subs[critic, obs, t, SUB_LOG_DECAY],
-            obs_aggregate[critic, obs, LOG_DECAY],
+            obs_entries[obs, t, SUB_WEIGHT],
+            obs_entries[obs, t, SUB_LOG_DECAY],
+            obs_table[obs, LOG_DECAY],
         )
         if advantage:
-            targets[t] = q_subs[critic, key, t, SUB_VALUE] - obs_subs[critic, obs, t, SUB_VALUE]
+            targets[t] = q_entries[key, t, SUB_VALUE] - obs_entries[obs, t, SUB_VALUE]
         else:
-            targets[t] = q_subs[critic, key, t, SUB_VALUE] + obs_subs[critic, obs, t, SUB_VALUE]
+            targets[t] = q_entries[key, t, SUB_VALUE] + obs_entries[obs, t, SUB_VALUE]
         if q_weight == 0.0 or obs_weight == 0.0:
             omegas[t] = 0.0
         else:
