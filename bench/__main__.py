@@ -156,7 +156,12 @@ def run(args: argparse.Namespace, cache: Path) -> int:
     def run_inprocess():
         measured = inprocess.measure_all(variants, plan["burn_in"], plan["generations"],
                                          args.repeat, progress=say)
-        return {"variants": measured, "rollout": inprocess.rollout_summary(measured)}
+        out = {"variants": measured, "rollout": inprocess.rollout_summary(measured)}
+        if "bidi_ens_td_lambda" in variants:
+            say("in-process: bidi_ens_td_lambda split over 2 threads")
+            out["split"] = inprocess.measure_split(
+                "bidi_ens_td_lambda", plan["burn_in"], plan["generations"])
+        return out
 
     def run_breakdown():
         return {

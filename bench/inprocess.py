@@ -6,7 +6,8 @@ training episodes of generation g plus the logging episode of g - 1) by calling 
 with ``time.perf_counter`` around each piece:
 
 - ``batch``:   ``run.next_batch()`` (shuffle, seeds, float32 copies of the populations);
-- ``rollout``: ``common.domain.rollout`` of that batch (51 episodes = 20,400 rover-steps);
+- ``rollout``: the coordinator's local rollout of that batch
+  (``coordinator.local_rollout.roll_out``, 51 episodes = 20,400 rover-steps);
 - ``log``:     ``run._log`` (the critic's F of the logging episode, the generation row);
 - ``critic``:  ``run.critic.train_and_score`` (critic update + scoring of 50 teams);
 - ``cem``:     ``coordinator.cem.update`` (8 Dirichlet fits + resampling);
@@ -16,6 +17,11 @@ with ``time.perf_counter`` around each piece:
 After the timed generations, a second Run of the same config is driven by the plain
 ``next_batch``/``apply`` loop and its GenerationRecords (all but ``train_seconds``), CEM state
 and critic tables must equal the bench's bit for bit: the bench measures the real thing.
+
+:func:`measure_split` times what a single run does when the other core would idle: the same
+step with ``Split`` (coordinator/parallel.py), so the rollout's episodes, the critics' rovers and
+the CEM's two kinds run as two pieces on two threads. Wall and process CPU time per step, and
+the same bit-for-bit check against the one-thread loop.
 """
 
 from __future__ import annotations
@@ -23,13 +29,15 @@ from __future__ import annotations
 import dataclasses
 import statistics
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from common.constants import N_ROVERS, N_STEPS, N_TEAMS
-from common.domain import rollout
 from common.rng import PURPOSE_CEM_SAMPLING, stream_seeds
 from coordinator import cem, checkpoint
+from coordinator.local_rollout import roll_out
+from coordinator.parallel import Split
 from coordinator.records import GenerationRecord, RunConfig
 from coordinator.run import Run, _PendingStatistics, warm_up
 
@@ -38,14 +46,8 @@ _clock = time.perf_counter
 
 
 def roll(batch) -> object:
-    return rollout(
-        batch.move_populations,
-        batch.target_populations,
-        batch.move_members,
-        batch.target_members,
-        batch.seeds,
-        batch.sensing,
-    )
+    """The coordinator's own rollout of a batch (coordinator/local_rollout.py), on one thread."""
+    return roll_out(batch)
 
 
 def timed_step(
@@ -123,9 +125,39 @@ def timed_step(
     return record, seconds, trajectories.episodes * N_ROVERS * N_STEPS
 
 
-def plain_step(run: Run) -> GenerationRecord | None:
-    """The coordinator's own loop: next_batch, rollout, apply."""
-    return run.apply(roll(run.next_batch()))
+def plain_step(run: Run, split: Split | None = None) -> GenerationRecord | None:
+    """The coordinator's own loop: next_batch, rollout, apply (split over threads if given)."""
+    return run.apply(roll_out(run.next_batch(), split), split)
+
+
+def measure_split(variant: str, burn_in: int, generations: int) -> dict[str, object]:
+    """Median wall and CPU ms per step of one run split over two threads, as a lone run is."""
+    warm_up([variant])
+    config = RunConfig(variant, seed=1000, sensing=0, generations=burn_in + generations + 2)
+    run = Run(1, config)
+    walls, cpus, records = [], [], []
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="bench-split") as executor:
+        split = Split(executor)
+        for index in range(burn_in + generations):
+            wall, cpu = _clock(), time.process_time()
+            records.append(_strip(plain_step(run, split)))
+            if index >= burn_in:
+                walls.append(_clock() - wall)
+                cpus.append(time.process_time() - cpu)
+    reference = Run(1, config)
+    expected = [_strip(plain_step(reference)) for _ in range(len(records))]
+    if expected != records or not _same_state(run, reference):
+        raise AssertionError(f"{variant}: the split step differs from the one-thread step")
+    return {
+        "variant": variant,
+        "generations_timed": generations,
+        "burn_in": burn_in,
+        "threads": 2,
+        "median_wall_ms": statistics.median(walls) * 1e3,
+        "p90_wall_ms": float(np.percentile(np.array(walls) * 1e3, 90)),
+        "median_cpu_ms": statistics.median(cpus) * 1e3,
+        "identical_to_one_thread": True,
+    }
 
 
 def _strip(record: GenerationRecord | None) -> GenerationRecord | None:

@@ -27,6 +27,8 @@ class Target:
 TARGETS = [
     Target("bidi_generation_ms", "one generation of bidi_ens_td_lambda, in-process", "ms",
            5.0, True),
+    Target("bidi_generation_split_ms", "the same, split over 2 threads (a lone run does this)",
+           "ms", 5.0, True),
     Target("rollout_msteps", "rollout throughput", "M rover-steps/s", 10.0, False),
     Target("slowest_variant_ms", "one generation of the slowest variant, in-process", "ms",
            5.0, True),
@@ -43,8 +45,8 @@ TARGETS = [
     Target("warm_start_s", "warm start to first generation row", "s", 3.0, True),
 ]
 #: figures that are timings in ms (for the calibration ratios), and their scale to ms
-_TIMINGS_MS = {"bidi_generation_ms": 1.0, "slowest_variant_ms": 1.0, "single_run_s": 1e3,
-               "warm_start_s": 1e3}
+_TIMINGS_MS = {"bidi_generation_ms": 1.0, "bidi_generation_split_ms": 1.0,
+               "slowest_variant_ms": 1.0, "single_run_s": 1e3, "warm_start_s": 1e3}
 
 
 def _get(data: dict, *path):
@@ -65,6 +67,7 @@ def figures(results: dict) -> dict[str, dict[str, object]]:
     memory = results.get("memory") or {}
     values = {
         "bidi_generation_ms": totals.get("bidi_ens_td_lambda"),
+        "bidi_generation_split_ms": _get(inprocess, "split", "median_wall_ms"),
         "rollout_msteps": None if rate is None else rate / 1e6,
         "slowest_variant_ms": totals.get(slowest) if slowest else None,
         "single_run_s": _get(results, "single_run", "wall_start_to_exit_s"),
@@ -83,6 +86,7 @@ def figures(results: dict) -> dict[str, dict[str, object]]:
         "sweep_gen_per_s": _sweep_note(results.get("sweep")),
         "messaging_percent": _messaging_note(results.get("messaging")),
         "single_run_s": "" if results.get("single_run") else "not run (--quick / --no-full-run)",
+        "bidi_generation_split_ms": _split_note(inprocess.get("split")),
     }
     calibration = results.get("calibration") or {}
     out = {}
@@ -115,6 +119,12 @@ def _memory_note(result) -> str:
     if result.get("extrapolated"):
         return f"extrapolated from {result['runs']} runs"
     return f"measured, {result['runs']} runs"
+
+
+def _split_note(result) -> str:
+    if not result:
+        return ""
+    return f"wall; {result['median_cpu_ms']:.2f} ms of CPU (both threads)"
 
 
 def _sweep_note(result) -> str:
