@@ -218,14 +218,27 @@ def _fitness(fitness: np.ndarray, name: str) -> np.ndarray:
     return fitness
 
 
+@numba.njit(cache=True, nogil=True)
+def _rows_are_permutations(order: np.ndarray) -> bool:
+    """Whether every row of int64[R, N] holds each of 0..N-1 exactly once."""
+    rows, size = order.shape
+    seen = np.empty(size, dtype=np.bool_)
+    for row in range(rows):
+        seen[:] = False
+        for value in order[row]:
+            if value < 0 or value >= size or seen[value]:
+                return False
+            seen[value] = True
+    return True
+
+
 def _order(order: np.ndarray, name: str) -> np.ndarray:
     order = np.asarray(order)
     if order.shape != (N_ROVERS, POPULATION_SIZE) or order.dtype.kind not in "iu":
         raise ValueError(f"{name} must be int64[{N_ROVERS}, {POPULATION_SIZE}]")
-    order = order.astype(np.int64, copy=False)
-    if not np.array_equal(
-        np.sort(order, axis=1), np.broadcast_to(np.arange(POPULATION_SIZE), order.shape)
-    ):
+    order = np.ascontiguousarray(order, dtype=np.int64)
+    # Checked in a kernel: the numpy sort-and-compare took 70 us per call, twice a generation.
+    if not _rows_are_permutations(order):
         raise ValueError(f"every row of {name} must be a permutation of 0..{POPULATION_SIZE - 1}")
     return order
 

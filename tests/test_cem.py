@@ -382,6 +382,9 @@ def test_update_returns_a_new_read_only_state_and_leaves_its_input() -> None:
         {"move_fitness": np.full((50, 4), np.nan)},
         {"target_fitness": np.zeros((49, 4))},
         {"move_order": np.zeros((4, 50), dtype=np.int64)},
+        {"move_order": np.stack([np.roll(np.arange(50), 1)] * 3 + [np.arange(1, 51)])},
+        {"target_order": np.stack([np.arange(50)] * 3 + [np.r_[np.arange(49), 48]])},
+        {"target_order": np.stack([np.arange(50)] * 3 + [np.r_[-1, np.arange(1, 50)]])},
         {"sample_seeds_target": np.zeros(4, dtype=np.int64)},
     ],
 )
@@ -389,6 +392,16 @@ def test_update_rejects_bad_inputs(change: dict[str, np.ndarray]) -> None:
     inputs = generation_inputs(7) | change
     with pytest.raises(ValueError):
         cem.update(random_state(7, 1.0), **inputs)
+
+
+def test_permutation_check_accepts_exactly_the_permutations() -> None:
+    rng = np.random.default_rng(3)
+    rows = np.stack([rng.permutation(50) for _ in range(4)])
+    assert cem._rows_are_permutations(rows)
+    for value in (-1, 50, int(rows[2, 7])):
+        broken = rows.copy()
+        broken[2, 3] = value if value != broken[2, 3] else broken[2, 4]
+        assert not cem._rows_are_permutations(broken)
 
 
 def test_state_rejects_wrong_shapes() -> None:
