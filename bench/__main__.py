@@ -73,7 +73,7 @@ def settings(quick: bool) -> dict[str, object]:
                                    "no_critic"],
                 "breakdown_variants": ["bidi_ens_td_lambda"],
                 "warm_repeats": 1, "service_runs": 1, "service_generations": 50}
-    from coordinator.critics import variant_names
+    from bfc.coordinator.critics import variant_names
 
     return {"burn_in": 50, "generations": 200, "breakdown_generations": 100,
             "messaging_repeats": 200, "sweep_runs_per_variant": 2, "sweep_generations": 300,
@@ -106,7 +106,7 @@ def run(args: argparse.Namespace, cache: Path) -> int:
     from rich.console import Console
 
     from bench import machine, report
-    from coordinator.critics import variant_names
+    from bfc.coordinator.critics import variant_names
 
     console = Console(stderr=True)
 

@@ -21,7 +21,7 @@ only run the callbacks that enqueue and are not profiled. The parent reads the s
 "ms per generation" adds up all threads, and time blocked on locks and queues is "waiting".
 
 Compile times (``python -m bench.breakdown compile VARIANT``): a child on an empty numba cache
-folder runs ``coordinator.run.warm_up([VARIANT])`` with numba's ``numba:compile`` event
+folder runs ``bfc.coordinator.run.warm_up([VARIANT])`` with numba's ``numba:compile`` event
 recorder on, and reports each function's compile seconds, inclusive (with the functions it
 compiles on the way) and exclusive: what a cold start spends where.
 """
@@ -41,8 +41,8 @@ from pathlib import Path
 from numba.core.dispatcher import Dispatcher
 
 from bench.inprocess import PHASES, plain_step, timed_step
-from coordinator.records import RunConfig
-from coordinator.run import Run, warm_up
+from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run import Run, warm_up
 
 _PACKAGES = ("common", "coordinator", "workers")
 
@@ -130,9 +130,9 @@ def phase_breakdown(variant: str, burn_in: int, generations: int) -> dict[str, o
 
 def kernel_names() -> set[tuple[str, str]]:
     """(source file, function name) of every numba kernel of bfc's modules."""
-    import common.domain  # noqa: F401  (the modules whose kernels a generation calls)
-    import coordinator.critics  # noqa: F401
-    import coordinator.run  # noqa: F401
+    import bfc.common.domain  # noqa: F401  (the modules whose kernels a generation calls)
+    import bfc.coordinator.critics  # noqa: F401
+    import bfc.coordinator.run  # noqa: F401
 
     names = set()
     for module_name, module in list(sys.modules.items()):
@@ -227,12 +227,12 @@ def service_profile(
 def _serve(out: str, arguments: list[str]) -> int:
     """Child: bfc-coordinator under cProfile, from the end of its kernel warm-up (so that
     loading or compiling kernels is not in the profile) to its exit."""
-    import coordinator.run
-    from coordinator import cli
+    import bfc.coordinator.run
+    from bfc.coordinator import cli
 
     profiler = cProfile.Profile()
     threads: list[cProfile.Profile] = []
-    original = coordinator.run.warm_up
+    original = bfc.coordinator.run.warm_up
 
     def profile_new_thread(frame, event, arg):
         threads.append(cProfile.Profile())
@@ -243,7 +243,7 @@ def _serve(out: str, arguments: list[str]) -> int:
         threading.setprofile(profile_new_thread)
         profiler.enable()
 
-    coordinator.run.warm_up = warm_up_then_profile
+    bfc.coordinator.run.warm_up = warm_up_then_profile
     sys.argv = ["bfc-coordinator", *arguments]
     code = 0
     try:

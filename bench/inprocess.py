@@ -1,16 +1,15 @@
 """Per-generation cost of every variant, in one process, split into its pieces.
 
-The bench drives a real :class:`coordinator.run.Run` and times one *step* (one batch: the 50
-training episodes of generation g plus the logging episode of g - 1) by calling exactly what
-``Run.next_batch`` / ``Run.apply`` / ``Run._train`` call, in the same order, on the same data,
-with ``time.perf_counter`` around each piece:
+The bench drives a real :class:`bfc.coordinator.run.Run` and times one *step* (one batch: the
+50 training episodes of generation g plus the logging episode of g - 1) through ``Run.apply``'s
+own timing hook (``bfc.coordinator.run.PhaseTimer``), with ``time.perf_counter`` at each mark:
 
 - ``batch``:   ``run.next_batch()`` (shuffle, seeds, float32 copies of the populations);
 - ``rollout``: the coordinator's local rollout of that batch
-  (``coordinator.local_rollout.roll_out``, 51 episodes = 20,400 rover-steps);
+  (``bfc.coordinator.service.rollout_threads.roll_out``, 51 episodes = 20,400 rover-steps);
 - ``log``:     ``run._log`` (the critic's F of the logging episode, the generation row);
 - ``critic``:  ``run.critic.train_and_score`` (critic update + scoring of 50 teams);
-- ``cem``:     ``coordinator.cem.update`` (8 Dirichlet fits + resampling);
+- ``cem``:     ``bfc.coordinator.science.cem.update`` (8 Dirichlet fits + resampling);
 - ``other``:   the rest of ``apply``/``_train`` (shuffle orders again, lambda, seeds, stats);
 - ``total``:   the whole step, ``next_batch`` to the end of ``apply``.
 
@@ -19,9 +18,9 @@ After the timed generations, a second Run of the same config is driven by the pl
 and critic tables must equal the bench's bit for bit: the bench measures the real thing.
 
 :func:`measure_split` times what a single run does when the other core would idle: the same
-step with ``Split`` (coordinator/parallel.py), so the rollout's episodes, the critics' rovers and
-the CEM's two kinds run as two pieces on two threads. Wall and process CPU time per step, and
-the same bit-for-bit check against the one-thread loop.
+step with ``ThreadSplit`` (coordinator/service/compute.py), so the rollout's episodes, the
+critics' rovers and the CEM's two kinds run as two pieces on two threads. Wall and process
+CPU time per step, and the same bit-for-bit check against the one-thread loop.
 """
 
 from __future__ import annotations
@@ -33,13 +32,13 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from common.constants import N_ROVERS, N_STEPS, N_TEAMS
-from common.rng import PURPOSE_CEM_SAMPLING, stream_seeds
-from coordinator import cem, checkpoint
-from coordinator.local_rollout import roll_out
-from coordinator.parallel import Split
-from coordinator.records import GenerationRecord, RunConfig
-from coordinator.run import Run, _PendingStatistics, warm_up
+from bfc.common.constants import N_ROVERS, N_STEPS
+from bfc.coordinator.records import GenerationRecord, RunConfig
+from bfc.coordinator.run import Run, warm_up
+from bfc.coordinator.science.pieces import Split
+from bfc.coordinator.service.compute import ThreadSplit
+from bfc.coordinator.service.rollout_threads import roll_out
+from bfc.coordinator.store import checkpoint
 
 PHASES = ("batch", "rollout", "log", "critic", "cem", "other", "total")
 _clock = time.perf_counter
@@ -53,63 +52,30 @@ def roll(batch) -> object:
 def timed_step(
     run: Run, marks: dict[str, tuple[float, float]] | None = None
 ) -> tuple[GenerationRecord | None, dict[str, float], int]:
-    """One step of ``run`` as Run.next_batch + Run.apply do it, timed piece by piece.
+    """One step of ``run``: Run.next_batch, the rollout and Run.apply, timed piece by piece
+    through Run.apply's own timing hook (bfc.coordinator.run.PhaseTimer).
 
     Returns (the generation row or None, seconds per phase, rover-steps rolled out); fills
     ``marks`` (if given) with each phase's (start, end) clock readings.
     """
+    if run._has_evaluation():
+        raise AssertionError("the bench must stop before the final evaluation step")
     t_start = _clock()
     batch = run.next_batch()
     t_batch = _clock()
     trajectories = roll(batch)
     t_rollout = _clock()
-    # --- Run.apply, line for line (the final-evaluation step is never timed) ---
-    started = _clock()
-    if trajectories.episodes != run.expected_episodes():
-        raise AssertionError("episode count mismatch")
-    if run._has_evaluation():
-        raise AssertionError("the bench must stop before the final evaluation step")
-    record = None
-    t_log0 = _clock()
-    if run._has_logging():
-        record = run._log(trajectories.select(slice(-1, None)))
-    t_log = _clock()
-    critic_s = cem_s = 0.0
-    t0 = t1 = t2 = t3 = t_log
-    if run._has_training():
-        # --- Run._train, line for line ---
-        training = trajectories.select(slice(0, N_TEAMS))
-        generation = run.step
-        move_order, target_order = run._shuffle_orders(generation)
-        trace_lambda = run.critic.lambda_for(generation)
-        t0 = _clock()
-        move_fitness, target_fitness = run.critic.train_and_score(training, generation)
-        t1 = _clock()
-        sampling = stream_seeds(run.config.seed, PURPOSE_CEM_SAMPLING, generation, 2 * N_ROVERS)
-        t2 = _clock()
-        run.cem_state = cem.update(
-            run.cem_state,
-            move_fitness,
-            target_fitness,
-            move_order,
-            target_order,
-            sampling[:N_ROVERS],
-            sampling[N_ROVERS:],
-        )
-        t3 = _clock()
-        critic_s, cem_s = t1 - t0, t3 - t2
-        returns = training.returns()
-        both = np.concatenate([move_fitness.ravel(), target_fitness.ravel()])
-        run._pending = _PendingStatistics(
-            trace_lambda=trace_lambda,
-            mean_fitness=float(both.mean()),
-            best_fitness=float(both.max()),
-            mean_return=float(returns.mean()),
-            best_return=float(returns.max()),
-            train_seconds=_clock() - started,
-        )
-    run.step += 1
+    clock: dict[str, float] = {}
+
+    def timer(name: str) -> None:
+        clock[name] = _clock()
+
+    record = run.apply(trajectories, timer=timer)
     t_end = _clock()
+    t_log0, t_log = clock.get("log", t_rollout), clock.get("logged", t_rollout)
+    t0, t1 = clock.get("critic", t_log), clock.get("criticised", t_log)
+    t2, t3 = clock.get("cem", t_log), clock.get("evolved", t_log)
+    critic_s, cem_s = t1 - t0, t3 - t2
     seconds = {
         "batch": t_batch - t_start,
         "rollout": t_rollout - t_batch,
@@ -137,7 +103,7 @@ def measure_split(variant: str, burn_in: int, generations: int) -> dict[str, obj
     run = Run(1, config)
     walls, cpus, records = [], [], []
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="bench-split") as executor:
-        split = Split(executor)
+        split = ThreadSplit(executor)
         for index in range(burn_in + generations):
             wall, cpu = _clock(), time.process_time()
             records.append(_strip(plain_step(run, split)))

@@ -58,7 +58,7 @@ def main() -> None:
         arguments.db.parent.mkdir(parents=True, exist_ok=True)
         started = time.monotonic()
         subprocess.run(
-            [sys.executable, "-m", "coordinator.cli", "start", "--variant", "all",
+            [sys.executable, "-m", "bfc.coordinator.cli", "start", "--variant", "all",
              "--runs", str(arguments.runs), "--generations", str(arguments.generations),
              "--seed", str(arguments.seed), "--db", str(arguments.db), "--quiet",
              "--listen", "tcp/127.0.0.1:7461"],
@@ -69,7 +69,7 @@ def main() -> None:
     first = max(0, arguments.generations - 250)
     scores = window_scores(arguments.db, first, last)
     baseline = summary(scores["no_critic"])[0] if "no_critic" in scores else math.nan
-    from coordinator.critics import variant_names
+    from bfc.coordinator.critics import variant_names
 
     table = []
     print(f"mean logged score over generations {first}..{last} "

@@ -28,7 +28,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
-import common  # noqa: F401  (configures numba's cache folder before the kernel below)
+import bfc.common  # noqa: F401  (configures numba's cache folder before the kernel below)
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -178,6 +178,6 @@ def machine_info() -> dict[str, object]:
 def source_digest() -> str:
     """The digest that keys bfc's numba cache folder (common/numba_cache.py): if it changes
     during the benchmark, someone edited the tree and subprocesses compiled afresh."""
-    from common.numba_cache import source_digest as digest
+    from bfc.common.numba_cache import source_digest as digest
 
     return digest(REPO)

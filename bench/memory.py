@@ -1,10 +1,10 @@
 """Peak RSS of a coordinator process holding many concurrent runs.
 
 ``python -m bench.memory --variants all --seeds 10`` is the child process: it imports what the
-coordinator imports, loads every kernel of the chosen variants (``coordinator.run.warm_up``, as
+coordinator imports, loads every kernel of the chosen variants (``bfc.coordinator.run.warm_up``, as
 ``bfc-coordinator start`` does), opens a Zenoh peer session (the coordinator's transport, with
 its runtime threads), then records a *baseline*. It then constructs ``variants x seeds``
-:class:`~coordinator.run.Run` objects of 6000 generations, drives each through two steps
+:class:`~bfc.coordinator.run.Run` objects of 6000 generations, drives each through two steps
 (generation 0 trained, its row logged: every critic table and CEM array is allocated and
 written), and keeps each run's next batch encoded, as the service's scheduler does. It prints
 one JSON line: ``ru_maxrss`` of ``getrusage(RUSAGE_SELF)`` (Linux: KiB), VmRSS and VmHWM.
@@ -41,10 +41,10 @@ def _maxrss_bytes() -> int:
 def child(variants: list[str], seeds: int) -> dict[str, object]:
     from bench.inprocess import plain_step
     from bench.messaging import free_port
-    from common import protocol
-    from coordinator.records import RunConfig
-    from coordinator.run import Run, warm_up
-    from coordinator.transport import coordinator_config, open_session
+    from bfc.common import protocol
+    from bfc.coordinator.records import RunConfig
+    from bfc.coordinator.run import Run, warm_up
+    from bfc.coordinator.service.transport import coordinator_config, open_session
 
     warm_up(variants)
     listen = f"tcp/127.0.0.1:{free_port()}"
@@ -126,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--variants", default="all", help="comma-separated names or 'all'")
     parser.add_argument("--seeds", type=int, default=10, help="runs per variant")
     args = parser.parse_args(argv)
-    from coordinator.critics import variant_names
+    from bfc.coordinator.critics import variant_names
 
     names = variant_names() if args.variants == "all" else args.variants.split(",")
     print(json.dumps(child(names, args.seeds)))

@@ -26,10 +26,10 @@ import time
 import numpy as np
 
 from bench.inprocess import plain_step, roll
-from common import protocol
-from common.constants import N_TEAMS
-from coordinator.records import RunConfig
-from coordinator.run import Run, warm_up
+from bfc.common import protocol
+from bfc.common.constants import N_TEAMS
+from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run import Run, warm_up
 
 EXPERIMENT = "ebench00001"
 _WARMUP = 20
@@ -113,10 +113,10 @@ def zenoh_round_trips(batch_bytes: bytes, result_bytes: bytes, request: bytes,
                       repeats: int) -> dict[str, object]:
     import zenoh
 
-    from coordinator.transport import coordinator_config
-    from coordinator.transport import open_session as open_peer
-    from workers.transport import open_session as open_client
-    from workers.transport import worker_config
+    from bfc.coordinator.service.transport import coordinator_config
+    from bfc.coordinator.service.transport import open_session as open_peer
+    from bfc.workers.transport import open_session as open_client
+    from bfc.workers.transport import worker_config
 
     listen = f"tcp/127.0.0.1:{free_port()}"
     ack = protocol.pack(EXPERIMENT, "ack", accepted=True, reason="accepted")

@@ -1,14 +1,14 @@
 """End-to-end figures: ``bfc-coordinator start`` as a subprocess, watched from outside.
 
-Each measured run is ``[sys.executable, "-m", "coordinator.cli", "start", ...]`` with ``--quiet``,
-a free loopback port and a database in a temp folder. While it runs the bench polls, every
-0.1 s:
+Each measured run is ``[sys.executable, "-m", "bfc.coordinator.cli", "start", ...]`` with
+``--quiet``, a free loopback port and a database in a temp folder. While it runs the bench
+polls, every 0.1 s:
 
 - the database (read-only SQLite connection, WAL) until the first ``generations`` row is
   visible: *time to first generation* (it includes up to one flush interval, 0.5 s, of the
   coordinator buffering rows: what a user querying the database sees);
 - ``/proc/<pid>/stat`` of the coordinator (utime + stime: its own CPU, all threads) and of its
-  children (the local workers, ``python -m workers.cli`` processes it starts and waits for),
+  children (the local workers, ``python -m bfc.workers.cli`` processes it starts and waits for),
   listed by ``/proc/<pid>/task/*/children`` (or, without it, by the ppid field of every
   ``/proc/*/stat``). The last sample of each process before it exits is its CPU time (at most
   one 0.1 s poll early); the sample taken at the first generation row splits off the start-up
@@ -148,10 +148,10 @@ def run_coordinator(
     launcher: list[str] | None = None,
 ) -> dict[str, object]:
     """Run ``bfc-coordinator start ARGUMENTS --quiet --listen ... --db ...`` and measure it
-    (``launcher`` replaces ``-m coordinator.cli``, e.g. to run it under a profiler)."""
+    (``launcher`` replaces ``-m bfc.coordinator.cli``, e.g. to run it under a profiler)."""
     db_path = workdir / "results.db"
     listen = f"tcp/127.0.0.1:{free_port()}"
-    command = [sys.executable, *(launcher or ["-m", "coordinator.cli"]), "start", *arguments,
+    command = [sys.executable, *(launcher or ["-m", "bfc.coordinator.cli"]), "start", *arguments,
                "--quiet", "--listen", listen, "--db", str(db_path)]
     log_path = workdir / "coordinator.log"
     monitor = resource.getrusage(resource.RUSAGE_SELF)
@@ -255,7 +255,7 @@ def ensure_warm(variants: list[str], initial_digest: str) -> dict[str, object]:
     timed run finds a warm cache: compiling them there if no earlier section did (``--sections``
     without ``inprocess``) or if someone edited bfc's sources since the bench started."""
     started = time.perf_counter()
-    code = "import sys; from coordinator.run import warm_up; warm_up(sys.argv[1:])"
+    code = "import sys; from bfc.coordinator.run import warm_up; warm_up(sys.argv[1:])"
     subprocess.run([sys.executable, "-c", code, *variants], cwd=REPO, check=True,
                    stdin=subprocess.DEVNULL, capture_output=True)
     digest = source_digest()

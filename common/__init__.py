@@ -3,6 +3,6 @@
 Nothing here imports zenoh or sqlite (enforced by ruff's banned-api rule in pyproject.toml).
 """
 
-from common import numba_cache
+from bfc.common import numba_cache
 
 numba_cache.configure()

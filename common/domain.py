@@ -7,7 +7,7 @@ common/sensing.py. tests/reference_domain.py is the slow step-by-step transcript
 that this module must equal bit for bit.
 
 Random-stream contract (shared with the reference; changing it changes every result):
-episode e uses stream ``seeds[e]`` of :func:`common.rng.uniform`, and
+episode e uses stream ``seeds[e]`` of :func:`bfc.common.rng.uniform`, and
 
 - draws 0..3: initial cell of POI slot j, ``int(u * 100)``, row = cell // 10, col = cell % 10;
 - step t uses draws ``4 + 20 t + k``: for rover i, k = 4i is the is_top coin, 4i + 1 the is_left
@@ -29,8 +29,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from common.branchless import select, trailing_zeros
-from common.constants import (
+from bfc.common.constants import (
     DRAWS_PER_ROVER_STEP,
     DRAWS_PER_STEP,
     GRID_COLS,
@@ -46,9 +45,10 @@ from common.constants import (
     START_COL,
     START_ROW,
 )
-from common.errors import UnknownSensingError
-from common.rng import uniform
-from common.sensing import (
+from bfc.common.errors import UnknownSensingError
+from bfc.common.portable_math import select, trailing_zeros
+from bfc.common.rng import uniform
+from bfc.common.sensing import (
     corrected_ranking,
     distance_bin,
     initial_corrected_previous,
@@ -59,7 +59,7 @@ from common.sensing import (
     published_ranking,
     quadrant,
 )
-from common.trajectories import Trajectories
+from bfc.common.trajectories import Trajectories
 
 # Sensing modes by name (SPEC 1.3); the codes are part of the wire protocol, never renumber.
 SENSING_MODES: dict[str, int] = {"published": 0, "corrected": 1}

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from common.errors import ConfigurationError
+from bfc.common.errors import ConfigurationError
 
 _PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
 

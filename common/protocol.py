@@ -19,9 +19,9 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from common.constants import N_MOVES, N_OBS, N_ROVERS, N_STEPS, N_TARGET_TYPES
-from common.errors import ProtocolError
-from common.trajectories import Trajectories
+from bfc.common.constants import N_MOVES, N_OBS, N_ROVERS, N_STEPS, N_TARGET_TYPES
+from bfc.common.errors import ProtocolError
+from bfc.common.trajectories import Trajectories
 
 PROTOCOL_VERSION = 1
 MAX_EPISODES_PER_BATCH = 1024

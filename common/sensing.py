@@ -20,8 +20,15 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from common.branchless import select
-from common.constants import GRID_COLS, GRID_ROWS, N_DISTANCE_BINS, N_POIS, N_QUADRANTS, N_ROVERS
+from bfc.common.constants import (
+    GRID_COLS,
+    GRID_ROWS,
+    N_DISTANCE_BINS,
+    N_POIS,
+    N_QUADRANTS,
+    N_ROVERS,
+)
+from bfc.common.portable_math import select
 
 
 def _distance_bin_rule(distance: int) -> int:

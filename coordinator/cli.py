@@ -15,13 +15,14 @@ from typing import Annotated
 
 import typer
 
-from common.constants import DEFAULT_GENERATIONS
-from common.domain import SENSING_MODES, sensing_code
-from common.endpoints import validate_endpoint
-from common.errors import BfcError, ConfigurationError
-from coordinator.critics import variant_names
-from coordinator.progress import ProgressDisplay
-from coordinator.records import RunConfig
+from bfc.common.constants import DEFAULT_GENERATIONS
+from bfc.common.domain import SENSING_MODES, sensing_code
+from bfc.common.endpoints import validate_endpoint
+from bfc.common.errors import BfcError, ConfigurationError
+from bfc.coordinator.critics import variant_names
+from bfc.coordinator.critics.registry import unknown_variant_message
+from bfc.coordinator.progress import ProgressDisplay
+from bfc.coordinator.records import RunConfig
 
 app = typer.Typer(
     help="Run the bootstrapped fitness critics experiment: coordinator with local workers.",
@@ -69,8 +70,7 @@ def parse_variants(values: list[str]) -> list[str]:
             for item in names:
                 if item not in valid:
                     raise typer.BadParameter(
-                        f"unknown variant {item!r}; valid variants: all, {', '.join(valid)}",
-                        param_hint="--variant",
+                        unknown_variant_message(item) + " (or all)", param_hint="--variant"
                     )
                 if item not in chosen:
                     chosen.append(item)
@@ -200,7 +200,7 @@ def start(
     _setup_logging(quiet)
 
     def create(store) -> list:
-        from coordinator.run import Run
+        from bfc.coordinator.run import Run
 
         run_ids = store.create_runs(((c, sensing) for c in configs), code_version())
         return [Run(run_id, config) for run_id, config in zip(run_ids, configs, strict=True)]
@@ -229,9 +229,9 @@ def resume(
     _setup_logging(quiet)
 
     def load(store) -> list:
-        from coordinator.resume import load_unfinished_runs
+        from bfc.coordinator.store.resume import load_unfinished_runs
 
-        runs = load_unfinished_runs(store.db)
+        runs = load_unfinished_runs(store)
         if not runs:
             raise NothingToResume(f"every run in {db} is finished; nothing to resume")
         for run in runs:
@@ -259,10 +259,11 @@ def _exit_with(serve) -> None:
 
 
 def _serve(settings: ServeSettings, make_runs) -> int:
-    from coordinator.local_workers import LocalWorkers, connect_endpoint
-    from coordinator.service import Coordinator, ServiceOptions
-    from coordinator.storage import ResultsStore, open_database
-    from coordinator.transport import coordinator_config, open_session
+    from bfc.coordinator.service.loop import Coordinator
+    from bfc.coordinator.service.options import ServiceOptions
+    from bfc.coordinator.service.transport import coordinator_config, open_session
+    from bfc.coordinator.service.worker_processes import LocalWorkers, connect_endpoint
+    from bfc.coordinator.store.results_store import ResultsStore, open_database
 
     # A short busy timeout keeps a reader's lock from stalling the service loop; a locked
     # flush keeps its rows and is retried (coordinator/storage.py).
@@ -272,7 +273,7 @@ def _serve(settings: ServeSettings, make_runs) -> int:
     store.create_experiment(" ".join(sys.argv), code_version(), socket.gethostname())
     runs = make_runs(store)
     store.flush()
-    from coordinator.run import warm_up
+    from bfc.coordinator.run import warm_up
 
     session = open_session(
         coordinator_config(settings.listen, settings.zenoh_config), settings.listen
@@ -351,7 +352,7 @@ def status(
     timeout: Annotated[float, typer.Option(min=0.1, help="Seconds to wait.")] = 3.0,
 ) -> None:
     """Ask a running coordinator for its progress."""
-    from coordinator.transport import query_status
+    from bfc.coordinator.service.transport import query_status
 
     try:
         validate_endpoint(connect)

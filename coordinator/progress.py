@@ -9,9 +9,9 @@ from types import TracebackType
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from common.constants import CONVERGED_WINDOW
-from coordinator.run import Run
-from coordinator.service import Progress as ServiceProgress
+from bfc.common.constants import CONVERGED_WINDOW
+from bfc.coordinator.run import Run
+from bfc.coordinator.service.loop import Progress as ServiceProgress
 
 
 class ProgressDisplay:
@@ -79,8 +79,8 @@ class ProgressDisplay:
         """Each run's converged score (SPEC 5: mean of the last 250 logged scores)."""
         if not self.enabled:
             return
-        from coordinator.results_queries import run_summaries
-        from coordinator.storage import open_database
+        from bfc.coordinator.store.queries import run_summaries
+        from bfc.coordinator.store.results_store import open_database
 
         db = open_database(db_path)
         try:

@@ -16,11 +16,12 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from common.constants import (
+from bfc.common.constants import (
     N_MOVES,
     N_OBS,
     N_ROVERS,
@@ -28,8 +29,8 @@ from common.constants import (
     N_TEAMS,
     POPULATION_SIZE,
 )
-from common.protocol import Batch
-from common.rng import (
+from bfc.common.protocol import Batch
+from bfc.common.rng import (
     PURPOSE_CEM_SAMPLING,
     PURPOSE_EPISODES,
     PURPOSE_EVALUATION,
@@ -40,16 +41,22 @@ from common.rng import (
     generator,
     stream_seeds,
 )
-from common.trajectories import Trajectories
-from coordinator import cem
-from coordinator.critics import FitnessCritic, create_critic
-from coordinator.dirichlet import sample_into
-from coordinator.parallel import Split
-from coordinator.records import EvaluationRecord, GenerationRecord, RunConfig
+from bfc.common.trajectories import Trajectories
+from bfc.coordinator.critics import FitnessCritic, variant
+from bfc.coordinator.records import EvaluationRecord, GenerationRecord, RunConfig
+from bfc.coordinator.science import cem
+from bfc.coordinator.science.dirichlet_fit import sample_into
+from bfc.coordinator.science.pieces import Split
+
+#: Timing hook of :meth:`Run.apply` (the bench's): called with a mark name at each phase
+#: boundary ("log", "logged", "critic", "criticised", "cem", "evolved"). None costs nothing.
+PhaseTimer = Callable[[str], None]
 
 
 @dataclass(frozen=True)
-class _PendingStatistics:
+class PendingStatistics:
+    """The statistics of the last trained generation, waiting for its logging episode."""
+
     trace_lambda: float
     mean_fitness: float
     best_fitness: float
@@ -58,22 +65,55 @@ class _PendingStatistics:
     train_seconds: float
 
 
+@dataclass(frozen=True)
+class RunState:
+    """Everything a run is at a step boundary: enough to continue it exactly (a checkpoint).
+    Every random draw derives from (root seed, purpose, generation), so no RNG state is kept."""
+
+    step: int
+    failed: bool
+    cem: cem.CemState
+    critic: dict[str, np.ndarray]  #: the critic's tables, as FitnessCritic.state() names them
+    pending: PendingStatistics | None
+    evaluation: EvaluationRecord | None
+
+
 class Run:
     """The mutable state of one run: CEM populations, critics, step counter."""
 
     def __init__(self, run_id: int, config: RunConfig) -> None:
         self.run_id = run_id
         self.config = config
-        self.critic: FitnessCritic = create_critic(config.variant)
+        self.variant = variant(config.variant)
+        self.critic: FitnessCritic = self.variant.create()
         initial = stream_seeds(config.seed, PURPOSE_INITIAL_POPULATION, -1, 2 * N_ROVERS)
         self.cem_state = cem.initial_state(initial[:N_ROVERS], initial[N_ROVERS:])
         self.step = 0
-        self._pending: _PendingStatistics | None = None
+        self._pending: PendingStatistics | None = None
         self._orders: tuple[int, np.ndarray, np.ndarray] | None = None  # see _shuffle_orders
         #: the final evaluation, once the last step has been applied
         self.evaluation: EvaluationRecord | None = None
         #: set when the run cannot go on (a batch failed on every worker that tried it)
         self.failed = False
+
+    # -- state ------------------------------------------------------------------------------
+
+    def state(self) -> RunState:
+        """The run's state between two steps (not while an apply is running)."""
+        return RunState(self.step, self.failed, self.cem_state, self.critic.state(),
+                        self._pending, self.evaluation)
+
+    @classmethod
+    def from_state(cls, run_id: int, config: RunConfig, state: RunState) -> Run:
+        """The run of ``config`` continued from ``state`` (what :meth:`state` returned)."""
+        run = cls(run_id, config)
+        run.step = state.step
+        run.failed = state.failed
+        run.cem_state = state.cem
+        run.critic.load_state(state.critic)
+        run._pending = state.pending
+        run.evaluation = state.evaluation
+        return run
 
     # -- what to roll out --------------------------------------------------------------------
 
@@ -171,12 +211,16 @@ class Run:
     # -- what came back ----------------------------------------------------------------------
 
     def apply(
-        self, trajectories: Trajectories, split: Split | None = None
+        self,
+        trajectories: Trajectories,
+        split: Split | None = None,
+        timer: PhaseTimer | None = None,
     ) -> GenerationRecord | None:
         """Consume the current step's trajectories; return the finished generation's row.
 
-        ``split``: run the critic and CEM kernels in independent pieces on more threads when
-        cores are idle (coordinator/parallel.py); the results are the same either way."""
+        ``split``: run the critic and CEM kernels in independent pieces (science/pieces.py),
+        on more threads when the caller has idle cores; the results are the same either way.
+        ``timer``: see :data:`PhaseTimer`."""
         started = time.perf_counter()
         if trajectories.episodes != self.expected_episodes():
             raise ValueError(
@@ -192,9 +236,13 @@ class Run:
                 sd_return=float(returns.std(ddof=1)) if len(returns) > 1 else 0.0,
             )
         if self._has_logging():
+            if timer is not None:
+                timer("log")
             record = self._log(trajectories.select(slice(-1, None)))
+            if timer is not None:
+                timer("logged")
         if self._has_training():
-            self._train(trajectories.select(slice(0, N_TEAMS)), started, split)
+            self._train(trajectories.select(slice(0, N_TEAMS)), started, split, timer)
         self.step += 1
         return record
 
@@ -205,7 +253,7 @@ class Run:
         score = float(logging.returns()[0])
         critic_f: float | None = None
         critic_error: float | None = None
-        if self.config.variant != "no_critic":
+        if self.variant.has_critic:
             move_fitness, _ = self.critic.evaluate(logging)
             critic_f = float(move_fitness[0, 0])
             critic_error = (critic_f - score) ** 2
@@ -223,12 +271,19 @@ class Run:
             train_seconds=pending.train_seconds,
         )
 
-    def _train(self, training: Trajectories, started: float, split: Split | None) -> None:
+    def _train(self, training: Trajectories, started: float, split: Split | None,
+               timer: PhaseTimer | None) -> None:
         generation = self.step
         move_order, target_order = self._shuffle_orders(generation)
         trace_lambda = self.critic.lambda_for(generation)
+        if timer is not None:
+            timer("critic")
         move_fitness, target_fitness = self.critic.train_and_score(training, generation, split)
+        if timer is not None:
+            timer("criticised")
         sampling = stream_seeds(self.config.seed, PURPOSE_CEM_SAMPLING, generation, 2 * N_ROVERS)
+        if timer is not None:
+            timer("cem")
         self.cem_state = cem.update(
             self.cem_state,
             move_fitness,
@@ -239,9 +294,11 @@ class Run:
             sampling[N_ROVERS:],
             split,
         )
+        if timer is not None:
+            timer("evolved")
         returns = training.returns()
         both = np.concatenate([move_fitness.ravel(), target_fitness.ravel()])
-        self._pending = _PendingStatistics(
+        self._pending = PendingStatistics(
             trace_lambda=trace_lambda,
             mean_fitness=float(both.mean()),
             best_fitness=float(both.max()),
@@ -255,10 +312,10 @@ def warm_up(variants: list[str]) -> None:
     """Compile (or load from numba's cache) every kernel the given variants use, by driving a
     one-generation throwaway run of each in-process, so the service loop never stalls on a
     compile while workers wait (and batches pass their deadline)."""
-    from common.domain import rollout
+    from bfc.common.domain import rollout
 
-    for variant in dict.fromkeys(variants):
-        run = Run(0, RunConfig(variant, seed=0, sensing=0, generations=1, evaluation_episodes=1))
+    for name in dict.fromkeys(variants):
+        run = Run(0, RunConfig(name, seed=0, sensing=0, generations=1, evaluation_episodes=1))
         while not run.finished:
             batch = run.next_batch()
             run.apply(

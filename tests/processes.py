@@ -30,7 +30,7 @@ def environment() -> dict[str, str]:
 
 def coordinator_command(db: Path, port: int, *arguments: str) -> list[str]:
     return [
-        sys.executable, "-m", "coordinator.cli", "start", "--db", str(db),
+        sys.executable, "-m", "bfc.coordinator.cli", "start", "--db", str(db),
         "--listen", f"tcp/127.0.0.1:{port}", "--quiet", *arguments,
     ]
 
@@ -45,7 +45,7 @@ def start_coordinator(db: Path, port: int, *arguments: str, log: Path | None = N
 
 def start_worker(port: int, *arguments: str, log: Path | None = None) -> subprocess.Popen:
     output = open(log, "wb") if log else subprocess.DEVNULL
-    command = [sys.executable, "-m", "workers.cli", "--connect", f"tcp/127.0.0.1:{port}",
+    command = [sys.executable, "-m", "bfc.workers.cli", "--connect", f"tcp/127.0.0.1:{port}",
                "--quiet", *arguments]
     return subprocess.Popen(command, stdout=output, stderr=subprocess.STDOUT,
                             env=environment(), stdin=subprocess.DEVNULL)

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.rng import uniform_reference
-from common.trajectories import Trajectories
+from bfc.common.rng import uniform_reference
+from bfc.common.trajectories import Trajectories
 
 ROWS = 10
 COLS = 10
@@ -274,7 +274,7 @@ def rollout_reference(
     seeds: np.ndarray,
     sensing: str,
 ) -> Trajectories:
-    """Same arguments as common.domain.rollout, but sensing by name; numpy only at the edges."""
+    """Same arguments as bfc.common.domain.rollout, but sensing by name; numpy only at the edges."""
     n_episodes = len(seeds)
     obs = np.zeros((n_episodes, N_ROVERS, N_STEPS), dtype=np.uint8)
     moves = np.zeros((n_episodes, N_ROVERS, N_STEPS), dtype=np.uint8)

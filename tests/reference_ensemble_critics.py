@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.trajectories import Trajectories
+from bfc.common.trajectories import Trajectories
 
 Q = 0.001  # process noise per generation (SPEC 4)
 STEPS = 100

@@ -13,7 +13,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from common.trajectories import Trajectories
+from bfc.common.trajectories import Trajectories
 
 Q_NOISE = 0.001  # SPEC 4: process noise per generation
 N_OBS = 80

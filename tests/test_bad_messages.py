@@ -9,7 +9,7 @@ import msgpack
 import pytest
 import zenoh
 
-from common import protocol
+from bfc.common import protocol
 from tests.processes import (
     count,
     free_port,

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common.branchless import select, trailing_zeros
+from bfc.common.portable_math import select, trailing_zeros
 
 #: The first example compiles the kernels, so no per-example deadline.
 QUICK = settings(max_examples=200, deadline=None)

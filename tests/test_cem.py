@@ -9,8 +9,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import optimize, stats
 
-from coordinator import cem, gamma
-from coordinator.dirichlet import ALPHA_FLOOR, sample_dirichlet, solve_row, solve_rows
+from bfc.coordinator.science import cem
+from bfc.coordinator.science import dirichlet_sampling as gamma
+from bfc.coordinator.science.dirichlet_fit import (
+    ALPHA_FLOOR,
+    sample_dirichlet,
+    solve_row,
+    solve_rows,
+)
 from tests import reference_cem as reference
 
 QUICK = settings(max_examples=20, deadline=None)

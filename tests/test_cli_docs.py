@@ -8,10 +8,10 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from coordinator.cli import app as coordinator_app
-from coordinator.cli import parse_variants
-from coordinator.results_cli import app as results_app
-from workers.cli import app as worker_app
+from bfc.coordinator.cli import app as coordinator_app
+from bfc.coordinator.cli import parse_variants
+from bfc.coordinator.results.cli import app as results_app
+from bfc.workers.cli import app as worker_app
 
 README = (Path(__file__).resolve().parent.parent / "README.md").read_text()
 COMMANDS = [("bfc-coordinator", coordinator_app, name) for name in ("start", "resume", "status")]
@@ -49,7 +49,7 @@ def test_code_version_names_the_release_and_the_commit(tmp_path: Path, monkeypat
     import re
     import subprocess
 
-    from coordinator import cli
+    from bfc.coordinator import cli
 
     version = cli.code_version()
     inside_checkout = subprocess.run(

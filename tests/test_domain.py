@@ -11,10 +11,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import tests.reference_domain as reference
-from common import domain, sensing
-from common.errors import UnknownSensingError
-from common.rng import uniform_reference
-from common.trajectories import Trajectories
+from bfc.common import domain, sensing
+from bfc.common.errors import UnknownSensingError
+from bfc.common.rng import uniform_reference
+from bfc.common.trajectories import Trajectories
 
 QUICK = settings(max_examples=200, deadline=None)
 MODES = list(domain.SENSING_MODES)

@@ -20,15 +20,16 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from common.trajectories import Trajectories
-from coordinator.critics import create_critic, critic_class, variant_names
-from coordinator.critics.ensemble import (
+from bfc.common.trajectories import Trajectories
+from bfc.coordinator.critics import create_critic, variant_names
+from bfc.coordinator.critics import variant as variant_spec
+from bfc.coordinator.critics.ensemble_storage import PROCESS_NOISE, EnsembleTables
+from bfc.coordinator.critics.ensemble_update_kernels import (
     SCRATCH_ROWS,
     exp_nonpositive,
     exp_nonpositive_into,
     update_trajectory,
 )
-from coordinator.critics.ensemble_tables import PROCESS_NOISE, EnsembleTables
 
 sys.path.insert(0, str(Path(__file__).parent))
 from reference_ensemble_critics import (  # noqa: E402  (tests/ is not a package)
@@ -89,8 +90,8 @@ PAPER = {
 @pytest.mark.parametrize("name", ENSEMBLE_VARIANTS)
 def test_registered_with_table_1_row(name: str) -> None:
     assert name in variant_names()
-    cls = critic_class(name)
-    assert (cls.paper_row, cls.paper_score) == PAPER[name]
+    spec = variant_spec(name)
+    assert (spec.paper_row, spec.paper_score) == PAPER[name]
 
 
 def test_lambda_schedules() -> None:

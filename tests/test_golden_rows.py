@@ -13,10 +13,10 @@ import hashlib
 
 import pytest
 
-from common.domain import rollout
-from coordinator.critics import variant_names
-from coordinator.records import RunConfig
-from coordinator.run import Run
+from bfc.common.domain import rollout
+from bfc.coordinator.critics import variant_names
+from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run import Run
 
 GENERATIONS = 50
 

@@ -40,7 +40,7 @@ def test_contract_two_runs_fifty_generations_and_results_json(tmp_path: Path) ->
                            "--seed", "1", "--workers", "2")
     assert done.returncode == 0, done.stderr
     listing = subprocess.run(
-        [sys.executable, "-m", "coordinator.results_cli", "runs", "--db", str(db), "--json"],
+        [sys.executable, "-m", "bfc.coordinator.results.cli", "runs", "--db", str(db), "--json"],
         capture_output=True, text=True, env=environment(), check=True,
     )
     runs = json.loads(listing.stdout)
@@ -93,7 +93,7 @@ def test_external_worker_and_sigkilled_worker_change_nothing(tmp_path: Path) -> 
     try:
         assert wait_for(lambda: count(db, "select count(*) from generations") >= 20, 120)
         status = subprocess.run(
-            [sys.executable, "-m", "coordinator.cli", "status", "--connect",
+            [sys.executable, "-m", "bfc.coordinator.cli", "status", "--connect",
              f"tcp/127.0.0.1:{port}"], capture_output=True, text=True, env=environment(),
             timeout=60,
         )
@@ -142,7 +142,7 @@ def test_a_foreign_file_as_database_is_refused_and_left_intact(tmp_path: Path) -
 
 
 def test_every_registered_variant_runs_five_generations_end_to_end(tmp_path: Path) -> None:
-    from coordinator.critics import variant_names
+    from bfc.coordinator.critics import variant_names
 
     db = tmp_path / "all.db"
     done = run_coordinator(db, "--variant", "all", "--generations", "5", "--workers", "2",

@@ -9,12 +9,13 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from coordinator import local_rollout, service
-from coordinator.records import RunConfig
-from coordinator.run import Run
-from coordinator.service import Coordinator, ServiceOptions
-from coordinator.storage import ResultsStore, open_database
-from coordinator.transport import coordinator_config
+from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run import Run
+from bfc.coordinator.service import loop as service
+from bfc.coordinator.service import rollout_threads as local_rollout
+from bfc.coordinator.service.loop import Coordinator, ServiceOptions
+from bfc.coordinator.service.transport import coordinator_config
+from bfc.coordinator.store.results_store import ResultsStore, open_database
 from tests.processes import free_port, generation_rows
 
 CONFIGS = [RunConfig("stepwise", seed=4, sensing=0, generations=6, evaluation_episodes=3),

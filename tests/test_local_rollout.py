@@ -7,10 +7,10 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 
-from common.domain import rollout
-from coordinator.local_rollout import LocalRollouts, roll_out
-from coordinator.parallel import Split
-from coordinator.run import Run, RunConfig
+from bfc.common.domain import rollout
+from bfc.coordinator.run import Run, RunConfig
+from bfc.coordinator.service.compute import ThreadSplit
+from bfc.coordinator.service.rollout_threads import LocalRollouts, roll_out
 
 FIELDS = ("obs", "moves", "targets", "rewards")
 
@@ -30,7 +30,7 @@ def _batches(sensing: int) -> list:
 @pytest.mark.parametrize("sensing", [0, 1])
 def test_split_rollout_equals_one_call_of_the_kernel(sensing: int) -> None:
     with ThreadPoolExecutor(max_workers=1) as executor:
-        split = Split(executor)
+        split = ThreadSplit(executor)
         for batch in _batches(sensing):
             whole = rollout(batch.move_populations, batch.target_populations,
                             batch.move_members, batch.target_members, batch.seeds, batch.sensing)

@@ -9,12 +9,13 @@ from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
-from common.domain import rollout
-from coordinator import checkpoint
-from coordinator.critics import variant_names
-from coordinator.parallel import Split, run_pieces
-from coordinator.records import RunConfig
-from coordinator.run import Run
+from bfc.common.domain import rollout
+from bfc.coordinator.critics import variant_names
+from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run import Run
+from bfc.coordinator.science.pieces import Split, run_pieces
+from bfc.coordinator.service.compute import ThreadSplit
+from bfc.coordinator.store import checkpoint
 
 
 def drive(run: Run, split: Split | None) -> list:
@@ -35,7 +36,7 @@ def test_a_split_generation_gives_the_same_numbers(variant: str) -> None:
     config = RunConfig(variant, seed=21, sensing=0, generations=4, evaluation_episodes=2)
     serial, parallel = Run(1, config), Run(1, config)
     with ThreadPoolExecutor(max_workers=1) as executor:
-        split_rows = drive(parallel, Split(executor))
+        split_rows = drive(parallel, ThreadSplit(executor))
     assert split_rows == drive(serial, None)
     assert parallel.evaluation == serial.evaluation
     assert checkpoint.dump(parallel) == checkpoint.dump(serial)
@@ -57,10 +58,10 @@ def test_pieces_run_on_two_threads_and_errors_wait_for_the_others() -> None:
         raise ValueError("piece failed")
 
     with ThreadPoolExecutor(max_workers=1) as executor:
-        split = Split(executor)
-        assert sorted(split.run([record, record])) == [1, 2]
+        split = ThreadSplit(executor)
+        assert sorted(split([record, record])) == [1, 2]
         assert len(set(threads)) == 2
         with pytest.raises(ValueError, match="piece failed"):
-            split.run([fail, slow_then_finish])
+            split([fail, slow_then_finish])
         assert finished.is_set()  # the failing first piece waited for the second
     assert run_pieces(None, [lambda: 1, lambda: 2]) == [1, 2]

@@ -10,10 +10,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common.trajectories import Trajectories
-from coordinator.critics import create_critic
-from coordinator.critics.base import critic_class
-from coordinator.critics.plain import PlainTableCritic
+from bfc.common.trajectories import Trajectories
+from bfc.coordinator.critics import create_critic
+from bfc.coordinator.critics import variant as variant_spec
+from bfc.coordinator.critics.plain import PlainTableCritic
 from tests.reference_plain_critics import ReferencePlainCritic
 
 VARIANTS = ["stepwise", "sarsa_td_lambda", "bidi_td_lambda", "trajwise"]
@@ -291,7 +291,7 @@ def test_matches_reference(variant, start, steps, lam, episodes, seed) -> None:
 
 def test_registered_with_table_1_rows() -> None:
     rows = {
-        name: (critic_class(name).paper_row, critic_class(name).paper_score) for name in VARIANTS
+        name: (variant_spec(name).paper_row, variant_spec(name).paper_score) for name in VARIANTS
     }
     assert rows == {
         "stepwise": ("Step-Wise", (3.5, 0.15)),

@@ -8,9 +8,9 @@ import msgpack
 import numpy as np
 import pytest
 
-from common import protocol
-from common.errors import ProtocolError
-from common.trajectories import Trajectories
+from bfc.common import protocol
+from bfc.common.errors import ProtocolError
+from bfc.common.trajectories import Trajectories
 
 EXP = "etest"
 

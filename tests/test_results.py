@@ -9,9 +9,10 @@ import sys
 import uuid
 from pathlib import Path
 
-from coordinator.records import EvaluationRecord, GenerationRecord, RunConfig
-from coordinator.results_table import mean_and_half_width, table_rows
-from coordinator.storage import ResultsStore, open_database
+from bfc.coordinator.records import EvaluationRecord, GenerationRecord, RunConfig
+from bfc.coordinator.results.table import mean_and_half_width, table_rows
+from bfc.coordinator.store.queries import open_read_only
+from bfc.coordinator.store.results_store import ResultsStore, open_database
 from tests.processes import environment
 
 
@@ -54,7 +55,7 @@ def test_mean_and_half_width_by_hand() -> None:
 def test_table_rows_on_a_known_database(tmp_path: Path) -> None:
     path = tmp_path / "known.db"
     make_database(path)
-    rows = table_rows(open_database(path))
+    rows = table_rows(open_read_only(path))
     assert [row["variant"] for row in rows] == ["stepwise", "no_critic"]  # Table 1 order
     stepwise, no_critic = rows
     assert stepwise["runs"] == 2 and stepwise["converged_mean"] == 3.0
@@ -70,7 +71,7 @@ def test_table_rows_on_a_known_database(tmp_path: Path) -> None:
 def test_table_json_and_curves_png_from_the_cli(tmp_path: Path) -> None:
     path = tmp_path / "known.db"
     make_database(path)
-    command = [sys.executable, "-m", "coordinator.results_cli"]
+    command = [sys.executable, "-m", "bfc.coordinator.results.cli"]
     listing = subprocess.run([*command, "table", "--db", str(path), "--json"],
                              capture_output=True, text=True, env=environment(), check=True)
     rows = json.loads(listing.stdout)
@@ -90,7 +91,7 @@ def test_table_json_and_curves_png_from_the_cli(tmp_path: Path) -> None:
 
 def test_results_on_a_missing_database_is_a_clear_error(tmp_path: Path) -> None:
     done = subprocess.run(
-        [sys.executable, "-m", "coordinator.results_cli", "runs", "--db",
+        [sys.executable, "-m", "bfc.coordinator.results.cli", "runs", "--db",
          str(tmp_path / "none.db")], capture_output=True, text=True, env=environment())
     assert done.returncode == 2 and "does not exist" in done.stderr
 
@@ -113,14 +114,14 @@ def _constant_database(path: Path, scores: dict[tuple[str, int], float], sensing
 
 
 def test_compare_pairs_seeds_across_databases_and_variants(tmp_path: Path) -> None:
-    from coordinator.results_compare import compare_rows
+    from bfc.coordinator.results.compare import compare_rows
 
     first, baseline = tmp_path / "first.db", tmp_path / "baseline.db"
     _constant_database(first, {("stepwise", 0): 3.0, ("stepwise", 1): 4.5, ("stepwise", 7): 9.0,
                                ("no_critic", 0): 1.0, ("no_critic", 1): 2.0}, "corrected")
     _constant_database(baseline, {("stepwise", 0): 2.0, ("stepwise", 1): 4.0,
                                   ("no_critic", 0): 1.5, ("no_critic", 1): 1.0}, "published")
-    rows = compare_rows(open_database(first), open_database(baseline))
+    rows = compare_rows(open_read_only(first), open_read_only(baseline))
     assert [row["variant"] for row in rows] == ["stepwise", "no_critic"]  # Table 1 order
     stepwise, no_critic = rows
     # stepwise: differences 1.0 and 0.5 (seed 7 has no partner): mean 0.75, sample SD
@@ -135,7 +136,7 @@ def test_compare_pairs_seeds_across_databases_and_variants(tmp_path: Path) -> No
     assert no_critic["difference_mean"] == 0.25
     assert (no_critic["higher"], no_critic["lower"]) == (1, 1)
     # one variant against another in one database: stepwise - no_critic = 2.0, 2.5
-    (row,) = compare_rows(open_database(first), variant="stepwise", baseline_variant="no_critic")
+    (row,) = compare_rows(open_read_only(first), variant="stepwise", baseline_variant="no_critic")
     assert row["pairs"] == 2 and row["difference_mean"] == 2.25
 
 
@@ -143,7 +144,7 @@ def test_compare_from_the_cli_and_its_errors(tmp_path: Path) -> None:
     first, baseline = tmp_path / "first.db", tmp_path / "baseline.db"
     _constant_database(first, {("stepwise", 0): 3.0, ("stepwise", 1): 4.5}, "corrected")
     _constant_database(baseline, {("stepwise", 0): 2.0, ("stepwise", 1): 4.0}, "published")
-    command = [sys.executable, "-m", "coordinator.results_cli", "compare", "--db", str(first)]
+    command = [sys.executable, "-m", "bfc.coordinator.results.cli", "compare", "--db", str(first)]
     done = subprocess.run([*command, "--baseline-db", str(baseline), "--json"],
                           capture_output=True, text=True, env=environment(), check=True)
     (row,) = json.loads(done.stdout)

@@ -12,11 +12,11 @@ from pathlib import Path
 
 import pytest
 
-from common.domain import rollout
-from coordinator import checkpoint
-from coordinator.critics import variant_names
-from coordinator.records import RunConfig
-from coordinator.run import Run
+from bfc.common.domain import rollout
+from bfc.coordinator.critics import variant_names
+from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run import Run
+from bfc.coordinator.store import checkpoint
 from tests.processes import (
     coordinator_command,
     count,
@@ -53,7 +53,7 @@ def test_checkpoint_round_trip_continues_identically(variant: str) -> None:
 
 
 def test_a_checkpoint_of_another_config_is_refused() -> None:
-    from common.errors import RunStateError
+    from bfc.common.errors import RunStateError
 
     blob = checkpoint.dump(Run(1, RunConfig("stepwise", 1, 0, 5)))
     with pytest.raises(RunStateError, match="another config"):
@@ -97,7 +97,7 @@ def test_stopped_and_resumed_sweep_equals_an_uninterrupted_one(tmp_path: Path, h
     stopped_log.close()
     try:
         resumed = subprocess.run(
-            [sys.executable, "-m", "coordinator.cli", "resume", "--db", str(db), "--listen",
+            [sys.executable, "-m", "bfc.coordinator.cli", "resume", "--db", str(db), "--listen",
              f"tcp/127.0.0.1:{free_port()}", "--workers", "2", "--quiet"],
             capture_output=True, text=True, timeout=300, env=environment(),
             stdin=subprocess.DEVNULL,
@@ -119,7 +119,7 @@ def test_resume_with_nothing_to_do_says_so(tmp_path: Path) -> None:
     assert run_coordinator(db, "--variant", "no_critic", "--generations", "3",
                            "--workers", "1").returncode == 0
     done = subprocess.run(
-        [sys.executable, "-m", "coordinator.cli", "resume", "--db", str(db), "--quiet"],
+        [sys.executable, "-m", "bfc.coordinator.cli", "resume", "--db", str(db), "--quiet"],
         capture_output=True, text=True, timeout=60, env=environment())
     assert done.returncode == 0 and "nothing to resume" in done.stderr
 

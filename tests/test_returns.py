@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from coordinator.critics.returns import (
+from bfc.coordinator.critics.returns import (
     forward_lambda_returns,
     forward_lambda_returns_columns,
     forward_lambda_returns_into,

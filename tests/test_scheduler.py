@@ -6,7 +6,7 @@ from hypothesis import settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, invariant, precondition, rule
 
-from coordinator.scheduler import Outcome, Scheduler
+from bfc.coordinator.service.scheduler import Outcome, Scheduler
 
 
 def test_lease_complete_and_duplicate() -> None:

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from scipy import special
 
-from coordinator import gamma
-from coordinator import special as fast
+from bfc.coordinator.science import dirichlet_sampling as gamma
+from bfc.coordinator.science import special as fast
 from tests import reference_cem as reference
 
 # Arguments: every decade from 1e-300 to 1e300 densely, the region where the recurrence and the

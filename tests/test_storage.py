@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from common.errors import StorageError
-from coordinator.records import GenerationRecord, RunConfig
-from coordinator.storage import (
+from bfc.common.errors import StorageError
+from bfc.coordinator.records import GenerationRecord, RunConfig
+from bfc.coordinator.store.results_store import (
     DatabaseLockedError,
     ResultsStore,
     open_database,

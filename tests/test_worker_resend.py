@@ -9,13 +9,13 @@ import threading
 
 import zenoh
 
-from common import protocol
-from coordinator.records import RunConfig
-from coordinator.run import Run
-from coordinator.transport import coordinator_config
+from bfc.common import protocol
+from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run import Run
+from bfc.coordinator.service.transport import coordinator_config
+from bfc.workers.transport import worker_config
+from bfc.workers.worker import Worker, WorkerOptions
 from tests.processes import free_port
-from workers.transport import worker_config
-from workers.worker import Worker, WorkerOptions
 
 EXPERIMENT = "eresend0001"
 

@@ -13,8 +13,8 @@ from typing import Annotated
 
 import typer
 
-from common.endpoints import validate_endpoint
-from common.errors import BfcError, ConfigurationError
+from bfc.common.endpoints import validate_endpoint
+from bfc.common.errors import BfcError, ConfigurationError
 
 app = typer.Typer(add_completion=False)
 log = logging.getLogger("bfc.worker")
@@ -72,8 +72,8 @@ def _serve_one(
     zenoh_config: Path | None,
     parent_pid: int | None,
 ) -> None:
-    from workers.transport import worker_config
-    from workers.worker import Worker, WorkerOptions, warm_up
+    from bfc.workers.transport import worker_config
+    from bfc.workers.worker import Worker, WorkerOptions, warm_up
 
     warm_up()
     options = WorkerOptions(
@@ -95,7 +95,7 @@ def _serve_one(
 
 def _open_with_retry(config, connect: str, idle_exit: float | None):
     """Open the session, waiting for the coordinator to come up (it may start later)."""
-    from workers.transport import open_session
+    from bfc.workers.transport import open_session
 
     started = time.monotonic()
     delay = 0.2
@@ -117,7 +117,7 @@ def _supervise(procs: int) -> int:
         index = arguments.index("--procs")
         del arguments[index : index + 2]
     arguments = [a for a in arguments if not a.startswith("--procs=")]
-    command = [sys.executable, "-m", "workers.cli", *arguments, "--procs", "1"]
+    command = [sys.executable, "-m", "bfc.workers.cli", *arguments, "--procs", "1"]
     children = [subprocess.Popen(command, stdin=subprocess.DEVNULL) for _ in range(procs)]
 
     def forward(number: int, _frame: object) -> None:

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import zenoh
 
-from common.endpoints import validate_endpoint
-from common.errors import ConfigurationError
+from bfc.common.endpoints import validate_endpoint
+from bfc.common.errors import ConfigurationError
 
 
 def worker_config(connect: str, config_file: Path | None = None) -> zenoh.Config:

@@ -21,9 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 import zenoh
 
-from common import protocol
-from common.domain import rollout
-from common.errors import ProtocolError
+from bfc.common import protocol
+from bfc.common.domain import rollout
+from bfc.common.errors import ProtocolError
 
 log = logging.getLogger("bfc.worker")
 #: how many times a result is sent when its answer does not arrive

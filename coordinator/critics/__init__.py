@@ -1,20 +1,35 @@
-"""Fitness critics behind a name registry (SPEC 4).
+"""Fitness critics (SPEC 4): the interface, the plain and ensemble tables, and the registry.
 
-Importing this package registers every variant; look one up with :func:`create_critic`.
-:func:`variant_names` lists them in the row order of the paper's Table 1.
+Look a variant up in :data:`VARIANTS` (an ordered dict in Table 1 order) or with
+:func:`variant`; :func:`create_critic` builds its tables.
+
+- ``base``: the :class:`FitnessCritic` interface and the bookkeeping every variant shares;
+- ``plain`` (classes), ``plain_kernels`` (numba kernels and the record-table layout): the
+  one-table critics of SPEC 4.1, 4.2 and 4.5;
+- ``ensemble`` (classes), ``ensemble_storage`` (the tables), ``ensemble_update_kernels``
+  (one update of one ensemble) and ``ensemble_generation_kernels`` (a whole generation):
+  SPEC 4.3;
+- ``returns`` and ``schedules``: the per-step targets and the lambda schedules (SPEC 4.6).
 """
 
-from coordinator.critics import (  # noqa: F401  (importing registers the variants)
-    ensemble_variants,
-    no_critic,
-    plain,
-)
-from coordinator.critics.base import (
-    FitnessCritic,
+from bfc.coordinator.critics.base import FitnessCritic
+from bfc.coordinator.critics.registry import (
+    VARIANTS,
+    VariantSpec,
     create_critic,
-    critic_class,
-    register,
+    paper_variant_names,
+    table_rank,
+    variant,
     variant_names,
 )
 
-__all__ = ["FitnessCritic", "create_critic", "critic_class", "register", "variant_names"]
+__all__ = [
+    "VARIANTS",
+    "FitnessCritic",
+    "VariantSpec",
+    "create_critic",
+    "paper_variant_names",
+    "table_rank",
+    "variant",
+    "variant_names",
+]

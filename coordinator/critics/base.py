@@ -15,19 +15,15 @@ from typing import ClassVar
 
 import numpy as np
 
-from common.trajectories import Trajectories
-from coordinator.parallel import Split
+from bfc.common.trajectories import Trajectories
+from bfc.coordinator.science.pieces import Split
 
 
 class FitnessCritic(ABC):
-    """The 8 fitness critics of one run. Subclasses register with :func:`register`."""
+    """The 8 fitness critics of one run. Variants are listed in critics/registry.py."""
 
     #: CLI name, fixed (SPEC 4.4).
     name: ClassVar[str]
-    #: Row name in the paper's Table 1.
-    paper_row: ClassVar[str]
-    #: The paper's converged score and its +- half-width, for `bfc-results table`.
-    paper_score: ClassVar[tuple[float, float]]
 
     def lambda_for(self, generation: int) -> float:
         """Trace factor used in ``generation``; NaN for variants without traces (SPEC 4.6)."""
@@ -58,57 +54,3 @@ class FitnessCritic(ABC):
     @abstractmethod
     def load_state(self, state: dict[str, np.ndarray]) -> None:
         """Restore what :meth:`state` returned."""
-
-
-_REGISTRY: dict[str, type[FitnessCritic]] = {}
-
-
-def register(cls: type[FitnessCritic]) -> type[FitnessCritic]:
-    """Class decorator: make a variant available under its CLI name."""
-    if cls.name in _REGISTRY:
-        raise ValueError(f"critic variant {cls.name!r} registered twice")
-    _REGISTRY[cls.name] = cls
-    return cls
-
-
-#: The row order of the paper's Table 1 (SPEC 4.4); variants not in it follow, by name.
-TABLE_ORDER = (
-    "bidi_ens_td_lambda",
-    "bidi_ens_td0",
-    "bidi_ens_td1",
-    "bidi_td_lambda",
-    "sarsa_ens_td_lambda",
-    "sarsa_td_lambda",
-    "adv_ens_td_lambda",
-    "stepwise_ens",
-    "stepwise",
-    "trajwise",
-    "no_critic",
-)
-
-
-def variant_names() -> list[str]:
-    """Every registered CLI name, in Table 1 order (others after, by name)."""
-    rank = {name: index for index, name in enumerate(TABLE_ORDER)}
-    return sorted(_REGISTRY, key=lambda name: (rank.get(name, len(rank)), name))
-
-
-def create_critic(name: str) -> FitnessCritic:
-    """A fresh critic set (all tables at 0) for variant ``name``.
-
-    Raises UnknownVariantError naming the valid variants.
-    """
-    from common.errors import UnknownVariantError
-
-    try:
-        cls = _REGISTRY[name]
-    except KeyError:
-        valid = ", ".join(variant_names())
-        raise UnknownVariantError(f"unknown variant {name!r}; valid variants: {valid}") from None
-    return cls()
-
-
-def critic_class(name: str) -> type[FitnessCritic]:
-    """The registered class of ``name`` (raises UnknownVariantError like create_critic)."""
-    create_critic(name)  # validates the name with the shared message
-    return _REGISTRY[name]

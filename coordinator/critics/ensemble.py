@@ -1,231 +1,276 @@
-"""EEFCLT ensemble updates with lazy decay, as numba kernels (SPEC 4.3, eq. 11).
+"""The six ensemble (EEFCLT) critic variants of Table 1 (SPEC 4.3, 4.4).
 
-An ensemble of one critic holds, per key x, an aggregate (V, W, M, g_last) and, per step
-j = 0..99, a sub-entry (v_j, w_j, mu_j); everything starts at 0 (storage: ensemble_tables).
-Updating sub-critic j of x with target z and weight omega at generation g (SPEC 4.3 steps 1-4):
+| CLI name              | tables                         | targets              | C(o, a)    |
+|-----------------------|--------------------------------|----------------------|------------|
+| `bidi_ens_td_lambda`  | Q-ens, U-ens, combined         | Q forward, U reverse | combined V |
+| `bidi_ens_td0`        | same, TD(0) schedule           |                      |            |
+| `bidi_ens_td1`        | same, TD(1) schedule           |                      |            |
+| `sarsa_ens_td_lambda` | Q-ens                          | forward              | V          |
+| `adv_ens_td_lambda`   | Q-ens, V-ens, combined (q - v) | both forward         | combined V |
+| `stepwise_ens`        | ens                            | G at every step      | V          |
 
-1. decay:    if W > 0: W' = 1 / (1/W + q (g - g_last)); M <- M + ln(W'/W); W <- W'
-2. catch up: w_j <- w_j exp(M - mu_j); mu_j <- M
-3. plain:    v_j' = (w_j v_j + omega z) / (w_j + omega), w_j' = w_j + omega (omega = 1)
-   replace:  v_j' = z, w_j' = omega
-4. V <- (V W - v_j w_j + v_j' w_j') / (W - w_j + w_j');  W <- W - w_j + w_j';  g_last <- g
-
-Step 1 decays every sub-weight of x by the same factor W'/W; M accumulates the log of those
-factors so that a sub-entry is decayed only when it is next touched (step 2), or when its
-weight is read (:func:`caught_up_weight`: a stored w_j means nothing without the M it was
-caught up to). V = sum_j w_j v_j / sum_j w_j is unchanged by a common factor, so decay never
-moves V or any v_j.
-
-Numerical choices (all exact rewritings, or within an ulp):
-
-- step 1 as W' = W / (1 + q dt W) and ln(W'/W) = -log1p(q dt W): with dt = 0 they give W' = W
-  and ln 1 = 0 exactly, where the literal 1 / (1/W) can move an ulp;
-- exp(M - mu_j) by :func:`exp_nonpositive`: within 1 ulp of the correctly rounded value and
-  exactly 1 at 0; results below 2**-1022 are flushed to 0 (weights that small are 1e-308 of
-  their key's total, and subnormal arithmetic is slow). It vectorises, which libm's exp does
-  not here (numba has no SVML), and a catch-up is due at about 90 % of the updates.
-
-The 0/0 of step 4: W - w_j + w_j' is 0 only in replacement mode with omega = 0 while no other
-sub-entry of x has weight. No sub-critic then has weight, and V is defined as 0 (as for an
-untouched key), W as 0. The variants never get there: a just-updated plain sub-weight is >= 1,
-so the combined omega is >= 1/2.
+Each variant owns :class:`~bfc.coordinator.critics.ensemble_storage.EnsembleTables` of its 8
+critics (critic index = rover): "move" / "target" (single-ensemble variants) or "move_q",
+"target_q", "move_combined", "target_combined" on (obs, action) keys (400 moving, 320
+targeting), and for the combined variants "u" (Bidirectional) or "v" (Advantage) on the 80
+obs keys, one per rover, shared by its two critics (see ensemble_kernels). Each Q ensemble
+is stored interleaved with its combined ensemble (EnsembleTables.zeros_interleaved). A
+generation is one numba kernel call (ensemble_kernels); state() names arrays
+"table.field" (ensemble_tables.TABLE_FIELDS).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import ClassVar
 
-import numba
 import numpy as np
 
-from coordinator.critics.ensemble_tables import (
-    LAST_GENERATION,
-    LOG_DECAY,
-    SUB_LOG_DECAY,
-    SUB_VALUE,
-    SUB_WEIGHT,
-    VALUE,
-    WEIGHT,
+from bfc.common.constants import N_MOVES, N_OBS, N_ROVERS, N_STEPS, N_TARGET_TYPES
+from bfc.common.trajectories import Trajectories
+from bfc.coordinator.critics.base import FitnessCritic
+from bfc.coordinator.critics.ensemble_generation_kernels import (
+    train_combined_generation,
+    train_single_generation,
 )
-
-_LOG2E = 1.4426950408889634
-# fdlibm's split of ln 2: k * _LN2_HI is exact for |k| < 2**20, so r below is accurate.
-_LN2_HI = 6.93147180369123816490e-01
-_LN2_LO = 1.90821492927058770002e-10
-# Below this, exp(x) < 2**-1022 would be subnormal: flushed to 0 (an error < 2.3e-308).
-_UNDERFLOW = -708.39
-# Taylor coefficients 1/n!, n = 0..13; the remainder r**14 / 14! < 5e-18 for |r| <= ln(2)/2.
-_C0, _C1, _C2, _C3, _C4, _C5, _C6, _C7, _C8, _C9, _C10, _C11, _C12, _C13 = (
-    1.0 / math.factorial(n) for n in range(14)
-)
+from bfc.coordinator.critics.ensemble_storage import PROCESS_NOISE, EnsembleTables
+from bfc.coordinator.critics.ensemble_update_kernels import evaluate_kernel
+from bfc.coordinator.critics.schedules import lambda_td0, lambda_td1, lambda_td_lambda
+from bfc.coordinator.science.pieces import Split, rover_ranges, run_pieces
 
 
-@numba.njit(cache=True, inline="always")
-def _exp_reduced(x: float) -> tuple[float, float]:
-    """(p, k) with exp(x) = p * 2**k, |log p| <= ln(2)/2, for x clamped to >= _UNDERFLOW."""
-    x = max(x, _UNDERFLOW)
-    k = np.floor(x * _LOG2E + 0.5)
-    r = (x - k * _LN2_HI) - k * _LN2_LO
-    p = _C13
-    p = p * r + _C12
-    p = p * r + _C11
-    p = p * r + _C10
-    p = p * r + _C9
-    p = p * r + _C8
-    p = p * r + _C7
-    p = p * r + _C6
-    p = p * r + _C5
-    p = p * r + _C4
-    p = p * r + _C3
-    p = p * r + _C2
-    p = p * r + _C1
-    p = p * r + _C0
-    return p, k
+def _checked_arrays(trajectories: Trajectories) -> tuple[np.ndarray, ...]:
+    """(obs, moves, targets, rewards) as C-contiguous uint8, validated.
 
-
-@numba.njit(cache=True, inline="always")
-def exp_nonpositive(x: float) -> float:
-    """exp(x) for x <= 0 (x > 0 unsupported): within 1 ulp, exactly 1 at 0, 0 below -708.39.
-
-    Bit for bit equal to :func:`exp_nonpositive_into`.
+    The kernels index tables with these values unchecked, so an out-of-range entry would
+    write outside an array: refuse it here.
     """
-    if x < _UNDERFLOW:
-        return 0.0
-    p, k = _exp_reduced(x)
-    return math.ldexp(p, np.int64(k))
+    arrays = []
+    limits = (N_OBS, N_MOVES, N_TARGET_TYPES, None)
+    names = ("obs", "moves", "targets", "rewards")
+    episodes = trajectories.episodes
+    for name, limit in zip(names, limits, strict=True):
+        array = np.ascontiguousarray(getattr(trajectories, name))
+        expected = (episodes, N_STEPS) if limit is None else (episodes, N_ROVERS, N_STEPS)
+        if array.dtype != np.uint8 or array.shape != expected:
+            raise ValueError(
+                f"trajectories.{name}: expected uint8{list(expected)}, got "
+                f"{array.dtype}{list(array.shape)}"
+            )
+        if limit is not None and array.size and int(array.max()) >= limit:
+            raise ValueError(f"trajectories.{name}: values must be < {limit}")
+        arrays.append(array)
+    return tuple(arrays)
 
 
-@numba.njit(cache=True, inline="always")
-def exp_nonpositive_into(values: np.ndarray, bits: np.ndarray) -> None:
-    """values[i] <- exp_nonpositive(values[i]), vectorised; bits: int64[>= n] scratch.
+class _EnsembleCritic(FitnessCritic):
+    """Shared bookkeeping: the tables, the generation clock check, evaluate and state."""
 
-    2**k is assembled in its IEEE bit pattern (exponent k + 1023), exact for the normal
-    range that _UNDERFLOW leaves, so p * 2**k equals ldexp(p, k).
-    """
-    steps = values.shape[0]
-    for t in range(steps):
-        flushed = values[t] < _UNDERFLOW
-        p, k = _exp_reduced(values[t])
-        values[t] = 0.0 if flushed else p
-        bits[t] = (np.int64(k) + 1023) << 52
-    scales = bits.view(np.float64)
-    for t in range(steps):
-        values[t] *= scales[t]
+    #: Table names -> number of keys; "move*" / "target*" tables are the policy critics'.
+    table_keys: ClassVar[dict[str, int]]
+    #: Lambda schedule (SPEC 4.6); None for the variants without traces (lambda_for is NaN).
+    schedule: ClassVar[Callable[[int], float] | None] = None
+    #: Name of the moving / targeting table whose V is C(o, a).
+    move_output: ClassVar[str]
+    target_output: ClassVar[str]
 
+    def __init__(self) -> None:
+        self._tables = self._fresh_tables()
+        # Generation of the last train_and_score (None: never trained), to refuse a clock that
+        # runs backwards, which would make q (g - g_last) negative.
+        self._latest_generation: int | None = None
 
-@numba.njit(cache=True, inline="always")
-def caught_up_weight(sub_weight: float, sub_log_decay: float, log_decay: float) -> float:
-    """Step 2 as a read: w_j exp(M - mu_j), the weight as of the key's last update."""
-    behind = log_decay - sub_log_decay
-    if behind != 0.0:
-        return sub_weight * exp_nonpositive(behind)
-    return sub_weight
+    def _fresh_tables(self) -> dict[str, EnsembleTables]:
+        interleaved = self._interleaved_tables()
+        return {
+            name: interleaved.get(name) or EnsembleTables.zeros(N_ROVERS, keys)
+            for name, keys in self.table_keys.items()
+        }
 
+    def _interleaved_tables(self) -> dict[str, EnsembleTables]:
+        """Tables to allocate side by side instead (see EnsembleTables.zeros_interleaved)."""
+        return {}
 
-#: Rows of the float64[SCRATCH_ROWS, T] scratch that :func:`update_trajectory` takes.
-SCRATCH_ROWS = 2
+    def lambda_for(self, generation: int) -> float:
+        schedule = type(self).schedule
+        return math.nan if schedule is None else schedule(generation)
 
+    def _start_generation(self, generation: int) -> None:
+        if generation < 0:
+            raise ValueError(f"generation must be >= 0, got {generation}")
+        if self._latest_generation is not None and generation < self._latest_generation:
+            raise ValueError(
+                f"generation {generation} precedes the last one trained ({self._latest_generation})"
+            )
+        self._latest_generation = int(generation)
 
-@numba.njit(cache=True, nogil=True)
-def update_trajectory(
-    aggregate: np.ndarray,
-    subs: np.ndarray,
-    critic: int,
-    keys: np.ndarray,
-    targets: np.ndarray,
-    omegas: np.ndarray,
-    replace: bool,
-    generation: int,
-    noise: float,
-    scratch: np.ndarray,
-) -> None:
-    """Step t updates sub-critic t of key keys[t] with targets[t], omegas[t], for t in order.
+    def _outputs(self, episodes: int) -> tuple[np.ndarray, np.ndarray]:
+        return np.zeros((episodes, N_ROVERS)), np.zeros((episodes, N_ROVERS))
 
-    aggregate float64[C, K, 4], subs float64[C, K, T, 3]: one EnsembleTables' arrays;
-    keys int64[n]; targets, omegas float64[>= n] (n <= T); scratch float64[SCRATCH_ROWS, >= n];
-    ``replace``: replacement mode (the combined ensemble), else plain mode.
+    def evaluate(self, trajectories: Trajectories) -> tuple[np.ndarray, np.ndarray]:
+        obs, moves, targets, _ = _checked_arrays(trajectories)
+        move_fitness, target_fitness = self._outputs(trajectories.episodes)
+        move_aggregate = self._tables[self.move_output].aggregate
+        target_aggregate = self._tables[self.target_output].aggregate
+        evaluate_kernel(obs, moves, N_MOVES, move_aggregate, move_fitness)
+        evaluate_kernel(obs, targets, N_TARGET_TYPES, target_aggregate, target_fitness)
+        return move_fitness, target_fitness
 
-    Two passes give exactly the sequential steps 1-4 of every step. Step 1 acts only at a
-    key's first occurrence (later ones have dt = 0 and change nothing), and each (key, j = t)
-    is touched once, so the catch-up exponent M - mu_j of step t is final as soon as the
-    first pass has decayed keys[t]; their exps then vectorise.
-    """
-    steps = keys.shape[0]
-    g = float(generation)
-    factors = scratch[0, :steps]
-    # This critic's tables, and unsigned keys: an unsigned index skips numba's negative-index
-    # wraparound code (keys are obs * n_actions + action, never negative).
-    table = aggregate[critic]
-    entries = subs[critic]
-    for t in range(steps):
-        key = np.uint64(keys[t])
-        elapsed = g - table[key, LAST_GENERATION]
-        if elapsed != 0.0:
-            weight = table[key, WEIGHT]
-            if weight > 0.0:
-                growth = noise * elapsed * weight
-                table[key, WEIGHT] = weight / (1.0 + growth)
-                table[key, LOG_DECAY] -= math.log1p(growth)
-            table[key, LAST_GENERATION] = g
-        factors[t] = table[key, LOG_DECAY] - entries[key, t, SUB_LOG_DECAY]
-    exp_nonpositive_into(factors, scratch[1, :steps].view(np.int64))
-    for t in range(steps):
-        key = np.uint64(keys[t])
-        old_value = entries[key, t, SUB_VALUE]
-        old_weight = entries[key, t, SUB_WEIGHT] * factors[t]
-        if replace:
-            new_value = targets[t]
-            new_weight = omegas[t]
-        else:
-            new_weight = old_weight + omegas[t]
-            new_value = (old_weight * old_value + omegas[t] * targets[t]) / new_weight
-        total = table[key, WEIGHT]
-        new_total = total - old_weight + new_weight
-        if new_total > 0.0:
-            table[key, VALUE] = (
-                table[key, VALUE] * total
-                - old_value * old_weight
-                + new_value * new_weight
-            ) / new_total
-        else:
-            # No sub-critic keeps any weight (module docstring): an empty ensemble's V is 0.
-            table[key, VALUE] = 0.0
-            new_total = 0.0
-        table[key, WEIGHT] = new_total
-        entries[key, t, SUB_VALUE] = new_value
-        entries[key, t, SUB_WEIGHT] = new_weight
-        entries[key, t, SUB_LOG_DECAY] = table[key, LOG_DECAY]
+    def tables(self, name: str) -> EnsembleTables:
+        """The live tables ``name`` (for tests and inspection; mutating them changes the critic)."""
+        return self._tables[name]
+
+    def state(self) -> dict[str, np.ndarray]:
+        state: dict[str, np.ndarray] = {}
+        for name, tables in self._tables.items():
+            state.update(tables.to_state(name))
+        return state
+
+    def load_state(self, state: dict[str, np.ndarray]) -> None:
+        expected = set(self.state())
+        if set(state) != expected:
+            missing = sorted(expected - set(state))
+            extra = sorted(set(state) - expected)
+            raise ValueError(f"{self.name} state: missing {missing}, unexpected {extra}")
+        # Into fresh tables first, so that a bad state leaves this critic as it was.
+        tables = self._fresh_tables()
+        for name, table in tables.items():
+            table.load_state(name, state)
+        self._tables = tables
+        latest = max(table.last_generation() for table in tables.values())
+        trained = any(table.weight.any() for table in tables.values())
+        self._latest_generation = latest if trained else None
 
 
-@numba.njit(cache=True, nogil=True)
-def mean_value(aggregate: np.ndarray, critic: int, keys: np.ndarray) -> float:
-    """F = (1/n) sum_t V(keys[t]) of one trajectory (eq. 2); keys: int64[n]."""
-    total = 0.0
-    table = aggregate[critic]
-    for t in range(keys.shape[0]):
-        total += table[np.uint64(keys[t]), VALUE]
-    return total / keys.shape[0]
+class _SingleEnsembleCritic(_EnsembleCritic):
+    """One plain ensemble per critic, C = V (SARSA or Step-Wise targets)."""
+
+    stepwise: ClassVar[bool]
+    move_output = "move"
+    target_output = "target"
+    table_keys = {"move": N_OBS * N_MOVES, "target": N_OBS * N_TARGET_TYPES}
+
+    def train_and_score(
+        self, trajectories: Trajectories, generation: int, split: Split | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        obs, moves, targets, rewards = _checked_arrays(trajectories)
+        self._start_generation(generation)
+        move_fitness, target_fitness = self._outputs(trajectories.episodes)
+        arguments = (
+            obs,
+            moves,
+            targets,
+            rewards,
+            self.lambda_for(generation),
+            generation,
+            self.stepwise,
+            *self._tables["move"].arrays(),
+            *self._tables["target"].arrays(),
+            PROCESS_NOISE,
+            move_fitness,
+            target_fitness,
+        )
+        run_pieces(split, [
+            lambda rovers=rovers: train_single_generation(*arguments, *rovers)
+            for rovers in rover_ranges(split)
+        ])
+        return move_fitness, target_fitness
 
 
-@numba.njit(cache=True, nogil=True)
-def evaluate_kernel(
-    observations: np.ndarray,
-    actions: np.ndarray,
-    n_actions: int,
-    aggregate: np.ndarray,
-    out: np.ndarray,
-) -> None:
-    """F of every rover's trajectory under one EnsembleTables' aggregate, training nothing.
+class _CombinedEnsembleCritic(_EnsembleCritic):
+    """Q ensemble, obs-keyed U (or V) ensemble and the combined ensemble, C = combined V."""
 
-    observations, actions: uint8[E, R, T]; out: float64[E, R] (rover i is scored by critic i).
-    """
-    episodes, rovers, steps = observations.shape
-    for episode in range(episodes):
-        for rover in range(rovers):
-            total = 0.0
-            for t in range(steps):
-                key = np.int64(observations[episode, rover, t]) * n_actions + np.int64(
-                    actions[episode, rover, t]
-                )
-                total += aggregate[rover, key, VALUE]
-            out[episode, rover] = total / steps
+    advantage: ClassVar[bool]
+    move_output = "move_combined"
+    target_output = "target_combined"
+
+    def _interleaved_tables(self) -> dict[str, EnsembleTables]:
+        # The combined ensemble is fed at exactly the (key, t) the Q ensemble just updated.
+        tables = {}
+        for policy, n_actions in (("move", N_MOVES), ("target", N_TARGET_TYPES)):
+            q, combined = EnsembleTables.zeros_interleaved(2, N_ROVERS, N_OBS * n_actions)
+            tables[f"{policy}_q"] = q
+            tables[f"{policy}_combined"] = combined
+        return tables
+
+    def train_and_score(
+        self, trajectories: Trajectories, generation: int, split: Split | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        obs, moves, targets, rewards = _checked_arrays(trajectories)
+        self._start_generation(generation)
+        move_fitness, target_fitness = self._outputs(trajectories.episodes)
+        obs_table = "v" if self.advantage else "u"
+        arguments = (
+            obs,
+            moves,
+            targets,
+            rewards,
+            self.lambda_for(generation),
+            generation,
+            self.advantage,
+            *self._tables["move_q"].arrays(),
+            *self._tables["target_q"].arrays(),
+            *self._tables[obs_table].arrays(),
+            *self._tables["move_combined"].arrays(),
+            *self._tables["target_combined"].arrays(),
+            PROCESS_NOISE,
+            move_fitness,
+            target_fitness,
+        )
+        run_pieces(split, [
+            lambda rovers=rovers: train_combined_generation(*arguments, *rovers)
+            for rovers in rover_ranges(split)
+        ])
+        return move_fitness, target_fitness
+
+
+_BIDI_TABLES = {
+    "move_q": N_OBS * N_MOVES,
+    "target_q": N_OBS * N_TARGET_TYPES,
+    "u": N_OBS,
+    "move_combined": N_OBS * N_MOVES,
+    "target_combined": N_OBS * N_TARGET_TYPES,
+}
+_ADVANTAGE_TABLES = {("v" if name == "u" else name): keys for name, keys in _BIDI_TABLES.items()}
+
+
+class BidiEnsTdLambda(_CombinedEnsembleCritic):
+    name = "bidi_ens_td_lambda"
+    advantage = False
+    schedule = staticmethod(lambda_td_lambda)
+    table_keys = _BIDI_TABLES
+
+
+class BidiEnsTd0(_CombinedEnsembleCritic):
+    name = "bidi_ens_td0"
+    advantage = False
+    schedule = staticmethod(lambda_td0)
+    table_keys = _BIDI_TABLES
+
+
+class BidiEnsTd1(_CombinedEnsembleCritic):
+    name = "bidi_ens_td1"
+    advantage = False
+    schedule = staticmethod(lambda_td1)
+    table_keys = _BIDI_TABLES
+
+
+class SarsaEnsTdLambda(_SingleEnsembleCritic):
+    name = "sarsa_ens_td_lambda"
+    stepwise = False
+    schedule = staticmethod(lambda_td_lambda)
+
+
+class AdvEnsTdLambda(_CombinedEnsembleCritic):
+    name = "adv_ens_td_lambda"
+    advantage = True
+    schedule = staticmethod(lambda_td_lambda)
+    table_keys = _ADVANTAGE_TABLES
+
+
+class StepwiseEns(_SingleEnsembleCritic):
+    """Step-Wise Ensemble: no traces, so lambda_for is NaN."""
+
+    name = "stepwise_ens"
+    stepwise = True

@@ -4,17 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.constants import N_ROVERS
-from common.trajectories import Trajectories
-from coordinator.critics.base import FitnessCritic, register
-from coordinator.parallel import Split
+from bfc.common.constants import N_ROVERS
+from bfc.common.trajectories import Trajectories
+from bfc.coordinator.critics.base import FitnessCritic
+from bfc.coordinator.science.pieces import Split
 
 
-@register
 class NoCritic(FitnessCritic):
     name = "no_critic"
-    paper_row = "No Fitness Critic"
-    paper_score = (0.9, 0.08)
 
     def train_and_score(
         self, trajectories: Trajectories, generation: int, split: Split | None = None

@@ -26,11 +26,10 @@ from typing import ClassVar
 
 import numpy as np
 
-from common.constants import N_MOVES, N_OBS, N_ROVERS, N_STEPS, N_TARGET_TYPES
-from common.trajectories import Trajectories
-from coordinator.critics.base import FitnessCritic, register
-from coordinator.critics.schedules import lambda_td_lambda
-from coordinator.critics.tables import (
+from bfc.common.constants import N_MOVES, N_OBS, N_ROVERS, N_STEPS, N_TARGET_TYPES
+from bfc.common.trajectories import Trajectories
+from bfc.coordinator.critics.base import FitnessCritic
+from bfc.coordinator.critics.plain_kernels import (
     BIDIRECTIONAL,
     LAST,
     N_CRITICS,
@@ -46,7 +45,8 @@ from coordinator.critics.tables import (
     evaluate_generation,
     train_generation,
 )
-from coordinator.parallel import Split
+from bfc.coordinator.critics.schedules import lambda_td_lambda
+from bfc.coordinator.science.pieces import Split
 
 #: Named tables of state() -> record field.
 _FIELDS = {"value": VALUE, "variance": VARIANCE, "last_generation": LAST}
@@ -188,31 +188,24 @@ class PlainTableCritic(FitnessCritic):
         self._latest_generation = int(self._records[:, LAST].max())
 
 
-@register
 class StepWise(PlainTableCritic):
     """Step-Wise: every step's value regresses to the episode's G (SPEC 4.2, 4.4)."""
 
     name = "stepwise"
-    paper_row = "Step-Wise"
-    paper_score = (3.5, 0.15)
     variant = STEPWISE
 
 
-@register
 class SarsaTdLambda(PlainTableCritic):
     """SARSA TD(lambda): Q on (obs, action) with forward lambda-returns bootstrapping on the
     next (obs, action) actually taken (SPEC 4.1, 4.2, 4.4)."""
 
     name = "sarsa_td_lambda"
-    paper_row = "SARSA TD(lambda)"
-    paper_score = (3.6, 0.13)
     variant = SARSA
 
     def lambda_for(self, generation: int) -> float:
         return lambda_td_lambda(generation)
 
 
-@register
 class BidirectionalTdLambda(PlainTableCritic):
     """Bidirectional TD(lambda): Q with forward targets plus U on obs with reverse targets,
     C = Q + U (SPEC 4.1, 4.2, 4.4).
@@ -222,8 +215,6 @@ class BidirectionalTdLambda(PlainTableCritic):
     """
 
     name = "bidi_td_lambda"
-    paper_row = "Bidirectional TD(lambda)"
-    paper_score = (1.3, 0.72)
     variant = BIDIRECTIONAL
     with_u = True
 
@@ -231,13 +222,10 @@ class BidirectionalTdLambda(PlainTableCritic):
         return lambda_td_lambda(generation)
 
 
-@register
 class TrajectoryWise(PlainTableCritic):
     """Trajectory-Wise: one Kalman step per trajectory for the measurement G (SPEC 4.5)."""
 
     name = "trajwise"
-    paper_row = "Trajectory-Wise"
-    paper_score = (0.7, 0.16)
     variant = TRAJWISE
     initial_variance = 1.0
     # SPEC 4.5: q / 100 per generation (100 = steps per episode).

@@ -43,8 +43,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from common.constants import N_MOVES, N_OBS, N_ROVERS, N_TARGET_TYPES
-from coordinator.critics.returns import (
+from bfc.common.constants import N_MOVES, N_OBS, N_ROVERS, N_TARGET_TYPES
+from bfc.coordinator.critics.returns import (
     forward_lambda_returns_columns,
     reverse_lambda_returns_columns,
 )

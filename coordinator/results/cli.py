@@ -10,8 +10,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from common.errors import BfcError
-from coordinator.results_queries import run_summaries
+from bfc.common.errors import BfcError
+from bfc.coordinator.store.queries import ResultsReader, open_read_only
 
 app = typer.Typer(
     help="Query the results database of bfc.", no_args_is_help=True, add_completion=False
@@ -21,14 +21,10 @@ DbOption = Annotated[Path, typer.Option(help="Results database (SQLite).")]
 JsonOption = Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")]
 
 
-def _open(db: Path):
-    from coordinator.storage import open_database
-
-    if not db.exists():
-        typer.echo(f"error: {db} does not exist", err=True)
-        raise typer.Exit(2)
+def _open(db: Path) -> ResultsReader:
+    """The database, read-only; a clear error and exit 2 if it cannot be read."""
     try:
-        return open_database(db)
+        return open_read_only(db)
     except BfcError as error:
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(2) from None
@@ -44,7 +40,7 @@ def _console() -> Console:
 def runs(db: DbOption = Path("results.db"), as_json: JsonOption = False) -> None:
     """List the runs: variant, seed, status, generations done, converged score."""
     database = _open(db)
-    rows = run_summaries(database)
+    rows = database.run_summaries()
     if as_json:
         typer.echo(json.dumps(rows, indent=2))
         return
@@ -73,12 +69,7 @@ def generations(
 ) -> None:
     """Per-generation rows of one run."""
     database = _open(db)
-    rows = [
-        dict(r)
-        for r in database.query(
-            "select * from generations where run_id = ? order by generation", [run_id]
-        )
-    ]
+    rows = database.generation_rows(run_id)
     if not rows:
         typer.echo(f"error: run {run_id} has no generations in {db}", err=True)
         raise typer.Exit(1)
@@ -113,7 +104,7 @@ def table(
     ] = False,
 ) -> None:
     """The paper's Table 1: converged score (mean +- 1.96 SE over runs) beside the paper's."""
-    from coordinator import results_table
+    from bfc.coordinator.results import table as results_table
 
     database = _open(db)
     rows = results_table.table_rows(database, sensing, include_unfinished)
@@ -173,7 +164,7 @@ def compare(
 ) -> None:
     """Paired differences of converged scores, seed by seed: one variant against another, or
     every variant against the same variant in --baseline-db (mean ± 1.96 SE of the pairs)."""
-    from coordinator import results_compare
+    from bfc.coordinator.results import compare as results_compare
 
     if baseline_db is None and baseline_variant is None:
         raise typer.BadParameter(
@@ -226,7 +217,7 @@ def curves(
     title: Annotated[str | None, typer.Option(help="Figure title.")] = None,
 ) -> None:
     """Learning curves of the completed runs as a PNG: mean over runs, smoothed, 95 % band."""
-    from coordinator.results_curves import plot_curves
+    from bfc.coordinator.results.curves import plot_curves
 
     database = _open(db)
     labels = plot_curves(database, out, window, title)

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from common.constants import (
+from bfc.common.constants import (
     N_ELITES,
     N_MOVES,
     N_OBS,
@@ -38,8 +38,8 @@ from common.constants import (
     POPULATION_SIZE,
     SMOOTHING,
 )
-from coordinator.dirichlet import sample_into, solve_rows
-from coordinator.parallel import Split, run_pieces
+from bfc.coordinator.science.dirichlet_fit import sample_into, solve_rows
+from bfc.coordinator.science.pieces import Split, run_pieces
 
 #: The smallest positive double (subnormal), added before taking logs of policy entries.
 TINY = 5e-324

@@ -16,11 +16,11 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from common.errors import ProtocolError, RunStateError
-from common.protocol import decode_array, encode_array
-from coordinator.cem import CemState
-from coordinator.records import EvaluationRecord, RunConfig
-from coordinator.run import Run, _PendingStatistics
+from bfc.common.errors import ProtocolError, RunStateError
+from bfc.common.protocol import decode_array, encode_array
+from bfc.coordinator.records import EvaluationRecord, RunConfig
+from bfc.coordinator.run import PendingStatistics, Run, RunState
+from bfc.coordinator.science.cem import CemState
 
 CHECKPOINT_FORMAT = 1
 _CEM_FIELDS = ("move_alpha", "target_alpha", "move_policies", "target_policies")
@@ -41,15 +41,16 @@ def _decode(value: Any, name: str) -> np.ndarray:
 
 def dump(run: Run) -> bytes:
     """The run's full state as bytes."""
+    state = run.state()
     body = {
         "format": CHECKPOINT_FORMAT,
         "config": asdict(run.config),
-        "step": run.step,
-        "failed": run.failed,
-        "cem": {name: _array(getattr(run.cem_state, name)) for name in _CEM_FIELDS},
-        "critic": {name: _array(array) for name, array in run.critic.state().items()},
-        "pending": None if run._pending is None else asdict(run._pending),
-        "evaluation": None if run.evaluation is None else asdict(run.evaluation),
+        "step": state.step,
+        "failed": state.failed,
+        "cem": {name: _array(getattr(state.cem, name)) for name in _CEM_FIELDS},
+        "critic": {name: _array(array) for name, array in state.critic.items()},
+        "pending": None if state.pending is None else asdict(state.pending),
+        "evaluation": None if state.evaluation is None else asdict(state.evaluation),
     }
     return msgpack.packb(body, use_bin_type=True)
 
@@ -64,20 +65,22 @@ def load(run_id: int, config: RunConfig, blob: bytes) -> Run:
         raise RunStateError(f"run {run_id}: unknown checkpoint format")
     if body.get("config") != asdict(config):
         raise RunStateError(f"run {run_id}: checkpoint belongs to another config")
-    run = Run(run_id, config)
-    run.step = int(body["step"])
-    run.failed = bool(body["failed"])
-    run.cem_state = CemState(**{name: _decode(body["cem"][name], name) for name in _CEM_FIELDS})
-    run.critic.load_state({name: _decode(value, name) for name, value in body["critic"].items()})
     pending = body["pending"]
     if pending is not None:
-        names = {field.name for field in fields(_PendingStatistics)}
+        names = {field.name for field in fields(PendingStatistics)}
         if set(pending) != names:
             raise RunStateError(f"run {run_id}: checkpoint statistics do not fit")
-        run._pending = _PendingStatistics(**pending)
-    if body.get("evaluation") is not None:
-        run.evaluation = EvaluationRecord(**body["evaluation"])
-    return run
+        pending = PendingStatistics(**pending)
+    evaluation = body.get("evaluation")
+    state = RunState(
+        step=int(body["step"]),
+        failed=bool(body["failed"]),
+        cem=CemState(**{name: _decode(body["cem"][name], name) for name in _CEM_FIELDS}),
+        critic={name: _decode(value, name) for name, value in body["critic"].items()},
+        pending=pending,
+        evaluation=None if evaluation is None else EvaluationRecord(**evaluation),
+    )
+    return Run.from_state(run_id, config, state)
 
 
 def staggered_clocks(run_ids: list[int], interval: float, now: float) -> dict[int, float]:

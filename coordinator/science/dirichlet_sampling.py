@@ -32,8 +32,8 @@ from decimal import ROUND_FLOOR, Context, Decimal, localcontext
 import numba
 import numpy as np
 
-from common.rng import GOLDEN_GAMMA, mix64
-from coordinator.special import exp, log
+from bfc.common.rng import GOLDEN_GAMMA, mix64
+from bfc.coordinator.science.special import exp, log
 
 ZIGGURAT_LAYERS = 256
 #: R and v of the 256-layer normal ziggurat, to 40 digits.

@@ -11,11 +11,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import sqlite_utils
-
-from coordinator.critics import critic_class, variant_names
-from coordinator.critics.base import TABLE_ORDER
-from coordinator.results_queries import run_summaries
+from bfc.coordinator.critics import VARIANTS, table_rank
+from bfc.coordinator.store.queries import ResultsReader
 
 
 def mean_and_half_width(values: list[float]) -> tuple[float | None, float | None]:
@@ -31,36 +28,31 @@ def mean_and_half_width(values: list[float]) -> tuple[float | None, float | None
 
 
 def table_rows(
-    db: sqlite_utils.Database, sensing: str | None = None, include_unfinished: bool = False
+    db: ResultsReader, sensing: str | None = None, include_unfinished: bool = False
 ) -> list[dict[str, Any]]:
     """One dict per (variant, sensing) that has runs, in Table 1 order."""
     summaries = [
         row
-        for row in run_summaries(db)
+        for row in db.run_summaries()
         if (include_unfinished or row["status"] == "completed")
         and (sensing is None or row["sensing"] == sensing)
     ]
-    evaluations = {
-        row["run_id"]: row["mean_return"]
-        for row in db.query("select run_id, mean_return from evaluations")
-    }
-    order = {name: index for index, name in enumerate(TABLE_ORDER)}
+    evaluations = db.evaluation_means()
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for row in summaries:
         groups.setdefault((row["variant"], row["sensing"]), []).append(row)
-    known = set(variant_names())
     rows = []
     for (variant, sensing_name), runs in sorted(
-        groups.items(), key=lambda item: (order.get(item[0][0], len(order)), item[0])
+        groups.items(), key=lambda item: (table_rank(item[0][0]), item[0])
     ):
         scores = [run["converged_score"] for run in runs if run["converged_score"] is not None]
         evaluated = [evaluations[run["run_id"]] for run in runs if run["run_id"] in evaluations]
         converged_mean, converged_ci95 = mean_and_half_width(scores)
         evaluation_mean, evaluation_ci95 = mean_and_half_width(evaluated)
         paper_row, (paper_mean, paper_ci95) = None, (None, None)
-        if variant in known:
-            cls = critic_class(variant)
-            paper_row, (paper_mean, paper_ci95) = cls.paper_row, cls.paper_score
+        spec = VARIANTS.get(variant)
+        if spec is not None and spec.paper_score is not None:
+            paper_row, (paper_mean, paper_ci95) = spec.paper_row, spec.paper_score
         rows.append(
             {
                 "variant": variant,

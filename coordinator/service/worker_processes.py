@@ -1,7 +1,7 @@
 """Local worker processes started by ``bfc-coordinator start`` (DESIGN 2: spawn, never fork).
 
-Each worker is a separate ``python -m workers.cli`` process with its own Zenoh session. A local
-worker that dies unexpectedly is started again (a bounded number of times), so a crash costs
+Each worker is a separate ``python -m bfc.workers.cli`` process with its own Zenoh session. A
+local worker that dies unexpectedly is started again (a bounded number of times), so a crash costs
 one batch's re-queue, not the run's throughput.
 """
 
@@ -42,7 +42,7 @@ class LocalWorkers:
         return [
             sys.executable,
             "-m",
-            "workers.cli",
+            "bfc.workers.cli",
             "--connect",
             self.connect,
             "--experiment",

@@ -6,40 +6,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import sqlite_utils
 
-from coordinator.critics.base import TABLE_ORDER
-
-
-def score_matrix(db: sqlite_utils.Database, variant: str, sensing: str) -> np.ndarray:
-    """float64[runs, generations] of logged scores of the completed runs (NaN where missing)."""
-    runs = [
-        row["id"]
-        for row in db.query(
-            "select id from runs where variant = ? and sensing = ? and status = 'completed' "
-            "order by id",
-            [variant, sensing],
-        )
-    ]
-    if not runs:
-        return np.zeros((0, 0))
-    length = (
-        max(
-            row["n"]
-            for row in db.query(
-                "select max(generation) + 1 as n from generations where run_id in ({})".format(
-                    ",".join("?" * len(runs))
-                ),
-                runs,
-            )
-        )
-        or 0
-    )
-    matrix = np.full((len(runs), length), np.nan)
-    for index, run_id in enumerate(runs):
-        for row in db.query("select generation, score from generations where run_id = ?", [run_id]):
-            matrix[index, row["generation"]] = row["score"]
-    return matrix
+from bfc.coordinator.critics import table_rank
+from bfc.coordinator.store.queries import ResultsReader
 
 
 def smooth(values: np.ndarray, window: int) -> np.ndarray:
@@ -55,7 +24,7 @@ def smooth(values: np.ndarray, window: int) -> np.ndarray:
 
 
 def plot_curves(
-    db: sqlite_utils.Database, out: Path, window: int = 100, title: str | None = None
+    db: ResultsReader, out: Path, window: int = 100, title: str | None = None
 ) -> list[str]:
     """Write the figure to ``out`` (PNG); returns the labels drawn."""
     import matplotlib
@@ -63,18 +32,14 @@ def plot_curves(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    pairs = [
-        (row["variant"], row["sensing"])
-        for row in db.query("select distinct variant, sensing from runs where status = 'completed'")
-    ]
-    order = {name: index for index, name in enumerate(TABLE_ORDER)}
-    pairs.sort(key=lambda pair: (order.get(pair[0], len(order)), pair))
+    pairs = db.completed_groups()
+    pairs.sort(key=lambda pair: (table_rank(pair[0]), pair))
     several_modes = len({sensing for _, sensing in pairs}) > 1
     figure, axes = plt.subplots(figsize=(11, 6.5), dpi=120)
     colours = plt.get_cmap("tab20")
     labels = []
     for index, (variant, sensing) in enumerate(pairs):
-        matrix = smooth(score_matrix(db, variant, sensing), window)
+        matrix = smooth(db.score_matrix(variant, sensing), window)
         if matrix.size == 0:
             continue
         mean = matrix.mean(axis=0)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.constants import N_STEPS
+from bfc.common.constants import N_STEPS
 
 #: Process noise q per generation (SPEC 4).
 PROCESS_NOISE = 0.001

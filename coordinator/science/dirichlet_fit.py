@@ -5,7 +5,7 @@ Sampling
 ``sample_into(alpha, seed, out)`` fills out[n, o, :] (n < count = out.shape[0]) with draws of
 Dir(alpha_o) from the SplitMix64 stream ``seed`` (common/rng.py): raw draw i is the 64-bit
 z_i = mix64(seed + (i + 1) GOLDEN_GAMMA) (mod 2^64), and the uniform of a raw draw z is
-(z >> 11) 2^-53 (for z_i, ``common.rng.uniform(seed, i)``). The draws, exactly:
+(z >> 11) 2^-53 (for z_i, ``bfc.common.rng.uniform(seed, i)``). The draws, exactly:
 
 - Component q = (n O + o) K + k (sample n, observation o, action k) owns raw draws (q << 32) + i,
   i = 0, 1, 2, ..., and takes them in that order ("next" below; each attempt of G succeeds with
@@ -67,8 +67,10 @@ import math
 import numba
 import numpy as np
 
-from coordinator.gamma import sample_into as sample_into  # the sampler, re-exported
-from coordinator.special import digamma_trigamma, inverse_digamma
+from bfc.coordinator.science.dirichlet_sampling import (
+    sample_into as sample_into,  # the sampler, re-exported
+)
+from bfc.coordinator.science.special import digamma_trigamma, inverse_digamma
 
 #: Stop when max_k |psi(alpha_k) - psi(A) - t_k| is below this.
 TOLERANCE = 1e-12

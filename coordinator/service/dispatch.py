@@ -1,11 +1,12 @@
-"""Handing batches out and taking results back: the worker side of the coordinator.
+"""Handing batches out and taking results back: the worker-facing part of the coordinator.
 
-:class:`Dispatch` is the part of :class:`coordinator.service.Coordinator` that talks to
-workers. It runs on the service loop's thread only, like the rest of the coordinator, and
-uses the coordinator's scheduler, store, options and event queue:
+:class:`Dispatch` is composed into :class:`~bfc.coordinator.service.loop.Coordinator` and runs
+on the service loop's thread only. It owns what concerns workers: the remote workers in view,
+their held work queries, the failures per batch and the local rollout threads. It shares the
+loop's scheduler and store, and posts events back to the loop's queue.
 
-- queued batches go to idle local rollout threads first (coordinator/local_rollout.py), then
-  to remote workers' held work queries (long-poll; answered ``idle`` after ``hold_seconds``);
+- queued batches go to idle local rollout threads first (rollout_threads.py), then to remote
+  workers' held work queries (long-poll; answered ``idle`` after ``hold_seconds``);
 - a remote result is validated, acknowledged and returned for applying; a duplicate or late
   one is acknowledged as such and ignored; a bad message is rejected with a logged event;
 - a worker's failure releases its batch for another try, up to MAX_FAILURES_PER_BATCH;
@@ -16,23 +17,22 @@ from __future__ import annotations
 
 import logging
 from collections import deque
+from collections.abc import Callable
+from concurrent.futures import Future
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
 
 import zenoh
 
-from common import protocol
-from common.errors import ProtocolError
-from coordinator.local_rollout import LOCAL_WORKER_ID, LocalRollouts
-from coordinator.parallel import Split
-from coordinator.run import Run
-from coordinator.scheduler import Outcome, Scheduler
-from coordinator.storage import ResultsStore
-
-if TYPE_CHECKING:
-    import queue
-
-    from coordinator.service import ServiceOptions
+from bfc.common import protocol
+from bfc.common.errors import ProtocolError
+from bfc.common.trajectories import Trajectories
+from bfc.coordinator.run import Run
+from bfc.coordinator.science.pieces import Split
+from bfc.coordinator.service.events import Event, LocalRolled
+from bfc.coordinator.service.options import ServiceOptions
+from bfc.coordinator.service.rollout_threads import LOCAL_WORKER_ID, LocalRollouts
+from bfc.coordinator.service.scheduler import Outcome, Scheduler
+from bfc.coordinator.store.results_store import ResultsStore
 
 log = logging.getLogger("bfc.coordinator")
 
@@ -55,39 +55,56 @@ class Prepared:
 
 
 class Dispatch:
-    """Worker-facing half of the coordinator (a mixin of Coordinator, which sets these)."""
+    """The workers in view, their queries and failures; the local rollout threads."""
 
-    experiment: str
-    options: ServiceOptions
-    scheduler: Scheduler
-    store: ResultsStore
-    _events: queue.Queue[tuple[str, Any]]
-    _held: deque[tuple[float, str, zenoh.Query]]
-    _workers: set[str]
-    _failures: dict[str, int]
-    _busy: set[int]
-    _local: LocalRollouts
-    _split: Split | None
+    def __init__(
+        self,
+        experiment: str,
+        options: ServiceOptions,
+        scheduler: Scheduler,
+        store: ResultsStore,
+        post: Callable[[Event], None],
+        rollout_split: Callable[[], Split | None],
+    ) -> None:
+        self.experiment = experiment
+        self.options = options
+        self.scheduler = scheduler
+        self.store = store
+        self._post = post
+        self._rollout_split = rollout_split  # the split for a local rollout, when cores idle
+        self.local = LocalRollouts(options.local_threads)
+        self.workers: set[str] = set()  # remote workers whose liveliness token is up
+        self._held: deque[tuple[float, zenoh.Query]] = deque()  # (arrival, work query)
+        self._failures: dict[str, int] = {}
 
-    def _token_changed(self, key: str, kind: zenoh.SampleKind) -> None:
+    # -- workers ---------------------------------------------------------------------------------
+
+    def token_changed(self, key: str, kind: zenoh.SampleKind) -> None:
         worker_id = key.rsplit("/", 1)[-1]
         if kind == zenoh.SampleKind.PUT:
-            if worker_id not in self._workers:
-                self._workers.add(worker_id)
+            if worker_id not in self.workers:
+                self.workers.add(worker_id)
                 log.info("worker %s joined", worker_id)
                 self.store.add_event("worker_joined", worker_id=worker_id)
         else:
-            self._workers.discard(worker_id)
+            self.workers.discard(worker_id)
             lost = self.scheduler.worker_lost(worker_id)
             log.info("worker %s left; re-queued %d batch(es)", worker_id, len(lost))
             self.store.add_event("worker_lost", ",".join(lost), worker_id=worker_id)
 
-    def _serve_held(self, now: float) -> None:
+    def hold(self, query: zenoh.Query, arrived: float) -> None:
+        """Keep a work query until a batch is queued or ``hold_seconds`` pass."""
+        self._held.append((arrived, query))
+
+    def next_hold_expiry(self) -> float | None:
+        return self._held[0][0] + self.options.hold_seconds if self._held else None
+
+    def serve(self, now: float) -> None:
         """Hand queued batches out: to idle local rollout threads first, then to the remote
         workers' held work queries (answered ``idle`` once held for ``hold_seconds``)."""
         self._serve_local(now)
         while self._held:
-            arrived, _, query = self._held[0]
+            arrived, query = self._held[0]
             worker_id = self._worker_of(query)
             if worker_id is None:
                 self._held.popleft()
@@ -108,31 +125,38 @@ class Dispatch:
             else:
                 break
 
+    def answer_held(self, body: bytes) -> None:
+        """Answer every held work query with ``body`` (the ``stop`` message)."""
+        while self._held:
+            _, query = self._held.popleft()
+            query.reply(protocol.key_work(self.experiment), body)
+            query.drop()
+
+    def drop_held(self) -> None:
+        while self._held:
+            _, query = self._held.popleft()
+            query.drop()
+
     def _serve_local(self, now: float) -> None:
-        while self._local.idle() > 0:
+        while self.local.idle() > 0:
             leased = self.scheduler.lease(LOCAL_WORKER_ID, now)
             if leased is None:
                 return
             batch_id, prepared = leased
             # Split the episodes over two threads while cores would otherwise idle.
-            split = self._idle_split() if self.scheduler.queued() == 0 else None
-            self._local.start(
+            split = self._rollout_split() if self.scheduler.queued() == 0 else None
+            self.local.start(
                 prepared.batch,
                 split,
-                lambda done, batch_id=batch_id: self._events.put(("rolled", (batch_id, done))),
+                lambda done, batch_id=batch_id: self._post(LocalRolled(batch_id, done)),
             )
 
-    def _idle_split(self) -> Split | None:
-        """The split pool while other applies use under half of the cores, else None: a
-        single run's chain, or a sweep's last runs (coordinator/parallel.py)."""
-        return self._split if 2 * len(self._busy) < self.options.apply_threads else None
-
-    def _receive_local(self, batch_id: str, done: Any) -> tuple[Run, Any] | None:
+    def receive_local(self, batch_id: str, done: Future) -> tuple[Run, Trajectories] | None:
         """A local rollout thread's outcome; return what to apply, if anything."""
-        self._local.finished()
+        self.local.finished()
         error = done.exception()
         if error is not None:
-            self._worker_failed(LOCAL_WORKER_ID, batch_id, repr(error))
+            self.worker_failed(LOCAL_WORKER_ID, batch_id, repr(error))
             return None
         if not self.scheduler.is_outstanding(batch_id):
             self.scheduler.complete(batch_id)  # counts the duplicate
@@ -159,21 +183,21 @@ class Dispatch:
 
     # -- results ---------------------------------------------------------------------------------
 
-    def _receive_result(self, query: zenoh.Query) -> tuple[Run, Any] | None:
+    def receive_result(self, query: zenoh.Query) -> tuple[Run, Trajectories] | None:
         """Validate and acknowledge one result query; return what to apply, if anything."""
         try:
             body = protocol.unpack(payload_of(query), self.experiment)
             if body["type"] == "failure":
                 worker_id, batch_id, error = protocol.decode_failure(body)
-                self._worker_failed(worker_id, batch_id, error)
-                self._ack(query, accepted=False, reason="failure recorded")
+                self.worker_failed(worker_id, batch_id, error)
+                self.ack(query, accepted=False, reason="failure recorded")
                 return None
             if body["type"] != "result":
                 raise ProtocolError(f"unexpected {body['type']!r} on the result key")
             batch_id = body.get("batch_id")
             if not isinstance(batch_id, str) or not self.scheduler.is_outstanding(batch_id):
                 self.scheduler.complete(str(batch_id))  # counts the duplicate
-                self._ack(query, accepted=False, reason="duplicate or late result")
+                self.ack(query, accepted=False, reason="duplicate or late result")
                 return None
             run = self.scheduler.payload(batch_id).run
             result = protocol.decode_result(body, run.expected_episodes())
@@ -182,18 +206,18 @@ class Dispatch:
             query.drop()
             return None
         outcome = self.scheduler.complete(batch_id)
-        self._ack(query, accepted=True, reason=outcome.value)
+        self.ack(query, accepted=True, reason=outcome.value)
         assert outcome in (Outcome.ACCEPTED, Outcome.NOT_LEASED)
         return run, result.trajectories
 
-    def _ack(self, query: zenoh.Query, accepted: bool, reason: str) -> None:
+    def ack(self, query: zenoh.Query, accepted: bool, reason: str) -> None:
         query.reply(
             protocol.key_result(self.experiment),
             protocol.pack(self.experiment, "ack", accepted=accepted, reason=reason),
         )
         query.drop()
 
-    def _worker_failed(self, worker_id: str, batch_id: str, error: str) -> None:
+    def worker_failed(self, worker_id: str, batch_id: str, error: str) -> None:
         log.error("worker %s failed on batch %s: %s", worker_id, batch_id, error)
         self.store.add_event("worker_failure", f"{batch_id}: {error}", worker_id=worker_id)
         if not self.scheduler.is_outstanding(batch_id):

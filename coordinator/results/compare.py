@@ -12,12 +12,10 @@ from __future__ import annotations
 
 from typing import Any
 
-import sqlite_utils
-
-from common.errors import BfcError
-from coordinator.critics.base import TABLE_ORDER
-from coordinator.results_queries import run_summaries
-from coordinator.results_table import format_interval, mean_and_half_width
+from bfc.common.errors import BfcError
+from bfc.coordinator.critics import table_rank
+from bfc.coordinator.results.table import format_interval, mean_and_half_width
+from bfc.coordinator.store.queries import ResultsReader
 
 
 class AmbiguousRunsError(BfcError):
@@ -25,11 +23,11 @@ class AmbiguousRunsError(BfcError):
 
 
 def _scores_by_variant(
-    db: sqlite_utils.Database, include_unfinished: bool, side: str
+    db: ResultsReader, include_unfinished: bool, side: str
 ) -> dict[str, dict[int, tuple[float, str]]]:
     """variant -> seed -> (converged score, sensing) of the runs that have a score."""
     found: dict[str, dict[int, tuple[float, str]]] = {}
-    for row in run_summaries(db):
+    for row in db.run_summaries():
         if row["converged_score"] is None:
             continue
         if not include_unfinished and row["status"] != "completed":
@@ -45,8 +43,8 @@ def _scores_by_variant(
 
 
 def compare_rows(
-    db: sqlite_utils.Database,
-    baseline_db: sqlite_utils.Database | None = None,
+    db: ResultsReader,
+    baseline_db: ResultsReader | None = None,
     variant: str | None = None,
     baseline_variant: str | None = None,
     include_unfinished: bool = False,
@@ -70,8 +68,7 @@ def compare_rows(
     else:
         names = [variant] if variant is not None else list(first)
         pairs_of = [(name, name) for name in names]
-    order = {name: index for index, name in enumerate(TABLE_ORDER)}
-    pairs_of.sort(key=lambda pair: (order.get(pair[0], len(order)), pair))
+    pairs_of.sort(key=lambda pair: (table_rank(pair[0]), pair))
     rows = []
     for name, baseline_name in pairs_of:
         ours, theirs = first.get(name, {}), baseline.get(baseline_name, {})

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import zenoh
 
-from common import protocol
-from common.endpoints import validate_endpoint
-from common.errors import ConfigurationError, ProtocolError
+from bfc.common import protocol
+from bfc.common.endpoints import validate_endpoint
+from bfc.common.errors import ConfigurationError, ProtocolError
 
 
 def coordinator_config(listen: str, config_file: Path | None = None) -> zenoh.Config:

@@ -32,15 +32,15 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from common.constants import N_MOVES, N_TARGET_TYPES
-from coordinator.critics.ensemble import (
+from bfc.common.constants import N_MOVES, N_TARGET_TYPES
+from bfc.coordinator.critics.ensemble_storage import LOG_DECAY, SUB_LOG_DECAY, SUB_VALUE, SUB_WEIGHT
+from bfc.coordinator.critics.ensemble_update_kernels import (
     SCRATCH_ROWS,
     caught_up_weight,
     mean_value,
     update_trajectory,
 )
-from coordinator.critics.ensemble_tables import LOG_DECAY, SUB_LOG_DECAY, SUB_VALUE, SUB_WEIGHT
-from coordinator.critics.returns import forward_lambda_returns_into, reverse_lambda_returns_into
+from bfc.coordinator.critics.returns import forward_lambda_returns_into, reverse_lambda_returns_into
 
 
 @numba.njit(cache=True, nogil=True)

@@ -21,10 +21,10 @@ from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
-from common.domain import rollout
-from common.protocol import Batch
-from common.trajectories import Trajectories
-from coordinator.parallel import Split, run_pieces
+from bfc.common.domain import rollout
+from bfc.common.protocol import Batch
+from bfc.common.trajectories import Trajectories
+from bfc.coordinator.science.pieces import Split, run_pieces
 
 #: The scheduler's worker id for every local rollout thread (their leases never outlive the
 #: process, so they need no separate identities).

@@ -24,8 +24,8 @@ from typing import Any
 
 import sqlite_utils
 
-from common.errors import StorageError
-from coordinator.records import EvaluationRecord, GenerationRecord, RunConfig
+from bfc.common.errors import StorageError
+from bfc.coordinator.records import EvaluationRecord, GenerationRecord, RunConfig
 
 MIGRATIONS_TABLE = "bfc_migrations"
 _MIGRATIONS: list[tuple[int, str, Callable[[sqlite_utils.Database], None]]] = []
@@ -233,6 +233,24 @@ class ResultsStore:
 
         self._write(insert)
         return ids
+
+    # -- resume -------------------------------------------------------------------------------
+
+    def unfinished_runs(self) -> list[tuple[int, str, bytes | None]]:
+        """(run id, stored config JSON, latest checkpoint or None) of every run whose status
+        is running or interrupted, by id."""
+        rows = self.db.query(
+            "select runs.id, runs.config, checkpoints.state from runs "
+            "left join checkpoints on checkpoints.run_id = runs.id "
+            "where runs.status in ('running', 'interrupted') order by runs.id"
+        )
+        return [(int(row["id"]), row["config"], row["state"]) for row in rows]
+
+    def discard_generations_from(self, run_id: int, generation: int) -> None:
+        """Delete the run's rows from ``generation`` on (resume recomputes them)."""
+        self._write(lambda: self.db.execute(
+            "delete from generations where run_id = ? and generation >= ?", [run_id, generation]
+        ))
 
     # -- buffered writes ------------------------------------------------------------------------
 

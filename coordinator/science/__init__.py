@@ -1,0 +1,10 @@
+"""The science of a generation besides the critics: pure functions and numba kernels.
+
+- ``cem``: the cooperative CEM update of SPEC 2 (fit, reinsertion, resampling);
+- ``dirichlet_fit``: the maximum-likelihood Dirichlet fit (SPEC 2.2);
+- ``dirichlet_sampling``: Dirichlet draws from Gamma variates (SPEC 2.3);
+- ``special``: digamma, trigamma and their inverse, portable to the last bit;
+- ``pieces``: how a generation is cut into independent pieces (a Split is a plain callable).
+
+Nothing here imports threads, Zenoh or SQLite (tests/test_structure.py).
+"""

@@ -1,0 +1,133 @@
+"""The shape of the installed packages: no import cycle, and the science stays pure.
+
+The imports are read from the installed ``bfc`` packages' source with ``ast``: module-level
+imports (outside ``if TYPE_CHECKING:``) for cycles, since those run at import time; every
+import, wherever it stands, for what a package may depend on.
+"""
+
+from __future__ import annotations
+
+import ast
+import importlib.util
+import pkgutil
+import tomllib
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+PACKAGES = ("bfc.common", "bfc.coordinator", "bfc.workers")
+
+
+def _modules() -> dict[str, Path]:
+    """Every module of the installed packages (bfc is a namespace: walked from its parts)."""
+    found = {}
+    for package in PACKAGES:
+        spec = importlib.util.find_spec(package)
+        assert spec is not None and spec.origin is not None
+        found[package] = Path(spec.origin)
+        for info in pkgutil.walk_packages(spec.submodule_search_locations, package + "."):
+            module = importlib.util.find_spec(info.name)
+            assert module is not None and module.origin is not None
+            found[info.name] = Path(module.origin)
+    return found
+
+
+def _resolve(module: str, node: ast.ImportFrom, is_package: bool) -> str:
+    if node.level == 0:
+        return node.module or ""
+    base = module.split(".") if is_package else module.split(".")[:-1]
+    base = base[: len(base) - node.level + 1]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
+def _imports(module: str, path: Path, top_level_only: bool) -> set[str]:
+    tree = ast.parse(path.read_text())
+    is_package = path.name == "__init__.py"
+    names: set[str] = set()
+
+    def visit(nodes: list[ast.stmt], top: bool) -> None:
+        for node in nodes:
+            if isinstance(node, ast.Import):
+                names.update(alias.name for alias in node.names)
+            elif isinstance(node, ast.ImportFrom):
+                target = _resolve(module, node, is_package)
+                names.add(target)
+                names.update(f"{target}.{alias.name}" for alias in node.names)
+            elif isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+                if not top_level_only:
+                    visit(node.body, top)
+            elif isinstance(node, (ast.If, ast.Try, ast.With)):
+                for field in ("body", "orelse", "finalbody", "handlers"):
+                    for child in getattr(node, field, []):
+                        visit(child.body if isinstance(child, ast.ExceptHandler) else [child],
+                              top)
+            elif not top_level_only and hasattr(node, "body"):
+                visit(node.body, False)
+
+    visit(tree.body, True)
+    return names
+
+
+def _graph(top_level_only: bool) -> dict[str, set[str]]:
+    modules = _modules()
+    return {
+        name: {target for target in _imports(name, path, top_level_only) if target in modules}
+        for name, path in modules.items()
+    }
+
+
+def test_the_installed_packages_have_no_import_cycle() -> None:
+    graph = _graph(top_level_only=True)
+    state: dict[str, int] = {}  # 1 on the stack, 2 done
+    stack: list[str] = []
+
+    def visit(name: str) -> None:
+        state[name] = 1
+        stack.append(name)
+        for target in sorted(graph[name]):
+            if target == name or name.startswith(target + "."):
+                continue  # a package's own __init__, imported by its modules: not a cycle
+            if state.get(target) == 1:
+                cycle = stack[stack.index(target):] + [target]
+                raise AssertionError("import cycle: " + " -> ".join(cycle))
+            if target not in state:
+                visit(target)
+        stack.pop()
+        state[name] = 2
+
+    for name in sorted(graph):
+        if name not in state:
+            visit(name)
+
+
+def test_the_science_imports_no_service_zenoh_sqlite_or_threads() -> None:
+    forbidden = ("zenoh", "sqlite3", "sqlite_utils", "threading", "concurrent",
+                 "bfc.coordinator.service", "bfc.coordinator.store", "bfc.coordinator.results")
+    science = ("bfc.coordinator.science", "bfc.coordinator.critics", "bfc.common.domain",
+               "bfc.common.sensing", "bfc.common.rng", "bfc.common.portable_math")
+    offending = []
+    for name, path in _modules().items():
+        if not name.startswith(science):
+            continue
+        for target in _imports(name, path, top_level_only=False):
+            if target.startswith(forbidden):
+                offending.append(f"{name} imports {target}")
+    assert not offending, offending
+
+
+def test_pyproject_installs_every_package_folder() -> None:
+    settings = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    listed = set(settings["packages"])
+    folders = {
+        "bfc." + ".".join(init.parent.relative_to(ROOT).parts)
+        for top in settings["package-dir"].values()
+        for init in (ROOT / top).rglob("__init__.py")
+    }
+    assert listed == folders
+
+
+def test_the_walk_sees_every_source_file() -> None:
+    on_disk = {path.resolve() for top in ("common", "coordinator", "workers")
+               for path in (ROOT / top).rglob("*.py")}
+    assert {path.resolve() for path in _modules().values()} == on_disk
