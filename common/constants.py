@@ -35,6 +35,10 @@ N_REINSERTED: Final = 3 * POPULATION_SIZE // 4  # 37
 N_SURVIVORS: Final = POPULATION_SIZE - N_REINSERTED  # 13
 N_POPULATIONS: Final = 2 * N_ROVERS  # moving and targeting population per rover
 
+# Critics (SPEC 4): process noise q per generation, shared by every critic's tables;
+# Trajectory-Wise scales it per step (SPEC 4.5).
+PROCESS_NOISE: Final = 0.001
+
 # Experiment (SPEC 5).
 DEFAULT_GENERATIONS: Final = 6000
 CONVERGED_WINDOW: Final = 250

@@ -255,25 +255,21 @@ def decode_result(body: dict[str, Any], episodes: int) -> Result:
     moves = decode_array(body.get("moves"), "moves", "uint8", shape)
     targets = decode_array(body.get("targets"), "targets", "uint8", shape)
     rewards = decode_array(body.get("rewards"), "rewards", "uint8", (episodes, N_STEPS))
-    if obs.size and obs.max() >= N_OBS:
-        raise ProtocolError("obs out of range (must be < 80)")
-    if moves.size and moves.max() >= N_MOVES:
-        raise ProtocolError("moves out of range (must be < 5)")
-    if targets.size and targets.max() >= N_TARGET_TYPES:
-        raise ProtocolError("targets out of range (must be < 4)")
-    if rewards.size and rewards.max() > N_ROVERS:
-        raise ProtocolError("rewards out of range (at most 4 captures per step)")
+    try:
+        # Writable copies (60 KB a batch): numba compiles a separate specialisation of every
+        # critic kernel for read-only buffers, which would stall the coordinator on first use.
+        trajectories = Trajectories(
+            obs=obs.copy(), moves=moves.copy(), targets=targets.copy(), rewards=rewards.copy()
+        ).validate(steps=N_STEPS)
+    except ValueError as error:
+        raise ProtocolError(str(error)) from None
     compute_seconds = body.get("compute_seconds")
     if not isinstance(compute_seconds, float) or not 0.0 <= compute_seconds < 1e6:
         raise ProtocolError("field 'compute_seconds' must be a non-negative float")
-    # Writable copies (60 KB a batch): numba compiles a separate specialisation of every
-    # critic kernel for read-only buffers, which would stall the coordinator on first use.
     return Result(
         worker_id=_text(body, "worker_id"),
         batch_id=_text(body, "batch_id"),
-        trajectories=Trajectories(
-            obs=obs.copy(), moves=moves.copy(), targets=targets.copy(), rewards=rewards.copy()
-        ),
+        trajectories=trajectories,
         compute_seconds=compute_seconds,
     )
 

@@ -27,41 +27,24 @@ from typing import ClassVar
 
 import numpy as np
 
-from bfc.common.constants import N_MOVES, N_OBS, N_ROVERS, N_STEPS, N_TARGET_TYPES
+from bfc.common.constants import N_MOVES, N_OBS, N_ROVERS, N_STEPS, N_TARGET_TYPES, PROCESS_NOISE
 from bfc.common.trajectories import Trajectories
 from bfc.coordinator.critics.base import FitnessCritic
 from bfc.coordinator.critics.ensemble_generation_kernels import (
     train_combined_generation,
     train_single_generation,
 )
-from bfc.coordinator.critics.ensemble_storage import PROCESS_NOISE, EnsembleTables
+from bfc.coordinator.critics.ensemble_storage import EnsembleTables
 from bfc.coordinator.critics.ensemble_update_kernels import evaluate_kernel
 from bfc.coordinator.critics.schedules import lambda_td0, lambda_td1, lambda_td_lambda
 from bfc.coordinator.science.pieces import Split, rover_ranges, run_pieces
 
 
 def _checked_arrays(trajectories: Trajectories) -> tuple[np.ndarray, ...]:
-    """(obs, moves, targets, rewards) as C-contiguous uint8, validated.
-
-    The kernels index tables with these values unchecked, so an out-of-range entry would
-    write outside an array: refuse it here.
-    """
-    arrays = []
-    limits = (N_OBS, N_MOVES, N_TARGET_TYPES, None)
-    names = ("obs", "moves", "targets", "rewards")
-    episodes = trajectories.episodes
-    for name, limit in zip(names, limits, strict=True):
-        array = np.ascontiguousarray(getattr(trajectories, name))
-        expected = (episodes, N_STEPS) if limit is None else (episodes, N_ROVERS, N_STEPS)
-        if array.dtype != np.uint8 or array.shape != expected:
-            raise ValueError(
-                f"trajectories.{name}: expected uint8{list(expected)}, got "
-                f"{array.dtype}{list(array.shape)}"
-            )
-        if limit is not None and array.size and int(array.max()) >= limit:
-            raise ValueError(f"trajectories.{name}: values must be < {limit}")
-        arrays.append(array)
-    return tuple(arrays)
+    """(obs, moves, targets, rewards) of full-length episodes, validated for the kernels
+    (Trajectories.validate), which index tables with these values unchecked."""
+    checked = trajectories.validate(steps=N_STEPS)
+    return checked.obs, checked.moves, checked.targets, checked.rewards
 
 
 class _EnsembleCritic(FitnessCritic):

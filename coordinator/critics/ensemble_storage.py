@@ -15,9 +15,6 @@ import numpy as np
 
 from bfc.common.constants import N_STEPS
 
-#: Process noise q per generation (SPEC 4).
-PROCESS_NOISE = 0.001
-
 # Field indices of EnsembleTables.aggregate[c, x, :] and EnsembleTables.subs[c, x, j, :].
 VALUE, WEIGHT, LOG_DECAY, LAST_GENERATION = 0, 1, 2, 3
 SUB_VALUE, SUB_WEIGHT, SUB_LOG_DECAY = 0, 1, 2

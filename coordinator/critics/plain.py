@@ -26,7 +26,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from bfc.common.constants import N_MOVES, N_OBS, N_ROVERS, N_STEPS, N_TARGET_TYPES
+from bfc.common.constants import N_OBS, N_ROVERS, N_STEPS, N_TARGET_TYPES, PROCESS_NOISE
 from bfc.common.trajectories import Trajectories
 from bfc.coordinator.critics.base import FitnessCritic
 from bfc.coordinator.critics.plain_kernels import (
@@ -34,7 +34,6 @@ from bfc.coordinator.critics.plain_kernels import (
     LAST,
     N_CRITICS,
     N_FIELDS,
-    PROCESS_NOISE,
     Q_KEYS,
     SARSA,
     STEPWISE,
@@ -55,33 +54,11 @@ _FIELDS = {"value": VALUE, "variance": VARIANCE, "last_generation": LAST}
 def trajectory_arrays(
     trajectories: Trajectories,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(obs, moves, targets, rewards) as C-contiguous uint8 arrays, checked for the kernels.
-
-    The kernels index tables without bounds checks, so shapes and ranges are checked here:
-    obs, moves, targets uint8[E, 4, T] with obs < 80, moves < 5, targets < 4; rewards uint8[E, T].
-    Raises ValueError otherwise.
-    """
-    arrays = (trajectories.obs, trajectories.moves, trajectories.targets, trajectories.rewards)
-    if any(np.asarray(array).dtype != np.uint8 for array in arrays):
-        # A cast could wrap out-of-range values into range; the wire format is uint8 anyway.
-        raise ValueError("trajectory arrays must be uint8")
-    obs, moves, targets, rewards = (np.ascontiguousarray(array) for array in arrays)
-    if obs.ndim != 3 or obs.shape[1] != N_ROVERS or obs.shape[2] < 1:
-        raise ValueError(f"obs must be uint8[E, {N_ROVERS}, T >= 1], got shape {obs.shape}")
-    if moves.shape != obs.shape or targets.shape != obs.shape:
-        raise ValueError(f"moves {moves.shape} and targets {targets.shape} must match obs")
-    if rewards.shape != (obs.shape[0], obs.shape[2]):
-        raise ValueError(f"rewards must be uint8[E, T] = {obs.shape[::2]}, got {rewards.shape}")
-    if obs.size:
-        bounds = (
-            (obs, N_OBS, "obs"),
-            (moves, N_MOVES, "moves"),
-            (targets, N_TARGET_TYPES, "targets"),
-        )
-        for array, bound, what in bounds:
-            if int(array.max()) >= bound:
-                raise ValueError(f"{what} must be < {bound}")
-    return obs, moves, targets, rewards
+    """(obs, moves, targets, rewards), validated for the kernels (Trajectories.validate):
+    the kernels index tables without bounds checks. Any T >= 1 (the worked examples are
+    short). Raises ValueError otherwise."""
+    checked = trajectories.validate()
+    return checked.obs, checked.moves, checked.targets, checked.rewards
 
 
 class PlainTableCritic(FitnessCritic):
@@ -98,7 +75,7 @@ class PlainTableCritic(FitnessCritic):
     #: Initial variance of every key.
     initial_variance: ClassVar[float] = math.inf
     #: Process noise per generation passed to the kernel (read by Trajectory-Wise only; the
-    #: SPEC 4.2 tables use tables.PROCESS_NOISE).
+    #: SPEC 4.2 tables use PROCESS_NOISE).
     process_noise: ClassVar[float] = PROCESS_NOISE
 
     def __init__(self) -> None:

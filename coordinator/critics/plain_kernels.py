@@ -43,14 +43,12 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from bfc.common.constants import N_MOVES, N_OBS, N_ROVERS, N_TARGET_TYPES
+from bfc.common.constants import N_MOVES, N_OBS, N_ROVERS, N_TARGET_TYPES, PROCESS_NOISE
 from bfc.coordinator.critics.returns import (
     forward_lambda_returns_columns,
     reverse_lambda_returns_columns,
 )
 
-#: Process noise q per generation of the plain tables (SPEC 4); Trajectory-Wise uses q / 100.
-PROCESS_NOISE = 0.001
 #: Critics per run and the row width of the Q-type tables.
 N_CRITICS = 2 * N_ROVERS
 Q_KEYS = N_OBS * N_MOVES
