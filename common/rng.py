@@ -39,10 +39,15 @@ def mix64(z: np.uint64) -> np.uint64:
 
 
 @numba.njit(cache=True, inline="always")
+def draw64(seed: np.uint64, index: np.uint64) -> np.uint64:
+    """Raw 64-bit draw ``index`` (0-based) of stream ``seed``: the one SplitMix64 draw."""
+    return mix64(seed + (index + np.uint64(1)) * GOLDEN_GAMMA)
+
+
+@numba.njit(cache=True, inline="always")
 def uniform(seed: np.uint64, index: np.uint64) -> float:
     """Draw ``index`` of stream ``seed`` as a double in [0, 1)."""
-    z = mix64(seed + (index + np.uint64(1)) * GOLDEN_GAMMA)
-    return float(z >> np.uint64(11)) * _TO_UNIT
+    return float(draw64(seed, index) >> np.uint64(11)) * _TO_UNIT
 
 
 def uniform_reference(seed: int, index: int) -> float:

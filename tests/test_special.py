@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from scipy import special
 
+from bfc.common import portable_math
 from bfc.coordinator.science import dirichlet_sampling as gamma
 from bfc.coordinator.science import special as fast
 from tests import reference_cem as reference
@@ -107,9 +108,9 @@ def _log_exp(x: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     logs = np.empty(x.shape[0])
     exps = np.empty(t.shape[0])
     for index in range(x.shape[0]):
-        logs[index] = fast.log(x[index])
+        logs[index] = portable_math.log(x[index])
     for index in range(t.shape[0]):
-        exps[index] = fast.exp(t[index])
+        exps[index] = portable_math.exp(t[index])
     return logs, exps
 
 

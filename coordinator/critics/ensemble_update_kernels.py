@@ -20,10 +20,11 @@ Numerical choices (all exact rewritings, or within an ulp):
 
 - step 1 as W' = W / (1 + q dt W) and ln(W'/W) = -log1p(q dt W): with dt = 0 they give W' = W
   and ln 1 = 0 exactly, where the literal 1 / (1/W) can move an ulp;
-- exp(M - mu_j) by :func:`exp_nonpositive`: within 1 ulp of the correctly rounded value and
-  exactly 1 at 0; results below 2**-1022 are flushed to 0 (weights that small are 1e-308 of
-  their key's total, and subnormal arithmetic is slow). It vectorises, which libm's exp does
-  not here (numba has no SVML), and a catch-up is due at about 90 % of the updates.
+- exp(M - mu_j) by common.portable_math.exp_nonpositive: within 1 ulp of the correctly
+  rounded value and exactly 1 at 0; results below 2**-1022 are flushed to 0 (weights that
+  small are 1e-308 of their key's total, and subnormal arithmetic is slow). It vectorises,
+  which libm's exp does not here (numba has no SVML), and a catch-up is due at about 90 % of
+  the updates.
 
 The 0/0 of step 4: W - w_j + w_j' is 0 only in replacement mode with omega = 0 while no other
 sub-entry of x has weight. No sub-critic then has weight, and V is defined as 0 (as for an
@@ -38,6 +39,7 @@ import math
 import numba
 import numpy as np
 
+from bfc.common.portable_math import exp_nonpositive, exp_nonpositive_into
 from bfc.coordinator.critics.ensemble_storage import (
     LAST_GENERATION,
     LOG_DECAY,
@@ -47,70 +49,6 @@ from bfc.coordinator.critics.ensemble_storage import (
     VALUE,
     WEIGHT,
 )
-
-_LOG2E = 1.4426950408889634
-# fdlibm's split of ln 2: k * _LN2_HI is exact for |k| < 2**20, so r below is accurate.
-_LN2_HI = 6.93147180369123816490e-01
-_LN2_LO = 1.90821492927058770002e-10
-# Below this, exp(x) < 2**-1022 would be subnormal: flushed to 0 (an error < 2.3e-308).
-_UNDERFLOW = -708.39
-# Taylor coefficients 1/n!, n = 0..13; the remainder r**14 / 14! < 5e-18 for |r| <= ln(2)/2.
-_C0, _C1, _C2, _C3, _C4, _C5, _C6, _C7, _C8, _C9, _C10, _C11, _C12, _C13 = (
-    1.0 / math.factorial(n) for n in range(14)
-)
-
-
-@numba.njit(cache=True, inline="always")
-def _exp_reduced(x: float) -> tuple[float, float]:
-    """(p, k) with exp(x) = p * 2**k, |log p| <= ln(2)/2, for x clamped to >= _UNDERFLOW."""
-    x = max(x, _UNDERFLOW)
-    k = np.floor(x * _LOG2E + 0.5)
-    r = (x - k * _LN2_HI) - k * _LN2_LO
-    p = _C13
-    p = p * r + _C12
-    p = p * r + _C11
-    p = p * r + _C10
-    p = p * r + _C9
-    p = p * r + _C8
-    p = p * r + _C7
-    p = p * r + _C6
-    p = p * r + _C5
-    p = p * r + _C4
-    p = p * r + _C3
-    p = p * r + _C2
-    p = p * r + _C1
-    p = p * r + _C0
-    return p, k
-
-
-@numba.njit(cache=True, inline="always")
-def exp_nonpositive(x: float) -> float:
-    """exp(x) for x <= 0 (x > 0 unsupported): within 1 ulp, exactly 1 at 0, 0 below -708.39.
-
-    Bit for bit equal to :func:`exp_nonpositive_into`.
-    """
-    if x < _UNDERFLOW:
-        return 0.0
-    p, k = _exp_reduced(x)
-    return math.ldexp(p, np.int64(k))
-
-
-@numba.njit(cache=True, inline="always")
-def exp_nonpositive_into(values: np.ndarray, bits: np.ndarray) -> None:
-    """values[i] <- exp_nonpositive(values[i]), vectorised; bits: int64[>= n] scratch.
-
-    2**k is assembled in its IEEE bit pattern (exponent k + 1023), exact for the normal
-    range that _UNDERFLOW leaves, so p * 2**k equals ldexp(p, k).
-    """
-    steps = values.shape[0]
-    for t in range(steps):
-        flushed = values[t] < _UNDERFLOW
-        p, k = _exp_reduced(values[t])
-        values[t] = 0.0 if flushed else p
-        bits[t] = (np.int64(k) + 1023) << 52
-    scales = bits.view(np.float64)
-    for t in range(steps):
-        values[t] *= scales[t]
 
 
 @numba.njit(cache=True, inline="always")

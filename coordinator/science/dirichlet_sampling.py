@@ -32,8 +32,8 @@ from decimal import ROUND_FLOOR, Context, Decimal, localcontext
 import numba
 import numpy as np
 
-from bfc.common.rng import GOLDEN_GAMMA, mix64
-from bfc.coordinator.science.special import exp, log
+from bfc.common.portable_math import exp, log
+from bfc.common.rng import GOLDEN_GAMMA, draw64, mix64
 
 ZIGGURAT_LAYERS = 256
 #: R and v of the 256-layer normal ziggurat, to 40 digits.
@@ -85,7 +85,7 @@ _TWO_THIRDS = 2.0 / 3.0
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _raw(seed: np.uint64, counter: np.uint64) -> np.uint64:
     """Raw 64-bit draw ``counter`` of stream ``seed``."""
-    return mix64(seed + (counter + _ONE) * GOLDEN_GAMMA)
+    return draw64(seed, counter)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")

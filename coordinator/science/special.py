@@ -1,5 +1,4 @@
-"""Digamma, trigamma and inverse digamma in numba, for the CEM's Dirichlet update (SPEC 2), and
-a portable log and exp for the Dirichlet sampler.
+"""Digamma, trigamma and inverse digamma in numba, for the CEM's Dirichlet update (SPEC 2).
 
 The CEM solves psi(alpha_k) - psi(sum alpha) = target_k for 640 Dirichlet rows a generation, so
 these functions sit on the hot path and are compiled scalar kernels (float64 -> float64).
@@ -26,11 +25,7 @@ chains matter more than the operation count here.
 
 x <= 0 and NaN give NaN (the CEM never needs them); psi(+inf) = +inf, psi'(+inf) = 0.
 
-:func:`log` and :func:`exp` are fdlibm's methods and coefficients (e_log.c, e_exp.c; Sun
-Microsystems, freely distributable), branch-free so that loops over them vectorise, within
-1 ulp. Built from + - * / and bit operations only, they give the same doubles on every machine
-and in plain Python (tests/reference_cem.py), which libm does not promise. ``log`` takes 0
-(-inf) and positive normal doubles, ``exp`` takes t <= 0 (t < -800 counts as -800, giving 0).
+The portable log and exp used with them are in common/portable_math.py.
 
 Compiled with error_model="numpy" (IEEE results such as 1/0 = inf instead of Python's
 ZeroDivisionError) and without fastmath: letting LLVM fuse multiply-adds would make alpha, and
@@ -43,9 +38,8 @@ import math
 
 import numba
 import numpy as np
-from llvmlite import ir
-from numba import types
-from numba.extending import intrinsic
+
+from bfc.common.portable_math import log
 
 EULER_GAMMA = 0.57721566490153286061
 
@@ -113,107 +107,6 @@ _DIGAMMA_ASYMPTOTIC = np.array([_BERNOULLI[k] / (2 * k + 2) for k in range(10, -
 _TRIGAMMA_ASYMPTOTIC = _BERNOULLI[::-1].copy()
 
 _INVERSE_DIGAMMA_STEPS = 12
-
-
-# fdlibm's constants (the hex is the exact double).
-LN2_HI = float.fromhex("0x1.62e42fee00000p-1")
-LN2_LO = float.fromhex("0x1.a39ef35793c76p-33")
-INVERSE_LN2 = float.fromhex("0x1.71547652b82fep+0")
-LOG_COEFFICIENTS = tuple(
-    float.fromhex(h)
-    for h in (
-        "0x1.5555555555593p-1",
-        "0x1.999999997fa04p-2",
-        "0x1.2492494229359p-2",
-        "0x1.c71c51d8e78afp-3",
-        "0x1.7466496cb03dep-3",
-        "0x1.39a09d078c69fp-3",
-        "0x1.2f112df3e5244p-3",
-    )
-)
-EXP_COEFFICIENTS = tuple(
-    float.fromhex(h)
-    for h in (
-        "0x1.555555555553ep-3",
-        "-0x1.6c16c16bebd93p-9",
-        "0x1.1566aaf25de2cp-14",
-        "-0x1.bbd41c5d26bf1p-20",
-        "0x1.6376972bea4d0p-25",
-    )
-)
-_LG1, _LG2, _LG3, _LG4, _LG5, _LG6, _LG7 = LOG_COEFFICIENTS
-_P1, _P2, _P3, _P4, _P5 = EXP_COEFFICIENTS
-#: 1.5 * 2**52: adding and subtracting it rounds a double below 2**51 to an integer (nearest-even).
-ROUNDER = 6755399441055744.0
-EXP_FLOOR = -800.0
-TWO_TO_MINUS_1000 = 2.0**-1000
-
-
-# -- portable log and exp --------------------------------------------------------------------------
-
-
-@intrinsic
-def _float_bits(typingctx, x):  # noqa: ANN001, ANN202 (numba intrinsic signature)
-    """The IEEE bits of a float64 as an int64."""
-    if x != types.float64:
-        return None
-
-    def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202
-        return builder.bitcast(args[0], ir.IntType(64))
-
-    return types.int64(types.float64), codegen
-
-
-@intrinsic
-def _bits_float(typingctx, bits):  # noqa: ANN001, ANN202 (numba intrinsic signature)
-    """The float64 whose IEEE bits are the int64 ``bits``."""
-    if bits != types.int64:
-        return None
-
-    def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202
-        return builder.bitcast(args[0], ir.DoubleType())
-
-    return types.float64(types.int64), codegen
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def log(x: float) -> float:
-    """ln x for x = 0 (-inf) or a positive normal double (fdlibm's method, branch-free)."""
-    bits = _float_bits(x)
-    high = bits >> 32
-    k = (high >> 20) - 1023
-    high &= 0x000FFFFF
-    # Scale the mantissa into [sqrt(2)/2, sqrt(2)).
-    i = (high + 0x95F64) & 0x100000
-    y = _bits_float(((high | (i ^ 0x3FF00000)) << 32) | (bits & 0xFFFFFFFF))
-    k += i >> 20
-    f = y - 1.0
-    hfsq = 0.5 * f * f
-    s = f / (2.0 + f)
-    dk = float(k)
-    z = s * s
-    w = z * z
-    t1 = w * (_LG2 + w * (_LG4 + w * _LG6))
-    t2 = z * (_LG1 + w * (_LG3 + w * (_LG5 + w * _LG7)))
-    r = t2 + t1
-    result = dk * LN2_HI - ((hfsq - (s * (hfsq + r) + dk * LN2_LO)) - f)
-    return result if x > 0.0 else -np.inf
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def exp(t: float) -> float:
-    """e^t for t <= 0 (fdlibm's method, branch-free); t below EXP_FLOOR counts as EXP_FLOOR."""
-    t = max(t, EXP_FLOOR)
-    kf = (t * INVERSE_LN2 + ROUNDER) - ROUNDER
-    hi = t - kf * LN2_HI
-    lo = kf * LN2_LO
-    r = hi - lo
-    rr = r * r
-    c = r - rr * (_P1 + rr * (_P2 + rr * (_P3 + rr * (_P4 + rr * _P5))))
-    y = 1.0 - ((lo - (r * c) / (2.0 - c)) - hi)
-    # y 2^k as (y 2^(k + 1000)) 2^-1000: the first product is exact, the second rounds once.
-    scale = _bits_float((np.int64(kf) + 2023) << 52)
-    return (y * scale) * TWO_TO_MINUS_1000
 
 
 # -- psi and psi' ---------------------------------------------------------------------------
