@@ -1,6 +1,7 @@
 """Shared by coordinator and workers: the rover domain, the random streams, the wire protocol.
 
-Nothing here imports zenoh or sqlite (enforced by ruff's banned-api rule in pyproject.toml).
+Nothing here imports sqlite, and only transport.py imports zenoh (ruff's banned-api rule in
+pyproject.toml and tests/test_structure.py enforce it).
 """
 
 from bfc.common import numba_cache

@@ -11,10 +11,8 @@ from __future__ import annotations
 
 import hashlib
 
-import pytest
-
 from bfc.common.domain import rollout
-from bfc.coordinator.critics import variant_names
+from bfc.coordinator.critics import VariantSpec, variant_names
 from bfc.coordinator.records import RunConfig
 from bfc.coordinator.run import Run
 
@@ -71,9 +69,8 @@ def test_every_variant_has_a_golden_digest() -> None:
     assert sorted(GOLDEN) == sorted(variant_names())
 
 
-@pytest.mark.parametrize("variant", variant_names())
-def test_rows_match_the_golden_digest(variant: str) -> None:
-    assert rows_digest(variant) == GOLDEN[variant]
+def test_rows_match_the_golden_digest(variant: VariantSpec) -> None:
+    assert rows_digest(variant.name) == GOLDEN[variant.name]
 
 
 def test_corrected_sensing_rows_match_the_golden_digest() -> None:

@@ -10,7 +10,7 @@ from concurrent.futures import ThreadPoolExecutor
 import pytest
 
 from bfc.common.domain import rollout
-from bfc.coordinator.critics import variant_names
+from bfc.coordinator.critics import VariantSpec
 from bfc.coordinator.records import RunConfig
 from bfc.coordinator.run import Run
 from bfc.coordinator.science.pieces import Split, run_pieces
@@ -31,9 +31,8 @@ def drive(run: Run, split: Split | None) -> list:
     return rows
 
 
-@pytest.mark.parametrize("variant", variant_names())
-def test_a_split_generation_gives_the_same_numbers(variant: str) -> None:
-    config = RunConfig(variant, seed=21, sensing=0, generations=4, evaluation_episodes=2)
+def test_a_split_generation_gives_the_same_numbers(variant: VariantSpec) -> None:
+    config = RunConfig(variant.name, seed=21, sensing=0, generations=4, evaluation_episodes=2)
     serial, parallel = Run(1, config), Run(1, config)
     with ThreadPoolExecutor(max_workers=1) as executor:
         split_rows = drive(parallel, ThreadSplit(executor))
