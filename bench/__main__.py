@@ -28,7 +28,7 @@ import time
 import traceback
 from pathlib import Path
 
-SECTIONS = ("start", "inprocess", "breakdown", "messaging", "sweep", "memory", "service",
+SECTIONS = ("start", "inprocess", "breakdown", "messaging", "sweep", "scale", "memory", "service",
             "compile", "single_run")
 
 
@@ -151,7 +151,7 @@ def run(args: argparse.Namespace, cache: Path) -> int:
             cpu_before, machine.cpu_times()
         )
 
-    from bench import breakdown, inprocess, memory, messaging, processes
+    from bench import breakdown, inprocess, memory, messaging, processes, scale
 
     def run_inprocess():
         measured = inprocess.measure_all(variants, plan["burn_in"], plan["generations"],
@@ -189,6 +189,10 @@ def run(args: argparse.Namespace, cache: Path) -> int:
     section("sweep", lambda: processes.sweep(plan["sweep_variants"],
                                              plan["sweep_runs_per_variant"],
                                              plan["sweep_generations"], 2, digest))
+    section("scale", lambda: {
+        "procs": scale.procs_pair(plan["sweep_variants"], plan["sweep_runs_per_variant"],
+                                  plan["sweep_generations"], digest),
+        "absorb": scale.absorb(), "wire": scale.wire_bytes()})
     section("memory", lambda: memory.measure_all(all_variants, args.quick))
     if not args.quick:  # profiles of the service loop and of a cold compile: full mode only
         section("service", lambda: breakdown.service_profile(

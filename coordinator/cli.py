@@ -3,13 +3,9 @@
 from __future__ import annotations
 
 import logging
-import os
-import signal
 import socket
 import subprocess
 import sys
-import uuid
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
@@ -19,10 +15,11 @@ from bfc.common.constants import DEFAULT_GENERATIONS
 from bfc.common.domain import SENSING_MODES, sensing_code
 from bfc.common.endpoints import validate_endpoint
 from bfc.common.errors import BfcError, ConfigurationError
+from bfc.coordinator import serving
 from bfc.coordinator.critics import variant_names
 from bfc.coordinator.critics.registry import unknown_variant_message
-from bfc.coordinator.progress import ProgressDisplay
 from bfc.coordinator.records import RunConfig
+from bfc.coordinator.serving import ServeSettings
 
 app = typer.Typer(
     help="Run the bootstrapped fitness critics experiment: coordinator with local workers.",
@@ -113,16 +110,24 @@ CheckpointOption = Annotated[
 QuietOption = Annotated[bool, typer.Option(help="No progress display.")]
 
 
-@dataclass(frozen=True)
-class ServeSettings:
-    workers: int
-    worker_processes: int
-    listen: str
-    db: Path
-    zenoh_config: Path | None
-    deadline: float
-    checkpoint_seconds: float
-    quiet: bool
+ProcsOption = Annotated[
+    int | None,
+    typer.Option(
+        min=1,
+        help="Coordinator processes on this machine: this one plus PROCS-1 joined ones, "
+        "each computing its own runs (default: one per 6 cores).",
+    ),
+]
+ApplyThreadsOption = Annotated[
+    int | None,
+    typer.Option(min=1, help="Threads that train critics and evolve policies, per process "
+                 "(default: the cores divided among the processes)."),
+]
+MaxActiveOption = Annotated[
+    int | None,
+    typer.Option(min=1, help="Runs each process holds in memory at once; the others wait in "
+                 "the database (default: 4 per thread, within half of the free memory)."),
+]
 
 
 def _settings(
@@ -134,15 +139,24 @@ def _settings(
     deadline: float,
     checkpoint_seconds: float,
     quiet: bool,
+    procs: int | None = 1,
+    apply_threads: int | None = None,
+    max_active_runs: int | None = None,
 ) -> ServeSettings:
     try:
         validate_endpoint(listen)
     except ConfigurationError as error:
         raise typer.BadParameter(str(error), param_hint="--listen") from None
-    local_workers = (os.cpu_count() or 1) if workers is None else workers
+    count = serving.cores()
+    procs = serving.default_procs(count) if procs is None else procs
+    share = max(1, count // procs)
+    threads = share if apply_threads is None else apply_threads
+    local_workers = share if workers is None else workers
+    active = (serving.default_max_active_runs(threads + local_workers)
+              if max_active_runs is None else max_active_runs)
     return ServeSettings(
         local_workers, worker_processes, listen, db, zenoh_config, deadline,
-        checkpoint_seconds, quiet,
+        checkpoint_seconds, quiet, procs=procs, apply_threads=threads, max_active_runs=active,
     )
 
 
@@ -174,6 +188,9 @@ def start(
     zenoh_config: ZenohConfigOption = None,
     deadline: DeadlineOption = 30.0,
     checkpoint_seconds: CheckpointOption = 300.0,
+    procs: ProcsOption = None,
+    apply_threads: ApplyThreadsOption = None,
+    max_active_runs: MaxActiveOption = None,
     quiet: QuietOption = False,
 ) -> None:
     """Start runs and serve them until they complete (Ctrl-C stops cleanly, keeping results;
@@ -184,7 +201,8 @@ def start(
     except ConfigurationError as error:
         raise typer.BadParameter(str(error), param_hint="--sensing") from None
     settings = _settings(
-        workers, worker_processes, listen, db, zenoh_config, deadline, checkpoint_seconds, quiet
+        workers, worker_processes, listen, db, zenoh_config, deadline, checkpoint_seconds, quiet,
+        procs, apply_threads, max_active_runs,
     )
     configs = [
         RunConfig(
@@ -199,13 +217,16 @@ def start(
     ]
     _setup_logging(quiet)
 
-    def create(store) -> list:
-        from bfc.coordinator.run import Run
+    def create(db):
+        from bfc.coordinator.store.results_store import ResultsStore
 
+        experiment_id = serving.new_experiment_id()
+        store = ResultsStore(db, experiment_id)
+        store.create_experiment(serving.command_line(), code_version(), socket.gethostname())
         run_ids = store.create_runs(((c, sensing) for c in configs), code_version())
-        return [Run(run_id, config) for run_id, config in zip(run_ids, configs, strict=True)]
+        return experiment_id, store, run_ids, variants
 
-    _exit_with(lambda: _serve(settings, create))
+    _exit_with(lambda: serving.serve_first(settings, create))
 
 
 @app.command()
@@ -217,6 +238,9 @@ def resume(
     zenoh_config: ZenohConfigOption = None,
     deadline: DeadlineOption = 30.0,
     checkpoint_seconds: CheckpointOption = 300.0,
+    procs: ProcsOption = None,
+    apply_threads: ApplyThreadsOption = None,
+    max_active_runs: MaxActiveOption = None,
     quiet: QuietOption = False,
 ) -> None:
     """Continue every unfinished run in the database from its last checkpoint; the results are
@@ -224,26 +248,56 @@ def resume(
     if not db.exists():
         raise typer.BadParameter(f"{db} does not exist", param_hint="--db")
     settings = _settings(
-        workers, worker_processes, listen, db, zenoh_config, deadline, checkpoint_seconds, quiet
+        workers, worker_processes, listen, db, zenoh_config, deadline, checkpoint_seconds, quiet,
+        procs, apply_threads, max_active_runs,
     )
     _setup_logging(quiet)
 
-    def load(store) -> list:
-        from bfc.coordinator.store.resume import load_unfinished_runs
+    def load(db_handle):
+        from bfc.coordinator.store.results_store import ResultsStore
 
-        runs = load_unfinished_runs(store)
-        if not runs:
+        probe = ResultsStore(db_handle, "")
+        run_ids = probe.unfinished_run_ids()
+        if not run_ids:
             raise NothingToResume(f"every run in {db} is finished; nothing to resume")
-        for run in runs:
-            store.add_event("resumed", f"from step {run.step}", run_id=run.run_id)
-            store.set_status(run.run_id, "running")
-        return runs
+        # The experiment keeps its id, so processes that joined it find it again.
+        experiment_id = probe.experiment_of(run_ids[-1]) or serving.new_experiment_id()
+        store = ResultsStore(db_handle, experiment_id)
+        for run_id in run_ids:
+            store.add_event("resumed", run_id=run_id)
+            store.set_status(run_id, "running")
+        return experiment_id, store, run_ids, probe.variants_of(run_ids)
 
-    _exit_with(lambda: _serve(settings, load))
+    _exit_with(lambda: serving.serve_first(settings, load))
 
 
-class NothingToResume(BfcError):
-    """resume found no unfinished run."""
+@app.command()
+def join(
+    connect: Annotated[str, typer.Option(help="The first coordinator's endpoint.")],
+    experiment: Annotated[
+        str | None, typer.Option(help="Experiment id (default: the one served at --connect).")
+    ] = None,
+    workers: WorkersOption = None,
+    apply_threads: ApplyThreadsOption = None,
+    max_active_runs: MaxActiveOption = None,
+    zenoh_config: ZenohConfigOption = None,
+    deadline: DeadlineOption = 30.0,
+    checkpoint_seconds: CheckpointOption = 300.0,
+    quiet: QuietOption = False,
+) -> None:
+    """Join a running experiment from any machine: lease runs from its first coordinator,
+    compute them here, and send every result back to its database."""
+    try:
+        validate_endpoint(connect)
+    except ConfigurationError as error:
+        raise typer.BadParameter(str(error), param_hint="--connect") from None
+    settings = _settings(workers, 0, connect, Path("-"), zenoh_config, deadline,
+                         checkpoint_seconds, quiet, 1, apply_threads, max_active_runs)
+    _setup_logging(quiet)
+    _exit_with(lambda: serving.serve_joined(settings, connect, experiment))
+
+
+NothingToResume = serving.NothingToResume
 
 
 def _exit_with(serve) -> None:
@@ -256,94 +310,6 @@ def _exit_with(serve) -> None:
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(2) from None
     raise typer.Exit(code)
-
-
-def _serve(settings: ServeSettings, make_runs) -> int:
-    from bfc.coordinator.service.loop import Coordinator
-    from bfc.coordinator.service.options import ServiceOptions
-    from bfc.coordinator.service.transport import coordinator_config, open_session
-    from bfc.coordinator.service.worker_processes import LocalWorkers, connect_endpoint
-    from bfc.coordinator.store.results_store import ResultsStore, open_database
-
-    # A short busy timeout keeps a reader's lock from stalling the service loop; a locked
-    # flush keeps its rows and is retried (coordinator/storage.py).
-    db = open_database(settings.db, busy_timeout_seconds=1.0)
-    experiment_id = "e" + uuid.uuid4().hex[:10]
-    store = ResultsStore(db, experiment_id)
-    store.create_experiment(" ".join(sys.argv), code_version(), socket.gethostname())
-    runs = make_runs(store)
-    store.flush()
-    from bfc.coordinator.run import warm_up
-
-    session = open_session(
-        coordinator_config(settings.listen, settings.zenoh_config), settings.listen
-    )
-    pool = LocalWorkers(
-        settings.worker_processes, connect_endpoint(settings.listen), experiment_id
-    )
-    try:
-        # The local workers import and load their rollout kernel while this process loads the
-        # critics' and CEM's kernels: the two start-ups overlap instead of adding up.
-        pool.start()
-        if not settings.quiet:
-            typer.echo(
-                "preparing kernels (compiled on first use, then loaded from numba's cache)",
-                err=True,
-            )
-        warm_up([run.config.variant for run in runs])
-        display = ProgressDisplay(
-            runs,
-            enabled=not settings.quiet,
-            experiment_id=experiment_id,
-            listen=settings.listen,
-            db_path=settings.db,
-        )
-        options = ServiceOptions(
-            deadline_seconds=settings.deadline,
-            checkpoint_seconds=settings.checkpoint_seconds,
-            apply_threads=max(1, os.cpu_count() or 1),
-            local_threads=settings.workers,
-        )
-        coordinator = Coordinator(
-            session,
-            experiment_id,
-            runs,
-            store,
-            options,
-            on_progress=lambda progress: (pool.watch(), display.update(progress)),
-        )
-        previous = _install_stop_handlers(coordinator.stop_requested.set)
-        try:
-            with display:
-                completed = coordinator.serve()
-        finally:
-            _restore_handlers(previous)
-        if not completed:
-            for run in runs:
-                if not run.finished:
-                    store.set_status(run.run_id, "interrupted")
-            store.flush()
-            typer.echo(
-                f"stopped; results so far are in {settings.db}; continue with "
-                f"`bfc-coordinator resume --db {settings.db}`",
-                err=True,
-            )
-            return 130
-        store.flush()
-        display.summary(settings.db)
-        failed = [run.run_id for run in runs if run.failed]
-        if failed:
-            typer.echo(
-                f"error: run(s) {', '.join(map(str, failed))} failed; see the events "
-                f"table of {settings.db}",
-                err=True,
-            )
-            return 1
-        return 0
-    finally:
-        pool.stop()
-        session.close()
-        db.close()
 
 
 @app.command()
@@ -373,23 +339,15 @@ def status(
             f"{done}/{total} generations, {body.get('local_threads', 0)} local and "
             f"{body.get('workers', 0)} remote worker(s)"
         )
+        for member in body.get("members", []):
+            typer.echo(f"  coordinator process {member.get('id')}: runs "
+                       f"{', '.join(map(str, member.get('runs', []))) or '-'}, "
+                       f"{member.get('rate', 0.0):.0f} gen/s")
         for run_id, run_done, run_total in runs_list:
             typer.echo(f"  run {run_id}: {run_done}/{run_total}")
     if not found:
         typer.echo(f"no coordinator answered at {connect}", err=True)
         raise typer.Exit(1)
-
-
-def _install_stop_handlers(stop) -> dict[int, object]:
-    previous = {}
-    for number in (signal.SIGINT, signal.SIGTERM):
-        previous[number] = signal.signal(number, lambda *_: stop())
-    return previous
-
-
-def _restore_handlers(previous: dict[int, object]) -> None:
-    for number, handler in previous.items():
-        signal.signal(number, handler)
 
 
 def _setup_logging(quiet: bool) -> None:

@@ -10,20 +10,21 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from bfc.common.constants import CONVERGED_WINDOW
-from bfc.coordinator.run import Run
-from bfc.coordinator.service.loop import Progress as ServiceProgress
+from bfc.coordinator.service.options import Progress as ServiceProgress
 
 
 class ProgressDisplay:
     """One bar for all generations of all runs, with workers and the latest scores."""
 
     def __init__(
-        self, runs: list[Run], enabled: bool, experiment_id: str, listen: str, db_path: Path
+        self, run_ids: list[int], total: int, enabled: bool, experiment_id: str, listen: str,
+        db_path: Path,
     ) -> None:
-        self.runs = runs
+        self.run_ids = run_ids
+        runs = run_ids
         self.enabled = enabled
         self.console = Console(stderr=True, soft_wrap=True)
-        self.total = sum(run.config.generations for run in runs)
+        self.total = total  #: generations of every run
         self._started = time.monotonic()
         self._last_line = 0.0
         self._progress: Progress | None = None
@@ -68,6 +69,8 @@ class ProgressDisplay:
         scores = list(progress.last_score.values())
         mean_score = f"{sum(scores) / len(scores):.2f}" if scores else "-"
         workers = f"workers {progress.local_threads} local + {progress.workers} remote"
+        if progress.members:
+            workers += f", {len(progress.members) + 1} coordinator processes"
         info = f"{workers}  latest score (mean over runs) {mean_score}"
         if self._progress is not None:
             self._progress.update(self._task, completed=done, rate=rate, info=info)
@@ -84,7 +87,7 @@ class ProgressDisplay:
 
         db = open_database(db_path)
         try:
-            ids = {run.run_id for run in self.runs}
+            ids = set(self.run_ids)
             for row in run_summaries(db):
                 if row["run_id"] in ids:
                     self.console.print(

@@ -10,10 +10,10 @@ import pytest
 import zenoh
 
 from bfc.coordinator.records import RunConfig
-from bfc.coordinator.run import Run
 from bfc.coordinator.service import loop as service
 from bfc.coordinator.service import rollout_threads as local_rollout
 from bfc.coordinator.service.loop import Coordinator, ServiceOptions
+from bfc.coordinator.service.owner import Owner, OwnerSource
 from bfc.coordinator.service.transport import coordinator_config
 from bfc.coordinator.store.results_store import ResultsStore, open_database
 from tests.processes import free_port, generation_rows
@@ -37,11 +37,12 @@ def _serve(db_path: Path, fail, local_threads: int = 2) -> bool:
     store = ResultsStore(db, "efailtest01")
     store.create_experiment("test", "test", "test")
     run_ids = store.create_runs(((config, "published") for config in CONFIGS), "test")
-    runs = [Run(run_id, config) for run_id, config in zip(run_ids, CONFIGS, strict=True)]
+    source = OwnerSource(store, run_ids)
     session = zenoh.open(coordinator_config(f"tcp/127.0.0.1:{free_port()}"))
     try:
-        coordinator = Coordinator(session, "efailtest01", runs, store,
-                                  ServiceOptions(local_threads=local_threads))
+        coordinator = Coordinator(session, "efailtest01", source, store,
+                                  ServiceOptions(local_threads=local_threads),
+                                  owner=Owner("efailtest01", source, store))
         completed = coordinator.serve()
         store.flush()
         return completed

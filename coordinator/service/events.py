@@ -84,4 +84,27 @@ class Applied:
     chained: bool
 
 
-Event = WorkAsked | ResultSent | StatusAsked | WorkerTokenChanged | LocalRolled | Applied
+@dataclass(frozen=True)
+class LeaseAsked:
+    """A joined coordinator asking for runs (first coordinator only)."""
+
+    query: zenoh.Query
+
+
+@dataclass(frozen=True)
+class ReportSent:
+    """A joined coordinator's run report (first coordinator only)."""
+
+    query: zenoh.Query
+
+
+@dataclass(frozen=True)
+class MemberTokenChanged:
+    """A joined coordinator's liveliness token appeared (PUT) or vanished (DELETE)."""
+
+    key: str
+    kind: zenoh.SampleKind
+
+
+Event = (WorkAsked | ResultSent | StatusAsked | WorkerTokenChanged | LocalRolled | Applied
+         | LeaseAsked | ReportSent | MemberTokenChanged)

@@ -1,4 +1,11 @@
-"""The coordinator's service loop over Zenoh (DESIGN 2): pull model, leases, liveliness.
+"""The coordinator's service loop over Zenoh (DESIGN 2 and 7): pull model, leases, liveliness.
+
+The same loop serves the first coordinator of an experiment and every coordinator that joins
+it. Its runs come from a *run source* and go back to a *store*: for the first coordinator the
+queue of runs in the database (owner.py) and the ResultsStore, for a joined one leases over
+Zenoh and a store that streams reports back (member.py). Either way the loop holds at most
+``max_active_runs`` runs in memory, takes more as runs finish, and ends when its source has
+nothing more to give. Only the first coordinator serves bfc-worker processes and status.
 
 Zenoh callbacks and the pool threads only post events (events.py); one thread (the caller of
 :meth:`Coordinator.serve`) owns every run, the scheduler and the store, so the core needs no
@@ -20,6 +27,7 @@ from collections.abc import Callable
 import zenoh
 
 from bfc.common import protocol
+from bfc.common import run_protocol as rp
 from bfc.common.trajectories import Trajectories
 from bfc.coordinator.run import Run
 from bfc.coordinator.science.pieces import Split
@@ -29,17 +37,21 @@ from bfc.coordinator.service.events import (
     Applied,
     ApplyOutcome,
     Event,
+    LeaseAsked,
     LocalRolled,
+    MemberTokenChanged,
+    ReportSent,
     ResultSent,
     StatusAsked,
     WorkAsked,
     WorkerTokenChanged,
 )
 from bfc.coordinator.service.options import Progress, ServiceOptions
+from bfc.coordinator.service.owner import Owner
 from bfc.coordinator.service.rollout_threads import LOCAL_WORKER_ID, roll_out
 from bfc.coordinator.service.scheduler import Scheduler
 from bfc.coordinator.store import checkpoint
-from bfc.coordinator.store.results_store import DatabaseLockedError, ResultsStore
+from bfc.coordinator.store.results_store import DatabaseLockedError
 
 log = logging.getLogger("bfc.coordinator")
 
@@ -47,6 +59,8 @@ __all__ = ["MAX_FAILURES_PER_BATCH", "Coordinator", "Progress", "ServiceOptions"
 
 #: a locked database at the end is retried this many times (each waits the busy timeout)
 FINAL_FLUSH_ATTEMPTS = 60
+#: spreads the runs' first checkpoints over the interval (a fraction per run id)
+_GOLDEN_FRACTION = 0.6180339887498949
 
 
 class Coordinator:
@@ -54,15 +68,25 @@ class Coordinator:
         self,
         session: zenoh.Session,
         experiment_id: str,
-        runs: list[Run],
-        store: ResultsStore,
+        source,
+        store,
         options: ServiceOptions | None = None,
         on_progress: Callable[[Progress], None] | None = None,
+        owner: Owner | None = None,
+        member_id: str | None = None,
     ) -> None:
+        """``source``: where runs come from (OwnerSource, MemberSource); ``store``: where what
+        they produce goes (ResultsStore, RemoteStore); ``owner``: the first coordinator's
+        answers to joined ones; ``member_id``: this process's id when it joined another."""
         self.session = session
         self.experiment = experiment_id
-        self.runs = {run.run_id: run for run in runs}
+        self.source = source
+        self.runs: dict[int, Run] = {}  # the runs in memory now
         self.store = store
+        self.owner = owner
+        self.member_id = member_id
+        self.failed_runs: list[int] = []  # runs that failed in this process
+        self.completed_runs = 0
         self.options = options or ServiceOptions()
         self.on_progress = on_progress
         self.scheduler = Scheduler(self.options.deadline_seconds)
@@ -96,26 +120,44 @@ class Coordinator:
     def _on_status(self, query: zenoh.Query) -> None:
         self._events.put(StatusAsked(query))
 
+    def _on_lease(self, query: zenoh.Query) -> None:
+        self._events.put(LeaseAsked(query))
+
+    def _on_report(self, query: zenoh.Query) -> None:
+        self._events.put(ReportSent(query))
+
+    def _on_member_token(self, sample: zenoh.Sample) -> None:
+        self._events.put(MemberTokenChanged(str(sample.key_expr), sample.kind))
+
     # -- the loop --------------------------------------------------------------------------------
 
     def serve(self) -> bool:
         """Run until every run finished (True) or a stop was requested (False)."""
         exp = self.experiment
-        declared = [
-            self.session.declare_queryable(protocol.key_work(exp), self._on_work),
-            self.session.declare_queryable(protocol.key_result(exp), self._on_result),
-            self.session.declare_queryable(protocol.key_status(exp), self._on_status),
-            self.session.liveliness().declare_subscriber(
-                protocol.key_workers(exp), self._on_worker_token, history=True
-            ),
-        ]
-        token = self.session.liveliness().declare_token(protocol.key_coordinator(exp))
+        declared = []
+        if self.member_id is None:
+            declared = [
+                self.session.declare_queryable(protocol.key_work(exp), self._on_work),
+                self.session.declare_queryable(protocol.key_result(exp), self._on_result),
+                self.session.declare_queryable(protocol.key_status(exp), self._on_status),
+                self.session.liveliness().declare_subscriber(
+                    protocol.key_workers(exp), self._on_worker_token, history=True
+                ),
+            ]
+            if self.owner is not None:
+                declared += self.owner.declare(
+                    self.session, self._on_lease, self._on_report, self._on_member_token
+                )
+            token = self.session.liveliness().declare_token(protocol.key_coordinator(exp))
+        else:
+            token = self.session.liveliness().declare_token(rp.key_member(exp, self.member_id))
         try:
-            for run in self.runs.values():
-                if not run.finished:
-                    self._submit(run)
             completed = self._loop()
             self._drain_applies()
+            if not completed and self.member_id is not None:
+                for run in self.runs.values():
+                    if not run.finished:
+                        self.store.release(run)  # another process continues it
             self._flush(final=True)
             self._answer_stop()
             return completed
@@ -128,7 +170,9 @@ class Coordinator:
     def _loop(self) -> bool:
         next_flush = time.monotonic() + self.options.flush_seconds
         while not self.stop_requested.is_set():
-            if not self._busy and all(run.finished for run in self.runs.values()):
+            self._retire_finished()
+            self._refill()
+            if not self._busy and not self.runs and self.source.finished():
                 return True
             now = time.monotonic()
             wake = min(next_flush, now + 0.25)
@@ -162,6 +206,8 @@ class Coordinator:
         for event in events:
             if isinstance(event, WorkerTokenChanged):
                 self.dispatch.token_changed(event.key, event.kind)
+            elif isinstance(event, MemberTokenChanged) and self.owner is not None:
+                self.owner.member_changed(event.key, event.kind)
         to_apply: list[tuple[Run, Trajectories]] = []
         for event in events:
             match event:
@@ -177,6 +223,10 @@ class Coordinator:
                     self.dispatch.hold(query, time.monotonic())
                 case StatusAsked(query):
                     self._answer_status(query)
+                case LeaseAsked(query) if self.owner is not None:
+                    self.owner.answer_lease(query)
+                case ReportSent(query) if self.owner is not None:
+                    self.owner.receive_report(query)
         self.dispatch.serve(time.monotonic())
         for run, trajectories in to_apply:
             self._start_apply(run, trajectories)
@@ -184,6 +234,57 @@ class Coordinator:
             if isinstance(event, Applied):
                 self._finish_apply(event)
         self.dispatch.serve(time.monotonic())
+
+    # -- the runs in memory ------------------------------------------------------------------
+
+    def _refill(self) -> None:
+        """Take runs from the source up to ``max_active_runs`` and queue their next batch."""
+        if self._draining:
+            return
+        room = self.options.max_active_runs - len(self.runs)
+        if room <= 0:
+            return
+        now = time.monotonic()
+        interval = self.options.checkpoint_seconds
+        for run in self.source.take(room):
+            self.runs[run.run_id] = run
+            # The first checkpoint of each run comes due at its own point of the interval.
+            self._checkpointed[run.run_id] = now - interval * (
+                (run.run_id * _GOLDEN_FRACTION) % 1.0)
+            if not run.finished:
+                self._submit(run)
+
+    def _retire_finished(self) -> None:
+        """Let go of finished runs (their last rows are in the store's buffer), and of runs
+        the first coordinator refused (leased again elsewhere)."""
+        refused = getattr(self.store, "refused", None)
+        for run in list(self.runs.values()):
+            if run.run_id in self._busy:
+                continue
+            if refused and run.run_id in refused:
+                refused.discard(run.run_id)
+                self._drop(run)
+                log.warning("run %d is computed by another process now; dropped here",
+                            run.run_id)
+            elif run.finished:
+                if run.failed:
+                    self.failed_runs.append(run.run_id)
+                else:
+                    self.completed_runs += 1
+                self._drop(run)
+                self.source.done_with(run)
+
+    def _drop(self, run: Run) -> None:
+        batch_id = run.batch_id()
+        if self.scheduler.is_outstanding(batch_id):
+            self.scheduler.complete(batch_id)  # a result still on its way is ignored
+        del self.runs[run.run_id]
+        self._checkpointed.pop(run.run_id, None)
+
+    def _note(self, run: Run) -> None:
+        note = getattr(self.source, "note", None)
+        if note is not None:
+            note(run.run_id, run.generations_done)
 
     # -- applies -----------------------------------------------------------------------------
 
@@ -244,6 +345,7 @@ class Coordinator:
         if outcome.record is not None:
             self.store.add_generation(run.run_id, outcome.record, run.generations_done)
             self._last_score[run.run_id] = outcome.record.score
+            self._note(run)
         if run.finished:
             if run.evaluation is not None:
                 self.store.add_evaluation(run.run_id, run.evaluation)
@@ -298,11 +400,7 @@ class Coordinator:
 
     def _checkpoint_run(self, run: Run, now: float, everything: bool = False) -> None:
         """Queue the run's checkpoint if it is due; the run must not be mid-apply."""
-        if not self._checkpointed:  # the first call spreads the runs' due times
-            self._checkpointed = checkpoint.staggered_clocks(
-                list(self.runs), self.options.checkpoint_seconds, now
-            )
-        if run.finished:
+        if run.finished or run.run_id not in self._checkpointed:
             return
         if everything or now - self._checkpointed[run.run_id] >= self.options.checkpoint_seconds:
             self.store.add_checkpoint(run.run_id, run.step, checkpoint.dump(run))
@@ -325,13 +423,23 @@ class Coordinator:
             self.on_progress(self.progress())
 
     def progress(self) -> Progress:
+        """Every run of the experiment for the first coordinator; its own for a joined one."""
+        if self.owner is not None:
+            done, total = dict(self.source.done), dict(self.source.total)
+            members = self.owner.status()["members"]
+        else:
+            done = {run_id: run.generations_done for run_id, run in self.runs.items()}
+            total = {run_id: run.config.generations for run_id, run in self.runs.items()}
+            members = []
         return Progress(
-            done={run_id: run.generations_done for run_id, run in self.runs.items()},
-            total={run_id: run.config.generations for run_id, run in self.runs.items()},
+            done=done,
+            total=total,
             last_score=dict(self._last_score),
             workers=len(self.dispatch.workers),
             batches_in_flight=self.scheduler.outstanding(),
             local_threads=self.dispatch.local.threads,
+            members=members,
+            active_runs=len(self.runs),
         )
 
     def _answer_status(self, query: zenoh.Query) -> None:
@@ -342,9 +450,11 @@ class Coordinator:
             workers=progress.workers,
             local_threads=progress.local_threads,
             runs=[
-                [run_id, progress.done[run_id], progress.total[run_id]]
-                for run_id in sorted(progress.done)
+                [run_id, progress.done.get(run_id, 0), progress.total[run_id]]
+                for run_id in sorted(progress.total)
             ],
+            members=progress.members,
+            active_runs=progress.active_runs,
         )
         query.reply(protocol.key_status(self.experiment), body)
         query.drop()
@@ -352,7 +462,10 @@ class Coordinator:
     def _answer_stop(self) -> None:
         """Tell asking workers to stop, for a short grace period."""
         stop = protocol.pack(self.experiment, "stop")
-        until = time.monotonic() + self.options.stop_grace_seconds
+        grace = self.options.stop_grace_seconds
+        if self.owner is not None and self.owner.members:
+            grace = max(grace, 3.0)  # joined processes ask for runs every 0.25 s or so
+        until = time.monotonic() + grace
         while True:
             self.dispatch.answer_held(stop)
             remaining = until - time.monotonic()
@@ -369,3 +482,8 @@ class Coordinator:
                     self.dispatch.ack(query, accepted=False, reason="coordinator stopping")
                 case StatusAsked(query):
                     self._answer_status(query)
+                case LeaseAsked(query) if self.owner is not None:
+                    self.owner.answer_lease(query, finishing=True)
+                case ReportSent(query) if self.owner is not None:
+                    self.owner.receive_report(query)
+                    self.store.flush()

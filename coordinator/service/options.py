@@ -3,7 +3,7 @@ the service package without a cycle."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 
 @dataclass
@@ -18,6 +18,8 @@ class ServiceOptions:
     stop_grace_seconds: float = 0.5  #: how long ``stop`` is answered after the last run ends
     #: rollout threads in this process (rollout_threads.py); 0 = remote workers only
     local_threads: int = 0
+    #: runs this process holds in memory at once; the others wait in the database
+    max_active_runs: int = 1_000_000
 
 
 @dataclass
@@ -30,3 +32,6 @@ class Progress:
     workers: int  #: remote workers (bfc-worker processes) that announced themselves
     batches_in_flight: int
     local_threads: int = 0  #: rollout threads in the coordinator's process
+    #: the first coordinator's view of the joined processes: [{id, runs, rate}]
+    members: list = field(default_factory=list)
+    active_runs: int = 0  #: runs this process holds in memory now

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import zenoh
 
 from bfc.common import protocol, transport
-from bfc.common.errors import ProtocolError
+from bfc.common.errors import ConfigurationError, ProtocolError
 
 
 def coordinator_config(listen: str, config_file: Path | None = None) -> zenoh.Config:
@@ -40,3 +41,33 @@ def query_status(connect: str, timeout: float) -> list[dict]:
     finally:
         session.close()
     return answers
+
+
+def member_session(connect: str, config_file: Path | None = None) -> zenoh.Session:
+    """A joined coordinator's session: a client of the first coordinator at ``connect``."""
+    return transport.open_session(
+        transport.session_config("client", connect, config_file), f"cannot connect to {connect}"
+    )
+
+
+def find_experiment(session: zenoh.Session, connect: str, timeout: float = 10.0) -> str:
+    """The one experiment served at ``connect`` (from the coordinators' liveliness tokens);
+    ConfigurationError if there is none or several (then --experiment chooses)."""
+    found: set[str] = set()
+    deadline = time.monotonic() + timeout
+    while not found and time.monotonic() < deadline:
+        for reply in session.liveliness().get("bfc/*/coordinator", timeout=1.0):
+            if reply.ok is not None:
+                try:
+                    found.add(protocol.experiment_from_coordinator_key(str(reply.ok.key_expr)))
+                except ProtocolError:
+                    continue
+        if not found:
+            time.sleep(0.2)
+    if not found:
+        raise ConfigurationError(f"no coordinator serves an experiment at {connect}")
+    if len(found) > 1:
+        raise ConfigurationError(
+            f"several experiments at {connect} ({', '.join(sorted(found))}); choose one "
+            "with --experiment")
+    return found.pop()

@@ -90,3 +90,27 @@ class LocalWorkers:
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait()
+
+
+class MemberProcesses(LocalWorkers):
+    """``count`` joined coordinator processes on this machine (``start --procs``), each
+    leasing runs from this one over Zenoh, restarted like local workers if they die."""
+
+    def __init__(self, count: int, connect: str, experiment: str, settings) -> None:
+        super().__init__(count, connect, experiment)
+        self.settings = settings
+
+    def command(self) -> list[str]:
+        settings = self.settings
+        command = [
+            sys.executable, "-m", "bfc.coordinator.cli", "join",
+            "--connect", self.connect, "--experiment", self.experiment,
+            "--workers", str(settings.workers),
+            "--apply-threads", str(settings.apply_threads),
+            "--max-active-runs", str(settings.max_active_runs),
+            "--checkpoint-seconds", str(settings.checkpoint_seconds),
+            "--quiet",
+        ]
+        if settings.zenoh_config is not None:
+            command += ["--zenoh-config", str(settings.zenoh_config)]
+        return command

@@ -15,6 +15,7 @@ Contract:
 from __future__ import annotations
 
 import json
+import logging
 import sqlite3
 import time
 from collections.abc import Callable, Iterable
@@ -26,6 +27,17 @@ import sqlite_utils
 
 from bfc.common.errors import StorageError
 from bfc.coordinator.records import EvaluationRecord, GenerationRecord, RunConfig
+
+log = logging.getLogger("bfc.coordinator")
+#: a generations row's columns after run_id, in order (GenerationRecord's fields)
+GENERATION_COLUMNS = ("generation", "score", "trace_lambda", "mean_fitness", "best_fitness",
+                      "mean_return", "best_return", "critic_f", "critic_error", "train_seconds")
+_INSERT_GENERATION = (
+    f"insert into generations (run_id, {', '.join(GENERATION_COLUMNS)}) "
+    f"values ({', '.join('?' * (1 + len(GENERATION_COLUMNS)))})")
+#: the columns of a generations row that are a function of the run's config and seed
+DETERMINISTIC_FIELDS = ("score", "trace_lambda", "mean_fitness", "best_fitness", "mean_return",
+                        "best_return", "critic_f", "critic_error")
 
 MIGRATIONS_TABLE = "bfc_migrations"
 _MIGRATIONS: list[tuple[int, str, Callable[[sqlite_utils.Database], None]]] = []
@@ -187,11 +199,17 @@ class ResultsStore:
     def __init__(self, db: sqlite_utils.Database, experiment_id: str) -> None:
         self.db = db
         self.experiment_id = experiment_id
-        self._generation_rows: list[dict[str, Any]] = []
+        #: buffered generations rows: (run_id, *GENERATION_COLUMNS) tuples
+        self._generation_rows: list[tuple] = []
         self._run_updates: dict[int, dict[str, Any]] = {}
         self._events: list[dict[str, Any]] = []
         self._checkpoints: dict[int, dict[str, Any]] = {}
         self._evaluations: dict[int, dict[str, Any]] = {}
+        #: run id -> the highest generation stored (-1: none); rows at or below it are redone
+        #: generations, checked against the stored ones instead of written (see flush)
+        self._stored_through: dict[int, int] = {}
+        self.verified_rows = 0  #: redone rows found equal to the stored ones
+        self.mismatched_rows = 0  #: redone rows that differ (an error and an event each)
 
     # -- immediate writes (rare) ------------------------------------------------------------------
 
@@ -234,30 +252,60 @@ class ResultsStore:
         self._write(insert)
         return ids
 
-    # -- resume -------------------------------------------------------------------------------
+    # -- the queue of runs (scale-out and resume) -------------------------------------------
 
-    def unfinished_runs(self) -> list[tuple[int, str, bytes | None]]:
-        """(run id, stored config JSON, latest checkpoint or None) of every run whose status
-        is running or interrupted, by id."""
-        rows = self.db.query(
-            "select runs.id, runs.config, checkpoints.state from runs "
-            "left join checkpoints on checkpoints.run_id = runs.id "
-            "where runs.status in ('running', 'interrupted') order by runs.id"
-        )
-        return [(int(row["id"]), row["config"], row["state"]) for row in rows]
+    def unfinished_run_ids(self) -> list[int]:
+        """Every run whose status is running or interrupted, by id."""
+        return [int(row["id"]) for row in self.db.query(
+            "select id from runs where status in ('running', 'interrupted') order by id")]
 
-    def discard_generations_from(self, run_id: int, generation: int) -> None:
-        """Delete the run's rows from ``generation`` on (resume recomputes them)."""
-        self._write(lambda: self.db.execute(
-            "delete from generations where run_id = ? and generation >= ?", [run_id, generation]
-        ))
+    def unfinished_ids(self, run_ids: list[int]) -> list[int]:
+        """Those of ``run_ids`` that are neither completed nor failed."""
+        wanted = set(run_ids)
+        return [run_id for run_id in self.unfinished_run_ids() if run_id in wanted]
+
+    def experiment_of(self, run_id: int) -> str | None:
+        row = next(self.db.query("select experiment_id from runs where id = ?", [run_id]), None)
+        return None if row is None else row["experiment_id"]
+
+    def variants_of(self, run_ids: list[int]) -> list[str]:
+        wanted = set(run_ids)
+        return list(dict.fromkeys(row["variant"] for row in self.db.query(
+            "select id, variant from runs order by id") if row["id"] in wanted))
+
+    def failed_ids(self, run_ids: list[int]) -> list[int]:
+        wanted = set(run_ids)
+        return [int(row["id"]) for row in self.db.query(
+            "select id from runs where status = 'failed' order by id") if row["id"] in wanted]
+
+    def planned_generations(self, run_ids: list[int]) -> dict[int, int]:
+        return {run_id: int(row["generations"]) for run_id in run_ids
+                for row in self.db.query("select generations from runs where id = ?", [run_id])}
+
+    def generations_done(self, run_ids: list[int]) -> dict[int, int]:
+        """run id -> its generations stored so far (what a progress display starts from)."""
+        return {run_id: int(row["n"]) for run_id in run_ids
+                for row in self.db.query(
+                    "select count(*) as n from generations where run_id = ?", [run_id])}
+
+    def run_config_and_checkpoint(self, run_id: int) -> tuple[str, bytes | None]:
+        """The run's stored config (JSON) and its latest checkpoint's bytes, or None."""
+        row = next(self.db.query(
+            "select runs.config, checkpoints.state from runs left join checkpoints "
+            "on checkpoints.run_id = runs.id where runs.id = ?", [run_id]), None)
+        if row is None:
+            raise StorageError(f"run {run_id} is not in the database")
+        return row["config"], row["state"]
 
     # -- buffered writes ------------------------------------------------------------------------
 
     def add_generation(self, run_id: int, record: GenerationRecord, generations_done: int) -> None:
-        row = asdict(record)
-        row["run_id"] = run_id
-        self._generation_rows.append(row)
+        self.add_generation_values(
+            run_id, [getattr(record, name) for name in GENERATION_COLUMNS], generations_done)
+
+    def add_generation_values(self, run_id: int, values: list, generations_done: int) -> None:
+        """A row given as its values in GENERATION_COLUMNS order (a joined process's report)."""
+        self._generation_rows.append((run_id, *values))
         update = self._run_updates.setdefault(run_id, {})
         update["generations_done"] = generations_done
 
@@ -303,8 +351,9 @@ class ResultsStore:
         stamp = now_text()
 
         def write() -> None:
-            if self._generation_rows:
-                self.db["generations"].insert_all(self._generation_rows, replace=True)
+            new_rows = self._check_redone(self._generation_rows)
+            if new_rows:
+                self.db.conn.executemany(_INSERT_GENERATION, new_rows)
             for run_id, update in self._run_updates.items():
                 self.db["runs"].update(run_id, {**update, "updated_at": stamp})
             if self._events:
@@ -320,6 +369,45 @@ class ResultsStore:
         self._events.clear()
         self._checkpoints.clear()
         self._evaluations.clear()
+
+    def _check_redone(self, rows: list[tuple]) -> list[tuple]:
+        """The rows not stored yet. A row of a generation already stored (a run computed
+        again from a checkpoint: resume, or a lost lease) must equal the stored one in every
+        deterministic column; it is checked, never overwritten. A mismatch keeps the stored
+        row and is logged and recorded as a ``row_mismatch`` event."""
+        new_rows = []
+        through = self._stored_through
+        for row in rows:
+            run_id, generation = row[0], row[1]
+            if run_id not in through:
+                stored = next(self.db.query(
+                    "select max(generation) as g from generations where run_id = ?", [run_id]))
+                through[run_id] = -1 if stored["g"] is None else stored["g"]
+            if generation > through[run_id]:
+                new_rows.append(row)
+                continue
+            stored = next(self.db.query(
+                "select * from generations where run_id = ? and generation = ?",
+                [run_id, generation]), None)
+            if stored is None:  # a gap (or a rolled-back flush): not stored after all
+                new_rows.append(row)
+                continue
+            values = dict(zip(GENERATION_COLUMNS, row[1:], strict=True))
+            differing = [name for name in DETERMINISTIC_FIELDS if stored[name] != values[name]]
+            if not differing:
+                self.verified_rows += 1
+                continue
+            self.mismatched_rows += 1
+            detail = (f"generation {generation} computed again differs from the stored "
+                      f"row in {', '.join(differing)}; the stored row is kept")
+            log.error("run %d: %s", run_id, detail)
+            self.db["events"].insert({"experiment_id": self.experiment_id, "time": now_text(),
+                                      "kind": "row_mismatch", "worker_id": None,
+                                      "run_id": run_id, "detail": detail})
+        for row in new_rows:
+            if row[1] > through[row[0]]:
+                through[row[0]] = row[1]
+        return new_rows
 
     def _write(self, operation: Callable[[], None]) -> None:
         try:

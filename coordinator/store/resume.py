@@ -1,8 +1,9 @@
-"""Loading unfinished runs back from the results database (``bfc-coordinator resume``).
+"""Runs back from the results database: at their latest checkpoint, or from the start.
 
-A run resumes from its last checkpoint (or from the start if it has none). Rows written after
-that checkpoint are deleted and recomputed: the run is deterministic, so the recomputed rows are
-identical and the final table equals an uninterrupted run's (tests/test_resume.py).
+Used by ``bfc-coordinator resume`` and by every lease of a run (coordinator/service/owner.py).
+Rows stored after that checkpoint are not deleted: the run is deterministic, so the
+generations computed again must equal them, and the store checks that they do instead of
+writing them twice (ResultsStore._check_redone; tests/test_resume.py).
 """
 
 from __future__ import annotations
@@ -14,27 +15,19 @@ from bfc.common.errors import RunStateError
 from bfc.coordinator.records import RunConfig
 from bfc.coordinator.run import Run
 from bfc.coordinator.store import checkpoint
-from bfc.coordinator.store.results_store import ResultsStore
 
 log = logging.getLogger("bfc.coordinator")
 
 
-def load_unfinished_runs(store: ResultsStore) -> list[Run]:
-    """Every run whose status is running or interrupted, at its last checkpoint."""
-    runs = []
-    for run_id, config_text, blob in store.unfinished_runs():
-        try:
-            config = RunConfig(**json.loads(config_text))
-        except (TypeError, ValueError) as error:
-            raise RunStateError(f"run {run_id}: stored config is unreadable ({error})") from None
-        if blob is None:
-            run = Run(run_id, config)
-            log.info("run %d has no checkpoint; starting it again from generation 0", run_id)
-        else:
-            run = checkpoint.load(run_id, config, blob)
-            log.info("run %d resumes at step %d", run_id, run.step)
-        # Rows from generation step - 1 on are recomputed (the row of generation step - 1 is
-        # completed by the logging episode of step `step`).
-        store.discard_generations_from(run_id, max(0, run.step - 1))
-        runs.append(run)
-    return runs
+def restore_run(run_id: int, config_text: str, blob: bytes | None) -> Run:
+    """The run of the stored config, at the checkpoint ``blob`` (None: generation 0)."""
+    try:
+        config = RunConfig(**json.loads(config_text))
+    except (TypeError, ValueError) as error:
+        raise RunStateError(f"run {run_id}: stored config is unreadable ({error})") from None
+    if blob is None:
+        log.info("run %d has no checkpoint; it starts at generation 0", run_id)
+        return Run(run_id, config)
+    run = checkpoint.load(run_id, config, blob)
+    log.info("run %d continues from step %d", run_id, run.step)
+    return run

@@ -1,0 +1,180 @@
+"""The protocol between an experiment's first coordinator and the coordinators that join it.
+
+The first coordinator (``bfc-coordinator start``) owns the results database and the queue of
+runs. A joined coordinator (``bfc-coordinator join``) leases runs, computes them, and streams
+what they produce back; only the first one writes SQLite (DESIGN 7). Messages are envelopes of
+common/protocol.py (version and experiment checked), each a Zenoh ``get`` whose reply answers:
+
+- ``run_lease_request`` {member_id, count}  ->  ``run_lease`` {runs, finished}: up to ``count``
+  runs, each {run_id, lease, config, state}: ``lease`` a random token naming this lease,
+  ``config`` the stored RunConfig, ``state`` the latest checkpoint's bytes or None (start at
+  generation 0). ``finished``: every run of the experiment is finished; the member may exit.
+- ``run_report`` {member_id, rate, runs, events}  ->  ``run_report_ack`` {refused}: for each
+  leased run, {run_id, lease, rows, generations_done, status, evaluation, checkpoint}; the
+  runs whose lease the member no longer holds are ``refused`` and must be dropped.
+
+A member holds its leases only while its liveliness token ``bfc/<exp>/members/<id>`` lives.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from bfc.common.errors import ProtocolError
+from bfc.common.protocol import pack
+
+#: Fields of a generation row on the wire, in order (GenerationRecord's fields).
+ROW_FIELDS = (
+    "generation", "score", "trace_lambda", "mean_fitness", "best_fitness", "mean_return",
+    "best_return", "critic_f", "critic_error", "train_seconds",
+)
+STATUSES = ("running", "completed", "failed", "released")
+MAX_RUNS_PER_MESSAGE = 4096
+MAX_ROWS_PER_RUN = 1_000_000
+
+
+def key_members(experiment: str) -> str:
+    return f"bfc/{experiment}/members/*"
+
+
+def key_member(experiment: str, member_id: str) -> str:
+    return f"bfc/{experiment}/members/{member_id}"
+
+
+def key_run_lease(experiment: str) -> str:
+    return f"bfc/{experiment}/runs/lease"
+
+
+def key_run_report(experiment: str) -> str:
+    return f"bfc/{experiment}/runs/report"
+
+
+@dataclass(frozen=True)
+class LeasedRun:
+    run_id: int
+    lease: str
+    config: dict[str, Any]
+    state: bytes | None
+
+
+@dataclass
+class RunReport:
+    """What a member says of one leased run since its last report."""
+
+    run_id: int
+    lease: str
+    status: str = "running"
+    generations_done: int = 0
+    rows: list[list[Any]] = field(default_factory=list)
+    evaluation: list[Any] | None = None  #: [episodes, mean_return, sd_return]
+    checkpoint: list[Any] | None = None  #: [step, state bytes]
+
+
+def encode_lease(experiment: str, runs: list[LeasedRun], finished: bool) -> bytes:
+    return pack(experiment, "run_lease", finished=finished, runs=[
+        {"run_id": run.run_id, "lease": run.lease, "config": run.config, "state": run.state}
+        for run in runs
+    ])
+
+
+def decode_lease(body: dict[str, Any]) -> tuple[list[LeasedRun], bool]:
+    if body.get("type") != "run_lease":
+        raise ProtocolError(f"expected run_lease, got {body.get('type')!r}")
+    runs = _list(body, "runs")
+    leased = []
+    for item in runs:
+        if not isinstance(item, dict):
+            raise ProtocolError("a leased run is not a map")
+        state = item.get("state")
+        if state is not None and not isinstance(state, bytes):
+            raise ProtocolError("a leased run's state is not bytes")
+        config = item.get("config")
+        if not isinstance(config, dict):
+            raise ProtocolError("a leased run's config is not a map")
+        leased.append(LeasedRun(_int(item, "run_id"), _str(item, "lease"), config, state))
+    return leased, bool(body.get("finished"))
+
+
+def encode_report(experiment: str, member_id: str, rate: float, runs: list[RunReport],
+                  events: list[list[Any]]) -> bytes:
+    return pack(experiment, "run_report", member_id=member_id, rate=float(rate), events=events,
+                runs=[{"run_id": r.run_id, "lease": r.lease, "status": r.status,
+                       "generations_done": r.generations_done, "rows": r.rows,
+                       "evaluation": r.evaluation, "checkpoint": r.checkpoint} for r in runs])
+
+
+def decode_report(body: dict[str, Any]) -> tuple[str, float, list[RunReport], list[list[Any]]]:
+    """(member id, its rate in generations/s, the run reports, the events); ProtocolError on
+    anything malformed (row shapes and types are checked here, values by the store)."""
+    member = _str(body, "member_id")
+    rate = body.get("rate")
+    if not isinstance(rate, float) or not 0.0 <= rate < 1e9:
+        raise ProtocolError("field 'rate' must be a non-negative float")
+    reports = []
+    for item in _list(body, "runs"):
+        if not isinstance(item, dict):
+            raise ProtocolError("a run report is not a map")
+        status = item.get("status")
+        if status not in STATUSES:
+            raise ProtocolError(f"unknown run status {status!r}")
+        rows = item.get("rows")
+        if not isinstance(rows, list) or len(rows) > MAX_ROWS_PER_RUN:
+            raise ProtocolError("field 'rows' must be a list")
+        for row in rows:
+            _check_row(row)
+        evaluation = item.get("evaluation")
+        if evaluation is not None and not (
+                isinstance(evaluation, list) and len(evaluation) == 3
+                and isinstance(evaluation[0], int)
+                and all(isinstance(v, float) for v in evaluation[1:])):
+            raise ProtocolError("field 'evaluation' must be [episodes, mean, sd]")
+        checkpoint = item.get("checkpoint")
+        if checkpoint is not None and not (
+                isinstance(checkpoint, list) and len(checkpoint) == 2
+                and isinstance(checkpoint[0], int) and isinstance(checkpoint[1], bytes)):
+            raise ProtocolError("field 'checkpoint' must be [step, bytes]")
+        reports.append(RunReport(_int(item, "run_id"), _str(item, "lease"), status,
+                                 _int(item, "generations_done"), rows, evaluation, checkpoint))
+    events = _list(body, "events")
+    for event in events:
+        if not (isinstance(event, list) and len(event) == 4 and isinstance(event[0], str)):
+            raise ProtocolError("an event must be [kind, detail, worker_id, run_id]")
+    return member, rate, reports, events
+
+
+def _check_row(row: Any) -> None:
+    if not isinstance(row, list) or len(row) != len(ROW_FIELDS):
+        raise ProtocolError(f"a row must be a list of {len(ROW_FIELDS)} values")
+    if not isinstance(row[0], int) or isinstance(row[0], bool) or row[0] < 0:
+        raise ProtocolError("a row's generation must be a non-negative integer")
+    for value, name in zip(row[1:], ROW_FIELDS[1:], strict=True):
+        nullable = name in ("trace_lambda", "critic_f", "critic_error")
+        if not (isinstance(value, float) or (nullable and value is None)):
+            raise ProtocolError(f"a row's {name} must be a float")
+
+
+def _list(body: dict[str, Any], name: str) -> list[Any]:
+    value = body.get(name)
+    if not isinstance(value, list) or len(value) > MAX_RUNS_PER_MESSAGE * 16:
+        raise ProtocolError(f"field {name!r} must be a list")
+    return value
+
+
+def _str(body: dict[str, Any], name: str) -> str:
+    value = body.get(name)
+    if not isinstance(value, str) or not 0 < len(value) <= 128:
+        raise ProtocolError(f"field {name!r} must be a non-empty string")
+    return value
+
+
+def _int(body: dict[str, Any], name: str) -> int:
+    value = body.get(name)
+    if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value < 2**62:
+        raise ProtocolError(f"field {name!r} must be a non-negative integer")
+    return value
+
+
+def row_of(record: Any) -> list[Any]:
+    """A GenerationRecord as a wire row (:data:`ROW_FIELDS`, in order)."""
+    return [getattr(record, name) for name in ROW_FIELDS]

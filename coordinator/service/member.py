@@ -1,0 +1,181 @@
+"""A joined coordinator's side of scale-out: runs leased from the first coordinator, and a
+store that streams what they produce back to it (DESIGN 7).
+
+A joined process runs the same service loop as the first one (loop.py), with these two in
+place of the database: :class:`MemberSource` leases runs over Zenoh and restores each from the
+checkpoint that comes with it; :class:`RemoteStore` buffers rows, evaluations, checkpoints,
+statuses and events, and each flush sends them as one ``run_report``. The first coordinator
+writes them, or refuses the runs whose lease this process no longer holds (it was thought
+lost, and the run was leased again); the loop then drops those runs.
+
+While the first coordinator cannot be reached, nothing is lost: rows stay buffered and every
+flush tries again; leases are asked for again with a growing pause.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any
+
+import zenoh
+
+from bfc.common import protocol
+from bfc.common import run_protocol as rp
+from bfc.common.errors import ProtocolError
+from bfc.coordinator.records import EvaluationRecord, GenerationRecord
+from bfc.coordinator.run import Run
+from bfc.coordinator.store import checkpoint
+from bfc.coordinator.store.resume import restore_run
+
+log = logging.getLogger("bfc.coordinator")
+
+REPLY_TIMEOUT = 10.0  #: seconds a lease or report query waits for the first coordinator
+
+
+def _ask(session: zenoh.Session, key: str, payload: bytes, experiment: str) -> dict | None:
+    """The first coordinator's reply to one query, or None if none came (or it was bad)."""
+    try:
+        for reply in session.get(key, payload=payload, timeout=REPLY_TIMEOUT):
+            if reply.ok is None:
+                log.warning("the first coordinator refused a message: %s",
+                            reply.err.payload.to_bytes()[:200] if reply.err else "")
+                return None
+            return protocol.unpack(reply.ok.payload.to_bytes(), experiment)
+    except (zenoh.ZError, ProtocolError) as error:
+        log.warning("no usable answer from the first coordinator: %s", error)
+    return None
+
+
+class MemberSource:
+    """Runs leased from the first coordinator, at most what the caller asks for."""
+
+    def __init__(self, session: zenoh.Session, experiment: str, member_id: str,
+                 on_variant=None) -> None:
+        self.session = session
+        self.experiment = experiment
+        self.member_id = member_id
+        self.tokens: dict[int, str] = {}  #: run id -> the lease it is held under
+        self._finished = False
+        self._next_ask = 0.0
+        self._pause = 0.25
+        self._on_variant = on_variant  # called with each new variant (kernel warm-up)
+        self._variants: set[str] = set()
+
+    def take(self, count: int) -> list[Run]:
+        now = time.monotonic()
+        if count <= 0 or self._finished or now < self._next_ask:
+            return []
+        body = _ask(self.session, rp.key_run_lease(self.experiment), protocol.pack(
+            self.experiment, "run_lease_request", member_id=self.member_id, count=count),
+            self.experiment)
+        runs = []
+        try:
+            leased, finished = ([], False) if body is None else rp.decode_lease(body)
+        except ProtocolError as error:
+            log.warning("bad lease reply: %s", error)
+            leased, finished = [], False
+        for item in leased:
+            run = restore_run(item.run_id, _config_text(item.config), item.state)
+            if self._on_variant is not None and run.config.variant not in self._variants:
+                self._variants.add(run.config.variant)
+                self._on_variant(run.config.variant)
+            self.tokens[item.run_id] = item.lease
+            runs.append(run)
+        self._finished = finished
+        # Nothing to do, or no answer: ask again later, more slowly each time (up to 5 s).
+        self._pause = 0.25 if runs else min(5.0, self._pause * 2)
+        self._next_ask = time.monotonic() + (0.0 if runs else self._pause)
+        return runs
+
+    def finished(self) -> bool:
+        return self._finished
+
+    def done_with(self, run: Run) -> None:
+        """The run's last report (completed or failed) is queued in the store."""
+
+    def hand_back(self, run: Run) -> None:
+        """Stopping: the run goes back to the first coordinator's queue (RemoteStore)."""
+
+
+def _config_text(config: dict[str, Any]) -> str:
+    import json
+
+    return json.dumps(config)
+
+
+class RemoteStore:
+    """The ResultsStore interface of the service loop, over run reports."""
+
+    def __init__(self, session: zenoh.Session, experiment: str, member_id: str,
+                 source: MemberSource) -> None:
+        self.session = session
+        self.experiment = experiment
+        self.member_id = member_id
+        self.source = source
+        self._reports: dict[int, rp.RunReport] = {}
+        self._events: list[list[Any]] = []
+        self.refused: set[int] = set()  #: runs the first coordinator refused; drop them
+        self._generations = 0
+        self._started = time.monotonic()
+        self._last_warning = 0.0
+
+    def _report(self, run_id: int) -> rp.RunReport:
+        report = self._reports.get(run_id)
+        if report is None:
+            report = rp.RunReport(run_id, self.source.tokens.get(run_id, "-"))
+            self._reports[run_id] = report
+        return report
+
+    def add_generation(self, run_id: int, record: GenerationRecord, done: int) -> None:
+        report = self._report(run_id)
+        report.rows.append(rp.row_of(record))
+        report.generations_done = done
+        self._generations += 1
+
+    def set_status(self, run_id: int, status: str) -> None:
+        self._report(run_id).status = status
+
+    def add_evaluation(self, run_id: int, record: EvaluationRecord) -> None:
+        self._report(run_id).evaluation = [record.episodes, record.mean_return, record.sd_return]
+
+    def add_checkpoint(self, run_id: int, step: int, state: bytes) -> None:
+        self._report(run_id).checkpoint = [step, state]
+
+    def add_event(self, kind: str, detail: str = "", worker_id: str | None = None,
+                  run_id: int | None = None) -> None:
+        self._events.append([kind, detail, worker_id or self.member_id, run_id])
+
+    def release(self, run: Run) -> None:
+        """Hand the run back with its state now, so another process continues it."""
+        report = self._report(run.run_id)
+        report.checkpoint = [run.step, checkpoint.dump(run)]
+        report.status = "released"
+
+    def pending(self) -> int:
+        return sum(len(report.rows) for report in self._reports.values()) + len(self._events)
+
+    def flush(self) -> bool:
+        """Send everything buffered as one report; keep it if no answer came (True: sent)."""
+        if not self._reports and not self._events:
+            return True
+        rate = self._generations / max(1e-9, time.monotonic() - self._started)
+        payload = rp.encode_report(self.experiment, self.member_id, rate,
+                                   list(self._reports.values()), self._events)
+        body = _ask(self.session, rp.key_run_report(self.experiment), payload, self.experiment)
+        if body is None or body.get("type") != "run_report_ack":
+            now = time.monotonic()
+            if now - self._last_warning >= 30.0:
+                self._last_warning = now
+                log.warning("the first coordinator cannot be reached; keeping %d row(s) and "
+                            "trying again every flush", self.pending())
+            return False
+        if self._last_warning:
+            log.info("the first coordinator took the rows kept while it was away")
+            self._last_warning = 0.0
+        refused = body.get("refused")
+        if isinstance(refused, list):
+            self.refused.update(run_id for run_id in refused if isinstance(run_id, int))
+        self._reports.clear()
+        self._events.clear()
+        return True

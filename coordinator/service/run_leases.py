@@ -1,0 +1,76 @@
+"""The first coordinator's queue of runs: which process computes which run (DESIGN 7).
+
+Pure bookkeeping, driven by the service loop's thread, like the batch scheduler:
+- every unfinished run of the experiment waits in the queue, in id order;
+- ``lease`` hands the first waiting runs to a member (a joined coordinator, or this process
+  itself as :data:`OWNER`), each under a fresh random token;
+- a report or a finish is accepted only from the member holding the run with that token;
+- a member that is lost (its liveliness token gone) or that releases a run puts it back at
+  the front of the queue, to be computed again from its last checkpoint. Determinism makes the
+  redone generations equal to the stored ones, which the store checks.
+"""
+
+from __future__ import annotations
+
+import secrets
+from collections import deque
+from dataclasses import dataclass
+
+#: The member id of the first coordinator's own computing.
+OWNER = "owner"
+
+
+@dataclass(frozen=True)
+class Lease:
+    member: str
+    token: str
+
+
+class RunLeases:
+    def __init__(self, unfinished: list[int]) -> None:
+        self._waiting: deque[int] = deque(sorted(unfinished))
+        self._held: dict[int, Lease] = {}
+        self.releases = 0  #: runs handed back (lost members, releases), for status and tests
+
+    def lease(self, member: str, count: int) -> list[tuple[int, str]]:
+        """Up to ``count`` waiting runs for ``member``: (run id, lease token)."""
+        leased = []
+        while self._waiting and len(leased) < count:
+            run_id = self._waiting.popleft()
+            token = secrets.token_hex(8)
+            self._held[run_id] = Lease(member, token)
+            leased.append((run_id, token))
+        return leased
+
+    def holds(self, member: str, run_id: int, token: str) -> bool:
+        lease = self._held.get(run_id)
+        return lease is not None and lease.member == member and lease.token == token
+
+    def finish(self, run_id: int) -> None:
+        """The run completed or failed: it leaves the queue for good."""
+        self._held.pop(run_id, None)
+
+    def release(self, run_id: int) -> None:
+        """Back to the front of the queue (its member stopped or lost it)."""
+        if self._held.pop(run_id, None) is not None:
+            self._waiting.appendleft(run_id)
+            self.releases += 1
+
+    def member_lost(self, member: str) -> list[int]:
+        lost = sorted(run_id for run_id, lease in self._held.items() if lease.member == member)
+        for run_id in reversed(lost):
+            self.release(run_id)
+        return lost
+
+    def waiting(self) -> int:
+        return len(self._waiting)
+
+    def held_by(self) -> dict[str, list[int]]:
+        """member -> the runs it holds, by id."""
+        members: dict[str, list[int]] = {}
+        for run_id, lease in sorted(self._held.items()):
+            members.setdefault(lease.member, []).append(run_id)
+        return members
+
+    def all_finished(self) -> bool:
+        return not self._waiting and not self._held

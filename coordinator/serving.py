@@ -1,0 +1,242 @@
+"""Serving an experiment: the first coordinator (``start``, ``resume``) and a joined one
+(``join``), with their local worker and coordinator processes (DESIGN 2 and 7).
+
+The command-line layer (cli.py) parses options into :class:`ServeSettings`; this module opens
+the database or the Zenoh session, spawns processes, warms the kernels up and runs the service
+loop until every run is finished or a stop is asked for.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import socket
+import sys
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+import typer
+
+from bfc.common.errors import BfcError
+
+log = logging.getLogger("bfc.coordinator")
+
+#: memory a run may need at most (a combined-ensemble run's tables are 16 MB, plus copies)
+RUN_MEMORY_BYTES = 48 * 2**20
+
+
+@dataclass(frozen=True)
+class ServeSettings:
+    workers: int  #: local rollout threads of each process
+    worker_processes: int
+    listen: str
+    db: Path
+    zenoh_config: Path | None
+    deadline: float
+    checkpoint_seconds: float
+    quiet: bool
+    procs: int = 1  #: coordinator processes on this machine (the first plus procs - 1 joined)
+    apply_threads: int = 1  #: apply threads of each process
+    max_active_runs: int = 8  #: runs each process holds in memory at once
+
+
+def cores() -> int:
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+               else os.cpu_count() or 1)
+
+
+def default_procs(core_count: int) -> int:
+    """One process per 6 cores: a process's loop holds the GIL for about 0.6-1 ms of a
+    sweep's 8 ms of CPU per generation, so it can feed about 6 cores before the GIL binds
+    (bench/README.md, scale model)."""
+    return max(1, -(-core_count // 6))
+
+
+def default_max_active_runs(threads: int) -> int:
+    """Enough runs to keep a process's threads busy (each run alternates between an apply
+    and a rollout), and no more than half the machine's memory can hold."""
+    try:
+        available = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError):
+        available = 8 * 2**30
+    return max(2, min(4 * threads, available // 2 // RUN_MEMORY_BYTES))
+
+
+class NothingToResume(BfcError):
+    """resume found no unfinished run."""
+
+
+def serve_first(settings: ServeSettings, prepare) -> int:
+    """Serve as an experiment's first coordinator. ``prepare(db)`` creates or
+    finds the runs: it returns (experiment id, store, run ids, variants)."""
+    from bfc.coordinator.progress import ProgressDisplay
+    from bfc.coordinator.run import warm_up
+    from bfc.coordinator.service.loop import Coordinator
+    from bfc.coordinator.service.options import ServiceOptions
+    from bfc.coordinator.service.owner import Owner, OwnerSource
+    from bfc.coordinator.service.transport import coordinator_config, open_session
+    from bfc.coordinator.service.worker_processes import (
+        LocalWorkers,
+        MemberProcesses,
+        connect_endpoint,
+    )
+    from bfc.coordinator.store.results_store import open_database
+
+    # A short busy timeout keeps a reader's lock from stalling the service loop; a locked
+    # flush keeps its rows and is retried (store/results_store.py).
+    db = open_database(settings.db, busy_timeout_seconds=1.0)
+    experiment_id, store, run_ids, variants = prepare(db)
+    store.flush()
+    session = open_session(
+        coordinator_config(settings.listen, settings.zenoh_config), settings.listen
+    )
+    connect = connect_endpoint(settings.listen)
+    workers = LocalWorkers(settings.worker_processes, connect, experiment_id)
+    members = MemberProcesses(settings.procs - 1, connect, experiment_id, settings)
+    source = OwnerSource(store, run_ids)
+    try:
+        # Local processes import and load their kernels while this one loads its own.
+        workers.start()
+        members.start()
+        if not settings.quiet:
+            typer.echo(
+                "preparing kernels (compiled on first use, then loaded from numba's cache)",
+                err=True,
+            )
+        warm_up(variants)
+        display = ProgressDisplay(
+            run_ids, sum(source.total.values()), enabled=not settings.quiet,
+            experiment_id=experiment_id, listen=settings.listen, db_path=settings.db,
+        )
+        options = ServiceOptions(
+            deadline_seconds=settings.deadline,
+            checkpoint_seconds=settings.checkpoint_seconds,
+            apply_threads=settings.apply_threads,
+            local_threads=settings.workers,
+            max_active_runs=settings.max_active_runs,
+        )
+        coordinator = Coordinator(
+            session, experiment_id, source, store, options,
+            on_progress=lambda progress: (workers.watch(), members.watch(),
+                                          display.update(progress)),
+            owner=Owner(experiment_id, source, store),
+        )
+        previous = install_stop_handlers(coordinator.stop_requested.set)
+        try:
+            with display:
+                completed = coordinator.serve()
+        finally:
+            restore_handlers(previous)
+        if not completed:
+            for run_id in store.unfinished_ids(run_ids):
+                store.set_status(run_id, "interrupted")
+            store.flush()
+            typer.echo(
+                f"stopped; results so far are in {settings.db}; continue with "
+                f"`bfc-coordinator resume --db {settings.db}`",
+                err=True,
+            )
+            return 130
+        store.flush()
+        display.summary(settings.db)
+        failed = store.failed_ids(run_ids)
+        if failed:
+            typer.echo(
+                f"error: run(s) {', '.join(map(str, failed))} failed; see the events "
+                f"table of {settings.db}",
+                err=True,
+            )
+            return 1
+        return 0
+    finally:
+        members.stop()
+        workers.stop()
+        session.close()
+        db.close()
+
+
+def new_experiment_id() -> str:
+    return "e" + uuid.uuid4().hex[:10]
+
+
+def serve_joined(settings: ServeSettings, connect: str, experiment: str | None) -> int:
+    """Serve as a coordinator joined to the first one at ``connect``: lease runs, compute
+    them on this process's threads, stream their results back. Returns when the experiment
+    is finished (0) or on a stop (130; the runs held go back to the queue)."""
+    from bfc.coordinator.run import warm_up
+    from bfc.coordinator.service.loop import Coordinator
+    from bfc.coordinator.service.member import MemberSource, RemoteStore
+    from bfc.coordinator.service.options import ServiceOptions
+    from bfc.coordinator.service.transport import find_experiment
+
+    session = _wait_for_first(connect, settings)
+    try:
+        experiment = experiment or find_experiment(session, connect)
+        member_id = f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
+        source = MemberSource(session, experiment, member_id,
+                              on_variant=lambda variant: warm_up([variant]))
+        store = RemoteStore(session, experiment, member_id, source)
+        options = ServiceOptions(
+            deadline_seconds=settings.deadline,
+            checkpoint_seconds=settings.checkpoint_seconds,
+            apply_threads=settings.apply_threads,
+            local_threads=settings.workers,
+            max_active_runs=settings.max_active_runs,
+        )
+        coordinator = Coordinator(session, experiment, source, store, options,
+                                  member_id=member_id)
+        if not settings.quiet:
+            typer.echo(f"joined experiment {experiment} at {connect} as {member_id}",
+                       err=True)
+        previous = install_stop_handlers(coordinator.stop_requested.set)
+        try:
+            completed = coordinator.serve()
+        finally:
+            restore_handlers(previous)
+        if not settings.quiet:
+            typer.echo(f"{member_id}: {coordinator.completed_runs} run(s) completed here; "
+                       + ("the experiment is finished" if completed else "stopped"), err=True)
+        return 0 if completed else 130
+    finally:
+        session.close()
+
+
+def _wait_for_first(connect: str, settings: ServeSettings, timeout: float = 3600.0):
+    """A session with the first coordinator at ``connect``, waiting for it to listen (a
+    joined process may start first, or outlive a crash of the first until ``resume``)."""
+    import time
+
+    from bfc.common.errors import ConfigurationError
+    from bfc.coordinator.service.transport import member_session
+
+    pause, until, said = 0.2, time.monotonic() + timeout, False
+    while True:
+        try:
+            return member_session(connect, settings.zenoh_config)
+        except ConfigurationError:
+            if time.monotonic() > until:
+                raise ConfigurationError(
+                    f"no coordinator answered at {connect} for {timeout:.0f} s") from None
+            if not said and not settings.quiet:
+                typer.echo(f"waiting for a coordinator at {connect} ...", err=True)
+            said = True
+            time.sleep(pause)
+            pause = min(5.0, pause * 1.5)
+
+
+def install_stop_handlers(stop) -> dict[int, object]:
+    previous = {}
+    for number in (signal.SIGINT, signal.SIGTERM):
+        previous[number] = signal.signal(number, lambda *_: stop())
+    return previous
+
+
+def restore_handlers(previous: dict[int, object]) -> None:
+    for number, handler in previous.items():
+        signal.signal(number, handler)
+
+
+def command_line() -> str:
+    return " ".join(sys.argv)
