@@ -19,7 +19,7 @@ from bfc.common.constants import DEFAULT_GENERATIONS
 from bfc.common.domain import SENSING_MODES, sensing_code
 from bfc.common.endpoints import validate_endpoint
 from bfc.common.errors import BfcError, ConfigurationError
-from bfc.coordinator.critics import variant_names
+from bfc.coordinator.critics import paper_variant_names, variant_names
 from bfc.coordinator.critics.registry import unknown_variant_message
 from bfc.coordinator.progress import ProgressDisplay
 from bfc.coordinator.records import RunConfig
@@ -59,18 +59,21 @@ def code_version() -> str:
 
 
 def parse_variants(values: list[str]) -> list[str]:
-    """``all``, names, or comma-separated names, in the given order, without repeats."""
+    """``all`` (the paper's eleven Table 1 rows), ``extended`` (those and the variants not in the
+    paper), names, or comma-separated names, in the given order, without repeats."""
     valid = variant_names()
+    sets = {"all": paper_variant_names(), "extended": valid}
     chosen: list[str] = []
     for value in values:
         for name in (part.strip() for part in value.split(",")):
             if not name:
                 continue
-            names = valid if name == "all" else [name]
+            names = sets.get(name, [name])
             for item in names:
                 if item not in valid:
                     raise typer.BadParameter(
-                        unknown_variant_message(item) + " (or all)", param_hint="--variant"
+                        unknown_variant_message(item) + " (or all, extended)",
+                        param_hint="--variant",
                     )
                 if item not in chosen:
                     chosen.append(item)
@@ -151,7 +154,10 @@ def start(
     variant: Annotated[
         list[str],
         typer.Option(
-            help="Critic variant(s): a name, a comma-separated list, or 'all'. Repeatable."
+            help="Critic variant(s): a name, a comma-separated list, 'all' (the paper's 11 "
+            "Table 1 rows) or 'extended' (those and the variants not in the paper: "
+            + ", ".join(n for n in variant_names() if n not in paper_variant_names())
+            + "). Repeatable."
         ),
     ],
     runs: Annotated[

@@ -83,16 +83,19 @@ class DictTable:
 
 
 class ReferencePlainCritic:
-    """The 8 critics of a run for variant stepwise, sarsa_td_lambda, bidi_td_lambda or trajwise."""
+    """The 8 critics of a run for variant stepwise, sarsa_td_lambda, bidi_td_lambda, trajwise
+    or trajwise_kalman."""
 
     def __init__(self, variant: str, lambda_for: Callable[[int], float] = spec_lambda) -> None:
-        assert variant in ("stepwise", "sarsa_td_lambda", "bidi_td_lambda", "trajwise")
+        assert variant in (
+            "stepwise", "sarsa_td_lambda", "bidi_td_lambda", "trajwise", "trajwise_kalman"
+        )
         self.variant = variant
         self.lambda_for = lambda_for
         self.clock = 0
-        initial_variance = 1.0 if variant == "trajwise" else math.inf
+        initial_variance = 1.0 if variant == "trajwise_kalman" else math.inf
         # SPEC 4.5 uses q / 100 per generation; the others q.
-        self.noise = Q_NOISE / 100 if variant == "trajwise" else Q_NOISE
+        self.noise = Q_NOISE / 100 if variant.startswith("trajwise") else Q_NOISE
         self.q: dict[tuple[str, int], DictTable] = {}
         self.u: dict[tuple[str, int], DictTable] = {}
         for kind, n_actions in N_ACTIONS.items():
@@ -119,6 +122,8 @@ class ReferencePlainCritic:
             for key, (gain, m) in table.gains(pairs).items():
                 table.value[key] = old[key] + m * gain * (score - old[key])
         elif self.variant == "trajwise":
+            self._train_trajwise(table, pairs, score)
+        elif self.variant == "trajwise_kalman":
             error = score - sum(table.value[pair] for pair in pairs) / steps
             h = {key: pairs.count(key) / steps for key in dict.fromkeys(pairs)}
             s = 1 + sum(h[key] ** 2 * table.variance[key] for key in h)
@@ -141,6 +146,32 @@ class ReferencePlainCritic:
                 gains = u_table.gains(obs)
                 for t, o in enumerate(obs):
                     u_table.value[o] += gains[o][0] * (z[t] - u_table.value[o])
+
+    @staticmethod
+    def _train_trajwise(table: DictTable, pairs: list, score: float) -> None:
+        """SPEC 4.5 ``trajwise``, line by line (the noise step was done eagerly)."""
+        steps = len(pairs)
+        error = score - sum(table.value[pair] for pair in pairs) / steps  # F before the update
+        h = {key: pairs.count(key) / steps for key in dict.fromkeys(pairs)}  # distinct keys
+        unseen = [key for key in h if table.variance[key] == math.inf]
+        if unseen:
+            n = len(unseen)
+            noise_sum = 1 + sum(h[y] ** 2 * table.variance[y] for y in h if y not in unseen)
+            for key in unseen:
+                table.value[key] += error / (h[key] * n)
+                table.variance[key] = noise_sum / (h[key] ** 2 * n)
+            return
+        p = {key: table.variance[key] for key in h}  # after the noise step
+        s = 1 + sum(h[y] ** 2 * p[y] for y in h)
+        for key in h:
+            table.value[key] += error * h[key] * p[key] / s
+        # The chained rule: r starts at p of the key whose first occurrence is the latest
+        # (the last of h, which is in first-occurrence order); then in step order, with p_x the
+        # prior of S.
+        r = p[list(h)[-1]]
+        for key in pairs:
+            r = r * (1 - h[key] ** 2 * p[key] / s)
+            table.variance[key] = r
 
     def train_and_score(
         self, trajectories: Trajectories, generation: int

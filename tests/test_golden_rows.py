@@ -30,7 +30,8 @@ GOLDEN = {
     "adv_ens_td_lambda": "81b44693056c5be3cf6b8aec797d0e2f19c140fe27823be20cedd8bac1a446ea",
     "stepwise_ens": "7a69fb7fb02743d0608740d446d89d83c905a6d880abaa8df2090b773677adea",
     "stepwise": "e4aa53dc523b6bd205d37fa20f8b45fe2e9e7fdc17f80d9509df1c221c9f962c",
-    "trajwise": "d64dcc1c48b4a3af20daf10f215258a3376bd9a05a397ed466665b0ceda4f601",
+    "trajwise_kalman": "d64dcc1c48b4a3af20daf10f215258a3376bd9a05a397ed466665b0ceda4f601",
+    "trajwise": "42661696236996d617551c7890ea51dc1f295f5cf28bc9723639b602c578aa2c",
     "no_critic": "8a3bf7c38648e7b1a51ddb986b686f84a5806a57666e1a77cdb503859f3be37c",
 }
 GOLDEN_CORRECTED = "23304826c3d14dc48c38563eb9cfa938d524ee12ea304cd18f3bdf9f2b6b3ad0"

@@ -16,7 +16,7 @@ from bfc.coordinator.critics import variant as variant_spec
 from bfc.coordinator.critics.plain import PlainTableCritic
 from tests.reference_plain_critics import ReferencePlainCritic
 
-VARIANTS = ["stepwise", "sarsa_td_lambda", "bidi_td_lambda", "trajwise"]
+VARIANTS = ["stepwise", "sarsa_td_lambda", "bidi_td_lambda", "trajwise", "trajwise_kalman"]
 QUICK = settings(max_examples=25, deadline=None)
 Q = 0.001
 
@@ -124,7 +124,59 @@ def test_bidirectional_by_hand_uses_reverse_targets_for_u() -> None:
 
 
 def test_trajwise_by_hand() -> None:
+    # SPEC 4.5 "trajwise", as the authors ran it: v = 0 and p = +inf at first.
     critic = create_critic("trajwise")
+    move_fitness, _ = critic.train_and_score(A, 0)
+    # Fresh table: both keys unseen, n = 2, N = 1 (no finite key); F = 0, e = 1;
+    # h36 = 2/3, h19 = 1/3. v36 = e / (h36 n) = 1 / (4/3) = 3/4; v19 = 1 / (2/3) = 3/2.
+    # p36 = N / (h36^2 n) = 1 / (8/9) = 9/8; p19 = 1 / (2/9) = 9/2. F = (3/4 + 3/4 + 3/2) / 3 = G.
+    state = critic.state()
+    np.testing.assert_allclose(state["move_value"][0, [K36, K19]], [3 / 4, 3 / 2], rtol=1e-15)
+    np.testing.assert_allclose(state["move_variance"][0, [K36, K19]], [9 / 8, 9 / 2], rtol=1e-15)
+    np.testing.assert_allclose(move_fitness[:, 0], [1.0], rtol=1e-15)
+
+    # Generation 100, every key known: keys [19, 36, 19], G = 2. Noise q / 100 per generation:
+    # p19 = 9/2 + 0.001 = 4.501, p36 = 9/8 + 0.001 = 1.126. h19 = 2/3, h36 = 1/3.
+    # F = (3/2 + 3/4 + 3/2) / 3 = 1.25, e = 0.75; S = 1 + (4/9) 4.501 + (1/9) 1.126 = 28.13 / 9.
+    b = same_for_every_rover(obs=[3, 7, 3], moves=[4, 1, 4], rewards=[2, 0, 0])
+    move_fitness, _ = critic.train_and_score(b, 100)
+    s = 28.13 / 9
+    v19 = 1.5 + 0.75 * (2 / 3) * 4.501 / s  # the Kalman value step
+    v36 = 0.75 + 0.75 * (1 / 3) * 1.126 / s
+    # Chained rule: 36's first occurrence (t = 1) is the latest, so r = p36 = 1.126; then
+    # t = 0 (19): r = 1.126 (1 - (4/9) 4.501 / S), p19 = r;
+    # t = 1 (36): r = r (1 - (1/9) 1.126 / S), p36 = r;
+    # t = 2 (19): r = r (1 - (4/9) 4.501 / S), p19 = r (p_x is always the prior of S).
+    r0 = 1.126 * (1 - (4 / 9) * 4.501 / s)
+    r1 = r0 * (1 - (1 / 9) * 1.126 / s)
+    r2 = r1 * (1 - (4 / 9) * 4.501 / s)
+    state = critic.state()
+    np.testing.assert_allclose(state["move_value"][0, [K19, K36]], [v19, v36], rtol=1e-14)
+    np.testing.assert_allclose(state["move_variance"][0, [K19, K36]], [r2, r1], rtol=1e-14)
+    # Far below the correct per-key posteriors p (1 - h^2 p / S): the bug that stops it learning.
+    assert r2 < 4.501 * (1 - (4 / 9) * 4.501 / s) / 3
+    assert r1 < 1.126 * (1 - (1 / 9) * 1.126 / s) / 2
+    assert list(state["move_last_generation"][0, [K19, K36]]) == [100, 100]
+    np.testing.assert_allclose(move_fitness[:, 0], [(2 * v19 + v36) / 3], rtol=1e-14)
+
+    # A later team of generation 100 (no more noise) with one unseen key, 2 = (0, 2), and the
+    # known key 19: n = 1, h = 1/2 each; N = 1 + (1/4) p19; F = v19 / 2, e = 1 - v19 / 2.
+    # Only key 2 learns: v2 = e / (1/2) = 2 e, p2 = N / (1/4) = 4 N; F becomes G = 1.
+    c = same_for_every_rover(obs=[0, 3], moves=[2, 4], rewards=[1, 0])
+    move_fitness, _ = critic.train_and_score(c, 100)
+    state = critic.state()
+    e = 1 - v19 / 2
+    np.testing.assert_allclose(
+        state["move_value"][0, [move_key(0, 2), K19]], [2 * e, v19], rtol=1e-14
+    )
+    np.testing.assert_allclose(
+        state["move_variance"][0, [move_key(0, 2), K19]], [4 * (1 + r2 / 4), r2], rtol=1e-14
+    )
+    np.testing.assert_allclose(move_fitness[:, 0], [1.0], rtol=1e-14)
+
+
+def test_trajwise_kalman_by_hand() -> None:
+    critic = create_critic("trajwise_kalman")
     move_fitness, _ = critic.train_and_score(A, 0)
     # v = 0, p = 1 everywhere; F = 0, e = G - F = 1; h36 = 2/3, h19 = 1/3.
     # S = 1 + (4/9) 1 + (1/9) 1 = 14/9.
@@ -298,7 +350,9 @@ def test_registered_with_table_1_rows() -> None:
         "sarsa_td_lambda": ("SARSA TD(lambda)", (3.6, 0.13)),
         "bidi_td_lambda": ("Bidirectional TD(lambda)", (1.3, 0.72)),
         "trajwise": ("Trajectory-Wise", (0.7, 0.16)),
+        "trajwise_kalman": (None, None),
     }
+    assert not variant_spec("trajwise_kalman").in_paper
 
 
 @pytest.mark.parametrize("variant", ["sarsa_td_lambda", "bidi_td_lambda"])
@@ -309,7 +363,7 @@ def test_td_variants_use_td_lambda_schedule(variant: str) -> None:
     assert critic.lambda_for(5999) == pytest.approx(0.625, abs=1e-4)
 
 
-@pytest.mark.parametrize("variant", ["stepwise", "trajwise"])
+@pytest.mark.parametrize("variant", ["stepwise", "trajwise", "trajwise_kalman"])
 def test_untraced_variants_have_no_lambda(variant: str) -> None:
     assert math.isnan(create_critic(variant).lambda_for(10))
 

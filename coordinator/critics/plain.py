@@ -1,5 +1,6 @@
-"""The non-ensemble fitness critics: Step-Wise, SARSA TD(lambda), Bidirectional TD(lambda) and
-Trajectory-Wise (SPEC 4.2, 4.4, 4.5, 4.6; training order of SPEC 3).
+"""The non-ensemble fitness critics: Step-Wise, SARSA TD(lambda), Bidirectional TD(lambda),
+Trajectory-Wise as the authors ran it and Trajectory-Wise Kalman, the same critic done right
+(not a paper row) (SPEC 4.2, 4.4, 4.5, 4.6; training order of SPEC 3).
 
 Each class holds the 8 critics of one run (the kernels and their memory layout are in
 coordinator/critics/tables.py). :meth:`PlainTableCritic.state` names their tables:
@@ -13,7 +14,8 @@ coordinator/critics/tables.py). :meth:`PlainTableCritic.state` names their table
   moving and the targeting critic of a rover train their U on the same obs, rewards, lambda and
   generation, so their two U tables are identical at all times; they are stored and trained once.
 
-Values start at 0; variances at +inf (SPEC 4.2) or 1 (Trajectory-Wise, SPEC 4.5);
+Values start at 0; variances at +inf (SPEC 4.2, and Trajectory-Wise) or 1 (Trajectory-Wise
+Kalman, SPEC 4.5);
 last_generation at 0. All the arithmetic is in one numba kernel call per generation.
 Trajectory arrays must be uint8 (coordinator/critics/base.py, common/trajectories.py); any T >= 1
 is accepted, F being the mean over the T steps.
@@ -38,6 +40,7 @@ from bfc.coordinator.critics.plain_kernels import (
     SARSA,
     STEPWISE,
     TRAJWISE,
+    TRAJWISE_KALMAN,
     U_OFFSET,
     VALUE,
     VARIANCE,
@@ -74,8 +77,8 @@ class PlainTableCritic(FitnessCritic):
     with_u: ClassVar[bool] = False
     #: Initial variance of every key.
     initial_variance: ClassVar[float] = math.inf
-    #: Process noise per generation passed to the kernel (read by Trajectory-Wise only; the
-    #: SPEC 4.2 tables use PROCESS_NOISE).
+    #: Process noise per generation passed to the kernel (read by the Trajectory-Wise variants
+    #: only; the SPEC 4.2 tables use PROCESS_NOISE).
     process_noise: ClassVar[float] = PROCESS_NOISE
 
     def __init__(self) -> None:
@@ -200,10 +203,23 @@ class BidirectionalTdLambda(PlainTableCritic):
 
 
 class TrajectoryWise(PlainTableCritic):
-    """Trajectory-Wise: one Kalman step per trajectory for the measurement G (SPEC 4.5)."""
+    """Trajectory-Wise as the authors' published run did it (SPEC 4.5): variances start at +inf;
+    a trajectory with unseen keys teaches only those, by e / (h_x n), so that F lands on G;
+    otherwise a Kalman value step followed by the original's chained variance rule, the bug
+    that stops it learning."""
 
     name = "trajwise"
     variant = TRAJWISE
+    # SPEC 4.5: q / 100 per generation (100 = steps per episode).
+    process_noise = PROCESS_NOISE / N_STEPS
+
+
+class TrajectoryWiseKalman(PlainTableCritic):
+    """Trajectory-Wise done right, not a paper row: one correct Kalman step per trajectory for
+    the measurement G, variances starting at 1 (SPEC 4.5)."""
+
+    name = "trajwise_kalman"
+    variant = TRAJWISE_KALMAN
     initial_variance = 1.0
     # SPEC 4.5: q / 100 per generation (100 = steps per episode).
     process_noise = PROCESS_NOISE / N_STEPS

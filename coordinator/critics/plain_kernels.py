@@ -2,7 +2,7 @@
 
 Layout. Every key of a table is one record of 4 float64: (value, variance, last generation,
 scratch count), fields VALUE, VARIANCE, LAST, COUNT. Value starts at 0, variance at +inf (SPEC
-4.2 tables) or 1 (Trajectory-Wise), last at 0; COUNT holds a key's occurrences in the
+4.2 tables and Trajectory-Wise) or 1 (Trajectory-Wise Kalman), last at 0; COUNT holds a key's occurrences in the
 trajectory being processed, is zero between teams and is not state. A key's fields share one
 cache line: updates touch random keys, and separate arrays would cost a line per field. (The
 last generation is an integer below 2**53, so a float64 holds it exactly.)
@@ -65,7 +65,8 @@ N_FIELDS = 4
 STEPWISE = 0
 SARSA = 1
 BIDIRECTIONAL = 2
-TRAJWISE = 3
+TRAJWISE_KALMAN = 3
+TRAJWISE = 4
 
 
 # --- passes over the C trajectories of one team ----------------------------------------------
@@ -201,7 +202,7 @@ def stepwise_update(
 
 
 @numba.njit(cache=True, nogil=True)
-def trajwise_update(
+def trajwise_kalman_update(
     keys: np.ndarray,
     score: float,
     generation: int,
@@ -211,7 +212,8 @@ def trajwise_update(
     sums: np.ndarray,
     records: np.ndarray,
 ) -> None:
-    """SPEC 4.5 Trajectory-Wise Kalman step for the measurement G of F = sum_x h_x v_x.
+    """SPEC 4.5 Trajectory-Wise Kalman (``trajwise_kalman``, not a paper row): the correct
+    per-key Kalman step for the measurement G of F = sum_x h_x v_x.
 
     Keys counted; h_x = m_x / T; process_noise per generation (q / 100 in SPEC 4.5). Per
     trajectory (column): e = G - F (F before the update) and S = 1 + sum_x h_x^2 p_x over its
@@ -242,6 +244,85 @@ def trajwise_update(
             records[key, VALUE] = old[t, c] + sums[0, c] * h * prior[t, c]
             records[key, VARIANCE] = prior[t, c] * (1.0 - h * h * prior[t, c] * sums[1, c])
             records[key, LAST] = generation
+
+
+@numba.njit(cache=True, nogil=True)
+def trajwise_update(
+    keys: np.ndarray,
+    score: float,
+    generation: int,
+    process_noise: float,
+    old: np.ndarray,
+    prior: np.ndarray,
+    records: np.ndarray,
+) -> None:
+    """SPEC 4.5 ``trajwise``: the Trajectory-Wise critic as the authors' published run did it.
+
+    Keys counted; h_x = m_x / T; variances start at +inf; process_noise per generation (q / 100),
+    applied to a finite variance when its key is next in a trajectory (lazy, so once per key per
+    generation). Per trajectory (column), e = G - F with F read before the update:
+
+    - n >= 1 distinct keys with p = inf: each of them gets v += e / (h n) and
+      p = N / (h^2 n), N = 1 + sum over the finite keys of h^2 p; the finite keys keep v and p.
+    - otherwise: S = 1 + sum_x h_x^2 p_x; v_x += e h_x p_x / S (Kalman), then the original's
+      chained variance rule: r = p of the key whose first occurrence is the latest, and for
+      t in step order r <- r (1 - h^2 p_x / S), p_x <- r, with p_x the noise-stepped prior,
+      the p of S (so every factor is in (0, 1); a key's final p is the r of its last
+      occurrence).
+
+    A key's first occurrence in a column is found by negating its COUNT while the column is
+    scanned (restored before the update). old, prior float64[T, C] are scratch.
+    """
+    steps, columns = keys.shape
+    per_step = 1.0 / steps
+    for c in range(columns):
+        total = 0.0  # sum_t v(x_t)
+        finite = 0.0  # sum over the distinct finite keys of m^2 p (p after the noise step)
+        n_new = 0  # distinct keys with p = inf
+        latest_first = keys[0, c]
+        for t in range(steps):
+            key = keys[t, c]
+            old[t, c] = records[key, VALUE]
+            total += old[t, c]
+            m = records[key, COUNT]
+            if m > 0.0:  # the key's first occurrence in this trajectory
+                records[key, COUNT] = -m
+                latest_first = key
+                p = records[key, VARIANCE]
+                if p == np.inf:
+                    n_new += 1
+                else:
+                    p += process_noise * (generation - records[key, LAST])
+                    records[key, VARIANCE] = p  # the noise step, done once
+                    records[key, LAST] = generation
+                    finite += m * m * p
+            prior[t, c] = records[key, VARIANCE]  # noise-stepped at the first occurrence
+        for t in range(steps):
+            key = keys[t, c]
+            if records[key, COUNT] < 0.0:
+                records[key, COUNT] = -records[key, COUNT]
+        error = score - total * per_step
+        if n_new > 0:
+            noise_sum = 1.0 + finite * per_step * per_step  # N
+            for t in range(steps):
+                key = keys[t, c]
+                if records[key, VARIANCE] == np.inf:  # once: the write below makes p finite
+                    h = records[key, COUNT] * per_step
+                    records[key, VALUE] = old[t, c] + error / (h * n_new)
+                    records[key, VARIANCE] = noise_sum / (h * h * n_new)
+                    records[key, LAST] = generation
+        else:
+            innovation = 1.0 + finite * per_step * per_step  # S
+            for t in range(steps):
+                key = keys[t, c]
+                h = records[key, COUNT] * per_step
+                records[key, VALUE] = old[t, c] + error * h * prior[t, c] / innovation
+            chained = records[latest_first, VARIANCE]  # still the prior
+            for t in range(steps):
+                key = keys[t, c]
+                h = records[key, COUNT] * per_step
+                chained *= 1.0 - h * h * prior[t, c] / innovation
+                records[key, VARIANCE] = chained
 
 
 @numba.njit(cache=True, nogil=True)
@@ -293,9 +374,10 @@ def train_generation(
 ) -> None:
     """Train and score every critic of a run on one generation's episodes (records in place).
 
-    variant: STEPWISE, SARSA, BIDIRECTIONAL or TRAJWISE. records float64[N, 4] (module
-    docstring), N = 3200 + 320 for BIDIRECTIONAL, else 3200. lam is read by the TD variants,
-    process_noise by TRAJWISE (the SPEC 4.2 tables use PROCESS_NOISE).
+    variant: STEPWISE, SARSA, BIDIRECTIONAL, TRAJWISE_KALMAN or TRAJWISE. records float64[N, 4]
+    (module docstring), N = 3200 + 320 for BIDIRECTIONAL, else 3200. lam is read by the TD
+    variants, process_noise by the two Trajectory-Wise ones (the SPEC 4.2 tables use
+    PROCESS_NOISE).
     move_fitness, target_fitness: float64[E, 4] out.
     """
     episodes, _, steps = obs.shape
@@ -315,8 +397,12 @@ def train_generation(
             reward[t] = np.float64(rewards[e, t])
             score += reward[t]
         team_keys(obs[e], moves[e], targets[e], keys, records, True)
-        if variant == TRAJWISE:
-            trajwise_update(keys, score, generation, process_noise, work[0], work[1], sums, records)
+        if variant == TRAJWISE_KALMAN:
+            trajwise_kalman_update(
+                keys, score, generation, process_noise, work[0], work[1], sums, records
+            )
+        elif variant == TRAJWISE:
+            trajwise_update(keys, score, generation, process_noise, work[0], work[1], records)
         elif variant == STEPWISE:
             stepwise_update(keys, score, generation, reciprocals, work[0], work[1], records)
         else:

@@ -1,7 +1,9 @@
 """The one registry of critic variants (SPEC 4.4): an ordered ``name -> VariantSpec`` dict.
 
-The order of :data:`VARIANTS` is the row order of the paper's Table 1, so every command that
-lists variants (``--variant all``, ``bfc-results table``, the curves' legend) follows it.
+The order of :data:`VARIANTS` is the row order of the paper's Table 1, then the variants that are
+not paper rows (``paper_row`` None), so every command that lists variants (``--variant all`` for
+the paper's rows, ``--variant extended`` for every variant, ``bfc-results table``, the curves'
+legend) follows it.
 Adding a variant is one line here; the tests parametrise over this dict, so a new entry is
 tested everywhere at once (tests/conftest.py).
 """
@@ -62,11 +64,13 @@ VARIANTS: dict[str, VariantSpec] = {spec.name: spec for spec in (
     _spec(plain.StepWise, "plain", "Step-Wise", (3.5, 0.15)),
     _spec(plain.TrajectoryWise, "plain", "Trajectory-Wise", (0.7, 0.16)),
     _spec(no_critic.NoCritic, "none", "No Fitness Critic", (0.9, 0.08)),
+    # Not in the paper: after its eleven rows.
+    _spec(plain.TrajectoryWiseKalman, "plain", None, None),
 )}
 
 
 def variant_names() -> list[str]:
-    """Every variant's CLI name, in Table 1 order."""
+    """Every variant's CLI name: Table 1 order, then the variants not in the paper."""
     return list(VARIANTS)
 
 
