@@ -39,7 +39,8 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
                         help="fewer generations, runs and repeats (CI; under ~2 minutes)")
     parser.add_argument("--out", type=Path, help="write the JSON results here")
     parser.add_argument("--variants", default="all",
-                        help="comma-separated variants for the in-process sections (default all)")
+                        help="comma-separated variants for the in-process sections, 'all' (the "
+                             "paper's 11 rows, the default) or 'extended' (every variant)")
     parser.add_argument("--repeat", type=int, default=1,
                         help="rounds (fresh seeds) of each in-process variant measurement")
     parser.add_argument("--full-run", action=argparse.BooleanOptionalAction, default=None,
@@ -73,12 +74,13 @@ def settings(quick: bool) -> dict[str, object]:
                                    "no_critic"],
                 "breakdown_variants": ["bidi_ens_td_lambda"],
                 "warm_repeats": 1, "service_runs": 1, "service_generations": 50}
-    from bfc.coordinator.critics import variant_names
+    from bfc.coordinator.critics import paper_variant_names, variant_names
 
     return {"burn_in": 50, "generations": 200, "breakdown_generations": 100,
             "messaging_repeats": 200, "sweep_runs_per_variant": 2, "sweep_generations": 300,
-            # 10 variants x 2 seeds = 20 runs; no_critic (the cheapest) is left out
-            "sweep_variants": [v for v in variant_names() if v != "no_critic"],
+            # the paper's 10 critic rows x 2 seeds = 20 runs, comparable with earlier reports;
+            # no_critic (the cheapest) and the variants not in the paper are left out
+            "sweep_variants": [v for v in paper_variant_names() if v != "no_critic"],
             "breakdown_variants": variant_names(),
             "warm_repeats": 2, "service_runs": 2, "service_generations": 150}
 
@@ -106,7 +108,7 @@ def run(args: argparse.Namespace, cache: Path) -> int:
     from rich.console import Console
 
     from bench import machine, report
-    from bfc.coordinator.critics import variant_names
+    from bfc.coordinator.critics import paper_variant_names, variant_names
 
     console = Console(stderr=True)
 
@@ -114,7 +116,8 @@ def run(args: argparse.Namespace, cache: Path) -> int:
         console.print(f"[dim]{time.perf_counter() - began:7.1f} s[/dim] {message}")
 
     all_variants = variant_names()
-    variants = all_variants if args.variants == "all" else args.variants.split(",")
+    sets = {"all": paper_variant_names(), "extended": all_variants}
+    variants = sets.get(args.variants) or args.variants.split(",")
     unknown = [v for v in variants if v not in all_variants]
     if unknown:
         console.print(f"unknown variant(s) {unknown}; valid: {', '.join(all_variants)}")

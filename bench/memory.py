@@ -123,12 +123,14 @@ def measure_all(all_variants: list[str], quick: bool) -> dict[str, dict[str, obj
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.memory", description=__doc__)
-    parser.add_argument("--variants", default="all", help="comma-separated names or 'all'")
+    parser.add_argument("--variants", default="all", help="comma-separated names, 'all' (the "
+                        "paper's 11 rows) or 'extended' (every variant)")
     parser.add_argument("--seeds", type=int, default=10, help="runs per variant")
     args = parser.parse_args(argv)
-    from bfc.coordinator.critics import variant_names
+    from bfc.coordinator.critics import paper_variant_names, variant_names
 
-    names = variant_names() if args.variants == "all" else args.variants.split(",")
+    sets = {"all": paper_variant_names(), "extended": variant_names()}
+    names = sets.get(args.variants) or args.variants.split(",")
     print(json.dumps(child(names, args.seeds)))
     return 0
 

@@ -40,6 +40,10 @@ def test_worker_help_lists_its_options() -> None:
 
 def test_variant_lists_and_all() -> None:
     assert parse_variants(["all"])[0] == "bidi_ens_td_lambda" and len(parse_variants(["all"])) == 11
+    assert "trajwise_kalman" not in parse_variants(["all"])  # all = the paper's Table 1 rows
+    extended = parse_variants(["extended"])
+    assert extended[:11] == parse_variants(["all"]) and extended[11:] == ["trajwise_kalman"]
+    assert parse_variants(["trajwise_kalman,all"])[0] == "trajwise_kalman"
     assert parse_variants(["stepwise,no_critic", "stepwise"]) == ["stepwise", "no_critic"]
     with pytest.raises(typer.BadParameter, match="valid variants"):
         parse_variants(["stepwise,bogus"])

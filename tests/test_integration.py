@@ -142,17 +142,17 @@ def test_a_foreign_file_as_database_is_refused_and_left_intact(tmp_path: Path) -
 
 
 def test_every_registered_variant_runs_five_generations_end_to_end(tmp_path: Path) -> None:
-    from bfc.coordinator.critics import variant_names
+    from bfc.coordinator.critics import paper_variant_names, variant_names
 
     db = tmp_path / "all.db"
-    done = run_coordinator(db, "--variant", "all", "--generations", "5", "--workers", "2",
+    done = run_coordinator(db, "--variant", "extended", "--generations", "5", "--workers", "2",
                            "--evaluation-episodes", "10")
     assert done.returncode == 0, done.stderr
     names = variant_names()
-    assert len(names) == 11
+    assert len(paper_variant_names()) == 11 and len(names) == 12
     for name in names:
         assert count(db, "select count(*) from generations g join runs on runs.id = g.run_id "
                          "where runs.variant = ? and runs.status = 'completed'", (name,)) == 5
-    assert count(db, "select count(*) from evaluations where episodes = 10") == 11
+    assert count(db, "select count(*) from evaluations where episodes = 10") == 12
     # critics report their F beside the true G; no_critic has no critic
     assert count(db, "select count(*) from generations where critic_f is null") == 5

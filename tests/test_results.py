@@ -160,3 +160,24 @@ def test_compare_from_the_cli_and_its_errors(tmp_path: Path) -> None:
                                capture_output=True, text=True, env=environment())
     assert ambiguous.returncode == 2
     assert "more than one run of stepwise with seed 0" in ambiguous.stderr
+
+
+def test_table_lists_the_extras_under_the_paper_rows_without_paper_columns(
+    tmp_path: Path,
+) -> None:
+    from bfc.coordinator.results.table import markdown
+
+    path = tmp_path / "extras.db"
+    _constant_database(path, {("trajwise_kalman", 0): 3.0, ("trajwise", 0): 0.5,
+                              ("no_critic", 0): 1.0}, "published")
+    rows = table_rows(open_read_only(path))
+    assert [row["variant"] for row in rows] == ["trajwise", "no_critic", "trajwise_kalman"]
+    assert [row["in_paper"] for row in rows] == [True, True, False]
+    extra = rows[2]
+    assert extra["paper_row"] is None and extra["paper_mean"] is None
+    assert extra["agrees_with_paper"] is None
+    text = markdown(rows)
+    paper_part, extras_part = text.split("Not in the paper:")
+    assert "`trajwise`" in paper_part and "`trajwise_kalman`" not in paper_part
+    assert "| `trajwise_kalman` | published | 1 | 3.00 | - |" in extras_part
+    assert "paper" not in extras_part.split("\n", 3)[2]  # the extras' header has no paper column

@@ -2,10 +2,10 @@
 
 Layout. Every key of a table is one record of 4 float64: (value, variance, last generation,
 scratch count), fields VALUE, VARIANCE, LAST, COUNT. Value starts at 0, variance at +inf (SPEC
-4.2 tables and Trajectory-Wise) or 1 (Trajectory-Wise Kalman), last at 0; COUNT holds a key's occurrences in the
-trajectory being processed, is zero between teams and is not state. A key's fields share one
-cache line: updates touch random keys, and separate arrays would cost a line per field. (The
-last generation is an integer below 2**53, so a float64 holds it exactly.)
+4.2 tables and Trajectory-Wise) or 1 (Trajectory-Wise Kalman), last at 0; COUNT holds a key's
+occurrences in the trajectory being processed, is zero between teams and is not state. A key's
+fields share one cache line: updates touch random keys, and separate arrays would cost a line per
+field. (The last generation is an integer below 2**53, so a float64 holds it exactly.)
 
 All the tables of a run are one array ``records`` float64[N, 4], N = 8 * 400 (+ 4 * 80):
 

@@ -117,30 +117,45 @@ def table(
     if not rows:
         typer.echo(f"no completed runs in {db} (try --include-unfinished)", err=True)
         raise typer.Exit(1)
-    view = Table(title=f"converged scores in {db} (mean over runs ± 1.96 SE)")
-    for column in (
-        "variant",
-        "paper row",
-        "sensing",
-        "runs",
-        "converged",
-        "evaluation",
-        "paper",
-        "overlap",
-    ):
-        view.add_column(column, justify="right" if column == "runs" else "left")
-    for row in rows:
-        view.add_row(
-            row["variant"],
-            row["paper_row"] or "-",
-            row["sensing"],
-            str(row["runs"]),
-            results_table.format_interval(row["converged_mean"], row["converged_ci95"]),
-            results_table.format_interval(row["evaluation_mean"], row["evaluation_ci95"]),
-            results_table.format_interval(row["paper_mean"], row["paper_ci95"]),
-            {True: "yes", False: "no", None: "-"}[row["agrees_with_paper"]],
-        )
-    _console().print(view)
+    paper, extras = results_table.split_rows(rows)
+    if paper:
+        view = Table(title=f"converged scores in {db} (mean over runs ± 1.96 SE)")
+        for column in (
+            "variant",
+            "paper row",
+            "sensing",
+            "runs",
+            "converged",
+            "evaluation",
+            "paper",
+            "overlap",
+        ):
+            view.add_column(column, justify="right" if column == "runs" else "left")
+        for row in paper:
+            view.add_row(
+                row["variant"],
+                row["paper_row"],
+                row["sensing"],
+                str(row["runs"]),
+                results_table.format_interval(row["converged_mean"], row["converged_ci95"]),
+                results_table.format_interval(row["evaluation_mean"], row["evaluation_ci95"]),
+                results_table.format_interval(row["paper_mean"], row["paper_ci95"]),
+                {True: "yes", False: "no", None: "-"}[row["agrees_with_paper"]],
+            )
+        _console().print(view)
+    if extras:
+        view = Table(title="not in the paper")
+        for column in ("variant", "sensing", "runs", "converged", "evaluation"):
+            view.add_column(column, justify="right" if column == "runs" else "left")
+        for row in extras:
+            view.add_row(
+                row["variant"],
+                row["sensing"],
+                str(row["runs"]),
+                results_table.format_interval(row["converged_mean"], row["converged_ci95"]),
+                results_table.format_interval(row["evaluation_mean"], row["evaluation_ci95"]),
+            )
+        _console().print(view)
 
 
 @app.command()

@@ -4,6 +4,9 @@ A run's converged score is the mean logged score over its last 250 generations; 
 the mean over its completed runs, with a 95 % half-width of 1.96 x sample SD / sqrt(n). The
 second score is the final evaluation: each run's mean G over teams sampled from its final
 distributions, summarised over runs the same way.
+
+The paper's rows come first, in Table 1 order; the variants that are not paper rows (``in_paper``
+False: ``trajwise_kalman``, or names from other versions) follow, with no paper figures.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ def mean_and_half_width(values: list[float]) -> tuple[float | None, float | None
 def table_rows(
     db: ResultsReader, sensing: str | None = None, include_unfinished: bool = False
 ) -> list[dict[str, Any]]:
-    """One dict per (variant, sensing) that has runs, in Table 1 order."""
+    """One dict per (variant, sensing) that has runs: Table 1 order, then the extras."""
     summaries = [
         row
         for row in db.run_summaries()
@@ -56,6 +59,7 @@ def table_rows(
         rows.append(
             {
                 "variant": variant,
+                "in_paper": paper_row is not None,
                 "paper_row": paper_row,
                 "sensing": sensing_name,
                 "runs": len(runs),
@@ -93,19 +97,42 @@ def format_interval(mean: float | None, half: float | None, digits: int = 2) -> 
     return f"{mean:.{digits}f} ± {half:.{digits}f}"
 
 
+def split_rows(
+    rows: list[dict[str, Any]],
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """(the paper's rows, the extras), each in table order."""
+    return [row for row in rows if row["in_paper"]], [row for row in rows if not row["in_paper"]]
+
+
 def markdown(rows: list[dict[str, Any]]) -> str:
-    """The table as GitHub Markdown."""
+    """The table as GitHub Markdown: the paper's rows, then, if any ran, a second table of the
+    variants that are not in the paper, without the paper's columns."""
+    paper, extras = split_rows(rows)
     lines = [
         "| variant | paper row | sensing | runs | converged score | final evaluation | paper |"
         " overlap |",
         "|---|---|---|---:|---:|---:|---:|:---:|",
     ]
-    for row in rows:
+    for row in paper:
         overlap = {True: "yes", False: "no", None: "-"}[row["agrees_with_paper"]]
         lines.append(
-            f"| `{row['variant']}` | {row['paper_row'] or '-'} | {row['sensing']} | {row['runs']} "
+            f"| `{row['variant']}` | {row['paper_row']} | {row['sensing']} | {row['runs']} "
             f"| {format_interval(row['converged_mean'], row['converged_ci95'])} "
             f"| {format_interval(row['evaluation_mean'], row['evaluation_ci95'])} "
             f"| {format_interval(row['paper_mean'], row['paper_ci95'])} | {overlap} |"
         )
+    if extras:
+        lines += [
+            "",
+            "Not in the paper:",
+            "",
+            "| variant | sensing | runs | converged score | final evaluation |",
+            "|---|---|---:|---:|---:|",
+        ]
+        for row in extras:
+            lines.append(
+                f"| `{row['variant']}` | {row['sensing']} | {row['runs']} "
+                f"| {format_interval(row['converged_mean'], row['converged_ci95'])} "
+                f"| {format_interval(row['evaluation_mean'], row['evaluation_ci95'])} |"
+            )
     return "\n".join(lines) + "\n"
