@@ -103,6 +103,24 @@ class ResultsReader:
         return matrix
 
 
+#: generations in the progress display's smoothed score
+RECENT_WINDOW = 100
+
+
+def recent_mean_score(db: sqlite_utils.Database, run_ids: list[int],
+                      window: int = RECENT_WINDOW) -> float | None:
+    """The mean over the given runs of each run's mean logged score over its last ``window``
+    generations (fewer if it has fewer); None before any row."""
+    means = []
+    for run_id in run_ids:
+        row = next(db.query(
+            "select avg(score) as mean from (select score from generations where run_id = ? "
+            "order by generation desc limit ?)", [run_id, window]))
+        if row["mean"] is not None:
+            means.append(row["mean"])
+    return sum(means) / len(means) if means else None
+
+
 def run_summaries(db: sqlite_utils.Database) -> list[dict[str, Any]]:
     """:meth:`ResultsReader.run_summaries` on an open database (the writer's, in the CLI)."""
     return [dict(row) for row in db.query(_RUN_SUMMARY_SQL)]

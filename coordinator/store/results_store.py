@@ -24,8 +24,9 @@ from typing import Any
 
 import sqlite_utils
 
-from bfc.common.errors import StorageError
+from bfc.common.errors import BfcError, StorageError
 from bfc.coordinator.records import EvaluationRecord, GenerationRecord, RunConfig
+from bfc.coordinator.store.run_config import config_from_json, config_to_json
 
 MIGRATIONS_TABLE = "bfc_migrations"
 _MIGRATIONS: list[tuple[int, str, Callable[[sqlite_utils.Database], None]]] = []
@@ -120,6 +121,19 @@ def _initial_schema(db: sqlite_utils.Database) -> None:
     )
 
 
+@migration(2, "experiment environment; final states of completed runs")
+def _environment_and_final_states(db: sqlite_utils.Database) -> None:
+    # The versions of Python, numpy, numba, zenoh... and the machine of each experiment (JSON).
+    db["experiments"].add_column("environment", str)
+    # What a completed run keeps instead of its checkpoint: the final distributions (a few KB),
+    # enough to evaluate or replay the run's result (store/final_state.py).
+    db["final_states"].create(
+        {"run_id": int, "step": int, "created_at": str, "state": bytes},
+        pk="run_id",
+        foreign_keys=[("run_id", "runs", "id")],
+    )
+
+
 def now_text() -> str:
     return (
         time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime())
@@ -130,6 +144,12 @@ def now_text() -> str:
 def open_database(path: str | Path, busy_timeout_seconds: float = 5.0) -> sqlite_utils.Database:
     """Open (creating if needed) a results database and bring its schema up to date."""
     path = Path(path)
+    if not path.parent.is_dir():
+        raise StorageError(
+            f"cannot create {path}: the directory {path.parent} does not exist"
+            if not path.parent.exists()
+            else f"cannot create {path}: {path.parent} is not a directory"
+        )
     try:
         connection = sqlite3.connect(str(path), timeout=busy_timeout_seconds, isolation_level=None)
         db = sqlite_utils.Database(connection)
@@ -192,10 +212,13 @@ class ResultsStore:
         self._events: list[dict[str, Any]] = []
         self._checkpoints: dict[int, dict[str, Any]] = {}
         self._evaluations: dict[int, dict[str, Any]] = {}
+        self._final_states: dict[int, dict[str, Any]] = {}
 
     # -- immediate writes (rare) ------------------------------------------------------------------
 
-    def create_experiment(self, command: str, code_version: str, host: str) -> None:
+    def create_experiment(
+        self, command: str, code_version: str, host: str, environment: dict | None = None
+    ) -> None:
         self._write(
             lambda: self.db["experiments"].insert(
                 {
@@ -204,6 +227,8 @@ class ResultsStore:
                     "command": command,
                     "code_version": code_version,
                     "host": host,
+                    "environment": None if environment is None else json.dumps(
+                        environment, sort_keys=True),
                 }
             )
         )
@@ -223,7 +248,7 @@ class ResultsStore:
                     "generations": config.generations,
                     "generations_done": 0,
                     "status": "running",
-                    "config": json.dumps(asdict(config), sort_keys=True),
+                    "config": config_to_json(config),
                     "code_version": code_version,
                     "created_at": stamp,
                     "updated_at": stamp,
@@ -233,6 +258,23 @@ class ResultsStore:
 
         self._write(insert)
         return ids
+
+    def runs_like(self, config: RunConfig) -> list[tuple[int, str]]:
+        """(run id, status) of every stored run of exactly ``config`` (any experiment), by id;
+        legacy configs (sensing stored as a code) match too."""
+        rows = self.db.query(
+            "select id, status, config from runs where variant = ? and seed = ? order by id",
+            [config.variant, config.seed],
+        )
+        found = []
+        for row in rows:
+            try:
+                same = config_from_json(row["config"]) == config
+            except (TypeError, ValueError, BfcError):
+                same = False
+            if same:
+                found.append((int(row["id"]), row["status"]))
+        return found
 
     # -- resume -------------------------------------------------------------------------------
 
@@ -273,6 +315,10 @@ class ResultsStore:
     def add_checkpoint(self, run_id: int, step: int, state: bytes) -> None:
         self._checkpoints[run_id] = {"run_id": run_id, "step": step, "state": state}
 
+    def add_final_state(self, run_id: int, step: int, state: bytes) -> None:
+        """A completed run's final state; with it, the flush deletes the run's checkpoint."""
+        self._final_states[run_id] = {"run_id": run_id, "step": step, "state": state}
+
     def add_event(
         self, kind: str, detail: str = "", worker_id: str | None = None, run_id: int | None = None
     ) -> None:
@@ -298,6 +344,7 @@ class ResultsStore:
             or self._events
             or self._checkpoints
             or self._evaluations
+            or self._final_states
         ):
             return
         stamp = now_text()
@@ -313,6 +360,9 @@ class ResultsStore:
                 self.db["checkpoints"].insert({**checkpoint, "created_at": stamp}, replace=True)
             for evaluation in self._evaluations.values():
                 self.db["evaluations"].insert({**evaluation, "created_at": stamp}, replace=True)
+            for final in self._final_states.values():
+                self.db["final_states"].insert({**final, "created_at": stamp}, replace=True)
+                self.db.execute("delete from checkpoints where run_id = ?", [final["run_id"]])
 
         self._write(write)
         self._generation_rows.clear()
@@ -320,6 +370,18 @@ class ResultsStore:
         self._events.clear()
         self._checkpoints.clear()
         self._evaluations.clear()
+        self._final_states.clear()
+
+    def compact(self, least_bytes: int = 1 << 20) -> tuple[int, int]:
+        """VACUUM when at least ``least_bytes`` are free pages (deleted checkpoints); returns
+        the file's bytes (before, after) as SQLite counts them (pages x page size)."""
+        page = self.db.execute("pragma page_size").fetchone()[0]
+        before = self.db.execute("pragma page_count").fetchone()[0] * page
+        free = self.db.execute("pragma freelist_count").fetchone()[0] * page
+        if free >= least_bytes:
+            self.db.execute("vacuum")
+            self.db.execute("pragma wal_checkpoint(truncate)")
+        return before, self.db.execute("pragma page_count").fetchone()[0] * page
 
     def _write(self, operation: Callable[[], None]) -> None:
         try:

@@ -7,25 +7,28 @@ identical and the final table equals an uninterrupted run's (tests/test_resume.p
 
 from __future__ import annotations
 
-import json
 import logging
 
-from bfc.common.errors import RunStateError
+from bfc.common.errors import BfcError, RunStateError
 from bfc.coordinator.records import RunConfig
 from bfc.coordinator.run import Run
 from bfc.coordinator.store import checkpoint
 from bfc.coordinator.store.results_store import ResultsStore
+from bfc.coordinator.store.run_config import config_from_json
 
 log = logging.getLogger("bfc.coordinator")
 
 
-def load_unfinished_runs(store: ResultsStore) -> list[Run]:
-    """Every run whose status is running or interrupted, at its last checkpoint."""
+def load_unfinished_runs(store: ResultsStore, only: set[int] | None = None) -> list[Run]:
+    """Every run whose status is running or interrupted (of ``only`` if given), at its last
+    checkpoint."""
     runs = []
     for run_id, config_text, blob in store.unfinished_runs():
+        if only is not None and run_id not in only:
+            continue
         try:
-            config = RunConfig(**json.loads(config_text))
-        except (TypeError, ValueError) as error:
+            config: RunConfig = config_from_json(config_text)
+        except (TypeError, ValueError, BfcError) as error:
             raise RunStateError(f"run {run_id}: stored config is unreadable ({error})") from None
         if blob is None:
             run = Run(run_id, config)

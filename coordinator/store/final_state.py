@@ -1,0 +1,63 @@
+"""What a completed run keeps: its final distributions, not its training state (DESIGN 4).
+
+A checkpoint holds everything needed to continue a run: the CEM populations and every critic
+table, up to 16 MB for an ensemble variant. Once a run is completed nothing continues it; what a
+later command can use is the final Dirichlet parameters of each rover's two policies (to sample
+and evaluate or replay the learnt team) and the final evaluation. That is about 23 KB:
+float64 alphas of 4 rovers x 80 observations x (5 moves + 4 target types), kept exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from typing import Any
+
+import msgpack
+
+from bfc.common.errors import RunStateError
+from bfc.coordinator.run import Run
+from bfc.coordinator.store.checkpoint import _array, _decode
+
+FINAL_STATE_FORMAT = 1
+
+
+def dump_final(run: Run) -> bytes:
+    """The completed run's final distributions and evaluation, as bytes."""
+    body = {
+        "format": FINAL_STATE_FORMAT,
+        "config": asdict(run.config),
+        "step": run.step,
+        "move_alpha": _array(run.cem_state.move_alpha),
+        "target_alpha": _array(run.cem_state.target_alpha),
+        "evaluation": None if run.evaluation is None else asdict(run.evaluation),
+    }
+    return msgpack.packb(body, use_bin_type=True)
+
+
+def load_final(blob: bytes) -> dict[str, Any]:
+    """``dump_final``'s bytes as a dict: config, step, move_alpha, target_alpha, evaluation."""
+    try:
+        body = msgpack.unpackb(blob, raw=False)
+    except (ValueError, msgpack.UnpackException) as error:
+        raise RunStateError(f"final state is damaged ({error})") from None
+    if not isinstance(body, dict) or body.get("format") != FINAL_STATE_FORMAT:
+        raise RunStateError("unknown final state format")
+    body["move_alpha"] = _decode(body["move_alpha"], "move_alpha")
+    body["target_alpha"] = _decode(body["target_alpha"], "target_alpha")
+    return body
+
+
+class Finaliser:
+    """Swaps each completed run's checkpoint for its final state, once, at the flush after it
+    completes (called from the service's progress hook, where no run is mid-apply)."""
+
+    def __init__(self, runs: list[Run], store) -> None:
+        self.runs = runs
+        self.store = store
+        self._done: set[int] = set()
+
+    def check(self) -> None:
+        for run in self.runs:
+            if run.finished and not run.failed and run.run_id not in self._done:
+                self.store.add_final_state(run.run_id, run.step, dump_final(run))
+                self._done.add(run.run_id)
