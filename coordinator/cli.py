@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import os
-import signal
-import socket
 import subprocess
 import sys
-import uuid
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
@@ -18,16 +15,15 @@ import typer
 from bfc.common.constants import DEFAULT_GENERATIONS
 from bfc.common.domain import SENSING_MODES, sensing_code
 from bfc.common.endpoints import validate_endpoint
-from bfc.common.errors import BfcError, ConfigurationError
+from bfc.common.errors import ConfigurationError
 from bfc.coordinator.critics import variant_names
 from bfc.coordinator.critics.registry import unknown_variant_message
-from bfc.coordinator.progress import ProgressDisplay
 from bfc.coordinator.records import RunConfig
+from bfc.coordinator.serve import NothingToDo, ServeSettings, exit_with, serve
 
 app = typer.Typer(
     help="Run the bootstrapped fitness critics experiment: coordinator with local workers.",
     no_args_is_help=True,
-    add_completion=False,
 )
 log = logging.getLogger("bfc.coordinator")
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
@@ -56,6 +52,28 @@ def code_version() -> str:
     except (OSError, subprocess.SubprocessError):
         return release  # not a checkout, or no git: the release is all we know
     return f"{release}+g{commit}" + (".dirty" if changes else "")
+
+
+def version_callback(program: str):
+    """A ``--version`` option for ``program`` (all three commands share it)."""
+
+    def show(value: bool) -> None:
+        if value:
+            typer.echo(f"{program} {code_version()}")
+            raise typer.Exit(0)
+
+    return show
+
+
+@app.callback()
+def _main(
+    version: Annotated[
+        bool,
+        typer.Option("--version", is_eager=True, callback=version_callback("bfc-coordinator"),
+                     help="Print the version (release and git commit) and exit."),
+    ] = False,
+) -> None:
+    """Run the bootstrapped fitness critics experiment: coordinator with local workers."""
 
 
 def parse_variants(values: list[str]) -> list[str]:
@@ -113,18 +131,6 @@ CheckpointOption = Annotated[
 QuietOption = Annotated[bool, typer.Option(help="No progress display.")]
 
 
-@dataclass(frozen=True)
-class ServeSettings:
-    workers: int
-    worker_processes: int
-    listen: str
-    db: Path
-    zenoh_config: Path | None
-    deadline: float
-    checkpoint_seconds: float
-    quiet: bool
-
-
 def _settings(
     workers: int | None,
     worker_processes: int,
@@ -175,9 +181,15 @@ def start(
     deadline: DeadlineOption = 30.0,
     checkpoint_seconds: CheckpointOption = 300.0,
     quiet: QuietOption = False,
+    again: Annotated[
+        bool,
+        typer.Option(help="Run every asked-for run anew, even those already in the database."),
+    ] = False,
 ) -> None:
     """Start runs and serve them until they complete (Ctrl-C stops cleanly, keeping results;
-    `bfc-coordinator resume` continues)."""
+    `bfc-coordinator resume` continues). A run already completed in the database with the
+    same configuration and seed is skipped (results are deterministic), an unfinished one is
+    continued; --again runs them anew."""
     variants = parse_variants(variant)
     try:
         sensing_value = sensing_code(sensing)
@@ -199,13 +211,12 @@ def start(
     ]
     _setup_logging(quiet)
 
-    def create(store) -> list:
-        from bfc.coordinator.run import Run
+    def create(store, begin) -> list:
+        from bfc.coordinator.plan import plan_runs
 
-        run_ids = store.create_runs(((c, sensing) for c in configs), code_version())
-        return [Run(run_id, config) for run_id, config in zip(run_ids, configs, strict=True)]
+        return plan_runs(store, begin, configs, sensing, again, code_version(), quiet)
 
-    _exit_with(lambda: _serve(settings, create))
+    exit_with(lambda: serve(settings, create, code_version()))
 
 
 @app.command()
@@ -228,128 +239,26 @@ def resume(
     )
     _setup_logging(quiet)
 
-    def load(store) -> list:
+    def load(store, begin) -> list:
         from bfc.coordinator.store.resume import load_unfinished_runs
 
         runs = load_unfinished_runs(store)
         if not runs:
-            raise NothingToResume(f"every run in {db} is finished; nothing to resume")
+            raise NothingToDo(f"every run in {db} is finished; nothing to resume")
+        begin()
         for run in runs:
             store.add_event("resumed", f"from step {run.step}", run_id=run.run_id)
             store.set_status(run.run_id, "running")
         return runs
 
-    _exit_with(lambda: _serve(settings, load))
-
-
-class NothingToResume(BfcError):
-    """resume found no unfinished run."""
-
-
-def _exit_with(serve) -> None:
-    try:
-        code = serve()
-    except NothingToResume as error:
-        typer.echo(str(error), err=True)
-        raise typer.Exit(0) from None
-    except BfcError as error:
-        typer.echo(f"error: {error}", err=True)
-        raise typer.Exit(2) from None
-    raise typer.Exit(code)
-
-
-def _serve(settings: ServeSettings, make_runs) -> int:
-    from bfc.coordinator.service.loop import Coordinator
-    from bfc.coordinator.service.options import ServiceOptions
-    from bfc.coordinator.service.transport import coordinator_config, open_session
-    from bfc.coordinator.service.worker_processes import LocalWorkers, connect_endpoint
-    from bfc.coordinator.store.results_store import ResultsStore, open_database
-
-    # A short busy timeout keeps a reader's lock from stalling the service loop; a locked
-    # flush keeps its rows and is retried (coordinator/storage.py).
-    db = open_database(settings.db, busy_timeout_seconds=1.0)
-    experiment_id = "e" + uuid.uuid4().hex[:10]
-    store = ResultsStore(db, experiment_id)
-    store.create_experiment(" ".join(sys.argv), code_version(), socket.gethostname())
-    runs = make_runs(store)
-    store.flush()
-    from bfc.coordinator.run import warm_up
-
-    session = open_session(
-        coordinator_config(settings.listen, settings.zenoh_config), settings.listen
-    )
-    pool = LocalWorkers(
-        settings.worker_processes, connect_endpoint(settings.listen), experiment_id
-    )
-    try:
-        # The local workers import and load their rollout kernel while this process loads the
-        # critics' and CEM's kernels: the two start-ups overlap instead of adding up.
-        pool.start()
-        if not settings.quiet:
-            typer.echo(
-                "preparing kernels (compiled on first use, then loaded from numba's cache)",
-                err=True,
-            )
-        warm_up([run.config.variant for run in runs])
-        display = ProgressDisplay(
-            runs,
-            enabled=not settings.quiet,
-            experiment_id=experiment_id,
-            listen=settings.listen,
-            db_path=settings.db,
-        )
-        options = ServiceOptions(
-            deadline_seconds=settings.deadline,
-            checkpoint_seconds=settings.checkpoint_seconds,
-            apply_threads=max(1, os.cpu_count() or 1),
-            local_threads=settings.workers,
-        )
-        coordinator = Coordinator(
-            session,
-            experiment_id,
-            runs,
-            store,
-            options,
-            on_progress=lambda progress: (pool.watch(), display.update(progress)),
-        )
-        previous = _install_stop_handlers(coordinator.stop_requested.set)
-        try:
-            with display:
-                completed = coordinator.serve()
-        finally:
-            _restore_handlers(previous)
-        if not completed:
-            for run in runs:
-                if not run.finished:
-                    store.set_status(run.run_id, "interrupted")
-            store.flush()
-            typer.echo(
-                f"stopped; results so far are in {settings.db}; continue with "
-                f"`bfc-coordinator resume --db {settings.db}`",
-                err=True,
-            )
-            return 130
-        store.flush()
-        display.summary(settings.db)
-        failed = [run.run_id for run in runs if run.failed]
-        if failed:
-            typer.echo(
-                f"error: run(s) {', '.join(map(str, failed))} failed; see the events "
-                f"table of {settings.db}",
-                err=True,
-            )
-            return 1
-        return 0
-    finally:
-        pool.stop()
-        session.close()
-        db.close()
+    exit_with(lambda: serve(settings, load, code_version()))
 
 
 @app.command()
 def status(
     connect: Annotated[str, typer.Option(help="Coordinator endpoint.")] = DEFAULT_LISTEN,
     timeout: Annotated[float, typer.Option(min=0.1, help="Seconds to wait.")] = 3.0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
     """Ask a running coordinator for its progress."""
     from bfc.coordinator.service.transport import query_status
@@ -363,33 +272,40 @@ def status(
     except ConfigurationError as error:
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(1) from None
-    found = bool(answers)
-    for body in answers:
-        runs_list = body.get("runs", [])
-        done = sum(run[1] for run in runs_list)
-        total = sum(run[2] for run in runs_list)
+    experiments = [_status_body(body) for body in answers]
+    if as_json:
+        typer.echo(json.dumps(experiments, indent=2))
+    for body in [] if as_json else experiments:
         typer.echo(
-            f"experiment {body['exp']}: {len(runs_list)} run(s), "
-            f"{done}/{total} generations, {body.get('local_threads', 0)} local and "
-            f"{body.get('workers', 0)} remote worker(s)"
+            f"experiment {body['experiment']}: {len(body['runs'])} run(s), "
+            f"{body['generations_done']}/{body['generations']} generations, "
+            f"{body['local_threads']} local and {body['workers']} remote worker(s)"
         )
-        for run_id, run_done, run_total in runs_list:
-            typer.echo(f"  run {run_id}: {run_done}/{run_total}")
-    if not found:
+        for run in body["runs"]:
+            typer.echo(f"  run {run['run_id']}: {run['variant'] or '?'} seed "
+                       f"{'?' if run['seed'] is None else run['seed']}, "
+                       f"{run['done']}/{run['generations']}")
+    if not experiments:
         typer.echo(f"no coordinator answered at {connect}", err=True)
         raise typer.Exit(1)
 
 
-def _install_stop_handlers(stop) -> dict[int, object]:
-    previous = {}
-    for number in (signal.SIGINT, signal.SIGTERM):
-        previous[number] = signal.signal(number, lambda *_: stop())
-    return previous
-
-
-def _restore_handlers(previous: dict[int, object]) -> None:
-    for number, handler in previous.items():
-        signal.signal(number, handler)
+def _status_body(body: dict) -> dict:
+    """A status answer as plain JSON; runs are [id, done, total(, variant, seed)]."""
+    runs = []
+    for entry in body.get("runs", []):
+        run_id, done, total = entry[:3]
+        variant_name, seed = (entry[3], entry[4]) if len(entry) >= 5 else (None, None)
+        runs.append({"run_id": run_id, "variant": variant_name, "seed": seed, "done": done,
+                     "generations": total})
+    return {
+        "experiment": body.get("exp"),
+        "workers": body.get("workers", 0),
+        "local_threads": body.get("local_threads", 0),
+        "generations_done": sum(run["done"] for run in runs),
+        "generations": sum(run["generations"] for run in runs),
+        "runs": runs,
+    }
 
 
 def _setup_logging(quiet: bool) -> None:

@@ -1,53 +1,122 @@
-"""Progress of long runs on the terminal (rich), and plain log lines when not a terminal."""
+"""Progress of long runs on the terminal (rich), and plain log lines when not a terminal.
+
+The line is laid out for the terminal's width (:func:`layout`): the bar shrinks first, and
+what does not fit beside it (workers, score) goes on a second line, so the count, the rate,
+the elapsed time and the ETA are always shown. The score is smoothed: each run's mean logged
+score over its last 100 generations, averaged over the runs (one episode is too noisy).
+"""
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
 
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.console import Console, ConsoleOptions, RenderResult
+from rich.live import Live
+from rich.spinner import Spinner
+from rich.text import Text
 
 from bfc.common.constants import CONVERGED_WINDOW
 from bfc.coordinator.run import Run
 from bfc.coordinator.service.loop import Progress as ServiceProgress
+from bfc.coordinator.store.queries import RECENT_WINDOW
+
+MIN_BAR = 20
+SCORE_SECONDS = 2.0  #: how often the smoothed score is read back from the database
+
+
+def clock(seconds: float | None) -> str:
+    if seconds is None:
+        return "-:--:--"
+    seconds = int(max(0, seconds))
+    return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
+
+
+def layout(width: int, done: int, total: int, rate: float | None, elapsed: float,
+           workers: str, score: str) -> list[str]:
+    """The progress display's lines for a terminal ``width`` columns wide (bar as ``#``)."""
+    fraction = done / total if total else 1.0
+    eta = (total - done) / rate if rate else None
+    rate_text = "- gen/s" if rate is None else f"{rate:.0f} gen/s"
+    core = (f"{done}/{total} {fraction:4.0%}  {rate_text}  {clock(elapsed)} elapsed, "
+            f"ETA {clock(eta)}")
+    extra = f"{workers}  {score}"
+    label = "generations "
+    for pieces in ((label, core, "  " + extra), (label, core, ""), ("", core, "")):
+        room = width - len(pieces[0]) - len(pieces[1]) - len(pieces[2]) - 2
+        if room >= MIN_BAR or pieces[0] == "":
+            bar_width = max(0, min(room, 60 if pieces[2] else room))
+            filled = round(bar_width * fraction)
+            bar = "#" * filled + "-" * (bar_width - filled)
+            first = f"{pieces[0]}{bar} {core}{pieces[2]}" if bar_width else core
+            lines = [first[:width]]
+            if not pieces[2]:
+                lines += [part[:width] for part in _wrap(extra, workers, score, width)]
+            return lines
+    raise AssertionError("unreachable")
+
+
+def _wrap(extra: str, workers: str, score: str, width: int) -> list[str]:
+    return [extra] if len(extra) <= width else [workers, score]
+
+
+class _View:
+    """The live renderable: laid out at each refresh for the console's current width."""
+
+    def __init__(self) -> None:
+        self.lines: Callable[[int], list[str]] = lambda width: []
+
+    def __rich_console__(self, console: Console, options: ConsoleOptions) -> RenderResult:
+        for index, line in enumerate(self.lines(options.max_width)):
+            yield _styled_bar(line) if index == 0 else Text(line)
+
+
+def _styled_bar(line: str) -> Text:
+    """The first line with its ``#``/``-`` bar drawn as a coloured rule."""
+    label = "generations " if line.startswith("generations ") else ""
+    rest = line[len(label):]
+    bar = rest[: len(rest) - len(rest.lstrip("#-"))]
+    if not bar or not rest[len(bar):].startswith(" "):
+        return Text(line)
+    return Text.assemble(label, ("━" * bar.count("#"), "bold magenta"),
+                         ("━" * bar.count("-"), "grey35"), rest[len(bar):])
 
 
 class ProgressDisplay:
-    """One bar for all generations of all runs, with workers and the latest scores."""
+    """Every generation of every run on one bar, with rate, elapsed time, ETA, workers and the
+    smoothed score."""
 
     def __init__(
-        self, runs: list[Run], enabled: bool, experiment_id: str, listen: str, db_path: Path
+        self, runs: list[Run], enabled: bool, experiment_id: str, listen: str, db_path: Path,
+        recent_score: Callable[[], float | None] | None = None,
     ) -> None:
         self.runs = runs
         self.enabled = enabled
         self.console = Console(stderr=True, soft_wrap=True)
         self.total = sum(run.config.generations for run in runs)
+        #: generations already done when this process started (resume): not this process's rate
+        self.baseline = sum(run.generations_done for run in runs)
+        self._recent_score = recent_score
+        self._score: float | None = None
+        self._score_read = -1e9
         self._started = time.monotonic()
         self._last_line = 0.0
-        self._progress: Progress | None = None
-        self._task = None
-        self._scores: dict[int, list[float]] = {}
+        self._live: Live | None = None
+        self._view = _View()
         if enabled:
+            resumed = f", {self.baseline} generations restored" if self.baseline else ""
             self.console.print(
-                f"[bold]bfc[/] experiment {experiment_id}: {len(runs)} run(s), listening on "
-                f"{listen}, results in {db_path}"
+                f"[bold]bfc[/] experiment {experiment_id}: {len(runs)} run(s){resumed}, "
+                f"listening on {listen}, results in {db_path}"
             )
 
     def __enter__(self) -> ProgressDisplay:
+        self._started = time.monotonic()
         if self.enabled and self.console.is_terminal:
-            self._progress = Progress(
-                TextColumn("[bold]{task.description}"),
-                BarColumn(),
-                MofNCompleteColumn(),
-                TextColumn("{task.fields[rate]} gen/s"),
-                TimeRemainingColumn(),
-                TextColumn("{task.fields[info]}"),
-                console=self.console,
-            )
-            self._progress.start()
-            self._task = self._progress.add_task("generations", total=self.total, rate="-", info="")
+            self._live = Live(self._view, console=self.console, refresh_per_second=4)
+            self._live.start()
         return self
 
     def __exit__(
@@ -56,24 +125,37 @@ class ProgressDisplay:
         value: BaseException | None,
         traceback: TracebackType | None,
     ) -> None:
-        if self._progress is not None:
-            self._progress.stop()
+        if self._live is not None:
+            self._live.stop()
+
+    def rate(self, done: int, now: float | None = None) -> float | None:
+        """Generations per second computed by this process (restored ones do not count)."""
+        elapsed = (time.monotonic() if now is None else now) - self._started
+        new = done - self.baseline
+        return new / elapsed if new > 0 and elapsed > 0 else None
 
     def update(self, progress: ServiceProgress) -> None:
         if not self.enabled:
             return
+        now = time.monotonic()
         done = sum(progress.done.values())
-        elapsed = max(1e-9, time.monotonic() - self._started)
-        rate = f"{done / elapsed:.0f}"
-        scores = list(progress.last_score.values())
-        mean_score = f"{sum(scores) / len(scores):.2f}" if scores else "-"
+        if self._recent_score is not None and now - self._score_read >= SCORE_SECONDS:
+            self._score_read = now
+            self._score = self._recent_score()
+        score = "-" if self._score is None else f"{self._score:.2f}"
         workers = f"workers {progress.local_threads} local + {progress.workers} remote"
-        info = f"{workers}  latest score (mean over runs) {mean_score}"
-        if self._progress is not None:
-            self._progress.update(self._task, completed=done, rate=rate, info=info)
-        elif time.monotonic() - self._last_line >= 10.0 or done == self.total:
-            self._last_line = time.monotonic()
-            self.console.print(f"{done}/{self.total} generations, {rate} gen/s, {info}")
+        score_text = f"score {score} (mean of last {RECENT_WINDOW} gen, over runs)"
+        rate = self.rate(done, now)
+
+        def lines(width: int) -> list[str]:
+            elapsed = time.monotonic() - self._started
+            return layout(width, done, self.total, rate, elapsed, workers, score_text)
+
+        self._view.lines = lines
+        if self._live is None and (now - self._last_line >= 10.0 or done == self.total):
+            self._last_line = now
+            self.console.print(_plain(done, self.total, rate, now - self._started, workers,
+                                      score_text))
 
     def summary(self, db_path: Path) -> None:
         """Each run's converged score (SPEC 5: mean of the last 250 logged scores)."""
@@ -94,3 +176,49 @@ class ProgressDisplay:
                     )
         finally:
             db.close()
+
+
+def _plain(done: int, total: int, rate: float | None, elapsed: float, workers: str,
+           score: str) -> str:
+    rate_text = "-" if rate is None else f"{rate:.0f}"
+    eta = clock((total - done) / rate if rate else None)
+    return (f"{done}/{total} generations, {rate_text} gen/s, {clock(elapsed)} elapsed, "
+            f"ETA {eta}, {workers}, {score}")
+
+
+class _WarmUpView:
+    def __init__(self) -> None:
+        self.spinner = Spinner("dots")
+        self.started = time.monotonic()
+        self.what = "loading"
+
+    def __rich_console__(self, console: Console, options: ConsoleOptions) -> RenderResult:
+        elapsed = time.monotonic() - self.started
+        self.spinner.text = Text(
+            f"preparing kernels: {self.what}, {elapsed:.0f} s (compiled on the first start, "
+            "about 30 s; later starts load them from numba's cache in seconds)"
+        )
+        yield self.spinner
+
+
+def warm_up_with_status(variants: list[str], enabled: bool) -> None:
+    """:func:`bfc.coordinator.run.warm_up` with a spinner, the variant count and the time."""
+    from bfc.coordinator.run import warm_up
+
+    console = Console(stderr=True)
+    if not enabled:
+        warm_up(variants)
+        return
+    view = _WarmUpView()
+
+    def on_variant(index: int, count: int, name: str) -> None:
+        view.what = f"variant {index + 1}/{count} ({name})"
+        if not console.is_terminal:
+            console.print(f"preparing kernels: {view.what}")
+
+    if console.is_terminal:
+        with Live(view, console=console, refresh_per_second=8, transient=True):
+            warm_up(variants, on_variant)
+    else:
+        warm_up(variants, on_variant)
+    console.print(f"kernels ready in {time.monotonic() - view.started:.1f} s")

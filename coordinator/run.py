@@ -308,13 +308,18 @@ class Run:
         )
 
 
-def warm_up(variants: list[str]) -> None:
+def warm_up(variants: list[str], on_variant: Callable[[int, int, str], None] | None = None
+            ) -> None:
     """Compile (or load from numba's cache) every kernel the given variants use, by driving a
     one-generation throwaway run of each in-process, so the service loop never stalls on a
-    compile while workers wait (and batches pass their deadline)."""
+    compile while workers wait (and batches pass their deadline). ``on_variant(index, count,
+    name)`` is called before each variant's (for a progress display)."""
     from bfc.common.domain import rollout
 
-    for name in dict.fromkeys(variants):
+    names = list(dict.fromkeys(variants))
+    for index, name in enumerate(names):
+        if on_variant is not None:
+            on_variant(index, len(names), name)
         run = Run(0, RunConfig(name, seed=0, sensing=0, generations=1, evaluation_episodes=1))
         while not run.finished:
             batch = run.next_batch()

@@ -341,8 +341,10 @@ class Coordinator:
             "status",
             workers=progress.workers,
             local_threads=progress.local_threads,
+            # [id, done, total, variant, seed]: readers of the first three ignore the rest
             runs=[
-                [run_id, progress.done[run_id], progress.total[run_id]]
+                [run_id, progress.done[run_id], progress.total[run_id],
+                 self.runs[run_id].config.variant, self.runs[run_id].config.seed]
                 for run_id in sorted(progress.done)
             ],
         )
