@@ -7,6 +7,7 @@ protocol never do, so a pure-core test needs no Zenoh.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import zenoh
@@ -33,4 +34,13 @@ def open_session(config: zenoh.Config, failure: str) -> zenoh.Session:
     try:
         return zenoh.open(config)
     except zenoh.ZError as error:
-        raise ConfigurationError(f"{failure}: {error}") from None
+        problem = ConfigurationError(f"{failure}: {plain_error(str(error))}")
+        problem.detail = str(error)  # zenoh's full text, with its source locations (--verbose)
+        raise problem from None
+
+
+def plain_error(text: str) -> str:
+    """Zenoh's error text without the Rust source locations of its build (``at /root/.cargo/
+    .../orchestrator.rs:447.``), which say nothing to a user."""
+    cleaned = re.sub(r"\s+at\s+\S+\.rs:\d+\.?", "", text)
+    return re.sub(r"\s+", " ", cleaned).strip().rstrip("!.") or text

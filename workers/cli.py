@@ -16,8 +16,16 @@ import typer
 from bfc.common.endpoints import validate_endpoint
 from bfc.common.errors import BfcError, ConfigurationError
 
-app = typer.Typer(add_completion=False)
+app = typer.Typer()
 log = logging.getLogger("bfc.worker")
+
+
+def _show_version(value: bool) -> None:
+    if value:
+        from bfc.coordinator.cli import code_version
+
+        typer.echo(f"bfc-worker {code_version()}")
+        raise typer.Exit(0)
 
 
 @app.command()
@@ -40,6 +48,14 @@ def serve(
         Path | None, typer.Option(exists=True, dir_okay=False, help="Zenoh config (JSON5).")
     ] = None,
     quiet: Annotated[bool, typer.Option(help="Log warnings only.")] = False,
+    verbose: Annotated[
+        bool, typer.Option(help="Log details too (such as zenoh's full error texts).")
+    ] = False,
+    version: Annotated[
+        bool,
+        typer.Option("--version", is_eager=True, callback=_show_version,
+                     help="Print the version and exit."),
+    ] = False,
     exit_with_parent: Annotated[
         bool, typer.Option(hidden=True, help="Exit when the parent process dies (local workers).")
     ] = False,
@@ -50,7 +66,7 @@ def serve(
     except ConfigurationError as error:
         raise typer.BadParameter(str(error), param_hint="--connect") from None
     logging.basicConfig(
-        level=logging.WARNING if quiet else logging.INFO,
+        level=logging.DEBUG if verbose else logging.WARNING if quiet else logging.INFO,
         format="%(asctime)s %(levelname)s %(name)s[%(process)d]: %(message)s",
         stream=sys.stderr,
     )
@@ -105,7 +121,9 @@ def _open_with_retry(config, connect: str, idle_exit: float | None):
         except ConfigurationError as error:
             if idle_exit is not None and time.monotonic() - started > idle_exit:
                 raise
-            log.warning("%s; retrying in %.1f s", error, delay)
+            log.warning("no coordinator at %s yet (not started, or unreachable); "
+                        "retrying in %.1f s", connect, delay)
+            log.debug("zenoh said: %s", getattr(error, "detail", error))
             time.sleep(delay)
             delay = min(5.0, delay * 2)
 
