@@ -59,11 +59,15 @@ def test_table_rows_on_a_known_database(tmp_path: Path) -> None:
     assert [row["variant"] for row in rows] == ["stepwise", "no_critic"]  # Table 1 order
     stepwise, no_critic = rows
     assert stepwise["runs"] == 2 and stepwise["converged_mean"] == 3.0
-    assert math.isclose(stepwise["converged_ci95"], 1.96, rel_tol=1e-12)
+    # n = 2: the t interval's multiplier is t(0.975, 1) = 12.706, not 1.96
+    assert math.isclose(stepwise["converged_ci95"], 12.7062047, rel_tol=1e-6)
+    assert math.isclose(stepwise["converged_se196"], 1.96, rel_tol=1e-12)
     assert stepwise["evaluation_mean"] == 2.5
-    assert math.isclose(stepwise["evaluation_ci95"], 1.96 * math.sqrt(2) / math.sqrt(2))
-    assert (stepwise["paper_mean"], stepwise["paper_ci95"]) == (3.5, 0.15)
-    assert stepwise["agrees_with_paper"] is True  # |3.0 - 3.5| <= 1.96 + 0.15
+    assert math.isclose(stepwise["evaluation_ci95"], 12.7062047, rel_tol=1e-6)
+    # 300 generations is not the paper's configuration: no paper figure, no overlap
+    assert stepwise["generations"] == 300 and stepwise["paper_configuration"] is False
+    assert (stepwise["paper_mean"], stepwise["paper_ci95"]) == (None, None)
+    assert stepwise["agrees_with_paper"] is None
     assert no_critic["converged_mean"] == 0.5 and no_critic["converged_ci95"] is None
     assert no_critic["agrees_with_paper"] is None
 
@@ -125,10 +129,10 @@ def test_compare_pairs_seeds_across_databases_and_variants(tmp_path: Path) -> No
     assert [row["variant"] for row in rows] == ["stepwise", "no_critic"]  # Table 1 order
     stepwise, no_critic = rows
     # stepwise: differences 1.0 and 0.5 (seed 7 has no partner): mean 0.75, sample SD
-    # sqrt(0.125), half-width 1.96 * sqrt(0.125) / sqrt(2) = 0.49
+    # sqrt(0.125), half-width t(0.975, 1) * sqrt(0.125) / sqrt(2) = 12.706 * 0.25
     assert stepwise["pairs"] == 2 and stepwise["seeds"] == [0, 1] and stepwise["unpaired"] == 1
     assert stepwise["difference_mean"] == 0.75
-    assert math.isclose(stepwise["difference_ci95"], 0.49, rel_tol=1e-12)
+    assert math.isclose(stepwise["difference_ci95"], 12.7062047 * 0.25, rel_tol=1e-6)
     assert (stepwise["mean"], stepwise["baseline_mean"]) == (3.75, 3.0)
     assert (stepwise["higher"], stepwise["lower"]) == (2, 0)
     assert (stepwise["sensing"], stepwise["baseline_sensing"]) == (["corrected"], ["published"])

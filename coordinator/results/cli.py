@@ -13,9 +13,32 @@ from rich.table import Table
 from bfc.common.errors import BfcError
 from bfc.coordinator.store.queries import ResultsReader, open_read_only
 
-app = typer.Typer(
-    help="Query the results database of bfc.", no_args_is_help=True, add_completion=False
-)
+app = typer.Typer(help="Query the results database of bfc.", no_args_is_help=True)
+
+
+def _show_version(value: bool) -> None:
+    if value:
+        from bfc.coordinator.cli import code_version
+
+        typer.echo(f"bfc-results {code_version()}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _main(
+    version: Annotated[
+        bool,
+        typer.Option("--version", is_eager=True, callback=_show_version,
+                     help="Print the version (release and git commit) and exit."),
+    ] = False,
+) -> None:
+    """Query the results database of bfc."""
+
+
+def _one_format(as_json: bool, markdown: bool) -> None:
+    if as_json and markdown:
+        raise typer.BadParameter("--json and --markdown exclude each other; choose one",
+                                 param_hint="--json / --markdown")
 
 DbOption = Annotated[Path, typer.Option(help="Results database (SQLite).")]
 JsonOption = Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")]
@@ -42,6 +65,9 @@ def runs(db: DbOption = Path("results.db"), as_json: JsonOption = False) -> None
     database = _open(db)
     rows = database.run_summaries()
     if as_json:
+        provenance = database.experiment_provenance()
+        for row in rows:
+            row.update(provenance.get(row["experiment_id"], {}))
         typer.echo(json.dumps(rows, indent=2))
         return
     table = Table(title=f"runs in {db}")
@@ -65,32 +91,26 @@ def runs(db: DbOption = Path("results.db"), as_json: JsonOption = False) -> None
 def generations(
     run_id: Annotated[int, typer.Argument(help="Run id (see `bfc-results runs`).")],
     db: DbOption = Path("results.db"),
+    every: Annotated[
+        int, typer.Option(min=1, help="Only every N-th generation (and the last).")
+    ] = 1,
+    last: Annotated[int | None, typer.Option(min=1, help="Only the last N generations.")] = None,
     as_json: JsonOption = False,
+    as_csv: Annotated[bool, typer.Option("--csv", help="Print CSV instead of a table.")] = False,
 ) -> None:
-    """Per-generation rows of one run."""
+    """Per-generation rows of one run, every column (--every, --last to thin them)."""
+    from bfc.coordinator.results.generations import print_rows, select_rows
+
+    if as_json and as_csv:
+        raise typer.BadParameter("--json and --csv exclude each other; choose one",
+                                 param_hint="--json / --csv")
     database = _open(db)
     rows = database.generation_rows(run_id)
     if not rows:
         typer.echo(f"error: run {run_id} has no generations in {db}", err=True)
         raise typer.Exit(1)
-    if as_json:
-        typer.echo(json.dumps(rows, indent=2))
-        return
-    table = Table(title=f"run {run_id}")
-    columns = [
-        "generation",
-        "score",
-        "trace_lambda",
-        "mean_return",
-        "best_return",
-        "critic_f",
-        "critic_error",
-    ]
-    for column in columns:
-        table.add_column(column, justify="right")
-    for row in rows:
-        table.add_row(*("-" if row[c] is None else f"{row[c]:.4g}" for c in columns))
-    _console().print(table)
+    rows = select_rows(rows, every, last)
+    print_rows(rows, run_id, "json" if as_json else "csv" if as_csv else "table", _console())
 
 
 @app.command()
@@ -103,9 +123,11 @@ def table(
         bool, typer.Option(help="Count runs that are not completed too.")
     ] = False,
 ) -> None:
-    """The paper's Table 1: converged score (mean +- 1.96 SE over runs) beside the paper's."""
+    """The paper's Table 1: converged score (mean ± 95 % t interval over distinct seeds), and,
+    for runs of the paper's configuration, the paper's score and overlap (both ± 1.96 SE)."""
     from bfc.coordinator.results import table as results_table
 
+    _one_format(as_json, markdown)
     database = _open(db)
     rows = results_table.table_rows(database, sensing, include_unfinished)
     if as_json:
@@ -117,28 +139,23 @@ def table(
     if not rows:
         typer.echo(f"no completed runs in {db} (try --include-unfinished)", err=True)
         raise typer.Exit(1)
-    view = Table(title=f"converged scores in {db} (mean over runs ± 1.96 SE)")
-    for column in (
-        "variant",
-        "paper row",
-        "sensing",
-        "runs",
-        "converged",
-        "evaluation",
-        "paper",
-        "overlap",
-    ):
-        view.add_column(column, justify="right" if column == "runs" else "left")
+    view = Table(title=f"converged scores in {db} (mean over distinct seeds ± 95 % t interval; "
+                       "paper columns ± 1.96 SE, as the paper's)")
+    for column in ("variant", "paper row", "sensing", "generations", "runs", "converged",
+                   "evaluation", "paper (1.96 SE)", "overlap (ours ± 1.96 SE)"):
+        view.add_column(column, justify="right" if column in ("runs", "generations") else "left")
     for row in rows:
+        paper, overlap = results_table.paper_cells(row)
         view.add_row(
             row["variant"],
             row["paper_row"] or "-",
             row["sensing"],
+            str(row["generations"]),
             str(row["runs"]),
             results_table.format_interval(row["converged_mean"], row["converged_ci95"]),
             results_table.format_interval(row["evaluation_mean"], row["evaluation_ci95"]),
-            results_table.format_interval(row["paper_mean"], row["paper_ci95"]),
-            {True: "yes", False: "no", None: "-"}[row["agrees_with_paper"]],
+            paper,
+            overlap,
         )
     _console().print(view)
 
@@ -163,9 +180,12 @@ def compare(
     ] = False,
 ) -> None:
     """Paired differences of converged scores, seed by seed: one variant against another, or
-    every variant against the same variant in --baseline-db (mean ± 1.96 SE of the pairs)."""
+    every variant against the same variant in --baseline-db (mean ± 95 % t interval of the
+    pairs, with the p-values of a paired t test and a Wilcoxon signed-rank test)."""
     from bfc.coordinator.results import compare as results_compare
+    from bfc.coordinator.results.stats import format_p
 
+    _one_format(as_json, markdown)
     if baseline_db is None and baseline_variant is None:
         raise typer.BadParameter(
             "give --baseline-db (the same variants in another database) or --baseline-variant",
@@ -192,9 +212,10 @@ def compare(
     if markdown:
         typer.echo(results_compare.markdown(rows), nl=False)
         return
-    view = Table(title="converged score, first minus baseline, paired by seed (± 1.96 SE)")
+    view = Table(title="converged score, first minus baseline, paired by seed "
+                       "(± 95 % t interval; two-sided p-values)")
     for column in ("variant", "baseline", "pairs", "mean", "baseline mean", "difference",
-                   "higher / lower"):
+                   "higher / lower", "paired t p", "Wilcoxon p"):
         view.add_column(column, justify="left" if column in ("variant", "baseline") else "right")
     for row in rows:
         view.add_row(
@@ -205,24 +226,43 @@ def compare(
             f"{row['baseline_mean']:.2f}",
             results_compare.format_interval(row["difference_mean"], row["difference_ci95"]),
             f"{row['higher']} / {row['lower']}",
+            format_p(row["paired_t_p"]),
+            format_p(row["wilcoxon_p"]),
         )
     _console().print(view)
 
 
 @app.command()
 def curves(
-    out: Annotated[Path, typer.Option(help="PNG file to write.")],
+    out: Annotated[Path, typer.Option(help="Figure to write: .png, .pdf or .svg.")],
     db: DbOption = Path("results.db"),
     window: Annotated[int, typer.Option(min=1, help="Moving-average window (generations).")] = 100,
     title: Annotated[str | None, typer.Option(help="Figure title.")] = None,
+    variant: Annotated[
+        list[str] | None,
+        typer.Option(help="Only these variants (names or comma-separated lists; repeatable)."),
+    ] = None,
+    paper: Annotated[
+        bool, typer.Option(help="Mark the paper's converged scores at the final generation.")
+    ] = False,
 ) -> None:
-    """Learning curves of the completed runs as a PNG: mean over runs, smoothed, 95 % band."""
-    from bfc.coordinator.results.curves import plot_curves
+    """Learning curves of the completed runs: mean over runs, smoothed, 95 % t band."""
+    from bfc.coordinator.results.curves import figure_format, plot_curves
 
+    try:
+        figure_format(out)
+    except ValueError as error:
+        raise typer.BadParameter(str(error), param_hint="--out") from None
+    chosen = None
+    if variant:
+        from bfc.coordinator.cli import parse_variants
+
+        chosen = parse_variants(variant)
     database = _open(db)
-    labels = plot_curves(database, out, window, title)
+    labels = plot_curves(database, out, window, title, chosen, paper)
     if not labels:
-        typer.echo(f"no completed runs in {db}; nothing to plot", err=True)
+        typer.echo(f"no completed runs{' of those variants' if chosen else ''} in {db}; "
+                   f"nothing to plot, {out} not written", err=True)
         raise typer.Exit(1)
     typer.echo(f"wrote {out} ({len(labels)} curves)")
 

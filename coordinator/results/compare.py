@@ -4,8 +4,9 @@ Two sets of runs are paired by seed: run (variant V, seed s) of the first agains
 W, seed s) of the baseline, from the same database or from another one (the same sweep with
 another sensing mode, for example). A pair's difference is first minus baseline, of converged
 scores (the mean logged score over a run's last 250 generations, SPEC 5). The comparison reports
-the mean difference with a 95 % half-width of 1.96 x sample SD / sqrt(n) over the pairs, and how
-many pairs went each way. Seeds present on one side only are left out and counted.
+the mean difference with a 95 % t interval over the pairs (stats.py), how many pairs went each
+way, and two-sided p-values of a paired t test and a Wilcoxon signed-rank test. Seeds present
+on one side only are left out and counted.
 """
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ from typing import Any
 
 from bfc.common.errors import BfcError
 from bfc.coordinator.critics import table_rank
-from bfc.coordinator.results.table import format_interval, mean_and_half_width
+from bfc.coordinator.results.stats import format_p, mean_and_se, paired_tests, t_interval
+from bfc.coordinator.results.table import format_interval
 from bfc.coordinator.store.queries import ResultsReader
 
 
@@ -76,7 +78,8 @@ def compare_rows(
         if not seeds:
             continue
         differences = [ours[seed][0] - theirs[seed][0] for seed in seeds]
-        mean, half = mean_and_half_width(differences)
+        mean, half = t_interval(differences)
+        tests = paired_tests(differences)
         rows.append({
             "variant": name,
             "baseline_variant": baseline_name,
@@ -85,10 +88,13 @@ def compare_rows(
             "pairs": len(seeds),
             "seeds": seeds,
             "unpaired": len(set(ours) ^ set(theirs)),
-            "mean": mean_and_half_width([ours[seed][0] for seed in seeds])[0],
-            "baseline_mean": mean_and_half_width([theirs[seed][0] for seed in seeds])[0],
+            "mean": mean_and_se([ours[seed][0] for seed in seeds])[0],
+            "baseline_mean": mean_and_se([theirs[seed][0] for seed in seeds])[0],
             "difference_mean": mean,
             "difference_ci95": half,
+            "difference_ci95_method": "t",
+            "paired_t_p": tests["t_p"],
+            "wilcoxon_p": tests["wilcoxon_p"],
             "higher": sum(difference > 0 for difference in differences),
             "lower": sum(difference < 0 for difference in differences),
         })
@@ -98,9 +104,9 @@ def compare_rows(
 def markdown(rows: list[dict[str, Any]]) -> str:
     """The comparison as GitHub Markdown."""
     lines = [
-        "| variant | baseline | pairs | mean | baseline mean | difference (± 95 %) |"
-        " higher / lower |",
-        "|---|---|---:|---:|---:|---:|---:|",
+        "| variant | baseline | pairs | mean | baseline mean | difference (± 95 % t) |"
+        " higher / lower | paired t p | Wilcoxon p |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for row in rows:
         lines.append(
@@ -108,6 +114,7 @@ def markdown(rows: list[dict[str, Any]]) -> str:
             f"| `{row['baseline_variant']}` ({', '.join(row['baseline_sensing'])}) "
             f"| {row['pairs']} | {row['mean']:.2f} | {row['baseline_mean']:.2f} "
             f"| {format_interval(row['difference_mean'], row['difference_ci95'])} "
-            f"| {row['higher']} / {row['lower']} |"
+            f"| {row['higher']} / {row['lower']} | {format_p(row['paired_t_p'])} "
+            f"| {format_p(row['wilcoxon_p'])} |"
         )
     return "\n".join(lines) + "\n"

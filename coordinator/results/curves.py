@@ -1,14 +1,56 @@
-"""Learning curves for ``bfc-results curves``: mean logged score over runs, smoothed, with a
-95 % band (1.96 x SE over runs), one line per variant (and sensing mode)."""
+"""Learning curves for ``bfc-results curves``: per variant (and sensing mode), the mean over
+runs of the logged score, smoothed by a trailing moving average, with a 95 % t band over runs.
+
+- A point is drawn only where its trailing window is full: the first generations' averages of
+  1, 2, 3 ... episodes are noise (a spike at generation 0). A run shorter than 4 windows gets
+  a window of a quarter of its length, and the axis label says which window was used.
+- The band is clipped at 0: the team score G cannot be negative.
+- Every line has its own colour and line style (11 colours, 4 styles), so neighbours in
+  Table 1 order (stepwise_ens, stepwise) stay apart; the legend sits outside the axes.
+- Optional paper marks: the paper's converged score ± its 1.96 SE at the final generation.
+- The file format follows the extension: .png, .pdf or .svg (vector).
+"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from bfc.coordinator.critics import table_rank
+from bfc.coordinator.critics import VARIANTS, table_rank
+from bfc.coordinator.results.stats import t_band
 from bfc.coordinator.store.queries import ResultsReader
+
+FORMATS = {".png": "png", ".pdf": "pdf", ".svg": "svg"}
+#: tab10 and black: 11 distinguishable colours, one per Table 1 row
+COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
+           "#7f7f7f", "#bcbd22", "#17becf", "#000000"]
+LINE_STYLES = ["-", "--", "-.", ":"]
+
+
+@dataclass
+class Curve:
+    variant: str
+    sensing: str
+    label: str
+    runs: int
+    generations: np.ndarray  #: x of the points drawn (full windows only)
+    mean: np.ndarray
+    low: np.ndarray | None  #: band, clipped at 0; None for one run
+    high: np.ndarray | None
+    colour: str = ""
+    style: str = "-"
+
+
+def figure_format(out: Path) -> str:
+    """The matplotlib format for ``out``'s extension; ValueError for another."""
+    try:
+        return FORMATS[out.suffix.lower()]
+    except KeyError:
+        raise ValueError(
+            f"cannot tell the format of {out.name!r}: use .png, .pdf or .svg"
+        ) from None
 
 
 def smooth(values: np.ndarray, window: int) -> np.ndarray:
@@ -23,45 +65,76 @@ def smooth(values: np.ndarray, window: int) -> np.ndarray:
     return (cumulative - shifted) / counts
 
 
+def effective_window(window: int, length: int) -> int:
+    """``window``, or a quarter of the run for runs shorter than 4 windows (at least 1)."""
+    return window if length >= 4 * window else max(1, min(window, length // 4))
+
+
+def curve_data(db: ResultsReader, window: int = 100, variants: list[str] | None = None
+               ) -> tuple[list[Curve], int]:
+    """The curves to draw (Table 1 order, styled) and the window used."""
+    pairs = [pair for pair in db.completed_groups() if variants is None or pair[0] in variants]
+    pairs.sort(key=lambda pair: (table_rank(pair[0]), pair))
+    several_modes = len({sensing for _, sensing in pairs}) > 1
+    matrices = [(pair, db.score_matrix(*pair)) for pair in pairs]
+    matrices = [(pair, matrix) for pair, matrix in matrices if matrix.size]
+    if not matrices:
+        return [], window
+    used = effective_window(window, min(matrix.shape[1] for _, matrix in matrices))
+    curves = []
+    for index, ((variant, sensing), matrix) in enumerate(matrices):
+        smoothed = smooth(matrix, used)[:, used - 1:]
+        mean = smoothed.mean(axis=0)
+        half = t_band(smoothed)
+        label = f"{variant} ({sensing})" if several_modes else variant
+        curves.append(Curve(
+            variant, sensing, f"{label}, n={matrix.shape[0]}", matrix.shape[0],
+            np.arange(used - 1, matrix.shape[1]), mean,
+            None if half is None else np.maximum(mean - half, 0.0),
+            None if half is None else mean + half,
+            COLOURS[index % len(COLOURS)], LINE_STYLES[index % len(LINE_STYLES)],
+        ))
+    return curves, used
+
+
 def plot_curves(
-    db: ResultsReader, out: Path, window: int = 100, title: str | None = None
+    db: ResultsReader, out: Path, window: int = 100, title: str | None = None,
+    variants: list[str] | None = None, paper_marks: bool = False,
 ) -> list[str]:
-    """Write the figure to ``out`` (PNG); returns the labels drawn."""
+    """Write the figure to ``out`` (format from its extension); returns the labels drawn.
+    Nothing is written when there is nothing to plot."""
+    file_format = figure_format(out)
+    curves, used = curve_data(db, window, variants)
+    if not curves:
+        return []
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    pairs = db.completed_groups()
-    pairs.sort(key=lambda pair: (table_rank(pair[0]), pair))
-    several_modes = len({sensing for _, sensing in pairs}) > 1
-    figure, axes = plt.subplots(figsize=(11, 6.5), dpi=120)
-    colours = plt.get_cmap("tab20")
-    labels = []
-    for index, (variant, sensing) in enumerate(pairs):
-        matrix = smooth(db.score_matrix(variant, sensing), window)
-        if matrix.size == 0:
-            continue
-        mean = matrix.mean(axis=0)
-        runs = matrix.shape[0]
-        half = 1.96 * matrix.std(axis=0, ddof=1) / np.sqrt(runs) if runs > 1 else None
-        label = f"{variant} ({sensing})" if several_modes else variant
-        label += f", n={runs}"
-        generations = np.arange(matrix.shape[1])
-        colour = colours(index % 20)
-        axes.plot(generations, mean, label=label, color=colour, linewidth=1.4)
-        if half is not None:
-            axes.fill_between(
-                generations, mean - half, mean + half, color=colour, alpha=0.15, linewidth=0
-            )
-        labels.append(label)
+    figure, axes = plt.subplots(figsize=(8.0, 4.2), dpi=150)
+    for curve in curves:
+        axes.plot(curve.generations, curve.mean, label=curve.label, color=curve.colour,
+                  linestyle=curve.style, linewidth=1.3)
+        if curve.low is not None:
+            axes.fill_between(curve.generations, curve.low, curve.high, color=curve.colour,
+                              alpha=0.12, linewidth=0)
+        spec = VARIANTS.get(curve.variant)
+        if paper_marks and spec is not None and spec.paper_score is not None:
+            mean, half = spec.paper_score
+            axes.errorbar([curve.generations[-1]], [mean], yerr=[half], color=curve.colour,
+                          marker="D", markersize=4, capsize=3, linewidth=1)
     axes.set_xlabel("generation")
-    axes.set_ylabel(f"logged score G (moving average of {window} generations)")
-    axes.set_title(title or "Learning curves: mean over runs, 95 % band (1.96 x SE)")
+    axes.set_ylabel(f"logged score G\n(moving average of {used} generations)", fontsize=9)
+    subtitle = "mean over runs, 95 % t band"
+    if paper_marks:
+        subtitle += "; ◆ paper's score ± 1.96 SE (6000 generations)"
+    axes.set_title(title or f"Learning curves: {subtitle}", fontsize=10)
+    axes.set_ylim(bottom=0)
     axes.grid(alpha=0.3)
-    if labels:
-        axes.legend(loc="upper left", fontsize=8, ncol=2 if len(labels) > 8 else 1)
+    axes.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False,
+                handlelength=3.0)
     figure.tight_layout()
-    figure.savefig(out, format="png")
+    figure.savefig(out, format=file_format, bbox_inches="tight")
     plt.close(figure)
-    return labels
+    return [curve.label for curve in curves]

@@ -1,36 +1,52 @@
 """The Table 1 layout of ``bfc-results table`` (SPEC 5), beside the paper's figures.
 
 A run's converged score is the mean logged score over its last 250 generations; a variant's is
-the mean over its completed runs, with a 95 % half-width of 1.96 x sample SD / sqrt(n). The
+the mean over its completed runs of *distinct* seeds (a seed run twice is the same
+deterministic result, counted once: the latest run), with a 95 % t interval (stats.py). The
 second score is the final evaluation: each run's mean G over teams sampled from its final
 distributions, summarised over runs the same way.
+
+Rows are grouped by (variant, sensing, generations). The paper's figure, and whether our
+interval overlaps it, are shown only for rows whose configuration is the paper's (6000
+generations, published sensing); that comparison uses 1.96 SE on our side too, as the paper's
+intervals were made.
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
+from bfc.common.constants import DEFAULT_GENERATIONS
 from bfc.coordinator.critics import VARIANTS, table_rank
+from bfc.coordinator.results.stats import t_interval, z_interval
 from bfc.coordinator.store.queries import ResultsReader
+
+#: the paper's configuration, the only one its Table 1 figures can be compared with
+PAPER_GENERATIONS = DEFAULT_GENERATIONS
+PAPER_SENSING = "published"
 
 
 def mean_and_half_width(values: list[float]) -> tuple[float | None, float | None]:
-    """(mean, 1.96 * sample SD / sqrt(n)); the half-width is None for fewer than 2 values."""
-    if not values:
-        return None, None
-    n = len(values)
-    mean = math.fsum(values) / n
-    if n < 2:
-        return mean, None
-    variance = math.fsum((value - mean) ** 2 for value in values) / (n - 1)
-    return mean, 1.96 * math.sqrt(variance) / math.sqrt(n)
+    """(mean, 1.96 * sample SD / sqrt(n)): the paper's interval (see stats.z_interval)."""
+    return z_interval(values)
+
+
+def distinct_seeds(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One run per seed (the latest, by run id), ordered by seed."""
+    latest: dict[int, dict[str, Any]] = {}
+    for run in sorted(runs, key=lambda run: run["run_id"]):
+        latest[run["seed"]] = run
+    return [latest[seed] for seed in sorted(latest)]
+
+
+def is_paper_configuration(generations: int, sensing: str) -> bool:
+    return generations == PAPER_GENERATIONS and sensing == PAPER_SENSING
 
 
 def table_rows(
     db: ResultsReader, sensing: str | None = None, include_unfinished: bool = False
 ) -> list[dict[str, Any]]:
-    """One dict per (variant, sensing) that has runs, in Table 1 order."""
+    """One dict per (variant, sensing, generations) that has runs, in Table 1 order."""
     summaries = [
         row
         for row in db.run_summaries()
@@ -38,39 +54,46 @@ def table_rows(
         and (sensing is None or row["sensing"] == sensing)
     ]
     evaluations = db.evaluation_means()
-    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    groups: dict[tuple[str, str, int], list[dict[str, Any]]] = {}
     for row in summaries:
-        groups.setdefault((row["variant"], row["sensing"]), []).append(row)
+        key = (row["variant"], row["sensing"], row["generations_planned"])
+        groups.setdefault(key, []).append(row)
     rows = []
-    for (variant, sensing_name), runs in sorted(
+    for (variant, sensing_name, planned), all_runs in sorted(
         groups.items(), key=lambda item: (table_rank(item[0][0]), item[0])
     ):
+        runs = distinct_seeds(all_runs)
         scores = [run["converged_score"] for run in runs if run["converged_score"] is not None]
         evaluated = [evaluations[run["run_id"]] for run in runs if run["run_id"] in evaluations]
-        converged_mean, converged_ci95 = mean_and_half_width(scores)
-        evaluation_mean, evaluation_ci95 = mean_and_half_width(evaluated)
-        paper_row, (paper_mean, paper_ci95) = None, (None, None)
+        converged_mean, converged_t = t_interval(scores)
+        _, converged_z = z_interval(scores)
+        evaluation_mean, evaluation_t = t_interval(evaluated)
         spec = VARIANTS.get(variant)
-        if spec is not None and spec.paper_score is not None:
-            paper_row, (paper_mean, paper_ci95) = spec.paper_row, spec.paper_score
+        paper_row = spec.paper_row if spec is not None else None
+        comparable = is_paper_configuration(planned, sensing_name)
+        paper_mean, paper_ci95 = None, None
+        if comparable and spec is not None and spec.paper_score is not None:
+            paper_mean, paper_ci95 = spec.paper_score
         rows.append(
             {
                 "variant": variant,
                 "paper_row": paper_row,
                 "sensing": sensing_name,
+                "generations": planned,
                 "runs": len(runs),
-                "seeds": sorted(run["seed"] for run in runs),
-                "generations": min(run["generations"] for run in runs),
+                "seeds": [run["seed"] for run in runs],
+                "duplicate_runs_ignored": len(all_runs) - len(runs),
                 "converged_mean": converged_mean,
-                "converged_ci95": converged_ci95,
+                "converged_ci95": converged_t,
+                "converged_ci95_method": "t",
+                "converged_se196": converged_z,
                 "evaluation_runs": len(evaluated),
                 "evaluation_mean": evaluation_mean,
-                "evaluation_ci95": evaluation_ci95,
+                "evaluation_ci95": evaluation_t,
+                "paper_configuration": comparable,
                 "paper_mean": paper_mean,
                 "paper_ci95": paper_ci95,
-                "agrees_with_paper": _overlap(
-                    converged_mean, converged_ci95, paper_mean, paper_ci95
-                ),
+                "agrees_with_paper": _overlap(converged_mean, converged_z, paper_mean, paper_ci95),
             }
         )
     return rows
@@ -79,7 +102,7 @@ def table_rows(
 def _overlap(
     mean: float | None, half: float | None, paper_mean: float | None, paper_half: float | None
 ) -> bool | None:
-    """Do the two 95 % intervals overlap? None when either is missing."""
+    """Do the two 1.96 SE intervals overlap? None when either is missing."""
     if mean is None or half is None or paper_mean is None or paper_half is None:
         return None
     return abs(mean - paper_mean) <= half + paper_half
@@ -93,19 +116,30 @@ def format_interval(mean: float | None, half: float | None, digits: int = 2) -> 
     return f"{mean:.{digits}f} ± {half:.{digits}f}"
 
 
+def paper_cells(row: dict[str, Any]) -> tuple[str, str]:
+    """The paper and overlap cells: blank unless the row has the paper's configuration."""
+    if not row["paper_configuration"]:
+        return "(not the paper's config)", "-"
+    overlap = {True: "yes", False: "no", None: "-"}[row["agrees_with_paper"]]
+    ours = format_interval(row["converged_mean"], row["converged_se196"])
+    paper = format_interval(row["paper_mean"], row["paper_ci95"])
+    return paper, overlap if row["agrees_with_paper"] is None else f"{overlap} ({ours})"
+
+
 def markdown(rows: list[dict[str, Any]]) -> str:
     """The table as GitHub Markdown."""
     lines = [
-        "| variant | paper row | sensing | runs | converged score | final evaluation | paper |"
-        " overlap |",
-        "|---|---|---|---:|---:|---:|---:|:---:|",
+        "| variant | paper row | sensing | generations | runs | converged (± 95 % t) "
+        "| final evaluation (± 95 % t) | paper (± 1.96 SE) | overlap (ours ± 1.96 SE) |",
+        "|---|---|---|---:|---:|---:|---:|---:|:---:|",
     ]
     for row in rows:
-        overlap = {True: "yes", False: "no", None: "-"}[row["agrees_with_paper"]]
+        paper, overlap = paper_cells(row)
         lines.append(
-            f"| `{row['variant']}` | {row['paper_row'] or '-'} | {row['sensing']} | {row['runs']} "
+            f"| `{row['variant']}` | {row['paper_row'] or '-'} | {row['sensing']} "
+            f"| {row['generations']} | {row['runs']} "
             f"| {format_interval(row['converged_mean'], row['converged_ci95'])} "
             f"| {format_interval(row['evaluation_mean'], row['evaluation_ci95'])} "
-            f"| {format_interval(row['paper_mean'], row['paper_ci95'])} | {overlap} |"
+            f"| {paper} | {overlap} |"
         )
     return "\n".join(lines) + "\n"

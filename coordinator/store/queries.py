@@ -8,6 +8,7 @@ holds the SQL; the results package only formats what it returns.
 
 from __future__ import annotations
 
+import json
 import sqlite3
 from pathlib import Path
 from typing import Any
@@ -67,6 +68,23 @@ class ResultsReader:
         """One dict per run: ids, variant, seed, status, generations done and converged score
         (the mean logged score over the last 250 generations, or over those that exist)."""
         return run_summaries(self.db)
+
+    def experiment_provenance(self) -> dict[str, dict[str, Any]]:
+        """experiment id -> its code version, host, command and environment (the versions of
+        Python and the key packages, and the machine; None for databases from before
+        schema 2)."""
+        columns = {column.name for column in self.db["experiments"].columns}
+        environment = "environment" if "environment" in columns else "null as environment"
+        found = {}
+        for row in self.db.query(
+                f"select id, code_version, host, command, {environment} from experiments"):
+            found[row["id"]] = {
+                "code_version": row["code_version"],
+                "host": row["host"],
+                "command": row["command"],
+                "environment": json.loads(row["environment"]) if row["environment"] else None,
+            }
+        return found
 
     def generation_rows(self, run_id: int) -> list[dict[str, Any]]:
         """Every column of the run's generations rows, in generation order."""
