@@ -75,10 +75,17 @@ def serve(settings: ServeSettings, make_runs, code_version: str) -> int:
         store.create_experiment(" ".join(sys.argv), code_version, socket.gethostname(),
                                 environment_record())
 
+    runs: list = []
     try:
         runs = make_runs(store, begin)
         store.flush()
         return _serve_runs(settings, session, store, experiment_id, runs)
+    except KeyboardInterrupt:  # before the stop handlers are installed (start-up, warm-up)
+        if not runs:  # stopped while the runs were being set up (their critics compile)
+            if not store.interrupt_new_runs():
+                typer.echo("stopped before any run was created", err=True)
+                return 130
+        return _interrupted(settings, store, runs)
     finally:
         session.close()
         db.close()
@@ -112,10 +119,7 @@ def _serve_runs(settings: ServeSettings, session, store, experiment_id: str, run
         # The local workers import and load their rollout kernel while this process loads the
         # critics' and CEM's kernels: the two start-ups overlap instead of adding up.
         pool.start()
-        try:
-            warm_up_with_status([run.config.variant for run in runs], not settings.quiet)
-        except KeyboardInterrupt:
-            return _interrupted(settings, store, runs)
+        warm_up_with_status([run.config.variant for run in runs], not settings.quiet)
         ids = [run.run_id for run in runs]
         display = ProgressDisplay(
             runs,

@@ -276,6 +276,14 @@ class ResultsStore:
                 found.append((int(row["id"]), row["status"]))
         return found
 
+    def interrupt_new_runs(self) -> int:
+        """Mark this experiment's running runs interrupted (stopped while being set up);
+        returns how many."""
+        self._write(lambda: self.db.execute(
+            "update runs set status = 'interrupted', updated_at = ? where experiment_id = ? "
+            "and status = 'running'", [now_text(), self.experiment_id]))
+        return self.db.execute("select changes()").fetchone()[0]
+
     # -- resume -------------------------------------------------------------------------------
 
     def unfinished_runs(self) -> list[tuple[int, str, bytes | None]]:
