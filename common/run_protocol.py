@@ -69,6 +69,7 @@ class RunReport:
     rows: list[list[Any]] = field(default_factory=list)
     evaluation: list[Any] | None = None  #: [episodes, mean_return, sd_return]
     checkpoint: list[Any] | None = None  #: [step, state bytes]
+    final_state: list[Any] | None = None  #: [step, final distributions bytes] (completed)
 
 
 def encode_lease(experiment: str, runs: list[LeasedRun], finished: bool) -> bytes:
@@ -101,7 +102,8 @@ def encode_report(experiment: str, member_id: str, rate: float, runs: list[RunRe
     return pack(experiment, "run_report", member_id=member_id, rate=float(rate), events=events,
                 runs=[{"run_id": r.run_id, "lease": r.lease, "status": r.status,
                        "generations_done": r.generations_done, "rows": r.rows,
-                       "evaluation": r.evaluation, "checkpoint": r.checkpoint} for r in runs])
+                       "evaluation": r.evaluation, "checkpoint": r.checkpoint,
+                       "final_state": r.final_state} for r in runs])
 
 
 def decode_report(body: dict[str, Any]) -> tuple[str, float, list[RunReport], list[list[Any]]]:
@@ -134,8 +136,14 @@ def decode_report(body: dict[str, Any]) -> tuple[str, float, list[RunReport], li
                 isinstance(checkpoint, list) and len(checkpoint) == 2
                 and isinstance(checkpoint[0], int) and isinstance(checkpoint[1], bytes)):
             raise ProtocolError("field 'checkpoint' must be [step, bytes]")
+        final_state = item.get("final_state")
+        if final_state is not None and not (
+                isinstance(final_state, list) and len(final_state) == 2
+                and isinstance(final_state[0], int) and isinstance(final_state[1], bytes)):
+            raise ProtocolError("field 'final_state' must be [step, bytes]")
         reports.append(RunReport(_int(item, "run_id"), _str(item, "lease"), status,
-                                 _int(item, "generations_done"), rows, evaluation, checkpoint))
+                                 _int(item, "generations_done"), rows, evaluation, checkpoint,
+                                 final_state))
     events = _list(body, "events")
     for event in events:
         if not (isinstance(event, list) and len(event) == 4 and isinstance(event[0], str)):

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+import json
 import logging
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -14,17 +14,16 @@ import typer
 from bfc.common.constants import DEFAULT_GENERATIONS
 from bfc.common.domain import SENSING_MODES, sensing_code
 from bfc.common.endpoints import validate_endpoint
-from bfc.common.errors import BfcError, ConfigurationError
+from bfc.common.errors import ConfigurationError
 from bfc.coordinator import serving
 from bfc.coordinator.critics import paper_variant_names, variant_names
 from bfc.coordinator.critics.registry import unknown_variant_message
 from bfc.coordinator.records import RunConfig
-from bfc.coordinator.serving import ServeSettings
+from bfc.coordinator.serving import NothingToDo, ServeSettings, exit_with
 
 app = typer.Typer(
     help="Run the bootstrapped fitness critics experiment: coordinator with local workers.",
     no_args_is_help=True,
-    add_completion=False,
 )
 log = logging.getLogger("bfc.coordinator")
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
@@ -53,6 +52,28 @@ def code_version() -> str:
     except (OSError, subprocess.SubprocessError):
         return release  # not a checkout, or no git: the release is all we know
     return f"{release}+g{commit}" + (".dirty" if changes else "")
+
+
+def version_callback(program: str):
+    """A ``--version`` option for ``program`` (all three commands share it)."""
+
+    def show(value: bool) -> None:
+        if value:
+            typer.echo(f"{program} {code_version()}")
+            raise typer.Exit(0)
+
+    return show
+
+
+@app.callback()
+def _main(
+    version: Annotated[
+        bool,
+        typer.Option("--version", is_eager=True, callback=version_callback("bfc-coordinator"),
+                     help="Print the version (release and git commit) and exit."),
+    ] = False,
+) -> None:
+    """Run the bootstrapped fitness critics experiment: coordinator with local workers."""
 
 
 def parse_variants(values: list[str]) -> list[str]:
@@ -198,9 +219,15 @@ def start(
     apply_threads: ApplyThreadsOption = None,
     max_active_runs: MaxActiveOption = None,
     quiet: QuietOption = False,
+    again: Annotated[
+        bool,
+        typer.Option(help="Run every asked-for run anew, even those already in the database."),
+    ] = False,
 ) -> None:
     """Start runs and serve them until they complete (Ctrl-C stops cleanly, keeping results;
-    `bfc-coordinator resume` continues)."""
+    `bfc-coordinator resume` continues). A run already completed in the database with the
+    same configuration and seed is skipped (results are deterministic), an unfinished one is
+    continued; --again runs them anew."""
     variants = parse_variants(variant)
     try:
         sensing_value = sensing_code(sensing)
@@ -223,16 +250,12 @@ def start(
     ]
     _setup_logging(quiet)
 
-    def create(db):
-        from bfc.coordinator.store.results_store import ResultsStore
+    def create(store, begin) -> list[int]:
+        from bfc.coordinator.plan import plan_runs
 
-        experiment_id = serving.new_experiment_id()
-        store = ResultsStore(db, experiment_id)
-        store.create_experiment(serving.command_line(), code_version(), socket.gethostname())
-        run_ids = store.create_runs(((c, sensing) for c in configs), code_version())
-        return experiment_id, store, run_ids, variants
+        return plan_runs(store, begin, configs, sensing, again, code_version(), quiet)
 
-    _exit_with(lambda: serving.serve_first(settings, create))
+    exit_with(lambda: serving.serve_first(settings, create, code_version()))
 
 
 @app.command()
@@ -259,22 +282,22 @@ def resume(
     )
     _setup_logging(quiet)
 
-    def load(db_handle):
-        from bfc.coordinator.store.results_store import ResultsStore
-
-        probe = ResultsStore(db_handle, "")
-        run_ids = probe.unfinished_run_ids()
+    def load(store, begin) -> list[int]:
+        run_ids = store.unfinished_run_ids()
         if not run_ids:
-            raise NothingToResume(f"every run in {db} is finished; nothing to resume")
+            raise NothingToDo(f"every run in {db} is finished; nothing to resume")
         # The experiment keeps its id, so processes that joined it find it again.
-        experiment_id = probe.experiment_of(run_ids[-1]) or serving.new_experiment_id()
-        store = ResultsStore(db_handle, experiment_id)
+        reused = store.experiment_of(run_ids[-1])
+        if reused is None:
+            begin()
+        else:
+            store.experiment_id = reused
         for run_id in run_ids:
-            store.add_event("resumed", run_id=run_id)
+            store.add_event("resumed", "from its latest checkpoint", run_id=run_id)
             store.set_status(run_id, "running")
-        return experiment_id, store, run_ids, probe.variants_of(run_ids)
+        return run_ids
 
-    _exit_with(lambda: serving.serve_first(settings, load))
+    exit_with(lambda: serving.serve_first(settings, load, code_version()))
 
 
 @app.command()
@@ -300,28 +323,15 @@ def join(
     settings = _settings(workers, 0, connect, Path("-"), zenoh_config, deadline,
                          checkpoint_seconds, quiet, 1, apply_threads, max_active_runs)
     _setup_logging(quiet)
-    _exit_with(lambda: serving.serve_joined(settings, connect, experiment))
+    exit_with(lambda: serving.serve_joined(settings, connect, experiment))
 
-
-NothingToResume = serving.NothingToResume
-
-
-def _exit_with(serve) -> None:
-    try:
-        code = serve()
-    except NothingToResume as error:
-        typer.echo(str(error), err=True)
-        raise typer.Exit(0) from None
-    except BfcError as error:
-        typer.echo(f"error: {error}", err=True)
-        raise typer.Exit(2) from None
-    raise typer.Exit(code)
 
 
 @app.command()
 def status(
     connect: Annotated[str, typer.Option(help="Coordinator endpoint.")] = DEFAULT_LISTEN,
     timeout: Annotated[float, typer.Option(min=0.1, help="Seconds to wait.")] = 3.0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
     """Ask a running coordinator for its progress."""
     from bfc.coordinator.service.transport import query_status
@@ -335,25 +345,45 @@ def status(
     except ConfigurationError as error:
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(1) from None
-    found = bool(answers)
-    for body in answers:
-        runs_list = body.get("runs", [])
-        done = sum(run[1] for run in runs_list)
-        total = sum(run[2] for run in runs_list)
+    experiments = [_status_body(body) for body in answers]
+    if as_json:
+        typer.echo(json.dumps(experiments, indent=2))
+    for body in [] if as_json else experiments:
         typer.echo(
-            f"experiment {body['exp']}: {len(runs_list)} run(s), "
-            f"{done}/{total} generations, {body.get('local_threads', 0)} local and "
-            f"{body.get('workers', 0)} remote worker(s)"
+            f"experiment {body['experiment']}: {len(body['runs'])} run(s), "
+            f"{body['generations_done']}/{body['generations']} generations, "
+            f"{body['local_threads']} local and {body['workers']} remote worker(s)"
         )
-        for member in body.get("members", []):
+        for member in body["members"]:
             typer.echo(f"  coordinator process {member.get('id')}: runs "
                        f"{', '.join(map(str, member.get('runs', []))) or '-'}, "
                        f"{member.get('rate', 0.0):.0f} gen/s")
-        for run_id, run_done, run_total in runs_list:
-            typer.echo(f"  run {run_id}: {run_done}/{run_total}")
-    if not found:
+        for run in body["runs"]:
+            typer.echo(f"  run {run['run_id']}: {run['variant'] or '?'} seed "
+                       f"{'?' if run['seed'] is None else run['seed']}, "
+                       f"{run['done']}/{run['generations']}")
+    if not experiments:
         typer.echo(f"no coordinator answered at {connect}", err=True)
         raise typer.Exit(1)
+
+
+def _status_body(body: dict) -> dict:
+    """A status answer as plain JSON; runs are [id, done, total(, variant, seed)]."""
+    runs = []
+    for entry in body.get("runs", []):
+        run_id, done, total = entry[:3]
+        variant_name, seed = (entry[3], entry[4]) if len(entry) >= 5 else (None, None)
+        runs.append({"run_id": run_id, "variant": variant_name, "seed": seed, "done": done,
+                     "generations": total})
+    return {
+        "experiment": body.get("exp"),
+        "workers": body.get("workers", 0),
+        "local_threads": body.get("local_threads", 0),
+        "generations_done": sum(run["done"] for run in runs),
+        "generations": sum(run["generations"] for run in runs),
+        "runs": runs,
+        "members": body.get("members", []),
+    }
 
 
 def _setup_logging(quiet: bool) -> None:

@@ -13,7 +13,9 @@ import os
 import signal
 import socket
 import sys
+import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -64,34 +66,95 @@ def default_max_active_runs(threads: int) -> int:
     return max(2, min(4 * threads, available // 2 // RUN_MEMORY_BYTES))
 
 
-class NothingToResume(BfcError):
-    """resume found no unfinished run."""
+class NothingToDo(BfcError):
+    """Every asked-for run is already complete (or resume found no unfinished run)."""
 
 
-def serve_first(settings: ServeSettings, prepare) -> int:
-    """Serve as an experiment's first coordinator. ``prepare(db)`` creates or
-    finds the runs: it returns (experiment id, store, run ids, variants)."""
-    from bfc.coordinator.progress import ProgressDisplay
-    from bfc.coordinator.run import warm_up
+NothingToResume = NothingToDo
+
+
+def exit_with(serve: Callable[[], int]) -> None:
+    try:
+        code = serve()
+    except NothingToDo as error:
+        typer.echo(str(error), err=True)
+        raise typer.Exit(0) from None
+    except BfcError as error:
+        typer.echo(f"error: {error}", err=True)
+        raise typer.Exit(2) from None
+    raise typer.Exit(code)
+
+
+def serve_first(settings: ServeSettings, prepare, code_version: str) -> int:
+    """Serve as an experiment's first coordinator. ``prepare(store, begin)`` returns the ids
+    of the runs to serve; it calls ``begin()`` (which records the experiment) before writing
+    anything, or raises NothingToDo.
+
+    The order matters to what a failure leaves behind: the database is opened, then the Zenoh
+    port is bound, and only then are rows written, so a port clash leaves no phantom run. From
+    the moment runs exist, Ctrl-C (also while the kernels compile) marks every unfinished run
+    ``interrupted`` and says how to continue."""
+    from bfc.coordinator.environment import environment_record
+    from bfc.coordinator.service.transport import coordinator_config, open_session
+    from bfc.coordinator.store.results_store import ResultsStore, open_database
+
+    # A short busy timeout keeps a reader's lock from stalling the service loop; a locked
+    # flush keeps its rows and is retried (store/results_store.py).
+    db = open_database(settings.db, busy_timeout_seconds=1.0)
+    try:
+        session = open_session(
+            coordinator_config(settings.listen, settings.zenoh_config), settings.listen
+        )
+    except BaseException:
+        db.close()
+        raise
+    store = ResultsStore(db, new_experiment_id())
+
+    def begin() -> None:
+        store.create_experiment(command_line(), code_version, socket.gethostname(),
+                                environment_record())
+
+    run_ids: list[int] = []
+    try:
+        run_ids = prepare(store, begin)
+        store.flush()
+        return _serve_runs(settings, session, store, run_ids)
+    except KeyboardInterrupt:  # before the stop handlers are installed (start-up, warm-up)
+        if not run_ids:  # stopped while the runs were being set up
+            if not store.interrupt_new_runs():
+                typer.echo("stopped before any run was created", err=True)
+                return 130
+        return _interrupted(settings, store, run_ids)
+    finally:
+        session.close()
+        db.close()
+
+
+def _interrupted(settings: ServeSettings, store, run_ids: list[int]) -> int:
+    for run_id in store.unfinished_ids(run_ids):
+        store.set_status(run_id, "interrupted")
+    store.flush()
+    typer.echo(
+        f"stopped; results so far are in {settings.db}; continue with "
+        f"`bfc-coordinator resume --db {settings.db}`",
+        err=True,
+    )
+    return 130
+
+
+def _serve_runs(settings: ServeSettings, session, store, run_ids: list[int]) -> int:
+    from bfc.coordinator.progress import ProgressDisplay, warm_up_with_status
     from bfc.coordinator.service.loop import Coordinator
     from bfc.coordinator.service.options import ServiceOptions
     from bfc.coordinator.service.owner import Owner, OwnerSource
-    from bfc.coordinator.service.transport import coordinator_config, open_session
     from bfc.coordinator.service.worker_processes import (
         LocalWorkers,
         MemberProcesses,
         connect_endpoint,
     )
-    from bfc.coordinator.store.results_store import open_database
+    from bfc.coordinator.store.queries import recent_mean_score
 
-    # A short busy timeout keeps a reader's lock from stalling the service loop; a locked
-    # flush keeps its rows and is retried (store/results_store.py).
-    db = open_database(settings.db, busy_timeout_seconds=1.0)
-    experiment_id, store, run_ids, variants = prepare(db)
-    store.flush()
-    session = open_session(
-        coordinator_config(settings.listen, settings.zenoh_config), settings.listen
-    )
+    experiment_id = store.experiment_id
     connect = connect_endpoint(settings.listen)
     workers = LocalWorkers(settings.worker_processes, connect, experiment_id)
     members = MemberProcesses(settings.procs - 1, connect, experiment_id, settings)
@@ -100,15 +163,11 @@ def serve_first(settings: ServeSettings, prepare) -> int:
         # Local processes import and load their kernels while this one loads its own.
         workers.start()
         members.start()
-        if not settings.quiet:
-            typer.echo(
-                "preparing kernels (compiled on first use, then loaded from numba's cache)",
-                err=True,
-            )
-        warm_up(variants)
+        warm_up_with_status(store.variants_of(run_ids), not settings.quiet)
         display = ProgressDisplay(
-            run_ids, sum(source.total.values()), enabled=not settings.quiet,
+            run_ids, sum(source.total.values()), source.baseline, enabled=not settings.quiet,
             experiment_id=experiment_id, listen=settings.listen, db_path=settings.db,
+            recent_score=lambda: recent_mean_score(store.db, run_ids),
         )
         options = ServiceOptions(
             deadline_seconds=settings.deadline,
@@ -117,29 +176,27 @@ def serve_first(settings: ServeSettings, prepare) -> int:
             local_threads=settings.workers,
             max_active_runs=settings.max_active_runs,
         )
-        coordinator = Coordinator(
-            session, experiment_id, source, store, options,
-            on_progress=lambda progress: (workers.watch(), members.watch(),
-                                          display.update(progress)),
-            owner=Owner(experiment_id, source, store),
-        )
+
+        def on_progress(progress) -> None:
+            workers.watch()
+            members.watch()
+            display.update(progress)
+
+        coordinator = Coordinator(session, experiment_id, source, store, options,
+                                  on_progress=on_progress,
+                                  owner=Owner(experiment_id, source, store))
         previous = install_stop_handlers(coordinator.stop_requested.set)
         try:
             with display:
                 completed = coordinator.serve()
+        except KeyboardInterrupt:  # a second Ctrl-C while stopping
+            completed = False
         finally:
             restore_handlers(previous)
         if not completed:
-            for run_id in store.unfinished_ids(run_ids):
-                store.set_status(run_id, "interrupted")
-            store.flush()
-            typer.echo(
-                f"stopped; results so far are in {settings.db}; continue with "
-                f"`bfc-coordinator resume --db {settings.db}`",
-                err=True,
-            )
-            return 130
+            return _interrupted(settings, store, run_ids)
         store.flush()
+        _compact(store, settings.quiet)
         display.summary(settings.db)
         failed = store.failed_ids(run_ids)
         if failed:
@@ -153,8 +210,19 @@ def serve_first(settings: ServeSettings, prepare) -> int:
     finally:
         members.stop()
         workers.stop()
-        session.close()
-        db.close()
+
+
+def _compact(store, quiet: bool) -> None:
+    """Give back the space of the checkpoints the completed runs no longer need."""
+    started = time.monotonic()
+    before, after = store.compact()
+    if not quiet and after < before:
+        typer.echo(
+            f"database compacted from {before / 1e6:.1f} MB to {after / 1e6:.1f} MB "
+            f"(completed runs keep their final distributions, not their checkpoints) in "
+            f"{time.monotonic() - started:.1f} s",
+            err=True,
+        )
 
 
 def new_experiment_id() -> str:
@@ -206,8 +274,6 @@ def serve_joined(settings: ServeSettings, connect: str, experiment: str | None) 
 def _wait_for_first(connect: str, settings: ServeSettings, timeout: float = 3600.0):
     """A session with the first coordinator at ``connect``, waiting for it to listen (a
     joined process may start first, or outlive a crash of the first until ``resume``)."""
-    import time
-
     from bfc.common.errors import ConfigurationError
     from bfc.coordinator.service.transport import member_session
 

@@ -26,13 +26,13 @@ from tests.processes import (
 
 pytestmark = pytest.mark.integration
 
-SWEEP = ("--variant", "stepwise,no_critic", "--runs", "2", "--generations", "120",
+SWEEP = ("--variant", "stepwise,no_critic", "--runs", "2", "--generations", "200",
          "--evaluation-episodes", "3")
 #: the first coordinator computes one run at a time on one thread, so the joined ones get work
 FIRST = ("--workers", "1", "--apply-threads", "1", "--max-active-runs", "1",
          "--checkpoint-seconds", "1")
 RUNS = 4
-GENERATIONS = 120
+GENERATIONS = 200
 
 
 @pytest.fixture(scope="module")
@@ -69,6 +69,14 @@ def leased_to(db: Path, pid: int) -> int:
     """Runs leased to the joined process with this pid (its member id holds the pid)."""
     return count(db, "select count(*) from events where kind = 'run_leased' "
                      "and worker_id like ?", (f"%-{pid}-%",))
+
+
+def holds_a_running_run(db: Path, pid: int) -> bool:
+    """The joined process with this pid holds a run that is still running and has been
+    checkpointed (so losing it means computing generations again)."""
+    return count(db, "select count(*) from events e join runs r on r.id = e.run_id "
+                     "join checkpoints c on c.run_id = r.id where e.kind = 'run_leased' "
+                     "and e.worker_id like ? and r.status = 'running'", (f"%-{pid}-%",)) >= 1
 
 
 def assert_complete_and_identical(db: Path, reference: tuple[list, list]) -> None:
@@ -119,9 +127,7 @@ def test_a_lost_joined_process_loses_nothing(tmp_path: Path, reference, fault: s
     victim = start_join(port, tmp_path / "victim.log")
     other = start_join(port, tmp_path / "other.log")
     try:
-        assert wait_for(lambda: leased_to(db, victim.pid) >= 1
-                        and count(db, "select count(*) from checkpoints") >= 2, 120)
-        time.sleep(1.5)  # mid-run, past a checkpoint of its run
+        assert wait_for(lambda: holds_a_running_run(db, victim.pid), 120)
         if fault == "sigkill":
             victim.kill()
         else:

@@ -51,6 +51,7 @@ from bfc.coordinator.service.owner import Owner
 from bfc.coordinator.service.rollout_threads import LOCAL_WORKER_ID, roll_out
 from bfc.coordinator.service.scheduler import Scheduler
 from bfc.coordinator.store import checkpoint
+from bfc.coordinator.store.final_state import dump_final
 from bfc.coordinator.store.results_store import DatabaseLockedError
 
 log = logging.getLogger("bfc.coordinator")
@@ -271,6 +272,8 @@ class Coordinator:
                     self.failed_runs.append(run.run_id)
                 else:
                     self.completed_runs += 1
+                    # What a later command needs of it, in place of its checkpoint.
+                    self.store.add_final_state(run.run_id, run.step, dump_final(run))
                 self._drop(run)
                 self.source.done_with(run)
 
@@ -449,8 +452,10 @@ class Coordinator:
             "status",
             workers=progress.workers,
             local_threads=progress.local_threads,
+            # [id, done, total, variant, seed]: readers of the first three ignore the rest
             runs=[
-                [run_id, progress.done.get(run_id, 0), progress.total[run_id]]
+                [run_id, progress.done.get(run_id, 0), progress.total[run_id],
+                 *self._label(run_id)]
                 for run_id in sorted(progress.total)
             ],
             members=progress.members,
@@ -458,6 +463,14 @@ class Coordinator:
         )
         query.reply(protocol.key_status(self.experiment), body)
         query.drop()
+
+    def _label(self, run_id: int) -> tuple[str, int]:
+        """(variant, seed) of a run, whichever process holds it."""
+        if run_id in self.runs:
+            config = self.runs[run_id].config
+            return config.variant, config.seed
+        labels = getattr(self.source, "labels", {})
+        return labels.get(run_id, ("?", -1))
 
     def _answer_stop(self) -> None:
         """Tell asking workers to stop, for a short grace period."""

@@ -142,6 +142,9 @@ class RemoteStore:
     def add_checkpoint(self, run_id: int, step: int, state: bytes) -> None:
         self._report(run_id).checkpoint = [step, state]
 
+    def add_final_state(self, run_id: int, step: int, state: bytes) -> None:
+        self._report(run_id).final_state = [step, state]
+
     def add_event(self, kind: str, detail: str = "", worker_id: str | None = None,
                   run_id: int | None = None) -> None:
         self._events.append([kind, detail, worker_id or self.member_id, run_id])

@@ -37,6 +37,8 @@ class OwnerSource:
         planned = store.planned_generations(run_ids)
         self.total: dict[int, int] = planned
         self.done: dict[int, int] = store.generations_done(run_ids)
+        self.baseline = sum(self.done.values())  #: generations stored before this process
+        self.labels: dict[int, tuple[str, int]] = store.run_labels(run_ids)
         unfinished = store.unfinished_ids(run_ids)
         self.leases = RunLeases(unfinished)
 
@@ -158,6 +160,8 @@ class Owner:
             self.source.note(run_id, report.generations_done)
         if report.checkpoint is not None:
             self.store.add_checkpoint(run_id, report.checkpoint[0], report.checkpoint[1])
+        if report.final_state is not None:
+            self.store.add_final_state(run_id, report.final_state[0], report.final_state[1])
         if report.evaluation is not None:
             episodes, mean, sd = report.evaluation
             self.store.add_evaluation(run_id, EvaluationRecord(episodes, mean, sd))

@@ -8,6 +8,7 @@ holds the SQL; the results package only formats what it returns.
 
 from __future__ import annotations
 
+import json
 import sqlite3
 from pathlib import Path
 from typing import Any
@@ -68,6 +69,23 @@ class ResultsReader:
         (the mean logged score over the last 250 generations, or over those that exist)."""
         return run_summaries(self.db)
 
+    def experiment_provenance(self) -> dict[str, dict[str, Any]]:
+        """experiment id -> its code version, host, command and environment (the versions of
+        Python and the key packages, and the machine; None for databases from before
+        schema 2)."""
+        columns = {column.name for column in self.db["experiments"].columns}
+        environment = "environment" if "environment" in columns else "null as environment"
+        found = {}
+        for row in self.db.query(
+                f"select id, code_version, host, command, {environment} from experiments"):
+            found[row["id"]] = {
+                "code_version": row["code_version"],
+                "host": row["host"],
+                "command": row["command"],
+                "environment": json.loads(row["environment"]) if row["environment"] else None,
+            }
+        return found
+
     def generation_rows(self, run_id: int) -> list[dict[str, Any]]:
         """Every column of the run's generations rows, in generation order."""
         return [dict(row) for row in self.db.query(
@@ -101,6 +119,24 @@ class ResultsReader:
                     "select generation, score from generations where run_id = ?", [run_id]):
                 matrix[index, row["generation"]] = row["score"]
         return matrix
+
+
+#: generations in the progress display's smoothed score
+RECENT_WINDOW = 100
+
+
+def recent_mean_score(db: sqlite_utils.Database, run_ids: list[int],
+                      window: int = RECENT_WINDOW) -> float | None:
+    """The mean over the given runs of each run's mean logged score over its last ``window``
+    generations (fewer if it has fewer); None before any row."""
+    means = []
+    for run_id in run_ids:
+        row = next(db.query(
+            "select avg(score) as mean from (select score from generations where run_id = ? "
+            "order by generation desc limit ?)", [run_id, window]))
+        if row["mean"] is not None:
+            means.append(row["mean"])
+    return sum(means) / len(means) if means else None
 
 
 def run_summaries(db: sqlite_utils.Database) -> list[dict[str, Any]]:

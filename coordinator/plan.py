@@ -1,0 +1,57 @@
+"""What ``bfc-coordinator start`` does with runs the database already has.
+
+Results are deterministic functions of (configuration, seed), so a completed run of the same
+configuration and seed is never recomputed: it is skipped, and said so. An unfinished one
+(running or interrupted) is continued from its checkpoint, as ``resume`` would. ``--again``
+creates new runs regardless.
+"""
+
+from __future__ import annotations
+
+import typer
+
+from bfc.coordinator.records import RunConfig
+from bfc.coordinator.serving import NothingToDo
+
+
+def plan_runs(store, begin, configs: list[RunConfig], sensing: str, again: bool,
+              code_version: str, quiet: bool) -> list[int]:
+    """The ids of the runs to serve: the unfinished ones of the same configuration (marked
+    running again), then new ones for the configurations never run."""
+    fresh: list[RunConfig] = []
+    continued: list[int] = []
+    skipped: list[str] = []
+    for config in configs:
+        existing = [] if again else store.runs_like(config)
+        completed = [run_id for run_id, status in existing if status == "completed"]
+        unfinished = [run_id for run_id, status in existing
+                      if status in ("running", "interrupted")]
+        if completed:
+            skipped.append(f"{config.variant} seed {config.seed} (run {completed[-1]})")
+        elif unfinished:
+            continued.append(unfinished[-1])
+        else:
+            fresh.append(config)
+    if skipped:
+        typer.echo(
+            f"already completed with the same configuration, skipped (results are "
+            f"deterministic; --again runs them anew): {', '.join(skipped)}",
+            err=True,
+        )
+    if not fresh and not continued:
+        raise NothingToDo("nothing to run: every asked-for run is already completed")
+    begin()
+    if continued:
+        done = store.generations_done(continued)
+        labels = store.run_labels(continued)
+        for run_id in continued:
+            store.add_event("resumed", "from its latest checkpoint (start)", run_id=run_id)
+            store.set_status(run_id, "running")
+        if not quiet:
+            typer.echo(
+                "continuing unfinished run(s) of the same configuration: "
+                + ", ".join(f"{labels[run_id][0]} seed {labels[run_id][1]} (run {run_id}, "
+                            f"{done[run_id]} generations stored)" for run_id in continued),
+                err=True,
+            )
+    return continued + store.create_runs(((config, sensing) for config in fresh), code_version)
