@@ -147,11 +147,10 @@ class Run:
             target_members.append(target_order.T)
             seeds.append(stream_seeds(seed, PURPOSE_EPISODES, step, N_TEAMS))
         if self._has_logging():
-            logging = generator(seed, PURPOSE_LOGGING_TEAM, step - 1)
-            members = logging.integers(0, POPULATION_SIZE, size=2 * N_ROVERS)
+            members, logging_seed = self.logging_draws(step - 1)
             move_members.append(members[None, :N_ROVERS])
             target_members.append(members[None, N_ROVERS:])
-            seeds.append(logging.integers(0, 2**64, size=1, dtype=np.uint64))
+            seeds.append(logging_seed)
         move_populations = self.cem_state.move_policies
         target_populations = self.cem_state.target_policies
         if self._has_evaluation():
@@ -172,6 +171,23 @@ class Run:
             target_members=np.ascontiguousarray(np.concatenate(target_members), dtype=np.int64),
             seeds=np.concatenate(seeds).astype(np.uint64),
         )
+
+    def logging_draws(self, generation: int) -> tuple[np.ndarray, np.ndarray]:
+        """(int64[8] population members: 4 move then 4 target, uint64[1] episode seed) of the
+        logging episode of ``generation``: a pure function of (seed, generation)."""
+        logging = generator(self.config.seed, PURPOSE_LOGGING_TEAM, generation)
+        members = logging.integers(0, POPULATION_SIZE, size=2 * N_ROVERS)
+        return members, logging.integers(0, 2**64, size=1, dtype=np.uint64)
+
+    def logging_team(self) -> tuple[np.ndarray, np.ndarray, int]:
+        """The logging episode of this step (generation step - 1, step >= 1), before
+        :meth:`apply`: (float32[4, 80, 5] move policies, float32[4, 80, 4] target policies,
+        episode seed), exactly as the batch carries them; enough to replay it (replay.py)."""
+        members, seed = self.logging_draws(self.step - 1)
+        rovers = np.arange(N_ROVERS)
+        move = self.cem_state.move_policies[rovers, members[:N_ROVERS]].astype(np.float32)
+        target = self.cem_state.target_policies[rovers, members[N_ROVERS:]].astype(np.float32)
+        return move, target, int(seed[0])
 
     def _shuffle_orders(self, generation: int) -> tuple[np.ndarray, np.ndarray]:
         """int64[4, 50] each: team k of ``generation`` uses member order[i, k] of rover i.

@@ -227,6 +227,12 @@ def curves(
     typer.echo(f"wrote {out} ({len(labels)} curves)")
 
 
+# report, serve, replay and rebuild-db live in cli_report.py
+from bfc.coordinator.results import cli_report  # noqa: E402
+
+cli_report.register(app)
+
+
 def main() -> None:
     app()
 

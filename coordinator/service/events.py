@@ -73,6 +73,9 @@ class ApplyOutcome:
     rollout_error: Exception | None = None
     #: why the apply itself failed: the run cannot go on
     error: Exception | None = None
+    #: (generation, move policies, target policies, seed) of the logging episode the apply
+    #: logged, when that generation is one of those kept for replays (Run.logging_team)
+    logging_team: tuple | None = None
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,7 @@ next batch while the coordinator trains critics.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import queue
 import threading
@@ -209,6 +210,21 @@ class Coordinator:
     def _apply(
         self, run: Run, trajectories: Trajectories, split: Split | None, chained: bool
     ) -> ApplyOutcome:
+        """On a pool thread: :meth:`_apply_step`, keeping the logging team first when its
+        generation is one kept for replays (a copy of 11.5 KB; nothing is computed twice)."""
+        team = None
+        generation = run.step - 1
+        every = self.options.replay_every
+        if generation >= 0 and every > 0 and (
+            generation % every == 0 or generation == run.config.generations - 1
+        ):
+            team = (generation, *run.logging_team())
+        outcome = self._apply_step(run, trajectories, split, chained)
+        return outcome if team is None else dataclasses.replace(outcome, logging_team=team)
+
+    def _apply_step(
+        self, run: Run, trajectories: Trajectories, split: Split | None, chained: bool
+    ) -> ApplyOutcome:
         """On a pool thread: apply, prepare the next batch, and roll it out here when
         ``chained``; else encode it here, off the loop thread, unless local threads take it."""
         try:
@@ -244,7 +260,13 @@ class Coordinator:
         if outcome.record is not None:
             self.store.add_generation(run.run_id, outcome.record, run.generations_done)
             self._last_score[run.run_id] = outcome.record.score
+            if outcome.logging_team is not None:
+                self.store.add_logging_team(run.run_id, *outcome.logging_team)
         if run.finished:
+            if not run.failed:
+                self.store.add_final_distributions(
+                    run.run_id, run.cem_state.move_alpha, run.cem_state.target_alpha
+                )
             if run.evaluation is not None:
                 self.store.add_evaluation(run.run_id, run.evaluation)
             self.store.set_status(run.run_id, "completed")

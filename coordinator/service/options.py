@@ -18,6 +18,8 @@ class ServiceOptions:
     stop_grace_seconds: float = 0.5  #: how long ``stop`` is answered after the last run ends
     #: rollout threads in this process (rollout_threads.py); 0 = remote workers only
     local_threads: int = 0
+    #: keep the logging team of every K-th generation (and of the last) for replays
+    replay_every: int = 100
 
 
 @dataclass

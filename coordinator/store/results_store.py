@@ -120,6 +120,25 @@ def _initial_schema(db: sqlite_utils.Database) -> None:
     )
 
 
+@migration(2, "replays: logging teams every K generations, final distributions")
+def _replay_tables(db: sqlite_utils.Database) -> None:
+    # A logging team is the 4 move and 4 target policies (float32, C order) of one logging
+    # episode and its seed (a uint64, stored as its decimal text: SQLite integers are signed);
+    # with the run's sensing that is the whole episode (bfc.coordinator.results.replay).
+    db["logging_teams"].create(
+        {"run_id": int, "generation": int, "seed": str, "move_policies": bytes,
+         "target_policies": bytes},
+        pk=("run_id", "generation"),
+        foreign_keys=[("run_id", "runs", "id")],
+    )
+    # The final CEM distributions (float64 Dirichlet parameters, C order), for --final replays.
+    db["final_distributions"].create(
+        {"run_id": int, "move_alpha": bytes, "target_alpha": bytes},
+        pk="run_id",
+        foreign_keys=[("run_id", "runs", "id")],
+    )
+
+
 def now_text() -> str:
     return (
         time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime())
@@ -192,6 +211,7 @@ class ResultsStore:
         self._events: list[dict[str, Any]] = []
         self._checkpoints: dict[int, dict[str, Any]] = {}
         self._evaluations: dict[int, dict[str, Any]] = {}
+        self._replay_rows: list[tuple[str, dict[str, Any]]] = []
 
     # -- immediate writes (rare) ------------------------------------------------------------------
 
@@ -270,6 +290,19 @@ class ResultsStore:
     def add_evaluation(self, run_id: int, record: EvaluationRecord) -> None:
         self._evaluations[run_id] = {"run_id": run_id, **asdict(record)}
 
+    def add_logging_team(
+        self, run_id: int, generation: int, move: Any, target: Any, seed: int
+    ) -> None:
+        """The logging team of ``generation`` (Run.logging_team's arrays and seed)."""
+        self._replay_rows.append(("logging_teams", {
+            "run_id": run_id, "generation": generation, "seed": str(seed),
+            "move_policies": move.tobytes(), "target_policies": target.tobytes()}))
+
+    def add_final_distributions(self, run_id: int, move_alpha: Any, target_alpha: Any) -> None:
+        self._replay_rows.append(("final_distributions", {
+            "run_id": run_id, "move_alpha": move_alpha.tobytes(),
+            "target_alpha": target_alpha.tobytes()}))
+
     def add_checkpoint(self, run_id: int, step: int, state: bytes) -> None:
         self._checkpoints[run_id] = {"run_id": run_id, "step": step, "state": state}
 
@@ -298,6 +331,7 @@ class ResultsStore:
             or self._events
             or self._checkpoints
             or self._evaluations
+            or self._replay_rows
         ):
             return
         stamp = now_text()
@@ -313,6 +347,8 @@ class ResultsStore:
                 self.db["checkpoints"].insert({**checkpoint, "created_at": stamp}, replace=True)
             for evaluation in self._evaluations.values():
                 self.db["evaluations"].insert({**evaluation, "created_at": stamp}, replace=True)
+            for table, row in self._replay_rows:
+                self.db[table].insert(row, replace=True)
 
         self._write(write)
         self._generation_rows.clear()
@@ -320,6 +356,7 @@ class ResultsStore:
         self._events.clear()
         self._checkpoints.clear()
         self._evaluations.clear()
+        self._replay_rows.clear()
 
     def _write(self, operation: Callable[[], None]) -> None:
         try:

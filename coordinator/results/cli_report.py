@@ -1,0 +1,142 @@
+"""The page and replay commands of ``bfc-results``: report, serve, replay, rebuild-db.
+
+Registered on cli.py's app by :func:`register`, so that cli.py keeps only its table commands.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from bfc.common.errors import BfcError
+from bfc.coordinator.store.queries import ResultsReader, open_read_only
+
+DbOption = Annotated[Path, typer.Option(help="Results database (SQLite).")]
+WindowOption = Annotated[int, typer.Option(min=1, help="Moving-average window (generations).")]
+
+
+def _open(db: Path) -> ResultsReader:
+    try:
+        return open_read_only(db)
+    except BfcError as error:
+        typer.echo(f"error: {error}", err=True)
+        raise typer.Exit(2) from None
+
+
+def report(
+    out: Annotated[Path, typer.Option(help="HTML file to write.")] = Path("report.html"),
+    db: DbOption = Path("results.db"),
+    window: WindowOption = 100,
+    include_unfinished: Annotated[
+        bool, typer.Option(help="Count runs that are not completed too.")] = False,
+    replay: Annotated[list[Path] | None, typer.Option(
+        help="Also show this replay (a JSON file of `bfc-results replay --out X.json`); "
+        "repeatable.")] = None,
+) -> None:
+    """One self-contained HTML page (inline CSS, SVG and script; no network): the table, the
+    curves with a toggle per variant, each variant's runs, critic F against G and critic
+    error, paired comparisons, replays, and the commands, code versions and machines."""
+    from bfc.coordinator.results import report as results_report
+    from bfc.coordinator.results import report_html
+    from bfc.coordinator.results.replay import read_json
+
+    database = _open(db)
+    page = results_report.gather(database, window, include_unfinished)
+    for path in replay or []:
+        page["replays"].append(read_json(path))
+    out.write_text(report_html.render(page))
+    typer.echo(f"wrote {out} ({out.stat().st_size:,} bytes, {len(page['variants'])} variants, "
+               f"{len(page['replays'])} replays)")
+
+
+def serve(
+    db: DbOption = Path("results.db"),
+    port: Annotated[int, typer.Option(min=0, max=65535, help="TCP port (0: any free).")] = 8765,
+    host: Annotated[str, typer.Option(
+        help="Address to listen on; anything but 127.0.0.1 shows the page to the network."
+    )] = "127.0.0.1",
+    window: WindowOption = 100,
+    rebuild_seconds: Annotated[float, typer.Option(
+        min=1.0, help="Rebuild the page at most this often (while the database changes).")] = 30.0,
+    refresh_seconds: Annotated[float, typer.Option(
+        min=0.5, help="How often the page polls the progress.")] = 5.0,
+) -> None:
+    """The report page, served live (standard library HTTP server, read-only database), with
+    each run's progress and this machine's coordinator and worker processes."""
+    from bfc.coordinator.results.serve import serve as run_server
+
+    _open(db).close()
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        typer.echo(f"warning: listening on {host}: anyone who can reach this machine can read "
+                   "the results page (there is no authentication)", err=True)
+    try:
+        run_server(db, host, port, window, rebuild_seconds, refresh_seconds)
+    except KeyboardInterrupt:
+        typer.echo("stopped")
+
+
+def replay(
+    run_id: Annotated[int, typer.Argument(help="Run id (see `bfc-results runs`).")],
+    out: Annotated[Path, typer.Option(
+        help="episode.gif (one frame per step), .png (a strip of frames), .svg or .json.")],
+    db: DbOption = Path("results.db"),
+    generation: Annotated[int | None, typer.Option(
+        help="Replay this generation's logging episode exactly (default: the last stored).")
+    ] = None,
+    final: Annotated[bool, typer.Option(
+        "--final", help="Sample a team from the run's final distributions instead.")] = False,
+    sample_seed: Annotated[int, typer.Option(
+        min=0, help="With --final: which sample (recorded on the picture).")] = 0,
+) -> None:
+    """Draw one episode of a run: the grid, POIs, rovers and trails, captures, targets."""
+    from bfc.coordinator.results import replay as replays
+    from bfc.coordinator.results import replay_draw
+
+    if final and generation is not None:
+        raise typer.BadParameter("give --generation or --final, not both")
+    database = _open(db)
+    try:
+        shown = (replays.replay_final(database, run_id, sample_seed) if final
+                 else replays.replay_generation(database, run_id, generation))
+    except BfcError as error:
+        typer.echo(f"error: {error}", err=True)
+        raise typer.Exit(1) from None
+    if out.suffix.lower() == ".json":
+        replays.write_json(shown, out)
+    else:
+        try:
+            replay_draw.write(shown.episode, out, shown.title())
+        except ValueError as error:
+            raise typer.BadParameter(str(error), param_hint="--out") from None
+    stored = "" if shown.stored_score is None else f", stored score {shown.stored_score:g}"
+    typer.echo(f"wrote {out}: {shown.title()}, G = {shown.episode.score}{stored}")
+
+
+def rebuild_db(
+    out: Annotated[Path, typer.Option(help="Database to create (must not exist).")],
+    runs: Annotated[Path, typer.Option(help="runs CSV (docs/results/*-runs.csv).")],
+    scores: Annotated[Path, typer.Option(help="scores CSV, may be .gz.")],
+    evaluations: Annotated[Path | None, typer.Option(help="evaluations CSV.")] = None,
+    command: Annotated[str, typer.Option(help="The sweep's command, for the record.")] = "",
+    code_version: Annotated[str, typer.Option(help="The sweep's code version.")] = "",
+    host: Annotated[str, typer.Option(help="The sweep's machine.")] = "",
+) -> None:
+    """A results database rebuilt from a sweep's committed CSVs (scores only: no critic
+    columns, checkpoints or replays)."""
+    from bfc.coordinator.store.csv_import import rebuild
+
+    try:
+        counts = rebuild(out, runs, scores, evaluations, command, code_version, host)
+    except BfcError as error:
+        typer.echo(f"error: {error}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(f"wrote {out}: " + ", ".join(f"{v:,} {k}" for k, v in counts.items()))
+
+
+def register(app: typer.Typer) -> None:
+    app.command()(report)
+    app.command()(serve)
+    app.command()(replay)
+    app.command("rebuild-db")(rebuild_db)

@@ -1,0 +1,159 @@
+"""Pictures of a replay: a GIF (one frame per step), a PNG strip of frames, or an SVG.
+
+Frame t (0..100) shows the state at the start of step t: the 10 x 10 grid, the POIs (green
+squares, numbered by slot), the four rovers (coloured discs) with their last 8 cells as a trail,
+a line from each rover to the cell its current target type points at (P = the POI it senses,
+R1-R3 = its 1st-3rd ranked rover), and a star where a POI was captured at the end of step t-1.
+The GIF and PNG are drawn with Pillow (matplotlib's own dependency); the SVG is plain text.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from bfc.coordinator.results.episode import N_STEPS, Episode
+
+CELL = 40
+MARGIN = 10
+HEADER = 44
+SIZE = 10 * CELL + 2 * MARGIN
+COLOURS = ["#d62728", "#1f77b4", "#ff7f0e", "#9467bd"]
+POI_COLOUR = "#2ca02c"
+TRAIL = 8
+TARGET_NAMES = ["P", "R1", "R2", "R3"]
+_OFFSETS = [(-7, -7), (7, -7), (-7, 7), (7, 7)]  # rovers sharing a cell stay visible
+
+
+def _centre(cell, rover: int | None = None) -> tuple[float, float]:
+    x = MARGIN + cell[1] * CELL + CELL / 2
+    y = HEADER + MARGIN + cell[0] * CELL + CELL / 2
+    if rover is not None:
+        x, y = x + _OFFSETS[rover][0], y + _OFFSETS[rover][1]
+    return x, y
+
+
+def frame_caption(episode: Episode, t: int) -> str:
+    so_far = sum(episode.rewards[:t])
+    return f"step {t}/{N_STEPS}   captured so far {so_far}   G = {episode.score}"
+
+
+def _star(x: float, y: float, r: float) -> list[tuple[float, float]]:
+    import math
+
+    points = []
+    for k in range(10):
+        radius = r if k % 2 == 0 else r * 0.45
+        angle = -math.pi / 2 + k * math.pi / 5
+        points.append((x + radius * math.cos(angle), y + radius * math.sin(angle)))
+    return points
+
+
+def draw_frame(episode: Episode, t: int, title: str = ""):
+    """Frame t as a Pillow image."""
+    from PIL import Image, ImageDraw
+
+    image = Image.new("RGB", (SIZE, SIZE + HEADER), "white")
+    draw = ImageDraw.Draw(image)
+    draw.text((MARGIN, 6), title[:70], fill="black")
+    draw.text((MARGIN, 24), frame_caption(episode, t), fill="#333333")
+    for k in range(11):
+        offset = MARGIN + k * CELL
+        draw.line([(offset, HEADER + MARGIN), (offset, HEADER + MARGIN + 10 * CELL)],
+                  fill="#cccccc")
+        draw.line([(MARGIN, HEADER + offset), (MARGIN + 10 * CELL, HEADER + offset)],
+                  fill="#cccccc")
+    for slot, poi in enumerate(episode.pois[t]):
+        x, y = _centre(poi)
+        draw.rectangle([x - 13, y - 13, x + 13, y + 13], fill="#c7e9c0", outline=POI_COLOUR,
+                       width=2)
+        draw.text((x - 3, y - 6), str(slot), fill=POI_COLOUR)
+    if t >= 1:
+        for _, cell in episode.captures[t - 1]:
+            x, y = _centre(cell)
+            draw.polygon(_star(x, y, 19), fill="#ffd700", outline="#b8860b")
+    for rover in range(4):
+        trail = [_centre(episode.rovers[s][rover], rover) for s in range(max(0, t - TRAIL), t + 1)]
+        if len(trail) > 1:
+            draw.line(trail, fill=COLOURS[rover], width=2)
+        if t < N_STEPS:
+            x, y = _centre(episode.rovers[t][rover], rover)
+            ax, ay = _centre(episode.aims[t][rover])
+            draw.line([(x, y), (ax, ay)], fill=COLOURS[rover], width=1)
+            draw.text((x + 8, y - 16), TARGET_NAMES[episode.targets[t][rover]],
+                      fill=COLOURS[rover])
+        x, y = trail[-1]
+        draw.ellipse([x - 7, y - 7, x + 7, y + 7], fill=COLOURS[rover], outline="black")
+    return image
+
+
+def write_gif(episode: Episode, path: Path, title: str = "", milliseconds: int = 120) -> None:
+    frames = [draw_frame(episode, t, title) for t in range(N_STEPS + 1)]
+    durations = [milliseconds] * N_STEPS + [1500]  # linger on the last frame
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=durations, loop=0,
+                   optimize=True)
+
+
+def write_png_strip(episode: Episode, path: Path, title: str = "", count: int = 6) -> None:
+    """``count`` frames side by side, evenly spaced from step 0 to step 100."""
+    from PIL import Image
+
+    steps = [round(k * N_STEPS / (count - 1)) for k in range(count)]
+    strip = Image.new("RGB", (SIZE * count, SIZE + HEADER), "white")
+    for index, t in enumerate(steps):
+        strip.paste(draw_frame(episode, t, title if index == 0 else ""), (index * SIZE, 0))
+    strip.save(path, format="PNG")
+
+
+def svg_text(episode: Episode, title: str = "") -> str:
+    """The whole episode in one SVG: full trails, every capture (star, step number), the POIs
+    and rovers where the episode ended."""
+    from html import escape
+
+    height = SIZE + HEADER
+    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{SIZE}" height="{height}" '
+             f'viewBox="0 0 {SIZE} {height}" font-family="sans-serif" font-size="12">',
+             f'<rect width="{SIZE}" height="{height}" fill="white"/>',
+             f'<text x="{MARGIN}" y="18">{escape(title)}</text>',
+             f'<text x="{MARGIN}" y="36" fill="#333">100 steps, G = {episode.score}; '
+             'stars: captures (step)</text>']
+    for k in range(11):
+        offset = MARGIN + k * CELL
+        parts.append(f'<line x1="{offset}" y1="{HEADER + MARGIN}" x2="{offset}" '
+                     f'y2="{HEADER + MARGIN + 10 * CELL}" stroke="#ccc"/>')
+        parts.append(f'<line x1="{MARGIN}" y1="{HEADER + offset}" x2="{MARGIN + 10 * CELL}" '
+                     f'y2="{HEADER + offset}" stroke="#ccc"/>')
+    for rover in range(4):
+        points = " ".join(f"{x:.0f},{y:.0f}" for x, y in
+                          (_centre(step[rover], rover) for step in episode.rovers))
+        parts.append(f'<polyline points="{points}" fill="none" stroke="{COLOURS[rover]}" '
+                     'stroke-width="1.5" stroke-opacity="0.5"/>')
+    for t, captured in enumerate(episode.captures):
+        for _, cell in captured:
+            x, y = _centre(cell)
+            star = " ".join(f"{a:.1f},{b:.1f}" for a, b in _star(x, y, 15))
+            parts.append(f'<polygon points="{star}" fill="#ffd700" fill-opacity="0.7" '
+                         f'stroke="#b8860b"><title>step {t}</title></polygon>')
+    for slot, poi in enumerate(episode.pois[-1]):
+        x, y = _centre(poi)
+        parts.append(f'<rect x="{x - 13}" y="{y - 13}" width="26" height="26" fill="#c7e9c0" '
+                     f'stroke="{POI_COLOUR}" stroke-width="2"/><text x="{x - 3}" y="{y + 4}" '
+                     f'fill="{POI_COLOUR}">{slot}</text>')
+    for rover in range(4):
+        x, y = _centre(episode.rovers[-1][rover], rover)
+        parts.append(f'<circle cx="{x}" cy="{y}" r="7" fill="{COLOURS[rover]}" stroke="black">'
+                     f'<title>rover {rover}</title></circle>')
+    parts.append("</svg>")
+    return "\n".join(parts)
+
+
+def write(episode: Episode, path: Path, title: str = "") -> None:
+    """By the file's suffix: .gif, .png (a strip of frames) or .svg."""
+    suffix = path.suffix.lower()
+    if suffix == ".gif":
+        write_gif(episode, path, title)
+    elif suffix == ".png":
+        write_png_strip(episode, path, title)
+    elif suffix == ".svg":
+        path.write_text(svg_text(episode, title))
+    else:
+        raise ValueError(f"cannot write {path.suffix!r}: use .gif, .png, .svg or .json")

@@ -1,0 +1,174 @@
+"""What the HTML report shows, gathered from a results database (``bfc-results report`` and
+``serve``): plain dicts and SVG text, turned into a page by report_html.py.
+
+- the Table 1 rows (table.py) and the learning curves: mean over a variant's runs of the logged
+  score, smoothed over ``window`` generations, with a 95 % band (curves.py's arithmetic);
+- per variant: its runs and seeds, each run's own curve, the critic's F of the logging episode
+  against its G, and the squared critic error (F - G)^2, both means over runs, smoothed;
+- paired comparisons by seed of every variant against the best one (compare.py);
+- the experiments' commands, code versions and machines, the runs' configs;
+- replays: the last stored logging episode of each variant's best run, as animation data.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+import numpy as np
+
+from bfc.common.errors import BfcError
+from bfc.coordinator.critics import table_rank
+from bfc.coordinator.results import compare, svg, table
+from bfc.coordinator.results.curves import smooth
+from bfc.coordinator.results.replay import replay_generation
+from bfc.coordinator.store import report_queries
+from bfc.coordinator.store.queries import ResultsReader
+
+
+def _group_key(variant: str, sensing: str, several: bool) -> str:
+    return f"{variant} ({sensing})" if several else variant
+
+
+def _band(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """Mean over rows (ignoring NaN) and the 1.96 SE half-width (None for one row)."""
+    with np.errstate(all="ignore"):
+        counts = np.sum(np.isfinite(matrix), axis=0)
+        mean = np.nanmean(matrix, axis=0) if matrix.shape[0] else np.zeros(0)
+        if matrix.shape[0] < 2:
+            return mean, None
+        half = 1.96 * np.nanstd(matrix, axis=0, ddof=1) / np.sqrt(np.maximum(counts, 1))
+    return mean, np.where(counts > 1, half, np.nan)
+
+
+def _stack(rows: list[np.ndarray]) -> np.ndarray:
+    length = max((len(row) for row in rows), default=0)
+    matrix = np.full((len(rows), length), np.nan)
+    for index, row in enumerate(rows):
+        matrix[index, :len(row)] = row
+    return matrix
+
+
+def _smooth_rows(matrix: np.ndarray, window: int) -> np.ndarray:
+    """curves.smooth, NaN kept where a run has no row (unfinished runs are shorter)."""
+    missing = ~np.isfinite(matrix)
+    smoothed = smooth(matrix, window)
+    smoothed[missing] = np.nan
+    return smoothed
+
+
+def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = False,
+           replays: bool = True) -> dict[str, Any]:
+    """Everything the page shows, for one database."""
+    summaries = [row for row in reader.run_summaries()
+                 if include_unfinished or row["status"] == "completed"]
+    several = len({row["sensing"] for row in summaries}) > 1
+    evaluations = reader.evaluation_means()
+    replay_sizes = report_queries.replay_bytes(reader)
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for row in summaries:
+        groups.setdefault((row["variant"], row["sensing"]), []).append(row)
+    order = sorted(groups, key=lambda pair: (table_rank(pair[0]), pair))
+    curves, variants = [], []
+    for index, (variant, sensing) in enumerate(order):
+        key = _group_key(variant, sensing, several)
+        colour = svg.PALETTE[index % len(svg.PALETTE)]
+        runs = groups[(variant, sensing)]
+        columns = [report_queries.run_columns(reader, run["run_id"],
+                                              ("score", "critic_f", "critic_error"))
+                   for run in runs]
+        scores = _smooth_rows(_stack([c[0] for c in columns]), window)
+        critic_f = _smooth_rows(_stack([c[1] for c in columns]), window)
+        critic_error = _smooth_rows(_stack([c[2] for c in columns]), window)
+        mean, half = _band(scores)
+        x = np.arange(scores.shape[1])
+        low, high = (None, None) if half is None else (mean - half, mean + half)
+        curves.append(svg.Series(key, f"{key}, n={len(runs)}", x, mean, colour, low, high))
+        run_series = [svg.Series(key, f"run {run['run_id']} (seed {run['seed']})", x,
+                                 scores[i], svg.PALETTE[i % len(svg.PALETTE)], width=1.0)
+                      for i, run in enumerate(runs)]
+        has_critic = bool(np.isfinite(critic_f).any())
+        critic_chart = error_chart = None
+        if has_critic:
+            f_mean, _ = _band(critic_f)
+            critic_chart = svg.line_chart(
+                [svg.Series(key, "G (logged score)", x, mean, "#333333", low, high),
+                 svg.Series(key, "critic F of the logging episode", x, f_mean, colour,
+                            dashed=True)],
+                f"{key}: critic F against G (mean over runs, {window}-generation average)",
+                "generation", "F and G", width=640, height=300)
+            e_mean, _ = _band(critic_error)
+            error_chart = svg.line_chart(
+                [svg.Series(key, "(F - G)^2", x, e_mean, colour)],
+                f"{key}: squared critic error (F - G)^2", "generation",
+                "(F - G)^2 (log scale)", width=640, height=300, log_y=True)
+        best = max(runs, key=lambda run: -math.inf if run["converged_score"] is None
+                   else run["converged_score"])
+        variants.append({
+            "key": key, "variant": variant, "sensing": sensing, "colour": colour,
+            "runs": [{**run, "evaluation": evaluations.get(run["run_id"]),
+                      "replay_bytes": replay_sizes.get(run["run_id"], 0),
+                      "replay_generations": len(report_queries.replay_generations(
+                          reader, run["run_id"]))} for run in runs],
+            "seeds": sorted(run["seed"] for run in runs),
+            "runs_chart": svg.line_chart(run_series, f"{key}: each run's logged score "
+                                         f"({window}-generation average)", "generation",
+                                         "G", width=640, height=300),
+            "critic_chart": critic_chart, "error_chart": error_chart,
+            "best_run": best["run_id"],
+        })
+    page: dict[str, Any] = {
+        "database": str(reader.path),
+        "window": window,
+        "table": table.table_rows(reader, include_unfinished=include_unfinished),
+        "curves_chart": svg.line_chart(
+            curves, f"Learning curves: mean over runs, {window}-generation average, 95 % band",
+            "generation", "logged score G", width=1100, height=460, chart_id="curves"),
+        "variants": variants,
+        "comparisons": comparisons(reader, variants, include_unfinished),
+        "experiments": report_queries.experiments(reader),
+        "configs": sorted({run_config for run_config in _configs(reader)}),
+        "code_versions": sorted({str(row.get("code_version")) for row in
+                                 (report_queries.run_row(reader, r["run_id"]) or {}
+                                  for r in summaries[:1000])}),
+        "replays": [],
+    }
+    if replays:
+        for entry in variants:
+            try:
+                page["replays"].append(replay_generation(reader, entry["best_run"], None)
+                                       .as_json())
+            except BfcError:
+                continue
+    return page
+
+
+def _configs(reader: ResultsReader) -> list[str]:
+    """The distinct run configs, without the seed (which each run has its own of)."""
+    found = []
+    for row in reader.db.query("select distinct config from runs"):
+        config = json.loads(row["config"])
+        config.pop("seed", None)
+        found.append(json.dumps(config, sort_keys=True))
+    return found
+
+
+def comparisons(reader: ResultsReader, variants: list[dict[str, Any]],
+                include_unfinished: bool) -> list[dict[str, Any]]:
+    """Every variant against the one with the best converged score, paired by seed."""
+    names = list(dict.fromkeys(entry["variant"] for entry in variants))
+    if len(names) < 2:
+        return []
+    best = max(names, key=lambda name: max(
+        (run["converged_score"] or -math.inf for entry in variants if entry["variant"] == name
+         for run in entry["runs"]), default=-math.inf))
+    rows = []
+    for name in names:
+        if name == best:
+            continue
+        try:
+            rows += compare.compare_rows(reader, None, name, best, include_unfinished)
+        except (BfcError, ValueError):
+            continue
+    return rows

@@ -1,0 +1,180 @@
+"""``bfc-results serve``: the report page, live, from the standard library's HTTP server.
+
+- The database is opened read-only (``mode=ro``, queries.open_read_only) on each rebuild, so a
+  reader never takes a write lock and WAL lets the coordinator commit meanwhile.
+- The page is rebuilt on a background thread, only when the runs' progress changed and at most
+  every ``rebuild_seconds``; requests are answered from the last page, so many open tabs cost
+  nothing more. The process lowers its own priority (nice 10), so on a shared machine the
+  coordinator and workers get the CPU first.
+- ``progress.json`` (polled by the page) reads only the ``runs`` and ``events`` tables, and
+  lists this machine's bfc coordinator and worker processes from /proc.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+from typing import Any
+
+from bfc.coordinator.results import report, report_html
+from bfc.coordinator.store import report_queries
+from bfc.coordinator.store.queries import open_read_only
+
+
+def bfc_processes() -> list[dict[str, Any]]:
+    """This machine's bfc-coordinator and bfc-worker processes (Linux /proc)."""
+    found = []
+    ticks = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    page = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
+    for entry in Path("/proc").glob("[0-9]*"):
+        try:
+            command = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode().strip()
+            if "bfc-coordinator" in command or "bfc.coordinator.cli" in command:
+                kind = "coordinator"
+            elif "bfc-worker" in command or "bfc.workers.cli" in command:
+                kind = "worker"
+            else:
+                continue
+            stat = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            rss = int((entry / "statm").read_text().split()[1]) * page
+        except (OSError, IndexError, ValueError):
+            continue
+        found.append({"kind": kind, "pid": int(entry.name), "command": command[:160],
+                      "cpu_seconds": (int(stat[11]) + int(stat[12])) / ticks,
+                      "rss_mb": rss / 2**20})
+    return sorted(found, key=lambda p: (p["kind"], p["pid"]))
+
+
+def workers_from_events(events: list[dict[str, Any]]) -> str:
+    """Remote workers by their last join or loss event."""
+    last: dict[str, str] = {}
+    for event in reversed(events):  # oldest first
+        if event["kind"] in ("worker_joined", "worker_lost") and event["worker_id"]:
+            last[event["worker_id"]] = event["kind"]
+    joined = sorted(w for w, kind in last.items() if kind == "worker_joined")
+    lost = sorted(w for w, kind in last.items() if kind == "worker_lost")
+    return (f"remote workers joined: {', '.join(joined) or 'none'}"
+            + (f"; lost: {', '.join(lost)}" if lost else "")
+            + " (rollout threads inside the coordinator do not announce themselves)")
+
+
+class LivePage:
+    """The served page and the progress numbers, shared by the request threads."""
+
+    def __init__(self, db: Path, window: int, rebuild_seconds: float, refresh_seconds: float):
+        self.db, self.window = db, window
+        self.rebuild_seconds, self.refresh_seconds = rebuild_seconds, refresh_seconds
+        self.lock = threading.Lock()
+        self.html = "<html><body>building the page…</body></html>"
+        self.version: tuple | None = None
+        self.built_at = 0.0
+        self.build_seconds = 0.0
+        self._previous: dict[int, tuple[float, int]] = {}
+        self._rates: dict[int, float] = {}
+
+    def rebuild_if_due(self) -> None:
+        reader = open_read_only(self.db)
+        try:
+            version = report_queries.data_version(reader)
+            if version == self.version or time.monotonic() - self.built_at < self.rebuild_seconds:
+                return
+            started = time.monotonic()
+            page = report.gather(reader, self.window, include_unfinished=True)
+            html = report_html.render(page, live=True, refresh_seconds=self.refresh_seconds)
+        finally:
+            reader.close()
+        with self.lock:
+            self.html, self.version = html, version
+            self.built_at = time.monotonic()
+            self.build_seconds = self.built_at - started
+
+    def progress(self) -> dict[str, Any]:
+        reader = open_read_only(self.db)
+        try:
+            runs = report_queries.progress(reader)
+            events = report_queries.events(reader, 500)
+        finally:
+            reader.close()
+        now = time.monotonic()
+        with self.lock:
+            for run in runs:
+                before = self._previous.get(run["run_id"])
+                if before is not None and now - before[0] >= 2.0:
+                    self._rates[run["run_id"]] = (run["generations_done"] - before[1]) / (
+                        now - before[0])
+                if before is None or now - before[0] >= 2.0:
+                    self._previous[run["run_id"]] = (now, run["generations_done"])
+                run["rate"] = self._rates.get(run["run_id"], 0.0)
+            version, ready = self.version, self.version is not None
+            build = self.build_seconds
+        done = sum(run["generations_done"] for run in runs)
+        planned = sum(run["generations"] for run in runs)
+        running = sum(run["status"] == "running" for run in runs)
+        rate = sum(run["rate"] for run in runs)
+        summary = (f"{done:,} of {planned:,} generations ({100 * done / max(planned, 1):.1f} %), "
+                   f"{running} runs running, {rate:.1f} generations/s; page rebuilt in "
+                   f"{build:.1f} s at most every {self.rebuild_seconds:.0f} s")
+        return {"version": list(version) if version else None, "page_ready": ready,
+                "summary": summary, "runs": runs, "processes": bfc_processes(),
+                "workers": workers_from_events(events)}
+
+
+def _handler(live: LivePage):
+    class Handler(BaseHTTPRequestHandler):
+        def do_GET(self) -> None:  # noqa: N802 (the standard library's name)
+            path = self.path.split("?", 1)[0]
+            if path in ("/", "/index.html"):
+                with live.lock:
+                    body, kind = live.html.encode(), "text/html; charset=utf-8"
+            elif path == "/progress.json":
+                body, kind = json.dumps(live.progress()).encode(), "application/json"
+            else:
+                self.send_error(404)
+                return
+            self.send_response(200)
+            self.send_header("Content-Type", kind)
+            self.send_header("Content-Length", str(len(body)))
+            self.send_header("Cache-Control", "no-store")
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, format: str, *args: Any) -> None:  # quiet
+            return
+
+    return Handler
+
+
+def serve(db: Path, host: str, port: int, window: int = 100, rebuild_seconds: float = 30.0,
+          refresh_seconds: float = 5.0, ready: threading.Event | None = None) -> None:
+    """Serve until interrupted. ``ready`` is set once the first page is built."""
+    try:
+        os.nice(10)
+    except OSError:
+        pass
+    live = LivePage(db, window, rebuild_seconds, refresh_seconds)
+    live.rebuild_if_due()
+    server = ThreadingHTTPServer((host, port), _handler(live))
+    server.daemon_threads = True
+    stop = threading.Event()
+
+    def rebuild_loop() -> None:
+        while not stop.wait(min(refresh_seconds, rebuild_seconds)):
+            try:
+                live.rebuild_if_due()
+            except Exception as error:  # a damaged read must not stop the server
+                print(f"page rebuild failed: {error}", flush=True)
+
+    thread = threading.Thread(target=rebuild_loop, daemon=True)
+    thread.start()
+    print(f"serving {db} on http://{host}:{server.server_address[1]}/", flush=True)
+    if ready is not None:
+        ready.set()
+    try:
+        server.serve_forever()
+    finally:
+        stop.set()
+        server.server_close()
