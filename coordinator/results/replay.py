@@ -47,6 +47,7 @@ class Replay:
     label: str  #: "generation 5999" or "final distributions, sample seed 0"
     episode: Episode
     stored_score: float | None  #: the generation's logged score (None for --final)
+    database: str = ""  #: where the team was stored
 
     def title(self) -> str:
         return f"run {self.run_id} ({self.variant}, seed {self.run_seed}), {self.label}"
@@ -54,6 +55,7 @@ class Replay:
     def as_json(self) -> dict[str, Any]:
         return {"run_id": self.run_id, "variant": self.variant, "run_seed": self.run_seed,
                 "label": self.label, "title": self.title(), "stored_score": self.stored_score,
+                "database": self.database,
                 "episode": self.episode.as_json()}
 
 
@@ -88,7 +90,7 @@ def replay_generation(reader: ResultsReader, run_id: int, generation: int | None
     move, target, seed = team
     episode = team_episode(move, target, seed, row["sensing"])
     return Replay(run_id, row["variant"], row["seed"], f"generation {generation}", episode,
-                  report_queries.generation_score(reader, run_id, generation))
+                  report_queries.generation_score(reader, run_id, generation), str(reader.path))
 
 
 def final_team(move_alpha: np.ndarray, target_alpha: np.ndarray, run_seed: int,
@@ -115,7 +117,8 @@ def replay_final(reader: ResultsReader, run_id: int, sample_seed: int = 0) -> Re
     move, target, seed = final_team(*alphas, row["seed"], sample_seed)
     episode = team_episode(move, target, seed, row["sensing"])
     return Replay(run_id, row["variant"], row["seed"],
-                  f"final distributions, sample seed {sample_seed}", episode, None)
+                  f"final distributions, sample seed {sample_seed}", episode, None,
+                  str(reader.path))
 
 
 def write_json(replay: Replay, path) -> None:

@@ -87,7 +87,8 @@
     box.className = "replay";
     var heading = document.createElement("div");
     heading.textContent = replay.title + (replay.stored_score === null ? "" :
-      " (stored score " + replay.stored_score + ")");
+      " (stored score " + replay.stored_score + ")") +
+      (replay.database ? ", from " + replay.database : "");
     var size = 10 * CELL + 2 * MARGIN;
     var svg = el("svg", {width: size, height: size, viewBox: "0 0 " + size + " " + size,
                          "class": "replay-svg", "font-family": "sans-serif"});
@@ -120,14 +121,13 @@
   function cell(text, left) {
     return "<td" + (left ? " class=l" : "") + ">" + String(text).replace(/</g, "&lt;") + "</td>";
   }
-  function poll() {
-    fetch("progress.json", {cache: "no-store"}).then(function (r) { return r.json(); })
-      .then(function (data) {
-        if (version !== null && data.version !== version && data.page_ready) {
+  function show(data) {
+        var now = JSON.stringify(data.version);
+        if (version !== null && now !== version && data.page_ready) {
           location.reload();
           return;
         }
-        if (data.page_ready) { version = data.version; }
+        if (data.page_ready) { version = now; }
         document.getElementById("live-status").textContent = data.summary;
         var procs = "<table><tr><th class=l>process</th><th>pid</th><th>CPU s</th>" +
           "<th>RSS MB</th><th class=l>command</th></tr>" + data.processes.map(function (p) {
@@ -145,11 +145,16 @@
               (100 * share).toFixed(1) + " %</td>" + cell(r.rate.toFixed(1)) + "</tr>";
           }).join("") + "</table>";
         document.getElementById("live-runs").innerHTML = runs;
-      })
+  }
+  function poll() {
+    fetch("progress.json", {cache: "no-store"}).then(function (r) { return r.json(); })
+      .then(show)
       .catch(function (error) {
         document.getElementById("live-status").textContent = "server unreachable: " + error;
       });
   }
-  poll();
+  // the server puts the progress of the moment into the page, so it shows before any poll
+  var initial = JSON.parse(document.getElementById("live-initial").textContent);
+  if (initial) { show(initial); }
   setInterval(poll, 1000 * config.refresh);
 })();

@@ -12,6 +12,7 @@ import platform
 import sys
 from html import escape
 from importlib import resources
+from pathlib import Path
 from typing import Any
 
 from bfc.coordinator.results.table import format_interval
@@ -32,6 +33,8 @@ details{margin:10px 0}summary{cursor:pointer;font-weight:bold}
 """
 
 _SCRIPT_NAME = "report.js"
+#: serve.py replaces this with the progress JSON of the moment of each request
+LIVE_PLACEHOLDER = "/*live-progress*/null"
 
 
 def _script() -> str:
@@ -65,7 +68,7 @@ def _toggles(page: dict[str, Any]) -> str:
             ' <button id=all-on>all</button> <button id=all-off>none</button></div>')
 
 
-def _variant(entry: dict[str, Any]) -> str:
+def _variant(entry: dict[str, Any], expanded: bool = False) -> str:
     rows = []
     for run in entry["runs"]:
         score = run["converged_score"]
@@ -87,7 +90,8 @@ def _variant(entry: dict[str, Any]) -> str:
         charts.append("<p class=muted>No critic columns (critic_f, critic_error) in this "
                       "database for this variant: it has no critic, or its rows were rebuilt "
                       "from CSVs that carry only the score.</p>")
-    return (f'<details class=variant data-key="{escape(entry["key"])}"><summary>'
+    return (f'<details class=variant data-key="{escape(entry["key"])}"'
+            f'{" open" if expanded else ""}><summary>'
             f'<span class=swatch style="background:{entry["colour"]}"></span>'
             f'{escape(entry["key"])}: {len(entry["runs"])} runs, seeds '
             f'{", ".join(map(str, entry["seeds"]))}</summary>{table}'
@@ -140,10 +144,11 @@ def render(page: dict[str, Any], live: bool = False, refresh_seconds: float = 5.
                    "stores one every 100 generations).</p>")
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
-<title>bfc results: {escape(page['database'])}</title>
+<title>bfc results: {escape(Path(page['database']).name)}</title>
 <style>{_CSS}</style></head>
 <body>
-<h1>Bootstrapped fitness critics: results of <code>{escape(page['database'])}</code></h1>
+<h1>Bootstrapped fitness critics: results of <code>{escape(Path(page['database']).name)}</code>
+</h1>
 {live_panel}
 <h2>Table 1</h2>
 <p>Converged score: mean logged score over each run's last 250 generations, then mean over runs
@@ -154,7 +159,7 @@ way. "Overlap": the 95 % interval overlaps the paper's.</p>
 {_toggles(page)}
 {page['curves_chart']}
 <h2>Variants: runs, seeds, per-run curves, critic F against G, critic error</h2>
-{''.join(_variant(entry) for entry in page['variants'])}
+{''.join(_variant(entry, index == 0) for index, entry in enumerate(page['variants']))}
 <h2>Paired comparisons (by seed, against the best variant)</h2>
 {_comparisons(page)}
 <h2>Replays</h2>
@@ -166,6 +171,7 @@ current target (P = POI, R1-R3 = ranked rovers); stars: captures.</p>
 {_provenance(page)}
 <script id=replay-data type="application/json">{replays}</script>
 <script id=page-config type="application/json">{config}</script>
+<script id=live-initial type="application/json">{LIVE_PLACEHOLDER if live else "null"}</script>
 <script>{_script()}</script>
 </body></html>
 """

@@ -129,7 +129,10 @@ def _handler(live: LivePage):
             path = self.path.split("?", 1)[0]
             if path in ("/", "/index.html"):
                 with live.lock:
-                    body, kind = live.html.encode(), "text/html; charset=utf-8"
+                    html = live.html
+                now = json.dumps(live.progress()).replace("</", "<\\/")
+                body = html.replace(report_html.LIVE_PLACEHOLDER, now, 1).encode()
+                kind = "text/html; charset=utf-8"
             elif path == "/progress.json":
                 body, kind = json.dumps(live.progress()).encode(), "application/json"
             else:

@@ -96,7 +96,7 @@ def line_chart(series: list[Series], title: str, xlabel: str, ylabel: str, width
         out.append(f'<line x1="{x:.1f}" y1="{top}" x2="{x:.1f}" y2="{top + plot_h}" '
                    f'stroke="#eee"/><text x="{x:.1f}" y="{top + plot_h + 14}" '
                    f'text-anchor="middle">{_label(tick)}</text>')
-    for tick in _ticks(y_low, y_high):
+    for tick in _ticks(y_low, y_high, 8):
         shown = 10 ** tick if log_y else tick
         y = top + plot_h - (tick - y_low) / (y_high - y_low) * plot_h
         out.append(f'<line x1="{left}" y1="{y:.1f}" x2="{left + plot_w}" y2="{y:.1f}" '
