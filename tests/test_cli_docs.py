@@ -17,6 +17,8 @@ README = (Path(__file__).resolve().parent.parent / "README.md").read_text()
 COMMANDS = [("bfc-coordinator", coordinator_app, name) for name in ("start", "resume", "status")]
 COMMANDS += [("bfc-results", results_app, name) for name in ("runs", "generations", "table",
                                                              "compare", "curves")]
+COMMANDS += [("bfc-results", results_app, name) for name in ("report", "serve", "replay",
+                                                             "rebuild-db")]
 
 
 @pytest.mark.parametrize("program, app, command", COMMANDS)

@@ -48,14 +48,24 @@ def _star(x: float, y: float, r: float) -> list[tuple[float, float]]:
     return points
 
 
+def _fonts():
+    from PIL import ImageFont
+
+    try:  # Pillow's own scalable font (with FreeType); else its small bitmap font
+        return ImageFont.load_default(size=14), ImageFont.load_default(size=12)
+    except (TypeError, OSError):
+        return ImageFont.load_default(), ImageFont.load_default()
+
+
 def draw_frame(episode: Episode, t: int, title: str = ""):
     """Frame t as a Pillow image."""
     from PIL import Image, ImageDraw
 
+    big, small = _fonts()
     image = Image.new("RGB", (SIZE, SIZE + HEADER), "white")
     draw = ImageDraw.Draw(image)
-    draw.text((MARGIN, 6), title[:70], fill="black")
-    draw.text((MARGIN, 24), frame_caption(episode, t), fill="#333333")
+    draw.text((MARGIN, 4), title[:60], fill="black", font=big)
+    draw.text((MARGIN, 23), frame_caption(episode, t), fill="#333333", font=big)
     for k in range(11):
         offset = MARGIN + k * CELL
         draw.line([(offset, HEADER + MARGIN), (offset, HEADER + MARGIN + 10 * CELL)],
@@ -66,7 +76,7 @@ def draw_frame(episode: Episode, t: int, title: str = ""):
         x, y = _centre(poi)
         draw.rectangle([x - 13, y - 13, x + 13, y + 13], fill="#c7e9c0", outline=POI_COLOUR,
                        width=2)
-        draw.text((x - 3, y - 6), str(slot), fill=POI_COLOUR)
+        draw.text((x - 4, y - 8), str(slot), fill=POI_COLOUR, font=small)
     if t >= 1:
         for _, cell in episode.captures[t - 1]:
             x, y = _centre(cell)
@@ -79,8 +89,8 @@ def draw_frame(episode: Episode, t: int, title: str = ""):
             x, y = _centre(episode.rovers[t][rover], rover)
             ax, ay = _centre(episode.aims[t][rover])
             draw.line([(x, y), (ax, ay)], fill=COLOURS[rover], width=1)
-            draw.text((x + 8, y - 16), TARGET_NAMES[episode.targets[t][rover]],
-                      fill=COLOURS[rover])
+            draw.text((x + 8, y - 18), TARGET_NAMES[episode.targets[t][rover]],
+                      fill=COLOURS[rover], font=small)
         x, y = trail[-1]
         draw.ellipse([x - 7, y - 7, x + 7, y + 7], fill=COLOURS[rover], outline="black")
     return image
@@ -94,13 +104,16 @@ def write_gif(episode: Episode, path: Path, title: str = "", milliseconds: int =
 
 
 def write_png_strip(episode: Episode, path: Path, title: str = "", count: int = 6) -> None:
-    """``count`` frames side by side, evenly spaced from step 0 to step 100."""
+    """``count`` frames, evenly spaced from step 0 to step 100, in rows of 3."""
     from PIL import Image
 
     steps = [round(k * N_STEPS / (count - 1)) for k in range(count)]
-    strip = Image.new("RGB", (SIZE * count, SIZE + HEADER), "white")
+    columns = min(count, 3)
+    rows = -(-count // columns)
+    strip = Image.new("RGB", (SIZE * columns, (SIZE + HEADER) * rows), "white")
     for index, t in enumerate(steps):
-        strip.paste(draw_frame(episode, t, title if index == 0 else ""), (index * SIZE, 0))
+        frame = draw_frame(episode, t, title if index == 0 else "")
+        strip.paste(frame, ((index % columns) * SIZE, (index // columns) * (SIZE + HEADER)))
     strip.save(path, format="PNG")
 
 

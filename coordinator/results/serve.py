@@ -3,9 +3,10 @@
 - The database is opened read-only (``mode=ro``, queries.open_read_only) on each rebuild, so a
   reader never takes a write lock and WAL lets the coordinator commit meanwhile.
 - The page is rebuilt on a background thread, only when the runs' progress changed and at most
-  every ``rebuild_seconds``; requests are answered from the last page, so many open tabs cost
-  nothing more. The process lowers its own priority (nice 10), so on a shared machine the
-  coordinator and workers get the CPU first.
+  every ``rebuild_seconds`` (and every 10 x the last rebuild's time: at most 10 % of a core);
+  requests are answered from the last page, so many open tabs cost nothing more.
+- The process lowers its own priority (nice 10): on a shared machine the coordinator and the
+  workers get the CPU first.
 - ``progress.json`` (polled by the page) reads only the ``runs`` and ``events`` tables, and
   lists this machine's bfc coordinator and worker processes from /proc.
 """
@@ -25,6 +26,38 @@ from bfc.coordinator.store import report_queries
 from bfc.coordinator.store.queries import open_read_only
 
 
+def _option(arguments: list[str], name: str) -> str | None:
+    for index, argument in enumerate(arguments):
+        if argument == name and index + 1 < len(arguments):
+            return arguments[index + 1]
+        if argument.startswith(name + "="):
+            return argument.split("=", 1)[1]
+    return None
+
+
+def sweep_processes(db: Path, experiment_ids: set[str]) -> list[dict[str, Any]]:
+    """The coordinators of ``db`` on this machine, and the workers connected to them (same
+    endpoint as a coordinator's --listen, or one of the database's experiment ids)."""
+    target = db.resolve()
+    every = bfc_processes()
+    coordinators, endpoints = [], set()
+    for process in every:
+        if process["kind"] != "coordinator":
+            continue
+        path = _option(process["arguments"], "--db") or "results.db"
+        try:
+            resolved = (Path(os.readlink(f"/proc/{process['pid']}/cwd")) / path).resolve()
+        except OSError:
+            continue
+        if resolved == target:
+            coordinators.append(process)
+            endpoints.add(_option(process["arguments"], "--listen"))
+    workers = [p for p in every if p["kind"] == "worker" and (
+        _option(p["arguments"], "--connect") in endpoints
+        or _option(p["arguments"], "--experiment") in experiment_ids)]
+    return [{k: v for k, v in p.items() if k != "arguments"} for p in coordinators + workers]
+
+
 def bfc_processes() -> list[dict[str, Any]]:
     """This machine's bfc-coordinator and bfc-worker processes (Linux /proc)."""
     found = []
@@ -32,7 +65,8 @@ def bfc_processes() -> list[dict[str, Any]]:
     page = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
     for entry in Path("/proc").glob("[0-9]*"):
         try:
-            command = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode().strip()
+            arguments = (entry / "cmdline").read_bytes().decode().split("\0")
+            command = " ".join(arguments).strip()
             if "bfc-coordinator" in command or "bfc.coordinator.cli" in command:
                 kind = "coordinator"
             elif "bfc-worker" in command or "bfc.workers.cli" in command:
@@ -44,6 +78,7 @@ def bfc_processes() -> list[dict[str, Any]]:
         except (OSError, IndexError, ValueError):
             continue
         found.append({"kind": kind, "pid": int(entry.name), "command": command[:160],
+                      "arguments": arguments,
                       "cpu_seconds": (int(stat[11]) + int(stat[12])) / ticks,
                       "rss_mb": rss / 2**20})
     return sorted(found, key=lambda p: (p["kind"], p["pid"]))
@@ -80,7 +115,9 @@ class LivePage:
         reader = open_read_only(self.db)
         try:
             version = report_queries.data_version(reader)
-            if version == self.version or time.monotonic() - self.built_at < self.rebuild_seconds:
+            # a rebuild that took b seconds waits 10 b at least: never more than 10 % of a core
+            wait = max(self.rebuild_seconds, 10 * self.build_seconds)
+            if version == self.version or time.monotonic() - self.built_at < wait:
                 return
             started = time.monotonic()
             page = report.gather(reader, self.window, include_unfinished=True)
@@ -97,6 +134,7 @@ class LivePage:
         try:
             runs = report_queries.progress(reader)
             events = report_queries.events(reader, 500)
+            experiment_ids = {e["id"] for e in report_queries.experiments(reader)}
         finally:
             reader.close()
         now = time.monotonic()
@@ -119,7 +157,8 @@ class LivePage:
                    f"{running} runs running, {rate:.1f} generations/s; page rebuilt in "
                    f"{build:.1f} s at most every {self.rebuild_seconds:.0f} s")
         return {"version": list(version) if version else None, "page_ready": ready,
-                "summary": summary, "runs": runs, "processes": bfc_processes(),
+                "summary": summary, "runs": runs,
+                "processes": sweep_processes(self.db, experiment_ids),
                 "workers": workers_from_events(events)}
 
 
