@@ -102,13 +102,14 @@
     play.textContent = "play";
     play.addEventListener("click", function () {
       if (timer) { stop(); return; }
+      if (t >= 100) { show(0); }
       play.textContent = "pause";
       timer = setInterval(function () { if (t >= 100) { stop(); } else { show(t + 1); } }, 120);
     });
     slider.addEventListener("input", function () { stop(); show(parseInt(slider.value, 10)); });
     [heading, svg, caption, play, slider].forEach(function (n) { box.appendChild(n); });
     container.appendChild(box);
-    show(100);
+    show(50);  // a frame mid-episode: rovers, trails and targets all visible
   }
   var replays = JSON.parse(document.getElementById("replay-data").textContent);
   var container = document.getElementById("replays");

@@ -94,15 +94,16 @@ def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = 
             f_mean, _ = _band(critic_f)
             critic_chart = svg.line_chart(
                 [svg.Series(key, "G (logged score)", x, mean, "#333333", low, high),
-                 svg.Series(key, "critic F of the logging episode", x, f_mean, colour,
-                            dashed=True)],
-                f"{key}: critic F against G (mean over runs, {window}-generation average)",
-                "generation", "F and G", width=640, height=300)
-            e_mean, _ = _band(critic_error)
+                 svg.Series(key, "critic F (rover 0)", x, f_mean, colour, dashed=True)],
+                f"{key}: critic F against G (mean over runs, {window}-gen. average)",
+                "generation", "F and G", width=640, height=300, legend=True)
+            e_mean, e_half = _band(critic_error)
+            e_low, e_high = (None, None) if e_half is None else (e_mean - e_half,
+                                                                 e_mean + e_half)
             error_chart = svg.line_chart(
-                [svg.Series(key, "(F - G)^2", x, e_mean, colour)],
-                f"{key}: squared critic error (F - G)^2", "generation",
-                "(F - G)^2 (log scale)", width=640, height=300, log_y=True)
+                [svg.Series(key, "(F - G)^2", x, e_mean, colour, e_low, e_high)],
+                f"{key}: squared critic error (F - G)^2, {window}-gen. average", "generation",
+                "(F - G)^2", width=640, height=300)
         best = max(runs, key=lambda run: -math.inf if run["converged_score"] is None
                    else run["converged_score"])
         variants.append({
@@ -113,8 +114,9 @@ def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = 
                           reader, run["run_id"]))} for run in runs],
             "seeds": sorted(run["seed"] for run in runs),
             "runs_chart": svg.line_chart(run_series, f"{key}: each run's logged score "
-                                         f"({window}-generation average)", "generation",
-                                         "G", width=640, height=300),
+                                         f"({window}-gen. average)", "generation",
+                                         "G", width=640, height=300,
+                                         legend=len(run_series) <= 12),
             "critic_chart": critic_chart, "error_chart": error_chart,
             "best_run": best["run_id"],
         })
@@ -145,11 +147,12 @@ def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = 
 
 
 def _configs(reader: ResultsReader) -> list[str]:
-    """The distinct run configs, without the seed (which each run has its own of)."""
+    """The distinct run configs, without the seed and the variant (shown everywhere else)."""
     found = []
     for row in reader.db.query("select distinct config from runs"):
         config = json.loads(row["config"])
         config.pop("seed", None)
+        config.pop("variant", None)
         found.append(json.dumps(config, sort_keys=True))
     return found
 

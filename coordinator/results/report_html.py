@@ -28,7 +28,7 @@ code,pre{font-size:12px;background:#f6f6f6}pre{padding:8px;white-space:pre-wrap}
 .swatch{display:inline-block;width:12px;height:12px;margin-right:4px;vertical-align:middle}
 .charts{display:flex;flex-wrap:wrap;gap:8px}.hidden{display:none}
 details{margin:10px 0}summary{cursor:pointer;font-weight:bold}
-.replay{display:inline-block;margin:8px 18px 8px 0;vertical-align:top}
+.replay{display:inline-block;width:350px;margin:8px 18px 8px 0;vertical-align:top;font-size:13px}
 .replay button{margin-right:6px}#live{background:#fffbe6;padding:6px 12px;border:1px solid #eed}
 """
 
@@ -127,7 +127,7 @@ def _provenance(page: dict[str, Any]) -> str:
     made = (f"Page made by bfc-results with Python {platform.python_version()} on "
             f"{escape(platform.node())} ({escape(platform.platform())}) from "
             f"<code>{escape(page['database'])}</code>.")
-    return (f"{''.join(parts)}<h3>run configurations (seed aside)</h3>{configs}"
+    return (f"{''.join(parts)}<h3>run configurations (seed and variant aside)</h3>{configs}"
             f"<p>runs' code versions: {versions}</p><p class=muted>{made}</p>")
 
 
@@ -164,7 +164,8 @@ way. "Overlap": the 95 % interval overlaps the paper's.</p>
 {_comparisons(page)}
 <h2>Replays</h2>
 <p>The last stored logging episode of each variant's best run, stepped again from its stored
-team and seed. Green squares: POIs; discs: rovers with their trails; thin lines: each rover's
+team and seed, and those given with <code>--replay</code> (their titles say where from).
+Green squares: POIs; discs: rovers with their trails; thin lines: each rover's
 current target (P = POI, R1-R3 = ranked rovers); stars: captures.</p>
 {replay_note}<div id=replays></div>
 <h2>Command, configuration, code version, machine</h2>

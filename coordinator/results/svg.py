@@ -50,13 +50,14 @@ def _ticks(low: float, high: float, count: int = 5) -> list[float]:
 
 
 def _label(value: float) -> str:
-    return f"{value:g}" if abs(value) < 1e5 else f"{value:.0e}"
+    return f"{value:.4g}" if abs(value) < 1e5 else f"{value:.0e}"
 
 
 def line_chart(series: list[Series], title: str, xlabel: str, ylabel: str, width: int = 860,
-               height: int = 380, chart_id: str = "", log_y: bool = False) -> str:
-    """The chart as an ``<svg>`` element's text."""
-    left, right, top, bottom = 62, 16, 30, 46
+               height: int = 380, chart_id: str = "", log_y: bool = False,
+               legend: bool = False) -> str:
+    """The chart as an ``<svg>`` element's text; ``legend``: the series' labels on the right."""
+    left, right, top, bottom = 62, 16 + (170 if legend else 0), 30, 46
     plot_w, plot_h = width - left - right, height - top - bottom
 
     def values(s: Series) -> np.ndarray:
@@ -124,5 +125,13 @@ def line_chart(series: list[Series], title: str, xlabel: str, ylabel: str, width
         dash = ' stroke-dasharray="5 3"' if s.dashed else ""
         out.append(f'<polyline points="{points}" fill="none" stroke="{s.colour}" '
                    f'stroke-width="{s.width}"{dash}/></g>')
+    if legend:
+        for index, s in enumerate(series):
+            y = top + 10 + 16 * index
+            dash = ' stroke-dasharray="5 3"' if s.dashed else ""
+            out.append(f'<g class="legend"><line x1="{left + plot_w + 10}" y1="{y}" '
+                       f'x2="{left + plot_w + 30}" y2="{y}" stroke="{s.colour}" '
+                       f'stroke-width="2"{dash}/><text x="{left + plot_w + 34}" y="{y + 4}">'
+                       f'{escape(s.label[:26])}</text></g>')
     out.append("</svg>")
     return "\n".join(out)

@@ -23,7 +23,8 @@ def _rows(path: Path):
 
 
 def rebuild(out: Path, runs: Path, scores: Path, evaluations: Path | None, command: str,
-            code_version: str, host: str, experiment_id: str = "csv") -> dict[str, int]:
+            code_version: str, host: str,
+            experiment_id: str = "rebuilt-from-csv") -> dict[str, int]:
     """Write a new database at ``out`` (which must not exist); returns row counts."""
     if out.exists():
         raise StorageError(f"{out} exists; refusing to overwrite it")
