@@ -81,3 +81,28 @@ def test_rebuild_from_csvs_gives_the_same_table(tmp_path: Path) -> None:
     assert row["converged_mean"] == 3.0 and row["evaluation_mean"] == 2.5
     with pytest.raises(Exception, match="exists"):
         rebuild(out, tmp_path / "runs.csv", tmp_path / "scores.csv.gz", None, "", "", "")
+
+
+def test_the_live_page_follows_new_rows(tmp_path: Path) -> None:
+    from bfc.coordinator.records import GenerationRecord
+    from bfc.coordinator.results.serve import LivePage
+    from bfc.coordinator.store.results_store import ResultsStore, open_database
+
+    path = tmp_path / "live.db"
+    make_database(path)
+    live = LivePage(path, window=10, rebuild_seconds=0.0, refresh_seconds=1.0)
+    live.rebuild_if_due()
+    first_version, first = live.version, live.html
+    assert "No critic columns" in first and live.progress()["page_ready"]
+    writer = ResultsStore(open_database(path), "etest")  # the coordinator, still writing
+    writer.add_generation(3, GenerationRecord(10, 7.0, None, 0.0, 0.0, 0.0, 0.0, 1.0, 36.0,
+                                              0.0), 11)
+    writer.flush()
+    live.rebuild_if_due()
+    assert live.html == first  # too soon: a rebuild waits 10 x the last one's time
+    live.built_at -= 3600.0
+    live.rebuild_if_due()
+    assert live.version != first_version and live.html != first
+    progress = live.progress()
+    assert [run["generations_done"] for run in progress["runs"]][2] == 11
+    assert json.dumps(progress)  # what progress.json serves

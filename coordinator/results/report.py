@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from typing import Any
 
 import numpy as np
@@ -33,7 +34,8 @@ def _group_key(variant: str, sensing: str, several: bool) -> str:
 
 def _band(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
     """Mean over rows (ignoring NaN) and the 1.96 SE half-width (None for one row)."""
-    with np.errstate(all="ignore"):
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns give NaN, as meant
         counts = np.sum(np.isfinite(matrix), axis=0)
         mean = np.nanmean(matrix, axis=0) if matrix.shape[0] else np.zeros(0)
         if matrix.shape[0] < 2:
