@@ -66,6 +66,7 @@ def database(tmp_path_factory) -> Path:
 def check_rendered(dom: str) -> None:
     assert 'id="results-table"' in dom and dom.count("<tr data-variant=") == 2
     assert 'id="curves"' in dom and dom.count('class="series"') >= 2
+    assert dom.count('<input type="checkbox" checked="" data-key=') == 2  # a toggle a variant
     assert "critic F against G" in dom and "squared critic error" in dom
     assert 'id="comparisons"' in dom
     # the replays are drawn by the page's script: rovers exist only if it ran
