@@ -70,6 +70,8 @@ class RunReport:
     evaluation: list[Any] | None = None  #: [episodes, mean_return, sd_return]
     checkpoint: list[Any] | None = None  #: [step, state bytes]
     final_state: list[Any] | None = None  #: [step, final distributions bytes] (completed)
+    #: [[generation, seed text, move policies bytes, target policies bytes]] for replays
+    logging_teams: list[Any] = field(default_factory=list)
 
 
 def encode_lease(experiment: str, runs: list[LeasedRun], finished: bool) -> bytes:
@@ -103,7 +105,8 @@ def encode_report(experiment: str, member_id: str, rate: float, runs: list[RunRe
                 runs=[{"run_id": r.run_id, "lease": r.lease, "status": r.status,
                        "generations_done": r.generations_done, "rows": r.rows,
                        "evaluation": r.evaluation, "checkpoint": r.checkpoint,
-                       "final_state": r.final_state} for r in runs])
+                       "final_state": r.final_state, "logging_teams": r.logging_teams}
+                      for r in runs])
 
 
 def decode_report(body: dict[str, Any]) -> tuple[str, float, list[RunReport], list[list[Any]]]:
@@ -141,9 +144,17 @@ def decode_report(body: dict[str, Any]) -> tuple[str, float, list[RunReport], li
                 isinstance(final_state, list) and len(final_state) == 2
                 and isinstance(final_state[0], int) and isinstance(final_state[1], bytes)):
             raise ProtocolError("field 'final_state' must be [step, bytes]")
+        teams = item.get("logging_teams", [])
+        if not isinstance(teams, list) or not all(
+                isinstance(team, list) and len(team) == 4 and isinstance(team[0], int)
+                and isinstance(team[1], str) and len(team[1]) <= 20 and team[1].isdigit()
+                and isinstance(team[2], bytes) and isinstance(team[3], bytes)
+                for team in teams):
+            raise ProtocolError("field 'logging_teams' must be [[generation, seed, bytes, "
+                                "bytes]]")
         reports.append(RunReport(_int(item, "run_id"), _str(item, "lease"), status,
                                  _int(item, "generations_done"), rows, evaluation, checkpoint,
-                                 final_state))
+                                 final_state, teams))
     events = _list(body, "events")
     for event in events:
         if not (isinstance(event, list) and len(event) == 4 and isinstance(event[0], str)):

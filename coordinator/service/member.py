@@ -142,6 +142,11 @@ class RemoteStore:
     def add_checkpoint(self, run_id: int, step: int, state: bytes) -> None:
         self._report(run_id).checkpoint = [step, state]
 
+    def add_logging_team(self, run_id: int, generation: int, move: Any, target: Any,
+                         seed: int) -> None:
+        self._report(run_id).logging_teams.append(
+            [generation, str(seed), move.tobytes(), target.tobytes()])
+
     def add_final_state(self, run_id: int, step: int, state: bytes) -> None:
         self._report(run_id).final_state = [step, state]
 

@@ -20,6 +20,8 @@ class ServiceOptions:
     local_threads: int = 0
     #: runs this process holds in memory at once; the others wait in the database
     max_active_runs: int = 1_000_000
+    #: keep the logging team of every K-th generation (and of the last) for replays
+    replay_every: int = 100
 
 
 @dataclass

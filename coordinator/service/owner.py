@@ -160,6 +160,8 @@ class Owner:
             self.source.note(run_id, report.generations_done)
         if report.checkpoint is not None:
             self.store.add_checkpoint(run_id, report.checkpoint[0], report.checkpoint[1])
+        for generation, seed, move, target in report.logging_teams:
+            self.store.add_logging_team_bytes(run_id, generation, seed, move, target)
         if report.final_state is not None:
             self.store.add_final_state(run_id, report.final_state[0], report.final_state[1])
         if report.evaluation is not None:

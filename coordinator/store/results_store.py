@@ -146,6 +146,19 @@ def _environment_and_final_states(db: sqlite_utils.Database) -> None:
     )
 
 
+@migration(3, "replays: the logging teams of every K-th generation")
+def _replay_tables(db: sqlite_utils.Database) -> None:
+    # A logging team is the 4 move and 4 target policies (float32, C order) of one logging
+    # episode and its seed (a uint64, stored as its decimal text: SQLite integers are signed);
+    # with the run's sensing that is the whole episode (bfc.coordinator.results.replay).
+    db["logging_teams"].create(
+        {"run_id": int, "generation": int, "seed": str, "move_policies": bytes,
+         "target_policies": bytes},
+        pk=("run_id", "generation"),
+        foreign_keys=[("run_id", "runs", "id")],
+    )
+
+
 def now_text() -> str:
     return (
         time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime())
@@ -231,6 +244,7 @@ class ResultsStore:
         self._stored_through: dict[int, int] = {}
         self.verified_rows = 0  #: redone rows found equal to the stored ones
         self.mismatched_rows = 0  #: redone rows that differ (an error and an event each)
+        self._replay_rows: list[tuple[str, dict[str, Any]]] = []
 
     # -- immediate writes (rare) ------------------------------------------------------------------
 
@@ -374,6 +388,21 @@ class ResultsStore:
     def add_evaluation(self, run_id: int, record: EvaluationRecord) -> None:
         self._evaluations[run_id] = {"run_id": run_id, **asdict(record)}
 
+    def add_logging_team(
+        self, run_id: int, generation: int, move: Any, target: Any, seed: int
+    ) -> None:
+        """The logging team of ``generation`` (Run.logging_team's arrays and seed)."""
+        self._replay_rows.append(("logging_teams", {
+            "run_id": run_id, "generation": generation, "seed": str(seed),
+            "move_policies": move.tobytes(), "target_policies": target.tobytes()}))
+
+    def add_logging_team_bytes(self, run_id: int, generation: int, seed: str, move: bytes,
+                               target: bytes) -> None:
+        """A logging team as a joined process reports it (add_logging_team's bytes)."""
+        self._replay_rows.append(("logging_teams", {
+            "run_id": run_id, "generation": generation, "seed": seed,
+            "move_policies": move, "target_policies": target}))
+
     def add_checkpoint(self, run_id: int, step: int, state: bytes) -> None:
         self._checkpoints[run_id] = {"run_id": run_id, "step": step, "state": state}
 
@@ -407,6 +436,7 @@ class ResultsStore:
             or self._checkpoints
             or self._evaluations
             or self._final_states
+            or self._replay_rows
         ):
             return
         stamp = now_text()
@@ -426,6 +456,8 @@ class ResultsStore:
             for final in self._final_states.values():
                 self.db["final_states"].insert({**final, "created_at": stamp}, replace=True)
                 self.db.execute("delete from checkpoints where run_id = ?", [final["run_id"]])
+            for table, row in self._replay_rows:
+                self.db[table].insert(row, replace=True)
 
         self._write(write)
         self._generation_rows.clear()
@@ -484,6 +516,7 @@ class ResultsStore:
             if row[1] > through[row[0]]:
                 through[row[0]] = row[1]
         return new_rows
+        self._replay_rows.clear()
 
     def _write(self, operation: Callable[[], None]) -> None:
         try:
