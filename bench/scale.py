@@ -3,7 +3,8 @@
 - :func:`procs_pair`: the same sweep served by ``--procs 1`` and by ``--procs 2``, in turn,
   each as a real ``bfc-coordinator start`` (bench/processes.py): generations/s over the
   serving window and cores used (CPU of the process tree from ``wait4`` over the wall time).
-  The rows of the two databases must be identical, or the section fails.
+  The rows of the two databases must be identical, or the section fails. Cores used are
+  given start to exit (``wait4``) and over the serving window (first row to exit, /proc).
 - :func:`absorb`: the first coordinator's cost per stored row: ``run_report`` messages of
   100 rows each (real encoding) decoded and applied by the real ``Owner`` into a real
   ResultsStore on a temp file, flushed every 0.5 s worth of rows as the loop does, on one
@@ -48,6 +49,10 @@ def procs_pair(variants: list[str], runs: int, generations: int,
             "generations_per_s": total / measured["serving_window_s"],
             "generations_per_s_start_to_exit": total / wall,
             "cores_used": measured["cpu_total_wait4_s"] / wall,
+            # first row to exit: the coordinator's CPU and its children's (the joined
+            # processes), sampled from /proc, over the serving window
+            "serving_cores_used": (measured.get("serving_coordinator_cores_used", 0.0)
+                                   + measured.get("serving_workers_cores_used", 0.0)),
             "wall_s": wall,
             "generation_rows": total,
         }
