@@ -44,12 +44,13 @@ def key_workers(experiment: str) -> str:
     return f"bfc/{experiment}/workers/*"
 
 
-def key_work(experiment: str) -> str:
-    return f"bfc/{experiment}/work"
+def key_work(experiment: str, member: str | None = None) -> str:
+    """Where workers ask for batches: the first coordinator's key, or a joined process's."""
+    return f"bfc/{experiment}/work" + ("" if member is None else f"/{member}")
 
 
-def key_result(experiment: str) -> str:
-    return f"bfc/{experiment}/result"
+def key_result(experiment: str, member: str | None = None) -> str:
+    return f"bfc/{experiment}/result" + ("" if member is None else f"/{member}")
 
 
 def key_status(experiment: str) -> str:

@@ -21,6 +21,7 @@ from tests.processes import (
     generation_rows,
     run_coordinator,
     start_coordinator,
+    start_worker,
     wait_for,
 )
 
@@ -105,6 +106,27 @@ def test_two_joined_processes_give_the_rows_of_one(tmp_path: Path, reference) ->
             process.kill()
     assert_complete_and_identical(db, reference)
     assert all(leased_to(db, process.pid) >= 1 for process in joined)
+
+
+def test_a_bfc_worker_serves_the_joined_processes_too(tmp_path: Path, reference) -> None:
+    """No process rolls out itself (--workers 0): one bfc-worker must serve both the first
+    coordinator and the joined process, or the joined one's runs never advance."""
+    db, port = tmp_path / "worker.db", free_port()
+    log = tmp_path / "first.log"
+    first = start_coordinator(db, port, *SWEEP, "--workers", "0", "--apply-threads", "1",
+                              "--max-active-runs", "1", log=log)
+    joined = subprocess.Popen([*join_command(port), "--workers", "0"],  # the last wins
+                              stdout=open(tmp_path / "join.log", "wb"),
+                              stderr=subprocess.STDOUT, env=environment(),
+                              stdin=subprocess.DEVNULL)
+    worker = start_worker(port, log=tmp_path / "worker.log")
+    try:
+        finish(first, log)
+    finally:
+        for process in (first, joined, worker):
+            process.kill()
+    assert_complete_and_identical(db, reference)
+    assert leased_to(db, joined.pid) >= 1
 
 
 def test_procs_spawns_joined_processes(tmp_path: Path, reference) -> None:

@@ -65,6 +65,10 @@ class Worker:
         self.batches_done = 0
         self._token: zenoh.LivelinessToken | None = None
         self._experiment: str | None = None
+        #: whom to ask for work: the first coordinator (None) and the joined processes
+        self._servers: list[str | None] = [None]
+        self._current = 0
+        self._servers_seen = 0.0
 
     def run(self) -> None:
         """Serve until told to stop (``stop`` message or :attr:`stop` set)."""
@@ -117,20 +121,42 @@ class Worker:
             self._token.undeclare()
             self._token = None
         self._experiment = None
+        self._servers, self._current, self._servers_seen = [None], 0, 0.0
 
     # -- work ------------------------------------------------------------------------------------
 
+    def _refresh_servers(self, experiment: str) -> None:
+        """Every 5 s: the joined coordinator processes of the experiment (by their liveliness
+        tokens), which also hand out batches, each on its own key."""
+        now = time.monotonic()
+        if now - self._servers_seen < 5.0:
+            return
+        self._servers_seen = now
+        members = set()
+        for reply in self.session.liveliness().get(f"bfc/{experiment}/members/*", timeout=1.0):
+            if reply.ok is not None:
+                members.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+        servers: list[str | None] = [None, *sorted(members)]
+        if servers != self._servers:
+            self._servers, self._current = servers, 0
+
     def _ask_for_work(self, experiment: str) -> str:
-        """One work request; returns 'batch', 'idle', 'stop' or 'lost'."""
+        """One work request, to the first coordinator or a joined process in turn; returns
+        'batch', 'idle', 'stop' or 'lost'."""
+        self._refresh_servers(experiment)
+        server = self._servers[self._current % len(self._servers)]
         request = protocol.pack(experiment, "work_request", worker_id=self.worker_id)
         replies = list(
             self.session.get(
-                protocol.key_work(experiment),
+                protocol.key_work(experiment, server),
                 payload=request,
                 timeout=self.options.request_timeout_seconds,
             )
         )
         answers = [reply.ok for reply in replies if reply.ok is not None]
+        if not answers and server is not None:  # a joined process went away: ask the others
+            self._servers.remove(server)
+            return "idle"
         if not answers:
             log.warning("no answer from coordinator of %s; looking for it again", experiment)
             self._leave()
@@ -141,14 +167,15 @@ class Worker:
             log.error("bad answer from coordinator: %s", error)
             return "idle"
         if body["type"] == "batch":
-            self._do_batch(experiment, body)
+            self._do_batch(experiment, body, server)
             return "batch"
-        if body["type"] == "stop":
+        if body["type"] == "stop" and server is None:
             log.info("coordinator of %s has no more work", experiment)
             return "stop"
+        self._current += 1  # nothing here now: ask the next one
         return "idle"
 
-    def _do_batch(self, experiment: str, body: dict) -> None:
+    def _do_batch(self, experiment: str, body: dict, server: str | None = None) -> None:
         batch_id = body.get("batch_id") if isinstance(body.get("batch_id"), str) else "?"
         try:
             batch = protocol.decode_batch(body)
@@ -174,10 +201,11 @@ class Worker:
                 batch_id=batch_id or "?",
                 error="".join(traceback.format_exception_only(error)).strip(),
             )
-        self._send_result(experiment, batch_id, payload)
+        self._send_result(experiment, batch_id, payload, server)
         self.batches_done += 1
 
-    def _send_result(self, experiment: str, batch_id: str, payload: bytes) -> None:
+    def _send_result(self, experiment: str, batch_id: str, payload: bytes,
+                     server: str | None = None) -> None:
         """Send a result until the coordinator answers it. A result whose answer is lost (the
         query timed out) is sent again, up to ``RESULT_ATTEMPTS`` times: the coordinator
         acknowledges a repeat as a duplicate, so sending twice is harmless, while giving up
@@ -186,7 +214,7 @@ class Worker:
             if self.stop.is_set():
                 return
             for reply in self.session.get(
-                protocol.key_result(experiment),
+                protocol.key_result(experiment, server),
                 payload=payload,
                 timeout=self.options.request_timeout_seconds,
             ):

@@ -65,8 +65,12 @@ class Dispatch:
         store: ResultsStore,
         post: Callable[[Event], None],
         rollout_split: Callable[[], Split | None],
+        member: str | None = None,
     ) -> None:
         self.experiment = experiment
+        #: the keys this process serves workers on (a joined process has its own)
+        self.work_key = protocol.key_work(experiment, member)
+        self.result_key = protocol.key_result(experiment, member)
         self.options = options
         self.scheduler = scheduler
         self.store = store
@@ -114,13 +118,11 @@ class Dispatch:
             if leased is not None:
                 self._held.popleft()
                 _, prepared = leased
-                query.reply(protocol.key_work(self.experiment), prepared.wire(self.experiment))
+                query.reply(self.work_key, prepared.wire(self.experiment))
                 query.drop()
             elif now - arrived >= self.options.hold_seconds:
                 self._held.popleft()
-                query.reply(
-                    protocol.key_work(self.experiment), protocol.pack(self.experiment, "idle")
-                )
+                query.reply(self.work_key, protocol.pack(self.experiment, "idle"))
                 query.drop()
             else:
                 break
@@ -129,7 +131,7 @@ class Dispatch:
         """Answer every held work query with ``body`` (the ``stop`` message)."""
         while self._held:
             _, query = self._held.popleft()
-            query.reply(protocol.key_work(self.experiment), body)
+            query.reply(self.work_key, body)
             query.drop()
 
     def drop_held(self) -> None:
@@ -212,7 +214,7 @@ class Dispatch:
 
     def ack(self, query: zenoh.Query, accepted: bool, reason: str) -> None:
         query.reply(
-            protocol.key_result(self.experiment),
+            self.result_key,
             protocol.pack(self.experiment, "ack", accepted=accepted, reason=reason),
         )
         query.drop()

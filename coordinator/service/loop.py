@@ -102,6 +102,7 @@ class Coordinator:
             store,
             self._events.put,
             lambda: self.compute.split_for(len(self._busy)),
+            member_id,
         )
         self._last_score: dict[int, float] = {}
         self._checkpointed: dict[int, float] = {}
@@ -152,6 +153,14 @@ class Coordinator:
                 )
             token = self.session.liveliness().declare_token(protocol.key_coordinator(exp))
         else:
+            # A joined process serves bfc-worker processes too, on keys of its own.
+            declared = [
+                self.session.declare_queryable(self.dispatch.work_key, self._on_work),
+                self.session.declare_queryable(self.dispatch.result_key, self._on_result),
+                self.session.liveliness().declare_subscriber(
+                    protocol.key_workers(exp), self._on_worker_token, history=True
+                ),
+            ]
             token = self.session.liveliness().declare_token(rp.key_member(exp, self.member_id))
         try:
             completed = self._loop()
@@ -492,7 +501,8 @@ class Coordinator:
 
     def _answer_stop(self) -> None:
         """Tell asking workers to stop, for a short grace period."""
-        stop = protocol.pack(self.experiment, "stop")
+        # A joined process's end is not the experiment's: its workers go on with the others.
+        stop = protocol.pack(self.experiment, "stop" if self.member_id is None else "idle")
         grace = self.options.stop_grace_seconds
         if self.owner is not None and self.owner.members:
             grace = max(grace, 3.0)  # joined processes ask for runs every 0.25 s or so
