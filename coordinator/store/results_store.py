@@ -9,7 +9,7 @@ Contract:
   DatabaseLockedError; the caller retries later.
 - A file that is not SQLite, or an SQLite file of another application, is refused with
   StorageError and never modified.
-- The schema is versioned; ``open_database`` applies pending migrations in order.
+- The schema is versioned; ``open_database`` applies pending migrations in order (schema.py).
 """
 
 from __future__ import annotations
@@ -17,10 +17,8 @@ from __future__ import annotations
 import json
 import logging
 import sqlite3
-import time
 from collections.abc import Callable, Iterable
 from dataclasses import asdict
-from pathlib import Path
 from typing import Any
 
 import sqlite_utils
@@ -28,6 +26,13 @@ import sqlite_utils
 from bfc.common.errors import BfcError, StorageError
 from bfc.coordinator.records import EvaluationRecord, GenerationRecord, RunConfig
 from bfc.coordinator.store.run_config import config_from_json, config_to_json
+from bfc.coordinator.store.schema import (  # noqa: F401  (the store's public names)
+    MIGRATIONS_TABLE,
+    DatabaseLockedError,
+    now_text,
+    open_database,
+    schema_version,
+)
 
 log = logging.getLogger("bfc.coordinator")
 #: a generations row's columns after run_id, in order (GenerationRecord's fields)
@@ -39,192 +44,6 @@ _INSERT_GENERATION = (
 #: the columns of a generations row that are a function of the run's config and seed
 DETERMINISTIC_FIELDS = ("score", "trace_lambda", "mean_fitness", "best_fitness", "mean_return",
                         "best_return", "critic_f", "critic_error")
-
-MIGRATIONS_TABLE = "bfc_migrations"
-_MIGRATIONS: list[tuple[int, str, Callable[[sqlite_utils.Database], None]]] = []
-
-
-class DatabaseLockedError(StorageError):
-    """Another process holds a write lock on the database for longer than the busy timeout."""
-
-
-def migration(version: int, name: str):
-    """Register a schema migration; versions apply in increasing order, each exactly once."""
-
-    def decorate(function: Callable[[sqlite_utils.Database], None]):
-        _MIGRATIONS.append((version, name, function))
-        _MIGRATIONS.sort(key=lambda item: item[0])
-        return function
-
-    return decorate
-
-
-@migration(1, "initial schema")
-def _initial_schema(db: sqlite_utils.Database) -> None:
-    db["experiments"].create(
-        {"id": str, "created_at": str, "command": str, "code_version": str, "host": str},
-        pk="id",
-    )
-    db["runs"].create(
-        {
-            "id": int,
-            "experiment_id": str,
-            "variant": str,
-            "seed": int,
-            "sensing": str,
-            "generations": int,
-            "generations_done": int,
-            "status": str,
-            "config": str,
-            "code_version": str,
-            "created_at": str,
-            "updated_at": str,
-            "finished_at": str,
-        },
-        pk="id",
-        foreign_keys=[("experiment_id", "experiments", "id")],
-        not_null={"variant", "seed", "sensing", "status", "generations"},
-    )
-    db["runs"].create_index(["experiment_id"])
-    db["generations"].create(
-        {
-            "run_id": int,
-            "generation": int,
-            "score": float,
-            "trace_lambda": float,
-            "mean_fitness": float,
-            "best_fitness": float,
-            "mean_return": float,
-            "best_return": float,
-            "critic_f": float,
-            "critic_error": float,
-            "train_seconds": float,
-        },
-        pk=("run_id", "generation"),
-        foreign_keys=[("run_id", "runs", "id")],
-    )
-    db["checkpoints"].create(
-        {"run_id": int, "step": int, "created_at": str, "state": bytes},
-        pk="run_id",
-        foreign_keys=[("run_id", "runs", "id")],
-    )
-    db["evaluations"].create(
-        {
-            "run_id": int,
-            "episodes": int,
-            "mean_return": float,
-            "sd_return": float,
-            "created_at": str,
-        },
-        pk="run_id",
-        foreign_keys=[("run_id", "runs", "id")],
-    )
-    db["events"].create(
-        {
-            "id": int,
-            "experiment_id": str,
-            "time": str,
-            "kind": str,
-            "worker_id": str,
-            "run_id": int,
-            "detail": str,
-        },
-        pk="id",
-    )
-
-
-@migration(2, "experiment environment; final states of completed runs")
-def _environment_and_final_states(db: sqlite_utils.Database) -> None:
-    # The versions of Python, numpy, numba, zenoh... and the machine of each experiment (JSON).
-    db["experiments"].add_column("environment", str)
-    # What a completed run keeps instead of its checkpoint: the final distributions (a few KB),
-    # enough to evaluate or replay the run's result (store/final_state.py).
-    db["final_states"].create(
-        {"run_id": int, "step": int, "created_at": str, "state": bytes},
-        pk="run_id",
-        foreign_keys=[("run_id", "runs", "id")],
-    )
-
-
-@migration(3, "replays: the logging teams of every K-th generation")
-def _replay_tables(db: sqlite_utils.Database) -> None:
-    # A logging team is the 4 move and 4 target policies (float32, C order) of one logging
-    # episode and its seed (a uint64, stored as its decimal text: SQLite integers are signed);
-    # with the run's sensing that is the whole episode (bfc.coordinator.results.replay).
-    db["logging_teams"].create(
-        {"run_id": int, "generation": int, "seed": str, "move_policies": bytes,
-         "target_policies": bytes},
-        pk=("run_id", "generation"),
-        foreign_keys=[("run_id", "runs", "id")],
-    )
-
-
-def now_text() -> str:
-    return (
-        time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime())
-        + f".{int(time.time() * 1000) % 1000:03d}Z"
-    )
-
-
-def open_database(path: str | Path, busy_timeout_seconds: float = 5.0) -> sqlite_utils.Database:
-    """Open (creating if needed) a results database and bring its schema up to date."""
-    path = Path(path)
-    if not path.parent.is_dir():
-        raise StorageError(
-            f"cannot create {path}: the directory {path.parent} does not exist"
-            if not path.parent.exists()
-            else f"cannot create {path}: {path.parent} is not a directory"
-        )
-    try:
-        connection = sqlite3.connect(str(path), timeout=busy_timeout_seconds, isolation_level=None)
-        db = sqlite_utils.Database(connection)
-        tables = set(db.table_names())
-    except sqlite3.DatabaseError as error:
-        raise StorageError(
-            f"{path} is not an SQLite database ({error}); refusing to touch it"
-        ) from None
-    if tables and MIGRATIONS_TABLE not in tables:
-        raise StorageError(
-            f"{path} is an SQLite database of another application (tables: "
-            f"{', '.join(sorted(tables)[:5])}); refusing to touch it"
-        )
-    try:
-        db.enable_wal()
-        db.execute("PRAGMA synchronous=NORMAL")
-        db.execute("PRAGMA foreign_keys=ON")
-        _migrate(db)
-    except sqlite3.OperationalError as error:
-        if "locked" in str(error):
-            raise DatabaseLockedError(f"{path} is locked by another process: {error}") from None
-        raise StorageError(f"cannot prepare {path}: {error}") from None
-    except sqlite3.DatabaseError as error:
-        raise StorageError(f"{path} is damaged ({error}); refusing to touch it") from None
-    return db
-
-
-def _migrate(db: sqlite_utils.Database) -> None:
-    if MIGRATIONS_TABLE not in db.table_names():
-        db[MIGRATIONS_TABLE].create({"version": int, "name": str, "applied_at": str}, pk="version")
-    applied = {row["version"] for row in db[MIGRATIONS_TABLE].rows}
-    known = {version for version, _, _ in _MIGRATIONS}
-    if applied - known:
-        raise StorageError(
-            f"database schema version {max(applied)} is newer than this bfc ({max(known)}); "
-            "upgrade bfc"
-        )
-    for version, name, function in _MIGRATIONS:
-        if version in applied:
-            continue
-        with db.atomic():
-            function(db)
-            db[MIGRATIONS_TABLE].insert(
-                {"version": version, "name": name, "applied_at": now_text()}
-            )
-
-
-def schema_version(db: sqlite_utils.Database) -> int:
-    return max(row["version"] for row in db[MIGRATIONS_TABLE].rows)
-
 
 class ResultsStore:
     """The coordinator's buffered writer (see the module contract)."""
