@@ -90,3 +90,24 @@ def test_a_newer_schema_is_refused(tmp_path: Path) -> None:
     open_database(path).execute("insert into bfc_migrations values (999, 'future', 'x')")
     with pytest.raises(StorageError, match="newer"):
         open_database(path)
+
+
+def test_a_flush_writes_each_buffered_row_once(tmp_path: Path) -> None:
+    """A flush empties every buffer: a logging team is written once, not again at every later
+    flush (which once made a 1,100-run sweep slow down flush after flush)."""
+    import numpy as np
+
+    from bfc.coordinator.records import RunConfig
+    from bfc.coordinator.store.results_store import ResultsStore
+
+    db = open_database(tmp_path / "r.db")
+    store = ResultsStore(db, "etest")
+    store.create_experiment("t", "0", "h")
+    [run_id] = store.create_runs([(RunConfig("stepwise", 0, 0, 10), "published")], "0")
+    store.add_logging_team(run_id, 0, np.zeros((4, 80, 5), np.float32),
+                           np.zeros((4, 80, 4), np.float32), 7)
+    store.flush()
+    db.execute("delete from logging_teams")
+    store.flush()
+    assert db.execute("select count(*) from logging_teams").fetchone()[0] == 0
+    assert store.pending() == 0

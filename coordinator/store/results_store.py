@@ -285,6 +285,7 @@ class ResultsStore:
         self._checkpoints.clear()
         self._evaluations.clear()
         self._final_states.clear()
+        self._replay_rows.clear()
 
     def compact(self, least_bytes: int = 1 << 20) -> tuple[int, int]:
         """VACUUM when at least ``least_bytes`` are free pages (deleted checkpoints); returns
@@ -335,7 +336,6 @@ class ResultsStore:
             if row[1] > through[row[0]]:
                 through[row[0]] = row[1]
         return new_rows
-        self._replay_rows.clear()
 
     def _write(self, operation: Callable[[], None]) -> None:
         try:
