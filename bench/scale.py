@@ -124,6 +124,6 @@ def wire_bytes() -> dict[str, object]:
 
     report = _report_payloads(1, 100, 1)[0]
     state = checkpoint.dump(Run(1, RunConfig("bidi_ens_td_lambda", 0, 0, 6000)))
-    lease = rp.encode_lease("ebench", [rp.LeasedRun(1, "t1", {"variant": "x"}, state)], False)
+    lease = rp.encode_lease("ebench", [rp.LeasedRun(1, "t1", '{"variant": "x"}', state)], False)
     return {"report_bytes_per_row": len(report) / 100,
             "combined_ensemble_checkpoint_bytes": len(state), "lease_bytes": len(lease)}

@@ -7,8 +7,9 @@ common/protocol.py (version and experiment checked), each a Zenoh ``get`` whose 
 
 - ``run_lease_request`` {member_id, count}  ->  ``run_lease`` {runs, finished}: up to ``count``
   runs, each {run_id, lease, config, state}: ``lease`` a random token naming this lease,
-  ``config`` the stored RunConfig, ``state`` the latest checkpoint's bytes or None (start at
-  generation 0). ``finished``: every run of the experiment is finished; the member may exit.
+  ``config`` the stored RunConfig (its JSON text, as stored), ``state`` the latest
+  checkpoint's bytes or None (start at generation 0). ``finished``: every run of the
+  experiment is finished; the member may exit.
 - ``run_report`` {member_id, rate, runs, events}  ->  ``run_report_ack`` {refused}: for each
   leased run, {run_id, lease, rows, generations_done, status, evaluation, checkpoint}; the
   runs whose lease the member no longer holds are ``refused`` and must be dropped.
@@ -54,7 +55,7 @@ def key_run_report(experiment: str) -> str:
 class LeasedRun:
     run_id: int
     lease: str
-    config: dict[str, Any]
+    config: str  #: the stored config JSON (store/run_config.py)
     state: bytes | None
 
 
@@ -93,8 +94,8 @@ def decode_lease(body: dict[str, Any]) -> tuple[list[LeasedRun], bool]:
         if state is not None and not isinstance(state, bytes):
             raise ProtocolError("a leased run's state is not bytes")
         config = item.get("config")
-        if not isinstance(config, dict):
-            raise ProtocolError("a leased run's config is not a map")
+        if not isinstance(config, str) or len(config) > 65536:
+            raise ProtocolError("a leased run's config is not a JSON text")
         leased.append(LeasedRun(_int(item, "run_id"), _str(item, "lease"), config, state))
     return leased, bool(body.get("finished"))
 

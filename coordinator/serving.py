@@ -70,8 +70,6 @@ class NothingToDo(BfcError):
     """Every asked-for run is already complete (or resume found no unfinished run)."""
 
 
-NothingToResume = NothingToDo
-
 
 def exit_with(serve: Callable[[], int]) -> None:
     try:

@@ -61,8 +61,6 @@ __all__ = ["MAX_FAILURES_PER_BATCH", "Coordinator", "Progress", "ServiceOptions"
 
 #: a locked database at the end is retried this many times (each waits the busy timeout)
 FINAL_FLUSH_ATTEMPTS = 60
-#: spreads the runs' first checkpoints over the interval (a fraction per run id)
-_GOLDEN_FRACTION = 0.6180339887498949
 
 
 class Coordinator:
@@ -87,7 +85,6 @@ class Coordinator:
         self.store = store
         self.owner = owner
         self.member_id = member_id
-        self.failed_runs: list[int] = []  # runs that failed in this process
         self.completed_runs = 0
         self.options = options or ServiceOptions()
         self.on_progress = on_progress
@@ -259,9 +256,7 @@ class Coordinator:
         interval = self.options.checkpoint_seconds
         for run in self.source.take(room):
             self.runs[run.run_id] = run
-            # The first checkpoint of each run comes due at its own point of the interval.
-            self._checkpointed[run.run_id] = now - interval * (
-                (run.run_id * _GOLDEN_FRACTION) % 1.0)
+            self._checkpointed[run.run_id] = checkpoint.staggered_clock(run.run_id, interval, now)
             if not run.finished:
                 self._submit(run)
 
@@ -278,9 +273,7 @@ class Coordinator:
                 log.warning("run %d is computed by another process now; dropped here",
                             run.run_id)
             elif run.finished:
-                if run.failed:
-                    self.failed_runs.append(run.run_id)
-                else:
+                if not run.failed:
                     self.completed_runs += 1
                     # What a later command needs of it, in place of its checkpoint.
                     self.store.add_final_state(run.run_id, run.step, dump_final(run))
@@ -293,11 +286,6 @@ class Coordinator:
             self.scheduler.complete(batch_id)  # a result still on its way is ignored
         del self.runs[run.run_id]
         self._checkpointed.pop(run.run_id, None)
-
-    def _note(self, run: Run) -> None:
-        note = getattr(self.source, "note", None)
-        if note is not None:
-            note(run.run_id, run.generations_done)
 
     # -- applies -----------------------------------------------------------------------------
 
@@ -373,7 +361,7 @@ class Coordinator:
         if outcome.record is not None:
             self.store.add_generation(run.run_id, outcome.record, run.generations_done)
             self._last_score[run.run_id] = outcome.record.score
-            self._note(run)
+            self.source.note(run.run_id, run.generations_done)
             if outcome.logging_team is not None:
                 self.store.add_logging_team(run.run_id, *outcome.logging_team)
         if run.finished:
@@ -496,8 +484,7 @@ class Coordinator:
         if run_id in self.runs:
             config = self.runs[run_id].config
             return config.variant, config.seed
-        labels = getattr(self.source, "labels", {})
-        return labels.get(run_id, ("?", -1))
+        return self.source.labels.get(run_id, ("?", -1))  # only the first answers status
 
     def _answer_stop(self) -> None:
         """Tell asking workers to stop, for a short grace period."""

@@ -76,7 +76,7 @@ class MemberSource:
             log.warning("bad lease reply: %s", error)
             leased, finished = [], False
         for item in leased:
-            run = restore_run(item.run_id, _config_text(item.config), item.state)
+            run = restore_run(item.run_id, item.config, item.state)
             if self._on_variant is not None and run.config.variant not in self._variants:
                 self._variants.add(run.config.variant)
                 self._on_variant(run.config.variant)
@@ -94,14 +94,8 @@ class MemberSource:
     def done_with(self, run: Run) -> None:
         """The run's last report (completed or failed) is queued in the store."""
 
-    def hand_back(self, run: Run) -> None:
-        """Stopping: the run goes back to the first coordinator's queue (RemoteStore)."""
-
-
-def _config_text(config: dict[str, Any]) -> str:
-    import json
-
-    return json.dumps(config)
+    def note(self, run_id: int, generations_done: int) -> None:
+        """Progress is the first coordinator's to track (it reads the run reports)."""
 
 
 class RemoteStore:

@@ -11,7 +11,6 @@ the members' liveliness. It alone writes the store.
 
 from __future__ import annotations
 
-import json
 import logging
 
 import zenoh
@@ -55,9 +54,6 @@ class OwnerSource:
     def done_with(self, run: Run) -> None:
         self.leases.finish(run.run_id)
 
-    def hand_back(self, run: Run) -> None:
-        """On stop: the run stays unfinished in the database (``resume`` continues it)."""
-
     def note(self, run_id: int, generations_done: int) -> None:
         self.done[run_id] = generations_done
 
@@ -72,7 +68,6 @@ class Owner:
         self.store = store
         self.members: set[str] = set()
         self.rates: dict[str, float] = {}  #: member -> its generations/s, from its reports
-        self.refused_reports = 0
 
     def declare(self, session: zenoh.Session, on_lease, on_report, on_member) -> list:
         exp = self.experiment
@@ -114,7 +109,7 @@ class Owner:
         if member in self.members and not finishing:
             for run_id, token in self.leases.lease(member, count):
                 config_text, blob = self.store.run_config_and_checkpoint(run_id)
-                leased.append(rp.LeasedRun(run_id, token, json.loads(config_text), blob))
+                leased.append(rp.LeasedRun(run_id, token, config_text, blob))
                 self.store.add_event("run_leased", f"run {run_id}", worker_id=member,
                                      run_id=run_id)
         finished = finishing or self.leases.all_finished()
@@ -139,7 +134,6 @@ class Owner:
             else:
                 refused.append(report.run_id)
         if refused:
-            self.refused_reports += 1
             log.info("refused reports of run(s) %s from %s: not its lease (any more)",
                      refused, member)
         if member in self.members:

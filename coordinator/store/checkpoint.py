@@ -83,6 +83,18 @@ def load(run_id: int, config: RunConfig, blob: bytes) -> Run:
     return Run.from_state(run_id, config, state)
 
 
+#: the golden ratio's fractional part: run ids times it spread evenly over [0, 1)
+_GOLDEN_FRACTION = 0.6180339887498949
+
+
+def staggered_clock(run_id: int, interval: float, now: float) -> float:
+    """When a run taken up at ``now`` counts as last checkpointed, for runs that come and go
+    (a process holds only some runs at once): its first checkpoint is due at its own point of
+    the interval, (run_id x 0.618...) mod 1, so the runs' checkpoints spread out instead of
+    landing in one flush (see :func:`staggered_clocks` for a fixed set of runs)."""
+    return now - interval * ((run_id * _GOLDEN_FRACTION) % 1.0)
+
+
 def staggered_clocks(run_ids: list[int], interval: float, now: float) -> dict[int, float]:
     """When each run counts as last checkpointed, so that the checkpoints come due spread
     evenly over ``interval`` instead of all in one flush: the k-th of n runs (by id, k from 1)

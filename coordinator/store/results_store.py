@@ -168,14 +168,16 @@ class ResultsStore:
             "select id, variant, seed from runs order by id") if row["id"] in wanted}
 
     def planned_generations(self, run_ids: list[int]) -> dict[int, int]:
-        return {run_id: int(row["generations"]) for run_id in run_ids
-                for row in self.db.query("select generations from runs where id = ?", [run_id])}
+        wanted = set(run_ids)
+        return {int(row["id"]): int(row["generations"]) for row in self.db.query(
+            "select id, generations from runs") if row["id"] in wanted}
 
     def generations_done(self, run_ids: list[int]) -> dict[int, int]:
-        """run id -> its generations stored so far (what a progress display starts from)."""
-        return {run_id: int(row["n"]) for run_id in run_ids
-                for row in self.db.query(
-                    "select count(*) as n from generations where run_id = ?", [run_id])}
+        """run id -> its generations stored so far (what a progress display starts from);
+        one grouped query, whatever the number of runs."""
+        stored = {int(row["run_id"]): int(row["n"]) for row in self.db.query(
+            "select run_id, count(*) as n from generations group by run_id")}
+        return {run_id: stored.get(run_id, 0) for run_id in run_ids}
 
     def run_config_and_checkpoint(self, run_id: int) -> tuple[str, bytes | None]:
         """The run's stored config (JSON) and its latest checkpoint's bytes, or None."""
