@@ -331,8 +331,15 @@ def warm_up(variants: list[str], on_variant: Callable[[int, int, str], None] | N
     compile while workers wait (and batches pass their deadline). ``on_variant(index, count,
     name)`` is called before each variant's (for a progress display)."""
     from bfc.common.domain import rollout
+    from bfc.common.interrupts import compiling
 
     names = list(dict.fromkeys(variants))
+    with compiling():
+        _warm_up(names, on_variant, rollout)
+
+
+def _warm_up(names: list[str], on_variant: Callable[[int, int, str], None] | None,
+             rollout: Callable) -> None:
     for index, name in enumerate(names):
         if on_variant is not None:
             on_variant(index, len(names), name)

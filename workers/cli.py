@@ -75,6 +75,8 @@ def serve(
     try:
         parent = os.getppid() if exit_with_parent else None
         _serve_one(connect, experiment, stay, idle_exit, zenoh_config, parent)
+    except KeyboardInterrupt:  # during the warm-up, before the stop handlers are installed
+        raise typer.Exit(130) from None
     except BfcError as error:
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(2) from None

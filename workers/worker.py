@@ -24,6 +24,7 @@ import zenoh
 from bfc.common import protocol
 from bfc.common.domain import rollout
 from bfc.common.errors import ProtocolError
+from bfc.common.interrupts import compiling
 
 log = logging.getLogger("bfc.worker")
 #: how many times a result is sent when its answer does not arrive
@@ -51,7 +52,8 @@ def warm_up() -> None:
     populations = np.full((4, 1, 80, 5), 0.2, dtype=np.float32)
     targets = np.full((4, 1, 80, 4), 0.25, dtype=np.float32)
     members = np.zeros((1, 4), dtype=np.int64)
-    rollout(populations, targets, members, members, np.zeros(1, dtype=np.uint64), 0)
+    with compiling():
+        rollout(populations, targets, members, members, np.zeros(1, dtype=np.uint64), 0)
 
 
 class Worker:
