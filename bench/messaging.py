@@ -31,6 +31,8 @@ from bfc.common.constants import N_TEAMS
 from bfc.coordinator.records import RunConfig
 from bfc.coordinator.run import Run, warm_up
 
+LEASE = "aaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaa"  # a lease token
+
 EXPERIMENT = "ebench00001"
 _WARMUP = 20
 
@@ -67,28 +69,30 @@ def _median_ms(function, repeats: int) -> dict[str, float]:
 
 
 def codec(batch, trajectories, repeats: int) -> dict[str, object]:
-    batch_bytes = protocol.encode_batch(EXPERIMENT, batch)
-    result_bytes = protocol.encode_result(EXPERIMENT, "w1", batch.batch_id, trajectories, 0.001)
-    request = protocol.pack(EXPERIMENT, "work_request", worker_id="w1")
+    batch_bytes = protocol.encode_batch(EXPERIMENT, batch, LEASE)
+    result_bytes = protocol.encode_result(EXPERIMENT, "w1", batch.batch_id, LEASE, trajectories,
+                                          0.001)
+    request = protocol.encode_work_request(EXPERIMENT, "w1", "k")
     episodes = trajectories.episodes
 
     def read_request():
         protocol.decode_worker_id(protocol.unpack(request, EXPERIMENT))
 
     def envelopes():
-        protocol.pack(EXPERIMENT, "work_request", worker_id="w1")
+        protocol.encode_work_request(EXPERIMENT, "w1", "k")
         read_request()
         ack = protocol.pack(EXPERIMENT, "ack", accepted=True, reason="accepted")
         protocol.unpack(ack, EXPERIMENT)
 
     timings = {
-        "encode_batch": _median_ms(lambda: protocol.encode_batch(EXPERIMENT, batch), repeats),
+        "encode_batch": _median_ms(
+            lambda: protocol.encode_batch(EXPERIMENT, batch, LEASE), repeats),
         "decode_batch": _median_ms(
             lambda: protocol.decode_batch(protocol.unpack(batch_bytes, EXPERIMENT)), repeats
         ),
         "encode_result": _median_ms(
             lambda: protocol.encode_result(
-                EXPERIMENT, "w1", batch.batch_id, trajectories, 0.001
+                EXPERIMENT, "w1", batch.batch_id, LEASE, trajectories, 0.001
             ),
             repeats,
         ),

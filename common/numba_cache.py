@@ -9,6 +9,7 @@ user's own NUMBA_CACHE_DIR wins.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 from pathlib import Path
@@ -22,6 +23,20 @@ def source_digest(root: Path) -> str:
         for path in sorted((root / package).rglob("*.py")):
             digest.update(str(path.relative_to(root)).encode())
             digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+@functools.cache
+def kernel_version() -> str:
+    """The digest of the rollout code (everything in common/: the domain, sensing, the random
+    streams, the protocol). Two processes with the same digest roll out the same
+    trajectories for the same batch; a worker whose digest differs is refused (protocol.py).
+    """
+    digest = hashlib.sha256()
+    root = Path(__file__).resolve().parent
+    for path in sorted(root.glob("*.py")):
+        digest.update(path.name.encode())
+        digest.update(path.read_bytes())
     return digest.hexdigest()[:16]
 
 

@@ -6,9 +6,15 @@ whitelist. Decoding validates everything (version, ids, types, shapes, dtypes, v
 and raises ProtocolError, so nothing malformed reaches the core.
 
 Messages (worker -> coordinator is a Zenoh ``get`` payload; the reply is the answer):
-- ``work_request`` {worker_id}  ->  ``batch`` | ``idle`` | ``stop``
-- ``result`` {worker_id, batch_id, obs, moves, targets, rewards, compute_seconds}
-  | ``failure`` {worker_id, batch_id, error}  ->  ``ack`` {accepted, reason}
+- ``work_request`` {worker_id, kernel}  ->  ``batch`` {lease, ...} | ``idle`` | ``stop``
+  | ``refused`` {reason} (a different kernel version, no liveliness token, or quarantined)
+- ``result`` {worker_id, batch_id, lease, obs, moves, targets, rewards, compute_seconds}
+  | ``failure`` {worker_id, batch_id, lease, error}  ->  ``ack`` {accepted, reason}
+
+``lease`` is a random token made for each hand-out of a batch; only its holder knows it (a
+query's reply goes to the asker alone), so a result or failure without it is not the
+holder's. ``kernel`` is the digest of the rollout code (:func:`kernel_version`): a worker
+whose code differs would return other trajectories, so it is refused at once.
 """
 
 from __future__ import annotations
@@ -23,7 +29,8 @@ from bfc.common.constants import N_MOVES, N_OBS, N_ROVERS, N_STEPS, N_TARGET_TYP
 from bfc.common.errors import ProtocolError
 from bfc.common.trajectories import Trajectories
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
+LEASE_TOKEN_LENGTH = 32  #: hex characters of a lease token (128 random bits)
 MAX_EPISODES_PER_BATCH = 1024
 MAX_MEMBERS = 1024
 _ALLOWED_DTYPES = {"uint8", "int32", "int64", "uint64", "float32", "float64"}
@@ -161,10 +168,12 @@ class Batch:
     seeds: np.ndarray
 
 
-def encode_batch(experiment: str, batch: Batch) -> bytes:
+def encode_batch(experiment: str, batch: Batch, lease: str) -> bytes:
+    """The batch as handed out under ``lease`` (see :class:`BatchWire` to encode it once)."""
     return pack(
         experiment,
         "batch",
+        lease=lease,
         batch_id=batch.batch_id,
         sensing=batch.sensing,
         move_populations=encode_array(batch.move_populations),
@@ -173,6 +182,33 @@ def encode_batch(experiment: str, batch: Batch) -> bytes:
         target_members=encode_array(batch.target_members),
         seeds=encode_array(batch.seeds),
     )
+
+
+class BatchWire:
+    """A batch encoded once, handed out under many leases: the token has a fixed length, so
+    each lease's message is the same bytes with the token written in (a 580 KB copy, not a
+    new encoding)."""
+
+    _PLACEHOLDER = "0" * LEASE_TOKEN_LENGTH
+
+    def __init__(self, experiment: str, batch: Batch) -> None:
+        self._template = encode_batch(experiment, batch, self._PLACEHOLDER)
+        marker = msgpack.packb("lease") + msgpack.packb(self._PLACEHOLDER)
+        self._at = self._template.index(marker) + len(marker) - LEASE_TOKEN_LENGTH
+
+    def under(self, lease: str) -> bytes:
+        if len(lease) != LEASE_TOKEN_LENGTH:
+            raise ValueError("a lease token has 32 hex characters")
+        at = self._at
+        return b"".join((self._template[:at], lease.encode(), self._template[at + len(lease):]))
+
+
+def decode_lease_token(body: dict[str, Any]) -> str:
+    value = body.get("lease")
+    if (not isinstance(value, str) or len(value) != LEASE_TOKEN_LENGTH
+            or any(c not in "0123456789abcdef" for c in value)):
+        raise ProtocolError("field 'lease' must be a lease token (32 hex characters)")
+    return value
 
 
 def decode_batch(body: dict[str, Any]) -> Batch:
@@ -225,6 +261,7 @@ def encode_result(
     experiment: str,
     worker_id: str,
     batch_id: str,
+    lease: str,
     trajectories: Trajectories,
     compute_seconds: float,
 ) -> bytes:
@@ -233,6 +270,7 @@ def encode_result(
         "result",
         worker_id=worker_id,
         batch_id=batch_id,
+        lease=lease,
         obs=encode_array(trajectories.obs),
         moves=encode_array(trajectories.moves),
         targets=encode_array(trajectories.targets),
@@ -245,6 +283,7 @@ def encode_result(
 class Result:
     worker_id: str
     batch_id: str
+    lease: str
     trajectories: Trajectories
     compute_seconds: float
 
@@ -270,6 +309,7 @@ def decode_result(body: dict[str, Any], episodes: int) -> Result:
     return Result(
         worker_id=_text(body, "worker_id"),
         batch_id=_text(body, "batch_id"),
+        lease=decode_lease_token(body),
         trajectories=trajectories,
         compute_seconds=compute_seconds,
     )
@@ -279,9 +319,36 @@ def decode_worker_id(body: dict[str, Any]) -> str:
     return _text(body, "worker_id")
 
 
-def decode_failure(body: dict[str, Any]) -> tuple[str, str, str]:
-    """(worker_id, batch_id, error text) of a ``failure`` message."""
+def decode_batch_id(body: dict[str, Any]) -> str:
+    return _text(body, "batch_id")
+
+
+def encode_work_request(experiment: str, worker_id: str, kernel: str) -> bytes:
+    return pack(experiment, "work_request", worker_id=worker_id, kernel=kernel)
+
+
+def decode_work_request(body: dict[str, Any]) -> tuple[str, str]:
+    """(worker_id, kernel version) of a ``work_request``."""
+    return _text(body, "worker_id"), _text(body, "kernel")
+
+
+@dataclass(frozen=True)
+class Failure:
+    worker_id: str
+    batch_id: str
+    lease: str
+    error: str
+
+
+def encode_failure(experiment: str, worker_id: str, batch_id: str, lease: str,
+                   error: str) -> bytes:
+    return pack(experiment, "failure", worker_id=worker_id, batch_id=batch_id, lease=lease,
+                error=error)
+
+
+def decode_failure(body: dict[str, Any]) -> Failure:
     error = body.get("error")
     if not isinstance(error, str):
         raise ProtocolError("field 'error' must be a string")
-    return _text(body, "worker_id"), _text(body, "batch_id"), error[:2000]
+    return Failure(_text(body, "worker_id"), _text(body, "batch_id"), decode_lease_token(body),
+                   error[:2000])

@@ -73,6 +73,8 @@ class RunReport:
     final_state: list[Any] | None = None  #: [step, final distributions bytes] (completed)
     #: [[generation, seed text, move policies bytes, target policies bytes]] for replays
     logging_teams: list[Any] = field(default_factory=list)
+    #: delete the stored rows from this generation on before writing ``rows`` (or None)
+    rewind: int | None = None
 
 
 def encode_lease(experiment: str, runs: list[LeasedRun], finished: bool) -> bytes:
@@ -106,7 +108,8 @@ def encode_report(experiment: str, member_id: str, rate: float, runs: list[RunRe
                 runs=[{"run_id": r.run_id, "lease": r.lease, "status": r.status,
                        "generations_done": r.generations_done, "rows": r.rows,
                        "evaluation": r.evaluation, "checkpoint": r.checkpoint,
-                       "final_state": r.final_state, "logging_teams": r.logging_teams}
+                       "final_state": r.final_state, "logging_teams": r.logging_teams,
+                       "rewind": r.rewind}
                       for r in runs])
 
 
@@ -153,9 +156,12 @@ def decode_report(body: dict[str, Any]) -> tuple[str, float, list[RunReport], li
                 for team in teams):
             raise ProtocolError("field 'logging_teams' must be [[generation, seed, bytes, "
                                 "bytes]]")
+        rewind = item.get("rewind")
+        if rewind is not None:
+            rewind = _int(item, "rewind")
         reports.append(RunReport(_int(item, "run_id"), _str(item, "lease"), status,
                                  _int(item, "generations_done"), rows, evaluation, checkpoint,
-                                 final_state, teams))
+                                 final_state, teams, rewind))
     events = _list(body, "events")
     for event in events:
         if not (isinstance(event, list) and len(event) == 4 and isinstance(event[0], str)):

@@ -56,7 +56,8 @@ def test_garbage_on_every_key_is_rejected_and_the_run_is_unharmed(tmp_path: Path
         bad_payloads = [
             b"\xc1 not msgpack",
             msgpack.packb({"v": 99, "exp": experiment, "type": "result"}),
-            msgpack.packb({"v": 1, "exp": "someone-else", "type": "result"}),
+            msgpack.packb({"v": protocol.PROTOCOL_VERSION, "exp": "someone-else",
+                           "type": "result"}),
             protocol.pack(experiment, "result", worker_id="evil", batch_id="1:0",
                           obs={"dtype": "uint8", "shape": [51, 4, 100], "data": b"x"}),
             protocol.pack(experiment, "result", worker_id="evil", batch_id="999:999"),

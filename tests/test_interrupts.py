@@ -34,7 +34,8 @@ def _sort_with_a_signal_inside_the_callback() -> None:
         return a[0] - b[0]
 
     libc.qsort(values, 3, ctypes.sizeof(ctypes.c_int), _COMPARE(compare))
-    assert list(values) == [1, 2, 3]  # the interrupt did not leave the callback
+    # Here the interrupt was dropped by ctypes (that comparison returned 0, so the order of
+    # ``values`` is not to be relied on): qsort returned normally.
 
 
 def test_an_interrupt_swallowed_by_a_c_callback_still_interrupts() -> None:

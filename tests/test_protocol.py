@@ -12,6 +12,8 @@ from bfc.common import protocol
 from bfc.common.errors import ProtocolError
 from bfc.common.trajectories import Trajectories
 
+LEASE = "aaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaa"  # a lease token
+
 EXP = "etest"
 
 
@@ -37,7 +39,7 @@ def small_trajectories(episodes: int = 3) -> Trajectories:
 
 def test_batch_round_trip() -> None:
     batch = small_batch()
-    body = protocol.unpack(protocol.encode_batch(EXP, batch), EXP)
+    body = protocol.unpack(protocol.encode_batch(EXP, batch, LEASE), EXP)
     decoded = protocol.decode_batch(body)
     assert decoded.batch_id == batch.batch_id and decoded.sensing == 1
     for name in ("move_populations", "target_populations", "move_members", "target_members",
@@ -47,7 +49,7 @@ def test_batch_round_trip() -> None:
 
 def test_result_round_trip() -> None:
     trajectories = small_trajectories()
-    payload = protocol.encode_result(EXP, "w1", "7:3", trajectories, 0.25)
+    payload = protocol.encode_result(EXP, "w1", "7:3", LEASE, trajectories, 0.25)
     result = protocol.decode_result(protocol.unpack(payload, EXP), 3)
     assert (result.worker_id, result.batch_id, result.compute_seconds) == ("w1", "7:3", 0.25)
     np.testing.assert_array_equal(result.trajectories.obs, trajectories.obs)
@@ -57,12 +59,12 @@ def test_result_round_trip() -> None:
 def test_golden_result_message_is_stable() -> None:
     """The bytes of a fixed message pin the wire format: a change here is a protocol change
     and needs a PROTOCOL_VERSION bump."""
-    payload = protocol.encode_result(EXP, "w1", "7:3", small_trajectories(2), 0.5)
-    assert protocol.PROTOCOL_VERSION == 1
+    payload = protocol.encode_result(EXP, "w1", "7:3", LEASE, small_trajectories(2), 0.5)
+    assert protocol.PROTOCOL_VERSION == 2  # 2: lease tokens, the kernel digest
     assert hashlib.sha256(payload).hexdigest()[:16] == GOLDEN_RESULT_SHA256_PREFIX
 
 
-GOLDEN_RESULT_SHA256_PREFIX = "7842499e028406d6"
+GOLDEN_RESULT_SHA256_PREFIX = "7794171ff7ca2d45"
 
 
 @pytest.mark.parametrize(
@@ -71,8 +73,9 @@ GOLDEN_RESULT_SHA256_PREFIX = "7842499e028406d6"
         (b"\xc1garbage", "msgpack"),
         (msgpack.packb([1, 2, 3]), "not a map"),
         (msgpack.packb({"v": 99, "exp": EXP, "type": "result"}), "version"),
-        (msgpack.packb({"v": 1, "exp": "other", "type": "result"}), "experiment"),
-        (msgpack.packb({"v": 1, "exp": EXP}), "no type"),
+        (msgpack.packb({"v": protocol.PROTOCOL_VERSION, "exp": "other", "type": "result"}),
+         "experiment"),
+        (msgpack.packb({"v": protocol.PROTOCOL_VERSION, "exp": EXP}), "no type"),
     ],
 )
 def test_bad_envelopes_are_rejected(payload: bytes, message: str) -> None:
@@ -81,7 +84,8 @@ def test_bad_envelopes_are_rejected(payload: bytes, message: str) -> None:
 
 
 def _result_body(**changes) -> dict:
-    body = protocol.unpack(protocol.encode_result(EXP, "w1", "1:0", small_trajectories(), 0.1),
+    body = protocol.unpack(protocol.encode_result(EXP, "w1", "1:0", LEASE, small_trajectories(),
+                                                  0.1),
                            EXP)
     body.update(changes)
     return body
@@ -118,7 +122,7 @@ def test_missing_ids_are_rejected() -> None:
 
 def test_batch_with_out_of_range_members_is_rejected() -> None:
     batch = small_batch()
-    body = protocol.unpack(protocol.encode_batch(EXP, batch), EXP)
+    body = protocol.unpack(protocol.encode_batch(EXP, batch, LEASE), EXP)
     body["move_members"] = protocol.encode_array(np.full((3, 4), 9, dtype=np.int64))
     with pytest.raises(ProtocolError, match="outside"):
         protocol.decode_batch(body)
@@ -129,3 +133,20 @@ def test_pickle_is_never_accepted() -> None:
 
     with pytest.raises(ProtocolError):
         protocol.unpack(pickle.dumps({"v": 1, "exp": EXP, "type": "result"}), EXP)
+
+
+def test_a_batch_encoded_once_is_handed_out_under_each_lease_token() -> None:
+    batch = small_batch()
+    wire = protocol.BatchWire(EXP, batch)
+    for token in ("0" * 32, "f" * 32, "0123456789abcdef" * 2):
+        assert wire.under(token) == protocol.encode_batch(EXP, batch, token)
+        assert protocol.decode_lease_token(protocol.unpack(wire.under(token), EXP)) == token
+
+
+@pytest.mark.parametrize("lease", [None, 7, "short", "g" * 32, "A" * 32, "a" * 33])
+def test_a_result_without_a_proper_lease_token_is_refused(lease) -> None:
+    body = protocol.unpack(protocol.encode_result(EXP, "w1", "1:0", LEASE, small_trajectories(),
+                                                  0.1), EXP)
+    body["lease"] = lease
+    with pytest.raises(ProtocolError, match="lease"):
+        protocol.decode_result(body, 3)

@@ -9,10 +9,16 @@ from hypothesis.stateful import RuleBasedStateMachine, invariant, precondition, 
 from bfc.coordinator.service.scheduler import Outcome, Scheduler
 
 
+def leased(scheduler: Scheduler, worker: str, now: float) -> tuple[str, object] | None:
+    """(batch id, payload) of a lease, as the tests below compare them."""
+    got = scheduler.lease(worker, now)
+    return None if got is None else (got[0].batch_id, got[1])
+
+
 def test_lease_complete_and_duplicate() -> None:
     scheduler = Scheduler(deadline_seconds=5)
     scheduler.submit("a", "payload-a")
-    assert scheduler.lease("w1", now=0) == ("a", "payload-a")
+    assert leased(scheduler, "w1", now=0) == ("a", "payload-a")
     assert scheduler.lease("w2", now=0) is None
     assert scheduler.complete("a") is Outcome.ACCEPTED
     assert scheduler.complete("a") is Outcome.DUPLICATE
@@ -26,8 +32,8 @@ def test_lost_worker_batches_go_back_to_the_front() -> None:
     scheduler.lease("w1", now=0)  # a
     scheduler.lease("w2", now=0)  # b
     assert scheduler.worker_lost("w1") == ["a"]
-    assert scheduler.lease("w3", now=1) == ("a", "a")  # before c
-    assert scheduler.lease("w3", now=1) == ("c", "c")
+    assert leased(scheduler, "w3", now=1) == ("a", "a")  # before c
+    assert leased(scheduler, "w3", now=1) == ("c", "c")
 
 
 def test_overdue_batches_are_handed_out_again_and_late_results_still_count_once() -> None:
@@ -48,6 +54,33 @@ def test_result_for_a_requeued_unleased_batch_is_accepted_once() -> None:
     scheduler.worker_lost("w1")  # token lost, but its result still arrives
     assert scheduler.complete("a") is Outcome.NOT_LEASED
     assert scheduler.lease("w2", now=1) is None
+
+
+def test_only_the_holder_with_its_token_holds_a_lease() -> None:
+    scheduler = Scheduler(deadline_seconds=5)
+    scheduler.submit("a", "a")
+    lease, _ = scheduler.lease("w1", now=0)
+    assert len(lease.token) == 32 and scheduler.holds("a", "w1", lease.token)
+    assert not scheduler.holds("a", "w2", lease.token)  # another worker with the token
+    assert not scheduler.holds("a", "w1", "0" * 32)  # the holder with a guessed token
+    assert not scheduler.holds("b", "w1", lease.token)  # another batch
+    scheduler.expire(now=5)
+    again, _ = scheduler.lease("w1", now=5)
+    assert again.token != lease.token and not scheduler.holds("a", "w1", lease.token)
+
+
+def test_a_skipped_batch_waits_for_another_worker() -> None:
+    scheduler = Scheduler(deadline_seconds=5)
+    for batch_id in ("a", "b"):
+        scheduler.submit(batch_id, batch_id)
+    assert leased_skipping(scheduler, "w1", {"a"}) == "b"
+    assert leased_skipping(scheduler, "w1", {"a"}) is None
+    assert leased_skipping(scheduler, "w2", set()) == "a"
+
+
+def leased_skipping(scheduler: Scheduler, worker: str, skipped: set[str]) -> str | None:
+    got = scheduler.lease(worker, 0, lambda batch_id: batch_id in skipped)
+    return None if got is None else got[0].batch_id
 
 
 class SchedulerMachine(RuleBasedStateMachine):
@@ -72,12 +105,12 @@ class SchedulerMachine(RuleBasedStateMachine):
 
     @rule(worker=st.sampled_from(["w1", "w2", "w3"]))
     def lease(self, worker: str) -> None:
-        leased = self.scheduler.lease(worker, self.now)
-        if leased is None:
+        got = leased(self.scheduler, worker, self.now)
+        if got is None:
             assert self.scheduler.queued() == 0
         else:
-            assert leased[0] in self.submitted - self.completed
-            self.handed_out.add(leased[0])
+            assert got[0] in self.submitted - self.completed
+            self.handed_out.add(got[0])
 
     @precondition(lambda self: self.handed_out)
     @rule(data=st.data())

@@ -17,13 +17,15 @@ from bfc.workers.transport import worker_config
 from bfc.workers.worker import Worker, WorkerOptions
 from tests.processes import free_port
 
+LEASE = "aaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaa"  # a lease token
+
 EXPERIMENT = "eresend0001"
 
 
 def test_a_result_whose_answer_is_lost_is_sent_again() -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     batch = Run(1, RunConfig("stepwise", seed=3, sensing=0, generations=2)).next_batch()
-    encoded = protocol.encode_batch(EXPERIMENT, batch)
+    encoded = protocol.encode_batch(EXPERIMENT, batch, LEASE)
     results: list[str] = []
     swallowed: list[zenoh.Query] = []
     handed_out = threading.Event()

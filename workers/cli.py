@@ -109,6 +109,10 @@ def _serve_one(
     finally:
         session.close()
     log.info("worker %s done after %d batches", worker.worker_id, worker.batches_done)
+    if worker.refusal is not None and experiment is not None:
+        typer.echo(f"error: the coordinator of {experiment} refused this worker: "
+                   f"{worker.refusal}", err=True)
+        raise typer.Exit(2)
 
 
 def _open_with_retry(config, connect: str, idle_exit: float | None):

@@ -1,10 +1,13 @@
 """The worker loop: pull a batch, roll it out, return the trajectories (DESIGN 2).
 
 A worker keeps no state that matters: the batch carries the policies and the seeds. It finds
-its coordinator through the coordinator's liveliness token (``bfc/*/coordinator``) unless told
-the experiment id, announces itself with its own token, and asks for work with long-polling
-``get`` queries. If the coordinator goes away the worker waits for one to come back (a resumed
-coordinator, for example) unless it was told to exit.
+its coordinator through the coordinator's liveliness token (``bfc/*/coordinator``), among
+every one in view or only the one of the experiment it was pinned to (choice.py), announces
+itself with its own token, and asks for work with long-polling ``get`` queries that carry its
+rollout code's digest (a coordinator with other code refuses it). A batch comes under a lease
+token, which its result or failure echoes. A coordinator that does not answer, or refuses, is
+backed off with jitter while the others are tried; if none is left the worker waits for one
+to come back (a resumed coordinator, for example) unless it was told to exit.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import traceback
 import uuid
 from dataclasses import dataclass
 
+import msgpack
 import numpy as np
 import zenoh
 
@@ -25,6 +29,8 @@ from bfc.common import protocol
 from bfc.common.domain import rollout
 from bfc.common.errors import ProtocolError
 from bfc.common.interrupts import compiling
+from bfc.common.numba_cache import kernel_version
+from bfc.workers.choice import CoordinatorChoice
 
 log = logging.getLogger("bfc.worker")
 #: how many times a result is sent when its answer does not arrive
@@ -56,6 +62,18 @@ def warm_up() -> None:
         rollout(populations, targets, members, members, np.zeros(1, dtype=np.uint64), 0)
 
 
+def _error_text(payload: bytes) -> str | None:
+    """The reason in a coordinator's error reply, whatever its protocol version; None for
+    Zenoh's own errors (a timeout) and anything else."""
+    try:
+        body = msgpack.unpackb(payload, raw=False)
+    except Exception:  # not msgpack: zenoh's own text, or garbage
+        return None
+    if isinstance(body, dict) and isinstance(body.get("reason"), str):
+        return body["reason"][:500]
+    return None
+
+
 class Worker:
     def __init__(
         self, session: zenoh.Session, options: WorkerOptions, worker_id: str | None = None
@@ -71,6 +89,8 @@ class Worker:
         self._servers: list[str | None] = [None]
         self._current = 0
         self._servers_seen = 0.0
+        self.choice = CoordinatorChoice(options.experiment)
+        self.refusal: str | None = None  #: why a pinned coordinator refused this worker
 
     def run(self) -> None:
         """Serve until told to stop (``stop`` message or :attr:`stop` set)."""
@@ -86,10 +106,19 @@ class Worker:
                     if idle is not None and time.monotonic() - last_contact > idle:
                         log.info("no coordinator for %.0f s; exiting", idle)
                         return
-                    self.stop.wait(0.5)
+                    self.stop.wait(self.choice.next_try(time.monotonic()))
+                    continue
+                answer = self._ask_for_work(experiment)
+                if answer in ("lost", "refused"):
+                    delay = self.choice.failed(experiment, time.monotonic())
+                    log.warning("trying the coordinator of %s again in %.1f s", experiment,
+                                delay)
+                    self._leave()
+                    if answer == "refused" and self.options.experiment is not None:
+                        return  # pinned to it: nothing else to serve (self.refusal says why)
                     continue
                 last_contact = time.monotonic()
-                answer = self._ask_for_work(experiment)
+                self.choice.answered(experiment)
                 if answer == "stop":
                     if self.options.exit_on_stop:
                         return
@@ -108,10 +137,15 @@ class Worker:
         found = []
         for reply in self.session.liveliness().get(key, timeout=1.0):
             if reply.ok is not None:
-                found.append(protocol.experiment_from_coordinator_key(str(reply.ok.key_expr)))
-        if not found:
+                try:
+                    found.append(
+                        protocol.experiment_from_coordinator_key(str(reply.ok.key_expr)))
+                except ProtocolError:
+                    continue  # a token that is not a coordinator's: ignore it
+        experiment = self.choice.pick(found, time.monotonic())
+        if experiment is None:
             return None
-        self._experiment = sorted(found)[0]
+        self._experiment = experiment
         self._token = self.session.liveliness().declare_token(
             protocol.key_worker(self._experiment, self.worker_id)
         )
@@ -147,7 +181,7 @@ class Worker:
         'batch', 'idle', 'stop' or 'lost'."""
         self._refresh_servers(experiment)
         server = self._servers[self._current % len(self._servers)]
-        request = protocol.pack(experiment, "work_request", worker_id=self.worker_id)
+        request = protocol.encode_work_request(experiment, self.worker_id, kernel_version())
         replies = list(
             self.session.get(
                 protocol.key_work(experiment, server),
@@ -160,14 +194,25 @@ class Worker:
             self._servers.remove(server)
             return "idle"
         if not answers:
-            log.warning("no answer from coordinator of %s; looking for it again", experiment)
-            self._leave()
+            errors = [text for reply in replies if reply.err is not None
+                      for text in [_error_text(reply.err.payload.to_bytes())] if text]
+            if errors:  # the coordinator's error: an older or newer protocol, for one
+                log.error("the coordinator of %s answered with an error: %s", experiment,
+                          errors[0])
+                self.refusal = errors[0]
+                return "refused"
+            log.warning("no answer from the coordinator of %s", experiment)
             return "lost"
         try:
             body = protocol.unpack(answers[0].payload.to_bytes(), experiment)
         except ProtocolError as error:
-            log.error("bad answer from coordinator: %s", error)
-            return "idle"
+            log.error("bad answer from the coordinator of %s: %s", experiment, error)
+            return "lost"
+        if body["type"] == "refused":
+            reason = str(body.get("reason", "?"))[:500]
+            log.error("the coordinator of %s refused this worker: %s", experiment, reason)
+            self.refusal = reason
+            return "refused"
         if body["type"] == "batch":
             self._do_batch(experiment, body, server)
             return "batch"
@@ -179,6 +224,11 @@ class Worker:
 
     def _do_batch(self, experiment: str, body: dict, server: str | None = None) -> None:
         batch_id = body.get("batch_id") if isinstance(body.get("batch_id"), str) else "?"
+        try:
+            lease = protocol.decode_lease_token(body)
+        except ProtocolError as error:
+            log.error("batch %s came without a valid lease: %s", batch_id, error)
+            return
         try:
             batch = protocol.decode_batch(body)
             started = time.perf_counter()
@@ -192,17 +242,13 @@ class Worker:
             )
             elapsed = time.perf_counter() - started
             payload = protocol.encode_result(
-                experiment, self.worker_id, batch.batch_id, trajectories, elapsed
+                experiment, self.worker_id, batch.batch_id, lease, trajectories, elapsed
             )
         except Exception as error:  # report any failure to the coordinator, never drop silently
             log.error("batch %s failed: %s", batch_id, error)
-            payload = protocol.pack(
-                experiment,
-                "failure",
-                worker_id=self.worker_id,
-                batch_id=batch_id or "?",
-                error="".join(traceback.format_exception_only(error)).strip(),
-            )
+            payload = protocol.encode_failure(
+                experiment, self.worker_id, batch_id or "?", lease,
+                "".join(traceback.format_exception_only(error)).strip())
         self._send_result(experiment, batch_id, payload, server)
         self.batches_done += 1
 

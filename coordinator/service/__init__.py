@@ -2,10 +2,14 @@
 
 - ``loop``: :class:`Coordinator`, the one thread that owns runs, scheduler and store;
 - ``events``: what other threads post to it, one frozen dataclass per kind;
-- ``dispatch``: the worker-facing part (work queries, results, failures, liveliness);
+- ``dispatch``: the worker-facing part (work queries, results, failures, liveliness, lease
+  tokens);
+- ``verification``: which remote results are checked, quarantine, and the snapshots that
+  runs are rewound to;
 - ``compute``: where computing happens (apply pool, split helpers, chaining);
 - ``rollout_threads``: local workers as threads of this process;
 - ``worker_processes``: local ``bfc-worker`` processes (``--worker-processes``);
 - ``scheduler``: pure lease bookkeeping; ``transport``: Zenoh session set-up;
-- ``options``: ServiceOptions and Progress.
+- ``options``: ServiceOptions and Progress;
+- ``run_leases``, ``owner``, ``member``: runs shared among coordinator processes (DESIGN 7).
 """

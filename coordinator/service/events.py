@@ -76,6 +76,11 @@ class ApplyOutcome:
     #: (generation, move policies, target policies, seed) of the logging episode the apply
     #: logged, when that generation is one of those kept for replays (Run.logging_team)
     logging_team: tuple | None = None
+    #: the spot-check of a remote result (verification.py): None when it was not checked,
+    #: else whether the worker's trajectories equalled this process's own rollout
+    checked: bool | None = None
+    #: the remote worker whose result was applied (None: rolled out in this process)
+    worker_id: str | None = None
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,7 @@ from bfc.common.trajectories import Trajectories
 from bfc.coordinator.run import Run
 from bfc.coordinator.science.pieces import Split
 from bfc.coordinator.service.compute import ComputePolicy
-from bfc.coordinator.service.dispatch import MAX_FAILURES_PER_BATCH, Dispatch, Prepared
+from bfc.coordinator.service.dispatch import MAX_FAILURES_PER_BATCH, Accepted, Dispatch, Prepared
 from bfc.coordinator.service.events import (
     Applied,
     ApplyOutcome,
@@ -51,6 +51,7 @@ from bfc.coordinator.service.options import Progress, ServiceOptions
 from bfc.coordinator.service.owner import Owner
 from bfc.coordinator.service.rollout_threads import LOCAL_WORKER_ID, roll_out
 from bfc.coordinator.service.scheduler import Scheduler
+from bfc.coordinator.service.verification import RunHistory, same_trajectories
 from bfc.coordinator.store import checkpoint
 from bfc.coordinator.store.final_state import dump_final
 from bfc.coordinator.store.results_store import DatabaseLockedError
@@ -101,6 +102,8 @@ class Coordinator:
             lambda: self.compute.split_for(len(self._busy)),
             member_id,
         )
+        self.history = RunHistory()  # whose unchecked results each run applied (rewinds)
+        self._rewind_after_apply: dict[int, str] = {}  # busy run -> the quarantined worker
         self._last_score: dict[int, float] = {}
         self._checkpointed: dict[int, float] = {}
         self._draining = False  # set on stop: applies in flight start no new ones
@@ -216,7 +219,7 @@ class Coordinator:
                 self.dispatch.token_changed(event.key, event.kind)
             elif isinstance(event, MemberTokenChanged) and self.owner is not None:
                 self.owner.member_changed(event.key, event.kind)
-        to_apply: list[tuple[Run, Trajectories]] = []
+        to_apply: list[Accepted] = []
         for event in events:
             match event:
                 case ResultSent(query):
@@ -236,8 +239,8 @@ class Coordinator:
                 case ReportSent(query) if self.owner is not None:
                     self.owner.receive_report(query)
         self.dispatch.serve(time.monotonic())
-        for run, trajectories in to_apply:
-            self._start_apply(run, trajectories)
+        for accepted in to_apply:
+            self._start_apply(accepted)
         for event in events:
             if isinstance(event, Applied):
                 self._finish_apply(event)
@@ -269,10 +272,12 @@ class Coordinator:
                 continue
             if refused and run.run_id in refused:
                 refused.discard(run.run_id)
+                self.history.forget(run.run_id)
                 self._drop(run)
                 log.warning("run %d is computed by another process now; dropped here",
                             run.run_id)
             elif run.finished:
+                self.history.finish(run.run_id)
                 if not run.failed:
                     self.completed_runs += 1
                     # What a later command needs of it, in place of its checkpoint.
@@ -289,10 +294,15 @@ class Coordinator:
 
     # -- applies -----------------------------------------------------------------------------
 
-    def _start_apply(self, run: Run, trajectories: Trajectories) -> None:
+    def _start_apply(self, accepted: Accepted) -> None:
         """Train, evolve and prepare the run's next batch on a pool thread (the kernels release
         the GIL), so this thread keeps serving workers meanwhile. A run has at most one batch
-        outstanding, so it is never applied twice at once."""
+        outstanding, so it is never applied twice at once. A remote result applied unchecked
+        is recorded first, with a snapshot to rewind to when one is due (verification.py)."""
+        run = accepted.run
+        if accepted.worker_id is not None and accepted.check is None:
+            self.history.before_unchecked(run.run_id, run.step, accepted.worker_id,
+                                          time.monotonic(), lambda: checkpoint.dump(run))
         split = self.compute.split_for(len(self._busy))  # same numbers either way
         local = self.dispatch.local
         chained = self.compute.chain(
@@ -301,18 +311,27 @@ class Coordinator:
         if chained:
             local.reserve()
         self._busy.add(run.run_id)
-        future = self.compute.applies.submit(self._apply, run, trajectories, split, chained)
+        future = self.compute.applies.submit(self._apply, accepted, split, chained)
         future.add_done_callback(
             lambda done, run=run, chained=chained: self._events.put(
                 Applied(run, done.result(), chained)
             )
         )
 
-    def _apply(
-        self, run: Run, trajectories: Trajectories, split: Split | None, chained: bool
-    ) -> ApplyOutcome:
-        """On a pool thread: :meth:`_apply_step`, keeping the logging team first when its
-        generation is one kept for replays (a copy of 11.5 KB; nothing is computed twice)."""
+    def _apply(self, accepted: Accepted, split: Split | None, chained: bool) -> ApplyOutcome:
+        """On a pool thread: the spot-check, if the result is picked for one (the batch
+        rolled out here and compared bit for bit; the run applies this process's own
+        trajectories either way), then :meth:`_apply_step`, keeping the logging team first
+        when its generation is one kept for replays (a copy of 11.5 KB)."""
+        run, trajectories, checked = accepted.run, accepted.trajectories, None
+        if accepted.check is not None:
+            try:
+                own = roll_out(accepted.check, split)
+            except Exception as error:  # a bug here must not take the other runs down
+                log.exception("run %d: the spot-check rollout failed", run.run_id)
+                return ApplyOutcome(error=error)
+            checked = same_trajectories(own, trajectories)
+            trajectories = own
         team = None
         generation = run.step - 1
         every = self.options.replay_every
@@ -321,7 +340,8 @@ class Coordinator:
         ):
             team = (generation, *run.logging_team())
         outcome = self._apply_step(run, trajectories, split, chained)
-        return outcome if team is None else dataclasses.replace(outcome, logging_team=team)
+        return dataclasses.replace(outcome, logging_team=team, checked=checked,
+                                   worker_id=accepted.worker_id)
 
     def _apply_step(
         self, run: Run, trajectories: Trajectories, split: Split | None, chained: bool
@@ -351,6 +371,19 @@ class Coordinator:
         self._busy.discard(run.run_id)
         if applied.chained:
             self.dispatch.local.finished()
+        self._record_apply(run, outcome)
+        if outcome.checked is not None and outcome.worker_id is not None:
+            if outcome.checked:
+                self.dispatch.trust.record_pass(outcome.worker_id)
+            else:
+                self._quarantine(outcome.worker_id, f"run {run.run_id} step {run.step - 1}")
+        worker = self._rewind_after_apply.get(run.run_id)
+        if worker is not None and run.run_id not in self._busy:  # (not chained on again)
+            del self._rewind_after_apply[run.run_id]
+            if self.runs.get(run.run_id) is run and not run.failed:
+                self._rewind(run, worker)
+
+    def _record_apply(self, run: Run, outcome: ApplyOutcome) -> None:
         if outcome.error is not None:
             run.failed = True
             self.store.set_status(run.run_id, "failed")
@@ -380,7 +413,7 @@ class Coordinator:
             # A chained run is never idle at a flush, so its checkpoint is taken here, between
             # two applies, where its state is consistent.
             self._checkpoint_run(run, time.monotonic())
-            self._start_apply(run, outcome.rolled)  # the batch never needed the queue
+            self._start_apply(Accepted(run, outcome.rolled))  # the batch never needed the queue
         else:
             self.scheduler.submit(prepared.batch.batch_id, prepared)
 
@@ -400,6 +433,56 @@ class Coordinator:
                 self._finish_apply(event)
             else:
                 self._events.put(event)  # still answered by _answer_stop
+
+    # -- quarantine and rewinds (verification.py) ------------------------------------------
+
+    def _quarantine(self, worker_id: str, where: str) -> None:
+        """A spot-check found ``worker_id``'s trajectories wrong: refuse it from now on, hand
+        its batches out again, and rewind every run that applied an unchecked result of it."""
+        if not self.dispatch.trust.quarantine(worker_id, where):
+            return
+        requeued = self.scheduler.worker_lost(worker_id)
+        affected = self.history.runs_with(worker_id)
+        finished = sorted(run_id for run_id, workers in self.history.finished.items()
+                          if worker_id in workers)
+        log.error("worker %s returned wrong trajectories (%s); it is quarantined, its %d "
+                  "batch(es) go to others, and %d run(s) that used its unchecked results are "
+                  "rewound", worker_id, where, len(requeued), len(affected) + len(finished))
+        self.store.add_event(
+            "worker_quarantined",
+            f"wrong trajectories at {where}; re-queued {len(requeued)} batch(es); rewinding "
+            f"run(s) {sorted(affected) + finished}", worker_id=worker_id)
+        for run_id in affected:
+            if run_id in self._busy:
+                self._rewind_after_apply[run_id] = worker_id
+            else:
+                self._rewind(self.runs[run_id], worker_id)
+        for run_id in finished:
+            self.history.forget(run_id)
+            self.store.rewind(run_id, 0, None)
+            self.source.reopen(run_id)
+            self.completed_runs -= 1
+
+    def _rewind(self, run: Run, worker_id: str) -> None:
+        """Put ``run`` back where no result of ``worker_id`` is applied, and go on from there;
+        the rows after that point are deleted and computed again (exactly, DESIGN 3)."""
+        step, blob = self.history.rewind_point(run.run_id, worker_id)
+        if blob is None:
+            restored = Run(run.run_id, run.config)
+        else:
+            restored = checkpoint.load(run.run_id, run.config, blob)
+        batch_id = run.batch_id()
+        if self.scheduler.is_outstanding(batch_id):
+            self.scheduler.complete(batch_id)  # a result still on its way is ignored
+        self.runs[run.run_id] = restored
+        self.history.rewound(run.run_id, step)
+        self.store.rewind(run.run_id, restored.generations_done, blob and (step, blob))
+        self.source.note(run.run_id, restored.generations_done)
+        log.warning("run %d rewound to step %d (generation %d) and computed again",
+                    run.run_id, step, restored.generations_done)
+        self.store.add_event("run_rewound", f"to step {step} (quarantined {worker_id})",
+                             run_id=run.run_id)
+        self._submit(restored)
 
     def _submit(self, run: Run) -> None:
         batch = run.next_batch()

@@ -97,6 +97,10 @@ class MemberSource:
     def note(self, run_id: int, generations_done: int) -> None:
         """Progress is the first coordinator's to track (it reads the run reports)."""
 
+    def reopen(self, run_id: int) -> None:
+        """A run finished here goes back to the first coordinator's queue, from the start
+        (RemoteStore.rewind reports it)."""
+
 
 class RemoteStore:
     """The ResultsStore interface of the service loop, over run reports."""
@@ -110,6 +114,7 @@ class RemoteStore:
         self._reports: dict[int, rp.RunReport] = {}
         self._events: list[list[Any]] = []
         self.refused: set[int] = set()  #: runs the first coordinator refused; drop them
+        self._finished_runs: set[int] = set()  #: runs whose completion was reported
         self._generations = 0
         self._started = time.monotonic()
         self._last_warning = 0.0
@@ -148,6 +153,22 @@ class RemoteStore:
                   run_id: int | None = None) -> None:
         self._events.append([kind, detail, worker_id or self.member_id, run_id])
 
+    def rewind(self, run_id: int, generation: int,
+               checkpoint_state: tuple[int, bytes] | None) -> None:
+        """ResultsStore.rewind over the report: the rows buffered from ``generation`` on are
+        dropped, and the first coordinator deletes the stored ones. A finished run (its rows
+        all sent) goes back as ``released`` from generation 0, to be computed again."""
+        report = self._report(run_id)
+        report.rows = [row for row in report.rows if row[0] < generation]
+        report.logging_teams = [team for team in report.logging_teams if team[0] < generation]
+        report.evaluation = report.final_state = None
+        report.checkpoint = None if checkpoint_state is None else list(checkpoint_state)
+        report.rewind = generation if report.rewind is None else min(report.rewind, generation)
+        if report.status in ("completed", "failed") or run_id in self._finished_runs:
+            report.status, report.rewind = "released", 0
+        else:
+            report.status = "running"
+
     def release(self, run: Run) -> None:
         """Hand the run back with its state now, so another process continues it."""
         report = self._report(run.run_id)
@@ -178,6 +199,8 @@ class RemoteStore:
         refused = body.get("refused")
         if isinstance(refused, list):
             self.refused.update(run_id for run_id in refused if isinstance(run_id, int))
+        self._finished_runs.update(run_id for run_id, report in self._reports.items()
+                                   if report.status == "completed")
         self._reports.clear()
         self._events.clear()
         return True

@@ -3,7 +3,20 @@ the service package without a cycle."""
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
+
+
+def _from_environment(name: str, default: float, kind: type = float):
+    """A spot-check setting from the environment (documented in deploy/README.md)."""
+    text = os.environ.get(name)
+    if text is None:
+        return lambda: default
+    try:
+        value = kind(text)
+    except ValueError:
+        raise SystemExit(f"error: {name}={text!r} is not a {kind.__name__}") from None
+    return lambda: value
 
 
 @dataclass
@@ -22,6 +35,16 @@ class ServiceOptions:
     max_active_runs: int = 1_000_000
     #: keep the logging team of every K-th generation (and of the last) for replays
     replay_every: int = 100
+    #: a remote worker's first results checked before they are applied (verification.py);
+    #: BFC_PROBATION_RESULTS in the environment sets it
+    probation_results: int = field(
+        default_factory=_from_environment("BFC_PROBATION_RESULTS", 8, int))
+    #: the share of its later results checked so (BFC_SPOT_CHECK_FRACTION)
+    spot_check_fraction: float = field(
+        default_factory=_from_environment("BFC_SPOT_CHECK_FRACTION", 1 / 16))
+    #: seeds which results are checked (BFC_SPOT_CHECK_SEED; tests only): None = unpredictable
+    spot_check_seed: int | None = field(
+        default_factory=_from_environment("BFC_SPOT_CHECK_SEED", None, int))
 
 
 @dataclass

@@ -57,6 +57,11 @@ class OwnerSource:
     def note(self, run_id: int, generations_done: int) -> None:
         self.done[run_id] = generations_done
 
+    def reopen(self, run_id: int) -> None:
+        """A run finished here is computed again from the start (verification.py)."""
+        self.done[run_id] = 0
+        self.leases.reopen(run_id)
+
 
 class Owner:
     """Answers run leases and run reports; tracks the members' liveliness."""
@@ -131,6 +136,12 @@ class Owner:
             if member in self.members and self.leases.holds(member, report.run_id,
                                                             report.lease):
                 self._apply(member, report)
+            elif (member in self.members and report.status == "released"
+                  and report.rewind == 0
+                  and self.leases.finished_under(member, report.run_id, report.lease)):
+                self.store.rewind(report.run_id, 0, None)  # its results were not all right
+                self.source.reopen(report.run_id)
+                self.store.add_event("run_reopened", worker_id=member, run_id=report.run_id)
             else:
                 refused.append(report.run_id)
         if refused:
@@ -148,6 +159,9 @@ class Owner:
 
     def _apply(self, member: str, report: rp.RunReport) -> None:
         run_id = report.run_id
+        if report.rewind is not None:
+            self.store.rewind(run_id, report.rewind, None)
+            self.source.note(run_id, report.rewind)
         for row in report.rows:  # checked by decode_report: ROW_FIELDS, typed
             self.store.add_generation_values(run_id, row, report.generations_done)
         if report.rows:

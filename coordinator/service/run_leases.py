@@ -30,6 +30,7 @@ class RunLeases:
     def __init__(self, unfinished: list[int]) -> None:
         self._waiting: deque[int] = deque(sorted(unfinished))
         self._held: dict[int, Lease] = {}
+        self._finished: dict[int, Lease] = {}  #: run -> the lease it finished under
         self.releases = 0  #: runs handed back (lost members, releases), for status and tests
 
     def lease(self, member: str, count: int) -> list[tuple[int, str]]:
@@ -47,8 +48,21 @@ class RunLeases:
         return lease is not None and lease.member == member and lease.token == token
 
     def finish(self, run_id: int) -> None:
-        """The run completed or failed: it leaves the queue for good."""
-        self._held.pop(run_id, None)
+        """The run completed or failed: it leaves the queue (see :meth:`reopen`)."""
+        lease = self._held.pop(run_id, None)
+        if lease is not None:
+            self._finished[run_id] = lease
+
+    def finished_under(self, member: str, run_id: int, token: str) -> bool:
+        """Whether the run finished under this member's lease with this token."""
+        lease = self._finished.get(run_id)
+        return lease is not None and lease.member == member and lease.token == token
+
+    def reopen(self, run_id: int) -> None:
+        """A finished run is to be computed again (from the start): back to the front."""
+        if self._finished.pop(run_id, None) is not None or run_id not in self._held:
+            if run_id not in self._waiting:
+                self._waiting.appendleft(run_id)
 
     def release(self, run_id: int) -> None:
         """Back to the front of the queue (its member stopped or lost it)."""

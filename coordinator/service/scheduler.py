@@ -3,7 +3,9 @@
 Pure bookkeeping, no I/O, driven by the service loop with an explicit clock:
 - ``submit`` queues a run's next batch (at most one per run is outstanding: a run's
   generation g + 1 depends on generation g);
-- ``lease`` hands the oldest queued batch to an asking worker, with a deadline;
+- ``lease`` hands the oldest queued batch to an asking worker, with a deadline and a random
+  token; ``holds`` says whether a worker and token are a batch's current lease (a result or
+  failure from anyone else is not the holder's, DESIGN 2);
 - ``complete`` accepts the first result of a leased batch; duplicates and late results of a
   batch already completed (or never known) are reported as such and must be ignored;
 - ``worker_lost`` and ``expire`` put a lost worker's or an overdue batch back at the front.
@@ -13,6 +15,7 @@ re-queuing never changes results (DESIGN 3).
 
 from __future__ import annotations
 
+import secrets
 from collections import OrderedDict
 from dataclasses import dataclass
 from enum import Enum
@@ -29,6 +32,7 @@ class Lease:
     batch_id: str
     worker_id: str
     deadline: float
+    token: str
 
 
 @dataclass
@@ -64,6 +68,19 @@ class Scheduler:
     def leases_of(self, worker_id: str) -> list[str]:
         return [lease.batch_id for lease in self._leases.values() if lease.worker_id == worker_id]
 
+    def leases(self) -> list[tuple[str, Lease]]:
+        """(batch id, lease) of every leased batch, oldest lease first."""
+        return sorted(self._leases.items(), key=lambda item: item[1].deadline)
+
+    def lease_of(self, batch_id: str) -> Lease | None:
+        return self._leases.get(batch_id)
+
+    def holds(self, batch_id: str, worker_id: str, token: str) -> bool:
+        """Whether ``worker_id`` holds ``batch_id`` now under ``token``."""
+        lease = self._leases.get(batch_id)
+        return (lease is not None and lease.worker_id == worker_id
+                and secrets.compare_digest(lease.token, token))
+
     def is_outstanding(self, batch_id: str) -> bool:
         return batch_id in self._payloads
 
@@ -78,14 +95,22 @@ class Scheduler:
         self._payloads[batch_id] = payload
         self._queued[batch_id] = payload
 
-    def lease(self, worker_id: str, now: float) -> tuple[str, object] | None:
-        """Hand the oldest queued batch to ``worker_id``; None if nothing is queued."""
+    def lease(self, worker_id: str, now: float, skip=None) -> tuple[Lease, object] | None:
+        """Hand the oldest queued batch to ``worker_id`` (the oldest for which ``skip(batch
+        id)`` is false, if given); None if there is none."""
         if not self._queued:
             return None
-        batch_id, payload = self._queued.popitem(last=False)
-        self._leases[batch_id] = Lease(batch_id, worker_id, now + self.deadline_seconds)
+        if skip is None:
+            batch_id, payload = self._queued.popitem(last=False)
+        else:
+            batch_id = next((queued for queued in self._queued if not skip(queued)), None)
+            if batch_id is None:
+                return None
+            payload = self._queued.pop(batch_id)
+        lease = Lease(batch_id, worker_id, now + self.deadline_seconds, secrets.token_hex(16))
+        self._leases[batch_id] = lease
         self.counters.leased += 1
-        return batch_id, payload
+        return lease, payload
 
     def complete(self, batch_id: str) -> Outcome:
         """Record a result for ``batch_id``. Only ACCEPTED / NOT_LEASED results are applied."""
@@ -99,6 +124,14 @@ class Scheduler:
         del self._payloads[batch_id]
         self.counters.completed += 1
         return outcome
+
+    def take_over(self, batch_id: str, worker_id: str, now: float) -> Lease:
+        """Lease ``batch_id`` to ``worker_id`` in place of its current holder, whose result
+        will not count (a new token)."""
+        lease = Lease(batch_id, worker_id, now + self.deadline_seconds, secrets.token_hex(16))
+        self._leases[batch_id] = lease
+        self.counters.leased += 1
+        return lease
 
     def release(self, batch_id: str) -> None:
         """Put a leased batch back at the front (e.g. its worker reported a failure)."""

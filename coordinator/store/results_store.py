@@ -64,6 +64,8 @@ class ResultsStore:
         self.verified_rows = 0  #: redone rows found equal to the stored ones
         self.mismatched_rows = 0  #: redone rows that differ (an error and an event each)
         self._replay_rows: list[tuple[str, dict[str, Any]]] = []
+        #: run id -> (first generation to delete, the checkpoint to go back to or None)
+        self._rewinds: dict[int, tuple[int, tuple[int, bytes] | None]] = {}
 
     # -- immediate writes (rare) ------------------------------------------------------------------
 
@@ -258,11 +260,13 @@ class ResultsStore:
             or self._evaluations
             or self._final_states
             or self._replay_rows
+            or self._rewinds
         ):
             return
         stamp = now_text()
 
         def write() -> None:
+            self._write_rewinds()
             new_rows = self._check_redone(self._generation_rows)
             if new_rows:
                 self.db.conn.executemany(_INSERT_GENERATION, new_rows)
@@ -288,6 +292,42 @@ class ResultsStore:
         self._evaluations.clear()
         self._final_states.clear()
         self._replay_rows.clear()
+        self._rewinds.clear()
+
+    # -- rewinds ---------------------------------------------------------------------------
+
+    def rewind(self, run_id: int, generation: int,
+               checkpoint: tuple[int, bytes] | None) -> None:
+        """The run goes back to before ``generation`` (a worker it trusted was caught lying,
+        coordinator/service/verification.py): its rows from ``generation`` on, its logging
+        teams, evaluation and final state are deleted, buffered or stored, and computed
+        again; its checkpoint becomes ``checkpoint`` ((step, state); None: none)."""
+        self._generation_rows = [row for row in self._generation_rows
+                                 if row[0] != run_id or row[1] < generation]
+        self._replay_rows = [(table, row) for table, row in self._replay_rows
+                             if row["run_id"] != run_id or row["generation"] < generation]
+        self._evaluations.pop(run_id, None)
+        self._final_states.pop(run_id, None)
+        self._checkpoints.pop(run_id, None)
+        earlier = self._rewinds.get(run_id)
+        if earlier is not None and earlier[0] < generation:
+            generation, checkpoint = earlier
+        self._rewinds[run_id] = (generation, checkpoint)
+        update = self._run_updates.setdefault(run_id, {})
+        update.update(status="running", generations_done=generation, finished_at=None)
+
+    def _write_rewinds(self) -> None:
+        for run_id, (generation, checkpoint) in self._rewinds.items():
+            for table in ("generations", "logging_teams"):
+                self.db.execute(f"delete from {table} where run_id = ? and generation >= ?",
+                                [run_id, generation])
+            for table in ("evaluations", "final_states", "checkpoints"):
+                self.db.execute(f"delete from {table} where run_id = ?", [run_id])
+            if checkpoint is not None:
+                self.db["checkpoints"].insert({"run_id": run_id, "step": checkpoint[0],
+                                               "state": checkpoint[1],
+                                               "created_at": now_text()}, replace=True)
+            self._stored_through[run_id] = generation - 1
 
     def compact(self, least_bytes: int = 1 << 20) -> tuple[int, int]:
         """VACUUM when at least ``least_bytes`` are free pages (deleted checkpoints); returns
