@@ -7,6 +7,7 @@ protocol never do, so a pure-core test needs no Zenoh.
 from __future__ import annotations
 
 import json
+import os
 import re
 from pathlib import Path
 
@@ -44,3 +45,35 @@ def plain_error(text: str) -> str:
     .../orchestrator.rs:447.``), which say nothing to a user."""
     cleaned = re.sub(r"\s+at\s+\S+\.rs:\d+\.?", "", text)
     return re.sub(r"\s+", " ", cleaned).strip().rstrip("!.") or text
+
+
+#: config keys whose values are files that zenoh reads when a session opens
+NAMED_FILES = (
+    "transport/link/tls/root_ca_certificate",
+    "transport/link/tls/listen_certificate",
+    "transport/link/tls/listen_private_key",
+    "transport/link/tls/connect_certificate",
+    "transport/link/tls/connect_private_key",
+    "transport/auth/usrpwd/dictionary_file",
+    "transport/auth/pubkey/public_key_file",
+    "transport/auth/pubkey/private_key_file",
+    "transport/auth/pubkey/known_keys_file",
+)
+
+
+def check_named_files(config: zenoh.Config, config_file: Path | None) -> None:
+    """ConfigurationError naming the first certificate, key or credentials file of ``config``
+    that cannot be read: zenoh says only 'Unable to connect' when a client's is missing."""
+    for key in NAMED_FILES:
+        try:
+            value = json.loads(config.get_json(key))
+        except (zenoh.ZError, ValueError):
+            continue
+        if not isinstance(value, str) or not value:
+            continue
+        path = Path(value)
+        if path.is_file() and os.access(path, os.R_OK):
+            continue
+        where = f" in {config_file}" if config_file else ""
+        start = "" if path.is_absolute() else f" (relative to the working directory {Path.cwd()})"
+        raise ConfigurationError(f"cannot read {value}{start}, named by {key}{where}")

@@ -10,9 +10,17 @@ from bfc.common import transport
 
 
 def worker_config(connect: str, config_file: Path | None = None) -> zenoh.Config:
-    """A client connecting to ``connect`` (after the optional file's settings), multicast off."""
-    return transport.session_config("client", connect, config_file)
+    """A client connecting to ``connect`` (after the optional file's settings), multicast off;
+    ConfigurationError if a certificate or credentials file the file names is missing (which
+    zenoh would report only as 'Unable to connect', again and again)."""
+    config = transport.session_config("client", connect, config_file)
+    transport.check_named_files(config, config_file)
+    return config
 
 
 def open_session(config: zenoh.Config, connect: str) -> zenoh.Session:
+    # Zenoh's own log, only if RUST_LOG asks for it: RUST_LOG=zenoh=warn says why a TLS
+    # coordinator refused this worker ("received fatal alert: UnknownCA"), which the
+    # error of zenoh.open does not.
+    zenoh.try_init_log_from_env()
     return transport.open_session(config, f"cannot connect to {connect}")

@@ -12,16 +12,24 @@ from bfc.common.errors import ConfigurationError, ProtocolError
 
 
 def coordinator_config(listen: str, config_file: Path | None = None) -> zenoh.Config:
-    """A peer listening on ``listen`` (after the optional file's settings), multicast off."""
-    return transport.session_config("peer", listen, config_file)
+    """A peer listening on ``listen`` (after the optional file's settings), multicast off;
+    ConfigurationError if a certificate or credentials file the file names is missing."""
+    config = transport.session_config("peer", listen, config_file)
+    transport.check_named_files(config, config_file)
+    return config
 
 
 def open_session(config: zenoh.Config, listen: str) -> zenoh.Session:
-    return transport.open_session(
-        config,
-        f"cannot listen on {listen} (is another coordinator using that port? "
-        "choose another with --listen)",
-    )
+    zenoh.try_init_log_from_env()  # RUST_LOG=zenoh=warn logs the workers that TLS refused
+    try:
+        return transport.open_session(config, f"cannot listen on {listen}")
+    except ConfigurationError as error:
+        if "already in use" not in getattr(error, "detail", ""):
+            raise  # e.g. a TLS listener without its certificate, or a protocol not allowed
+        clash = ConfigurationError(f"{error} (is another coordinator using that port? "
+                                   "choose another with --listen)")
+        clash.detail = error.detail
+        raise clash from None
 
 
 def query_status(connect: str, timeout: float) -> list[dict]:
