@@ -332,6 +332,12 @@ def status(
     connect: Annotated[str, typer.Option(help="Coordinator endpoint.")] = DEFAULT_LISTEN,
     timeout: Annotated[float, typer.Option(min=0.1, help="Seconds to wait.")] = 3.0,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+    zenoh_config: Annotated[
+        Path | None,
+        typer.Option(exists=True, dir_okay=False,
+                     help="Zenoh config file (JSON5), such as a worker's with its TLS "
+                     "certificate or credentials; --connect is applied on top."),
+    ] = None,
 ) -> None:
     """Ask a running coordinator for its progress."""
     from bfc.coordinator.service.transport import query_status
@@ -341,7 +347,7 @@ def status(
     except ConfigurationError as error:
         raise typer.BadParameter(str(error), param_hint="--connect") from None
     try:
-        answers = query_status(connect, timeout)
+        answers = query_status(connect, timeout, zenoh_config)
     except ConfigurationError as error:
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(1) from None

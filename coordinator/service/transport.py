@@ -32,11 +32,12 @@ def open_session(config: zenoh.Config, listen: str) -> zenoh.Session:
         raise clash from None
 
 
-def query_status(connect: str, timeout: float) -> list[dict]:
-    """Ask every coordinator reachable at ``connect`` for its status message."""
-    session = transport.open_session(
-        transport.session_config("client", connect), f"no coordinator reachable at {connect}"
-    )
+def query_status(connect: str, timeout: float, config_file: Path | None = None) -> list[dict]:
+    """Ask every coordinator reachable at ``connect`` for its status message (with the
+    optional Zenoh config file's settings: TLS certificates, credentials)."""
+    config = transport.session_config("client", connect, config_file)
+    transport.check_named_files(config, config_file)
+    session = transport.open_session(config, f"no coordinator reachable at {connect}")
     answers = []
     try:
         for reply in session.get("bfc/*/status", timeout=timeout):
