@@ -154,7 +154,8 @@ def _serve_runs(settings: ServeSettings, session, store, run_ids: list[int]) -> 
 
     experiment_id = store.experiment_id
     connect = connect_endpoint(settings.listen)
-    workers = LocalWorkers(settings.worker_processes, connect, experiment_id)
+    workers = LocalWorkers(settings.worker_processes, connect, experiment_id,
+                           settings.zenoh_config)
     members = MemberProcesses(settings.procs - 1, connect, experiment_id, settings)
     source = OwnerSource(store, run_ids)
     try:

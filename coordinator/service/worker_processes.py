@@ -12,6 +12,7 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 log = logging.getLogger("bfc.coordinator")
 
@@ -29,11 +30,13 @@ def connect_endpoint(listen: str) -> str:
 
 @dataclass
 class LocalWorkers:
-    """A pool of ``count`` local worker processes serving ``experiment`` at ``connect``."""
+    """A pool of ``count`` local worker processes serving ``experiment`` at ``connect``, each
+    with the coordinator's Zenoh config file, if any (its TLS certificates or credentials)."""
 
     count: int
     connect: str
     experiment: str
+    zenoh_config: Path | None = None
     processes: list[subprocess.Popen] = field(default_factory=list)
     restarts: int = 0
     gave_up: bool = False
@@ -50,7 +53,11 @@ class LocalWorkers:
             "--procs",
             "1",
             "--quiet",
+            *self.zenoh_config_option(),
         ]
+
+    def zenoh_config_option(self) -> list[str]:
+        return [] if self.zenoh_config is None else ["--zenoh-config", str(self.zenoh_config)]
 
     def start(self) -> None:
         for _ in range(self.count):
@@ -97,20 +104,17 @@ class MemberProcesses(LocalWorkers):
     leasing runs from this one over Zenoh, restarted like local workers if they die."""
 
     def __init__(self, count: int, connect: str, experiment: str, settings) -> None:
-        super().__init__(count, connect, experiment)
+        super().__init__(count, connect, experiment, settings.zenoh_config)
         self.settings = settings
 
     def command(self) -> list[str]:
         settings = self.settings
-        command = [
+        return [
             sys.executable, "-m", "bfc.coordinator.cli", "join",
             "--connect", self.connect, "--experiment", self.experiment,
             "--workers", str(settings.workers),
             "--apply-threads", str(settings.apply_threads),
             "--max-active-runs", str(settings.max_active_runs),
             "--checkpoint-seconds", str(settings.checkpoint_seconds),
-            "--quiet",
+            "--quiet", *self.zenoh_config_option(),
         ]
-        if settings.zenoh_config is not None:
-            command += ["--zenoh-config", str(settings.zenoh_config)]
-        return command
