@@ -132,6 +132,12 @@ CheckpointOption = Annotated[
     typer.Option(min=1.0, help="Seconds between checkpoints of each run (also saved on stop)."),
 ]
 QuietOption = Annotated[bool, typer.Option(help="No progress display.")]
+MaxUnsavedOption = Annotated[int, typer.Option(min=1, help=(
+    "Rows kept in memory while the database cannot be written (locked, full); past them the "
+    "coordinator stops cleanly, exit code 3."))]
+DbWaitOption = Annotated[float, typer.Option(min=0.0, help=(
+    "Seconds to wait for a database that cannot be written (at start, stop and end); then the "
+    "rows not written are kept in DB.unsaved, exit code 3."))]
 
 
 ProcsOption = Annotated[
@@ -166,6 +172,8 @@ def _settings(
     procs: int | None = 1,
     apply_threads: int | None = None,
     max_active_runs: int | None = None,
+    max_unsaved_rows: int = serving.MAX_UNSAVED_ROWS,
+    db_wait_seconds: float = serving.WAIT_SECONDS,
 ) -> ServeSettings:
     try:
         validate_endpoint(listen)
@@ -181,6 +189,7 @@ def _settings(
     return ServeSettings(
         local_workers, worker_processes, listen, db, zenoh_config, deadline,
         checkpoint_seconds, quiet, procs=procs, apply_threads=threads, max_active_runs=active,
+        max_unsaved_rows=max_unsaved_rows, db_wait_seconds=db_wait_seconds,
     )
 
 
@@ -218,6 +227,8 @@ def start(
     procs: ProcsOption = None,
     apply_threads: ApplyThreadsOption = None,
     max_active_runs: MaxActiveOption = None,
+    max_unsaved_rows: MaxUnsavedOption = serving.MAX_UNSAVED_ROWS,
+    db_wait_seconds: DbWaitOption = serving.WAIT_SECONDS,
     quiet: QuietOption = False,
     again: Annotated[
         bool,
@@ -235,7 +246,7 @@ def start(
         raise typer.BadParameter(str(error), param_hint="--sensing") from None
     settings = _settings(
         workers, worker_processes, listen, db, zenoh_config, deadline, checkpoint_seconds, quiet,
-        procs, apply_threads, max_active_runs,
+        procs, apply_threads, max_active_runs, max_unsaved_rows, db_wait_seconds,
     )
     configs = [
         RunConfig(
@@ -270,6 +281,8 @@ def resume(
     procs: ProcsOption = None,
     apply_threads: ApplyThreadsOption = None,
     max_active_runs: MaxActiveOption = None,
+    max_unsaved_rows: MaxUnsavedOption = serving.MAX_UNSAVED_ROWS,
+    db_wait_seconds: DbWaitOption = serving.WAIT_SECONDS,
     quiet: QuietOption = False,
 ) -> None:
     """Continue every unfinished run in the database from its last checkpoint; the results are
@@ -278,7 +291,7 @@ def resume(
         raise typer.BadParameter(f"{db} does not exist", param_hint="--db")
     settings = _settings(
         workers, worker_processes, listen, db, zenoh_config, deadline, checkpoint_seconds, quiet,
-        procs, apply_threads, max_active_runs,
+        procs, apply_threads, max_active_runs, max_unsaved_rows, db_wait_seconds,
     )
     _setup_logging(quiet)
 

@@ -69,7 +69,10 @@ class _View:
 
     def __rich_console__(self, console: Console, options: ConsoleOptions) -> RenderResult:
         for index, line in enumerate(self.lines(options.max_width)):
-            yield _styled_bar(line) if index == 0 else Text(line)
+            if index == 0:
+                yield _styled_bar(line)
+            else:
+                yield Text(line, style="bold yellow" if line.startswith("paused:") else "")
 
 
 def _styled_bar(line: str) -> Text:
@@ -90,9 +93,11 @@ class ProgressDisplay:
     def __init__(
         self, run_ids: list[int], total: int, baseline: int, enabled: bool, experiment_id: str,
         listen: str, db_path: Path, recent_score: Callable[[], float | None] | None = None,
+        paused: Callable[[], str | None] | None = None,
     ) -> None:
         """``total``: generations of every run; ``baseline``: those already stored when this
-        process started (resume), which are not this process's rate."""
+        process started (resume), which are not this process's rate; ``paused``: a line
+        while writes are paused (the database is locked or full), else None."""
         self.run_ids = run_ids
         runs = run_ids
         self.enabled = enabled
@@ -100,6 +105,8 @@ class ProgressDisplay:
         self.total = total
         self.baseline = baseline
         self._recent_score = recent_score
+        self._paused = paused
+        self._paused_said = 0.0
         self._score: float | None = None
         self._score_read = -1e9
         self._started = time.monotonic()
@@ -149,16 +156,21 @@ class ProgressDisplay:
             workers += f", {len(progress.members) + 1} coordinator processes"
         score_text = f"score {score} (mean of last {RECENT_WINDOW} gen, over runs)"
         rate = self.rate(done, now)
+        paused = self._paused() if self._paused is not None else None
 
         def lines(width: int) -> list[str]:
             elapsed = time.monotonic() - self._started
-            return layout(width, done, self.total, rate, elapsed, workers, score_text)
+            shown = layout(width, done, self.total, rate, elapsed, workers, score_text)
+            return shown + ([paused[:width]] if paused else [])
 
         self._view.lines = lines
         if self._live is None and (now - self._last_line >= 10.0 or done == self.total):
             self._last_line = now
             self.console.print(_plain(done, self.total, rate, now - self._started, workers,
                                       score_text))
+        if self._live is None and paused and now - self._paused_said >= 10.0:
+            self._paused_said = now
+            self.console.print(paused)
 
     def summary(self, db_path: Path) -> None:
         """Each run's converged score (SPEC 5: mean of the last 250 logged scores)."""

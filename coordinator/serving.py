@@ -22,8 +22,21 @@ from pathlib import Path
 import typer
 
 from bfc.common.errors import BfcError
+from bfc.coordinator.store.write_retry import (
+    MAX_UNSAVED_ROWS,
+    WAIT_SECONDS,
+    DatabaseLockedError,
+    DatabaseUnwritableError,
+)
 
 log = logging.getLogger("bfc.coordinator")
+
+#: exit codes of ``start`` and ``resume`` (README): 0 every run completed (or nothing to do),
+#: 1 a run failed, 2 an error (a bad option, a port in use, a damaged file), 3 stopped because
+#: the database could not be written (locked or full; the results so far are kept, `resume`
+#: continues), 130 stopped by Ctrl-C or SIGTERM
+EXIT_DATABASE_UNWRITABLE = 3
+EXIT_INTERRUPTED = 130
 
 #: memory a run may need at most (a combined-ensemble run's tables are 16 MB, plus copies)
 RUN_MEMORY_BYTES = 48 * 2**20
@@ -42,6 +55,10 @@ class ServeSettings:
     procs: int = 1  #: coordinator processes on this machine (the first plus procs - 1 joined)
     apply_threads: int = 1  #: apply threads of each process
     max_active_runs: int = 8  #: runs each process holds in memory at once
+    #: rows held while the database refuses writes before the coordinator stops
+    max_unsaved_rows: int = MAX_UNSAVED_ROWS
+    #: how long to wait for a database that refuses writes, at start and stop
+    db_wait_seconds: float = WAIT_SECONDS
 
 
 def cores() -> int:
@@ -77,6 +94,9 @@ def exit_with(serve: Callable[[], int]) -> None:
     except NothingToDo as error:
         typer.echo(str(error), err=True)
         raise typer.Exit(0) from None
+    except DatabaseUnwritableError as error:
+        typer.echo(f"error: {error}; try again once it can be written", err=True)
+        raise typer.Exit(EXIT_DATABASE_UNWRITABLE) from None
     except BfcError as error:
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(2) from None
@@ -89,9 +109,10 @@ def serve_first(settings: ServeSettings, prepare, code_version: str) -> int:
     anything, or raises NothingToDo.
 
     The order matters to what a failure leaves behind: the database is opened, then the Zenoh
-    port is bound, and only then are rows written, so a port clash leaves no phantom run. From
+    port is bound, and only then are runs written, so a port clash leaves no phantom run. From
     the moment runs exist, Ctrl-C (also while the kernels compile) marks every unfinished run
-    ``interrupted`` and says how to continue."""
+    ``interrupted`` and says how to continue; so does a database that stays unwritable (exit
+    code 3), after keeping what it could not write beside it."""
     from bfc.coordinator.environment import environment_record
     from bfc.coordinator.service.transport import coordinator_config, open_session
     from bfc.coordinator.store.results_store import ResultsStore, open_database
@@ -99,14 +120,16 @@ def serve_first(settings: ServeSettings, prepare, code_version: str) -> int:
     # A short busy timeout keeps a reader's lock from stalling the service loop; a locked
     # flush keeps its rows and is retried (store/results_store.py).
     db = open_database(settings.db, busy_timeout_seconds=1.0)
+    store = ResultsStore(db, new_experiment_id(), settings.max_unsaved_rows,
+                         settings.db_wait_seconds)
     try:
+        _write_unsaved(settings, store)
         session = open_session(
             coordinator_config(settings.listen, settings.zenoh_config), settings.listen
         )
     except BaseException:
         db.close()
         raise
-    store = ResultsStore(db, new_experiment_id())
 
     def begin() -> None:
         store.create_experiment(command_line(), code_version, socket.gethostname(),
@@ -115,29 +138,71 @@ def serve_first(settings: ServeSettings, prepare, code_version: str) -> int:
     run_ids: list[int] = []
     try:
         run_ids = prepare(store, begin)
-        store.flush()
+        store.flush_waiting()
         return _serve_runs(settings, session, store, run_ids)
     except KeyboardInterrupt:  # before the stop handlers are installed (start-up, warm-up)
         if not run_ids:  # stopped while the runs were being set up
             if not store.interrupt_new_runs():
                 typer.echo("stopped before any run was created", err=True)
-                return 130
+                return EXIT_INTERRUPTED
         return _interrupted(settings, store, run_ids)
+    except DatabaseUnwritableError as error:  # waited for it in vain: keep the rows beside it
+        return _keep_unsaved(settings, store, run_ids, error)
     finally:
         session.close()
         db.close()
 
 
+def _write_unsaved(settings: ServeSettings, store) -> None:
+    """Write the rows a coordinator could not write (store/unsaved.py), if it left any."""
+    from bfc.coordinator.store import unsaved
+
+    said = unsaved.write_back(store, settings.db)
+    if said:
+        typer.echo(said, err=True)
+
+
 def _interrupted(settings: ServeSettings, store, run_ids: list[int]) -> int:
-    for run_id in store.unfinished_ids(run_ids):
-        store.set_status(run_id, "interrupted")
-    store.flush()
+    """Mark the unfinished runs interrupted, write everything, say how to continue. When
+    the store's bound on unsaved rows stopped the runs, exit code 3, else 130."""
+    store.interrupt_unfinished(run_ids)
+    if store.stop_reason is not None:
+        store.add_event("stopped_unwritable", store.stop_reason)
+    _flush_waiting(store)
+    if store.stop_reason is not None:
+        typer.echo(
+            f"stopped: {store.stop_reason}. Every result is now in {settings.db}; unfinished "
+            f"runs are checkpointed and interrupted; continue with "
+            f"`bfc-coordinator resume --db {settings.db}`",
+            err=True,
+        )
+        return EXIT_DATABASE_UNWRITABLE
     typer.echo(
         f"stopped; results so far are in {settings.db}; continue with "
         f"`bfc-coordinator resume --db {settings.db}`",
         err=True,
     )
-    return 130
+    return EXIT_INTERRUPTED
+
+
+def _flush_waiting(store) -> None:
+    """``store.flush_waiting()``; a Ctrl-C while it waits ends the wait (its caller then
+    keeps the rows beside the database)."""
+    try:
+        store.flush_waiting()
+    except KeyboardInterrupt:
+        raise DatabaseLockedError("stopped while waiting for the database") from None
+
+
+def _keep_unsaved(settings: ServeSettings, store, run_ids: list[int],
+                  error: DatabaseUnwritableError) -> int:
+    """The database stayed unwritable for the whole wait: keep what the store holds beside it
+    (store/unsaved.py) for the next start or resume to write; exit code 3."""
+    from bfc.coordinator.store import unsaved
+
+    store.interrupt_unfinished(run_ids)
+    typer.echo(unsaved.keep(store, settings.db, error, settings.db_wait_seconds), err=True)
+    return EXIT_DATABASE_UNWRITABLE
 
 
 def _serve_runs(settings: ServeSettings, session, store, run_ids: list[int]) -> int:
@@ -167,6 +232,7 @@ def _serve_runs(settings: ServeSettings, session, store, run_ids: list[int]) -> 
             run_ids, sum(source.total.values()), source.baseline, enabled=not settings.quiet,
             experiment_id=experiment_id, listen=settings.listen, db_path=settings.db,
             recent_score=lambda: recent_mean_score(store.db, run_ids),
+            paused=store.paused_text,
         )
         options = ServiceOptions(
             deadline_seconds=settings.deadline,
@@ -194,7 +260,7 @@ def _serve_runs(settings: ServeSettings, session, store, run_ids: list[int]) -> 
             restore_handlers(previous)
         if not completed:
             return _interrupted(settings, store, run_ids)
-        store.flush()
+        _flush_waiting(store)
         _compact(store, settings.quiet)
         display.summary(settings.db)
         failed = store.failed_ids(run_ids)

@@ -54,14 +54,11 @@ from bfc.coordinator.service.scheduler import Scheduler
 from bfc.coordinator.service.verification import RunHistory, same_trajectories
 from bfc.coordinator.store import checkpoint
 from bfc.coordinator.store.final_state import dump_final
-from bfc.coordinator.store.results_store import DatabaseLockedError
+from bfc.coordinator.store.results_store import DatabaseUnwritableError
 
 log = logging.getLogger("bfc.coordinator")
 
 __all__ = ["MAX_FAILURES_PER_BATCH", "Coordinator", "Progress", "ServiceOptions"]
-
-#: a locked database at the end is retried this many times (each waits the busy timeout)
-FINAL_FLUSH_ATTEMPTS = 60
 
 
 class Coordinator:
@@ -508,18 +505,20 @@ class Coordinator:
             self._checkpointed[run.run_id] = now
 
     def _flush(self, final: bool = False) -> None:
+        """Write what the store holds. A locked or full database pauses the writes, not the
+        runs: the store keeps the rows, says so and tries again later, until they reach its
+        bound; then the loop stops cleanly, as on Ctrl-C (the caller exits with code 3). The
+        final flush waits for the database (the store's wait, with backoff) and raises
+        DatabaseUnwritableError if it stays unwritable; the rows are still in the store."""
         self._checkpoint(everything=final)
-        attempts = FINAL_FLUSH_ATTEMPTS if final else 1
-        for attempt in range(attempts):
+        if final:
+            getattr(self.store, "flush_waiting", self.store.flush)()
+        else:
             try:
                 self.store.flush()
-                break
-            except DatabaseLockedError as error:
-                if attempt == attempts - 1 and final:
-                    raise
-                log.warning(
-                    "%s; keeping %d rows in memory and retrying", error, self.store.pending()
-                )
+            except DatabaseUnwritableError:
+                if self.store.must_stop():
+                    self.stop_requested.set()
         if self.on_progress is not None:
             self.on_progress(self.progress())
 
@@ -597,4 +596,7 @@ class Coordinator:
                     self.owner.answer_lease(query, finishing=True)
                 case ReportSent(query) if self.owner is not None:
                     self.owner.receive_report(query)
-                    self.store.flush()
+                    try:
+                        self.store.flush()
+                    except DatabaseUnwritableError:
+                        pass  # kept: the caller's last flush waits for the database

@@ -4,7 +4,7 @@ Used by ``bfc-coordinator resume``, by ``start`` continuing an unfinished run of
 config, and by every lease of a run (coordinator/service/owner.py). Rows stored after that
 checkpoint are not deleted: the run is deterministic, so the generations computed again must
 equal them, and the store checks that they do instead of writing them twice
-(ResultsStore._check_redone; tests/test_resume.py).
+(store/redone_rows.py; tests/test_resume.py, tests/test_store_faults.py).
 """
 
 from __future__ import annotations

@@ -15,13 +15,17 @@ from pathlib import Path
 import sqlite_utils
 
 from bfc.common.errors import StorageError
+from bfc.coordinator.store.write_retry import (  # noqa: F401  (the errors' old home)
+    DatabaseFullError,
+    DatabaseLockedError,
+    DatabaseUnwritableError,
+    retrying,
+    transaction,
+    unwritable_or_none,
+)
 
 MIGRATIONS_TABLE = "bfc_migrations"
 _MIGRATIONS: list[tuple[int, str, Callable[[sqlite_utils.Database], None]]] = []
-
-
-class DatabaseLockedError(StorageError):
-    """Another process holds a write lock on the database for longer than the busy timeout."""
 
 
 def migration(version: int, name: str):
@@ -170,32 +174,49 @@ def open_database(path: str | Path, busy_timeout_seconds: float = 5.0) -> sqlite
         db.execute("PRAGMA foreign_keys=ON")
         _migrate(db)
     except sqlite3.OperationalError as error:
-        if "locked" in str(error):
-            raise DatabaseLockedError(f"{path} is locked by another process: {error}") from None
+        unwritable = unwritable_or_none(error, f"cannot prepare {path}")
+        if unwritable is not None:
+            raise unwritable from None
         raise StorageError(f"cannot prepare {path}: {error}") from None
     except sqlite3.DatabaseError as error:
         raise StorageError(f"{path} is damaged ({error}); refusing to touch it") from None
     return db
 
 
+#: how long opening a database waits for a lock to apply pending migrations
+MIGRATION_WAIT_SECONDS = 10.0
+
+
 def _migrate(db: sqlite_utils.Database) -> None:
-    if MIGRATIONS_TABLE not in db.table_names():
-        db[MIGRATIONS_TABLE].create({"version": int, "name": str, "applied_at": str}, pk="version")
-    applied = {row["version"] for row in db[MIGRATIONS_TABLE].rows}
+    applied = _applied(db)
     known = {version for version, _, _ in _MIGRATIONS}
     if applied - known:
         raise StorageError(
             f"database schema version {max(applied)} is newer than this bfc ({max(known)}); "
             "upgrade bfc"
         )
-    for version, name, function in _MIGRATIONS:
-        if version in applied:
-            continue
-        with db.atomic():
-            function(db)
-            db[MIGRATIONS_TABLE].insert(
-                {"version": version, "name": name, "applied_at": now_text()}
-            )
+    if known <= applied:
+        return  # nothing to write: a file in use by another process is not touched
+
+    def apply() -> None:
+        if MIGRATIONS_TABLE not in db.table_names():
+            db[MIGRATIONS_TABLE].create(
+                {"version": int, "name": str, "applied_at": str}, pk="version")
+        done = _applied(db)  # read again under the lock: another process may have migrated
+        for version, name, function in _MIGRATIONS:
+            if version not in done:
+                function(db)
+                db[MIGRATIONS_TABLE].insert(
+                    {"version": version, "name": name, "applied_at": now_text()})
+
+    retrying(lambda: transaction(db, apply, "cannot prepare the database"),
+             MIGRATION_WAIT_SECONDS)
+
+
+def _applied(db: sqlite_utils.Database) -> set[int]:
+    if MIGRATIONS_TABLE not in db.table_names():
+        return set()
+    return {row["version"] for row in db[MIGRATIONS_TABLE].rows}
 
 
 def schema_version(db: sqlite_utils.Database) -> int:
