@@ -32,9 +32,9 @@ from bfc.coordinator.store.write_retry import (
 log = logging.getLogger("bfc.coordinator")
 
 #: exit codes of ``start`` and ``resume`` (README): 0 every run completed (or nothing to do),
-#: 1 a run failed, 2 an error (a bad option, a port in use, a damaged file), 3 stopped because
-#: the database could not be written (locked or full; the results so far are kept, `resume`
-#: continues), 130 stopped by Ctrl-C or SIGTERM
+#: 1 a run failed, 2 an error (a bad option, a port in use, a database served by another live
+#: coordinator, a damaged file), 3 stopped because the database could not be written (locked
+#: or full; the results so far are kept, `resume` continues), 130 stopped by Ctrl-C or SIGTERM
 EXIT_DATABASE_UNWRITABLE = 3
 EXIT_INTERRUPTED = 130
 
@@ -108,13 +108,15 @@ def serve_first(settings: ServeSettings, prepare, code_version: str) -> int:
     of the runs to serve; it calls ``begin()`` (which records the experiment) before writing
     anything, or raises NothingToDo.
 
-    The order matters to what a failure leaves behind: the database is opened, then the Zenoh
-    port is bound, and only then are runs written, so a port clash leaves no phantom run. From
-    the moment runs exist, Ctrl-C (also while the kernels compile) marks every unfinished run
-    ``interrupted`` and says how to continue; so does a database that stays unwritable (exit
-    code 3), after keeping what it could not write beside it."""
+    The order matters to what a failure leaves behind: the database is opened, the owner
+    lease taken (a database served by another live coordinator is refused here, untouched),
+    the Zenoh port bound, and only then are runs written, so a port clash leaves no phantom
+    run. From the moment runs exist, Ctrl-C (also while the kernels compile) marks every
+    unfinished run ``interrupted`` and says how to continue; so does a database that stays
+    unwritable (exit code 3), after keeping what it could not write beside it."""
     from bfc.coordinator.environment import environment_record
     from bfc.coordinator.service.transport import coordinator_config, open_session
+    from bfc.coordinator.store.owner_lease import OwnerLease
     from bfc.coordinator.store.results_store import ResultsStore, open_database
 
     # A short busy timeout keeps a reader's lock from stalling the service loop; a locked
@@ -122,12 +124,23 @@ def serve_first(settings: ServeSettings, prepare, code_version: str) -> int:
     db = open_database(settings.db, busy_timeout_seconds=1.0)
     store = ResultsStore(db, new_experiment_id(), settings.max_unsaved_rows,
                          settings.db_wait_seconds)
+    lease = OwnerLease(settings.db, store.experiment_id, command_line())
     try:
+        taken_over = lease.acquire(db, settings.db_wait_seconds)
+    except BaseException:
+        db.close()
+        raise
+    store.lease = lease
+    try:
+        if taken_over:
+            typer.echo(taken_over, err=True)
+            store.add_event("owner_taken_over", taken_over)
         _write_unsaved(settings, store)
         session = open_session(
             coordinator_config(settings.listen, settings.zenoh_config), settings.listen
         )
     except BaseException:
+        lease.release(db)
         db.close()
         raise
 
@@ -138,6 +151,7 @@ def serve_first(settings: ServeSettings, prepare, code_version: str) -> int:
     run_ids: list[int] = []
     try:
         run_ids = prepare(store, begin)
+        lease.set_experiment(db, store.experiment_id, settings.db_wait_seconds)
         store.flush_waiting()
         return _serve_runs(settings, session, store, run_ids)
     except KeyboardInterrupt:  # before the stop handlers are installed (start-up, warm-up)
@@ -150,6 +164,7 @@ def serve_first(settings: ServeSettings, prepare, code_version: str) -> int:
         return _keep_unsaved(settings, store, run_ids, error)
     finally:
         session.close()
+        lease.release(db)
         db.close()
 
 

@@ -1,7 +1,12 @@
 """Storage: every line of SQL in bfc is in this package (DESIGN 4).
 
-- ``results_store``: :class:`ResultsStore`, the coordinator's one writer (schema, migrations,
-  buffered rows, one transaction per flush);
+- ``results_store``: :class:`ResultsStore`, the coordinator's one writer (buffered rows, one
+  transaction per flush); ``write_buffer``: what it holds between flushes;
+- ``schema``: the schema, its migrations and how a file is opened;
+- ``write_retry``: BEGIN IMMEDIATE transactions, retries with backoff, the pause while the
+  database is locked or full; ``unsaved``: the rows kept beside a database that stayed so;
+- ``owner_lease``: one live coordinator per database;
+- ``redone_rows``: generations computed again are checked against the stored rows;
 - ``checkpoint``: a run's state as bytes and back (Run.state / Run.from_state);
 - ``resume``: unfinished runs back from their checkpoints;
 - ``queries``: the read-only reader behind ``bfc-results``.

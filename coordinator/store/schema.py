@@ -139,6 +139,17 @@ def _replay_tables(db: sqlite_utils.Database) -> None:
     )
 
 
+@migration(4, "the owner lease: one live coordinator per database")
+def _owner_lease(db: sqlite_utils.Database) -> None:
+    # At most one row (id 1): the coordinator serving this database now, and its heartbeat
+    # (store/owner_lease.py). A second start or resume is refused while the lease is live.
+    db["owner"].create(
+        {"id": int, "token": str, "host": str, "pid": int, "experiment_id": str,
+         "command": str, "started_at": str, "heartbeat_at": str},
+        pk="id",
+    )
+
+
 def now_text() -> str:
     return (
         time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime())
