@@ -19,7 +19,7 @@ from bfc.coordinator import serving
 from bfc.coordinator.critics import paper_variant_names, variant_names
 from bfc.coordinator.critics.registry import unknown_variant_message
 from bfc.coordinator.records import RunConfig
-from bfc.coordinator.serving import NothingToDo, ServeSettings, exit_with
+from bfc.coordinator.serving import ServeSettings, exit_with
 
 app = typer.Typer(
     help="Run the bootstrapped fitness critics experiment: coordinator with local workers.",
@@ -283,6 +283,8 @@ def resume(
     max_active_runs: MaxActiveOption = None,
     max_unsaved_rows: MaxUnsavedOption = serving.MAX_UNSAVED_ROWS,
     db_wait_seconds: DbWaitOption = serving.WAIT_SECONDS,
+    retry_failed: Annotated[bool, typer.Option(help=(
+        "Also continue the failed runs, from their latest checkpoint."))] = False,
     quiet: QuietOption = False,
 ) -> None:
     """Continue every unfinished run in the database from its last checkpoint; the results are
@@ -296,19 +298,9 @@ def resume(
     _setup_logging(quiet)
 
     def load(store, begin) -> list[int]:
-        run_ids = store.unfinished_run_ids()
-        if not run_ids:
-            raise NothingToDo(f"every run in {db} is finished; nothing to resume")
-        # The experiment keeps its id, so processes that joined it find it again.
-        reused = store.experiment_of(run_ids[-1])
-        if reused is None:
-            begin()
-        else:
-            store.experiment_id = reused
-        for run_id in run_ids:
-            store.add_event("resumed", "from its latest checkpoint", run_id=run_id)
-            store.set_status(run_id, "running")
-        return run_ids
+        from bfc.coordinator.plan import plan_resume
+
+        return plan_resume(store, begin, db, retry_failed, quiet)
 
     exit_with(lambda: serving.serve_first(settings, load, code_version()))
 

@@ -1,12 +1,15 @@
-"""What ``bfc-coordinator start`` does with runs the database already has.
+"""Which runs ``bfc-coordinator start`` and ``resume`` serve, of those the database has.
 
 Results are deterministic functions of (configuration, seed), so a completed run of the same
-configuration and seed is never recomputed: it is skipped, and said so. An unfinished one
+configuration and seed is never recomputed: ``start`` skips it, and says so. An unfinished one
 (running or interrupted) is continued from its checkpoint, as ``resume`` would. ``--again``
-creates new runs regardless.
+creates new runs regardless. ``resume`` continues every unfinished run, and with
+``--retry-failed`` the failed ones too.
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import typer
 
@@ -55,3 +58,31 @@ def plan_runs(store, begin, configs: list[RunConfig], sensing: str, again: bool,
                 err=True,
             )
     return continued + store.create_runs(((config, sensing) for config in fresh), code_version)
+
+
+def plan_resume(store, begin, db: Path, retry_failed: bool, quiet: bool) -> list[int]:
+    """The ids of the runs ``resume`` serves: every unfinished one (and, with
+    ``retry_failed``, every failed one), marked running again with an event each."""
+    failed = store.failed_run_ids()
+    revived = failed if retry_failed else []
+    run_ids = sorted(set(store.unfinished_run_ids()) | set(revived))
+    if not run_ids:
+        hint = f" ({len(failed)} failed: --retry-failed continues them)" if failed else ""
+        raise NothingToDo(f"every run in {db} is finished; nothing to resume{hint}")
+    # The experiment keeps its id, so processes that joined it find it again.
+    reused = store.experiment_of(run_ids[-1])
+    if reused is None:
+        begin()
+    else:
+        store.experiment_id = reused
+    for run_id in run_ids:
+        if run_id in revived:
+            store.add_event("retried", "failed run revived by resume --retry-failed; it "
+                            "continues from its latest checkpoint", run_id=run_id)
+        else:
+            store.add_event("resumed", "from its latest checkpoint", run_id=run_id)
+        store.set_status(run_id, "running")
+    if revived and not quiet:
+        typer.echo(f"retrying failed run(s) {', '.join(map(str, revived))} from their latest "
+                   "checkpoints", err=True)
+    return run_ids
