@@ -228,6 +228,32 @@ def test_unsaved_rows_go_beside_the_database_and_come_back(tmp_path: Path) -> No
     assert unsaved.write_back(fresh, path) is None
 
 
+def test_a_rewind_waiting_in_memory_travels_with_the_unsaved_rows(tmp_path: Path) -> None:
+    """A run rewound past a quarantined worker while the database is locked: the deletion of
+    its stored rows is kept with the rows computed again, and applied first."""
+    path = tmp_path / "r.db"
+    store, run_id = new_store(path)
+    for generation in range(6):
+        store.add_generation(run_id, record(generation), generation + 1)
+    store.flush()
+    other = hold_lock(path)
+    store.rewind(run_id, 3, (3, b"state at step 3"))
+    again = GenerationRecord(3, -1.0, 0.5, 0.1, 0.2, 0.3, 0.4, None, None, 0.001)
+    store.add_generation(run_id, again, 4)
+    with pytest.raises(DatabaseLockedError):
+        store.flush()
+    unsaved.save(store, path, "locked by another process")
+    other.rollback()
+    other.close()
+    fresh = ResultsStore(store.db, "eother")
+    unsaved.write_back(fresh, path)
+    assert stored(path, "select generation, score from generations order by generation") == [
+        (0, 1.0), (1, 2.0), (2, 3.0), (3, -1.0)]
+    assert stored(path, "select step, state from checkpoints") == [(3, b"state at step 3")]
+    assert stored(path, "select status, generations_done from runs") == [("running", 4)]
+    assert fresh.mismatched_rows == 0
+
+
 def test_the_owner_lease_refuses_a_live_holder_and_takes_a_stale_one_over(tmp_path) -> None:
     path = tmp_path / "r.db"
     db = open_database(path, busy_timeout_seconds=0.5)
