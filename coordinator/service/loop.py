@@ -18,7 +18,6 @@ next batch while the coordinator trains critics.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import queue
 import threading
@@ -29,9 +28,9 @@ import zenoh
 
 from bfc.common import protocol
 from bfc.common import run_protocol as rp
-from bfc.common.trajectories import Trajectories
 from bfc.coordinator.run import Run
-from bfc.coordinator.science.pieces import Split
+from bfc.coordinator.service import status
+from bfc.coordinator.service.applying import ApplySettings, apply_result
 from bfc.coordinator.service.compute import ComputePolicy
 from bfc.coordinator.service.dispatch import MAX_FAILURES_PER_BATCH, Accepted, Dispatch, Prepared
 from bfc.coordinator.service.events import (
@@ -49,9 +48,9 @@ from bfc.coordinator.service.events import (
 )
 from bfc.coordinator.service.options import Progress, ServiceOptions
 from bfc.coordinator.service.owner import Owner
-from bfc.coordinator.service.rollout_threads import LOCAL_WORKER_ID, roll_out
+from bfc.coordinator.service.rewinds import Rewinds
+from bfc.coordinator.service.rollout_threads import LOCAL_WORKER_ID
 from bfc.coordinator.service.scheduler import Scheduler
-from bfc.coordinator.service.verification import RunHistory, same_trajectories
 from bfc.coordinator.store import checkpoint
 from bfc.coordinator.store.final_state import dump_final
 from bfc.coordinator.store.results_store import DatabaseUnwritableError
@@ -83,7 +82,7 @@ class Coordinator:
         self.store = store
         self.owner = owner
         self.member_id = member_id
-        self.completed_runs = 0
+        self._completed = 0  # runs completed here (see completed_runs)
         self.options = options or ServiceOptions()
         self.on_progress = on_progress
         self.scheduler = Scheduler(self.options.deadline_seconds)
@@ -99,12 +98,19 @@ class Coordinator:
             lambda: self.compute.split_for(len(self._busy)),
             member_id,
         )
-        self.history = RunHistory()  # whose unchecked results each run applied (rewinds)
-        self._rewind_after_apply: dict[int, str] = {}  # busy run -> the quarantined worker
+        self.rewinds = Rewinds(self.runs, self._busy, self.scheduler, store, source,
+                               self.dispatch.trust, self._submit)
+        self._apply_settings = ApplySettings(experiment_id, self.options.replay_every,
+                                             self.options.local_threads == 0)
         self._last_score: dict[int, float] = {}
         self._checkpointed: dict[int, float] = {}
         self._draining = False  # set on stop: applies in flight start no new ones
         self.stop_requested = threading.Event()
+
+    @property
+    def completed_runs(self) -> int:
+        """Runs completed here, less those sent back to the queue by a rewind."""
+        return self._completed - self.rewinds.reopened
 
     # -- zenoh callbacks (other threads): post only ----------------------------------------------
 
@@ -269,14 +275,14 @@ class Coordinator:
                 continue
             if refused and run.run_id in refused:
                 refused.discard(run.run_id)
-                self.history.forget(run.run_id)
+                self.rewinds.forget(run.run_id)
                 self._drop(run)
                 log.warning("run %d is computed by another process now; dropped here",
                             run.run_id)
             elif run.finished:
-                self.history.finish(run.run_id)
+                self.rewinds.finished(run.run_id)
                 if not run.failed:
-                    self.completed_runs += 1
+                    self._completed += 1
                     # What a later command needs of it, in place of its checkpoint.
                     self.store.add_final_state(run.run_id, run.step, dump_final(run))
                 self._drop(run)
@@ -297,9 +303,7 @@ class Coordinator:
         outstanding, so it is never applied twice at once. A remote result applied unchecked
         is recorded first, with a snapshot to rewind to when one is due (verification.py)."""
         run = accepted.run
-        if accepted.worker_id is not None and accepted.check is None:
-            self.history.before_unchecked(run.run_id, run.step, accepted.worker_id,
-                                          time.monotonic(), lambda: checkpoint.dump(run))
+        self.rewinds.before_apply(accepted)
         split = self.compute.split_for(len(self._busy))  # same numbers either way
         local = self.dispatch.local
         chained = self.compute.chain(
@@ -308,60 +312,13 @@ class Coordinator:
         if chained:
             local.reserve()
         self._busy.add(run.run_id)
-        future = self.compute.applies.submit(self._apply, accepted, split, chained)
+        future = self.compute.applies.submit(apply_result, accepted, split, chained,
+                                             self._apply_settings)
         future.add_done_callback(
             lambda done, run=run, chained=chained: self._events.put(
                 Applied(run, done.result(), chained)
             )
         )
-
-    def _apply(self, accepted: Accepted, split: Split | None, chained: bool) -> ApplyOutcome:
-        """On a pool thread: the spot-check, if the result is picked for one (the batch
-        rolled out here and compared bit for bit; the run applies this process's own
-        trajectories either way), then :meth:`_apply_step`, keeping the logging team first
-        when its generation is one kept for replays (a copy of 11.5 KB)."""
-        run, trajectories, checked = accepted.run, accepted.trajectories, None
-        if accepted.check is not None:
-            try:
-                own = roll_out(accepted.check, split)
-            except Exception as error:  # a bug here must not take the other runs down
-                log.exception("run %d: the spot-check rollout failed", run.run_id)
-                return ApplyOutcome(error=error)
-            checked = same_trajectories(own, trajectories)
-            trajectories = own
-        team = None
-        generation = run.step - 1
-        every = self.options.replay_every
-        if generation >= 0 and every > 0 and (
-            generation % every == 0 or generation == run.config.generations - 1
-        ):
-            team = (generation, *run.logging_team())
-        outcome = self._apply_step(run, trajectories, split, chained)
-        return dataclasses.replace(outcome, logging_team=team, checked=checked,
-                                   worker_id=accepted.worker_id)
-
-    def _apply_step(
-        self, run: Run, trajectories: Trajectories, split: Split | None, chained: bool
-    ) -> ApplyOutcome:
-        """On a pool thread: apply, prepare the next batch, and roll it out here when
-        ``chained``; else encode it here, off the loop thread, unless local threads take it."""
-        try:
-            record = run.apply(trajectories, split)
-            if run.finished:
-                return ApplyOutcome(record=record)
-            prepared = Prepared(run, run.next_batch())
-        except Exception as error:  # a bug in one run must not take the other runs down
-            log.exception("run %d failed at step %d", run.run_id, run.step)
-            return ApplyOutcome(error=error)
-        if not chained:
-            if self.dispatch.local.threads == 0:
-                prepared.wire(self.experiment)
-            return ApplyOutcome(record=record, prepared=prepared)
-        try:
-            rolled = roll_out(prepared.batch, split)
-        except Exception as error:  # counted as a failed try; the queue tries it again
-            return ApplyOutcome(record=record, prepared=prepared, rollout_error=error)
-        return ApplyOutcome(record=record, prepared=prepared, rolled=rolled)
 
     def _finish_apply(self, applied: Applied) -> None:
         run, outcome = applied.run, applied.outcome
@@ -369,16 +326,7 @@ class Coordinator:
         if applied.chained:
             self.dispatch.local.finished()
         self._record_apply(run, outcome)
-        if outcome.checked is not None and outcome.worker_id is not None:
-            if outcome.checked:
-                self.dispatch.trust.record_pass(outcome.worker_id)
-            else:
-                self._quarantine(outcome.worker_id, f"run {run.run_id} step {run.step - 1}")
-        worker = self._rewind_after_apply.get(run.run_id)
-        if worker is not None and run.run_id not in self._busy:  # (not chained on again)
-            del self._rewind_after_apply[run.run_id]
-            if self.runs.get(run.run_id) is run and not run.failed:
-                self._rewind(run, worker)
+        self.rewinds.after_apply(run, outcome)
 
     def _record_apply(self, run: Run, outcome: ApplyOutcome) -> None:
         if outcome.error is not None:
@@ -431,56 +379,6 @@ class Coordinator:
             else:
                 self._events.put(event)  # still answered by _answer_stop
 
-    # -- quarantine and rewinds (verification.py) ------------------------------------------
-
-    def _quarantine(self, worker_id: str, where: str) -> None:
-        """A spot-check found ``worker_id``'s trajectories wrong: refuse it from now on, hand
-        its batches out again, and rewind every run that applied an unchecked result of it."""
-        if not self.dispatch.trust.quarantine(worker_id, where):
-            return
-        requeued = self.scheduler.worker_lost(worker_id)
-        affected = self.history.runs_with(worker_id)
-        finished = sorted(run_id for run_id, workers in self.history.finished.items()
-                          if worker_id in workers)
-        log.error("worker %s returned wrong trajectories (%s); it is quarantined, its %d "
-                  "batch(es) go to others, and %d run(s) that used its unchecked results are "
-                  "rewound", worker_id, where, len(requeued), len(affected) + len(finished))
-        self.store.add_event(
-            "worker_quarantined",
-            f"wrong trajectories at {where}; re-queued {len(requeued)} batch(es); rewinding "
-            f"run(s) {sorted(affected) + finished}", worker_id=worker_id)
-        for run_id in affected:
-            if run_id in self._busy:
-                self._rewind_after_apply[run_id] = worker_id
-            else:
-                self._rewind(self.runs[run_id], worker_id)
-        for run_id in finished:
-            self.history.forget(run_id)
-            self.store.rewind(run_id, 0, None)
-            self.source.reopen(run_id)
-            self.completed_runs -= 1
-
-    def _rewind(self, run: Run, worker_id: str) -> None:
-        """Put ``run`` back where no result of ``worker_id`` is applied, and go on from there;
-        the rows after that point are deleted and computed again (exactly, DESIGN 3)."""
-        step, blob = self.history.rewind_point(run.run_id, worker_id)
-        if blob is None:
-            restored = Run(run.run_id, run.config)
-        else:
-            restored = checkpoint.load(run.run_id, run.config, blob)
-        batch_id = run.batch_id()
-        if self.scheduler.is_outstanding(batch_id):
-            self.scheduler.complete(batch_id)  # a result still on its way is ignored
-        self.runs[run.run_id] = restored
-        self.history.rewound(run.run_id, step)
-        self.store.rewind(run.run_id, restored.generations_done, blob and (step, blob))
-        self.source.note(run.run_id, restored.generations_done)
-        log.warning("run %d rewound to step %d (generation %d) and computed again",
-                    run.run_id, step, restored.generations_done)
-        self.store.add_event("run_rewound", f"to step {step} (quarantined {worker_id})",
-                             run_id=run.run_id)
-        self._submit(restored)
-
     def _submit(self, run: Run) -> None:
         batch = run.next_batch()
         self.scheduler.submit(batch.batch_id, Prepared(run, batch))
@@ -524,49 +422,10 @@ class Coordinator:
 
     def progress(self) -> Progress:
         """Every run of the experiment for the first coordinator; its own for a joined one."""
-        if self.owner is not None:
-            done, total = dict(self.source.done), dict(self.source.total)
-            members = self.owner.status()["members"]
-        else:
-            done = {run_id: run.generations_done for run_id, run in self.runs.items()}
-            total = {run_id: run.config.generations for run_id, run in self.runs.items()}
-            members = []
-        return Progress(
-            done=done,
-            total=total,
-            last_score=dict(self._last_score),
-            workers=len(self.dispatch.workers),
-            batches_in_flight=self.scheduler.outstanding(),
-            local_threads=self.dispatch.local.threads,
-            members=members,
-            active_runs=len(self.runs),
-        )
+        return status.progress_of(self)
 
     def _answer_status(self, query: zenoh.Query) -> None:
-        progress = self.progress()
-        body = protocol.pack(
-            self.experiment,
-            "status",
-            workers=progress.workers,
-            local_threads=progress.local_threads,
-            # [id, done, total, variant, seed]: readers of the first three ignore the rest
-            runs=[
-                [run_id, progress.done.get(run_id, 0), progress.total[run_id],
-                 *self._label(run_id)]
-                for run_id in sorted(progress.total)
-            ],
-            members=progress.members,
-            active_runs=progress.active_runs,
-        )
-        query.reply(protocol.key_status(self.experiment), body)
-        query.drop()
-
-    def _label(self, run_id: int) -> tuple[str, int]:
-        """(variant, seed) of a run, whichever process holds it."""
-        if run_id in self.runs:
-            config = self.runs[run_id].config
-            return config.variant, config.seed
-        return self.source.labels.get(run_id, ("?", -1))  # only the first answers status
+        status.answer(self, query)
 
     def _answer_stop(self) -> None:
         """Tell asking workers to stop, for a short grace period."""

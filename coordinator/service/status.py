@@ -1,0 +1,67 @@
+"""What a coordinator says of itself: the progress its display shows, and the ``status``
+answer to ``bfc-coordinator status`` and to any peer that asks (DESIGN 6).
+
+The first coordinator knows every run of the experiment (its run source tracks them, and
+what the joined processes report); a joined one knows only the runs it holds. The answer
+also says how many results and failures were dropped as not from a lease's holder, and
+which workers are quarantined (verification.py).
+"""
+
+from __future__ import annotations
+
+import zenoh
+
+from bfc.common import protocol
+from bfc.coordinator.service.options import Progress
+
+
+def progress_of(loop) -> Progress:
+    """``loop``: the service loop (loop.py's Coordinator)."""
+    if loop.owner is not None:
+        done, total = dict(loop.source.done), dict(loop.source.total)
+        members = loop.owner.status()["members"]
+    else:
+        done = {run_id: run.generations_done for run_id, run in loop.runs.items()}
+        total = {run_id: run.config.generations for run_id, run in loop.runs.items()}
+        members = []
+    return Progress(
+        done=done,
+        total=total,
+        last_score=dict(loop._last_score),
+        workers=len(loop.dispatch.workers),
+        batches_in_flight=loop.scheduler.outstanding(),
+        local_threads=loop.dispatch.local.threads,
+        members=members,
+        active_runs=len(loop.runs),
+    )
+
+
+def answer(loop, query: zenoh.Query) -> None:
+    progress = progress_of(loop)
+    dropped = loop.dispatch.dropped
+    body = protocol.pack(
+        loop.experiment,
+        "status",
+        workers=progress.workers,
+        local_threads=progress.local_threads,
+        # [id, done, total, variant, seed]: readers of the first three ignore the rest
+        runs=[
+            [run_id, progress.done.get(run_id, 0), progress.total[run_id],
+             *_label(loop, run_id)]
+            for run_id in sorted(progress.total)
+        ],
+        members=progress.members,
+        active_runs=progress.active_runs,
+        dropped={"not_leased": dropped.not_leased, "quarantined": dropped.quarantined},
+        quarantined=sorted(loop.dispatch.trust.quarantined)[:100],
+    )
+    query.reply(protocol.key_status(loop.experiment), body)
+    query.drop()
+
+
+def _label(loop, run_id: int) -> tuple[str, int]:
+    """(variant, seed) of a run, whichever process holds it."""
+    if run_id in loop.runs:
+        config = loop.runs[run_id].config
+        return config.variant, config.seed
+    return loop.source.labels.get(run_id, ("?", -1))  # only the first answers status
