@@ -61,7 +61,7 @@ def child(variants: list[str], seeds: int) -> dict[str, object]:
                 run = Run(run_id, RunConfig(variant, seed=seed, sensing=0, generations=6000))
                 plain_step(run)
                 plain_step(run)
-                held.append(protocol.encode_batch("ebenchmem", run.next_batch()))
+                held.append(protocol.encode_batch("ebenchmem", run.next_batch(), "0" * 32))
                 runs.append(run)
         return {
             "variants": variants,
