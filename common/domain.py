@@ -6,14 +6,20 @@ trajectories. The hot loop is one numba kernel over episodes; what a rover sense
 common/sensing.py. tests/reference_domain.py is the slow step-by-step transcription of SPEC 1
 that this module must equal bit for bit.
 
-Random-stream contract (shared with the reference; changing it changes every result):
-episode e uses stream ``seeds[e]`` of :func:`bfc.common.rng.uniform`, and
+Random-stream contract (shared with the reference; changing it changes every result), with
+R rovers, P POI slots and D = 4 R + P draws per step (common/parameters.py; 4, 4 and 20 by
+default): episode e uses stream ``seeds[e]`` of :func:`bfc.common.rng.uniform`, and
 
-- draws 0..3: initial cell of POI slot j, ``int(u * 100)``, row = cell // 10, col = cell % 10;
-- step t uses draws ``4 + 20 t + k``: for rover i, k = 4i is the is_top coin, 4i + 1 the is_left
+- draws 0..P-1: initial cell of POI slot j, ``int(u * cells)``, row = cell // cols,
+  col = cell % cols;
+- step t uses draws ``P + D t + k``: for rover i, k = 4i is the is_top coin, 4i + 1 the is_left
   coin (each read only on an equal coordinate, but its index is always reserved), 4i + 2 the
-  move draw and 4i + 3 the target-type draw; k = 16 + j is the respawn draw of POI slot j, read
+  move draw and 4i + 3 the target-type draw; k = 4R + j is the respawn draw of POI slot j, read
   only if slot j is captured at step t.
+
+Sizes. :func:`rollout_kernel` compiles one kernel per DomainParameters, with its sizes as
+constants (a closure), so the paper's domain runs exactly the code it always did; any other
+valid domain (common/parameters.py) gets its own kernel, compiled once per numba cache folder.
 
 Categorical sampling (:func:`sample_categorical`) renormalises over the allowed actions by
 scaling the uniform by their float64 total instead of dividing every probability.
@@ -26,6 +32,8 @@ common/__pycache__/domain.*.nbi is deleted.
 
 from __future__ import annotations
 
+import functools
+
 import numba
 import numpy as np
 
@@ -36,27 +44,27 @@ from bfc.common.constants import (
     GRID_ROWS,
     N_CELLS,
     N_MOVES,
-    N_OBS,
     N_POIS,
     N_ROVERS,
-    N_STEPS,
     N_TARGET_TYPES,
     ROVERS_PER_CAPTURE,
-    START_COL,
-    START_ROW,
 )
 from bfc.common.errors import UnknownSensingError
+from bfc.common.parameters import DEFAULT_DOMAIN, DomainParameters
 from bfc.common.portable_math import select, trailing_zeros
 from bfc.common.rng import uniform
 from bfc.common.sensing import (
     corrected_ranking,
-    distance_bin,
+    corrected_ranking_any,
+    distance_bin_table,
     initial_corrected_previous,
     initial_published_previous,
     manhattan,
     nearest_poi,
+    nearest_poi_any,
     observation_index,
     published_ranking,
+    published_ranking_any,
     quadrant,
 )
 from bfc.common.trajectories import Trajectories
@@ -101,20 +109,21 @@ def step_draw_index(step: int, offset: int) -> int:
     return N_POIS + step * DRAWS_PER_STEP + offset
 
 
-def _valid_move_masks() -> np.ndarray:
-    masks = np.zeros((GRID_ROWS, GRID_COLS), dtype=np.int64)
-    for row in range(GRID_ROWS):
-        for col in range(GRID_COLS):
+def valid_move_masks(rows: int, cols: int) -> np.ndarray:
+    """int64[rows, cols]: bit a of [row, col] set iff move a from (row, col) stays on the grid."""
+    masks = np.zeros((rows, cols), dtype=np.int64)
+    for row in range(rows):
+        for col in range(cols):
             for move in range(N_MOVES):
                 new_row = row + MOVE_ROW_DELTA[move]
                 new_col = col + MOVE_COL_DELTA[move]
-                if 0 <= new_row < GRID_ROWS and 0 <= new_col < GRID_COLS:
+                if 0 <= new_row < rows and 0 <= new_col < cols:
                     masks[row, col] |= 1 << move
     return masks
 
 
-# VALID_MOVE_MASKS[row, col]: bit a set iff move a from (row, col) stays on the grid.
-VALID_MOVE_MASKS = _valid_move_masks()
+# VALID_MOVE_MASKS[row, col] of the default grid.
+VALID_MOVE_MASKS = valid_move_masks(GRID_ROWS, GRID_COLS)
 
 
 @numba.njit(cache=True, inline="always")
@@ -187,6 +196,43 @@ def _uniform_allowed(n_actions: int, allowed_mask: int, u: float) -> int:
 
 
 @numba.njit(cache=True, inline="always")
+def captures_of_step(
+    rover_row: np.ndarray,
+    rover_col: np.ndarray,
+    poi_row: np.ndarray,
+    poi_col: np.ndarray,
+    seed: np.uint64,
+    step: int,
+    coupling: int,
+    grid_cols: int,
+    cells: int,
+    respawn_first_draw: int,
+    draws_per_step: int,
+) -> int:
+    """Captures of step ``step`` after the moves (SPEC 1.4 step 3); returns the step reward.
+
+    rover_row, rover_col: int64[R]; poi_row, poi_col: int64[P], updated in place: a slot with
+    at least ``coupling`` rovers on its cell respawns at once, at cell ``int(u * cells)`` of
+    draw ``P + draws_per_step * step + respawn_first_draw + slot``, and is not checked again
+    this step. The sizes are compile-time constants at the kernel's call site.
+    """
+    reward = 0
+    for slot in range(poi_row.shape[0]):
+        row = poi_row[slot]
+        col = poi_col[slot]
+        present = 0
+        for rover in range(rover_row.shape[0]):
+            present += (rover_row[rover] == row) & (rover_col[rover] == col)
+        if present >= coupling:
+            reward += 1
+            index = poi_row.shape[0] + step * draws_per_step + respawn_first_draw + slot
+            cell = int(_draw(seed, index) * cells)
+            poi_row[slot] = cell // grid_cols
+            poi_col[slot] = cell % grid_cols
+    return reward
+
+
+@numba.njit(cache=True, inline="always")
 def resolve_captures(
     rover_row: np.ndarray,
     rover_col: np.ndarray,
@@ -195,140 +241,194 @@ def resolve_captures(
     seed: np.uint64,
     step: int,
 ) -> int:
-    """Captures of step ``step`` after the moves (SPEC 1.4 step 3); returns the step reward.
+    """:func:`captures_of_step` of the default domain (int64[4] rovers and POIs)."""
+    return captures_of_step(
+        rover_row, rover_col, poi_row, poi_col, seed, step, ROVERS_PER_CAPTURE, GRID_COLS,
+        N_CELLS, _DRAW_RESPAWN, DRAWS_PER_STEP,
+    )
 
-    rover_row, rover_col: int64[4]. poi_row, poi_col: int64[4], updated in place: a captured
-    slot respawns at once, from its own respawn draw, and is not checked again this step.
+
+def rollout_kernel(domain: DomainParameters) -> numba.core.registry.CPUDispatcher:
+    """The rollout kernel of ``domain``, compiled with its sizes as constants (cached).
+
+    The sizes are the closure's free variables, which numba freezes like globals: loops over
+    rovers and POIs keep constant bounds and unroll as before, so the default domain's kernel
+    is the code it always was. numba's on-disk cache keys a closure on its free variables'
+    values, so every configuration compiles once per cache folder.
     """
-    reward = 0
-    for slot in range(N_POIS):
-        row = poi_row[slot]
-        col = poi_col[slot]
-        present = 0
-        for rover in range(N_ROVERS):
-            present += (rover_row[rover] == row) & (rover_col[rover] == col)
-        if present >= ROVERS_PER_CAPTURE:
-            reward += 1
-            cell = int(_draw(seed, step_draw_index(step, _DRAW_RESPAWN + slot)) * N_CELLS)
-            poi_row[slot] = cell // GRID_COLS
-            poi_col[slot] = cell % GRID_COLS
-    return reward
+    return _rollout_kernel_for(domain.validate())
 
 
-@numba.njit(cache=True, nogil=True)
-def _rollout_kernel(
-    move_populations: np.ndarray,
-    target_populations: np.ndarray,
-    move_members: np.ndarray,
-    target_members: np.ndarray,
-    seeds: np.ndarray,
-    sensing: int,
-    obs_out: np.ndarray,
-    moves_out: np.ndarray,
-    targets_out: np.ndarray,
-    rewards_out: np.ndarray,
-) -> None:
-    """Play every episode into the preallocated uint8 outputs; shapes as in :func:`rollout`."""
-    # Per-episode state, allocated once per call and reset per episode.
-    rover_row = np.empty(N_ROVERS, dtype=np.int64)
-    rover_col = np.empty(N_ROVERS, dtype=np.int64)
-    target_type = np.empty(N_ROVERS, dtype=np.int64)
-    ranking = np.empty((N_ROVERS, N_ROVERS - 1), dtype=np.int64)  # also the next step's P
-    previous_poi = np.empty(N_ROVERS, dtype=np.int64)
-    poi_row = np.empty(N_POIS, dtype=np.int64)
-    poi_col = np.empty(N_POIS, dtype=np.int64)
-    distances = np.empty(N_ROVERS, dtype=np.int64)
-    poi_distances = np.empty(N_POIS, dtype=np.int64)
-    step_obs = np.empty(N_ROVERS, dtype=np.int64)
+@functools.cache
+def _rollout_kernel_for(domain: DomainParameters) -> numba.core.registry.CPUDispatcher:
+    n_rovers = domain.rovers
+    n_pois = domain.pois
+    n_steps = domain.steps
+    n_others = domain.others
+    n_target_types = domain.target_types
+    grid_cols = domain.grid_cols
+    cells = domain.cells
+    start_row = domain.start_row
+    start_col = domain.start_col
+    coupling = domain.coupling
+    draws_per_step = domain.draws_per_step
+    respawn_first_draw = n_rovers * DRAWS_PER_ROVER_STEP
+    max_distance = domain.max_distance
+    all_target_types_mask = (1 << n_target_types) - 1
+    move_masks = valid_move_masks(domain.grid_rows, domain.grid_cols)
+    distance_bins = distance_bin_table(max_distance)
+    # The ranking functions written for 3 others and a 4-slot tie-break key (sensing.py) are
+    # the default domain's; any other size takes their general forms (the same rules).
+    three_others = n_others == 3
+    four_pois = n_pois == 4
 
-    for episode in range(seeds.shape[0]):
-        seed = seeds[episode]
-        for slot in range(N_POIS):
-            cell = int(_draw(seed, slot) * N_CELLS)
-            poi_row[slot] = cell // GRID_COLS
-            poi_col[slot] = cell % GRID_COLS
-        for rover in range(N_ROVERS):
-            rover_row[rover] = START_ROW
-            rover_col[rover] = START_COL
-            target_type[rover] = 0
-            previous_poi[rover] = -1
-            if sensing == SENSING_PUBLISHED:
-                initial_published_previous(rover, ranking[rover])
-            else:
-                initial_corrected_previous(rover, ranking[rover])
+    @numba.njit(cache=True, nogil=True)
+    def _rollout_kernel(
+        move_populations: np.ndarray,
+        target_populations: np.ndarray,
+        move_members: np.ndarray,
+        target_members: np.ndarray,
+        seeds: np.ndarray,
+        sensing: int,
+        obs_out: np.ndarray,
+        moves_out: np.ndarray,
+        targets_out: np.ndarray,
+        rewards_out: np.ndarray,
+    ) -> None:
+        """Play every episode into the preallocated uint8 outputs; shapes as in rollout."""
+        # Per-episode state, allocated once per call and reset per episode.
+        rover_row = np.empty(n_rovers, dtype=np.int64)
+        rover_col = np.empty(n_rovers, dtype=np.int64)
+        target_type = np.empty(n_rovers, dtype=np.int64)
+        ranking = np.empty((n_rovers, n_others), dtype=np.int64)  # also the next step's P
+        previous_poi = np.empty(n_rovers, dtype=np.int64)
+        poi_row = np.empty(n_pois, dtype=np.int64)
+        poi_col = np.empty(n_pois, dtype=np.int64)
+        distances = np.empty(n_rovers, dtype=np.int64)
+        poi_distances = np.empty(n_pois, dtype=np.int64)
+        step_obs = np.empty(n_rovers, dtype=np.int64)
+        # Scratch of the general ranking functions.
+        scratch_rovers = np.empty(n_others, dtype=np.int64)
+        scratch_distances = np.empty(n_others, dtype=np.int64)
 
-        for step in range(N_STEPS):
-            # Sense first for every rover, from the positions at the start of the step.
-            for rover in range(N_ROVERS):
-                my_row = rover_row[rover]
-                my_col = rover_col[rover]
-                for other in range(N_ROVERS):
-                    distances[other] = manhattan(my_row, my_col, rover_row[other], rover_col[other])
+        for episode in range(seeds.shape[0]):
+            seed = seeds[episode]
+            for slot in range(n_pois):
+                cell = int(_draw(seed, slot) * cells)
+                poi_row[slot] = cell // grid_cols
+                poi_col[slot] = cell % grid_cols
+            for rover in range(n_rovers):
+                rover_row[rover] = start_row
+                rover_col[rover] = start_col
+                target_type[rover] = 0
+                previous_poi[rover] = -1
                 if sensing == SENSING_PUBLISHED:
-                    published_ranking(rover, distances, ranking[rover], ranking[rover])
-                    poi_slot = N_POIS - 1
+                    initial_published_previous(rover, ranking[rover])
                 else:
-                    corrected_ranking(rover, distances, ranking[rover], ranking[rover])
-                    for slot in range(N_POIS):
-                        poi_distances[slot] = manhattan(
-                            my_row, my_col, poi_row[slot], poi_col[slot]
+                    initial_corrected_previous(rover, ranking[rover])
+
+            for step in range(n_steps):
+                first_draw = n_pois + step * draws_per_step
+                # Sense first for every rover, from the positions at the start of the step.
+                for rover in range(n_rovers):
+                    my_row = rover_row[rover]
+                    my_col = rover_col[rover]
+                    for other in range(n_rovers):
+                        distances[other] = manhattan(
+                            my_row, my_col, rover_row[other], rover_col[other]
                         )
-                    poi_slot = nearest_poi(poi_distances, previous_poi[rover])
-                    previous_poi[rover] = poi_slot
-                # Target type 0 looks at the POI, type k at the k-th ranked rover (a select:
-                # the type is a random draw, so a branch on it would mispredict).
-                kind = target_type[rover]
-                goal = np.uint64(ranking[rover, max(kind - 1, 0)])
-                is_poi = kind == 0
-                goal_row = select(is_poi, poi_row[poi_slot], rover_row[goal])
-                goal_col = select(is_poi, poi_col[poi_slot], rover_col[goal])
-                # Both coins are drawn even when unread: a draw is cheaper than the
-                # mispredicted branch that would skip it, and the stream is counter-based.
-                block = rover * DRAWS_PER_ROVER_STEP
-                u_top = _draw(seed, step_draw_index(step, block + _DRAW_COIN_TOP))
-                u_left = _draw(seed, step_draw_index(step, block + _DRAW_COIN_LEFT))
-                seen_quadrant = quadrant(my_row, my_col, goal_row, goal_col, u_top, u_left)
-                bin_index = distance_bin(manhattan(my_row, my_col, goal_row, goal_col))
-                step_obs[rover] = observation_index(kind, seen_quadrant, bin_index)
+                    if sensing == SENSING_PUBLISHED:
+                        if three_others:
+                            published_ranking(rover, distances, ranking[rover], ranking[rover])
+                        else:
+                            published_ranking_any(
+                                rover, distances, ranking[rover], ranking[rover],
+                                scratch_rovers, scratch_distances,
+                            )
+                        poi_slot = n_pois - 1
+                    else:
+                        if three_others:
+                            corrected_ranking(rover, distances, ranking[rover], ranking[rover])
+                        else:
+                            corrected_ranking_any(
+                                distances, ranking[rover], ranking[rover],
+                                scratch_rovers, scratch_distances,
+                            )
+                        for slot in range(n_pois):
+                            poi_distances[slot] = manhattan(
+                                my_row, my_col, poi_row[slot], poi_col[slot]
+                            )
+                        if four_pois:
+                            poi_slot = nearest_poi(poi_distances, previous_poi[rover])
+                        else:
+                            poi_slot = nearest_poi_any(poi_distances, previous_poi[rover])
+                        previous_poi[rover] = poi_slot
+                    # Target type 0 looks at the POI, type k at the k-th ranked rover (a
+                    # select: the type is a random draw, so a branch on it would mispredict).
+                    kind = target_type[rover]
+                    goal = np.uint64(ranking[rover, max(kind - 1, 0)])
+                    is_poi = kind == 0
+                    goal_row = select(is_poi, poi_row[poi_slot], rover_row[goal])
+                    goal_col = select(is_poi, poi_col[poi_slot], rover_col[goal])
+                    # Both coins are drawn even when unread: a draw is cheaper than the
+                    # mispredicted branch that would skip it, and the stream is counter-based.
+                    block = first_draw + rover * DRAWS_PER_ROVER_STEP
+                    u_top = _draw(seed, block + _DRAW_COIN_TOP)
+                    u_left = _draw(seed, block + _DRAW_COIN_LEFT)
+                    seen_quadrant = quadrant(my_row, my_col, goal_row, goal_col, u_top, u_left)
+                    goal_distance = manhattan(my_row, my_col, goal_row, goal_col)
+                    bin_index = distance_bins[min(goal_distance, max_distance)]
+                    step_obs[rover] = observation_index(kind, seen_quadrant, bin_index)
 
-            # Then act: observations are fixed, so the order of the moves does not matter.
-            for rover in range(N_ROVERS):
-                observation = np.uint64(step_obs[rover])
-                block = rover * DRAWS_PER_ROVER_STEP
-                move = sample_categorical(
-                    move_populations[rover, np.uint64(move_members[episode, rover]), observation],
-                    N_MOVES,
-                    valid_move_mask(rover_row[rover], rover_col[rover]),
-                    _draw(seed, step_draw_index(step, block + _DRAW_MOVE)),
-                )
-                chosen_type = sample_categorical(
-                    target_populations[
-                        rover, np.uint64(target_members[episode, rover]), observation
-                    ],
-                    N_TARGET_TYPES,
-                    ALL_TARGET_TYPES_MASK,
-                    _draw(seed, step_draw_index(step, block + _DRAW_TARGET)),
-                )
-                obs_out[episode, rover, step] = observation
-                moves_out[episode, rover, step] = move
-                targets_out[episode, rover, step] = chosen_type
-                target_type[rover] = chosen_type
-                rover_row[rover] += MOVE_ROW_DELTA[move]
-                rover_col[rover] += MOVE_COL_DELTA[move]
+                # Then act: observations are fixed, so the order of the moves does not matter.
+                for rover in range(n_rovers):
+                    observation = np.uint64(step_obs[rover])
+                    block = first_draw + rover * DRAWS_PER_ROVER_STEP
+                    move = sample_categorical(
+                        move_populations[
+                            rover, np.uint64(move_members[episode, rover]), observation
+                        ],
+                        N_MOVES,
+                        move_masks[rover_row[rover], rover_col[rover]],
+                        _draw(seed, block + _DRAW_MOVE),
+                    )
+                    chosen_type = sample_categorical(
+                        target_populations[
+                            rover, np.uint64(target_members[episode, rover]), observation
+                        ],
+                        n_target_types,
+                        all_target_types_mask,
+                        _draw(seed, block + _DRAW_TARGET),
+                    )
+                    obs_out[episode, rover, step] = observation
+                    moves_out[episode, rover, step] = move
+                    targets_out[episode, rover, step] = chosen_type
+                    target_type[rover] = chosen_type
+                    rover_row[rover] += MOVE_ROW_DELTA[move]
+                    rover_col[rover] += MOVE_COL_DELTA[move]
 
-            rewards_out[episode, step] = resolve_captures(
-                rover_row, rover_col, poi_row, poi_col, seed, step
-            )
+                rewards_out[episode, step] = captures_of_step(
+                    rover_row, rover_col, poi_row, poi_col, seed, step, coupling, grid_cols,
+                    cells, respawn_first_draw, draws_per_step,
+                )
+
+    return _rollout_kernel
+
+
+#: The default domain's kernel (what every batch of the paper's experiment runs).
+_rollout_kernel = _rollout_kernel_for(DEFAULT_DOMAIN)
 
 
 def _check_populations(
-    name: str, populations: object, n_actions: int, check_values: bool = True
+    name: str, populations: object, n_actions: int, check_values: bool = True,
+    domain: DomainParameters = DEFAULT_DOMAIN,
 ) -> np.ndarray:
     if not isinstance(populations, np.ndarray) or populations.dtype != np.float32:
         raise ValueError(f"{name} must be a float32 numpy array, got {_describe(populations)}")
-    expected = (N_ROVERS, "P", N_OBS, n_actions)
+    n_rovers, n_obs = domain.rovers, domain.observations
+    expected = (n_rovers, "P", n_obs, n_actions)
     shape = populations.shape
-    if populations.ndim != 4 or shape[0] != N_ROVERS or shape[2:] != (N_OBS, n_actions):
+    if populations.ndim != 4 or shape[0] != n_rovers or shape[2:] != (n_obs, n_actions):
         raise ValueError(f"{name} must have shape {expected}, got {shape}")
     if shape[1] < 1:
         raise ValueError(f"{name} must hold at least one policy per rover, got shape {shape}")
@@ -338,12 +438,13 @@ def _check_populations(
     return _read_only(populations)
 
 
-def _check_members(name: str, members: object, n_episodes: int, n_policies: int) -> np.ndarray:
+def _check_members(name: str, members: object, n_episodes: int, n_policies: int,
+                   n_rovers: int = N_ROVERS) -> np.ndarray:
     if not isinstance(members, np.ndarray) or members.dtype != np.int64:
         raise ValueError(f"{name} must be an int64 numpy array, got {_describe(members)}")
-    if members.shape != (n_episodes, N_ROVERS):
+    if members.shape != (n_episodes, n_rovers):
         raise ValueError(
-            f"{name} must have shape (E, {N_ROVERS}) = {(n_episodes, N_ROVERS)}, "
+            f"{name} must have shape (E, {n_rovers}) = {(n_episodes, n_rovers)}, "
             f"got {members.shape}"
         )
     # The kernel indexes without bounds checks, so an out-of-range member must stop here.
@@ -378,6 +479,8 @@ def rollout(
     seeds: np.ndarray,
     sensing: int,
     check_values: bool = True,
+    *,
+    domain: DomainParameters = DEFAULT_DOMAIN,
 ) -> Trajectories:
     """Play E episodes of the rover domain (SPEC 1.4) and return their trajectories.
 
@@ -393,6 +496,9 @@ def rollout(
     check_values: False skips the scan of every probability for NaN or a negative (0.2 ms of
                         a 2.5 ms rollout), for populations this process made itself (the
                         coordinator's local rollouts); shapes, dtypes and members are checked.
+    domain:             the domain's sizes (common/parameters.py); the shapes above are the
+                        default's: in general 4 -> rovers, 80 -> observations, the target
+                        policies' 4 -> target types (= rovers) and 100 -> steps.
 
     Returns Trajectories with obs, moves, targets uint8[E, 4, 100] and rewards uint8[E, 100].
     Raises ValueError on a bad shape, dtype, member index, probability or sensing code.
@@ -404,24 +510,26 @@ def rollout(
     if not isinstance(seeds, np.ndarray) or seeds.dtype != np.uint64 or seeds.ndim != 1:
         raise ValueError(f"seeds must be a 1-D uint64 numpy array, got {_describe(seeds)}")
     n_episodes = seeds.shape[0]
+    kernel = rollout_kernel(domain)
     move_populations = _check_populations(
-        "move_populations", move_populations, N_MOVES, check_values
+        "move_populations", move_populations, N_MOVES, check_values, domain
     )
     target_populations = _check_populations(
-        "target_populations", target_populations, N_TARGET_TYPES, check_values
+        "target_populations", target_populations, domain.target_types, check_values, domain
     )
     move_members = _check_members(
-        "move_members", move_members, n_episodes, move_populations.shape[1]
+        "move_members", move_members, n_episodes, move_populations.shape[1], domain.rovers
     )
     target_members = _check_members(
-        "target_members", target_members, n_episodes, target_populations.shape[1]
+        "target_members", target_members, n_episodes, target_populations.shape[1], domain.rovers
     )
 
-    obs = np.empty((n_episodes, N_ROVERS, N_STEPS), dtype=np.uint8)
-    moves = np.empty((n_episodes, N_ROVERS, N_STEPS), dtype=np.uint8)
-    targets = np.empty((n_episodes, N_ROVERS, N_STEPS), dtype=np.uint8)
-    rewards = np.empty((n_episodes, N_STEPS), dtype=np.uint8)
-    _rollout_kernel(
+    shape = (n_episodes, domain.rovers, domain.steps)
+    obs = np.empty(shape, dtype=np.uint8)
+    moves = np.empty(shape, dtype=np.uint8)
+    targets = np.empty(shape, dtype=np.uint8)
+    rewards = np.empty((n_episodes, domain.steps), dtype=np.uint8)
+    kernel(
         move_populations,
         target_populations,
         move_members,

@@ -26,7 +26,6 @@ from bfc.common.constants import (
     N_DISTANCE_BINS,
     N_POIS,
     N_QUADRANTS,
-    N_ROVERS,
 )
 from bfc.common.portable_math import select
 
@@ -42,12 +41,17 @@ def _distance_bin_rule(distance: int) -> int:
     return 4
 
 
-# The largest Manhattan distance on the grid, and the bin of every distance 0..MAX_DISTANCE
-# (a lookup instead of a chain of data-dependent branches).
+def distance_bin_table(max_distance: int) -> np.ndarray:
+    """int64[max_distance + 1]: the bin of every distance 0..max_distance."""
+    return np.array(
+        [_distance_bin_rule(distance) for distance in range(max_distance + 1)], dtype=np.int64
+    )
+
+
+# The largest Manhattan distance on the default grid, and the bin of every distance
+# 0..MAX_DISTANCE (a lookup instead of a chain of data-dependent branches).
 MAX_DISTANCE = (GRID_ROWS - 1) + (GRID_COLS - 1)
-DISTANCE_BINS = np.array(
-    [_distance_bin_rule(distance) for distance in range(MAX_DISTANCE + 1)], dtype=np.int64
-)
+DISTANCE_BINS = distance_bin_table(MAX_DISTANCE)
 # Packed sort keys are distance * KEY_SCALE + tie_breaker, with tie_breaker < KEY_SCALE.
 KEY_SCALE = 4
 
@@ -86,22 +90,24 @@ def quadrant(
 
 @numba.njit(cache=True, inline="always")
 def initial_published_previous(rover: int, out: np.ndarray) -> None:
-    """Write the first-step list P of ``published`` sensing into out (int64[3]).
+    """Write the first-step list P of ``published`` sensing into out (int64[K], K = R - 1).
 
-    SPEC 1.3: P = [0, 1, 2] with the rover's own index replaced by 3.
+    SPEC 1.3: P = [0, 1, 2] with the rover's own index replaced by 3; with R rovers,
+    P = [0, ..., R - 2] with the rover's own index replaced by R - 1.
     """
-    for slot in range(N_ROVERS - 1):
-        out[slot] = N_ROVERS - 1 if slot == rover else slot
+    others = out.shape[0]
+    for slot in range(others):
+        out[slot] = others if slot == rover else slot
 
 
 @numba.njit(cache=True, inline="always")
 def initial_corrected_previous(rover: int, out: np.ndarray) -> None:
-    """Write the t = 0 tie-break order of ``corrected`` sensing into out (int64[3]).
+    """Write the t = 0 tie-break order of ``corrected`` sensing into out (int64[K], K = R - 1).
 
-    It is the other three rovers in index order.
+    It is the other rovers in index order.
     """
     slot = 0
-    for other in range(N_ROVERS):
+    for other in range(out.shape[0] + 1):
         if other != rover:
             out[slot] = other
             slot += 1
@@ -196,3 +202,96 @@ def nearest_poi(poi_distances: np.ndarray, previous_slot: int) -> int:
     best_slot = best_key % KEY_SCALE
     keep = (previous_slot >= 0) & (poi_distances[max(previous_slot, 0)] == best_key // KEY_SCALE)
     return select(keep, previous_slot, best_slot)
+
+
+# --- the same rules for any number of rovers and POIs (domains other than SPEC 1's) ----------
+# Plain loops: these serve the non-default domains, where no size is known in advance. The
+# default domain's kernel uses the branch-free forms above; tests check both against the
+# reference.
+
+
+@numba.njit(cache=True, inline="always")
+def published_ranking_any(
+    rover: int,
+    distances: np.ndarray,
+    previous: np.ndarray,
+    out: np.ndarray,
+    ranked: np.ndarray,
+    ranked_distances: np.ndarray,
+) -> None:
+    """:func:`published_ranking` for K = R - 1 others (any R >= 2), into out (int64[K]).
+
+    distances int64[R]; previous int64[K], the list P; ranked, ranked_distances int64[K] are
+    scratch. SPEC 1.3 with K slots: L = the others stable-sorted by distance; then for x in
+    reversed(P), x bubbles up from slot K - 2: while d(x) <= D of the slot above the one it
+    would take, it moves up one; slots it passes shift down by one and the old slot K - 1 is
+    dropped (with K = 3: compare D[1], then D[0], exactly SPEC's two steps). Slot K - 1's
+    distance is never compared; with K = 1 nothing is ever inserted.
+    """
+    others = out.shape[0]
+    count = 0
+    for other in range(others + 1):
+        if other == rover:
+            continue
+        distance = distances[other]
+        slot = count
+        while slot > 0 and ranked_distances[slot - 1] > distance:  # stable: ties stay
+            ranked[slot] = ranked[slot - 1]
+            ranked_distances[slot] = ranked_distances[slot - 1]
+            slot -= 1
+        ranked[slot] = other
+        ranked_distances[slot] = distance
+        count += 1
+    # P is read in full here, before out (which may alias it) is written.
+    for position in range(others - 1, -1, -1):
+        candidate = previous[position]
+        distance = distances[candidate]
+        slot = others - 1  # not inserted
+        while slot > 0 and distance <= ranked_distances[slot - 1]:
+            slot -= 1
+        if slot < others - 1:
+            for shifted in range(others - 1, slot, -1):
+                ranked[shifted] = ranked[shifted - 1]
+                ranked_distances[shifted] = ranked_distances[shifted - 1]
+            ranked[slot] = candidate
+            ranked_distances[slot] = distance
+    for slot in range(others):
+        out[slot] = ranked[slot]
+
+
+@numba.njit(cache=True, inline="always")
+def corrected_ranking_any(
+    distances: np.ndarray,
+    previous: np.ndarray,
+    out: np.ndarray,
+    ranked: np.ndarray,
+    ranked_distances: np.ndarray,
+) -> None:
+    """:func:`corrected_ranking` for any K = R - 1: previous (int64[K], a permutation of the
+    others) stable-sorted by distance, into out (may alias previous); ranked,
+    ranked_distances int64[K] are scratch."""
+    others = out.shape[0]
+    for position in range(others):
+        candidate = previous[position]
+        distance = distances[candidate]
+        slot = position
+        while slot > 0 and ranked_distances[slot - 1] > distance:
+            ranked[slot] = ranked[slot - 1]
+            ranked_distances[slot] = ranked_distances[slot - 1]
+            slot -= 1
+        ranked[slot] = candidate
+        ranked_distances[slot] = distance
+    for slot in range(others):
+        out[slot] = ranked[slot]
+
+
+@numba.njit(cache=True, inline="always")
+def nearest_poi_any(poi_distances: np.ndarray, previous_slot: int) -> int:
+    """:func:`nearest_poi` for any number of POI slots (int64[P] distances)."""
+    best_slot = 0
+    for slot in range(1, poi_distances.shape[0]):
+        if poi_distances[slot] < poi_distances[best_slot]:
+            best_slot = slot
+    if previous_slot >= 0 and poi_distances[previous_slot] == poi_distances[best_slot]:
+        return previous_slot
+    return best_slot

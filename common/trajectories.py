@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bfc.common.constants import N_MOVES, N_OBS, N_ROVERS, N_TARGET_TYPES
+from bfc.common.parameters import DomainParameters
 
 #: the exclusive upper bound of each array's values (rewards: captures per step, at most 4)
 LIMITS = {"obs": N_OBS, "moves": N_MOVES, "targets": N_TARGET_TYPES, "rewards": N_ROVERS + 1}
@@ -48,30 +49,39 @@ class Trajectories:
             rewards=self.rewards[episodes],
         )
 
-    def validate(self, steps: int | None = None) -> Trajectories:
+    def validate(
+        self, steps: int | None = None, domain: DomainParameters | None = None
+    ) -> Trajectories:
         """These trajectories as C-contiguous uint8 arrays, checked: the one validation of
         what a worker returns (protocol) and of what the critics' kernels index unchecked.
 
         Shapes uint8[E, 4, T] (rewards uint8[E, T]) with T == ``steps`` if given, else any
         T >= 1, and every value below :data:`LIMITS`. Raises ValueError naming the array.
         A dtype is never cast: a cast could wrap out-of-range values into range.
+        With ``domain``, R = domain.rovers and the limits are its observations, target types
+        and POIs + 1 (common/parameters.py).
         """
+        rovers, limits = N_ROVERS, LIMITS
+        if domain is not None:
+            rovers = domain.rovers
+            limits = {"obs": domain.observations, "moves": N_MOVES,
+                      "targets": domain.target_types, "rewards": domain.pois + 1}
         arrays = {name: np.asarray(getattr(self, name)) for name in LIMITS}
         for name, array in arrays.items():
             if array.dtype != np.uint8:
                 raise ValueError(f"{name} must be uint8, got {array.dtype}")
         obs = arrays["obs"]
-        if obs.ndim != 3 or obs.shape[1] != N_ROVERS or obs.shape[2] < 1 or (
+        if obs.ndim != 3 or obs.shape[1] != rovers or obs.shape[2] < 1 or (
                 steps is not None and obs.shape[2] != steps):
             length = "T >= 1" if steps is None else str(steps)
-            raise ValueError(f"obs must be uint8[E, {N_ROVERS}, {length}], got {list(obs.shape)}")
+            raise ValueError(f"obs must be uint8[E, {rovers}, {length}], got {list(obs.shape)}")
         for name in ("moves", "targets"):
             if arrays[name].shape != obs.shape:
                 raise ValueError(f"{name} {list(arrays[name].shape)} must match obs")
         if arrays["rewards"].shape != (obs.shape[0], obs.shape[2]):
             raise ValueError(f"rewards must be uint8{[obs.shape[0], obs.shape[2]]}, "
                              f"got {list(arrays['rewards'].shape)}")
-        for name, limit in LIMITS.items():
+        for name, limit in limits.items():
             array = arrays[name]
             if array.size and int(array.max()) >= limit:
                 raise ValueError(f"{name} out of range (must be < {limit})")

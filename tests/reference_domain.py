@@ -3,12 +3,16 @@
 No numba and no numpy arithmetic: cells are (row, col) tuples of ints, lists hold everything,
 and each rule is written the way SPEC 1 (and the random-stream contract in common/domain.py's
 docstring) states it. common/domain.py must equal this bit for bit.
+
+Every function whose rule depends on a size takes ``domain`` (common/parameters.py), SPEC 1's
+by default: R rovers, P POI slots, D = 4 R + P draws per step, a rows x cols grid.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from bfc.common.parameters import DEFAULT_DOMAIN, DomainParameters
 from bfc.common.rng import uniform_reference
 from bfc.common.trajectories import Trajectories
 
@@ -18,6 +22,7 @@ N_ROVERS = 4
 N_POIS = 4
 N_STEPS = 100
 START = (5, 5)
+SPEC = DEFAULT_DOMAIN
 LEFT, RIGHT, UP, DOWN, STAY = 0, 1, 2, 3, 4
 MOVE_DELTAS = {LEFT: (0, -1), RIGHT: (0, 1), UP: (-1, 0), DOWN: (1, 0), STAY: (0, 0)}
 
@@ -32,34 +37,35 @@ def initial_poi_draw(slot: int) -> int:
     return slot
 
 
-def step_draw(step: int, k: int) -> int:
-    """Stream index of draw k (0..19) of step ``step``."""
-    return 4 + step * 20 + k
+def step_draw(step: int, k: int, domain: DomainParameters = SPEC) -> int:
+    """Stream index of draw k (0..D-1; 0..19 in SPEC) of step ``step``."""
+    draws_per_step = 4 * domain.rovers + domain.pois
+    return domain.pois + step * draws_per_step + k
 
 
-def coin_top_draw(step: int, rover: int) -> int:
-    return step_draw(step, 4 * rover + 0)
+def coin_top_draw(step: int, rover: int, domain: DomainParameters = SPEC) -> int:
+    return step_draw(step, 4 * rover + 0, domain)
 
 
-def coin_left_draw(step: int, rover: int) -> int:
-    return step_draw(step, 4 * rover + 1)
+def coin_left_draw(step: int, rover: int, domain: DomainParameters = SPEC) -> int:
+    return step_draw(step, 4 * rover + 1, domain)
 
 
-def move_draw(step: int, rover: int) -> int:
-    return step_draw(step, 4 * rover + 2)
+def move_draw(step: int, rover: int, domain: DomainParameters = SPEC) -> int:
+    return step_draw(step, 4 * rover + 2, domain)
 
 
-def target_draw(step: int, rover: int) -> int:
-    return step_draw(step, 4 * rover + 3)
+def target_draw(step: int, rover: int, domain: DomainParameters = SPEC) -> int:
+    return step_draw(step, 4 * rover + 3, domain)
 
 
-def respawn_draw(step: int, slot: int) -> int:
-    return step_draw(step, 16 + slot)
+def respawn_draw(step: int, slot: int, domain: DomainParameters = SPEC) -> int:
+    return step_draw(step, 4 * domain.rovers + slot, domain)
 
 
-def cell_from_uniform(u: float) -> Cell:
-    cell = int(u * 100)
-    return (cell // 10, cell % 10)
+def cell_from_uniform(u: float, domain: DomainParameters = SPEC) -> Cell:
+    cell = int(u * (domain.grid_rows * domain.grid_cols))
+    return (cell // domain.grid_cols, cell % domain.grid_cols)
 
 
 # --- small rules ------------------------------------------------------------------------------
@@ -97,12 +103,12 @@ def quadrant(my: Cell, target: Cell, u_top: float, u_left: float) -> int:
     return int(is_top) + 2 * int(is_left)
 
 
-def valid_moves(cell: Cell) -> list[int]:
+def valid_moves(cell: Cell, domain: DomainParameters = SPEC) -> list[int]:
     moves = []
     for move in [LEFT, RIGHT, UP, DOWN, STAY]:
         row = cell[0] + MOVE_DELTAS[move][0]
         col = cell[1] + MOVE_DELTAS[move][1]
-        if 0 <= row < ROWS and 0 <= col < COLS:
+        if 0 <= row < domain.grid_rows and 0 <= col < domain.grid_cols:
             moves.append(move)
     return moves
 
@@ -131,37 +137,47 @@ def sample_categorical(probabilities: list[float], allowed: list[int], u: float)
 # --- sensing ----------------------------------------------------------------------------------
 
 
-def initial_published_previous(i: int) -> list[int]:
-    previous = [0, 1, 2]
-    for slot in range(3):
+def initial_published_previous(i: int, rovers: int = N_ROVERS) -> list[int]:
+    """P = [0, 1, .., R - 2] with i replaced by R - 1 ([0, 1, 2] and 3 in SPEC)."""
+    previous = list(range(rovers - 1))
+    for slot in range(rovers - 1):
         if previous[slot] == i:
-            previous[slot] = 3
+            previous[slot] = rovers - 1
     return previous
 
 
 def published_ranking(i: int, positions: list[Cell], previous: list[int]) -> list[int]:
-    """SPEC 1.3 ``published`` steps 2 to 4; returns the new L (which is also the next P)."""
-    others = [j for j in range(N_ROVERS) if j != i]
+    """SPEC 1.3 ``published`` steps 2 to 4; returns the new L (which is also the next P).
+
+    With K = R - 1 others (K = 3 in SPEC): x is compared with D[K - 2] first; if d <= D[K - 2]
+    it takes slot K - 2 (the old entry moves to slot K - 1, the old slot K - 1 is dropped),
+    then the same with the slot above, while d <= D of it. With K = 3 that is SPEC's "if
+    d <= D[1] ... then if also d <= D[0]". The rovers are the positions' count.
+    """
+    rovers = len(positions)
+    others = [j for j in range(rovers) if j != i]
     ranked = sorted(others, key=lambda j: manhattan(positions[i], positions[j]))  # stable
     L = list(ranked)
     D = [manhattan(positions[i], positions[j]) for j in L]
+    K = len(L)
     for x in reversed(previous):
         d = manhattan(positions[i], positions[x])
-        if d <= D[1]:
-            L[2], D[2] = L[1], D[1]
-            L[1], D[1] = x, d
-            if d <= D[0]:
-                L[1], D[1] = L[0], D[0]
-                L[0], D[0] = x, d
+        slot = K - 1  # where x stands: outside the compared slots until it moves up
+        while slot >= 1 and d <= D[slot - 1]:
+            # x moves up from slot to slot - 1, and the entry there down into slot (at the
+            # first move, into slot K - 1, whose old entry is dropped).
+            L[slot], D[slot] = L[slot - 1], D[slot - 1]
+            L[slot - 1], D[slot - 1] = x, d
+            slot -= 1
     return L
 
 
-def initial_corrected_previous(i: int) -> list[int]:
-    return [j for j in range(N_ROVERS) if j != i]
+def initial_corrected_previous(i: int, rovers: int = N_ROVERS) -> list[int]:
+    return [j for j in range(rovers) if j != i]
 
 
 def corrected_ranking(i: int, positions: list[Cell], previous: list[int]) -> list[int]:
-    others = [j for j in range(N_ROVERS) if j != i]
+    others = [j for j in range(len(positions)) if j != i]
 
     def key(j: int) -> tuple[int, int, int]:
         return (manhattan(positions[i], positions[j]), previous.index(j), j)
@@ -178,16 +194,19 @@ def nearest_poi(my: Cell, pois: list[Cell], previous_slot: int | None) -> int:
 
 
 def resolve_captures(
-    rovers: list[Cell], pois: list[Cell], seed: int, step: int
+    rovers: list[Cell], pois: list[Cell], seed: int, step: int,
+    domain: DomainParameters = SPEC,
 ) -> tuple[int, list[Cell]]:
-    """SPEC 1.4 step 3. Returns (r_t, the POIs after respawns)."""
+    """SPEC 1.4 step 3 (2 = domain.coupling rovers capture). Returns (r_t, the POIs after
+    respawns)."""
     pois = list(pois)
     reward = 0
-    for slot in range(N_POIS):
+    for slot in range(len(pois)):
         on_cell = sum(1 for rover in rovers if rover == pois[slot])
-        if on_cell >= 2:
+        if on_cell >= domain.coupling:
             reward += 1
-            pois[slot] = cell_from_uniform(uniform_reference(seed, respawn_draw(step, slot)))
+            draw = respawn_draw(step, slot, domain)
+            pois[slot] = cell_from_uniform(uniform_reference(seed, draw), domain)
     return reward, pois
 
 
@@ -199,36 +218,39 @@ def rollout_episode(
     target_tables: list[list[list[float]]],
     seed: int,
     sensing: str,
+    domain: DomainParameters = SPEC,
 ) -> tuple[list[list[int]], list[list[int]], list[list[int]], list[int]]:
     """One episode. move_tables[i][o] is rover i's 5 move probabilities for observation o;
-    target_tables[i][o] its 4 target-type probabilities. Returns obs[i][t], moves[i][t],
+    target_tables[i][o] its 4 (R) target-type probabilities. Returns obs[i][t], moves[i][t],
     targets[i][t] and rewards[t]."""
     assert sensing in ("published", "corrected")
+    rovers = domain.rovers
 
     def u(index: int) -> float:
         return uniform_reference(seed, index)
 
-    pois = [cell_from_uniform(u(initial_poi_draw(j))) for j in range(N_POIS)]
-    positions = [START for _ in range(N_ROVERS)]
-    target_types = [0 for _ in range(N_ROVERS)]
+    pois = [cell_from_uniform(u(initial_poi_draw(j)), domain) for j in range(domain.pois)]
+    start = (domain.grid_rows // 2, domain.grid_cols // 2)
+    positions = [start for _ in range(rovers)]
+    target_types = [0 for _ in range(rovers)]
     if sensing == "published":
-        previous_rankings = [initial_published_previous(i) for i in range(N_ROVERS)]
+        previous_rankings = [initial_published_previous(i, rovers) for i in range(rovers)]
     else:
-        previous_rankings = [initial_corrected_previous(i) for i in range(N_ROVERS)]
-    previous_poi: list[int | None] = [None for _ in range(N_ROVERS)]
+        previous_rankings = [initial_corrected_previous(i, rovers) for i in range(rovers)]
+    previous_poi: list[int | None] = [None for _ in range(rovers)]
 
-    obs = [[] for _ in range(N_ROVERS)]
-    moves = [[] for _ in range(N_ROVERS)]
-    targets = [[] for _ in range(N_ROVERS)]
+    obs = [[] for _ in range(rovers)]
+    moves = [[] for _ in range(rovers)]
+    targets = [[] for _ in range(rovers)]
     rewards = []
 
-    for t in range(N_STEPS):
+    for t in range(domain.steps):
         # 1. Sense, all rovers from the positions at the start of the step.
         step_obs = []
-        for i in range(N_ROVERS):
+        for i in range(rovers):
             if sensing == "published":
                 ranking = published_ranking(i, positions, previous_rankings[i])
-                poi_slot = 3
+                poi_slot = domain.pois - 1
             else:
                 ranking = corrected_ranking(i, positions, previous_rankings[i])
                 poi_slot = nearest_poi(positions[i], pois, previous_poi[i])
@@ -238,19 +260,21 @@ def rollout_episode(
                 target = pois[poi_slot]
             else:
                 target = positions[ranking[target_types[i] - 1]]
-            q = quadrant(positions[i], target, u(coin_top_draw(t, i)), u(coin_left_draw(t, i)))
+            u_top = u(coin_top_draw(t, i, domain))
+            u_left = u(coin_left_draw(t, i, domain))
+            q = quadrant(positions[i], target, u_top, u_left)
             b = distance_bin(manhattan(positions[i], target))
             step_obs.append(observation_index(target_types[i], q, b))
 
         # 2. Act.
         new_positions = list(positions)
-        for i in range(N_ROVERS):
+        for i in range(rovers):
             o = step_obs[i]
             move = sample_categorical(
-                move_tables[i][o], valid_moves(positions[i]), u(move_draw(t, i))
+                move_tables[i][o], valid_moves(positions[i], domain), u(move_draw(t, i, domain))
             )
             target_type = sample_categorical(
-                target_tables[i][o], [0, 1, 2, 3], u(target_draw(t, i))
+                target_tables[i][o], list(range(rovers)), u(target_draw(t, i, domain))
             )
             obs[i].append(o)
             moves[i].append(move)
@@ -260,7 +284,7 @@ def rollout_episode(
         positions = new_positions
 
         # 3. Capture.
-        reward, pois = resolve_captures(positions, pois, seed, t)
+        reward, pois = resolve_captures(positions, pois, seed, t, domain)
         rewards.append(reward)
 
     return obs, moves, targets, rewards
@@ -273,21 +297,23 @@ def rollout_reference(
     target_members: np.ndarray,
     seeds: np.ndarray,
     sensing: str,
+    domain: DomainParameters = SPEC,
 ) -> Trajectories:
     """Same arguments as bfc.common.domain.rollout, but sensing by name; numpy only at the edges."""
     n_episodes = len(seeds)
-    obs = np.zeros((n_episodes, N_ROVERS, N_STEPS), dtype=np.uint8)
-    moves = np.zeros((n_episodes, N_ROVERS, N_STEPS), dtype=np.uint8)
-    targets = np.zeros((n_episodes, N_ROVERS, N_STEPS), dtype=np.uint8)
-    rewards = np.zeros((n_episodes, N_STEPS), dtype=np.uint8)
+    rovers, steps = domain.rovers, domain.steps
+    obs = np.zeros((n_episodes, rovers, steps), dtype=np.uint8)
+    moves = np.zeros((n_episodes, rovers, steps), dtype=np.uint8)
+    targets = np.zeros((n_episodes, rovers, steps), dtype=np.uint8)
+    rewards = np.zeros((n_episodes, steps), dtype=np.uint8)
     for e in range(n_episodes):
         # tolist() turns float32 entries into the Python floats (doubles) of the same value.
         move_tables = [
-            move_populations[i, int(move_members[e, i])].tolist() for i in range(N_ROVERS)
+            move_populations[i, int(move_members[e, i])].tolist() for i in range(rovers)
         ]
         target_tables = [
-            target_populations[i, int(target_members[e, i])].tolist() for i in range(N_ROVERS)
+            target_populations[i, int(target_members[e, i])].tolist() for i in range(rovers)
         ]
-        episode = rollout_episode(move_tables, target_tables, int(seeds[e]), sensing)
+        episode = rollout_episode(move_tables, target_tables, int(seeds[e]), sensing, domain)
         obs[e], moves[e], targets[e], rewards[e] = (np.array(part) for part in episode)
     return Trajectories(obs=obs, moves=moves, targets=targets, rewards=rewards)
