@@ -19,6 +19,8 @@ from decimal import ROUND_FLOOR, Context, Decimal, localcontext
 import numpy as np
 from scipy.special import digamma, gammaln, polygamma
 
+from bfc.common.parameters import DEFAULT_CEM, CemParameters
+
 TINY = 5e-324  # smallest positive double
 SMOOTHING = 10.0
 N_ELITES = 25
@@ -319,21 +321,28 @@ def mean_log(policies: np.ndarray, members: np.ndarray) -> np.ndarray:
 
 
 def update_population(
-    alpha: np.ndarray, policies: np.ndarray, fitness: np.ndarray, order: np.ndarray, seed: int
+    alpha: np.ndarray, policies: np.ndarray, fitness: np.ndarray, order: np.ndarray, seed: int,
+    cem: CemParameters = DEFAULT_CEM,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """One population: alpha float64[O, K], policies float64[50, O, K], fitness float64[50]
-    (by team), order int64[50]. Returns (new alpha, new policies)."""
+    """One population: alpha float64[O, K], policies float64[N, O, K], fitness float64[N]
+    (by team), order int64[N], N = cem.population (50). Returns (new alpha, new policies):
+    the best cem.elites (25) fitted with s = cem.kl_weight (10), the best survivors (13) kept,
+    then cem.reinserted (37) fresh draws."""
     members = elite_members(fitness, order)
-    alpha_new = solve(alpha, mean_log(policies, members[:N_ELITES]))
-    fresh = sample_dirichlet(alpha_new, N_FRESH, seed)
-    return alpha_new, np.concatenate([policies[members[:N_SURVIVORS]], fresh])
+    alpha_new = solve(alpha, mean_log(policies, members[: cem.elites]), cem.kl_weight)
+    fresh = sample_dirichlet(alpha_new, cem.reinserted, seed)
+    return alpha_new, np.concatenate([policies[members[: cem.survivors]], fresh])
 
 
-def initial_populations(seeds: np.ndarray, n_actions: int) -> tuple[np.ndarray, np.ndarray]:
-    """alpha = 1 and 50 Dir(1) members per population.
+def initial_populations(
+    seeds: np.ndarray, n_actions: int, n_obs: int = 80, cem: CemParameters = DEFAULT_CEM
+) -> tuple[np.ndarray, np.ndarray]:
+    """alpha = cem.initial_alpha (1) and cem.population (50) Dir(alpha) members per population.
 
-    Returns (float64[4, 80, K], float64[4, 50, 80, K]).
+    Returns (float64[R, O, K], float64[R, N, O, K]) for R = len(seeds).
     """
-    alpha = np.ones((len(seeds), 80, n_actions))
-    policies = np.stack([sample_dirichlet(alpha[i], 50, int(s)) for i, s in enumerate(seeds)])
+    alpha = np.full((len(seeds), n_obs, n_actions), float(cem.initial_alpha))
+    policies = np.stack(
+        [sample_dirichlet(alpha[i], cem.population, int(s)) for i, s in enumerate(seeds)]
+    )
     return alpha, policies

@@ -28,15 +28,12 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from bfc.common.constants import (
-    N_ELITES,
-    N_MOVES,
-    N_OBS,
-    N_ROVERS,
-    N_SURVIVORS,
-    N_TARGET_TYPES,
-    POPULATION_SIZE,
-    SMOOTHING,
+from bfc.common.constants import N_MOVES
+from bfc.common.parameters import (
+    DEFAULT_CEM,
+    DEFAULT_DOMAIN,
+    CemParameters,
+    DomainParameters,
 )
 from bfc.coordinator.science.dirichlet_fit import sample_into, solve_rows
 from bfc.coordinator.science.pieces import Split, run_pieces
@@ -44,12 +41,23 @@ from bfc.coordinator.science.pieces import Split, run_pieces
 #: The smallest positive double (subnormal), added before taking logs of policy entries.
 TINY = 5e-324
 
-_SHAPES = {
-    "move_alpha": (N_ROVERS, N_OBS, N_MOVES),
-    "target_alpha": (N_ROVERS, N_OBS, N_TARGET_TYPES),
-    "move_policies": (N_ROVERS, POPULATION_SIZE, N_OBS, N_MOVES),
-    "target_policies": (N_ROVERS, POPULATION_SIZE, N_OBS, N_TARGET_TYPES),
-}
+
+
+def state_shapes(
+    domain: DomainParameters = DEFAULT_DOMAIN, cem: CemParameters = DEFAULT_CEM
+) -> dict[str, tuple[int, ...]]:
+    """The CemState array shapes of a configuration (SPEC 2's: [4, 80, 5], [4, 80, 4],
+    [4, 50, 80, 5], [4, 50, 80, 4])."""
+    rovers, obs, population = domain.rovers, domain.observations, cem.population
+    return {
+        "move_alpha": (rovers, obs, N_MOVES),
+        "target_alpha": (rovers, obs, domain.target_types),
+        "move_policies": (rovers, population, obs, N_MOVES),
+        "target_policies": (rovers, population, obs, domain.target_types),
+    }
+
+
+_SHAPES = state_shapes()
 
 
 @dataclass(frozen=True)
@@ -70,7 +78,19 @@ class CemState:
     def __post_init__(self) -> None:
         # Read-only and C-contiguous, so that no caller can change a state in place and every
         # kernel sees one memory layout. Arrays that already qualify are kept, not copied.
-        for name, shape in _SHAPES.items():
+        # The sizes (rovers, observations, target types, population) follow the arrays; they
+        # must agree with one another.
+        move = np.asarray(self.move_policies)
+        target = np.asarray(self.target_alpha)
+        rovers, population, obs = move.shape[:3] if move.ndim == 4 else (-1, -1, -1)
+        kinds = target.shape[2] if target.ndim == 3 else -1
+        shapes = {
+            "move_alpha": (rovers, obs, N_MOVES),
+            "target_alpha": (rovers, obs, kinds),
+            "move_policies": (rovers, population, obs, N_MOVES),
+            "target_policies": (rovers, population, obs, kinds),
+        }
+        for name, shape in shapes.items():
             array = np.asarray(getattr(self, name))
             if array.shape != shape or array.dtype != np.float64:
                 raise ValueError(
@@ -90,25 +110,31 @@ def _frozen(*arrays: np.ndarray) -> list[np.ndarray]:
     return list(arrays)
 
 
-def _seeds(seeds: np.ndarray, name: str) -> np.ndarray:
+def _seeds(seeds: np.ndarray, name: str, rovers: int) -> np.ndarray:
     seeds = np.asarray(seeds)
-    if seeds.shape != (N_ROVERS,) or seeds.dtype != np.uint64:
-        raise ValueError(f"{name} must be uint64[{N_ROVERS}], got {seeds.dtype}{list(seeds.shape)}")
+    if seeds.shape != (rovers,) or seeds.dtype != np.uint64:
+        raise ValueError(f"{name} must be uint64[{rovers}], got {seeds.dtype}{list(seeds.shape)}")
     return seeds
 
 
-def initial_state(stream_seed_move: np.ndarray, stream_seed_target: np.ndarray) -> CemState:
-    """alpha = 1 everywhere; each population's 50 members drawn from Dir(1).
+def initial_state(
+    stream_seed_move: np.ndarray,
+    stream_seed_target: np.ndarray,
+    domain: DomainParameters = DEFAULT_DOMAIN,
+    cem: CemParameters = DEFAULT_CEM,
+) -> CemState:
+    """alpha = initial_alpha (1) everywhere; each population's members drawn from Dir(alpha).
 
-    stream_seed_move, stream_seed_target: uint64[4], one sampling stream per population.
+    stream_seed_move, stream_seed_target: uint64[R], one sampling stream per population.
     """
-    move_seeds = _seeds(stream_seed_move, "stream_seed_move")
-    target_seeds = _seeds(stream_seed_target, "stream_seed_target")
-    move_alpha = np.ones(_SHAPES["move_alpha"])
-    target_alpha = np.ones(_SHAPES["target_alpha"])
-    move_policies = np.empty(_SHAPES["move_policies"])
-    target_policies = np.empty(_SHAPES["target_policies"])
-    for rover in range(N_ROVERS):
+    shapes = state_shapes(domain, cem)
+    move_seeds = _seeds(stream_seed_move, "stream_seed_move", domain.rovers)
+    target_seeds = _seeds(stream_seed_target, "stream_seed_target", domain.rovers)
+    move_alpha = np.full(shapes["move_alpha"], float(cem.initial_alpha))
+    target_alpha = np.full(shapes["target_alpha"], float(cem.initial_alpha))
+    move_policies = np.empty(shapes["move_policies"])
+    target_policies = np.empty(shapes["target_policies"])
+    for rover in range(domain.rovers):
         sample_into(move_alpha[rover], move_seeds[rover], move_policies[rover])
         sample_into(target_alpha[rover], target_seeds[rover], target_policies[rover])
     return CemState(*_frozen(move_alpha, target_alpha, move_policies, target_policies))
@@ -178,26 +204,31 @@ def _update_kind(
     fitness: np.ndarray,
     order: np.ndarray,
     seeds: np.ndarray,
+    n_elites: int,
+    n_survivors: int,
+    kl_weight: float,
     alpha_new: np.ndarray,
     policies_new: np.ndarray,
 ) -> float:
-    """Update the 4 populations of one kind (moving or targeting) into the *_new arrays.
+    """Update the R populations of one kind (moving or targeting) into the *_new arrays.
 
     alpha_old float64[R, O, K], policies float64[R, N, O, K], fitness float64[N, R] (team k,
-    rover i), order int64[R, N], seeds uint64[R]. Returns the largest final residual.
+    rover i), order int64[R, N], seeds uint64[R]; the best n_elites members are fitted with
+    KL weight s = kl_weight, the best n_survivors kept. Returns the largest final residual.
     """
     n_rovers, _, n_obs, n_actions = policies.shape
     mean_log = np.empty((n_rovers, n_obs, n_actions))
-    members = np.empty((n_rovers, N_ELITES), dtype=np.int64)
+    # Every member is ranked; the first n_elites are the elites, the first n_survivors kept.
+    members = np.empty((n_rovers, policies.shape[1]), dtype=np.int64)
     for rover in range(n_rovers):
         ranking = rank_teams(fitness[:, rover])
-        for rank in range(N_ELITES):
+        for rank in range(max(n_elites, n_survivors)):
             members[rover, rank] = order[rover, ranking[rank]]
-        _elite_mean_log(policies[rover], members[rover], mean_log[rover])
+        _elite_mean_log(policies[rover], members[rover, :n_elites], mean_log[rover])
     # The 4 populations' rows in one solve (its psi evaluations vectorise across rows).
     rows = n_rovers * n_obs
     alpha, residual, _, _ = solve_rows(
-        alpha_old.reshape(rows, n_actions), mean_log.reshape(rows, n_actions), SMOOTHING
+        alpha_old.reshape(rows, n_actions), mean_log.reshape(rows, n_actions), kl_weight
     )
     largest = 0.0
     for row in range(rows):
@@ -205,16 +236,16 @@ def _update_kind(
             largest = residual[row]
     alpha_new[:] = alpha.reshape(n_rovers, n_obs, n_actions)
     for rover in range(n_rovers):
-        for rank in range(N_SURVIVORS):
+        for rank in range(n_survivors):
             policies_new[rover, rank] = policies[rover, members[rover, rank]]
-        sample_into(alpha_new[rover], seeds[rover], policies_new[rover, N_SURVIVORS:])
+        sample_into(alpha_new[rover], seeds[rover], policies_new[rover, n_survivors:])
     return largest
 
 
-def _fitness(fitness: np.ndarray, name: str) -> np.ndarray:
+def _fitness(fitness: np.ndarray, name: str, shape: tuple[int, int]) -> np.ndarray:
     fitness = np.asarray(fitness, dtype=np.float64)
-    if fitness.shape != (POPULATION_SIZE, N_ROVERS) or not np.all(np.isfinite(fitness)):
-        raise ValueError(f"{name} must be finite float64[{POPULATION_SIZE}, {N_ROVERS}]")
+    if fitness.shape != shape or not np.all(np.isfinite(fitness)):
+        raise ValueError(f"{name} must be finite float64{list(shape)}")
     return fitness
 
 
@@ -232,14 +263,14 @@ def _rows_are_permutations(order: np.ndarray) -> bool:
     return True
 
 
-def _order(order: np.ndarray, name: str) -> np.ndarray:
+def _order(order: np.ndarray, name: str, shape: tuple[int, int]) -> np.ndarray:
     order = np.asarray(order)
-    if order.shape != (N_ROVERS, POPULATION_SIZE) or order.dtype.kind not in "iu":
-        raise ValueError(f"{name} must be int64[{N_ROVERS}, {POPULATION_SIZE}]")
+    if order.shape != shape or order.dtype.kind not in "iu":
+        raise ValueError(f"{name} must be int64{list(shape)}")
     order = np.ascontiguousarray(order, dtype=np.int64)
     # Checked in a kernel: the numpy sort-and-compare took 70 us per call, twice a generation.
     if not _rows_are_permutations(order):
-        raise ValueError(f"every row of {name} must be a permutation of 0..{POPULATION_SIZE - 1}")
+        raise ValueError(f"every row of {name} must be a permutation of 0..{shape[1] - 1}")
     return order
 
 
@@ -252,6 +283,7 @@ def update(
     sample_seeds_move: np.ndarray,
     sample_seeds_target: np.ndarray,
     split: Split | None = None,
+    cem: CemParameters = DEFAULT_CEM,
 ) -> CemState:
     """One generation's CEM update and reinsertion of all 8 populations (SPEC 2, 3).
 
@@ -259,22 +291,32 @@ def update(
     move_order, target_order: int64[4, 50], team k used member order[i, k] of rover i.
     sample_seeds_move, sample_seeds_target: uint64[4], this generation's sampling streams.
     split: run the moving and the targeting update on two threads (same numbers).
+    cem: elites, KL weight and reinserted count; 50 is cem.population and 4 the state's rovers.
     Returns a new CemState; ``state`` is not modified.
     """
+    rovers, population = state.move_policies.shape[:2]
+    if population != cem.population:
+        raise ValueError(f"the state has {population} members per population, "
+                         f"cem.population is {cem.population}")
+    cem.validate()
+    teams, orders = (population, rovers), (rovers, population)
+    sizes = (cem.elites, cem.survivors, float(cem.kl_weight))
     arguments = {
         "move": (
             state.move_alpha,
             state.move_policies,
-            _fitness(move_fitness, "move_fitness"),
-            _order(move_order, "move_order"),
-            _seeds(sample_seeds_move, "sample_seeds_move"),
+            _fitness(move_fitness, "move_fitness", teams),
+            _order(move_order, "move_order", orders),
+            _seeds(sample_seeds_move, "sample_seeds_move", rovers),
+            *sizes,
         ),
         "target": (
             state.target_alpha,
             state.target_policies,
-            _fitness(target_fitness, "target_fitness"),
-            _order(target_order, "target_order"),
-            _seeds(sample_seeds_target, "sample_seeds_target"),
+            _fitness(target_fitness, "target_fitness", teams),
+            _order(target_order, "target_order", orders),
+            _seeds(sample_seeds_target, "sample_seeds_target", rovers),
+            *sizes,
         ),
     }
     new = {kind: (np.empty_like(alpha), np.empty_like(policies))

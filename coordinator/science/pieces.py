@@ -32,6 +32,8 @@ def run_pieces(split: Split | None, pieces: Sequence[Callable[[], object]]) -> l
     return split(pieces)
 
 
-def rover_ranges(split: Split | None) -> tuple[tuple[int, int], ...]:
+def rover_ranges(split: Split | None, rovers: int = N_ROVERS) -> tuple[tuple[int, int], ...]:
     """The rover ranges a critic kernel is called on: halves when split, else all rovers."""
-    return ROVER_HALVES if split is not None else ALL_ROVERS
+    if rovers == N_ROVERS:
+        return ROVER_HALVES if split is not None else ALL_ROVERS
+    return ((0, rovers // 2), (rovers // 2, rovers)) if split is not None else ((0, rovers),)
