@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from bfc.common.parameters import DEFAULT_PARAMETERS, Parameters
 from bfc.common.trajectories import Trajectories
 
 Q = 0.001  # process noise per generation (SPEC 4)
@@ -54,7 +55,7 @@ VARIANTS = {
 }
 
 
-def trace_factor(schedule: str | None, generation: int) -> float:
+def trace_factor(schedule: str | None, generation: int, constant: float = 10000.0) -> float:
     """lambda_g of SPEC 4.6."""
     if schedule is None:
         return float("nan")
@@ -64,7 +65,7 @@ def trace_factor(schedule: str | None, generation: int) -> float:
         return 1.0
     if schedule == "td0":
         return 0.0
-    return 10000.0 / (10000.0 + generation)
+    return constant / (constant + generation)
 
 
 def forward_returns(rewards: list[float], next_values: list[float], lam: float) -> list[float]:
@@ -93,6 +94,8 @@ class EagerEnsemble:
     last_generation: dict[int, int] = field(default_factory=dict)
     sub_value: dict[int, dict[int, float]] = field(default_factory=dict)
     sub_weight: dict[int, dict[int, float]] = field(default_factory=dict)
+    noise: float = Q  #: q of this ensemble (SPEC 4.3)
+    steps: int = STEPS  #: sub-critics per key
 
     def V(self, key: int) -> float:
         return self.value.get(key, 0.0)
@@ -114,7 +117,7 @@ class EagerEnsemble:
         weights = self.sub_weight.setdefault(key, {})
         # 1. decay, applied at once to W and to every sub-weight of the key (module docstring)
         if W > 0 and generation != g_last:
-            W_decayed = 1.0 / (1.0 / W + Q * (generation - g_last))
+            W_decayed = 1.0 / (1.0 / W + self.noise * (generation - g_last))
             factor = W_decayed / W
             for i in weights:
                 weights[i] *= factor
@@ -141,12 +144,12 @@ class EagerEnsemble:
         self.last_generation[key] = generation
 
     def dense(self, n_keys: int) -> dict[str, np.ndarray]:
-        """value, weight float64[K]; sub_value, sub_weight float64[K, 100]."""
+        """value, weight float64[K]; sub_value, sub_weight float64[K, 100 (steps)]."""
         out = {
             "value": np.zeros(n_keys),
             "weight": np.zeros(n_keys),
-            "sub_value": np.zeros((n_keys, STEPS)),
-            "sub_weight": np.zeros((n_keys, STEPS)),
+            "sub_value": np.zeros((n_keys, self.steps)),
+            "sub_weight": np.zeros((n_keys, self.steps)),
         }
         for key in self.value:
             out["value"][key] = self.value[key]
@@ -161,12 +164,17 @@ class ReferencePolicyCritic:
     """The critic of one policy of one rover: its Q (or Step-Wise) ensemble, its own obs-keyed
     U or V ensemble and its combined ensemble (those two only for bidi / advantage)."""
 
-    def __init__(self, kind: str, n_actions: int) -> None:
+    def __init__(self, kind: str, n_actions: int,
+                 parameters: Parameters = DEFAULT_PARAMETERS) -> None:
         self.kind = kind
         self.n_actions = n_actions
-        self.q = EagerEnsemble()
-        self.obs = EagerEnsemble()
-        self.combined = EagerEnsemble()
+        critic = parameters.critic
+        self.steps = steps = parameters.domain.steps
+        #: the weight omega of a Q, U or V update: 1 / measurement variance (1 in SPEC 4.3)
+        self.omega = 1.0 / critic.measurement_variance
+        self.q = EagerEnsemble(noise=critic.process_noise, steps=steps)
+        self.obs = EagerEnsemble(noise=critic.process_noise, steps=steps)
+        self.combined = EagerEnsemble(noise=critic.combined_process_noise, steps=steps)
 
     def keys(self, observations: list[int], actions: list[int]) -> list[int]:
         return [o * self.n_actions + a for o, a in zip(observations, actions, strict=True)]
@@ -178,7 +186,7 @@ class ReferencePolicyCritic:
     def score(self, observations: list[int], actions: list[int]) -> float:
         """F = (1/100) sum_t C(o_t, a_t) (eq. 2)."""
         output = self.output()
-        return sum(output.V(x) for x in self.keys(observations, actions)) / STEPS
+        return sum(output.V(x) for x in self.keys(observations, actions)) / self.steps
 
     def train(
         self,
@@ -191,17 +199,19 @@ class ReferencePolicyCritic:
         x = self.keys(observations, actions)
         o = observations
         g = generation
+        omega = self.omega
+        STEPS = self.steps  # noqa: N806 (the module constant's name, for the transcription)
         if self.kind == "stepwise":
             score = sum(rewards)
             for t in range(STEPS):
-                self.q.update(x[t], t, score, 1.0, False, g)
+                self.q.update(x[t], t, score, omega, False, g)
             return
         # SPEC 4.1: every target from the tables as they are before this trajectory.
         q_next = [self.q.v(x[t + 1], t + 1) for t in range(STEPS - 1)] + [0.0]
         q_targets = forward_returns(rewards, q_next, lam)
         if self.kind == "sarsa":
             for t in range(STEPS):
-                self.q.update(x[t], t, q_targets[t], 1.0, False, g)
+                self.q.update(x[t], t, q_targets[t], omega, False, g)
             return
         if self.kind == "bidi":
             u_previous = [0.0] + [self.obs.v(o[t - 1], t - 1) for t in range(1, STEPS)]
@@ -210,9 +220,9 @@ class ReferencePolicyCritic:
             v_next = [self.obs.v(o[t + 1], t + 1) for t in range(STEPS - 1)] + [0.0]
             obs_targets = forward_returns(rewards, v_next, lam)
         for t in range(STEPS):
-            self.q.update(x[t], t, q_targets[t], 1.0, False, g)
+            self.q.update(x[t], t, q_targets[t], omega, False, g)
         for t in range(STEPS):
-            self.obs.update(o[t], t, obs_targets[t], 1.0, False, g)
+            self.obs.update(o[t], t, obs_targets[t], omega, False, g)
         for t in range(STEPS):
             q_value, q_weight = self.q.v(x[t], t), self.q.w(x[t], t)
             obs_value, obs_weight = self.obs.v(o[t], t), self.obs.w(o[t], t)
@@ -221,21 +231,24 @@ class ReferencePolicyCritic:
             else:
                 z = q_value - obs_value
             if q_weight == 0 or obs_weight == 0:
-                omega = 0.0
+                combined_weight = 0.0
             else:
-                omega = 1.0 / (1.0 / q_weight + 1.0 / obs_weight)
-            self.combined.update(x[t], t, z, omega, True, g)
+                combined_weight = 1.0 / (1.0 / q_weight + 1.0 / obs_weight)
+            self.combined.update(x[t], t, z, combined_weight, True, g)
 
 
 class ReferenceEnsembleCritic:
     """The 8 critics of one run of ``variant`` (SPEC 3's per-team order)."""
 
-    def __init__(self, variant: str) -> None:
+    def __init__(self, variant: str, parameters: Parameters = DEFAULT_PARAMETERS) -> None:
         self.kind, self.schedule = VARIANTS[variant]
+        domain = parameters.domain
+        self.rovers = domain.rovers
+        self.lambda_constant = parameters.critic.lambda_constant
         self.critics = {
-            (policy, rover): ReferencePolicyCritic(self.kind, n_actions)
-            for policy, n_actions in (("move", N_MOVES), ("target", N_TARGET_TYPES))
-            for rover in range(ROVERS)
+            (policy, rover): ReferencePolicyCritic(self.kind, n_actions, parameters)
+            for policy, n_actions in (("move", N_MOVES), ("target", domain.target_types))
+            for rover in range(self.rovers)
         }
 
     @staticmethod
@@ -247,13 +260,14 @@ class ReferenceEnsembleCritic:
     def train_and_score(
         self, trajectories: Trajectories, generation: int
     ) -> tuple[np.ndarray, np.ndarray]:
-        lam = trace_factor(self.schedule, generation)
+        lam = trace_factor(self.schedule, generation, self.lambda_constant)
         fitness = {
-            policy: np.zeros((trajectories.episodes, ROVERS)) for policy in ("move", "target")
+            policy: np.zeros((trajectories.episodes, self.rovers))
+            for policy in ("move", "target")
         }
         for episode in range(trajectories.episodes):
             rewards = [float(r) for r in trajectories.rewards[episode]]
-            for rover in range(ROVERS):
+            for rover in range(self.rovers):
                 for policy in ("move", "target"):
                     observations, actions = self._rover(trajectories, episode, rover, policy)
                     critic = self.critics[(policy, rover)]
@@ -264,9 +278,9 @@ class ReferenceEnsembleCritic:
     def evaluate(self, trajectories: Trajectories) -> tuple[np.ndarray, np.ndarray]:
         fitness = {}
         for policy in ("move", "target"):
-            out = np.zeros((trajectories.episodes, ROVERS))
+            out = np.zeros((trajectories.episodes, self.rovers))
             for episode in range(trajectories.episodes):
-                for rover in range(ROVERS):
+                for rover in range(self.rovers):
                     observations, actions = self._rover(trajectories, episode, rover, policy)
                     out[episode, rover] = self.critics[(policy, rover)].score(observations, actions)
             fitness[policy] = out

@@ -13,6 +13,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from bfc.common.parameters import DEFAULT_PARAMETERS, Parameters
 from bfc.common.trajectories import Trajectories
 
 Q_NOISE = 0.001  # SPEC 4: process noise per generation
@@ -21,9 +22,9 @@ N_ROVERS = 4
 N_ACTIONS = {"move": 5, "target": 4}
 
 
-def spec_lambda(generation: int) -> float:
-    """SPEC 4.6 TD(lambda): lambda_0 = 1, lambda_g = 10000 / (10000 + g)."""
-    return 1.0 if generation == 0 else 10000.0 / (10000.0 + generation)
+def spec_lambda(generation: int, constant: float = 10000.0) -> float:
+    """SPEC 4.6 TD(lambda): lambda_0 = 1, lambda_g = 10000 / (10000 + g) (c / (c + g))."""
+    return 1.0 if generation == 0 else constant / (constant + generation)
 
 
 def forward_returns(rewards: list[float], next_values: list[float], lam: float) -> list[float]:
@@ -54,9 +55,10 @@ def reverse_returns(rewards: list[float], previous_values: list[float], lam: flo
 class DictTable:
     """One critic's table: value and variance per key (SPEC 4.2 / 4.5)."""
 
-    def __init__(self, keys: list, initial_variance: float) -> None:
+    def __init__(self, keys: list, initial_variance: float, measurement: float = 1.0) -> None:
         self.value = {key: 0.0 for key in keys}
         self.variance = {key: initial_variance for key in keys}
+        self.measurement = measurement  # variance of one measurement (1 in SPEC)
 
     def decay(self, amount: float) -> None:
         """Eager process noise: every finite variance grows by ``amount``."""
@@ -65,17 +67,18 @@ class DictTable:
                 self.variance[key] = p + amount
 
     def gains(self, keys: list) -> dict:
-        """SPEC 4.2: per key, one measurement (variance 1) per occurrence, in step order;
+        """SPEC 4.2: per key, one measurement (variance 1, or r) per occurrence, in step order;
         every occurrence uses the gain of the key's last occurrence. Returns {key: (k*, m)}."""
         result = {}
+        r = self.measurement
         for key in dict.fromkeys(keys):  # distinct keys, first-occurrence order
             m = keys.count(key)
             p = self.variance[key]
             for _ in range(m):
                 if p == math.inf:
-                    gain, p = 1.0, 1.0
+                    gain, p = 1.0, r
                 else:
-                    gain = p / (p + 1)
+                    gain = p / (p + r)
                     p = (1 - gain) * p
             self.variance[key] = p
             result[key] = (gain, m)
@@ -86,24 +89,32 @@ class ReferencePlainCritic:
     """The 8 critics of a run for variant stepwise, sarsa_td_lambda, bidi_td_lambda, trajwise
     or trajwise_kalman."""
 
-    def __init__(self, variant: str, lambda_for: Callable[[int], float] = spec_lambda) -> None:
+    def __init__(self, variant: str, lambda_for: Callable[[int], float] | None = None,
+                 parameters: Parameters = DEFAULT_PARAMETERS) -> None:
         assert variant in (
             "stepwise", "sarsa_td_lambda", "bidi_td_lambda", "trajwise", "trajwise_kalman"
         )
+        domain, critic = parameters.domain, parameters.critic
         self.variant = variant
-        self.lambda_for = lambda_for
+        constant = critic.lambda_constant
+        self.lambda_for = lambda_for or (lambda generation: spec_lambda(generation, constant))
         self.clock = 0
+        self.rovers = domain.rovers
+        self.measurement = critic.measurement_variance
         initial_variance = 1.0 if variant == "trajwise_kalman" else math.inf
-        # SPEC 4.5 uses q / 100 per generation; the others q.
-        self.noise = Q_NOISE / 100 if variant.startswith("trajwise") else Q_NOISE
+        # SPEC 4.5 uses q / 100 per generation (100 = steps); the others q.
+        q = critic.process_noise
+        self.noise = q / domain.steps if variant.startswith("trajwise") else q
+        self.actions = {"move": 5, "target": domain.target_types}
         self.q: dict[tuple[str, int], DictTable] = {}
         self.u: dict[tuple[str, int], DictTable] = {}
-        for kind, n_actions in N_ACTIONS.items():
-            pairs = [(o, a) for o in range(N_OBS) for a in range(n_actions)]
-            for rover in range(N_ROVERS):
-                self.q[kind, rover] = DictTable(pairs, initial_variance)
+        n_obs, r = domain.observations, self.measurement
+        for kind, n_actions in self.actions.items():
+            pairs = [(o, a) for o in range(n_obs) for a in range(n_actions)]
+            for rover in range(self.rovers):
+                self.q[kind, rover] = DictTable(pairs, initial_variance, r)
                 if variant == "bidi_td_lambda":
-                    self.u[kind, rover] = DictTable(list(range(N_OBS)), initial_variance)
+                    self.u[kind, rover] = DictTable(list(range(n_obs)), initial_variance, r)
 
     def _step_values(self, kind: str, rover: int, pairs: list) -> list[float]:
         """C(o_t, a_t) of every step: Q, or Q + U for Bidirectional."""
@@ -126,7 +137,7 @@ class ReferencePlainCritic:
         elif self.variant == "trajwise_kalman":
             error = score - sum(table.value[pair] for pair in pairs) / steps
             h = {key: pairs.count(key) / steps for key in dict.fromkeys(pairs)}
-            s = 1 + sum(h[key] ** 2 * table.variance[key] for key in h)
+            s = self.measurement + sum(h[key] ** 2 * table.variance[key] for key in h)
             for key in h:
                 p = table.variance[key]
                 table.value[key] += error * h[key] * p / s
@@ -147,8 +158,7 @@ class ReferencePlainCritic:
                 for t, o in enumerate(obs):
                     u_table.value[o] += gains[o][0] * (z[t] - u_table.value[o])
 
-    @staticmethod
-    def _train_trajwise(table: DictTable, pairs: list, score: float) -> None:
+    def _train_trajwise(self, table: DictTable, pairs: list, score: float) -> None:
         """SPEC 4.5 ``trajwise``, line by line (the noise step was done eagerly)."""
         steps = len(pairs)
         error = score - sum(table.value[pair] for pair in pairs) / steps  # F before the update
@@ -156,13 +166,15 @@ class ReferencePlainCritic:
         unseen = [key for key in h if table.variance[key] == math.inf]
         if unseen:
             n = len(unseen)
-            noise_sum = 1 + sum(h[y] ** 2 * table.variance[y] for y in h if y not in unseen)
+            noise_sum = self.measurement + sum(
+                h[y] ** 2 * table.variance[y] for y in h if y not in unseen
+            )
             for key in unseen:
                 table.value[key] += error / (h[key] * n)
                 table.variance[key] = noise_sum / (h[key] ** 2 * n)
             return
         p = {key: table.variance[key] for key in h}  # after the noise step
-        s = 1 + sum(h[y] ** 2 * p[y] for y in h)
+        s = self.measurement + sum(h[y] ** 2 * p[y] for y in h)
         for key in h:
             table.value[key] += error * h[key] * p[key] / s
         # The chained rule: r starts at p of the key whose first occurrence is the latest
@@ -188,12 +200,12 @@ class ReferencePlainCritic:
 
     def _run(self, trajectories: Trajectories, lam: float, train: bool):
         episodes, _, steps = trajectories.obs.shape
-        fitness = {kind: np.zeros((episodes, N_ROVERS)) for kind in N_ACTIONS}
+        fitness = {kind: np.zeros((episodes, self.rovers)) for kind in self.actions}
         actions = {"move": trajectories.moves, "target": trajectories.targets}
         for k in range(episodes):
             rewards = [float(r) for r in trajectories.rewards[k]]
-            for kind in N_ACTIONS:
-                for rover in range(N_ROVERS):
+            for kind in self.actions:
+                for rover in range(self.rovers):
                     pairs = [
                         (int(trajectories.obs[k, rover, t]), int(actions[kind][k, rover, t]))
                         for t in range(steps)
@@ -206,12 +218,14 @@ class ReferencePlainCritic:
     def dense_tables(self) -> dict[str, np.ndarray]:
         """Values and (eagerly decayed) variances in the fast code's layout and names."""
         out = {}
-        tables = [(kind, self.q) for kind in N_ACTIONS]
+        tables = [(kind, self.q) for kind in self.actions]
         if self.variant == "bidi_td_lambda":
-            tables += [(f"{kind}_u", self.u) for kind in N_ACTIONS]
+            tables += [(f"{kind}_u", self.u) for kind in self.actions]
         for prefix, source in tables:
             kind = prefix.removesuffix("_u")
             for field in ("value", "variance"):
-                rows = [list(getattr(source[kind, r], field).values()) for r in range(N_ROVERS)]
+                rows = [
+                    list(getattr(source[kind, r], field).values()) for r in range(self.rovers)
+                ]
                 out[f"{prefix}_{field}"] = np.array(rows, dtype=np.float64)
         return out

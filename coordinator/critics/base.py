@@ -15,6 +15,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from bfc.common.parameters import DEFAULT_PARAMETERS, Parameters
 from bfc.common.trajectories import Trajectories
 from bfc.coordinator.science.pieces import Split
 
@@ -24,6 +25,11 @@ class FitnessCritic(ABC):
 
     #: CLI name, fixed (SPEC 4.4).
     name: ClassVar[str]
+
+    def __init__(self, parameters: Parameters = DEFAULT_PARAMETERS) -> None:
+        #: the run's parameters: the domain's sizes and the critics' q, measurement variance
+        #: and lambda constant (common/parameters.py)
+        self.parameters = parameters.validate()
 
     def lambda_for(self, generation: int) -> float:
         """Trace factor used in ``generation``; NaN for variants without traces (SPEC 4.6)."""

@@ -27,7 +27,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from bfc.common.constants import N_MOVES, N_OBS, N_ROVERS, N_STEPS, N_TARGET_TYPES, PROCESS_NOISE
+from bfc.common.constants import N_MOVES
+from bfc.common.parameters import DEFAULT_PARAMETERS, DomainParameters, Parameters
 from bfc.common.trajectories import Trajectories
 from bfc.coordinator.critics.base import FitnessCritic
 from bfc.coordinator.critics.ensemble_generation_kernels import (
@@ -40,35 +41,45 @@ from bfc.coordinator.critics.schedules import lambda_td0, lambda_td1, lambda_td_
 from bfc.coordinator.science.pieces import Split, rover_ranges, run_pieces
 
 
-def _checked_arrays(trajectories: Trajectories) -> tuple[np.ndarray, ...]:
+def _checked_arrays(trajectories: Trajectories, domain: DomainParameters) -> tuple[np.ndarray, ...]:
     """(obs, moves, targets, rewards) of full-length episodes, validated for the kernels
     (Trajectories.validate), which index tables with these values unchecked."""
-    checked = trajectories.validate(steps=N_STEPS)
+    checked = trajectories.validate(steps=domain.steps, domain=domain)
     return checked.obs, checked.moves, checked.targets, checked.rewards
 
 
 class _EnsembleCritic(FitnessCritic):
     """Shared bookkeeping: the tables, the generation clock check, evaluate and state."""
 
-    #: Table names -> number of keys; "move*" / "target*" tables are the policy critics'.
-    table_keys: ClassVar[dict[str, int]]
+    #: Table names -> kind of keys: "move" (obs, move), "target" (obs, target type) or
+    #: "obs"; "move*" / "target*" tables are the policy critics'.
+    table_keys: ClassVar[dict[str, str]]
     #: Lambda schedule (SPEC 4.6); None for the variants without traces (lambda_for is NaN).
-    schedule: ClassVar[Callable[[int], float] | None] = None
+    schedule: ClassVar[Callable[[int, float], float] | None] = None
     #: Name of the moving / targeting table whose V is C(o, a).
     move_output: ClassVar[str]
     target_output: ClassVar[str]
 
-    def __init__(self) -> None:
+    def __init__(self, parameters: Parameters = DEFAULT_PARAMETERS) -> None:
+        super().__init__(parameters)
+        self._domain = self.parameters.domain
         self._tables = self._fresh_tables()
         # Generation of the last train_and_score (None: never trained), to refuse a clock that
         # runs backwards, which would make q (g - g_last) negative.
         self._latest_generation: int | None = None
 
+    def _keys(self, kind: str) -> int:
+        domain = self._domain
+        return {"move": domain.move_keys, "target": domain.target_keys,
+                "obs": domain.observations}[kind]
+
     def _fresh_tables(self) -> dict[str, EnsembleTables]:
         interleaved = self._interleaved_tables()
+        domain = self._domain
         return {
-            name: interleaved.get(name) or EnsembleTables.zeros(N_ROVERS, keys)
-            for name, keys in self.table_keys.items()
+            name: interleaved.get(name)
+            or EnsembleTables.zeros(domain.rovers, self._keys(kind), domain.steps)
+            for name, kind in self.table_keys.items()
         }
 
     def _interleaved_tables(self) -> dict[str, EnsembleTables]:
@@ -77,7 +88,9 @@ class _EnsembleCritic(FitnessCritic):
 
     def lambda_for(self, generation: int) -> float:
         schedule = type(self).schedule
-        return math.nan if schedule is None else schedule(generation)
+        if schedule is None:
+            return math.nan
+        return schedule(generation, self.parameters.critic.lambda_constant)
 
     def _start_generation(self, generation: int) -> None:
         if generation < 0:
@@ -89,15 +102,22 @@ class _EnsembleCritic(FitnessCritic):
         self._latest_generation = int(generation)
 
     def _outputs(self, episodes: int) -> tuple[np.ndarray, np.ndarray]:
-        return np.zeros((episodes, N_ROVERS)), np.zeros((episodes, N_ROVERS))
+        rovers = self._domain.rovers
+        return np.zeros((episodes, rovers)), np.zeros((episodes, rovers))
+
+    def _weights(self) -> tuple[float, float, float]:
+        """(q, the combined ensemble's q, omega = 1 / measurement variance) for the kernels."""
+        critic = self.parameters.critic
+        return (float(critic.process_noise), float(critic.combined_process_noise),
+                1.0 / critic.measurement_variance)
 
     def evaluate(self, trajectories: Trajectories) -> tuple[np.ndarray, np.ndarray]:
-        obs, moves, targets, _ = _checked_arrays(trajectories)
+        obs, moves, targets, _ = _checked_arrays(trajectories, self._domain)
         move_fitness, target_fitness = self._outputs(trajectories.episodes)
         move_aggregate = self._tables[self.move_output].aggregate
         target_aggregate = self._tables[self.target_output].aggregate
         evaluate_kernel(obs, moves, N_MOVES, move_aggregate, move_fitness)
-        evaluate_kernel(obs, targets, N_TARGET_TYPES, target_aggregate, target_fitness)
+        evaluate_kernel(obs, targets, self._domain.target_types, target_aggregate, target_fitness)
         return move_fitness, target_fitness
 
     def tables(self, name: str) -> EnsembleTables:
@@ -132,12 +152,13 @@ class _SingleEnsembleCritic(_EnsembleCritic):
     stepwise: ClassVar[bool]
     move_output = "move"
     target_output = "target"
-    table_keys = {"move": N_OBS * N_MOVES, "target": N_OBS * N_TARGET_TYPES}
+    table_keys = {"move": "move", "target": "target"}
 
     def train_and_score(
         self, trajectories: Trajectories, generation: int, split: Split | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
-        obs, moves, targets, rewards = _checked_arrays(trajectories)
+        obs, moves, targets, rewards = _checked_arrays(trajectories, self._domain)
+        noise, _, omega = self._weights()
         self._start_generation(generation)
         move_fitness, target_fitness = self._outputs(trajectories.episodes)
         arguments = (
@@ -150,13 +171,15 @@ class _SingleEnsembleCritic(_EnsembleCritic):
             self.stepwise,
             *self._tables["move"].arrays(),
             *self._tables["target"].arrays(),
-            PROCESS_NOISE,
+            noise,
+            omega,
+            self._domain.target_types,
             move_fitness,
             target_fitness,
         )
         run_pieces(split, [
             lambda rovers=rovers: train_single_generation(*arguments, *rovers)
-            for rovers in rover_ranges(split)
+            for rovers in rover_ranges(split, self._domain.rovers)
         ])
         return move_fitness, target_fitness
 
@@ -171,8 +194,11 @@ class _CombinedEnsembleCritic(_EnsembleCritic):
     def _interleaved_tables(self) -> dict[str, EnsembleTables]:
         # The combined ensemble is fed at exactly the (key, t) the Q ensemble just updated.
         tables = {}
-        for policy, n_actions in (("move", N_MOVES), ("target", N_TARGET_TYPES)):
-            q, combined = EnsembleTables.zeros_interleaved(2, N_ROVERS, N_OBS * n_actions)
+        domain = self._domain
+        for policy in ("move", "target"):
+            q, combined = EnsembleTables.zeros_interleaved(
+                2, domain.rovers, self._keys(policy), domain.steps
+            )
             tables[f"{policy}_q"] = q
             tables[f"{policy}_combined"] = combined
         return tables
@@ -180,7 +206,8 @@ class _CombinedEnsembleCritic(_EnsembleCritic):
     def train_and_score(
         self, trajectories: Trajectories, generation: int, split: Split | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
-        obs, moves, targets, rewards = _checked_arrays(trajectories)
+        obs, moves, targets, rewards = _checked_arrays(trajectories, self._domain)
+        noise, combined_noise, omega = self._weights()
         self._start_generation(generation)
         move_fitness, target_fitness = self._outputs(trajectories.episodes)
         obs_table = "v" if self.advantage else "u"
@@ -197,23 +224,26 @@ class _CombinedEnsembleCritic(_EnsembleCritic):
             *self._tables[obs_table].arrays(),
             *self._tables["move_combined"].arrays(),
             *self._tables["target_combined"].arrays(),
-            PROCESS_NOISE,
+            noise,
+            combined_noise,
+            omega,
+            self._domain.target_types,
             move_fitness,
             target_fitness,
         )
         run_pieces(split, [
             lambda rovers=rovers: train_combined_generation(*arguments, *rovers)
-            for rovers in rover_ranges(split)
+            for rovers in rover_ranges(split, self._domain.rovers)
         ])
         return move_fitness, target_fitness
 
 
 _BIDI_TABLES = {
-    "move_q": N_OBS * N_MOVES,
-    "target_q": N_OBS * N_TARGET_TYPES,
-    "u": N_OBS,
-    "move_combined": N_OBS * N_MOVES,
-    "target_combined": N_OBS * N_TARGET_TYPES,
+    "move_q": "move",
+    "target_q": "target",
+    "u": "obs",
+    "move_combined": "move",
+    "target_combined": "target",
 }
 _ADVANTAGE_TABLES = {("v" if name == "u" else name): keys for name, keys in _BIDI_TABLES.items()}
 

@@ -32,7 +32,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from bfc.common.constants import N_MOVES, N_TARGET_TYPES
+from bfc.common.constants import N_MOVES
 from bfc.coordinator.critics.ensemble_storage import LOG_DECAY, SUB_LOG_DECAY, SUB_VALUE, SUB_WEIGHT
 from bfc.coordinator.critics.ensemble_update_kernels import (
     SCRATCH_ROWS,
@@ -144,6 +144,8 @@ def train_single_generation(
     target_aggregate: np.ndarray,
     target_subs: np.ndarray,
     noise: float,
+    omega: float,
+    n_target_types: int,
     move_fitness: np.ndarray,
     target_fitness: np.ndarray,
     first_rover: int,
@@ -152,7 +154,8 @@ def train_single_generation(
     """One generation of one plain ensemble per critic, C = V.
 
     ``stepwise`` False: SARSA (forward lambda-returns on the ensemble's own sub-values);
-    True: Step-Wise, z_t = G at every step (lam unused).
+    True: Step-Wise, z_t = G at every step (lam unused). noise: q; omega: every update's
+    weight, 1 / measurement variance (1 in SPEC 4.3); n_target_types: 4 in SPEC.
     """
     episodes, _, steps = observations.shape
     keys = np.empty(steps, dtype=np.int64)
@@ -160,7 +163,7 @@ def train_single_generation(
     scratch = np.empty((SCRATCH_ROWS, steps))
     bootstrap = scratch[0]  # free again once the targets are formed
     targets = np.empty(steps)
-    ones = np.ones(steps)
+    weights = np.full(steps, omega)
     for episode in range(episodes):
         score = 0.0
         for t in range(steps):
@@ -173,13 +176,14 @@ def train_single_generation(
                     _fill_keys(observations, moves, episode, rover, N_MOVES, keys)
                 else:
                     aggregate, subs = target_aggregate, target_subs
-                    _fill_keys(observations, target_types, episode, rover, N_TARGET_TYPES, keys)
+                    _fill_keys(observations, target_types, episode, rover, n_target_types, keys)
                 if stepwise:
                     targets[:] = score
                 else:
                     _lambda_targets(subs, rover, keys, step_rewards, lam, False, bootstrap, targets)
                 update_trajectory(
-                    aggregate, subs, rover, keys, targets, ones, False, generation, noise, scratch
+                    aggregate, subs, rover, keys, targets, weights, False, generation, noise,
+                    scratch,
                 )
                 fitness = mean_value(aggregate, rover, keys)
                 if policy == 0:
@@ -208,6 +212,9 @@ def train_combined_generation(
     target_combined_aggregate: np.ndarray,
     target_combined_subs: np.ndarray,
     noise: float,
+    combined_noise: float,
+    omega: float,
+    n_target_types: int,
     move_fitness: np.ndarray,
     target_fitness: np.ndarray,
     first_rover: int,
@@ -216,7 +223,9 @@ def train_combined_generation(
     """One generation of Q ensemble + obs ensemble + combined ensemble per critic, C = combined V.
 
     ``advantage`` False: Bidirectional (Q forward, U reverse, z = q + u);
-    True: Advantage (Q and V forward, z = q - v).
+    True: Advantage (Q and V forward, z = q - v). noise: q of the Q and U (V) ensembles,
+    combined_noise: the combined ensemble's own q; omega: the weight of a Q or U (V) update,
+    1 / measurement variance (1 in SPEC 4.3); n_target_types: 4 in SPEC.
     """
     episodes, _, steps = observations.shape
     keys = np.empty(steps, dtype=np.int64)
@@ -226,7 +235,7 @@ def train_combined_generation(
     bootstrap = scratch[0]  # free again once the targets are formed
     targets = np.empty(steps)
     omegas = np.empty(steps)
-    ones = np.ones(steps)
+    weights = np.full(steps, omega)
     for episode in range(episodes):
         for t in range(steps):
             step_rewards[t] = rewards[episode, t]
@@ -243,7 +252,7 @@ def train_combined_generation(
                 rover,
                 obs_keys,
                 targets,
-                ones,
+                weights,
                 False,
                 generation,
                 noise,
@@ -259,7 +268,7 @@ def train_combined_generation(
                     q_aggregate, q_subs = target_q_aggregate, target_q_subs
                     combined_aggregate = target_combined_aggregate
                     combined_subs = target_combined_subs
-                    _fill_keys(observations, target_types, episode, rover, N_TARGET_TYPES, keys)
+                    _fill_keys(observations, target_types, episode, rover, n_target_types, keys)
                 _lambda_targets(q_subs, rover, keys, step_rewards, lam, False, bootstrap, targets)
                 update_trajectory(
                     q_aggregate,
@@ -267,7 +276,7 @@ def train_combined_generation(
                     rover,
                     keys,
                     targets,
-                    ones,
+                    weights,
                     False,
                     generation,
                     noise,
@@ -296,7 +305,7 @@ def train_combined_generation(
                     omegas,
                     True,
                     generation,
-                    noise,
+                    combined_noise,
                     scratch,
                 )
                 fitness = mean_value(combined_aggregate, rover, keys)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from bfc.common.constants import N_ROVERS
 from bfc.common.trajectories import Trajectories
 from bfc.coordinator.critics.base import FitnessCritic
 from bfc.coordinator.science.pieces import Split
@@ -20,7 +19,7 @@ class NoCritic(FitnessCritic):
 
     def evaluate(self, trajectories: Trajectories) -> tuple[np.ndarray, np.ndarray]:
         returns = trajectories.returns()
-        fitness = np.repeat(returns[:, None], N_ROVERS, axis=1)
+        fitness = np.repeat(returns[:, None], self.parameters.domain.rovers, axis=1)
         return fitness, fitness.copy()
 
     def state(self) -> dict[str, np.ndarray]:

@@ -18,7 +18,9 @@ Values start at 0; variances at +inf (SPEC 4.2, and Trajectory-Wise) or 1 (Traje
 Kalman, SPEC 4.5);
 last_generation at 0. All the arithmetic is in one numba kernel call per generation.
 Trajectory arrays must be uint8 (coordinator/critics/base.py, common/trajectories.py); any T >= 1
-is accepted, F being the mean over the T steps.
+is accepted, F being the mean over the T steps. The sizes above are SPEC's; the critic's
+parameters (common/parameters.py) give R rovers, O observations and K target types:
+[R, O * 5], [R, O * K] and [R, O].
 """
 
 from __future__ import annotations
@@ -28,20 +30,17 @@ from typing import ClassVar
 
 import numpy as np
 
-from bfc.common.constants import N_OBS, N_ROVERS, N_STEPS, N_TARGET_TYPES, PROCESS_NOISE
+from bfc.common.parameters import DEFAULT_PARAMETERS, DomainParameters, Parameters
 from bfc.common.trajectories import Trajectories
 from bfc.coordinator.critics.base import FitnessCritic
 from bfc.coordinator.critics.plain_kernels import (
     BIDIRECTIONAL,
     LAST,
-    N_CRITICS,
     N_FIELDS,
-    Q_KEYS,
     SARSA,
     STEPWISE,
     TRAJWISE,
     TRAJWISE_KALMAN,
-    U_OFFSET,
     VALUE,
     VARIANCE,
     evaluate_generation,
@@ -55,12 +54,12 @@ _FIELDS = {"value": VALUE, "variance": VARIANCE, "last_generation": LAST}
 
 
 def trajectory_arrays(
-    trajectories: Trajectories,
+    trajectories: Trajectories, domain: DomainParameters | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(obs, moves, targets, rewards), validated for the kernels (Trajectories.validate):
     the kernels index tables without bounds checks. Any T >= 1 (the worked examples are
     short). Raises ValueError otherwise."""
-    checked = trajectories.validate()
+    checked = trajectories.validate(domain=domain)
     return checked.obs, checked.moves, checked.targets, checked.rewards
 
 
@@ -77,29 +76,39 @@ class PlainTableCritic(FitnessCritic):
     with_u: ClassVar[bool] = False
     #: Initial variance of every key.
     initial_variance: ClassVar[float] = math.inf
-    #: Process noise per generation passed to the kernel (read by the Trajectory-Wise variants
-    #: only; the SPEC 4.2 tables use PROCESS_NOISE).
-    process_noise: ClassVar[float] = PROCESS_NOISE
+    #: Whether q is per step (q / T per generation, the Trajectory-Wise variants, SPEC 4.5).
+    noise_per_step: ClassVar[bool] = False
 
-    def __init__(self) -> None:
+    def __init__(self, parameters: Parameters = DEFAULT_PARAMETERS) -> None:
+        super().__init__(parameters)
+        domain = self.parameters.domain
+        critic = self.parameters.critic
+        #: q per generation passed to the kernel
+        self.process_noise = (
+            critic.process_noise / domain.steps if self.noise_per_step else critic.process_noise
+        )
+        self._u_offset = domain.populations * domain.move_keys
         self._records = self._fresh()
         self._latest_generation = 0
 
     def _fresh(self) -> np.ndarray:
         """Records float64[N, 4] at their initial values (value 0, variance, last 0)."""
-        n_keys = U_OFFSET + (N_ROVERS * N_OBS if self.with_u else 0)
+        domain = self.parameters.domain
+        n_keys = self._u_offset + (domain.rovers * domain.observations if self.with_u else 0)
         records = np.zeros((n_keys, N_FIELDS), np.float64)
         records[:, VARIANCE] = self.initial_variance
         return records
 
     def _named_parts(self) -> dict[str, np.ndarray]:
         """The [4, K] parts of the records named by :meth:`state` (float64 views)."""
-        q_tables = self._records[:U_OFFSET].reshape(N_CRITICS, Q_KEYS, N_FIELDS)
-        u_tables = self._records[U_OFFSET:].reshape(N_ROVERS, -1, N_FIELDS)
+        domain = self.parameters.domain
+        rovers, u_offset = domain.rovers, self._u_offset
+        q_tables = self._records[:u_offset].reshape(domain.populations, domain.move_keys, N_FIELDS)
+        u_tables = self._records[u_offset:].reshape(rovers, -1, N_FIELDS)
         parts = {}
         for field, code in _FIELDS.items():
-            parts[f"move_{field}"] = q_tables[:N_ROVERS, :, code]
-            parts[f"target_{field}"] = q_tables[N_ROVERS:, : N_OBS * N_TARGET_TYPES, code]
+            parts[f"move_{field}"] = q_tables[:rovers, :, code]
+            parts[f"target_{field}"] = q_tables[rovers:, : domain.target_keys, code]
             if self.with_u:
                 parts[f"u_{field}"] = u_tables[:, :, code]
         return parts
@@ -112,8 +121,9 @@ class PlainTableCritic(FitnessCritic):
             raise ValueError(
                 f"generation {generation} precedes the last trained one, {self._latest_generation}"
             )
-        obs, moves, targets, rewards = trajectory_arrays(trajectories)
-        move_fitness = np.empty((obs.shape[0], N_ROVERS), np.float64)
+        domain = self.parameters.domain
+        obs, moves, targets, rewards = trajectory_arrays(trajectories, domain)
+        move_fitness = np.empty((obs.shape[0], domain.rovers), np.float64)
         target_fitness = np.empty_like(move_fitness)
         lam = self.lambda_for(generation)
         train_generation(
@@ -125,6 +135,9 @@ class PlainTableCritic(FitnessCritic):
             0.0 if math.isnan(lam) else lam,  # untraced variants do not read it
             int(generation),
             self.process_noise,
+            float(self.parameters.critic.measurement_variance),
+            domain.observations,
+            domain.target_types,
             self._records,
             move_fitness,
             target_fitness,
@@ -133,11 +146,13 @@ class PlainTableCritic(FitnessCritic):
         return move_fitness, target_fitness
 
     def evaluate(self, trajectories: Trajectories) -> tuple[np.ndarray, np.ndarray]:
-        obs, moves, targets, _ = trajectory_arrays(trajectories)
-        move_fitness = np.empty((obs.shape[0], N_ROVERS), np.float64)
+        domain = self.parameters.domain
+        obs, moves, targets, _ = trajectory_arrays(trajectories, domain)
+        move_fitness = np.empty((obs.shape[0], domain.rovers), np.float64)
         target_fitness = np.empty_like(move_fitness)
         evaluate_generation(
-            obs, moves, targets, self._records, self.with_u, move_fitness, target_fitness
+            obs, moves, targets, self._records, self.with_u, domain.observations,
+            domain.target_types, move_fitness, target_fitness,
         )
         return move_fitness, target_fitness
 
@@ -183,7 +198,7 @@ class SarsaTdLambda(PlainTableCritic):
     variant = SARSA
 
     def lambda_for(self, generation: int) -> float:
-        return lambda_td_lambda(generation)
+        return lambda_td_lambda(generation, self.parameters.critic.lambda_constant)
 
 
 class BidirectionalTdLambda(PlainTableCritic):
@@ -199,7 +214,7 @@ class BidirectionalTdLambda(PlainTableCritic):
     with_u = True
 
     def lambda_for(self, generation: int) -> float:
-        return lambda_td_lambda(generation)
+        return lambda_td_lambda(generation, self.parameters.critic.lambda_constant)
 
 
 class TrajectoryWise(PlainTableCritic):
@@ -211,7 +226,7 @@ class TrajectoryWise(PlainTableCritic):
     name = "trajwise"
     variant = TRAJWISE
     # SPEC 4.5: q / 100 per generation (100 = steps per episode).
-    process_noise = PROCESS_NOISE / N_STEPS
+    noise_per_step = True
 
 
 class TrajectoryWiseKalman(PlainTableCritic):
@@ -222,4 +237,4 @@ class TrajectoryWiseKalman(PlainTableCritic):
     variant = TRAJWISE_KALMAN
     initial_variance = 1.0
     # SPEC 4.5: q / 100 per generation (100 = steps per episode).
-    process_noise = PROCESS_NOISE / N_STEPS
+    noise_per_step = True

@@ -36,6 +36,11 @@ for team k in order, train every critic on team k, then score team k.
 
 Shapes: obs, moves, targets uint8[E, 4, T]; rewards uint8[E, T]; fitness outputs float64[E, 4].
 Kernels accept any T >= 1 (T = 100 in a run) and compute F = (1/T) sum_t C (eq. 2).
+
+Sizes. The figures above are SPEC's domain; in general R rovers (the trajectories' second
+axis), O observations and K target types (arguments), so 2R critics with rows of O * 5 keys,
+U_OFFSET = 2R * O * 5 and U rows of O keys (common/parameters.py). The measurement variance
+(1 in SPEC) and q are arguments too.
 """
 
 from __future__ import annotations
@@ -43,13 +48,13 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from bfc.common.constants import N_MOVES, N_OBS, N_ROVERS, N_TARGET_TYPES, PROCESS_NOISE
+from bfc.common.constants import N_MOVES, N_OBS, N_ROVERS
 from bfc.coordinator.critics.returns import (
     forward_lambda_returns_columns,
     reverse_lambda_returns_columns,
 )
 
-#: Critics per run and the row width of the Q-type tables.
+#: Critics per run and the row width of the Q-type tables, of the default domain.
 N_CRITICS = 2 * N_ROVERS
 Q_KEYS = N_OBS * N_MOVES
 #: Where the U tables start in ``records``.
@@ -81,6 +86,8 @@ def team_keys(
     keys: np.ndarray,
     records: np.ndarray,
     count: bool,
+    n_obs: int,
+    n_target_types: int,
 ) -> None:
     """Flat keys of one team's trajectories into ``records``; with ``count``, their counts.
 
@@ -91,39 +98,52 @@ def team_keys(
     With ``count``, records[x, COUNT] += 1 per occurrence of x: COUNT is zero between teams
     (:func:`team_fitness` clears it), so it ends as the key's occurrences in its trajectory.
     """
-    steps = obs.shape[1]
-    with_u = keys.shape[1] > N_CRITICS
+    rovers, steps = obs.shape
+    critics = 2 * rovers
+    q_keys = n_obs * N_MOVES
+    u_offset = critics * q_keys
+    with_u = keys.shape[1] > critics
     for t in range(steps):
-        for i in range(N_ROVERS):  # a constant bound: the loop unrolls
+        for i in range(rovers):
             o = np.uint64(obs[i, t])
-            move_row = np.uint64(i * Q_KEYS)
-            target_row = np.uint64((N_ROVERS + i) * Q_KEYS)
+            move_row = np.uint64(i * q_keys)
+            target_row = np.uint64((rovers + i) * q_keys)
             move_key = move_row + o * np.uint64(N_MOVES) + np.uint64(moves[i, t])
-            target_key = target_row + o * np.uint64(N_TARGET_TYPES) + np.uint64(targets[i, t])
+            target_key = target_row + o * np.uint64(n_target_types) + np.uint64(targets[i, t])
             keys[t, i] = move_key
-            keys[t, N_ROVERS + i] = target_key
+            keys[t, rovers + i] = target_key
             if count:
                 records[move_key, COUNT] += 1.0
                 records[target_key, COUNT] += 1.0
             if with_u:
-                u_key = np.uint64(U_OFFSET + i * N_OBS) + o
-                keys[t, N_CRITICS + i] = u_key
+                u_key = np.uint64(u_offset + i * n_obs) + o
+                keys[t, critics + i] = u_key
                 if count:
                     records[u_key, COUNT] += 1.0
 
 
 @numba.njit(cache=True, inline="always")
 def plain_gain(
-    records: np.ndarray, key: np.uint64, generation: int, reciprocals: np.ndarray
+    records: np.ndarray,
+    key: np.uint64,
+    generation: int,
+    reciprocals: np.ndarray,
+    process_noise: float,
+    measurement_variance: float,
 ) -> float:
-    """SPEC 4.2 k* of a (counted) key: p0 / (1 + m p0), or 1/m when p0 = inf.
+    """SPEC 4.2 k* of a (counted) key: p0 / (r + m p0), or 1/m when p0 = inf.
 
-    p0 = p + q (g - g_last) (inf stays inf); reciprocals[m] = 1/m.
+    p0 = p + q (g - g_last) (inf stays inf); r = measurement variance; reciprocals[m] = 1/m.
+    The key's variance after its m measurements is r k*.
     """
-    prior = records[key, VARIANCE] + PROCESS_NOISE * (generation - records[key, LAST])
+    prior = records[key, VARIANCE] + process_noise * (generation - records[key, LAST])
     m = records[key, COUNT]
     # On a first visit (p0 = inf) the closed form would read inf / inf.
-    return reciprocals[np.int64(m)] if prior == np.inf else prior / (1.0 + m * prior)
+    return (
+        reciprocals[np.int64(m)]
+        if prior == np.inf
+        else prior / (measurement_variance + m * prior)
+    )
 
 
 @numba.njit(cache=True, nogil=True)
@@ -134,6 +154,8 @@ def td_update(
     lam: float,
     generation: int,
     reciprocals: np.ndarray,
+    process_noise: float,
+    measurement_variance: float,
     bootstrap: np.ndarray,
     returns: np.ndarray,
     gains: np.ndarray,
@@ -159,14 +181,16 @@ def td_update(
             for c in range(n_forward, columns):
                 bootstrap[t, c] = records[keys[t - 1, c], VALUE]
         for c in range(columns):
-            gains[t, c] = plain_gain(records, keys[t, c], generation, reciprocals)
+            gains[t, c] = plain_gain(
+                records, keys[t, c], generation, reciprocals, process_noise, measurement_variance
+            )
     forward_lambda_returns_columns(rewards, bootstrap[:, :n_forward], lam, returns[:, :n_forward])
     reverse_lambda_returns_columns(rewards, bootstrap[:, n_forward:], lam, returns[:, n_forward:])
     for t in range(steps):
         for c in range(columns):
             key = keys[t, c]
             records[key, VALUE] += gains[t, c] * (returns[t, c] - records[key, VALUE])
-            records[key, VARIANCE] = gains[t, c]
+            records[key, VARIANCE] = gains[t, c] * measurement_variance
             records[key, LAST] = generation
 
 
@@ -176,6 +200,8 @@ def stepwise_update(
     score: float,
     generation: int,
     reciprocals: np.ndarray,
+    process_noise: float,
+    measurement_variance: float,
     old: np.ndarray,
     gains: np.ndarray,
     records: np.ndarray,
@@ -190,14 +216,16 @@ def stepwise_update(
         for c in range(columns):
             key = keys[t, c]
             old[t, c] = records[key, VALUE]
-            gains[t, c] = plain_gain(records, key, generation, reciprocals)
+            gains[t, c] = plain_gain(
+                records, key, generation, reciprocals, process_noise, measurement_variance
+            )
     for t in range(steps):
         for c in range(columns):
             key = keys[t, c]
             records[key, VALUE] = old[t, c] + records[key, COUNT] * gains[t, c] * (
                 score - old[t, c]
             )
-            records[key, VARIANCE] = gains[t, c]
+            records[key, VARIANCE] = gains[t, c] * measurement_variance
             records[key, LAST] = generation
 
 
@@ -207,6 +235,7 @@ def trajwise_kalman_update(
     score: float,
     generation: int,
     process_noise: float,
+    measurement_variance: float,
     prior: np.ndarray,
     old: np.ndarray,
     sums: np.ndarray,
@@ -234,7 +263,7 @@ def trajwise_kalman_update(
             sums[0, c] += old[t, c]
             sums[1, c] += records[key, COUNT] * prior[t, c]
     for c in range(columns):
-        innovation = 1.0 + sums[1, c] * per_step * per_step  # S
+        innovation = measurement_variance + sums[1, c] * per_step * per_step  # S
         sums[0, c] = (score - sums[0, c] * per_step) / innovation  # e / S
         sums[1, c] = 1.0 / innovation  # 1 / S
     for t in range(steps):
@@ -252,6 +281,7 @@ def trajwise_update(
     score: float,
     generation: int,
     process_noise: float,
+    measurement_variance: float,
     old: np.ndarray,
     prior: np.ndarray,
     records: np.ndarray,
@@ -303,7 +333,7 @@ def trajwise_update(
                 records[key, COUNT] = -records[key, COUNT]
         error = score - total * per_step
         if n_new > 0:
-            noise_sum = 1.0 + finite * per_step * per_step  # N
+            noise_sum = measurement_variance + finite * per_step * per_step  # N
             for t in range(steps):
                 key = keys[t, c]
                 if records[key, VARIANCE] == np.inf:  # once: the write below makes p finite
@@ -312,7 +342,7 @@ def trajwise_update(
                     records[key, VARIANCE] = noise_sum / (h * h * n_new)
                     records[key, LAST] = generation
         else:
-            innovation = 1.0 + finite * per_step * per_step  # S
+            innovation = measurement_variance + finite * per_step * per_step  # S
             for t in range(steps):
                 key = keys[t, c]
                 h = records[key, COUNT] * per_step
@@ -335,19 +365,19 @@ def team_fitness(
     ``clear_counts``, zero records[x, COUNT] of every key, ready for the next team.
     """
     steps, columns = keys.shape
-    for c in range(N_CRITICS):
+    critics = out.shape[0]
+    rovers = critics // 2
+    for c in range(critics):
         out[c] = 0.0
-    if columns > N_CRITICS:
+    if columns > critics:
         for t in range(steps):
-            for c in range(N_CRITICS):
-                out[c] += (
-                    records[keys[t, c], VALUE] + records[keys[t, N_CRITICS + c % N_ROVERS], VALUE]
-                )
+            for c in range(critics):
+                out[c] += records[keys[t, c], VALUE] + records[keys[t, critics + c % rovers], VALUE]
     else:
         for t in range(steps):
-            for c in range(N_CRITICS):
+            for c in range(critics):
                 out[c] += records[keys[t, c], VALUE]
-    for c in range(N_CRITICS):
+    for c in range(critics):
         out[c] /= steps
     if clear_counts:
         for t in range(steps):
@@ -368,6 +398,9 @@ def train_generation(
     lam: float,
     generation: int,
     process_noise: float,
+    measurement_variance: float,
+    n_obs: int,
+    n_target_types: int,
     records: np.ndarray,
     move_fitness: np.ndarray,
     target_fitness: np.ndarray,
@@ -376,12 +409,13 @@ def train_generation(
 
     variant: STEPWISE, SARSA, BIDIRECTIONAL, TRAJWISE_KALMAN or TRAJWISE. records float64[N, 4]
     (module docstring), N = 3200 + 320 for BIDIRECTIONAL, else 3200. lam is read by the TD
-    variants, process_noise by the two Trajectory-Wise ones (the SPEC 4.2 tables use
-    PROCESS_NOISE).
+    variants; process_noise is q per generation (q / T for the Trajectory-Wise ones, SPEC 4.5);
+    n_obs and n_target_types size the keys (80 and 4 in SPEC).
     move_fitness, target_fitness: float64[E, 4] out.
     """
-    episodes, _, steps = obs.shape
-    columns = N_CRITICS + N_ROVERS if variant == BIDIRECTIONAL else N_CRITICS
+    episodes, rovers, steps = obs.shape
+    critics = 2 * rovers
+    columns = critics + rovers if variant == BIDIRECTIONAL else critics
     reciprocals = np.empty(steps + 1, np.float64)
     reciprocals[0] = 0.0  # never read: a key present occurs at least once
     for m in range(1, steps + 1):
@@ -390,39 +424,48 @@ def train_generation(
     keys = np.empty((steps, columns), np.uint64)
     work = np.empty((3, steps, columns), np.float64)
     sums = np.empty((2, columns), np.float64)
-    totals = np.empty(N_CRITICS, np.float64)
+    totals = np.empty(critics, np.float64)
     for e in range(episodes):
         score = 0.0
         for t in range(steps):
             reward[t] = np.float64(rewards[e, t])
             score += reward[t]
-        team_keys(obs[e], moves[e], targets[e], keys, records, True)
+        team_keys(obs[e], moves[e], targets[e], keys, records, True, n_obs, n_target_types)
         if variant == TRAJWISE_KALMAN:
             trajwise_kalman_update(
-                keys, score, generation, process_noise, work[0], work[1], sums, records
+                keys, score, generation, process_noise, measurement_variance, work[0], work[1],
+                sums, records,
             )
         elif variant == TRAJWISE:
-            trajwise_update(keys, score, generation, process_noise, work[0], work[1], records)
+            trajwise_update(
+                keys, score, generation, process_noise, measurement_variance, work[0], work[1],
+                records,
+            )
         elif variant == STEPWISE:
-            stepwise_update(keys, score, generation, reciprocals, work[0], work[1], records)
+            stepwise_update(
+                keys, score, generation, reciprocals, process_noise, measurement_variance,
+                work[0], work[1], records,
+            )
         else:
             # Q columns forward (SARSA), U columns (Bidirectional only) reverse.
             td_update(
                 keys,
-                N_CRITICS,
+                critics,
                 reward,
                 lam,
                 generation,
                 reciprocals,
+                process_noise,
+                measurement_variance,
                 work[0],
                 work[1],
                 work[2],
                 records,
             )
         team_fitness(keys, records, True, totals)
-        for i in range(N_ROVERS):
+        for i in range(rovers):
             move_fitness[e, i] = totals[i]
-            target_fitness[e, i] = totals[N_ROVERS + i]
+            target_fitness[e, i] = totals[rovers + i]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -432,6 +475,8 @@ def evaluate_generation(
     targets: np.ndarray,
     records: np.ndarray,
     with_u: bool,
+    n_obs: int,
+    n_target_types: int,
     move_fitness: np.ndarray,
     target_fitness: np.ndarray,
 ) -> None:
@@ -439,12 +484,13 @@ def evaluate_generation(
 
     records float64[N, 4] as for train_generation; fitness outputs float64[E, 4].
     """
-    episodes, _, steps = obs.shape
-    keys = np.empty((steps, N_CRITICS + N_ROVERS if with_u else N_CRITICS), np.uint64)
-    totals = np.empty(N_CRITICS, np.float64)
+    episodes, rovers, steps = obs.shape
+    critics = 2 * rovers
+    keys = np.empty((steps, critics + rovers if with_u else critics), np.uint64)
+    totals = np.empty(critics, np.float64)
     for e in range(episodes):
-        team_keys(obs[e], moves[e], targets[e], keys, records, False)
+        team_keys(obs[e], moves[e], targets[e], keys, records, False, n_obs, n_target_types)
         team_fitness(keys, records, False, totals)
-        for i in range(N_ROVERS):
+        for i in range(rovers):
             move_fitness[e, i] = totals[i]
-            target_fitness[e, i] = totals[N_ROVERS + i]
+            target_fitness[e, i] = totals[rovers + i]

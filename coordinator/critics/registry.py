@@ -14,6 +14,7 @@ import difflib
 from dataclasses import dataclass
 
 from bfc.common.errors import UnknownVariantError
+from bfc.common.parameters import DEFAULT_PARAMETERS, Parameters
 from bfc.coordinator.critics import ensemble, no_critic, plain
 from bfc.coordinator.critics.base import FitnessCritic
 
@@ -40,9 +41,9 @@ class VariantSpec:
     def in_paper(self) -> bool:
         return self.paper_row is not None
 
-    def create(self) -> FitnessCritic:
-        """A fresh critic set, every table at its initial value."""
-        return self.critic()
+    def create(self, parameters: Parameters = DEFAULT_PARAMETERS) -> FitnessCritic:
+        """A fresh critic set for ``parameters``, every table at its initial value."""
+        return self.critic(parameters)
 
 
 def _spec(critic: type[FitnessCritic], kernel: str, row: str | None,
@@ -93,9 +94,9 @@ def unknown_variant_message(name: str) -> str:
     return f"unknown variant {name!r}; {hint}valid variants: {', '.join(VARIANTS)}"
 
 
-def create_critic(name: str) -> FitnessCritic:
+def create_critic(name: str, parameters: Parameters = DEFAULT_PARAMETERS) -> FitnessCritic:
     """A fresh critic set (all tables at their initial values) for variant ``name``."""
-    return variant(name).create()
+    return variant(name).create(parameters)
 
 
 def table_rank(name: str) -> tuple[int, str]:
