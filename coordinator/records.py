@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+from bfc.common.parameters import Parameters
 
 
 @dataclass(frozen=True)
 class RunConfig:
-    """What a run is a function of (with its code version)."""
+    """What a run is a function of (with its code version).
+
+    ``parameters`` may also be given in :meth:`Parameters.to_dict`'s form (what
+    ``dataclasses.asdict`` of a RunConfig holds, as stored configs and checkpoints do): it is
+    turned into Parameters, validated, so ``RunConfig(**asdict(config)) == config``.
+    """
 
     variant: str  #: critic variant CLI name (SPEC 4.4)
     seed: int  #: root seed; every random draw of the run derives from it
@@ -15,6 +22,16 @@ class RunConfig:
     generations: int  #: number of generations G (SPEC 5: 6000)
     #: episodes of the final evaluation: teams of fresh samples of the final distributions
     evaluation_episodes: int = 100
+    #: the domain, CEM and critic parameters (common/parameters.py); SPEC's by default
+    parameters: Parameters = field(default_factory=Parameters)
+
+    def __post_init__(self) -> None:
+        parameters = self.parameters
+        if isinstance(parameters, dict):
+            parameters = Parameters.from_dict(parameters)
+        if not isinstance(parameters, Parameters):
+            raise TypeError(f"parameters must be Parameters, got {type(parameters).__name__}")
+        object.__setattr__(self, "parameters", parameters.validate())
 
 
 @dataclass(frozen=True)

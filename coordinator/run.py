@@ -21,14 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bfc.common.constants import (
-    N_MOVES,
-    N_OBS,
-    N_ROVERS,
-    N_TARGET_TYPES,
-    N_TEAMS,
-    POPULATION_SIZE,
-)
+from bfc.common.constants import N_MOVES
 from bfc.common.protocol import Batch
 from bfc.common.rng import (
     PURPOSE_CEM_SAMPLING,
@@ -84,10 +77,18 @@ class Run:
     def __init__(self, run_id: int, config: RunConfig) -> None:
         self.run_id = run_id
         self.config = config
+        #: the run's domain, CEM and critic parameters (config.parameters)
+        self.parameters = config.parameters
+        self.domain = config.parameters.domain
+        self._rovers = self.domain.rovers
+        self._teams = config.parameters.cem.teams
         self.variant = variant(config.variant)
-        self.critic: FitnessCritic = self.variant.create()
-        initial = stream_seeds(config.seed, PURPOSE_INITIAL_POPULATION, -1, 2 * N_ROVERS)
-        self.cem_state = cem.initial_state(initial[:N_ROVERS], initial[N_ROVERS:])
+        self.critic: FitnessCritic = self.variant.create(config.parameters)
+        rovers = self._rovers
+        initial = stream_seeds(config.seed, PURPOSE_INITIAL_POPULATION, -1, 2 * rovers)
+        self.cem_state = cem.initial_state(
+            initial[:rovers], initial[rovers:], self.domain, config.parameters.cem
+        )
         self.step = 0
         self._pending: PendingStatistics | None = None
         self._orders: tuple[int, np.ndarray, np.ndarray] | None = None  # see _shuffle_orders
@@ -140,16 +141,17 @@ class Run:
         if self.finished:
             raise RuntimeError(f"run {self.run_id} is finished")
         seed, step = self.config.seed, self.step
+        rovers, teams = self._rovers, self._teams
         move_members, target_members, seeds = [], [], []
         if self._has_training():
             move_order, target_order = self._shuffle_orders(step)
             move_members.append(move_order.T)  # team k, rover i -> member order[i, k]
             target_members.append(target_order.T)
-            seeds.append(stream_seeds(seed, PURPOSE_EPISODES, step, N_TEAMS))
+            seeds.append(stream_seeds(seed, PURPOSE_EPISODES, step, teams))
         if self._has_logging():
             members, logging_seed = self.logging_draws(step - 1)
-            move_members.append(members[None, :N_ROVERS])
-            target_members.append(members[None, N_ROVERS:])
+            move_members.append(members[None, :rovers])
+            target_members.append(members[None, rovers:])
             seeds.append(logging_seed)
         move_populations = self.cem_state.move_policies
         target_populations = self.cem_state.target_policies
@@ -157,8 +159,8 @@ class Run:
             move_extra, target_extra = self._evaluation_policies()
             move_populations = np.concatenate([move_populations, move_extra], axis=1)
             target_populations = np.concatenate([target_populations, target_extra], axis=1)
-            extra = POPULATION_SIZE + np.arange(self.config.evaluation_episodes)
-            team = np.repeat(extra[:, None], N_ROVERS, axis=1)
+            extra = self.parameters.cem.population + np.arange(self.config.evaluation_episodes)
+            team = np.repeat(extra[:, None], rovers, axis=1)
             move_members.insert(0, team)
             target_members.insert(0, team)
             seeds.insert(0, stream_seeds(seed, PURPOSE_EVALUATION, step, len(extra)))
@@ -176,7 +178,7 @@ class Run:
         """(int64[8] population members: 4 move then 4 target, uint64[1] episode seed) of the
         logging episode of ``generation``: a pure function of (seed, generation)."""
         logging = generator(self.config.seed, PURPOSE_LOGGING_TEAM, generation)
-        members = logging.integers(0, POPULATION_SIZE, size=2 * N_ROVERS)
+        members = logging.integers(0, self.parameters.cem.population, size=2 * self._rovers)
         return members, logging.integers(0, 2**64, size=1, dtype=np.uint64)
 
     def logging_team(self) -> tuple[np.ndarray, np.ndarray, int]:
@@ -184,9 +186,10 @@ class Run:
         :meth:`apply`: (float32[4, 80, 5] move policies, float32[4, 80, 4] target policies,
         episode seed), exactly as the batch carries them; enough to replay it (replay.py)."""
         members, seed = self.logging_draws(self.step - 1)
-        rovers = np.arange(N_ROVERS)
-        move = self.cem_state.move_policies[rovers, members[:N_ROVERS]].astype(np.float32)
-        target = self.cem_state.target_policies[rovers, members[N_ROVERS:]].astype(np.float32)
+        count = self._rovers
+        rovers = np.arange(count)
+        move = self.cem_state.move_policies[rovers, members[:count]].astype(np.float32)
+        target = self.cem_state.target_policies[rovers, members[count:]].astype(np.float32)
         return move, target, int(seed[0])
 
     def _shuffle_orders(self, generation: int) -> tuple[np.ndarray, np.ndarray]:
@@ -198,8 +201,9 @@ class Run:
         if cached is not None and cached[0] == generation:
             return cached[1], cached[2]
         shuffle = generator(self.config.seed, PURPOSE_SHUFFLE, generation)
-        orders = np.stack([shuffle.permutation(POPULATION_SIZE) for _ in range(2 * N_ROVERS)])
-        self._orders = (generation, orders[:N_ROVERS], orders[N_ROVERS:])
+        population, rovers = self.parameters.cem.population, self._rovers
+        orders = np.stack([shuffle.permutation(population) for _ in range(2 * rovers)])
+        self._orders = (generation, orders[:rovers], orders[rovers:])
         return self._orders[1], self._orders[2]
 
     def _has_evaluation(self) -> bool:
@@ -209,17 +213,18 @@ class Run:
         """Fresh samples of the final distributions: float64[4, N, 80, 5] and [4, N, 80, 4];
         evaluation team k is sample k of every population."""
         count = self.config.evaluation_episodes
-        seeds = stream_seeds(self.config.seed, PURPOSE_EVALUATION_POLICIES, self.step, 2 * N_ROVERS)
-        move = np.empty((N_ROVERS, count, N_OBS, N_MOVES))
-        target = np.empty((N_ROVERS, count, N_OBS, N_TARGET_TYPES))
-        for rover in range(N_ROVERS):
+        rovers, obs = self._rovers, self.domain.observations
+        seeds = stream_seeds(self.config.seed, PURPOSE_EVALUATION_POLICIES, self.step, 2 * rovers)
+        move = np.empty((rovers, count, obs, N_MOVES))
+        target = np.empty((rovers, count, obs, self.domain.target_types))
+        for rover in range(rovers):
             sample_into(self.cem_state.move_alpha[rover], seeds[rover], move[rover])
-            sample_into(self.cem_state.target_alpha[rover], seeds[N_ROVERS + rover], target[rover])
+            sample_into(self.cem_state.target_alpha[rover], seeds[rovers + rover], target[rover])
         return move, target
 
     def expected_episodes(self) -> int:
         return (
-            (N_TEAMS if self._has_training() else 0)
+            (self._teams if self._has_training() else 0)
             + (self.config.evaluation_episodes if self._has_evaluation() else 0)
             + (1 if self._has_logging() else 0)
         )
@@ -258,7 +263,7 @@ class Run:
             if timer is not None:
                 timer("logged")
         if self._has_training():
-            self._train(trajectories.select(slice(0, N_TEAMS)), started, split, timer)
+            self._train(trajectories.select(slice(0, self._teams)), started, split, timer)
         self.step += 1
         return record
 
@@ -297,7 +302,8 @@ class Run:
         move_fitness, target_fitness = self.critic.train_and_score(training, generation, split)
         if timer is not None:
             timer("criticised")
-        sampling = stream_seeds(self.config.seed, PURPOSE_CEM_SAMPLING, generation, 2 * N_ROVERS)
+        rovers = self._rovers
+        sampling = stream_seeds(self.config.seed, PURPOSE_CEM_SAMPLING, generation, 2 * rovers)
         if timer is not None:
             timer("cem")
         self.cem_state = cem.update(
@@ -306,9 +312,10 @@ class Run:
             target_fitness,
             move_order,
             target_order,
-            sampling[:N_ROVERS],
-            sampling[N_ROVERS:],
+            sampling[:rovers],
+            sampling[rovers:],
             split,
+            self.parameters.cem,
         )
         if timer is not None:
             timer("evolved")
