@@ -48,7 +48,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from bfc.common.constants import N_MOVES, N_OBS, N_ROVERS
+from bfc.common.constants import N_MOVES, N_OBS, N_ROVERS, N_TARGET_TYPES
 from bfc.coordinator.critics.returns import (
     forward_lambda_returns_columns,
     reverse_lambda_returns_columns,
@@ -78,27 +78,20 @@ TRAJWISE = 4
 # keys uint64[T, C] index records float64[N, 4]; "counted" means team_keys set their COUNT.
 
 
-@numba.njit(cache=True, nogil=True)
-def team_keys(
+@numba.njit(cache=True, inline="always")
+def _fill_team_keys(
     obs: np.ndarray,
     moves: np.ndarray,
     targets: np.ndarray,
     keys: np.ndarray,
     records: np.ndarray,
     count: bool,
+    rovers: int,
     n_obs: int,
     n_target_types: int,
 ) -> None:
-    """Flat keys of one team's trajectories into ``records``; with ``count``, their counts.
-
-    obs, moves, targets uint8[4, T] (one episode). keys uint64[T, 8] or [T, 12]: column i < 4 is
-    i * 400 + obs * 5 + move, column 4 + i is (4 + i) * 400 + obs * 4 + target, and if present
-    column 8 + i is U_OFFSET + i * 80 + obs. Keys are unsigned because numba then skips the
-    negative-index wraparound on every table access (measured: about 20 % of the run time).
-    With ``count``, records[x, COUNT] += 1 per occurrence of x: COUNT is zero between teams
-    (:func:`team_fitness` clears it), so it ends as the key's occurrences in its trajectory.
-    """
-    rovers, steps = obs.shape
+    """:func:`team_keys` with the sizes as arguments (constants at its first call site)."""
+    steps = obs.shape[1]
     critics = 2 * rovers
     q_keys = n_obs * N_MOVES
     u_offset = critics * q_keys
@@ -120,6 +113,37 @@ def team_keys(
                 keys[t, critics + i] = u_key
                 if count:
                     records[u_key, COUNT] += 1.0
+
+
+@numba.njit(cache=True, nogil=True)
+def team_keys(
+    obs: np.ndarray,
+    moves: np.ndarray,
+    targets: np.ndarray,
+    keys: np.ndarray,
+    records: np.ndarray,
+    count: bool,
+    n_obs: int,
+    n_target_types: int,
+) -> None:
+    """Flat keys of one team's trajectories into ``records``; with ``count``, their counts.
+
+    obs, moves, targets uint8[4, T] (one episode). keys uint64[T, 8] or [T, 12]: column i < 4 is
+    i * 400 + obs * 5 + move, column 4 + i is (4 + i) * 400 + obs * 4 + target, and if present
+    column 8 + i is U_OFFSET + i * 80 + obs. Keys are unsigned because numba then skips the
+    negative-index wraparound on every table access (measured: about 20 % of the run time).
+    With ``count``, records[x, COUNT] += 1 per occurrence of x: COUNT is zero between teams
+    (:func:`team_fitness` clears it), so it ends as the key's occurrences in its trajectory.
+    """
+    rovers = obs.shape[0]
+    # SPEC's sizes as constants, so that the rover loop unrolls as it did before sizes were
+    # parameters; any other sizes take the same code with variable bounds.
+    if rovers == N_ROVERS and n_obs == N_OBS and n_target_types == N_TARGET_TYPES:
+        _fill_team_keys(
+            obs, moves, targets, keys, records, count, N_ROVERS, N_OBS, N_TARGET_TYPES
+        )
+    else:
+        _fill_team_keys(obs, moves, targets, keys, records, count, rovers, n_obs, n_target_types)
 
 
 @numba.njit(cache=True, inline="always")
@@ -355,17 +379,10 @@ def trajwise_update(
                 records[key, VARIANCE] = chained
 
 
-@numba.njit(cache=True, nogil=True)
-def team_fitness(
-    keys: np.ndarray, records: np.ndarray, clear_counts: bool, out: np.ndarray
-) -> None:
-    """out[c] = F of critic c = (1/T) sum_t C(x_t): C = Q, or Q + U with its rover's U.
-
-    keys uint64[T, 8] (C = Q) or [T, 12] (C = Q + U, from team_keys); out float64[8]. With
-    ``clear_counts``, zero records[x, COUNT] of every key, ready for the next team.
-    """
+@numba.njit(cache=True, inline="always")
+def _sum_team_fitness(keys: np.ndarray, records: np.ndarray, critics: int, out: np.ndarray) -> None:
+    """out[c] = (1/T) sum_t C(x_t) for the first ``critics`` columns (see team_fitness)."""
     steps, columns = keys.shape
-    critics = out.shape[0]
     rovers = critics // 2
     for c in range(critics):
         out[c] = 0.0
@@ -379,7 +396,25 @@ def team_fitness(
                 out[c] += records[keys[t, c], VALUE]
     for c in range(critics):
         out[c] /= steps
+
+
+@numba.njit(cache=True, nogil=True)
+def team_fitness(
+    keys: np.ndarray, records: np.ndarray, clear_counts: bool, out: np.ndarray
+) -> None:
+    """out[c] = F of critic c = (1/T) sum_t C(x_t): C = Q, or Q + U with its rover's U.
+
+    keys uint64[T, 8] (C = Q) or [T, 12] (C = Q + U, from team_keys); out float64[8] (2R in
+    general). With ``clear_counts``, zero records[x, COUNT] of every key, ready for the next
+    team.
+    """
+    # SPEC's 8 critics as a constant (the loops unroll), else the same code with variable bounds.
+    if out.shape[0] == N_CRITICS:
+        _sum_team_fitness(keys, records, N_CRITICS, out)
+    else:
+        _sum_team_fitness(keys, records, out.shape[0], out)
     if clear_counts:
+        steps, columns = keys.shape
         for t in range(steps):
             for c in range(columns):
                 records[keys[t, c], COUNT] = 0.0
