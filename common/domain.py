@@ -203,6 +203,8 @@ def captures_of_step(
     poi_col: np.ndarray,
     seed: np.uint64,
     step: int,
+    n_rovers: int,
+    n_pois: int,
     coupling: int,
     grid_cols: int,
     cells: int,
@@ -217,15 +219,15 @@ def captures_of_step(
     this step. The sizes are compile-time constants at the kernel's call site.
     """
     reward = 0
-    for slot in range(poi_row.shape[0]):
+    for slot in range(n_pois):
         row = poi_row[slot]
         col = poi_col[slot]
         present = 0
-        for rover in range(rover_row.shape[0]):
+        for rover in range(n_rovers):
             present += (rover_row[rover] == row) & (rover_col[rover] == col)
         if present >= coupling:
             reward += 1
-            index = poi_row.shape[0] + step * draws_per_step + respawn_first_draw + slot
+            index = n_pois + step * draws_per_step + respawn_first_draw + slot
             cell = int(_draw(seed, index) * cells)
             poi_row[slot] = cell // grid_cols
             poi_col[slot] = cell % grid_cols
@@ -243,8 +245,8 @@ def resolve_captures(
 ) -> int:
     """:func:`captures_of_step` of the default domain (int64[4] rovers and POIs)."""
     return captures_of_step(
-        rover_row, rover_col, poi_row, poi_col, seed, step, ROVERS_PER_CAPTURE, GRID_COLS,
-        N_CELLS, _DRAW_RESPAWN, DRAWS_PER_STEP,
+        rover_row, rover_col, poi_row, poi_col, seed, step, N_ROVERS, N_POIS,
+        ROVERS_PER_CAPTURE, GRID_COLS, N_CELLS, _DRAW_RESPAWN, DRAWS_PER_STEP,
     )
 
 
@@ -256,11 +258,13 @@ def rollout_kernel(domain: DomainParameters) -> numba.core.registry.CPUDispatche
     is the code it always was. numba's on-disk cache keys a closure on its free variables'
     values, so every configuration compiles once per cache folder.
     """
-    return _rollout_kernel_for(domain.validate())
+    return _rollout_kernel_for(domain)
 
 
 @functools.cache
 def _rollout_kernel_for(domain: DomainParameters) -> numba.core.registry.CPUDispatcher:
+    # Validated once per domain: an invalid one raises here and never enters the cache.
+    domain.validate()
     n_rovers = domain.rovers
     n_pois = domain.pois
     n_steps = domain.steps
@@ -408,8 +412,8 @@ def _rollout_kernel_for(domain: DomainParameters) -> numba.core.registry.CPUDisp
                     rover_col[rover] += MOVE_COL_DELTA[move]
 
                 rewards_out[episode, step] = captures_of_step(
-                    rover_row, rover_col, poi_row, poi_col, seed, step, coupling, grid_cols,
-                    cells, respawn_first_draw, draws_per_step,
+                    rover_row, rover_col, poi_row, poi_col, seed, step, n_rovers, n_pois,
+                    coupling, grid_cols, cells, respawn_first_draw, draws_per_step,
                 )
 
     return _rollout_kernel

@@ -218,13 +218,16 @@ def _update_kind(
     """
     n_rovers, _, n_obs, n_actions = policies.shape
     mean_log = np.empty((n_rovers, n_obs, n_actions))
-    # Every member is ranked; the first n_elites are the elites, the first n_survivors kept.
-    members = np.empty((n_rovers, policies.shape[1]), dtype=np.int64)
+    # The members of the best n_elites teams, and of the best n_survivors (either may be more).
+    members = np.empty((n_rovers, n_elites), dtype=np.int64)
+    kept = np.empty((n_rovers, n_survivors), dtype=np.int64)
     for rover in range(n_rovers):
         ranking = rank_teams(fitness[:, rover])
-        for rank in range(max(n_elites, n_survivors)):
+        for rank in range(n_elites):
             members[rover, rank] = order[rover, ranking[rank]]
-        _elite_mean_log(policies[rover], members[rover, :n_elites], mean_log[rover])
+        for rank in range(n_survivors):
+            kept[rover, rank] = order[rover, ranking[rank]]
+        _elite_mean_log(policies[rover], members[rover], mean_log[rover])
     # The 4 populations' rows in one solve (its psi evaluations vectorise across rows).
     rows = n_rovers * n_obs
     alpha, residual, _, _ = solve_rows(
@@ -237,7 +240,7 @@ def _update_kind(
     alpha_new[:] = alpha.reshape(n_rovers, n_obs, n_actions)
     for rover in range(n_rovers):
         for rank in range(n_survivors):
-            policies_new[rover, rank] = policies[rover, members[rover, rank]]
+            policies_new[rover, rank] = policies[rover, kept[rover, rank]]
         sample_into(alpha_new[rover], seeds[rover], policies_new[rover, n_survivors:])
     return largest
 
