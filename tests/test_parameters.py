@@ -7,6 +7,7 @@ from dataclasses import asdict, replace
 import pytest
 
 from bfc.common import constants
+from bfc.common.errors import RunStateError
 from bfc.common.parameters import (
     CemParameters,
     CriticParameters,
@@ -117,3 +118,19 @@ def test_run_config_holds_hashable_parameters() -> None:
         RunConfig("no_critic", 1, 0, 10, parameters=Parameters(cem=CemParameters(elites=99)))
     with pytest.raises(TypeError):
         RunConfig("no_critic", 1, 0, 10, parameters=3)
+
+
+def test_a_checkpoint_written_before_the_parameters_existed_still_loads() -> None:
+    import msgpack
+
+    from bfc.coordinator.run import Run
+    from bfc.coordinator.store import checkpoint
+
+    config = RunConfig("stepwise", seed=1, sensing=0, generations=5)
+    body = msgpack.unpackb(checkpoint.dump(Run(1, config)), raw=False)
+    del body["config"]["parameters"]  # the form stored until the parameters came
+    assert checkpoint.load(1, config, msgpack.packb(body, use_bin_type=True)).step == 0
+    other = RunConfig("stepwise", seed=1, sensing=0, generations=5,
+                      parameters=Parameters(domain=DomainParameters(rovers=3, coupling=3)))
+    with pytest.raises(RunStateError, match="another config"):
+        checkpoint.load(1, other, msgpack.packb(body, use_bin_type=True))

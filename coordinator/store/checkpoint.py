@@ -63,7 +63,7 @@ def load(run_id: int, config: RunConfig, blob: bytes) -> Run:
         raise RunStateError(f"run {run_id}: checkpoint is damaged ({error})") from None
     if not isinstance(body, dict) or body.get("format") != CHECKPOINT_FORMAT:
         raise RunStateError(f"run {run_id}: unknown checkpoint format")
-    if body.get("config") != asdict(config):
+    if _config_of(body.get("config")) != config:
         raise RunStateError(f"run {run_id}: checkpoint belongs to another config")
     pending = body["pending"]
     if pending is not None:
@@ -81,6 +81,17 @@ def load(run_id: int, config: RunConfig, blob: bytes) -> Run:
         evaluation=None if evaluation is None else EvaluationRecord(**evaluation),
     )
     return Run.from_state(run_id, config, state)
+
+
+def _config_of(stored: object) -> RunConfig | None:
+    """The RunConfig a checkpoint was taken of. One written before the experiment's
+    parameters were part of the config has none: it is of the default parameters."""
+    if not isinstance(stored, dict):
+        return None
+    try:
+        return RunConfig(**stored)
+    except (TypeError, ValueError):
+        return None
 
 
 #: the golden ratio's fractional part: run ids times it spread evenly over [0, 1)
