@@ -5,6 +5,8 @@ from __future__ import annotations
 from bfc.common.errors import ConfigurationError
 
 _PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+#: where a coordinator listens, and a status query asks, unless told otherwise
+DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
 
 def validate_endpoint(endpoint: str) -> str:

@@ -19,14 +19,15 @@ whose code differs would return other trajectories, so it is refused at once.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 import msgpack
 import numpy as np
 
-from bfc.common.constants import N_MOVES, N_OBS, N_ROVERS, N_STEPS, N_TARGET_TYPES
+from bfc.common.constants import N_MOVES
 from bfc.common.errors import ProtocolError
+from bfc.common.parameters import DEFAULT_DOMAIN, DomainParameters
 from bfc.common.trajectories import Trajectories
 
 PROTOCOL_VERSION = 2
@@ -153,10 +154,11 @@ def _integer(body: dict[str, Any], name: str, low: int, high: int) -> int:
 
 @dataclass(frozen=True)
 class Batch:
-    """One rollout task: E episodes of teams drawn from one run's populations.
+    """One rollout task: E episodes of teams drawn from one run's populations, in the run's
+    domain (R rovers, O observations, T target types: 4, 80 and 4 by default).
 
-    move_populations float32[4, P, 80, 5]; target_populations float32[4, P, 80, 4];
-    move_members, target_members int64[E, 4] (indices < P); seeds uint64[E].
+    move_populations float32[R, P, O, 5]; target_populations float32[R, P, O, T];
+    move_members, target_members int64[E, R] (indices < P); seeds uint64[E].
     """
 
     batch_id: str
@@ -166,6 +168,7 @@ class Batch:
     move_members: np.ndarray
     target_members: np.ndarray
     seeds: np.ndarray
+    domain: DomainParameters = DEFAULT_DOMAIN
 
 
 def encode_batch(experiment: str, batch: Batch, lease: str) -> bytes:
@@ -176,6 +179,7 @@ def encode_batch(experiment: str, batch: Batch, lease: str) -> bytes:
         lease=lease,
         batch_id=batch.batch_id,
         sensing=batch.sensing,
+        domain=asdict(batch.domain),
         move_populations=encode_array(batch.move_populations),
         target_populations=encode_array(batch.target_populations),
         move_members=encode_array(batch.move_members),
@@ -211,12 +215,30 @@ def decode_lease_token(body: dict[str, Any]) -> str:
     return value
 
 
+def decode_domain(body: dict[str, Any]) -> DomainParameters:
+    """A batch's domain; a batch without one is of the default domain."""
+    value = body.get("domain")
+    if value is None:
+        return DEFAULT_DOMAIN
+    if not isinstance(value, dict):
+        raise ProtocolError("field 'domain' is not a map")
+    known = {item.name for item in fields(DomainParameters)}
+    if set(value) != known:
+        raise ProtocolError(f"field 'domain' must have the fields {sorted(known)}")
+    try:
+        return DomainParameters(**value).validate()
+    except (TypeError, ValueError) as error:
+        raise ProtocolError(f"field 'domain': {error}") from None
+
+
 def decode_batch(body: dict[str, Any]) -> Batch:
+    domain = decode_domain(body)
+    rovers, observations = domain.rovers, domain.observations
     move_populations = decode_array(
         body.get("move_populations"),
         "move_populations",
         "float32",
-        (N_ROVERS, None, N_OBS, N_MOVES),
+        (rovers, None, observations, N_MOVES),
     )
     members = move_populations.shape[1]
     if not 0 < members <= MAX_MEMBERS:
@@ -225,17 +247,17 @@ def decode_batch(body: dict[str, Any]) -> Batch:
         body.get("target_populations"),
         "target_populations",
         "float32",
-        (N_ROVERS, members, N_OBS, N_TARGET_TYPES),
+        (rovers, members, observations, domain.target_types),
     )
     seeds = decode_array(body.get("seeds"), "seeds", "uint64", (None,))
     episodes = seeds.shape[0]
     if not 0 < episodes <= MAX_EPISODES_PER_BATCH:
         raise ProtocolError(f"batch has {episodes} episodes")
     move_members = decode_array(
-        body.get("move_members"), "move_members", "int64", (episodes, N_ROVERS)
+        body.get("move_members"), "move_members", "int64", (episodes, rovers)
     )
     target_members = decode_array(
-        body.get("target_members"), "target_members", "int64", (episodes, N_ROVERS)
+        body.get("target_members"), "target_members", "int64", (episodes, rovers)
     )
     for name, indices in (("move_members", move_members), ("target_members", target_members)):
         if indices.size and (indices.min() < 0 or indices.max() >= members):
@@ -254,6 +276,7 @@ def decode_batch(body: dict[str, Any]) -> Batch:
         move_members=move_members,
         target_members=target_members,
         seeds=seeds,
+        domain=domain,
     )
 
 
@@ -288,19 +311,21 @@ class Result:
     compute_seconds: float
 
 
-def decode_result(body: dict[str, Any], episodes: int) -> Result:
-    """Validate a result for a batch of ``episodes`` episodes (the caller knows the batch)."""
-    shape = (episodes, N_ROVERS, N_STEPS)
+def decode_result(body: dict[str, Any], episodes: int,
+                  domain: DomainParameters = DEFAULT_DOMAIN) -> Result:
+    """Validate a result for a batch of ``episodes`` episodes in ``domain`` (the caller knows
+    the batch)."""
+    shape = (episodes, domain.rovers, domain.steps)
     obs = decode_array(body.get("obs"), "obs", "uint8", shape)
     moves = decode_array(body.get("moves"), "moves", "uint8", shape)
     targets = decode_array(body.get("targets"), "targets", "uint8", shape)
-    rewards = decode_array(body.get("rewards"), "rewards", "uint8", (episodes, N_STEPS))
+    rewards = decode_array(body.get("rewards"), "rewards", "uint8", (episodes, domain.steps))
     try:
         # Writable copies (60 KB a batch): numba compiles a separate specialisation of every
         # critic kernel for read-only buffers, which would stall the coordinator on first use.
         trajectories = Trajectories(
             obs=obs.copy(), moves=moves.copy(), targets=targets.copy(), rewards=rewards.copy()
-        ).validate(steps=N_STEPS)
+        ).validate(steps=domain.steps, domain=domain)
     except ValueError as error:
         raise ProtocolError(str(error)) from None
     compute_seconds = body.get("compute_seconds")

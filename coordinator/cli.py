@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import logging
 import subprocess
 import sys
@@ -11,22 +10,23 @@ from typing import Annotated
 
 import typer
 
+from bfc.common import endpoints
 from bfc.common.constants import DEFAULT_GENERATIONS
-from bfc.common.domain import SENSING_MODES, sensing_code
+from bfc.common.domain import SENSING_MODES
 from bfc.common.endpoints import validate_endpoint
 from bfc.common.errors import ConfigurationError
 from bfc.coordinator import serving
 from bfc.coordinator.critics import paper_variant_names, variant_names
 from bfc.coordinator.critics.registry import unknown_variant_message
-from bfc.coordinator.records import RunConfig
 from bfc.coordinator.serving import ServeSettings, exit_with
+from bfc.coordinator.status_command import status
 
 app = typer.Typer(
     help="Run the bootstrapped fitness critics experiment: coordinator with local workers.",
     no_args_is_help=True,
 )
 log = logging.getLogger("bfc.coordinator")
-DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+DEFAULT_LISTEN = endpoints.DEFAULT_LISTEN
 
 
 def code_version() -> str:
@@ -195,15 +195,16 @@ def _settings(
 
 @app.command()
 def start(
+    ctx: typer.Context,
     variant: Annotated[
-        list[str],
+        list[str] | None,
         typer.Option(
             help="Critic variant(s): a name, a comma-separated list, 'all' (the paper's 11 "
             "Table 1 rows) or 'extended' (those and the variants not in the paper: "
             + ", ".join(n for n in variant_names() if n not in paper_variant_names())
-            + "). Repeatable."
+            + "). Repeatable; or `variant` in --config."
         ),
-    ],
+    ] = None,
     runs: Annotated[
         int, typer.Option(min=1, help="Runs per variant, seeds SEED..SEED+RUNS-1.")
     ] = 1,
@@ -217,6 +218,21 @@ def start(
     evaluation_episodes: Annotated[
         int, typer.Option(min=0, help="Episodes of the final evaluation of each run (SPEC 5).")
     ] = 100,
+    config: Annotated[
+        Path | None,
+        typer.Option("--config", exists=True, dir_okay=False, help=(
+            "Experiment file (TOML): these options, every SPEC parameter ([domain], [cem], "
+            "[critic]), [service] and a [grid] to sweep; options given here win over it.")),
+    ] = None,
+    assignments: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="KEY=VALUE, e.g. cem.elites=10 or domain.coupling=3, on "
+                     "top of --config and the defaults. Repeatable."),
+    ] = None,
+    print_config: Annotated[
+        bool, typer.Option("--print-config", help="Print the full resolved configuration as "
+                           "TOML and exit."),
+    ] = False,
     workers: WorkersOption = None,
     worker_processes: WorkerProcessesOption = 0,
     listen: ListenOption = DEFAULT_LISTEN,
@@ -239,34 +255,64 @@ def start(
     `bfc-coordinator resume` continues). A run already completed in the database with the
     same configuration and seed is skipped (results are deterministic), an unfinished one is
     continued; --again runs them anew."""
-    variants = parse_variants(variant)
-    try:
-        sensing_value = sensing_code(sensing)
-    except ConfigurationError as error:
-        raise typer.BadParameter(str(error), param_hint="--sensing") from None
-    settings = _settings(
-        workers, worker_processes, listen, db, zenoh_config, deadline, checkpoint_seconds, quiet,
-        procs, apply_threads, max_active_runs, max_unsaved_rows, db_wait_seconds,
+    from bfc.coordinator.experiment_file import (
+        ExperimentFileError,
+        configs_of,
+        resolved,
+        to_toml,
     )
-    configs = [
-        RunConfig(
-            variant=name,
-            seed=seed + offset,
-            sensing=sensing_value,
-            generations=generations,
-            evaluation_episodes=evaluation_episodes,
-        )
-        for name in variants
-        for offset in range(runs)
-    ]
-    _setup_logging(quiet)
+
+    try:
+        settings, grid = resolved(config, assignments or [], _explicit_options(ctx))
+        configs = configs_of(settings, grid, parse_variants)
+    except ExperimentFileError as error:
+        typer.echo(f"error: {error}", err=True)
+        raise typer.Exit(2) from None
+    if print_config:
+        typer.echo(to_toml(settings, grid), nl=False)
+        raise typer.Exit(0)
+    service = {key[len("service."):]: value for key, value in settings.items()
+               if key.startswith("service.")}
+    db = Path(service["db"])
+    serve_settings = _settings(
+        service["workers"], service["worker_processes"], service["listen"], db,
+        None if service["zenoh_config"] is None else Path(service["zenoh_config"]),
+        float(service["deadline"]), float(service["checkpoint_seconds"]), service["quiet"],
+        service["procs"], service["apply_threads"], service["max_active_runs"],
+        max_unsaved_rows, db_wait_seconds,
+    )
+    _setup_logging(service["quiet"])
 
     def create(store, begin) -> list[int]:
         from bfc.coordinator.plan import plan_runs
 
-        return plan_runs(store, begin, configs, sensing, again, code_version(), quiet)
+        return plan_runs(store, begin, configs, service["again"], code_version(),
+                         service["quiet"])
 
-    exit_with(lambda: serving.serve_first(settings, create, code_version()))
+    exit_with(lambda: serving.serve_first(serve_settings, create, code_version()))
+
+
+#: start's options that an experiment file holds too, and their keys there
+_FILE_KEYS = {"variant": "variant", "runs": "runs", "seed": "seed",
+              "generations": "generations", "sensing": "sensing",
+              "evaluation_episodes": "evaluation_episodes", "workers": "service.workers",
+              "worker_processes": "service.worker_processes", "listen": "service.listen",
+              "db": "service.db", "zenoh_config": "service.zenoh_config",
+              "deadline": "service.deadline", "checkpoint_seconds": "service.checkpoint_seconds",
+              "procs": "service.procs", "apply_threads": "service.apply_threads",
+              "max_active_runs": "service.max_active_runs", "quiet": "service.quiet",
+              "again": "service.again"}
+
+
+def _explicit_options(ctx: typer.Context) -> dict:
+    """The options given on the command line, by their experiment-file keys."""
+    given = {}
+    for name, key in _FILE_KEYS.items():
+        source = ctx.get_parameter_source(name)  # (typer's click or click's own enum)
+        if getattr(source, "name", None) in ("COMMANDLINE", "ENVIRONMENT"):
+            value = ctx.params[name]
+            given[key] = str(value) if isinstance(value, Path) else value
+    return given
 
 
 @app.command()
@@ -332,77 +378,15 @@ def join(
 
 
 
-@app.command()
-def status(
-    connect: Annotated[str, typer.Option(help="Coordinator endpoint.")] = DEFAULT_LISTEN,
-    timeout: Annotated[float, typer.Option(min=0.1, help="Seconds to wait.")] = 3.0,
-    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
-    zenoh_config: Annotated[
-        Path | None,
-        typer.Option(exists=True, dir_okay=False,
-                     help="Zenoh config file (JSON5), such as a worker's with its TLS "
-                     "certificate or credentials; --connect is applied on top."),
-    ] = None,
-) -> None:
-    """Ask a running coordinator for its progress."""
-    from bfc.coordinator.service.transport import query_status
-
-    try:
-        validate_endpoint(connect)
-    except ConfigurationError as error:
-        raise typer.BadParameter(str(error), param_hint="--connect") from None
-    try:
-        answers = query_status(connect, timeout, zenoh_config)
-    except ConfigurationError as error:
-        typer.echo(f"error: {error}", err=True)
-        raise typer.Exit(1) from None
-    experiments = [_status_body(body) for body in answers]
-    if as_json:
-        typer.echo(json.dumps(experiments, indent=2))
-    for body in [] if as_json else experiments:
-        typer.echo(
-            f"experiment {body['experiment']}: {len(body['runs'])} run(s), "
-            f"{body['generations_done']}/{body['generations']} generations, "
-            f"{body['local_threads']} local and {body['workers']} remote worker(s)"
-        )
-        for member in body["members"]:
-            typer.echo(f"  coordinator process {member.get('id')}: runs "
-                       f"{', '.join(map(str, member.get('runs', []))) or '-'}, "
-                       f"{member.get('rate', 0.0):.0f} gen/s")
-        for run in body["runs"]:
-            typer.echo(f"  run {run['run_id']}: {run['variant'] or '?'} seed "
-                       f"{'?' if run['seed'] is None else run['seed']}, "
-                       f"{run['done']}/{run['generations']}")
-    if not experiments:
-        typer.echo(f"no coordinator answered at {connect}", err=True)
-        raise typer.Exit(1)
-
-
-def _status_body(body: dict) -> dict:
-    """A status answer as plain JSON; runs are [id, done, total(, variant, seed)]."""
-    runs = []
-    for entry in body.get("runs", []):
-        run_id, done, total = entry[:3]
-        variant_name, seed = (entry[3], entry[4]) if len(entry) >= 5 else (None, None)
-        runs.append({"run_id": run_id, "variant": variant_name, "seed": seed, "done": done,
-                     "generations": total})
-    return {
-        "experiment": body.get("exp"),
-        "workers": body.get("workers", 0),
-        "local_threads": body.get("local_threads", 0),
-        "generations_done": sum(run["done"] for run in runs),
-        "generations": sum(run["generations"] for run in runs),
-        "runs": runs,
-        "members": body.get("members", []),
-    }
-
-
 def _setup_logging(quiet: bool) -> None:
     logging.basicConfig(
         level=logging.WARNING if quiet else logging.INFO,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
         stream=sys.stderr,
     )
+
+
+app.command()(status)
 
 
 def main() -> None:

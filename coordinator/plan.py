@@ -15,9 +15,10 @@ import typer
 
 from bfc.coordinator.records import RunConfig
 from bfc.coordinator.serving import NothingToDo
+from bfc.coordinator.store.run_config import sensing_name
 
 
-def plan_runs(store, begin, configs: list[RunConfig], sensing: str, again: bool,
+def plan_runs(store, begin, configs: list[RunConfig], again: bool,
               code_version: str, quiet: bool) -> list[int]:
     """The ids of the runs to serve: the unfinished ones of the same configuration (marked
     running again), then new ones for the configurations never run."""
@@ -57,7 +58,8 @@ def plan_runs(store, begin, configs: list[RunConfig], sensing: str, again: bool,
                             f"{done[run_id]} generations stored)" for run_id in continued),
                 err=True,
             )
-    return continued + store.create_runs(((config, sensing) for config in fresh), code_version)
+    return continued + store.create_runs(
+        ((config, sensing_name(config.sensing)) for config in fresh), code_version)
 
 
 def plan_resume(store, begin, db: Path, retry_failed: bool, quiet: bool) -> list[int]:

@@ -216,13 +216,14 @@ class _WarmUpView:
         yield self.spinner
 
 
-def warm_up_with_status(variants: list[str], enabled: bool) -> None:
+def warm_up_with_status(variants: list[str], enabled: bool, domains: list | None = None
+                        ) -> None:
     """:func:`bfc.coordinator.run.warm_up` with a spinner, the variant count and the time."""
     from bfc.coordinator.run import warm_up
 
     console = Console(stderr=True)
     if not enabled:
-        warm_up(variants)
+        warm_up(variants, domains=domains)
         return
     view = _WarmUpView()
 
@@ -233,7 +234,7 @@ def warm_up_with_status(variants: list[str], enabled: bool) -> None:
 
     if console.is_terminal:
         with Live(view, console=console, refresh_per_second=8, transient=True):
-            warm_up(variants, on_variant)
+            warm_up(variants, on_variant, domains)
     else:
-        warm_up(variants, on_variant)
+        warm_up(variants, on_variant, domains)
     console.print(f"kernels ready in {time.monotonic() - view.started:.1f} s")

@@ -172,6 +172,7 @@ class Run:
             move_members=np.ascontiguousarray(np.concatenate(move_members), dtype=np.int64),
             target_members=np.ascontiguousarray(np.concatenate(target_members), dtype=np.int64),
             seeds=np.concatenate(seeds).astype(np.uint64),
+            domain=self.config.parameters.domain,
         )
 
     def logging_draws(self, generation: int) -> tuple[np.ndarray, np.ndarray]:
@@ -331,18 +332,27 @@ class Run:
         )
 
 
-def warm_up(variants: list[str], on_variant: Callable[[int, int, str], None] | None = None
-            ) -> None:
+def warm_up(variants: list[str], on_variant: Callable[[int, int, str], None] | None = None,
+            domains: list | None = None) -> None:
     """Compile (or load from numba's cache) every kernel the given variants use, by driving a
     one-generation throwaway run of each in-process, so the service loop never stalls on a
-    compile while workers wait (and batches pass their deadline). ``on_variant(index, count,
-    name)`` is called before each variant's (for a progress display)."""
+    compile while workers wait (and batches pass their deadline); and the rollout kernel of
+    each of ``domains`` (DomainParameters: one kernel per domain, common/domain.py).
+    ``on_variant(index, count, name)`` is called before each variant's (for a progress
+    display)."""
     from bfc.common.domain import rollout
     from bfc.common.interrupts import compiling
+    from bfc.common.parameters import Parameters
 
     names = list(dict.fromkeys(variants))
     with compiling():
         _warm_up(names, on_variant, rollout)
+        for domain in dict.fromkeys(domains or []):
+            config = RunConfig("no_critic", seed=0, sensing=0, generations=1,
+                               evaluation_episodes=0, parameters=Parameters(domain=domain))
+            batch = Run(0, config).next_batch()
+            rollout(batch.move_populations, batch.target_populations, batch.move_members,
+                    batch.target_members, batch.seeds, batch.sensing, domain=domain)
 
 
 def _warm_up(names: list[str], on_variant: Callable[[int, int, str], None] | None,

@@ -242,7 +242,8 @@ def _serve_runs(settings: ServeSettings, session, store, run_ids: list[int]) -> 
         # Local processes import and load their kernels while this one loads its own.
         workers.start()
         members.start()
-        warm_up_with_status(store.variants_of(run_ids), not settings.quiet)
+        warm_up_with_status(store.variants_of(run_ids), not settings.quiet,
+                            store.domains_of(run_ids))
         display = ProgressDisplay(
             run_ids, sum(source.total.values()), source.baseline, enabled=not settings.quiet,
             experiment_id=experiment_id, listen=settings.listen, db_path=settings.db,

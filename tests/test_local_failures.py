@@ -10,7 +10,7 @@ import pytest
 import zenoh
 
 from bfc.coordinator.records import RunConfig
-from bfc.coordinator.service import loop as service
+from bfc.coordinator.service import applying
 from bfc.coordinator.service import rollout_threads as local_rollout
 from bfc.coordinator.service.loop import Coordinator, ServiceOptions
 from bfc.coordinator.service.owner import Owner, OwnerSource
@@ -32,7 +32,7 @@ def _serve(db_path: Path, fail, local_threads: int = 2) -> bool:
 
     patch = pytest.MonkeyPatch()
     patch.setattr(local_rollout, "roll_out", flaky)  # the rollout threads' call
-    patch.setattr(service, "roll_out", flaky)  # an apply thread's own rollout
+    patch.setattr(applying, "roll_out", flaky)  # an apply thread's own rollout (chained)
     db = open_database(db_path)
     store = ResultsStore(db, "efailtest01")
     store.create_experiment("test", "test", "test")

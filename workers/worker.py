@@ -239,6 +239,7 @@ class Worker:
                 batch.target_members,
                 batch.seeds,
                 batch.sensing,
+                domain=batch.domain,
             )
             elapsed = time.perf_counter() - started
             payload = protocol.encode_result(

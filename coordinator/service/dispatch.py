@@ -296,7 +296,8 @@ class Dispatch:
                          "or unknown)")
                 return None
             run = self.scheduler.payload(batch_id).run
-            result = protocol.decode_result(body, run.expected_episodes())
+            result = protocol.decode_result(body, run.expected_episodes(),
+                                            run.config.parameters.domain)
         except ProtocolError as error:
             self._reject(query, "result", error)
             query.drop()

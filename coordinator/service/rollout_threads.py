@@ -56,6 +56,7 @@ def _roll_out_range(batch: Batch, first: int, stop: int) -> Trajectories:
         batch.seeds[first:stop],
         batch.sensing,
         check_values=False,  # made by this process's CEM: Dirichlet draws, finite, >= 0
+        domain=batch.domain,
     )
 
 

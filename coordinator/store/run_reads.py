@@ -56,6 +56,18 @@ class RunReads:
         return list(dict.fromkeys(row["variant"] for row in self.db.query(
             "select id, variant from runs order by id") if row["id"] in wanted))
 
+    def domains_of(self, run_ids: list[int]) -> list:
+        """The distinct domains (DomainParameters) of the runs, in id order."""
+        wanted = set(run_ids)
+        domains = {}
+        for row in self.db.query("select id, config from runs order by id"):
+            if row["id"] in wanted:
+                try:
+                    domains[config_from_json(row["config"]).parameters.domain] = None
+                except (TypeError, ValueError, BfcError):
+                    continue  # such a run fails, with its reason, when it is restored
+        return list(domains)
+
     def failed_run_ids(self) -> list[int]:
         """Every run whose status is failed, by id (``resume --retry-failed`` revives them)."""
         return [int(row["id"]) for row in self.db.query(

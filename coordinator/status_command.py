@@ -1,0 +1,76 @@
+"""``bfc-coordinator status``: ask a running coordinator for its progress (DESIGN 6)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from bfc.common.endpoints import DEFAULT_LISTEN, validate_endpoint
+from bfc.common.errors import ConfigurationError
+
+
+def status(
+    connect: Annotated[str, typer.Option(help="Coordinator endpoint.")] = DEFAULT_LISTEN,
+    timeout: Annotated[float, typer.Option(min=0.1, help="Seconds to wait.")] = 3.0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+    zenoh_config: Annotated[
+        Path | None,
+        typer.Option(exists=True, dir_okay=False,
+                     help="Zenoh config file (JSON5), such as a worker's with its TLS "
+                     "certificate or credentials; --connect is applied on top."),
+    ] = None,
+) -> None:
+    """Ask a running coordinator for its progress."""
+    from bfc.coordinator.service.transport import query_status
+
+    try:
+        validate_endpoint(connect)
+    except ConfigurationError as error:
+        raise typer.BadParameter(str(error), param_hint="--connect") from None
+    try:
+        answers = query_status(connect, timeout, zenoh_config)
+    except ConfigurationError as error:
+        typer.echo(f"error: {error}", err=True)
+        raise typer.Exit(1) from None
+    experiments = [_status_body(body) for body in answers]
+    if as_json:
+        typer.echo(json.dumps(experiments, indent=2))
+    for body in [] if as_json else experiments:
+        typer.echo(
+            f"experiment {body['experiment']}: {len(body['runs'])} run(s), "
+            f"{body['generations_done']}/{body['generations']} generations, "
+            f"{body['local_threads']} local and {body['workers']} remote worker(s)"
+        )
+        for member in body["members"]:
+            typer.echo(f"  coordinator process {member.get('id')}: runs "
+                       f"{', '.join(map(str, member.get('runs', []))) or '-'}, "
+                       f"{member.get('rate', 0.0):.0f} gen/s")
+        for run in body["runs"]:
+            typer.echo(f"  run {run['run_id']}: {run['variant'] or '?'} seed "
+                       f"{'?' if run['seed'] is None else run['seed']}, "
+                       f"{run['done']}/{run['generations']}")
+    if not experiments:
+        typer.echo(f"no coordinator answered at {connect}", err=True)
+        raise typer.Exit(1)
+
+
+def _status_body(body: dict) -> dict:
+    """A status answer as plain JSON; runs are [id, done, total(, variant, seed)]."""
+    runs = []
+    for entry in body.get("runs", []):
+        run_id, done, total = entry[:3]
+        variant_name, seed = (entry[3], entry[4]) if len(entry) >= 5 else (None, None)
+        runs.append({"run_id": run_id, "variant": variant_name, "seed": seed, "done": done,
+                     "generations": total})
+    return {
+        "experiment": body.get("exp"),
+        "workers": body.get("workers", 0),
+        "local_threads": body.get("local_threads", 0),
+        "generations_done": sum(run["done"] for run in runs),
+        "generations": sum(run["generations"] for run in runs),
+        "runs": runs,
+        "members": body.get("members", []),
+    }
