@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -41,6 +41,22 @@ def _one_format(as_json: bool, markdown: bool) -> None:
                                  param_hint="--json / --markdown")
 
 DbOption = Annotated[Path, typer.Option(help="Results database (SQLite).")]
+WhereOption = Annotated[
+    list[str] | None,
+    typer.Option("--where", metavar="KEY=VALUE",
+                 help="Only runs with this setting, e.g. domain.coupling=3 or "
+                      "sensing=corrected (repeatable; all must hold)."),
+]
+
+
+def _where(items: list[str] | None) -> dict[str, Any]:
+    """The --where filters, or a usage error (exit 2) naming the nearest valid key."""
+    from bfc.coordinator.results.grouping import parse_where
+
+    try:
+        return parse_where(items)
+    except ValueError as error:
+        raise typer.BadParameter(str(error), param_hint="--where") from None
 JsonOption = Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")]
 
 
@@ -122,14 +138,16 @@ def table(
     include_unfinished: Annotated[
         bool, typer.Option(help="Count runs that are not completed too.")
     ] = False,
+    where: WhereOption = None,
 ) -> None:
     """The paper's Table 1: converged score (mean ± 95 % t interval over distinct seeds), and,
     for runs of the paper's configuration, the paper's score and overlap (both ± 1.96 SE)."""
     from bfc.coordinator.results import table as results_table
 
     _one_format(as_json, markdown)
+    filters = _where(where)
     database = _open(db)
-    rows = results_table.table_rows(database, sensing, include_unfinished)
+    rows = results_table.table_rows(database, sensing, include_unfinished, filters)
     if as_json:
         typer.echo(json.dumps(rows, indent=2))
         return
@@ -137,12 +155,16 @@ def table(
         typer.echo(results_table.markdown(rows), nl=False)
         return
     if not rows:
-        typer.echo(f"no completed runs in {db} (try --include-unfinished)", err=True)
+        selection = " matching --where" if filters else ""
+        typer.echo(f"no completed runs{selection} in {db} (try --include-unfinished)",
+                   err=True)
         raise typer.Exit(1)
     paper_rows, extras = results_table.split_rows(rows)
+    common = rows[0]["common_parameters"]
+    shared = f", every run {common}" if common else ""
     if paper_rows:
-        view = Table(title=f"converged scores in {db} (mean over distinct seeds ± 95 % t "
-                           "interval; paper columns ± 1.96 SE, as the paper's)")
+        view = Table(title=f"converged scores in {db}{shared} (mean over distinct seeds ± 95 % "
+                           "t interval; paper columns ± 1.96 SE, as the paper's)")
         for column in ("variant", "paper row", "sensing", "generations", "runs", "converged",
                        "evaluation", "paper (1.96 SE)", "overlap (ours ± 1.96 SE)"):
             view.add_column(column, justify="right" if column in ("runs", "generations")
@@ -150,7 +172,7 @@ def table(
         for row in paper_rows:
             paper, overlap = results_table.paper_cells(row)
             view.add_row(
-                row["variant"],
+                row["label"],
                 row["paper_row"] or "-",
                 row["sensing"],
                 str(row["generations"]),
@@ -162,13 +184,13 @@ def table(
             )
         _console().print(view)
     if extras:
-        view = Table(title="not in the paper (± 95 % t interval)")
+        view = Table(title=f"not in the paper{shared} (± 95 % t interval)")
         for column in ("variant", "sensing", "generations", "runs", "converged", "evaluation"):
             view.add_column(column, justify="right" if column in ("runs", "generations")
                             else "left")
         for row in extras:
             view.add_row(
-                row["variant"],
+                row["label"],
                 row["sensing"],
                 str(row["generations"]),
                 str(row["runs"]),

@@ -6,12 +6,15 @@ deterministic result, counted once: the latest run), with a 95 % t interval (sta
 second score is the final evaluation: each run's mean G over teams sampled from its final
 distributions, summarised over runs the same way.
 
-Rows are grouped by (variant, sensing, generations). The paper's rows come first, in Table 1
-order; the variants that are not paper rows (``in_paper`` False: ``trajwise_kalman``, or names
-from other versions) follow in a table of their own, with no paper figures. The paper's figure,
-and whether our interval overlaps it, are shown only for rows whose configuration is the
-paper's (6000 generations, published sensing); that comparison uses 1.96 SE on our side too,
-as the paper's intervals were made.
+Rows are grouped by variant and by every setting that differs among the selected runs
+(sensing, generations, experiment parameters; grouping.py), and labelled by the parameters that
+differ (``bidi_ens_td_lambda coupling=3``; sensing and generations have columns of their own).
+The paper's rows come first, in Table 1 order; the variants that are not paper rows
+(``in_paper`` False: ``trajwise_kalman``, or names from other versions) follow in a table of
+their own, with no paper figures. The paper's figure, and whether our interval overlaps it, are
+shown only for rows whose configuration is the paper's (default parameters, 6000 generations,
+published sensing); that comparison uses 1.96 SE on our side too, as the paper's intervals were
+made.
 """
 
 from __future__ import annotations
@@ -19,7 +22,14 @@ from __future__ import annotations
 from typing import Any
 
 from bfc.common.constants import DEFAULT_GENERATIONS
-from bfc.coordinator.critics import VARIANTS, table_rank
+from bfc.common.parameters import DEFAULT_PARAMETERS, Parameters
+from bfc.coordinator.critics import VARIANTS
+from bfc.coordinator.results.grouping import (
+    RUN_KEYS,
+    common_non_default,
+    group_runs,
+    selected_runs,
+)
 from bfc.coordinator.results.stats import t_interval, z_interval
 from bfc.coordinator.store.queries import ResultsReader
 
@@ -41,30 +51,35 @@ def distinct_seeds(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [latest[seed] for seed in sorted(latest)]
 
 
-def is_paper_configuration(generations: int, sensing: str) -> bool:
-    return generations == PAPER_GENERATIONS and sensing == PAPER_SENSING
+def is_paper_configuration(
+    generations: int, sensing: str,
+    parameters: Parameters | dict[str, dict[str, Any]] | None = None,
+) -> bool:
+    """6000 generations, published sensing and the default parameters (None: the default,
+    as for a run stored before the parameters were part of its config)."""
+    if isinstance(parameters, Parameters):
+        parameters = parameters.to_dict()
+    return (generations == PAPER_GENERATIONS and sensing == PAPER_SENSING
+            and (parameters is None or parameters == DEFAULT_PARAMETERS.to_dict()))
 
 
 def table_rows(
-    db: ResultsReader, sensing: str | None = None, include_unfinished: bool = False
+    db: ResultsReader, sensing: str | None = None, include_unfinished: bool = False,
+    where: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
-    """One dict per (variant, sensing, generations) that has runs: Table 1 order, then the
-    extras."""
-    summaries = [
-        row
-        for row in db.run_summaries()
-        if (include_unfinished or row["status"] == "completed")
-        and (sensing is None or row["sensing"] == sensing)
-    ]
+    """One dict per group of runs (variant and the settings that differ, see grouping.py) that
+    has runs: Table 1 order, then the extras. ``where``: only runs of these settings."""
+    summaries = selected_runs(
+        db, where,
+        lambda row: (include_unfinished or row["status"] == "completed")
+        and (sensing is None or row["sensing"] == sensing),
+    )
     evaluations = db.evaluation_means()
-    groups: dict[tuple[str, str, int], list[dict[str, Any]]] = {}
-    for row in summaries:
-        key = (row["variant"], row["sensing"], row["generations_planned"])
-        groups.setdefault(key, []).append(row)
+    common = common_non_default(summaries)
     rows = []
-    for (variant, sensing_name, planned), all_runs in sorted(
-        groups.items(), key=lambda item: (table_rank(item[0][0]), item[0])
-    ):
+    for group in group_runs(summaries, unlabelled=RUN_KEYS):
+        variant, all_runs = group.variant, group.runs
+        sensing_name, planned = group.settings["sensing"], group.settings["generations"]
         runs = distinct_seeds(all_runs)
         scores = [run["converged_score"] for run in runs if run["converged_score"] is not None]
         evaluated = [evaluations[run["run_id"]] for run in runs if run["run_id"] in evaluations]
@@ -73,13 +88,14 @@ def table_rows(
         evaluation_mean, evaluation_t = t_interval(evaluated)
         spec = VARIANTS.get(variant)
         paper_row = spec.paper_row if spec is not None else None
-        comparable = is_paper_configuration(planned, sensing_name)
+        comparable = is_paper_configuration(planned, sensing_name, group.parameters)
         paper_mean, paper_ci95 = None, None
         if comparable and spec is not None and spec.paper_score is not None:
             paper_mean, paper_ci95 = spec.paper_score
         rows.append(
             {
                 "variant": variant,
+                "label": group.label,
                 "in_paper": paper_row is not None,
                 "paper_row": paper_row,
                 "sensing": sensing_name,
@@ -98,6 +114,8 @@ def table_rows(
                 "paper_mean": paper_mean,
                 "paper_ci95": paper_ci95,
                 "agrees_with_paper": _overlap(converged_mean, converged_z, paper_mean, paper_ci95),
+                "parameters": group.parameters,
+                "common_parameters": common,
             }
         )
     return rows
@@ -149,7 +167,7 @@ def markdown(rows: list[dict[str, Any]]) -> str:
     for row in papers:
         paper, overlap = paper_cells(row)
         lines.append(
-            f"| `{row['variant']}` | {row['paper_row'] or '-'} | {row['sensing']} "
+            f"| `{row['label']}` | {row['paper_row'] or '-'} | {row['sensing']} "
             f"| {row['generations']} | {row['runs']} "
             f"| {format_interval(row['converged_mean'], row['converged_ci95'])} "
             f"| {format_interval(row['evaluation_mean'], row['evaluation_ci95'])} "
@@ -166,7 +184,7 @@ def markdown(rows: list[dict[str, Any]]) -> str:
         ]
         for row in extras:
             lines.append(
-                f"| `{row['variant']}` | {row['sensing']} | {row['generations']} | {row['runs']} "
+                f"| `{row['label']}` | {row['sensing']} | {row['generations']} | {row['runs']} "
                 f"| {format_interval(row['converged_mean'], row['converged_ci95'])} "
                 f"| {format_interval(row['evaluation_mean'], row['evaluation_ci95'])} |"
             )

@@ -96,6 +96,10 @@ class ResultsReader:
         return {row["run_id"]: row["mean_return"]
                 for row in self.db.query("select run_id, mean_return from evaluations")}
 
+    def run_configs(self) -> dict[int, str]:
+        """run id -> its stored config (JSON text)."""
+        return {row["id"]: row["config"] for row in self.db.query("select id, config from runs")}
+
     def completed_groups(self) -> list[tuple[str, str]]:
         """The distinct (variant, sensing) pairs of completed runs."""
         return [(row["variant"], row["sensing"]) for row in self.db.query(
@@ -107,6 +111,11 @@ class ResultsReader:
         runs = [row["id"] for row in self.db.query(
             "select id from runs where variant = ? and sensing = ? and status = 'completed' "
             "order by id", [variant, sensing])]
+        return self.runs_score_matrix(runs)
+
+    def runs_score_matrix(self, runs: list[int]) -> np.ndarray:
+        """float64[runs, generations] of the logged scores of the given runs, in that order,
+        NaN where missing."""
         if not runs:
             return np.zeros((0, 0))
         marks = ",".join("?" * len(runs))
