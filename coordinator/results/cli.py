@@ -218,6 +218,7 @@ def compare(
     include_unfinished: Annotated[
         bool, typer.Option(help="Count runs that are not completed too.")
     ] = False,
+    where: WhereOption = None,
 ) -> None:
     """Paired differences of converged scores, seed by seed: one variant against another, or
     every variant against the same variant in --baseline-db (mean ± 95 % t interval of the
@@ -233,11 +234,12 @@ def compare(
         )
     if baseline_variant is not None and variant is None:
         raise typer.BadParameter("--baseline-variant needs --variant", param_hint="--variant")
+    filters = _where(where)
     database = _open(db)
     baseline = _open(baseline_db) if baseline_db is not None else None
     try:
         rows = results_compare.compare_rows(
-            database, baseline, variant, baseline_variant, include_unfinished
+            database, baseline, variant, baseline_variant, include_unfinished, filters
         )
     except BfcError as error:
         typer.echo(f"error: {error}", err=True)
@@ -259,8 +261,8 @@ def compare(
         view.add_column(column, justify="left" if column in ("variant", "baseline") else "right")
     for row in rows:
         view.add_row(
-            f"{row['variant']} ({', '.join(row['sensing'])})",
-            f"{row['baseline_variant']} ({', '.join(row['baseline_sensing'])})",
+            f"{row['label']} ({', '.join(row['sensing'])})",
+            f"{row['baseline_label']} ({', '.join(row['baseline_sensing'])})",
             str(row["pairs"]),
             f"{row['mean']:.2f}",
             f"{row['baseline_mean']:.2f}",
@@ -285,6 +287,7 @@ def curves(
     paper: Annotated[
         bool, typer.Option(help="Mark the paper's converged scores at the final generation.")
     ] = False,
+    where: WhereOption = None,
 ) -> None:
     """Learning curves of the completed runs: mean over runs, smoothed, 95 % t band."""
     from bfc.coordinator.results.curves import figure_format, plot_curves
@@ -293,15 +296,18 @@ def curves(
         figure_format(out)
     except ValueError as error:
         raise typer.BadParameter(str(error), param_hint="--out") from None
+    filters = _where(where)
     chosen = None
     if variant:
         from bfc.coordinator.cli import parse_variants
 
         chosen = parse_variants(variant)
     database = _open(db)
-    labels = plot_curves(database, out, window, title, chosen, paper)
+    labels = plot_curves(database, out, window, title, chosen, paper, filters)
     if not labels:
-        typer.echo(f"no completed runs{' of those variants' if chosen else ''} in {db}; "
+        selection = (" of those variants" if chosen else "") + (
+            " matching --where" if filters else "")
+        typer.echo(f"no completed runs{selection} in {db}; "
                    f"nothing to plot, {out} not written", err=True)
         raise typer.Exit(1)
     typer.echo(f"wrote {out} ({len(labels)} curves)")

@@ -7,6 +7,11 @@ scores (the mean logged score over a run's last 250 generations, SPEC 5). The co
 the mean difference with a 95 % t interval over the pairs (stats.py), how many pairs went each
 way, and two-sided p-values of a paired t test and a Wilcoxon signed-rank test. Seeds present
 on one side only are left out and counted.
+
+With runs of several experiment parameters, a run is paired only with a run of the same
+parameters (and seed): each group of the first side (variant and the parameters, grouping.py)
+with the baseline's group of the same parameters, labelled by the parameters that differ among
+the runs of both sides (``bidi_ens_td_lambda coupling=3``). ``where`` selects runs on both sides.
 """
 
 from __future__ import annotations
@@ -14,7 +19,14 @@ from __future__ import annotations
 from typing import Any
 
 from bfc.common.errors import BfcError
-from bfc.coordinator.critics import table_rank
+from bfc.coordinator.results.grouping import (
+    PARAMETER_KEYS,
+    RunGroup,
+    differing_keys,
+    group_runs,
+    make_label,
+    selected_runs,
+)
 from bfc.coordinator.results.stats import format_p, mean_and_se, paired_tests, t_interval
 from bfc.coordinator.results.table import format_interval
 from bfc.coordinator.store.queries import ResultsReader
@@ -24,24 +36,32 @@ class AmbiguousRunsError(BfcError):
     """A (variant, seed) has several runs on one side, so pairing by seed is not defined."""
 
 
-def _scores_by_variant(
-    db: ResultsReader, include_unfinished: bool, side: str
-) -> dict[str, dict[int, tuple[float, str]]]:
-    """variant -> seed -> (converged score, sensing) of the runs that have a score."""
-    found: dict[str, dict[int, tuple[float, str]]] = {}
-    for row in db.run_summaries():
-        if row["converged_score"] is None:
-            continue
-        if not include_unfinished and row["status"] != "completed":
-            continue
-        seeds = found.setdefault(row["variant"], {})
-        if row["seed"] in seeds:
-            raise AmbiguousRunsError(
-                f"the {side} has more than one run of {row['variant']} with seed {row['seed']}; "
-                "pairing by seed needs one run per (variant, seed): compare separate databases"
-            )
-        seeds[row["seed"]] = (row["converged_score"], row["sensing"])
+def _runs(db: ResultsReader, include_unfinished: bool, where: dict[str, Any] | None
+          ) -> list[dict[str, Any]]:
+    """The runs that have a score (and are completed, unless ``include_unfinished``)."""
+    return selected_runs(db, where, lambda row: row["converged_score"] is not None
+                         and (include_unfinished or row["status"] == "completed"))
+
+
+def _scores_by_group(groups: list[RunGroup], side: str
+                     ) -> dict[tuple[str, tuple[Any, ...]], dict[int, tuple[float, str]]]:
+    """(variant, parameter values) -> seed -> (converged score, sensing)."""
+    found: dict[tuple[str, tuple[Any, ...]], dict[int, tuple[float, str]]] = {}
+    for group in groups:
+        seeds = found.setdefault(_identity(group.variant, group), {})
+        for row in group.runs:
+            if row["seed"] in seeds:
+                raise AmbiguousRunsError(
+                    f"the {side} has more than one run of {group.label} with seed "
+                    f"{row['seed']}; pairing by seed needs one run per (variant, parameters, "
+                    "seed): compare separate databases, or select with --where"
+                )
+            seeds[row["seed"]] = (row["converged_score"], row["sensing"])
     return found
+
+
+def _identity(variant: str, group: RunGroup) -> tuple[str, tuple[Any, ...]]:
+    return variant, tuple(group.settings[key] for key in PARAMETER_KEYS)
 
 
 def compare_rows(
@@ -50,30 +70,33 @@ def compare_rows(
     variant: str | None = None,
     baseline_variant: str | None = None,
     include_unfinished: bool = False,
+    where: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
-    """One dict per compared pair of variants, in Table 1 order.
+    """One dict per compared pair of groups, in Table 1 order.
 
     Without ``baseline_variant`` every variant is compared with the same variant of the
     baseline (``baseline_db``, else ``db`` itself, which then compares a variant with itself);
-    with it, ``variant`` (required then) is compared with ``baseline_variant``.
+    with it, ``variant`` (required then) is compared with ``baseline_variant``; either way,
+    runs of the same parameters only.
     """
-    first = _scores_by_variant(db, include_unfinished, "database")
-    baseline = (
-        _scores_by_variant(baseline_db, include_unfinished, "baseline database")
-        if baseline_db is not None
-        else first
-    )
-    if baseline_variant is not None:
-        if variant is None:
-            raise ValueError("a baseline variant needs a variant to compare with it")
-        pairs_of = [(variant, baseline_variant)]
-    else:
-        names = [variant] if variant is not None else list(first)
-        pairs_of = [(name, name) for name in names]
-    pairs_of.sort(key=lambda pair: (table_rank(pair[0]), pair))
+    if baseline_variant is not None and variant is None:
+        raise ValueError("a baseline variant needs a variant to compare with it")
+    first_runs = _runs(db, include_unfinished, where)
+    baseline_runs = (_runs(baseline_db, include_unfinished, where)
+                     if baseline_db is not None else first_runs)
+    differing = differing_keys([run["settings"] for run in first_runs + baseline_runs],
+                               PARAMETER_KEYS)
+    first_groups = group_runs(first_runs, PARAMETER_KEYS, differing)
+    first = _scores_by_group(first_groups, "database")
+    baseline = (_scores_by_group(group_runs(baseline_runs, PARAMETER_KEYS, differing),
+                                 "baseline database")
+                if baseline_db is not None else first)
+    pairs_of = [(group, group.variant, baseline_variant or group.variant)
+                for group in first_groups if variant is None or group.variant == variant]
     rows = []
-    for name, baseline_name in pairs_of:
-        ours, theirs = first.get(name, {}), baseline.get(baseline_name, {})
+    for group, name, baseline_name in pairs_of:
+        ours = first.get(_identity(name, group), {})
+        theirs = baseline.get(_identity(baseline_name, group), {})
         seeds = sorted(set(ours) & set(theirs))
         if not seeds:
             continue
@@ -83,6 +106,9 @@ def compare_rows(
         rows.append({
             "variant": name,
             "baseline_variant": baseline_name,
+            "label": group.label,
+            "baseline_label": make_label(baseline_name, group.settings, differing),
+            "parameters": group.parameters,
             "sensing": sorted({ours[seed][1] for seed in seeds}),
             "baseline_sensing": sorted({theirs[seed][1] for seed in seeds}),
             "pairs": len(seeds),
@@ -110,8 +136,8 @@ def markdown(rows: list[dict[str, Any]]) -> str:
     ]
     for row in rows:
         lines.append(
-            f"| `{row['variant']}` ({', '.join(row['sensing'])}) "
-            f"| `{row['baseline_variant']}` ({', '.join(row['baseline_sensing'])}) "
+            f"| `{row['label']}` ({', '.join(row['sensing'])}) "
+            f"| `{row['baseline_label']}` ({', '.join(row['baseline_sensing'])}) "
             f"| {row['pairs']} | {row['mean']:.2f} | {row['baseline_mean']:.2f} "
             f"| {format_interval(row['difference_mean'], row['difference_ci95'])} "
             f"| {row['higher']} / {row['lower']} | {format_p(row['paired_t_p'])} "

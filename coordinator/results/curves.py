@@ -1,5 +1,7 @@
-"""Learning curves for ``bfc-results curves``: per variant (and sensing mode), the mean over
-runs of the logged score, smoothed by a trailing moving average, with a 95 % t band over runs.
+"""Learning curves for ``bfc-results curves``: per group of runs (the variant and the settings
+that differ among the runs drawn: sensing, generations, parameters; grouping.py, which also
+labels them, ``bidi_ens_td_lambda coupling=3``), the mean over runs of the logged score,
+smoothed by a trailing moving average, with a 95 % t band over runs.
 
 - A point is drawn only where its trailing window is full: the first generations' averages of
   1, 2, 3 ... episodes are noise (a spike at generation 0). A run shorter than 4 windows gets
@@ -7,7 +9,8 @@ runs of the logged score, smoothed by a trailing moving average, with a 95 % t b
 - The band is clipped at 0: the team score G cannot be negative.
 - Every line has its own colour and line style (11 colours, 4 styles), so neighbours in
   Table 1 order (stepwise_ens, stepwise) stay apart; the legend sits outside the axes.
-- Optional paper marks: the paper's converged score ± its 1.96 SE at the final generation.
+- Optional paper marks: the paper's converged score ± its 1.96 SE at the final generation,
+  for groups of the default parameters only.
 - The file format follows the extension: .png, .pdf or .svg (vector).
 """
 
@@ -18,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bfc.coordinator.critics import VARIANTS, table_rank
+from bfc.coordinator.critics import VARIANTS
+from bfc.coordinator.results.grouping import group_runs, has_default_parameters, selected_runs
 from bfc.coordinator.results.stats import t_band
 from bfc.coordinator.store.queries import ResultsReader
 
@@ -41,6 +45,7 @@ class Curve:
     high: np.ndarray | None
     colour: str = ""
     style: str = "-"
+    default_parameters: bool = True  #: the paper's parameters (paper marks only then)
 
 
 def figure_format(out: Path) -> str:
@@ -70,41 +75,43 @@ def effective_window(window: int, length: int) -> int:
     return window if length >= 4 * window else max(1, min(window, length // 4))
 
 
-def curve_data(db: ResultsReader, window: int = 100, variants: list[str] | None = None
-               ) -> tuple[list[Curve], int]:
-    """The curves to draw (Table 1 order, styled) and the window used."""
-    pairs = [pair for pair in db.completed_groups() if variants is None or pair[0] in variants]
-    pairs.sort(key=lambda pair: (table_rank(pair[0]), pair))
-    several_modes = len({sensing for _, sensing in pairs}) > 1
-    matrices = [(pair, db.score_matrix(*pair)) for pair in pairs]
-    matrices = [(pair, matrix) for pair, matrix in matrices if matrix.size]
+def curve_data(db: ResultsReader, window: int = 100, variants: list[str] | None = None,
+               where: dict | None = None) -> tuple[list[Curve], int]:
+    """The curves to draw (Table 1 order, styled) and the window used; ``where``: only runs
+    of these settings (grouping.parse_where)."""
+    runs = selected_runs(db, where, lambda run: run["status"] == "completed"
+                         and (variants is None or run["variant"] in variants))
+    groups = group_runs(runs)
+    matrices = [(group, db.runs_score_matrix([run["run_id"] for run in group.runs]))
+                for group in groups]
+    matrices = [(group, matrix) for group, matrix in matrices if matrix.size]
     if not matrices:
         return [], window
     used = effective_window(window, min(matrix.shape[1] for _, matrix in matrices))
     curves = []
-    for index, ((variant, sensing), matrix) in enumerate(matrices):
+    for index, (group, matrix) in enumerate(matrices):
         smoothed = smooth(matrix, used)[:, used - 1:]
         mean = smoothed.mean(axis=0)
         half = t_band(smoothed)
-        label = f"{variant} ({sensing})" if several_modes else variant
         curves.append(Curve(
-            variant, sensing, f"{label}, n={matrix.shape[0]}", matrix.shape[0],
-            np.arange(used - 1, matrix.shape[1]), mean,
+            group.variant, group.settings["sensing"], f"{group.label}, n={matrix.shape[0]}",
+            matrix.shape[0], np.arange(used - 1, matrix.shape[1]), mean,
             None if half is None else np.maximum(mean - half, 0.0),
             None if half is None else mean + half,
             COLOURS[index % len(COLOURS)], LINE_STYLES[index % len(LINE_STYLES)],
+            has_default_parameters(group.settings),
         ))
     return curves, used
 
 
 def plot_curves(
     db: ResultsReader, out: Path, window: int = 100, title: str | None = None,
-    variants: list[str] | None = None, paper_marks: bool = False,
+    variants: list[str] | None = None, paper_marks: bool = False, where: dict | None = None,
 ) -> list[str]:
     """Write the figure to ``out`` (format from its extension); returns the labels drawn.
     Nothing is written when there is nothing to plot."""
     file_format = figure_format(out)
-    curves, used = curve_data(db, window, variants)
+    curves, used = curve_data(db, window, variants, where)
     if not curves:
         return []
     import matplotlib
@@ -120,7 +127,8 @@ def plot_curves(
             axes.fill_between(curve.generations, curve.low, curve.high, color=curve.colour,
                               alpha=0.12, linewidth=0)
         spec = VARIANTS.get(curve.variant)
-        if paper_marks and spec is not None and spec.paper_score is not None:
+        if (paper_marks and curve.default_parameters and spec is not None
+                and spec.paper_score is not None):
             mean, half = spec.paper_score
             axes.errorbar([curve.generations[-1]], [mean], yerr=[half], color=curve.colour,
                           marker="D", markersize=4, capsize=3, linewidth=1)
