@@ -1,9 +1,10 @@
 """What the HTML report shows, gathered from a results database (``bfc-results report`` and
 ``serve``): plain dicts and SVG text, turned into a page by report_html.py.
 
-- the Table 1 rows (table.py) and the learning curves: mean over a variant's runs of the logged
-  score, smoothed over ``window`` generations, with a 95 % band (curves.py's arithmetic);
-- per variant: its runs and seeds, each run's own curve, the critic's F of the logging episode
+- the Table 1 rows (table.py) and the learning curves: mean over a group's runs of the logged
+  score, smoothed over ``window`` generations, with a 95 % band (curves.py's arithmetic); a
+  group is a variant with its sensing mode and parameters, labelled as in grouping.py;
+- per group: its runs and seeds, each run's own curve, the critic's F of the logging episode
   against its G, and the squared critic error (F - G)^2, both means over runs, smoothed;
 - paired comparisons by seed of every variant against the best one (compare.py);
 - the experiments' commands, code versions and machines, the runs' configs;
@@ -20,16 +21,12 @@ from typing import Any
 import numpy as np
 
 from bfc.common.errors import BfcError
-from bfc.coordinator.critics import table_rank
 from bfc.coordinator.results import compare, svg, table
 from bfc.coordinator.results.curves import smooth
+from bfc.coordinator.results.grouping import SETTING_KEYS, group_runs, selected_runs
 from bfc.coordinator.results.replay import replay_generation
 from bfc.coordinator.store import report_queries
 from bfc.coordinator.store.queries import ResultsReader
-
-
-def _group_key(variant: str, sensing: str, several: bool) -> str:
-    return f"{variant} ({sensing})" if several else variant
 
 
 def _band(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
@@ -63,20 +60,17 @@ def _smooth_rows(matrix: np.ndarray, window: int) -> np.ndarray:
 def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = False,
            replays: bool = True) -> dict[str, Any]:
     """Everything the page shows, for one database."""
-    summaries = [row for row in reader.run_summaries()
-                 if include_unfinished or row["status"] == "completed"]
-    several = len({row["sensing"] for row in summaries}) > 1
+    summaries = selected_runs(reader, None,
+                              lambda row: include_unfinished or row["status"] == "completed")
     evaluations = reader.evaluation_means()
     replay_sizes = report_queries.replay_bytes(reader)
-    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
-    for row in summaries:
-        groups.setdefault((row["variant"], row["sensing"]), []).append(row)
-    order = sorted(groups, key=lambda pair: (table_rank(pair[0]), pair))
+    # by variant, sensing and parameters (runs of other lengths share a curve, as before)
+    keys = [key for key in SETTING_KEYS if key != "generations"]
     curves, variants = [], []
-    for index, (variant, sensing) in enumerate(order):
-        key = _group_key(variant, sensing, several)
+    for index, group in enumerate(group_runs(summaries, keys)):
+        variant, sensing, key = group.variant, group.settings["sensing"], group.label
         colour = svg.PALETTE[index % len(svg.PALETTE)]
-        runs = groups[(variant, sensing)]
+        runs = group.runs
         columns = [report_queries.run_columns(reader, run["run_id"],
                                               ("score", "critic_f", "critic_error"))
                    for run in runs]
@@ -110,6 +104,7 @@ def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = 
                    else run["converged_score"])
         variants.append({
             "key": key, "variant": variant, "sensing": sensing, "colour": colour,
+            "parameters": group.parameters,
             "runs": [{**run, "evaluation": evaluations.get(run["run_id"]),
                       "replay_bytes": replay_sizes.get(run["run_id"], 0),
                       "replay_generations": len(report_queries.replay_generations(

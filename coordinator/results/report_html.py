@@ -51,7 +51,7 @@ def _table(page: dict[str, Any]) -> str:
             row["agrees_with_paper"]]
         body.append(
             f"<tr data-variant=\"{escape(row['variant'])}\"><td class=l><code>"
-            f"{escape(row['variant'])}</code></td><td class=l>{escape(row['paper_row'] or '-')}"
+            f"{escape(row['label'])}</code></td><td class=l>{escape(row['paper_row'] or '-')}"
             f"</td><td class=l>{escape(row['sensing'])}</td><td>{row['runs']}</td>"
             f"<td>{format_interval(row['converged_mean'], row['converged_ci95'])}</td>"
             f"<td>{format_interval(row['evaluation_mean'], row['evaluation_ci95'])}</td>"
@@ -102,8 +102,8 @@ def _comparisons(page: dict[str, Any]) -> str:
     if not page["comparisons"]:
         return "<p class=muted>No pairs: fewer than two variants with common seeds.</p>"
     rows = "".join(
-        f"<tr><td class=l><code>{escape(r['variant'])}</code></td><td class=l><code>"
-        f"{escape(r['baseline_variant'])}</code></td><td>{r['pairs']}</td>"
+        f"<tr><td class=l><code>{escape(r['label'])}</code></td><td class=l><code>"
+        f"{escape(r['baseline_label'])}</code></td><td>{r['pairs']}</td>"
         f"<td>{r['mean']:.2f}</td><td>{r['baseline_mean']:.2f}</td>"
         f"<td>{format_interval(r['difference_mean'], r['difference_ci95'])}</td>"
         f"<td>{r['higher']} / {r['lower']}</td></tr>" for r in page["comparisons"])
