@@ -121,7 +121,8 @@ def parse_where(items: Iterable[str] | None) -> dict[str, Any]:
         try:
             value = kind(text)
         except ValueError:
-            raise ValueError(f"--where {item!r}: {full} takes a {kind.__name__}, got {text!r}"
+            expected = {int: "an integer", float: "a number"}.get(kind, "a name")
+            raise ValueError(f"--where {item!r}: {full} takes {expected}, got {text!r}"
                              ) from None
         where[full] = value
     return where
