@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -41,6 +41,22 @@ def _one_format(as_json: bool, markdown: bool) -> None:
                                  param_hint="--json / --markdown")
 
 DbOption = Annotated[Path, typer.Option(help="Results database (SQLite).")]
+WhereOption = Annotated[
+    list[str] | None,
+    typer.Option("--where", metavar="KEY=VALUE",
+                 help="Only runs with this setting, e.g. domain.coupling=3 or "
+                      "sensing=corrected (repeatable; all must hold)."),
+]
+
+
+def _where(items: list[str] | None) -> dict[str, Any]:
+    """The --where filters, or a usage error (exit 2) naming the nearest valid key."""
+    from bfc.coordinator.results.grouping import parse_where
+
+    try:
+        return parse_where(items)
+    except ValueError as error:
+        raise typer.BadParameter(str(error), param_hint="--where") from None
 JsonOption = Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")]
 
 
@@ -122,14 +138,16 @@ def table(
     include_unfinished: Annotated[
         bool, typer.Option(help="Count runs that are not completed too.")
     ] = False,
+    where: WhereOption = None,
 ) -> None:
     """The paper's Table 1: converged score (mean ± 95 % t interval over distinct seeds), and,
     for runs of the paper's configuration, the paper's score and overlap (both ± 1.96 SE)."""
     from bfc.coordinator.results import table as results_table
 
     _one_format(as_json, markdown)
+    filters = _where(where)
     database = _open(db)
-    rows = results_table.table_rows(database, sensing, include_unfinished)
+    rows = results_table.table_rows(database, sensing, include_unfinished, filters)
     if as_json:
         typer.echo(json.dumps(rows, indent=2))
         return
@@ -137,12 +155,16 @@ def table(
         typer.echo(results_table.markdown(rows), nl=False)
         return
     if not rows:
-        typer.echo(f"no completed runs in {db} (try --include-unfinished)", err=True)
+        selection = " matching --where" if filters else ""
+        typer.echo(f"no completed runs{selection} in {db} (try --include-unfinished)",
+                   err=True)
         raise typer.Exit(1)
     paper_rows, extras = results_table.split_rows(rows)
+    common = rows[0]["common_parameters"]
+    shared = f", every run {common}" if common else ""
     if paper_rows:
-        view = Table(title=f"converged scores in {db} (mean over distinct seeds ± 95 % t "
-                           "interval; paper columns ± 1.96 SE, as the paper's)")
+        view = Table(title=f"converged scores in {db}{shared} (mean over distinct seeds ± 95 % "
+                           "t interval; paper columns ± 1.96 SE, as the paper's)")
         for column in ("variant", "paper row", "sensing", "generations", "runs", "converged",
                        "evaluation", "paper (1.96 SE)", "overlap (ours ± 1.96 SE)"):
             view.add_column(column, justify="right" if column in ("runs", "generations")
@@ -150,7 +172,7 @@ def table(
         for row in paper_rows:
             paper, overlap = results_table.paper_cells(row)
             view.add_row(
-                row["variant"],
+                row["label"],
                 row["paper_row"] or "-",
                 row["sensing"],
                 str(row["generations"]),
@@ -162,13 +184,13 @@ def table(
             )
         _console().print(view)
     if extras:
-        view = Table(title="not in the paper (± 95 % t interval)")
+        view = Table(title=f"not in the paper{shared} (± 95 % t interval)")
         for column in ("variant", "sensing", "generations", "runs", "converged", "evaluation"):
             view.add_column(column, justify="right" if column in ("runs", "generations")
                             else "left")
         for row in extras:
             view.add_row(
-                row["variant"],
+                row["label"],
                 row["sensing"],
                 str(row["generations"]),
                 str(row["runs"]),
@@ -196,6 +218,7 @@ def compare(
     include_unfinished: Annotated[
         bool, typer.Option(help="Count runs that are not completed too.")
     ] = False,
+    where: WhereOption = None,
 ) -> None:
     """Paired differences of converged scores, seed by seed: one variant against another, or
     every variant against the same variant in --baseline-db (mean ± 95 % t interval of the
@@ -211,11 +234,12 @@ def compare(
         )
     if baseline_variant is not None and variant is None:
         raise typer.BadParameter("--baseline-variant needs --variant", param_hint="--variant")
+    filters = _where(where)
     database = _open(db)
     baseline = _open(baseline_db) if baseline_db is not None else None
     try:
         rows = results_compare.compare_rows(
-            database, baseline, variant, baseline_variant, include_unfinished
+            database, baseline, variant, baseline_variant, include_unfinished, filters
         )
     except BfcError as error:
         typer.echo(f"error: {error}", err=True)
@@ -237,8 +261,8 @@ def compare(
         view.add_column(column, justify="left" if column in ("variant", "baseline") else "right")
     for row in rows:
         view.add_row(
-            f"{row['variant']} ({', '.join(row['sensing'])})",
-            f"{row['baseline_variant']} ({', '.join(row['baseline_sensing'])})",
+            f"{row['label']} ({', '.join(row['sensing'])})",
+            f"{row['baseline_label']} ({', '.join(row['baseline_sensing'])})",
             str(row["pairs"]),
             f"{row['mean']:.2f}",
             f"{row['baseline_mean']:.2f}",
@@ -263,6 +287,7 @@ def curves(
     paper: Annotated[
         bool, typer.Option(help="Mark the paper's converged scores at the final generation.")
     ] = False,
+    where: WhereOption = None,
 ) -> None:
     """Learning curves of the completed runs: mean over runs, smoothed, 95 % t band."""
     from bfc.coordinator.results.curves import figure_format, plot_curves
@@ -271,15 +296,18 @@ def curves(
         figure_format(out)
     except ValueError as error:
         raise typer.BadParameter(str(error), param_hint="--out") from None
+    filters = _where(where)
     chosen = None
     if variant:
         from bfc.coordinator.cli import parse_variants
 
         chosen = parse_variants(variant)
     database = _open(db)
-    labels = plot_curves(database, out, window, title, chosen, paper)
+    labels = plot_curves(database, out, window, title, chosen, paper, filters)
     if not labels:
-        typer.echo(f"no completed runs{' of those variants' if chosen else ''} in {db}; "
+        selection = (" of those variants" if chosen else "") + (
+            " matching --where" if filters else "")
+        typer.echo(f"no completed runs{selection} in {db}; "
                    f"nothing to plot, {out} not written", err=True)
         raise typer.Exit(1)
     typer.echo(f"wrote {out} ({len(labels)} curves)")
