@@ -240,3 +240,14 @@ def test_default_and_legacy_databases_give_the_same_output_as_before(tmp_path: P
         curves, _ = curve_data(open_read_only(path), window=2, variants=["bidi_ens_td_lambda"])
         assert [curve.label for curve in curves] == ["bidi_ens_td_lambda, n=2"]
     assert outputs["stored"] == outputs["legacy"]  # same length of path, same wrapping
+
+
+def test_a_replay_of_another_domain_is_refused_in_one_line(tmp_path: Path) -> None:
+    import pytest
+
+    from bfc.coordinator.results.replay import ReplayError, replay_generation
+
+    path = tmp_path / "r.db"
+    make_database(path, [(RunConfig("stepwise", 0, 0, 10, parameters=coupling(3)), 1.0)])
+    with pytest.raises(ReplayError, match="another domain.*coupling 3"):
+        replay_generation(open_read_only(path), 1, None)

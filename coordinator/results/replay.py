@@ -23,11 +23,13 @@ import numpy as np
 
 from bfc.common.constants import N_MOVES, N_OBS, N_ROVERS, N_TARGET_TYPES
 from bfc.common.errors import BfcError
+from bfc.common.parameters import DEFAULT_DOMAIN
 from bfc.common.rng import stream_seeds
 from bfc.coordinator.results.episode import Episode, step_episode
 from bfc.coordinator.science.dirichlet_sampling import sample_into
 from bfc.coordinator.store import report_queries
 from bfc.coordinator.store.queries import ResultsReader
+from bfc.coordinator.store.run_config import config_from_json
 
 #: purpose of the seeds of ``--final`` replays (outside common/rng.py's run purposes 0-6)
 PURPOSE_REPLAY_FINAL = 100
@@ -69,6 +71,15 @@ def _run(reader: ResultsReader, run_id: int) -> dict[str, Any]:
     row = report_queries.run_row(reader, run_id)
     if row is None:
         raise ReplayError(f"there is no run {run_id} in {reader.path}")
+    try:
+        domain = config_from_json(row["config"]).parameters.domain
+    except (TypeError, ValueError, BfcError):
+        domain = DEFAULT_DOMAIN  # an unreadable config: the replay's own checks speak
+    if domain != DEFAULT_DOMAIN:
+        raise ReplayError(
+            f"run {run_id} is of another domain ({domain.grid_rows} x {domain.grid_cols} grid, "
+            f"{domain.rovers} rovers, {domain.pois} POIs, coupling {domain.coupling}, "
+            f"{domain.steps} steps); replays draw SPEC's domain only")
     return row
 
 
