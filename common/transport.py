@@ -2,6 +2,17 @@
 
 The one module of common/ that imports zenoh: the rover domain, the random streams and the
 protocol never do, so a pure-core test needs no Zenoh.
+
+Every session, whatever its configuration file says, caps what a peer can make it receive
+(sizes measured on this machine with ``python -m bench.fuzz --sizes``):
+
+- a whole message: :data:`MAX_MESSAGE_BYTES`, Zenoh's defragmentation limit;
+- a query on a key the service serves: :data:`MAX_REQUEST_BYTES` on the work, status and run
+  lease keys, :data:`MAX_RESULT_BYTES` on the result keys (Zenoh's low-pass filter drops a
+  bigger one on arrival, so it never costs a Python callback; its querier gets no reply);
+- no shared memory: Zenoh hands a same-host peer's shared-memory buffers over as they are, past
+  both caps (measured: a 5 MiB query passed a 4 MiB cap with it, and was refused without);
+- no admin space: an anonymous ``get("@/**")`` must learn nothing of the coordinator.
 """
 
 from __future__ import annotations
@@ -12,8 +23,27 @@ from pathlib import Path
 
 import zenoh
 
+from bfc.common import protocol
+from bfc.common import run_protocol as rp
 from bfc.common.endpoints import validate_endpoint
 from bfc.common.errors import ConfigurationError
+
+#: The largest message any session accepts. The largest legitimate ones are a joined
+#: process's run reports and leases: each run in one carries its checkpoint, 15,963,987 bytes
+#: for a combined-ensemble variant (bidi_ens_td_lambda, the biggest; trajwise_kalman
+#: 1,244,923), the same at generation 0 and 6000. A joined process reports every run it holds
+#: with its checkpoint on stopping, and leases as many on resuming: 48 runs under the default
+#: --max-active-runs of a --procs process (4 per thread, 12 threads), 766 MB. So this stays at
+#: 1 GiB (Zenoh's default, pinned here against a configuration file): a tighter cap needs
+#: reports and leases split by size first. Batches travel the other way, to workers: 0.63 MB
+#: a real one, 11.9 MB the largest the protocol allows (MAX_MEMBERS, MAX_EPISODES_PER_BATCH).
+MAX_MESSAGE_BYTES = 2**30
+#: A query on the result keys: a result of MAX_EPISODES_PER_BATCH (1024) episodes is
+#: 1,331,506 bytes (a real batch's, 51 episodes, 66,594), a failure under 3 KB.
+MAX_RESULT_BYTES = 2 * 2**20
+#: A query on the work, status and run lease keys: a work request is 104 bytes, a run lease
+#: request 118, a status query has no payload.
+MAX_REQUEST_BYTES = 64 * 2**10
 
 
 def session_config(mode: str, endpoint: str, config_file: Path | None = None) -> zenoh.Config:
@@ -26,7 +56,28 @@ def session_config(mode: str, endpoint: str, config_file: Path | None = None) ->
     key = "listen/endpoints" if mode == "peer" else "connect/endpoints"
     config.insert_json5(key, json.dumps([validate_endpoint(endpoint)]))
     config.insert_json5("scouting/multicast/enabled", "false")
+    for key, value in limits().items():
+        config.insert_json5(key, json.dumps(value))
     return config
+
+
+def limits() -> dict[str, object]:
+    """The configuration keys (and values) that bound what a peer can make a session take."""
+    requests = [protocol.key_work("*"), protocol.key_work("*", "*"), protocol.key_status("*"),
+                rp.key_run_lease("*")]
+    results = [protocol.key_result("*"), protocol.key_result("*", "*")]
+    return {
+        "transport/link/rx/max_message_size": MAX_MESSAGE_BYTES,
+        "transport/shared_memory/enabled": False,
+        "adminspace/enabled": False,
+        "adminspace/permissions": {"read": False, "write": False},
+        "low_pass_filter": [
+            {"id": "bfc-requests", "flows": ["ingress"], "messages": ["query"],
+             "key_exprs": requests, "size_limit": MAX_REQUEST_BYTES},
+            {"id": "bfc-results", "flows": ["ingress"], "messages": ["query"],
+             "key_exprs": results, "size_limit": MAX_RESULT_BYTES},
+        ],
+    }
 
 
 def open_session(config: zenoh.Config, failure: str) -> zenoh.Session:
