@@ -78,7 +78,11 @@ def test_garbage_on_every_key_is_rejected_and_the_run_is_unharmed(tmp_path: Path
         for process in (coordinator, worker):
             if process is not None and process.poll() is None:
                 process.kill()
-    assert count(db, "select count(*) from events where kind = 'rejected_message'") >= 6
+    # counted, not written one by one: a row per kind and sender sums them up
+    rejected = ("select coalesce(sum(json_extract(detail, '$.count')), 0) from events "
+                "where kind = 'rejected_messages'")
+    assert count(db, rejected) >= 6
+    assert count(db, "select count(*) from events where kind = 'rejected_messages'") < 12
     assert generation_rows(db) == generation_rows(reference)
 
 

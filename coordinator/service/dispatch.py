@@ -30,6 +30,7 @@ from bfc.coordinator.run import Run
 from bfc.coordinator.science.pieces import Split
 from bfc.coordinator.service.events import Event, LocalRolled
 from bfc.coordinator.service.options import ServiceOptions
+from bfc.coordinator.service.rejections import Rejections, kind_of, sender_of
 from bfc.coordinator.service.rollout_threads import LOCAL_WORKER_ID, LocalRollouts
 from bfc.coordinator.service.scheduler import Outcome, Scheduler
 from bfc.coordinator.store.results_store import ResultsStore
@@ -169,24 +170,34 @@ class Dispatch:
 
     def _worker_of(self, query: zenoh.Query) -> str | None:
         """The asking worker's id, or None (the bad query is answered with an error)."""
+        body = None
         try:
             body = protocol.unpack(payload_of(query), self.experiment)
             if body["type"] != "work_request":
                 raise ProtocolError(f"unexpected {body['type']!r} on the work key")
             return protocol.decode_worker_id(body)
         except ProtocolError as error:
-            self._reject(query, "work", error)
+            self._reject(query, "work", error, body)
             return None
 
-    def _reject(self, query: zenoh.Query, where: str, error: Exception) -> None:
-        log.warning("rejected a %s message: %s", where, error)
-        self.store.add_event("rejected_message", f"{where}: {error}")
-        query.reply_err(protocol.pack(self.experiment, "error", reason=str(error)))
+    #: where refused messages are counted; the Coordinator gives its own (rejections.py)
+    rejections: Rejections | None = None
+
+    def _reject(self, query: zenoh.Query, where: str, error: Exception,
+                body: dict | None = None) -> None:
+        """Answer a bad message with an error; count it (per interval, not one event and one
+        log line each). ``body``: the message as far as it was decoded, to name its sender."""
+        if self.rejections is None:  # a Dispatch used on its own
+            self.rejections = Rejections()
+        self.rejections.record(kind_of(error), sender_of(body, query.payload), where,
+                               str(error))
+        query.reply_err(protocol.pack(self.experiment, "error", reason=str(error)[:200]))
 
     # -- results ---------------------------------------------------------------------------------
 
     def receive_result(self, query: zenoh.Query) -> tuple[Run, Trajectories] | None:
         """Validate and acknowledge one result query; return what to apply, if anything."""
+        body = None
         try:
             body = protocol.unpack(payload_of(query), self.experiment)
             if body["type"] == "failure":
@@ -204,7 +215,7 @@ class Dispatch:
             run = self.scheduler.payload(batch_id).run
             result = protocol.decode_result(body, run.expected_episodes())
         except ProtocolError as error:
-            self._reject(query, "result", error)
+            self._reject(query, "result", error, body)
             query.drop()
             return None
         outcome = self.scheduler.complete(batch_id)

@@ -37,7 +37,6 @@ from bfc.coordinator.service.dispatch import MAX_FAILURES_PER_BATCH, Dispatch, P
 from bfc.coordinator.service.events import (
     Applied,
     ApplyOutcome,
-    Event,
     LeaseAsked,
     LocalRolled,
     MemberTokenChanged,
@@ -49,6 +48,7 @@ from bfc.coordinator.service.events import (
 )
 from bfc.coordinator.service.options import Progress, ServiceOptions
 from bfc.coordinator.service.owner import Owner
+from bfc.coordinator.service.rejections import EventQueue, Rejections
 from bfc.coordinator.service.rollout_threads import LOCAL_WORKER_ID, roll_out
 from bfc.coordinator.service.scheduler import Scheduler
 from bfc.coordinator.store import checkpoint
@@ -89,7 +89,10 @@ class Coordinator:
         self.options = options or ServiceOptions()
         self.on_progress = on_progress
         self.scheduler = Scheduler(self.options.deadline_seconds)
-        self._events: queue.Queue[Event] = queue.Queue()
+        # Bad messages are counted per interval (rejections.py); the queue bounds the queries
+        # that outside peers can pile up, and never refuses an internal event.
+        self.rejections = Rejections()
+        self._events: EventQueue = EventQueue(experiment_id, self.rejections)
         self._busy: set[int] = set()  # runs being applied on a pool thread
         self.compute = ComputePolicy(self.options.apply_threads)
         self.dispatch = Dispatch(
@@ -101,6 +104,9 @@ class Coordinator:
             lambda: self.compute.split_for(len(self._busy)),
             member_id,
         )
+        self.dispatch.rejections = self.rejections
+        if owner is not None:
+            owner.rejections = self.rejections
         self._last_score: dict[int, float] = {}
         self._checkpointed: dict[int, float] = {}
         self._draining = False  # set on stop: applies in flight start no new ones
@@ -109,22 +115,22 @@ class Coordinator:
     # -- zenoh callbacks (other threads): post only ----------------------------------------------
 
     def _on_work(self, query: zenoh.Query) -> None:
-        self._events.put(WorkAsked(query))
+        self._events.put_query(WorkAsked(query), "work")
 
     def _on_result(self, query: zenoh.Query) -> None:
-        self._events.put(ResultSent(query))
+        self._events.put_query(ResultSent(query), "result")
 
     def _on_worker_token(self, sample: zenoh.Sample) -> None:
         self._events.put(WorkerTokenChanged(str(sample.key_expr), sample.kind))
 
     def _on_status(self, query: zenoh.Query) -> None:
-        self._events.put(StatusAsked(query))
+        self._events.put_query(StatusAsked(query), "status")
 
     def _on_lease(self, query: zenoh.Query) -> None:
-        self._events.put(LeaseAsked(query))
+        self._events.put_query(LeaseAsked(query), "run lease")
 
     def _on_report(self, query: zenoh.Query) -> None:
-        self._events.put(ReportSent(query))
+        self._events.put_query(ReportSent(query), "run report")
 
     def _on_member_token(self, sample: zenoh.Sample) -> None:
         self._events.put(MemberTokenChanged(str(sample.key_expr), sample.kind))
@@ -166,8 +172,10 @@ class Coordinator:
                 for run in self.runs.values():
                     if not run.finished:
                         self.store.release(run)  # another process continues it
+            self.rejections.write(self.store, final=True)  # before the last report
             self._flush(final=True)
             self._answer_stop()
+            self.rejections.write(self.store, final=True)  # those of the stop's grace period
             return completed
         finally:
             token.undeclare()
@@ -193,6 +201,7 @@ class Coordinator:
                 log.warning("batch %s passed its deadline; handing it out again", batch_id)
                 self.store.add_event("requeue_deadline", batch_id)
             self.dispatch.serve(now)
+            self.rejections.write(self.store)  # the intervals closed by now
             if now >= next_flush:
                 self._flush()
                 next_flush = now + self.options.flush_seconds

@@ -25,6 +25,7 @@ from bfc.common import run_protocol as rp
 from bfc.common.errors import ProtocolError
 from bfc.coordinator.records import EvaluationRecord, GenerationRecord
 from bfc.coordinator.run import Run
+from bfc.coordinator.service.rejections import UNKNOWN, Rejections, kind_of
 from bfc.coordinator.store import checkpoint
 from bfc.coordinator.store.resume import restore_run
 
@@ -32,17 +33,26 @@ log = logging.getLogger("bfc.coordinator")
 
 REPLY_TIMEOUT = 10.0  #: seconds a lease or report query waits for the first coordinator
 
+#: Bad replies and refusals, logged per interval rather than one line each (rejections.py).
+#: Only logged: a joined process's events reach the database in the reports that may be what
+#: fails.
+_refusals = Rejections()
+
 
 def _ask(session: zenoh.Session, key: str, payload: bytes, experiment: str) -> dict | None:
     """The first coordinator's reply to one query, or None if none came (or it was bad)."""
+    where = "run " + key.rsplit("/", 1)[-1]  # run lease, run report
     try:
         for reply in session.get(key, payload=payload, timeout=REPLY_TIMEOUT):
             if reply.ok is None:
-                log.warning("the first coordinator refused a message: %s",
-                            reply.err.payload.to_bytes()[:200] if reply.err else "")
+                # the first coordinator's refusal, or Zenoh's own error (a timeout)
+                text = reply.err.payload.to_bytes()[:200] if reply.err else b""
+                _refusals.record("error reply", UNKNOWN, where, text.decode(errors="replace"))
                 return None
             return protocol.unpack(reply.ok.payload.to_bytes(), experiment)
-    except (zenoh.ZError, ProtocolError) as error:
+    except ProtocolError as error:
+        _refusals.record(kind_of(error), UNKNOWN, where, f"a bad reply: {error}")
+    except zenoh.ZError as error:
         log.warning("no usable answer from the first coordinator: %s", error)
     return None
 
@@ -73,7 +83,7 @@ class MemberSource:
         try:
             leased, finished = ([], False) if body is None else rp.decode_lease(body)
         except ProtocolError as error:
-            log.warning("bad lease reply: %s", error)
+            _refusals.record(kind_of(error), UNKNOWN, "run lease", f"a bad reply: {error}")
             leased, finished = [], False
         for item in leased:
             run = restore_run(item.run_id, item.config, item.state)

@@ -21,6 +21,7 @@ from bfc.common.errors import ProtocolError
 from bfc.coordinator.records import EvaluationRecord
 from bfc.coordinator.run import Run
 from bfc.coordinator.service.dispatch import payload_of
+from bfc.coordinator.service.rejections import Rejections, kind_of, sender_of
 from bfc.coordinator.service.run_leases import OWNER, RunLeases
 from bfc.coordinator.store.results_store import ResultsStore
 from bfc.coordinator.store.resume import restore_run
@@ -94,6 +95,7 @@ class Owner:
         self.store.add_event("member_lost", ",".join(map(str, lost)), worker_id=member)
 
     def answer_lease(self, query: zenoh.Query, finishing: bool = False) -> None:
+        body = None
         try:
             body = protocol.unpack(payload_of(query), self.experiment)
             if body["type"] != "run_lease_request":
@@ -103,7 +105,7 @@ class Owner:
             if not isinstance(count, int) or not 0 <= count <= rp.MAX_RUNS_PER_MESSAGE:
                 raise ProtocolError("field 'count' must be a small non-negative integer")
         except ProtocolError as error:
-            self._reject(query, "run lease", error)
+            self._reject(query, "run lease", error, body)
             return
         leased = []
         if member in self.members and not finishing:
@@ -118,13 +120,14 @@ class Owner:
         query.drop()
 
     def receive_report(self, query: zenoh.Query) -> None:
+        body = None
         try:
             body = protocol.unpack(payload_of(query), self.experiment)
             if body["type"] != "run_report":
                 raise ProtocolError(f"unexpected {body['type']!r} on the report key")
             member, rate, reports, events = rp.decode_report(body)
         except ProtocolError as error:
-            self._reject(query, "run report", error)
+            self._reject(query, "run report", error, body)
             return
         refused = []
         for report in reports:
@@ -168,10 +171,17 @@ class Owner:
             self.leases.release(run_id)
             self.store.add_event("run_released", worker_id=member, run_id=run_id)
 
-    def _reject(self, query: zenoh.Query, where: str, error: Exception) -> None:
-        log.warning("rejected a %s message: %s", where, error)
-        self.store.add_event("rejected_message", f"{where}: {error}")
-        query.reply_err(protocol.pack(self.experiment, "error", reason=str(error)))
+    #: where refused messages are counted; the Coordinator gives its own (rejections.py)
+    rejections: Rejections | None = None
+
+    def _reject(self, query: zenoh.Query, where: str, error: Exception,
+                body: dict | None = None) -> None:
+        """Answer a bad message with an error and count it (per interval, rejections.py)."""
+        if self.rejections is None:  # an Owner used on its own
+            self.rejections = Rejections()
+        self.rejections.record(kind_of(error), sender_of(body, query.payload), where,
+                               str(error))
+        query.reply_err(protocol.pack(self.experiment, "error", reason=str(error)[:200]))
         query.drop()
 
     def status(self) -> dict:

@@ -1,0 +1,207 @@
+"""Rejected messages are counted per interval and sender, and the loop's queue bounds what
+outside peers can pile up (coordinator/service/rejections.py), with a fake clock and queries."""
+
+from __future__ import annotations
+
+import json
+import logging
+
+import msgpack
+import pytest
+
+from bfc.common import protocol
+from bfc.common.errors import ProtocolError
+from bfc.common.transport import MAX_REQUEST_BYTES
+from bfc.coordinator.service.events import Applied, LocalRolled, WorkAsked, WorkerTokenChanged
+from bfc.coordinator.service.rejections import (
+    EVENT_KIND,
+    EXAMPLE_CHARS,
+    EXAMPLES_KEPT,
+    MAX_SENDERS,
+    EventQueue,
+    Rejections,
+    kind_of,
+    sender_of,
+)
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.now = 1000.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+class Store:
+    def __init__(self) -> None:
+        self.events: list[tuple[str, dict, str | None]] = []
+
+    def add_event(self, kind: str, detail: str = "", worker_id: str | None = None,
+                  run_id: int | None = None) -> None:
+        self.events.append((kind, json.loads(detail), worker_id))
+
+
+class Query:
+    def __init__(self, payload: bytes | None = b"x") -> None:
+        self.payload = payload
+        self.errors: list[bytes] = []
+        self.dropped = False
+
+    def reply_err(self, body: bytes) -> None:
+        self.errors.append(body)
+
+    def drop(self) -> None:
+        self.dropped = True
+
+
+def protocol_error(payload: bytes, experiment: str = "e1") -> ProtocolError:
+    try:
+        protocol.unpack(payload, experiment)
+    except ProtocolError as error:
+        return error
+    raise AssertionError("accepted")
+
+
+def test_kinds_come_from_the_validators_own_errors() -> None:
+    assert kind_of(protocol_error(b"\xc1 garbage")) == "not msgpack"
+    assert kind_of(protocol_error(msgpack.packb([1, 2]))) == "not a map"
+    assert kind_of(protocol_error(msgpack.packb({"v": 99, "exp": "e1", "type": "x"}))) \
+        == "wrong version"
+    assert kind_of(protocol_error(protocol.pack("other", "result"))) == "wrong experiment"
+    assert kind_of(ProtocolError("unexpected 'ack' on the work key")) == "wrong type"
+    assert kind_of(ProtocolError("field 'obs' has dtype 'int8', expected uint8")) == "bad field"
+    assert kind_of(ProtocolError("query has no payload")) == "no payload"
+
+
+def test_the_sender_is_read_when_it_can_be() -> None:
+    assert sender_of({"worker_id": "w1"}) == "w1"
+    assert sender_of({"member_id": "m1"}) == "m1"
+    assert sender_of({"worker_id": 5}) == "unknown"
+    assert sender_of(None, protocol.pack("other", "result", worker_id="w2")) == "w2"
+    assert sender_of(None, b"\xc1 garbage") == "unknown"
+    assert sender_of({"worker_id": "bad\nline\x1b[2J"}) == "bad?line?[2J"
+
+
+def test_one_row_per_kind_and_sender_when_the_interval_closes() -> None:
+    clock, store = Clock(), Store()
+    rejections = Rejections(clock, interval=60.0)
+    for index in range(10_000):
+        sender = "w1" if index % 2 else "unknown"
+        rejections.record("bad field", sender, "result", f"field 'obs' number {index}")
+        rejections.record("not msgpack", "unknown", "work", "not a msgpack message")
+        clock.now += 0.001
+    assert rejections.write(store) == 0  # the interval is still open
+    clock.now += 60.0
+    assert rejections.write(store) == 3
+    rows = {(detail["kind"], detail["sender"]): (detail, worker) for _, detail, worker in
+            store.events}
+    assert all(kind == EVENT_KIND for kind, _, _ in store.events)
+    detail, worker = rows[("bad field", "w1")]
+    assert detail["count"] == 5000 and detail["keys"] == {"result": 5000} and worker == "w1"
+    assert len(detail["examples"]) == EXAMPLES_KEPT
+    assert detail["examples"][0] == "result: field 'obs' number 1"
+    assert rows[("bad field", "unknown")][1] is None  # no worker id to name
+    assert rows[("not msgpack", "unknown")][0]["count"] == 10_000
+    assert rejections.total == 20_000
+    assert rejections.write(store) == 0  # nothing more until new rejections come
+
+
+def test_made_up_senders_cannot_multiply_the_rows() -> None:
+    clock, store = Clock(), Store()
+    rejections = Rejections(clock)
+    for index in range(1000):
+        rejections.record("bad field", f"w{index}", "result", "x")
+    rejections.write(store, final=True)
+    assert len(store.events) == MAX_SENDERS + 1
+    others = [detail for _, detail, _ in store.events if detail["sender"] == "others"]
+    assert others[0]["count"] == 1000 - MAX_SENDERS
+
+
+def test_examples_are_cut_and_cleaned() -> None:
+    clock, store = Clock(), Store()
+    rejections = Rejections(clock)
+    rejections.record("bad field", "unknown", "result", "a\nb" + "x" * 5000)
+    rejections.write(store, final=True)
+    example = store.events[0][1]["examples"][0]
+    assert len(example) <= EXAMPLE_CHARS + 3 and "\n" not in example
+
+
+def test_the_log_says_each_new_kind_at_once_then_one_summary_per_interval(
+        caplog: pytest.LogCaptureFixture) -> None:
+    clock = Clock()
+    logger = logging.getLogger("test.rejections")
+    rejections = Rejections(clock, interval=60.0, logger=logger)
+    with caplog.at_level(logging.WARNING, logger="test.rejections"):
+        for _ in range(1000):
+            rejections.record("bad field", "w1", "result", "field 'obs'")
+            rejections.record("wrong experiment", "w1", "work", "message for experiment 'x'")
+        assert len(caplog.records) == 2  # the first of each kind
+        clock.now += 61
+        rejections.take_rows()
+        assert len(caplog.records) == 3
+        assert "rejected 2000 message(s)" in caplog.records[-1].getMessage()
+        # the same kinds go on: no new line at once, only the next summary
+        for _ in range(10):
+            rejections.record("bad field", "w1", "result", "field 'obs'")
+        assert len(caplog.records) == 3
+        clock.now += 61
+        rejections.take_rows()
+        assert len(caplog.records) == 4
+        # a quiet interval later, a kind is new again and said at once
+        clock.now += 200
+        rejections.take_rows()
+        rejections.record("bad field", "w1", "result", "field 'obs'")
+        assert len(caplog.records) == 5
+        rejections.take_rows(final=True)  # only what was already said: no summary
+        assert len(caplog.records) == 5
+
+
+def test_final_closes_the_open_interval() -> None:
+    clock, store = Clock(), Store()
+    rejections = Rejections(clock)
+    rejections.record("busy", "unknown", "work", "1024 queries were waiting")
+    clock.now += 5
+    assert rejections.write(store, final=True) == 1
+    assert store.events[0][1]["seconds"] == 5.0
+
+
+def test_the_queue_answers_busy_past_its_bound_and_never_refuses_internal_events() -> None:
+    rejections = Rejections(Clock())
+    events = EventQueue("e1", rejections, max_queries=3, max_bytes=10**9)
+    queries = [Query() for _ in range(5)]
+    accepted = [events.put_query(WorkAsked(query), "work") for query in queries]
+    assert accepted == [True, True, True, False, False]
+    assert queries[4].dropped
+    assert protocol.unpack(queries[4].errors[0], "e1")["reason"] == "busy"
+    for _ in range(100):  # applies, rollouts and liveliness changes always go in
+        events.put(LocalRolled("1:0", None))
+        events.put(WorkerTokenChanged("bfc/e1/workers/w", None))
+        events.put(Applied(None, None, False))
+    assert events.qsize() == 303 and events.waiting == 3
+    events.get_nowait()  # the loop takes a query: room for one more
+    assert events.put_query(WorkAsked(Query()), "work")
+    assert rejections.total == 2
+
+
+def test_the_queue_bounds_the_bytes_waiting_but_lets_one_big_query_in() -> None:
+    rejections = Rejections(Clock())
+    events = EventQueue("e1", rejections, max_queries=100, max_bytes=1000)
+    from bfc.coordinator.service.events import ReportSent
+
+    assert events.put_query(ReportSent(Query(b"x" * 5000)), "run report")  # alone: let in
+    assert not events.put_query(ReportSent(Query(b"x" * 10)), "run report")
+    events.get_nowait()
+    assert events.waiting == 0 and events.waiting_bytes == 0
+    assert events.put_query(ReportSent(Query(b"x" * 600)), "run report")
+    assert not events.put_query(ReportSent(Query(b"x" * 600)), "run report")
+
+
+def test_a_payload_over_its_keys_cap_is_refused_on_arrival() -> None:
+    """Zenoh's low-pass filter refuses these on the key itself, not on a wildcard key."""
+    rejections = Rejections(Clock())
+    events = EventQueue("e1", rejections)
+    query = Query(b"x" * (MAX_REQUEST_BYTES + 1))
+    assert not events.put_query(WorkAsked(query), "work")
+    assert protocol.unpack(query.errors[0], "e1")["reason"] == "oversize"
+    assert events.qsize() == 0
