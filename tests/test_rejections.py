@@ -205,3 +205,57 @@ def test_a_payload_over_its_keys_cap_is_refused_on_arrival() -> None:
     assert not events.put_query(WorkAsked(query), "work")
     assert protocol.unpack(query.errors[0], "e1")["reason"] == "oversize"
     assert events.qsize() == 0
+
+
+def test_freed_memory_is_given_back_after_a_big_query_and_once_a_minute() -> None:
+    from bfc.coordinator.service import rejections as module
+
+    clock = Clock()
+    events = EventQueue("e1", Rejections(clock), clock=clock)
+    events.put(LocalRolled("1:0", None))
+    assert events.get(timeout=0.1) is not None and events.trims == 0
+    events.put_query(WorkAsked(Query(b"x" * module.BIG_PAYLOAD_BYTES)), "work")  # oversize
+    events.put(LocalRolled("1:1", None))
+    events.get_nowait()  # not while the loop takes a batch of events
+    assert events.trims == 0
+    events.put(LocalRolled("1:2", None))
+    events.get(timeout=0.1)  # back for more: the big one is handled by now
+    assert events.trims == 1
+    events.put(LocalRolled("1:3", None))
+    events.get(timeout=0.1)
+    assert events.trims == 1
+    from bfc.coordinator.service.events import ReportSent
+
+    events.put_query(ReportSent(Query(b"x" * module.BIG_PAYLOAD_BYTES)), "run report")
+    events.put(LocalRolled("1:3", None))
+    events.get(timeout=0.1)  # takes the big report (and the rollout): nothing handled yet
+    events.get_nowait()
+    assert events.trims == 1
+    events.put(LocalRolled("1:3", None))
+    events.get(timeout=0.1)  # the report was handled
+    assert events.trims == 2
+    clock.now += module.TRIM_SECONDS
+    events.put(LocalRolled("1:4", None))
+    events.get(timeout=0.1)
+    assert events.trims == 3
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "common/protocol.py (unpack: v, exp) and common/run_protocol.py (decode_report: status) "
+    "put the whole repr of a refused value in the error text: 4 characters a byte, so a "
+    "50 MB field on the run report key (capped at 1 GiB) cost the coordinator +560 MB "
+    "while it was refused. Their owners should cut the repr; this test then passes."))
+def test_a_huge_refused_value_makes_no_huge_error_text() -> None:
+    from bfc.common import run_protocol as rp
+
+    big = b"\x00" * 2**20
+    texts = []
+    for body in ({"v": big, "exp": "e1", "type": "run_report"},
+                 {"v": 1, "exp": big, "type": "run_report"}):
+        texts.append(str(protocol_error(msgpack.packb(body, use_bin_type=True))))
+    report = {"v": 1, "exp": "e1", "type": "run_report", "member_id": "m", "rate": 0.0,
+              "events": [], "runs": [{"status": big}]}
+    with pytest.raises(ProtocolError) as refused:
+        rp.decode_report(report)
+    texts.append(str(refused.value))
+    assert max(len(text) for text in texts) < 10_000

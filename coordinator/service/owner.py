@@ -99,7 +99,7 @@ class Owner:
         try:
             body = protocol.unpack(payload_of(query), self.experiment)
             if body["type"] != "run_lease_request":
-                raise ProtocolError(f"unexpected {body['type']!r} on the lease key")
+                raise ProtocolError(f"unexpected {body['type'][:64]!r} on the lease key")
             member = protocol.decode_worker_id({"worker_id": body.get("member_id")})
             count = body.get("count")
             if not isinstance(count, int) or not 0 <= count <= rp.MAX_RUNS_PER_MESSAGE:
@@ -124,7 +124,7 @@ class Owner:
         try:
             body = protocol.unpack(payload_of(query), self.experiment)
             if body["type"] != "run_report":
-                raise ProtocolError(f"unexpected {body['type']!r} on the report key")
+                raise ProtocolError(f"unexpected {body['type'][:64]!r} on the report key")
             member, rate, reports, events = rp.decode_report(body)
         except ProtocolError as error:
             self._reject(query, "run report", error, body)

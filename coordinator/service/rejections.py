@@ -19,6 +19,11 @@ pieces bound that cost:
   one whose payload is over its key's cap (``oversize``: Zenoh's low-pass filter drops those
   sent to the key itself, common/transport.py, but not those sent to a wildcard such as
   ``bfc/**``, which reach every queryable).
+- Memory: glibc keeps what Zenoh's threads free in their own arenas, so each big message
+  (even one to a key nobody serves) used to leave its buffers' worth resident (measured: six
+  50 MB queries to an unserved key, +100 MB kept). When the loop comes back for events after
+  a query of ``BIG_PAYLOAD_BYTES`` or more, and once every ``TRIM_SECONDS`` anyway, the queue
+  gives the freed memory back (``malloc_trim``, 16 ms for those 100 MB).
 
 Both are thread-safe: Zenoh callbacks count ``busy`` queries while the loop's thread counts the
 rest and writes the rows.
@@ -26,6 +31,7 @@ rest and writes the rows.
 
 from __future__ import annotations
 
+import ctypes
 import json
 import logging
 import queue
@@ -56,8 +62,13 @@ EVENT_KIND = "rejected_messages"
 #: one query in flight, so this leaves room for a thousand of them (Zenoh's own default cap of
 #: sessions is 1000) and still bounds what a flood can pile up.
 MAX_WAITING_QUERIES = 1024
-#: Their payloads' bytes (the first waiting query is let in whatever its size).
-MAX_WAITING_BYTES = 256 * 2**20
+#: Their payloads' bytes (the first waiting query is let in whatever its size). Four run
+#: reports with a 16 MB checkpoint each; a joined process told ``busy`` sends its report
+#: again at its next flush (it keeps what it could not send).
+MAX_WAITING_BYTES = 64 * 2**20
+
+BIG_PAYLOAD_BYTES = 8 * 2**20  #: after a query this big, freed memory is given back
+TRIM_SECONDS = 60.0  #: and at least this often
 
 #: The largest payload a query may carry, by the role of its key (``where``).
 QUERY_LIMITS = {"work": MAX_REQUEST_BYTES, "status": MAX_REQUEST_BYTES,
@@ -216,7 +227,8 @@ class EventQueue(queue.Queue):
 
     def __init__(self, experiment: str, rejections: Rejections,
                  max_queries: int = MAX_WAITING_QUERIES,
-                 max_bytes: int = MAX_WAITING_BYTES) -> None:
+                 max_bytes: int = MAX_WAITING_BYTES,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         super().__init__()
         self.experiment = experiment
         self.rejections = rejections
@@ -224,6 +236,22 @@ class EventQueue(queue.Queue):
         self.max_bytes = max_bytes
         self.waiting = 0  #: queries in the queue now
         self.waiting_bytes = 0  #: their payloads' bytes
+        self._sizes: dict[int, int] = {}  # id of a queued query event -> its payload's bytes
+        self._clock = clock
+        self._trim_due = False
+        self._next_trim = clock() + TRIM_SECONDS
+        self.trims = 0  #: times freed memory was given back
+
+    def get(self, block: bool = True, timeout: float | None = None) -> Any:
+        """``queue.Queue.get``; a blocking call first gives freed memory back if a big query
+        came since the last time, or ``TRIM_SECONDS`` passed (the loop has handled every event
+        it took before it blocks again, so their buffers are free by then)."""
+        if block and (self._trim_due or self._clock() >= self._next_trim):
+            self._trim_due = False
+            self._next_trim = self._clock() + TRIM_SECONDS
+            give_back_memory()
+            self.trims += 1
+        return super().get(block, timeout)
 
     def put_query(self, event: Any, where: str) -> bool:
         """Queue ``event`` (which holds a ``query`` on a key of role ``where``) unless the
@@ -243,6 +271,7 @@ class EventQueue(queue.Queue):
             self.put(event)
             return True
         self.rejections.record(reason, UNKNOWN, where, example)
+        self._trim_due = self._trim_due or size >= BIG_PAYLOAD_BYTES
         try:
             event.query.reply_err(protocol.pack(self.experiment, "error", reason=reason))
         except zenoh.ZError:
@@ -255,18 +284,33 @@ class EventQueue(queue.Queue):
         super()._put(item)
         query = getattr(item, "query", None)
         if query is not None:
+            size = _payload_size(query)
+            self._sizes[id(item)] = size
             self.waiting += 1
-            self.waiting_bytes += _payload_size(query)
+            self.waiting_bytes += size
 
     def _get(self) -> Any:
         item = super()._get()
-        query = getattr(item, "query", None)
-        if query is not None:
+        if getattr(item, "query", None) is not None:
+            size = self._sizes.pop(id(item), 0)
             self.waiting -= 1
-            self.waiting_bytes -= _payload_size(query)
+            self.waiting_bytes -= size
+            # handled before the loop blocks again: give its buffers back then
+            self._trim_due = self._trim_due or size >= BIG_PAYLOAD_BYTES
         return item
 
 
 def _payload_size(query: Any) -> int:
-    payload = getattr(query, "payload", None)
-    return 0 if payload is None else len(payload)
+    try:
+        payload = query.payload
+        return 0 if payload is None else len(payload)
+    except Exception:  # a query already answered and dropped has no payload to measure
+        return 0
+
+
+def give_back_memory() -> None:
+    """Return the heap's free pages to the system (glibc's ``malloc_trim``; else nothing)."""
+    try:
+        ctypes.CDLL(None).malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
