@@ -117,6 +117,15 @@ def pack(experiment: str, message_type: str, **fields: Any) -> bytes:
     return msgpack.packb(body, use_bin_type=True)
 
 
+def shown(value: Any, limit: int = 60) -> str:
+    """A refused value as an error text shows it: its repr, cut to ``limit`` characters (a
+    peer's 50 MB field must not become a 200 MB message)."""
+    if isinstance(value, (bytes, str, list, dict)) and len(value) > limit:
+        return f"{type(value).__name__} of length {len(value)}"
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
 def unpack(payload: bytes, experiment: str | None) -> dict[str, Any]:
     """Parse an envelope, check version and (if given) experiment id. Raises ProtocolError."""
     try:
@@ -126,9 +135,11 @@ def unpack(payload: bytes, experiment: str | None) -> dict[str, Any]:
     if not isinstance(body, dict):
         raise ProtocolError("message is not a map")
     if body.get("v") != PROTOCOL_VERSION:
-        raise ProtocolError(f"protocol version {body.get('v')!r}, expected {PROTOCOL_VERSION}")
+        raise ProtocolError(f"protocol version {shown(body.get('v'))}, expected "
+                            f"{PROTOCOL_VERSION}")
     if experiment is not None and body.get("exp") != experiment:
-        raise ProtocolError(f"message for experiment {body.get('exp')!r}, not {experiment!r}")
+        raise ProtocolError(f"message for experiment {shown(body.get('exp'))}, not "
+                            f"{experiment!r}")
     if not isinstance(body.get("type"), str):
         raise ProtocolError("message has no type")
     return body

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from bfc.common.errors import ProtocolError
-from bfc.common.protocol import pack
+from bfc.common.protocol import pack, shown
 
 #: Fields of a generation row on the wire, in order (GenerationRecord's fields).
 ROW_FIELDS = (
@@ -126,7 +126,7 @@ def decode_report(body: dict[str, Any]) -> tuple[str, float, list[RunReport], li
             raise ProtocolError("a run report is not a map")
         status = item.get("status")
         if status not in STATUSES:
-            raise ProtocolError(f"unknown run status {status!r}")
+            raise ProtocolError(f"unknown run status {shown(status)}")
         rows = item.get("rows")
         if not isinstance(rows, list) or len(rows) > MAX_ROWS_PER_RUN:
             raise ProtocolError("field 'rows' must be a list")

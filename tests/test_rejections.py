@@ -240,11 +240,6 @@ def test_freed_memory_is_given_back_after_a_big_query_and_once_a_minute() -> Non
     assert events.trims == 3
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "common/protocol.py (unpack: v, exp) and common/run_protocol.py (decode_report: status) "
-    "put the whole repr of a refused value in the error text: 4 characters a byte, so a "
-    "50 MB field on the run report key (capped at 1 GiB) cost the coordinator +560 MB "
-    "while it was refused. Their owners should cut the repr; this test then passes."))
 def test_a_huge_refused_value_makes_no_huge_error_text() -> None:
     from bfc.common import run_protocol as rp
 

@@ -196,6 +196,9 @@ class Worker:
         if not answers:
             errors = [text for reply in replies if reply.err is not None
                       for text in [_error_text(reply.err.payload.to_bytes())] if text]
+            if errors and errors[0].startswith("busy"):  # overloaded: back off, then again
+                log.warning("the coordinator of %s is busy", experiment)
+                return "lost"
             if errors:  # the coordinator's error: an older or newer protocol, for one
                 log.error("the coordinator of %s answered with an error: %s", experiment,
                           errors[0])
@@ -262,6 +265,7 @@ class Worker:
         for attempt in range(1, RESULT_ATTEMPTS + 1):
             if self.stop.is_set():
                 return
+            busy = False
             for reply in self.session.get(
                 protocol.key_result(experiment, server),
                 payload=payload,
@@ -274,9 +278,17 @@ class Worker:
                     reason = protocol.unpack(error, experiment).get("reason", "?")
                 except ProtocolError:
                     reason = None  # not the coordinator's answer: Zenoh's own (a timeout)
+                if reason is not None and str(reason).startswith("busy"):
+                    log.warning("the coordinator is busy; sending the result of %s again "
+                                "in a moment", batch_id)
+                    self.stop.wait(0.2 * attempt)
+                    busy = True
+                    break
                 if reason is not None:
                     log.warning("coordinator rejected result of %s: %s", batch_id, reason)
                     return
+            if busy:
+                continue
             then = "sending it again" if attempt < RESULT_ATTEMPTS else "leaving it to its deadline"
             log.warning(
                 "no answer to the result of %s (attempt %d of %d); %s",

@@ -53,6 +53,8 @@ MAX_ATTEMPTS_PER_BATCH = 10  #: failed tries of a batch, by anyone, that fail it
 MAX_LEASES_PER_WORKER = 2  #: batches one remote worker may hold at once
 #: an idle local thread takes over a batch held this long by a worker still on probation
 TAKE_OVER_SECONDS = 0.5
+#: work queries held at once; more are answered ``busy`` (the worker backs off and asks again)
+MAX_HELD_QUERIES = 1024
 
 
 @dataclass
@@ -144,6 +146,11 @@ class Dispatch:
     def hold(self, query: zenoh.Query, arrived: float) -> None:
         """Keep a work query until a batch is queued or ``hold_seconds`` pass; a bad one, or
         one from a worker that may not have work, is answered at once."""
+        if len(self._held) >= MAX_HELD_QUERIES:
+            query.reply_err(protocol.pack(self.experiment, "error",
+                                          reason=f"busy: {len(self._held)} work requests wait"))
+            query.drop()
+            return
         worker_id = self._worker_of(query)
         if worker_id is not None:
             self._held.append((arrived, query, worker_id))
