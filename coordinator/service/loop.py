@@ -437,34 +437,4 @@ class Coordinator:
         status.answer(self, query)
 
     def _answer_stop(self) -> None:
-        """Tell asking workers to stop, for a short grace period."""
-        # A joined process's end is not the experiment's: its workers go on with the others.
-        stop = protocol.pack(self.experiment, "stop" if self.member_id is None else "idle")
-        grace = self.options.stop_grace_seconds
-        if self.owner is not None and self.owner.members:
-            grace = max(grace, 3.0)  # joined processes ask for runs every 0.25 s or so
-        until = time.monotonic() + grace
-        while True:
-            self.dispatch.answer_held(stop)
-            remaining = until - time.monotonic()
-            if remaining <= 0:
-                return
-            try:
-                event = self._events.get(timeout=remaining)
-            except queue.Empty:
-                return
-            match event:
-                case WorkAsked(query):
-                    self.dispatch.hold(query, 0.0)
-                case ResultSent(query):
-                    self.dispatch.ack(query, accepted=False, reason="coordinator stopping")
-                case StatusAsked(query):
-                    self._answer_status(query)
-                case LeaseAsked(query) if self.owner is not None:
-                    self.owner.answer_lease(query, finishing=True)
-                case ReportSent(query) if self.owner is not None:
-                    self.owner.receive_report(query)
-                    try:
-                        self.store.flush()
-                    except DatabaseUnwritableError:
-                        pass  # kept: the caller's last flush waits for the database
+        status.answer_until_stopped(self)

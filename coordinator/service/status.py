@@ -4,15 +4,27 @@ answer to ``bfc-coordinator status`` and to any peer that asks (DESIGN 6).
 The first coordinator knows every run of the experiment (its run source tracks them, and
 what the joined processes report); a joined one knows only the runs it holds. The answer
 also says how many results and failures were dropped as not from a lease's holder, and
-which workers are quarantined (verification.py).
+which workers are quarantined (verification.py). When the loop ends, :func:`answer_until_stopped`
+answers whoever asks during a short grace period (``stop`` to workers).
 """
 
 from __future__ import annotations
 
+import queue
+import time
+
 import zenoh
 
 from bfc.common import protocol
+from bfc.coordinator.service.events import (
+    LeaseAsked,
+    ReportSent,
+    ResultSent,
+    StatusAsked,
+    WorkAsked,
+)
 from bfc.coordinator.service.options import Progress
+from bfc.coordinator.store.results_store import DatabaseUnwritableError
 
 
 def progress_of(loop) -> Progress:
@@ -65,3 +77,37 @@ def _label(loop, run_id: int) -> tuple[str, int]:
         config = loop.runs[run_id].config
         return config.variant, config.seed
     return loop.source.labels.get(run_id, ("?", -1))  # only the first answers status
+
+
+def answer_until_stopped(loop) -> None:
+    """Tell asking workers to stop, for a short grace period (``loop``: the service loop)."""
+    # A joined process's end is not the experiment's: its workers go on with the others.
+    stop = protocol.pack(loop.experiment, "stop" if loop.member_id is None else "idle")
+    grace = loop.options.stop_grace_seconds
+    if loop.owner is not None and loop.owner.members:
+        grace = max(grace, 3.0)  # joined processes ask for runs every 0.25 s or so
+    until = time.monotonic() + grace
+    while True:
+        loop.dispatch.answer_held(stop)
+        remaining = until - time.monotonic()
+        if remaining <= 0:
+            return
+        try:
+            event = loop._events.get(timeout=remaining)
+        except queue.Empty:
+            return
+        match event:
+            case WorkAsked(query):
+                loop.dispatch.hold(query, 0.0)
+            case ResultSent(query):
+                loop.dispatch.ack(query, accepted=False, reason="coordinator stopping")
+            case StatusAsked(query):
+                answer(loop, query)
+            case LeaseAsked(query) if loop.owner is not None:
+                loop.owner.answer_lease(query, finishing=True)
+            case ReportSent(query) if loop.owner is not None:
+                loop.owner.receive_report(query)
+                try:
+                    loop.store.flush()
+                except DatabaseUnwritableError:
+                    pass  # kept: the caller's last flush waits for the database
