@@ -253,7 +253,7 @@ def accepted_on(role: str, payload: bytes, mutator: Mutator) -> bool:
             return False
         match body["type"]:
             case "work_request":
-                protocol.decode_worker_id(body)
+                protocol.decode_work_request(body)
             case "run_lease_request":
                 protocol.decode_worker_id({"worker_id": body.get("member_id")})
             case "run_report":
@@ -302,18 +302,20 @@ def legitimate_sizes(generations: int = 20) -> dict[str, int]:
     sizes["report of one run: 600 rows and the biggest checkpoint"] = len(rp.encode_report(
         experiment, worker, 1.0, [rp.RunReport(1, "t" * 32, rows=[row] * 600,
                                                checkpoint=[600, biggest])], []))
-    sizes["batch, real"] = len(protocol.encode_batch(experiment, batch))
+    lease = "0" * protocol.LEASE_TOKEN_LENGTH
+    sizes["batch, real"] = len(protocol.encode_batch(experiment, batch, lease))
     sizes["result, real"] = len(protocol.encode_result(experiment, worker, batch.batch_id,
-                                                       trajectories, 1.0))
+                                                       lease, trajectories, 1.0))
     episodes, members = protocol.MAX_EPISODES_PER_BATCH, protocol.MAX_MEMBERS
     zeros = np.zeros((episodes, N_ROVERS, N_STEPS), np.uint8)
     sizes["result, MAX_EPISODES_PER_BATCH"] = len(protocol.encode_result(
-        experiment, worker, "123:5999", Trajectories(zeros, zeros, zeros, zeros[:, 0]), 1.0))
+        experiment, worker, "123:5999", lease, Trajectories(zeros, zeros, zeros, zeros[:, 0]),
+        1.0))
     sizes["batch, the protocol's largest"] = len(protocol.encode_batch(experiment, protocol.Batch(
         "123:5999", 0, np.zeros((4, members, 80, 5), np.float32),
         np.zeros((4, members, 80, 4), np.float32), np.zeros((episodes, 4), np.int64),
-        np.zeros((episodes, 4), np.int64), np.zeros(episodes, np.uint64))))
-    sizes["work request"] = len(protocol.pack(experiment, "work_request", worker_id=worker))
+        np.zeros((episodes, 4), np.int64), np.zeros(episodes, np.uint64)), lease))
+    sizes["work request"] = len(protocol.encode_work_request(experiment, worker, "k" * 16))
     sizes["run lease request"] = len(protocol.pack(experiment, "run_lease_request",
                                                    member_id=worker, count=4096))
     return sizes

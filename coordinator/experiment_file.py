@@ -212,6 +212,7 @@ def run_configs(settings: dict[str, Any], parse_variants=None) -> list[RunConfig
         raise ExperimentFileError(f"sensing must be one of {', '.join(SENSING_MODES)}, got "
                                   f"{settings['sensing']!r}") from None
     parameters = parameters_of(settings)
+    _check_message_sizes(parameters, settings["evaluation_episodes"])
     return [RunConfig(variant=name, seed=settings["seed"] + offset, sensing=sensing,
                       generations=settings["generations"],
                       evaluation_episodes=settings["evaluation_episodes"],
@@ -246,6 +247,27 @@ def configs_of(settings: dict[str, Any], grid: dict[str, list], parse_variants
     configs = [config for point in grid_points(grid)
                for config in run_configs(settings | point, variants)]
     return list(dict.fromkeys(configs))
+
+
+def _check_message_sizes(parameters: Parameters, evaluation_episodes: int) -> None:
+    """The largest batch of such a run must fit the protocol and the result key's cap."""
+    from bfc.common.protocol import MAX_EPISODES_PER_BATCH, MAX_MEMBERS
+    from bfc.common.transport import MAX_RESULT_BYTES
+
+    domain = parameters.domain
+    episodes = max(parameters.cem.population, evaluation_episodes) + 1  # + the logging one
+    if parameters.cem.population > MAX_MEMBERS or episodes > MAX_EPISODES_PER_BATCH:
+        raise ExperimentFileError(
+            f"cem.population and evaluation_episodes must be at most "
+            f"{MAX_EPISODES_PER_BATCH - 1} (the episodes of one batch), got "
+            f"{parameters.cem.population} and {evaluation_episodes}")
+    result_bytes = episodes * domain.steps * (3 * domain.rovers + 1) + 4096
+    if result_bytes > MAX_RESULT_BYTES:
+        raise ExperimentFileError(
+            f"a batch of {episodes} episodes of {domain.rovers} rovers for {domain.steps} "
+            f"steps returns about {result_bytes / 2**20:.1f} MiB, over the "
+            f"{MAX_RESULT_BYTES // 2**20} MiB a result may be; lower domain.steps, "
+            "domain.rovers, cem.population or evaluation_episodes")
 
 
 def to_toml(settings: dict[str, Any], grid: dict[str, list]) -> str:

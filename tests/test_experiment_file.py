@@ -156,3 +156,11 @@ workers = 1
     assert set(stored[0]["parameters"]) == {"domain", "cem", "critic"}
     assert stored[0]["parameters"]["cem"] == Parameters().to_dict()["cem"]  # defaults too
     assert rows == 2 * 4
+
+
+def test_a_configuration_whose_results_would_not_fit_a_message_is_refused() -> None:
+    with pytest.raises(ExperimentFileError, match="MiB a result may be"):
+        runs_of(None, "domain.rovers=12", "domain.steps=5000", "cem.population=200",
+                "cem.elites=50", "cem.reinserted=100", explicit={"variant": ["stepwise"]})
+    with pytest.raises(ExperimentFileError, match="at most 1023"):
+        runs_of(None, "evaluation_episodes=5000", explicit={"variant": ["stepwise"]})

@@ -77,12 +77,13 @@ def test_oversize_queries_are_refused_and_the_coordinator_serves_on(tmp_path: Pa
 
         # On the key itself, Zenoh drops an oversize query on arrival: no reply, at once.
         started = time.monotonic()
-        assert replies(protocol.key_result(experiment), b"x" * (3 * 2**20)) == []
+        oversize = b"x" * (transport.MAX_RESULT_BYTES + 2**20)
+        assert replies(protocol.key_result(experiment), oversize) == []
         assert replies(protocol.key_work(experiment), b"x" * (100 * 2**10)) == []
         assert replies(rp.key_run_lease(experiment), b"x" * (100 * 2**10)) == []
         assert time.monotonic() - started < 4.0  # not the 5 s timeout
         # On a wildcard, the filter does not apply: the coordinator refuses it itself.
-        answers = replies(f"bfc/{experiment}/**", b"x" * (3 * 2**20))
+        answers = replies(f"bfc/{experiment}/**", oversize)
         reasons = sorted(protocol.unpack(answer, experiment).get("reason", "?")[:8]
                          for answer in answers if answer is not None)
         assert reasons.count("oversize") == 4, reasons  # work, result, status, run lease
