@@ -284,7 +284,7 @@ def test_version_and_did_you_mean_and_completion() -> None:
 
 
 def test_status_json_names_each_runs_variant_and_seed() -> None:
-    from bfc.coordinator.cli import _status_body
+    from bfc.coordinator.status_command import _status_body
 
     body = _status_body({"exp": "e1", "workers": 1, "local_threads": 2,
                          "runs": [[1, 10, 300, "stepwise", 4], [2, 5, 300]]})
