@@ -53,10 +53,7 @@ class ExperimentFileError(BfcError):
 
 
 def all_keys() -> list[str]:
-    keys = list(EXPERIMENT) + [f"service.{name}" for name in SERVICE]
-    for section, kind in SECTIONS.items():
-        keys += [f"{section}.{item.name}" for item in fields(kind)]
-    return keys
+    return list(_DEFAULTS)
 
 
 def _unknown(key: str, where: str) -> ExperimentFileError:
@@ -66,13 +63,21 @@ def _unknown(key: str, where: str) -> ExperimentFileError:
     return ExperimentFileError(f"unknown key {key!r} {where}{hint}")
 
 
-def defaults() -> dict[str, Any]:
-    """Every key with its default: the flat form (``"domain.coupling": 2``)."""
+def _flat_defaults() -> dict[str, Any]:
     flat: dict[str, Any] = dict(EXPERIMENT)
     flat.update({f"service.{name}": value for name, value in SERVICE.items()})
     for section, values in Parameters().to_dict().items():
         flat.update({f"{section}.{name}": value for name, value in values.items()})
     return flat
+
+
+#: every key, in the file's order, with its default (built once; defaults() hands out copies)
+_DEFAULTS = _flat_defaults()
+
+
+def defaults() -> dict[str, Any]:
+    """Every key with its default: the flat form (``"domain.coupling": 2``)."""
+    return dict(_DEFAULTS)
 
 
 def read_file(path: Path) -> tuple[dict[str, Any], dict[str, list]]:
@@ -86,7 +91,7 @@ def read_file(path: Path) -> tuple[dict[str, Any], dict[str, list]]:
     where = f"in {path}"
     flat: dict[str, Any] = {}
     grid: dict[str, list] = {}
-    known = set(all_keys())
+    known = _DEFAULTS
     for key, value in body.items():
         if key == "grid":
             if not isinstance(value, dict):
@@ -113,7 +118,7 @@ def parse_set(assignment: str) -> tuple[str, Any]:
     if not equals or not key:
         raise ExperimentFileError(f"--set {assignment!r}: expected KEY=VALUE, e.g. "
                                   "--set cem.elites=10")
-    if key not in all_keys():
+    if key not in _DEFAULTS:
         raise _unknown(key, "in --set")
     try:
         value = tomllib.loads(f"value = {text.strip()}")["value"]
@@ -123,7 +128,7 @@ def parse_set(assignment: str) -> tuple[str, Any]:
 
 
 def _check_type(key: str, value: Any) -> None:
-    default = defaults()[key]
+    default = _DEFAULTS[key]
     if key == "variant":
         ok = isinstance(value, str) or (isinstance(value, list) and value
                                         and all(isinstance(v, str) for v in value))
@@ -152,8 +157,8 @@ def resolve(flat: dict[str, Any], grid: dict[str, list]) -> tuple[dict[str, Any]
         settings[key] = value
     checked_grid: dict[str, list] = {}
     for key, values in grid.items():
-        if key not in all_keys() or key.startswith("service.") or key == "runs":
-            if key in all_keys():
+        if key not in _DEFAULTS or key.startswith("service.") or key == "runs":
+            if key in _DEFAULTS:
                 raise ExperimentFileError(f"[grid] cannot sweep {key!r}; it sweeps the "
                                           "experiment's keys and the parameters")
             raise _unknown(key, "in [grid]")
@@ -162,11 +167,11 @@ def resolve(flat: dict[str, Any], grid: dict[str, list]) -> tuple[dict[str, Any]
         for value in values:
             _check_type(key, value if key != "variant" else str(value))
         checked_grid[key] = values
-    for key, default in defaults().items():  # 10 and 10.0 are one value: store it as 10.0
+    for key, default in _DEFAULTS.items():  # 10 and 10.0 are one value: store it as 10.0
         if isinstance(default, float) and isinstance(settings[key], int):
             settings[key] = float(settings[key])
     for key, values in checked_grid.items():
-        if isinstance(defaults()[key], float):
+        if isinstance(_DEFAULTS[key], float):
             checked_grid[key] = [float(value) for value in values]
     for point in grid_points(checked_grid):
         run_configs(settings | point)  # every point must make valid runs

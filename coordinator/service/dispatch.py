@@ -313,18 +313,18 @@ class Dispatch:
                 self.ack(query, accepted=False, reason="not a lease you hold (late, repeated "
                          "or unknown)")
                 return None
-            run = self.scheduler.payload(batch_id).run
+            prepared = self.scheduler.payload(batch_id)
+            run = prepared.run
             result = protocol.decode_result(body, run.expected_episodes(),
                                             run.config.parameters.domain)
         except ProtocolError as error:
             self._reject(query, "result", error, body)
             query.drop()
             return None
-        batch = self.scheduler.payload(batch_id).batch
         self.scheduler.complete(batch_id)
         self.forget_failures(batch_id)
         self.ack(query, accepted=True, reason="accepted")
-        check = batch if self.trust.should_check(worker_id) else None
+        check = prepared.batch if self.trust.should_check(worker_id) else None
         return Accepted(run, result.trajectories, worker_id, check)
 
     def _from_holder(self, worker_id: str, batch_id: str, lease: str) -> bool:

@@ -69,8 +69,9 @@ class Scheduler:
         return [lease.batch_id for lease in self._leases.values() if lease.worker_id == worker_id]
 
     def leases(self) -> list[tuple[str, Lease]]:
-        """(batch id, lease) of every leased batch, oldest lease first."""
-        return sorted(self._leases.items(), key=lambda item: item[1].deadline)
+        """(batch id, lease) of every leased batch, about in the order they were leased (a
+        batch leased again takes its old place); no sort, it is read on the service loop."""
+        return list(self._leases.items())
 
     def lease_of(self, batch_id: str) -> Lease | None:
         return self._leases.get(batch_id)
