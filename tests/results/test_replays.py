@@ -1,0 +1,107 @@
+"""Replays: the drawing stepper is the rollout kernel, and a stored logging team replays to the
+generation's stored score (in-process and through a real coordinator's database)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bfc.common.domain import SENSING_MODES, rollout
+from bfc.coordinator.records import RunConfig
+from bfc.coordinator.results import replay, replay_draw
+from bfc.coordinator.results.episode import step_episode
+from bfc.coordinator.run import Run
+from bfc.coordinator.store import report_queries
+from bfc.coordinator.store.queries import open_read_only
+from tests.support.processes import environment, run_coordinator
+
+
+def _random_team(rng: np.random.Generator, sharp: bool):
+    concentration = 0.2 if sharp else 1.0
+    move = rng.dirichlet([concentration] * 5, size=(4, 80)).astype(np.float32)
+    target = rng.dirichlet([concentration] * 4, size=(4, 80)).astype(np.float32)
+    return move, target
+
+
+@pytest.mark.parametrize("sensing", ["published", "corrected"])
+def test_the_stepper_is_the_kernel_bit_for_bit(sensing: str) -> None:
+    rng = np.random.default_rng(16)
+    for episode_index in range(12):
+        move, target = _random_team(rng, sharp=episode_index % 2 == 0)
+        seed = int(rng.integers(0, 2**63))
+        fast = rollout(move[:, None], target[:, None], np.zeros((1, 4), np.int64),
+                       np.zeros((1, 4), np.int64), np.array([seed], np.uint64),
+                       SENSING_MODES[sensing])
+        slow = replay.team_episode(move, target, seed, sensing)
+        assert np.array_equal(np.array(slow.obs).T, fast.obs[0])
+        assert np.array_equal(np.array(slow.moves).T, fast.moves[0])
+        assert np.array_equal(np.array(slow.chosen).T, fast.targets[0])
+        assert np.array_equal(np.array(slow.rewards), fast.rewards[0])
+        assert len(slow.rovers) == 101 and len(slow.captures) == 100
+        for t, captured in enumerate(slow.captures):  # a capture needs two rovers on the POI
+            for _, cell in captured:
+                assert sum(rover == cell for rover in slow.rovers[t + 1]) >= 2
+
+
+def test_logging_team_replays_to_every_logged_score_in_process() -> None:
+    run = Run(1, RunConfig("bidi_ens_td_lambda", seed=3, sensing=0, generations=6,
+                           evaluation_episodes=2))
+    scores = []
+    while not run.finished:
+        batch = run.next_batch()
+        team = run.logging_team() if run.step >= 1 else None
+        record = run.apply(rollout(batch.move_populations, batch.target_populations,
+                                   batch.move_members, batch.target_members, batch.seeds,
+                                   batch.sensing))
+        if team is not None:
+            episode = replay.team_episode(*team, "published")
+            assert record is not None and episode.score == record.score
+            scores.append(record.score)
+    assert len(scores) == 6
+
+
+def test_a_coordinator_database_replays_its_stored_generations(tmp_path: Path) -> None:
+    db = tmp_path / "results.db"
+    done = run_coordinator(db, "--variant", "stepwise", "--generations", "30", "--workers", "1",
+                           "--evaluation-episodes", "5")
+    assert done.returncode == 0, done.stderr
+    reader = open_read_only(db)
+    [run_id] = [row["run_id"] for row in reader.run_summaries()]
+    assert report_queries.replay_generations(reader, run_id) == [0, 29]  # K = 100 and the last
+    for generation in (0, 29):
+        shown = replay.replay_generation(reader, run_id, generation)
+        assert shown.episode.score == shown.stored_score
+    # 2 logging teams of 11,520 B of policies and their seeds, and the final state: 23,040 B
+    # of final alphas with its config and evaluation (store/final_state.py)
+    size = report_queries.replay_bytes(reader)[run_id]
+    assert 2 * 11_520 + 23_040 <= size < 2 * 11_600 + 23_040 + 1_000
+    final = replay.replay_final(reader, run_id, sample_seed=4)
+    assert final.episode.score == replay.replay_final(reader, run_id, 4).episode.score
+    with pytest.raises(replay.ReplayError, match="nearest 29"):
+        replay.replay_generation(reader, run_id, 20)
+    reader.close()
+    command = [sys.executable, "-m", "bfc.coordinator.results.cli", "replay", str(run_id),
+               "--db", str(db)]
+    for suffix in ("gif", "png", "svg", "json"):
+        out = tmp_path / f"episode.{suffix}"
+        written = subprocess.run([*command, "--out", str(out)], capture_output=True, text=True,
+                                 env=environment())
+        assert written.returncode == 0, written.stderr
+        assert out.stat().st_size > 1000
+    assert (tmp_path / "episode.gif").read_bytes()[:6] == b"GIF89a"
+    final_out = tmp_path / "final.svg"
+    subprocess.run([*command, "--final", "--sample-seed", "2", "--out", str(final_out)],
+                   check=True, env=environment(), capture_output=True)
+    assert "sample seed 2" in final_out.read_text()
+
+
+def test_frames_are_drawn(tmp_path: Path) -> None:
+    move, target = _random_team(np.random.default_rng(1), sharp=True)
+    episode = step_episode(move.tolist(), target.tolist(), 7, "corrected")
+    image = replay_draw.draw_frame(episode, 50, "title")
+    assert image.size == (replay_draw.SIZE, replay_draw.SIZE + replay_draw.HEADER)
+    assert "<svg" in replay_draw.svg_text(episode) and "polyline" in replay_draw.svg_text(episode)
