@@ -15,7 +15,7 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, given
 from hypothesis import strategies as st
 
 from bfc.common.constants import PROCESS_NOISE
@@ -33,14 +33,11 @@ from tests.references.ensemble_critics import (
     EagerEnsemble,
     ReferenceEnsembleCritic,
 )
+from tests.support.examples import examples
 
 ENSEMBLE_VARIANTS = list(VARIANTS)
 RTOL = ATOL = 1e-12
-SMALL = settings(
-    max_examples=15,
-    deadline=None,
-    suppress_health_check=[HealthCheck.too_slow],
-)
+SMALL = examples(15, suppress_health_check=[HealthCheck.too_slow])
 
 
 def close(actual: object, expected: object, rtol: float = RTOL) -> None:

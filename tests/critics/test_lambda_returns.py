@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from bfc.coordinator.critics.returns import (
@@ -17,8 +17,9 @@ from bfc.coordinator.critics.returns import (
     reverse_lambda_returns_into,
 )
 from tests.references.plain_critics import forward_returns, reverse_returns
+from tests.support.examples import examples
 
-FAST = settings(max_examples=60, deadline=None)
+FAST = examples(60)
 
 REWARDS = np.array([1.0, 0.0, 2.0])
 # next_values[t] = v_{t+1}; the last entry is never read, so it is poison.

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from bfc.common.trajectories import Trajectories
@@ -15,9 +15,10 @@ from bfc.coordinator.critics import create_critic
 from bfc.coordinator.critics import variant as variant_spec
 from bfc.coordinator.critics.plain import PlainTableCritic
 from tests.references.plain_critics import ReferencePlainCritic
+from tests.support.examples import examples
 
 VARIANTS = ["stepwise", "sarsa_td_lambda", "bidi_td_lambda", "trajwise", "trajwise_kalman"]
-QUICK = settings(max_examples=25, deadline=None)
+QUICK = examples(25)
 Q = 0.001
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 from scipy import optimize, stats
 
@@ -18,8 +18,9 @@ from bfc.coordinator.science.dirichlet_fit import (
     solve_rows,
 )
 from tests.references import cem as reference
+from tests.support.examples import examples
 
-QUICK = settings(max_examples=20, deadline=None)
+QUICK = examples(20)
 
 
 def random_state(seed: int, spread: float) -> cem.CemState:

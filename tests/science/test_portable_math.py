@@ -5,13 +5,14 @@ from __future__ import annotations
 import numba
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from bfc.common.portable_math import select, trailing_zeros
+from tests.support.examples import examples
 
 #: The first example compiles the kernels, so no per-example deadline.
-QUICK = settings(max_examples=200, deadline=None)
+QUICK = examples(200)
 
 
 @numba.njit(cache=True)

@@ -7,7 +7,7 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 import tests.references.domain as reference
@@ -15,8 +15,9 @@ from bfc.common import domain, sensing
 from bfc.common.errors import UnknownSensingError
 from bfc.common.rng import uniform_reference
 from bfc.common.trajectories import Trajectories
+from tests.support.examples import examples
 
-QUICK = settings(max_examples=200, deadline=None)
+QUICK = examples(200)
 MODES = list(domain.SENSING_MODES)
 Cell = tuple[int, int]
 

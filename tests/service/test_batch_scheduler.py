@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from hypothesis import settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, invariant, precondition, rule
 
 from bfc.coordinator.service.scheduler import Outcome, Scheduler
+from tests.support.examples import examples
 
 
 def leased(scheduler: Scheduler, worker: str, now: float) -> tuple[str, object] | None:
@@ -142,5 +142,4 @@ class SchedulerMachine(RuleBasedStateMachine):
 
 
 TestSchedulerMachine = SchedulerMachine.TestCase
-TestSchedulerMachine.settings = settings(max_examples=150, stateful_step_count=40,
-                                         deadline=None)
+TestSchedulerMachine.settings = examples(150, stateful_step_count=40)
