@@ -3,7 +3,7 @@
 :func:`rollout` plays E episodes of 100 steps, each with its own team of policies (picked out of
 per-rover populations by member indices) and its own random stream, and returns their
 trajectories. The hot loop is one numba kernel over episodes; what a rover senses lives in
-common/sensing.py. tests/reference_domain.py is the slow step-by-step transcription of SPEC 1
+common/sensing.py. tests/references/domain.py is the slow step-by-step transcription of SPEC 1
 that this module must equal bit for bit.
 
 Random-stream contract (shared with the reference; changing it changes every result), with

@@ -12,7 +12,7 @@ change every result of the runs that use it.
 :func:`log` and :func:`exp` are fdlibm's methods and coefficients (e_log.c, e_exp.c; Sun
 Microsystems, freely distributable), branch-free so that loops over them vectorise, within
 1 ulp. Built from + - * / and bit operations only, they give the same doubles on every machine
-and in plain Python (tests/reference_cem.py), which libm does not promise. ``log`` takes 0
+and in plain Python (tests/references/cem.py), which libm does not promise. ``log`` takes 0
 (-inf) and positive normal doubles, ``exp`` takes t <= 0 (t < -800 counts as -800, giving 0).
 
 **select and trailing_zeros.**

@@ -1,7 +1,7 @@
 """What a rover senses: its targets and its observation index (SPEC 1.2 and 1.3).
 
 Small pure numba functions over scalars and tiny int64 arrays, used by the rollout kernel in
-common/domain.py and tested one by one against tests/reference_domain.py. None allocates, so the
+common/domain.py and tested one by one against tests/references/domain.py. None allocates, so the
 kernel may call them inside its step loop.
 
 Distances are Manhattan distances on the grid. A rover's "distances" argument is int64[4]:

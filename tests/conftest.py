@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import subprocess
+import sys
 import time
 
 import pytest
@@ -33,13 +34,18 @@ def variant(request: pytest.FixtureRequest) -> VariantSpec:
 
 @pytest.fixture(autouse=True)
 def _processes_are_declared(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch):
-    """Fail a test that starts a process without the ``integration`` marker, so that the
-    marker stays true (``-m "not integration"`` is the pure core)."""
+    """Fail a test that starts a Python interpreter, a bfc command, Chromium or a network
+    namespace without the ``integration`` marker, so that the marker stays true. Tools
+    (git, ldconfig) do not count."""
     started: list[str] = []
     original = subprocess.Popen.__init__
 
     def recording_init(self, args, *rest, **options):
-        started.append(str(args if isinstance(args, str) else args[0]))
+        words = [args] if isinstance(args, (str, bytes, os.PathLike)) else list(args)
+        program = os.path.basename(str(words[0]).split()[0]) if words else ""
+        if (str(words[0]) == sys.executable or program.startswith(("python", "bfc-"))
+                or "chromium" in program or program == "ip"):
+            started.append(" ".join(str(word) for word in words[:4]))
         original(self, args, *rest, **options)
 
     monkeypatch.setattr(subprocess.Popen, "__init__", recording_init)

@@ -18,7 +18,7 @@ All the tables of a run are one array ``records`` float64[N, 4], N = 8 * 400 (+ 
 
 The last generation makes the per-generation process noise lazy: a key's variance grows by
 q (g - g_last) only when the key is next visited, which is the same as growing every finite
-variance by q every generation (tests/reference_plain_critics.py does it eagerly).
+variance by q every generation (tests/references/plain_critics.py does it eagerly).
 
 The SPEC 4.2 gain rule in closed form: for a key with m occurrences in a trajectory and decayed
 prior variance p0, the m measurements of variance 1 leave p = p0 / (1 + m p0), which is also the

@@ -5,7 +5,7 @@ What is stored (schema version 2, written by the coordinator's loop):
   100 by default, plus generation 0 and the last): the 4 move and 4 target policies exactly as
   the batch carried them (float32, 4 x (80 x 5 + 80 x 4) x 4 B = 11,520 B) and the episode's
   seed. Re-stepping them (episode.py) gives the logging episode bit for bit, so its score is
-  the stored ``score`` of that generation (tests/test_replay.py).
+  the stored ``score`` of that generation (tests/results/test_replays.py).
 - ``final_states``: the final Dirichlet parameters (float64, about 23 KB). ``--final``
   samples a team from them with the stream seeds of (run seed, PURPOSE_REPLAY_FINAL,
   sample seed), and draws the episode seed from the same stream: the sample seed is printed

@@ -32,7 +32,7 @@ z_i = mix64(seed + (i + 1) GOLDEN_GAMMA) (mod 2^64), and the uniform of a raw dr
 
 Doubles throughout, in the order written, 1/3 = 1.0 / 3.0; ln and exp are coordinator/special.py's
 portable log and exp (fdlibm's), not libm: a draw is the same double on every machine.
-tests/reference_cem.py replays it. Every entry is finite and >= 0, every row has an entry > 0
+tests/references/cem.py replays it. Every entry is finite and >= 0, every row has an entry > 0
 and sums to 1 within a few ulp (well inside 1e-12).
 
 Fit

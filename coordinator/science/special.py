@@ -2,7 +2,8 @@
 
 The CEM solves psi(alpha_k) - psi(sum alpha) = target_k for 640 Dirichlet rows a generation, so
 these functions sit on the hot path and are compiled scalar kernels (float64 -> float64).
-Accuracy target: about 1e-14 relative over x in [1e-300, 1e300] (tests/test_special.py checks
+Accuracy target: about 1e-14 relative over x in [1e-300, 1e300]
+(tests/science/test_special_functions.py checks
 them against scipy.special).
 
 Method, for x > 0 (one kernel, :func:`digamma_trigamma`, gives psi and psi' together):

@@ -4,7 +4,8 @@ Used by ``bfc-coordinator resume``, by ``start`` continuing an unfinished run of
 config, and by every lease of a run (coordinator/service/owner.py). Rows stored after that
 checkpoint are not deleted: the run is deterministic, so the generations computed again must
 equal them, and the store checks that they do instead of writing them twice
-(store/redone_rows.py; tests/test_resume.py, tests/test_store_faults.py).
+(store/redone_rows.py; tests/end_to_end/test_resume_is_exact.py,
+tests/store/test_unwritable_database.py).
 """
 
 from __future__ import annotations

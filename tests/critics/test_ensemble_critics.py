@@ -1,7 +1,7 @@
 """Tests of the ensemble (EEFCLT) critics, SPEC 4.3 and 4.4.
 
 Hand-worked examples with exact values, invariants on random runs, and property tests of all
-six variants against the slow eager reference (tests/reference_ensemble_critics.py).
+six variants against the slow eager reference (tests/references/ensemble_critics.py).
 
 Tolerance against the reference: 1e-12, relative with an absolute floor of 1e-12 (values are
 O(1) to O(100)). The two differ only in rounding: a product of decay factors against exp of a

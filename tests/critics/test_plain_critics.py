@@ -1,5 +1,5 @@
 """The non-ensemble critics (SPEC 3, 4.1, 4.2, 4.4, 4.5, 4.6): worked examples by hand,
-invariants, the fast kernels against tests/reference_plain_critics.py, and checkpoints."""
+invariants, the fast kernels against tests/references/plain_critics.py, and checkpoints."""
 
 from __future__ import annotations
 

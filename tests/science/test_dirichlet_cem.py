@@ -1,5 +1,5 @@
 """The CEM (SPEC 2): the Dirichlet sampler, the smoothed Dirichlet fit and the update, against
-tests/reference_cem.py, scipy and hand-made cases."""
+tests/references/cem.py, scipy and hand-made cases."""
 
 from __future__ import annotations
 

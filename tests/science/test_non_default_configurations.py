@@ -190,7 +190,7 @@ def test_cem_equals_reference(parameters: tuple[DomainParameters, CemParameters]
                 int(inputs[f"sample_seeds_{kind}"][rover]),
                 cem_parameters,
             )
-            # The tolerances of tests/test_cem.py's default-configuration comparison.
+            # The tolerances of test_dirichlet_cem.py's default-configuration comparison.
             fast_alpha = getattr(new, f"{kind}_alpha")[rover]
             fast_policies = getattr(new, f"{kind}_policies")[rover]
             assert fast_policies.shape == policies.shape

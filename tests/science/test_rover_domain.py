@@ -1,5 +1,5 @@
 """The rover domain (SPEC 1): hand-built cases for every rule, the fast kernel against the slow
-reference in tests/reference_domain.py bit for bit, and whole-domain sanity checks."""
+reference in tests/references/domain.py bit for bit, and whole-domain sanity checks."""
 
 from __future__ import annotations
 

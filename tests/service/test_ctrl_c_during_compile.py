@@ -11,6 +11,7 @@ import ctypes
 import ctypes.util
 import os
 import signal
+import sys
 
 import pytest
 
@@ -58,6 +59,10 @@ def test_without_a_signal_errors_pass_through_and_the_handler_is_restored() -> N
         pass
 
 
-def test_without_the_guard_the_interrupt_is_lost() -> None:
-    """The control: shows the test above can fail (ctypes drops the interrupt)."""
-    _sort_with_a_signal_inside_the_callback()
+def test_without_the_guard_the_interrupt_is_lost(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The control, which shows the tests above can fail: without ``compiling()``, ctypes
+    hands the KeyboardInterrupt to sys.unraisablehook and qsort returns normally."""
+    dropped: list[type] = []
+    monkeypatch.setattr(sys, "unraisablehook", lambda hook: dropped.append(hook.exc_type))
+    _sort_with_a_signal_inside_the_callback()  # returns: nothing was raised here
+    assert dropped == [KeyboardInterrupt]
