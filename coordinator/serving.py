@@ -22,6 +22,7 @@ from pathlib import Path
 import typer
 
 from bfc.common.errors import BfcError
+from bfc.coordinator import preflight
 from bfc.coordinator.store.write_retry import (
     MAX_UNSAVED_ROWS,
     WAIT_SECONDS,
@@ -108,7 +109,8 @@ def serve_first(settings: ServeSettings, prepare, code_version: str) -> int:
     of the runs to serve; it calls ``begin()`` (which records the experiment) before writing
     anything, or raises NothingToDo.
 
-    The order matters to what a failure leaves behind: the database is opened, the owner
+    The order matters to what a failure leaves behind: an existing file is checked (SQLite's
+    quick_check: a damaged one is refused untouched), the database is opened, the owner
     lease taken (a database served by another live coordinator is refused here, untouched),
     the Zenoh port bound, and only then are runs written, so a port clash leaves no phantom
     run. From the moment runs exist, Ctrl-C (also while the kernels compile) marks every
@@ -119,6 +121,7 @@ def serve_first(settings: ServeSettings, prepare, code_version: str) -> int:
     from bfc.coordinator.store.owner_lease import OwnerLease
     from bfc.coordinator.store.results_store import ResultsStore, open_database
 
+    preflight.check_database(settings.db, settings.quiet)  # a damaged file: refused untouched
     # A short busy timeout keeps a reader's lock from stalling the service loop; a locked
     # flush keeps its rows and is retried (store/results_store.py).
     db = open_database(settings.db, busy_timeout_seconds=1.0)

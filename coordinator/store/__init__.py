@@ -2,7 +2,8 @@
 
 - ``results_store``: :class:`ResultsStore`, the coordinator's one writer (buffered rows, one
   transaction per flush); ``write_buffer``: what it holds between flushes;
-- ``schema``: the schema, its migrations and how a file is opened;
+- ``schema``: the schema, its migrations and how a file is opened; ``health``: SQLite's
+  quick_check before a coordinator writes, and one line for a damaged file;
 - ``write_retry``: BEGIN IMMEDIATE transactions, retries with backoff, the pause while the
   database is locked or full; ``unsaved``: the rows kept beside a database that stayed so;
 - ``owner_lease``: one live coordinator per database;

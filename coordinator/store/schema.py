@@ -15,6 +15,7 @@ from pathlib import Path
 import sqlite_utils
 
 from bfc.common.errors import StorageError
+from bfc.coordinator.store import health
 from bfc.coordinator.store.write_retry import (  # noqa: F401  (the errors' old home)
     DatabaseFullError,
     DatabaseLockedError,
@@ -171,9 +172,7 @@ def open_database(path: str | Path, busy_timeout_seconds: float = 5.0) -> sqlite
         db = sqlite_utils.Database(connection)
         tables = set(db.table_names())
     except sqlite3.DatabaseError as error:
-        raise StorageError(
-            f"{path} is not an SQLite database ({error}); refusing to touch it"
-        ) from None
+        raise health.storage_error(error, path) from None
     if tables and MIGRATIONS_TABLE not in tables:
         raise StorageError(
             f"{path} is an SQLite database of another application (tables: "
@@ -190,7 +189,7 @@ def open_database(path: str | Path, busy_timeout_seconds: float = 5.0) -> sqlite
             raise unwritable from None
         raise StorageError(f"cannot prepare {path}: {error}") from None
     except sqlite3.DatabaseError as error:
-        raise StorageError(f"{path} is damaged ({error}); refusing to touch it") from None
+        raise health.storage_error(error, path) from None
     return db
 
 
