@@ -184,10 +184,11 @@ class ProgressDisplay:
             ids = set(self.run_ids)
             for row in run_summaries(db):
                 if row["run_id"] in ids:
+                    score = row["converged_score"]
                     self.console.print(
                         f"run {row['run_id']}: {row['variant']} seed {row['seed']} "
                         f"{row['status']}, {row['generations']} generations, converged score "
-                        f"(last {CONVERGED_WINDOW}) {row['converged_score']:.3f}"
+                        f"(last {CONVERGED_WINDOW}) {'n/a' if score is None else f'{score:.3f}'}"
                     )
         finally:
             db.close()

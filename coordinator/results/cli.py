@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -11,9 +10,12 @@ from rich.console import Console
 from rich.table import Table
 
 from bfc.common.errors import BfcError
-from bfc.coordinator.store.queries import ResultsReader, open_read_only
+from bfc.coordinator.results.opening import ReadingCommands, open_reader
+from bfc.coordinator.results.values import json_text, left_out_note, number
+from bfc.coordinator.store.queries import ResultsReader
 
-app = typer.Typer(help="Query the results database of bfc.", no_args_is_help=True)
+app = typer.Typer(help="Query the results database of bfc.", no_args_is_help=True,
+                  cls=ReadingCommands)
 
 
 def _show_version(value: bool) -> None:
@@ -62,11 +64,12 @@ JsonOption = Annotated[bool, typer.Option("--json", help="Print JSON instead of 
 
 def _open(db: Path) -> ResultsReader:
     """The database, read-only; a clear error and exit 2 if it cannot be read."""
-    try:
-        return open_read_only(db)
-    except BfcError as error:
-        typer.echo(f"error: {error}", err=True)
-        raise typer.Exit(2) from None
+    return open_reader(db)
+
+
+def _note(text: str | None) -> None:
+    if text:
+        typer.echo(text, err=True)
 
 
 def _console() -> Console:
@@ -77,14 +80,16 @@ def _console() -> Console:
 
 @app.command()
 def runs(db: DbOption = Path("results.db"), as_json: JsonOption = False) -> None:
-    """List the runs: variant, seed, status, generations done, converged score."""
+    """List the runs: variant, seed, status, generations done, converged score (the mean of
+    the finite scores of the last 250 generations: NULL, NaN and +-inf ones are left out, and
+    n/a means none is finite)."""
     database = _open(db)
     rows = database.run_summaries()
     if as_json:
         provenance = database.experiment_provenance()
         for row in rows:
             row.update(provenance.get(row["experiment_id"], {}))
-        typer.echo(json.dumps(rows, indent=2))
+        typer.echo(json_text(rows))
         return
     table = Table(title=f"runs in {db}")
     for column in ("run", "variant", "seed", "sensing", "status", "generations", "converged"):
@@ -98,9 +103,10 @@ def runs(db: DbOption = Path("results.db"), as_json: JsonOption = False) -> None
             row["sensing"],
             row["status"],
             f"{row['generations']}/{row['generations_planned']}",
-            "-" if score is None else f"{score:.3f}",
+            number(score, 3) if row["generations"] else "-",
         )
     _console().print(table)
+    _note(left_out_note(rows))
 
 
 @app.command()
@@ -114,7 +120,9 @@ def generations(
     as_json: JsonOption = False,
     as_csv: Annotated[bool, typer.Option("--csv", help="Print CSV instead of a table.")] = False,
 ) -> None:
-    """Per-generation rows of one run, every column (--every, --last to thin them)."""
+    """Per-generation rows of one run, every column (--every, --last to thin them), as
+    stored: '-' for NULL (and NaN, which SQLite stores as NULL), inf for infinities; --json
+    writes both as null."""
     from bfc.coordinator.results.generations import print_rows, select_rows
 
     if as_json and as_csv:
@@ -141,15 +149,17 @@ def table(
     where: WhereOption = None,
 ) -> None:
     """The paper's Table 1: converged score (mean ± 95 % t interval over distinct seeds), and,
-    for runs of the paper's configuration, the paper's score and overlap (both ± 1.96 SE)."""
+    for runs of the paper's configuration, the paper's score and overlap (both ± 1.96 SE).
+    NULL, NaN and +-inf scores and evaluations are left out of every mean (n/a: none left)."""
     from bfc.coordinator.results import table as results_table
 
     _one_format(as_json, markdown)
     filters = _where(where)
     database = _open(db)
     rows = results_table.table_rows(database, sensing, include_unfinished, filters)
+    _note(results_table.left_out_note(rows))
     if as_json:
-        typer.echo(json.dumps(rows, indent=2))
+        typer.echo(json_text(rows))
         return
     if markdown:
         typer.echo(results_table.markdown(rows), nl=False)
@@ -222,7 +232,8 @@ def compare(
 ) -> None:
     """Paired differences of converged scores, seed by seed: one variant against another, or
     every variant against the same variant in --baseline-db (mean ± 95 % t interval of the
-    pairs, with the p-values of a paired t test and a Wilcoxon signed-rank test)."""
+    pairs, with the p-values of a paired t test and a Wilcoxon signed-rank test). A run with
+    no finite converged score (NULL, NaN, +-inf scores) is in no pair."""
     from bfc.coordinator.results import compare as results_compare
     from bfc.coordinator.results.stats import format_p
 
@@ -245,7 +256,7 @@ def compare(
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(2) from None
     if as_json:
-        typer.echo(json.dumps(rows, indent=2))
+        typer.echo(json_text(rows))
         return
     if not rows:
         typer.echo("no runs to pair: no seed is on both sides (try --include-unfinished)",
@@ -264,8 +275,8 @@ def compare(
             f"{row['label']} ({', '.join(row['sensing'])})",
             f"{row['baseline_label']} ({', '.join(row['baseline_sensing'])})",
             str(row["pairs"]),
-            f"{row['mean']:.2f}",
-            f"{row['baseline_mean']:.2f}",
+            number(row["mean"]),
+            number(row["baseline_mean"]),
             results_compare.format_interval(row["difference_mean"], row["difference_ci95"]),
             f"{row['higher']} / {row['lower']}",
             format_p(row["paired_t_p"]),
@@ -289,7 +300,8 @@ def curves(
     ] = False,
     where: WhereOption = None,
 ) -> None:
-    """Learning curves of the completed runs: mean over runs, smoothed, 95 % t band."""
+    """Learning curves of the completed runs: mean over runs, smoothed, 95 % t band; NULL,
+    NaN and +-inf scores are left out of the averages (a gap where none is left)."""
     from bfc.coordinator.results.curves import figure_format, plot_curves
 
     try:

@@ -11,18 +11,15 @@ from typing import Annotated
 import typer
 
 from bfc.common.errors import BfcError
-from bfc.coordinator.store.queries import ResultsReader, open_read_only
+from bfc.coordinator.results.opening import open_reader
+from bfc.coordinator.store.queries import ResultsReader
 
 DbOption = Annotated[Path, typer.Option(help="Results database (SQLite).")]
 WindowOption = Annotated[int, typer.Option(min=1, help="Moving-average window (generations).")]
 
 
 def _open(db: Path) -> ResultsReader:
-    try:
-        return open_read_only(db)
-    except BfcError as error:
-        typer.echo(f"error: {error}", err=True)
-        raise typer.Exit(2) from None
+    return open_reader(db)
 
 
 def report(
@@ -37,7 +34,8 @@ def report(
 ) -> None:
     """One self-contained HTML page (inline CSS, SVG and script; no network): the table, the
     curves with a toggle per variant, each variant's runs, critic F against G and critic
-    error, paired comparisons, replays, and the commands, code versions and machines."""
+    error, paired comparisons, replays, and the commands, code versions and machines. NULL,
+    NaN and +-inf values are left out of every mean and curve (n/a where none is left)."""
     from bfc.coordinator.results import report as results_report
     from bfc.coordinator.results import report_html
     from bfc.coordinator.results.replay import read_json

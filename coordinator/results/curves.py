@@ -16,6 +16,7 @@ smoothed by a trailing moving average, with a 95 % t band over runs.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -58,16 +59,28 @@ def figure_format(out: Path) -> str:
         ) from None
 
 
-def smooth(values: np.ndarray, window: int) -> np.ndarray:
-    """Trailing moving average along the last axis (shorter windows at the start)."""
-    if window <= 1 or values.shape[-1] == 0:
-        return values
-    filled = np.nan_to_num(values)
-    cumulative = np.cumsum(filled, axis=-1)
+def _trailing_sums(values: np.ndarray, window: int) -> np.ndarray:
+    cumulative = np.cumsum(values, axis=-1)
     shifted = np.zeros_like(cumulative)
     shifted[..., window:] = cumulative[..., :-window]
-    counts = np.minimum(np.arange(1, values.shape[-1] + 1), window)
-    return (cumulative - shifted) / counts
+    return cumulative - shifted
+
+
+def smooth(values: np.ndarray, window: int) -> np.ndarray:
+    """Trailing moving average along the last axis (shorter windows at the start) of the
+    finite values: NaN and +-inf (missing or unusable scores) are left out of each window's
+    mean, and a window without a finite value is NaN (a gap in the curve)."""
+    if values.shape[-1] == 0:
+        return values
+    finite = np.isfinite(values)
+    if window <= 1:
+        return np.where(finite, values, np.nan)
+    sums = _trailing_sums(np.where(finite, values, 0.0), window)
+    if finite.all():
+        return sums / np.minimum(np.arange(1, values.shape[-1] + 1), window)
+    counts = _trailing_sums(finite.astype(float), window)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
 
 
 def effective_window(window: int, length: int) -> int:
@@ -91,7 +104,7 @@ def curve_data(db: ResultsReader, window: int = 100, variants: list[str] | None 
     curves = []
     for index, (group, matrix) in enumerate(matrices):
         smoothed = smooth(matrix, used)[:, used - 1:]
-        mean = smoothed.mean(axis=0)
+        mean = _mean_over_runs(smoothed)
         half = t_band(smoothed)
         curves.append(Curve(
             group.variant, group.settings["sensing"], f"{group.label}, n={matrix.shape[0]}",
@@ -102,6 +115,15 @@ def curve_data(db: ResultsReader, window: int = 100, variants: list[str] | None 
             has_default_parameters(group.settings),
         ))
     return curves, used
+
+
+def _mean_over_runs(smoothed: np.ndarray) -> np.ndarray:
+    """The mean over runs (rows) of the finite values of each point; NaN where none is."""
+    if np.isfinite(smoothed).all():
+        return smoothed.mean(axis=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # points where no run has a value
+        return np.nanmean(smoothed, axis=0)
 
 
 def plot_curves(

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 from typing import Any
 
 from rich.console import Console
 from rich.table import Table
+
+from bfc.coordinator.results.values import json_text
 
 #: the generations table's columns after the run id, in schema order
 COLUMNS = ("generation", "score", "trace_lambda", "mean_fitness", "best_fitness",
@@ -42,7 +43,7 @@ def print_rows(rows: list[dict[str, Any]], run_id: int, how: str, console: Conso
     columns = [column for column in COLUMNS if column in rows[0]]
     columns += [column for column in rows[0] if column not in columns and column != "run_id"]
     if how == "json":
-        print(json.dumps(rows, indent=2))
+        print(json_text(rows))
     elif how == "csv":
         buffer = io.StringIO()
         writer = csv.DictWriter(buffer, fieldnames=["run_id", *columns], lineterminator="\n")

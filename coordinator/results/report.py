@@ -106,6 +106,7 @@ def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = 
             "key": key, "variant": variant, "sensing": sensing, "colour": colour,
             "parameters": group.parameters,
             "runs": [{**run, "evaluation": evaluations.get(run["run_id"]),
+                      "evaluated": run["run_id"] in evaluations,
                       "replay_bytes": replay_sizes.get(run["run_id"], 0),
                       "replay_generations": len(report_queries.replay_generations(
                           reader, run["run_id"]))} for run in runs],

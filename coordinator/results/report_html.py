@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from bfc.coordinator.results.table import format_interval
+from bfc.coordinator.results.values import number
 
 _CSS = """
 body{font-family:system-ui,sans-serif;margin:0 24px 40px;color:#222;max-width:1240px}
@@ -77,8 +78,8 @@ def _variant(entry: dict[str, Any], expanded: bool = False) -> str:
             f"<tr><td>{run['run_id']}</td><td>{run['seed']}</td><td class=l>"
             f"{escape(run['status'])}</td><td>{run['generations']}/"
             f"{run['generations_planned']}</td>"
-            f"<td>{'-' if score is None else f'{score:.3f}'}</td>"
-            f"<td>{'-' if evaluation is None else f'{evaluation:.2f}'}</td>"
+            f"<td>{number(score, 3) if run['generations'] else '-'}</td>"
+            f"<td>{number(evaluation) if run.get('evaluated') else '-'}</td>"
             f"<td>{run['replay_generations']}</td><td>{run['replay_bytes']:,}</td></tr>")
     table = ("<table><tr><th>run</th><th>seed</th><th class=l>status</th><th>generations</th>"
              "<th>converged</th><th>final evaluation</th><th>stored replays</th>"
@@ -104,7 +105,7 @@ def _comparisons(page: dict[str, Any]) -> str:
     rows = "".join(
         f"<tr><td class=l><code>{escape(r['label'])}</code></td><td class=l><code>"
         f"{escape(r['baseline_label'])}</code></td><td>{r['pairs']}</td>"
-        f"<td>{r['mean']:.2f}</td><td>{r['baseline_mean']:.2f}</td>"
+        f"<td>{number(r['mean'])}</td><td>{number(r['baseline_mean'])}</td>"
         f"<td>{format_interval(r['difference_mean'], r['difference_ci95'])}</td>"
         f"<td>{r['higher']} / {r['lower']}</td></tr>" for r in page["comparisons"])
     return ("<table id=comparisons><tr><th class=l>variant</th><th class=l>baseline</th>"

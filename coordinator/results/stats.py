@@ -18,15 +18,30 @@ from scipy import stats
 Z95 = 1.96
 
 
+def finite_values(values) -> list[float]:
+    """The finite numbers of ``values``: None, NaN and +-inf are left out of every mean."""
+    return [float(value) for value in values
+            if value is not None and not isinstance(value, bool)
+            and isinstance(value, (int, float)) and math.isfinite(value)]
+
+
 def mean_and_se(values: list[float]) -> tuple[float | None, float | None]:
-    """(mean, sample SD / sqrt(n)); the SE is None for fewer than 2 values."""
+    """(mean, sample SD / sqrt(n)) of the finite values; the SE is None for fewer than 2
+    values, either is None where it overflows a double."""
+    values = finite_values(values)
     if not values:
         return None, None
     n = len(values)
-    mean = math.fsum(values) / n
+    try:
+        mean = math.fsum(values) / n
+    except OverflowError:  # a sum past the largest double: divide first
+        mean = math.fsum(value / n for value in values)
     if n < 2:
         return mean, None
-    variance = math.fsum((value - mean) ** 2 for value in values) / (n - 1)
+    try:
+        variance = math.fsum((value - mean) ** 2 for value in values) / (n - 1)
+    except OverflowError:  # values near the largest double
+        return mean, None
     return mean, math.sqrt(variance) / math.sqrt(n)
 
 
@@ -42,17 +57,29 @@ def t_multiplier(n: int) -> float:
 
 
 def t_interval(values: list[float]) -> tuple[float | None, float | None]:
-    """(mean, t(0.975, n-1) x SE): a 95 % interval that is honest for small n."""
+    """(mean, t(0.975, n-1) x SE) of the finite values: a 95 % interval that is honest for
+    small n."""
+    values = finite_values(values)
     mean, se = mean_and_se(values)
     return mean, None if se is None else t_multiplier(len(values)) * se
 
 
 def t_band(matrix: np.ndarray) -> np.ndarray | None:
-    """Per column of ``matrix`` (runs x points): the t half-width over runs; None for 1 run."""
+    """Per column of ``matrix`` (runs x points): the t half-width over the runs with a finite
+    value there (NaN where fewer than 2 have); None for 1 run."""
     runs = matrix.shape[0]
     if runs < 2:
         return None
-    return t_multiplier(runs) * matrix.std(axis=0, ddof=1) / np.sqrt(runs)
+    finite = np.isfinite(matrix)
+    counts = finite.sum(axis=0)
+    if counts.min(initial=runs) == runs:  # every value finite: the plain formula
+        return t_multiplier(runs) * matrix.std(axis=0, ddof=1) / np.sqrt(runs)
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # columns of fewer than 2 values
+        spread = np.nanstd(np.where(finite, matrix, np.nan), axis=0, ddof=1)
+        multiplier = stats.t.ppf(0.975, np.maximum(counts, 2) - 1)
+        half = multiplier * spread / np.sqrt(np.maximum(counts, 1))
+    return np.where(counts >= 2, half, np.nan)
 
 
 def paired_tests(differences: list[float]) -> dict[str, float | None]:
@@ -60,7 +87,7 @@ def paired_tests(differences: list[float]) -> dict[str, float | None]:
     Wilcoxon signed-rank test (exact for small n); None where a test is undefined (fewer than
     2 pairs, or every difference 0)."""
     result: dict[str, float | None] = {"t_p": None, "wilcoxon_p": None}
-    values = np.asarray(differences, dtype=float)
+    values = np.asarray(finite_values(differences), dtype=float)
     if len(values) < 2 or not np.any(values != 0):
         return result
     with warnings.catch_warnings():

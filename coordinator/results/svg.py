@@ -115,9 +115,12 @@ def line_chart(series: list[Series], title: str, xlabel: str, ylabel: str, width
         out.append(f'<g class="series" data-key="{escape(s.key)}"><title>{escape(s.label)}'
                    '</title>')
         if s.low is not None and s.high is not None:
-            upper = " ".join(f"{a:.1f},{b:.1f}" for a, b in zip(x, py(s.high[keep]), strict=True))
+            high, low = py(s.high[keep]), py(s.low[keep])
+            band = np.isfinite(high) & np.isfinite(low)  # no band where a point has none
+            upper = " ".join(f"{a:.1f},{b:.1f}" for a, b in zip(x[band], high[band],
+                                                                 strict=True))
             lower = " ".join(f"{a:.1f},{b:.1f}" for a, b in
-                             zip(x[::-1], py(s.low[keep])[::-1], strict=True))
+                             zip(x[band][::-1], low[band][::-1], strict=True))
             out.append(f'<polygon points="{upper} {lower}" fill="{s.colour}" '
                        'fill-opacity="0.15" stroke="none"/>')
         finite = np.isfinite(y)

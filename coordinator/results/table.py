@@ -31,6 +31,7 @@ from bfc.coordinator.results.grouping import (
     selected_runs,
 )
 from bfc.coordinator.results.stats import t_interval, z_interval
+from bfc.coordinator.results.values import NOT_AVAILABLE, is_number
 from bfc.coordinator.store.queries import ResultsReader
 
 #: the paper's configuration, the only one its Table 1 figures can be compared with
@@ -82,7 +83,8 @@ def table_rows(
         sensing_name, planned = group.settings["sensing"], group.settings["generations"]
         runs = distinct_seeds(all_runs)
         scores = [run["converged_score"] for run in runs if run["converged_score"] is not None]
-        evaluated = [evaluations[run["run_id"]] for run in runs if run["run_id"] in evaluations]
+        evaluated = [evaluations[run["run_id"]] for run in runs
+                     if evaluations.get(run["run_id"]) is not None]
         converged_mean, converged_t = t_interval(scores)
         _, converged_z = z_interval(scores)
         evaluation_mean, evaluation_t = t_interval(evaluated)
@@ -103,6 +105,12 @@ def table_rows(
                 "runs": len(runs),
                 "seeds": [run["seed"] for run in runs],
                 "duplicate_runs_ignored": len(all_runs) - len(runs),
+                "converged_runs": len(scores),
+                "scores_left_out": sum(run["converged_left_out"] or 0 for run in runs),
+                "runs_without_finite_score": sum(1 for run in runs if run["generations"]
+                                                 and run["converged_score"] is None),
+                "evaluations_left_out": sum(1 for run in runs if run["run_id"] in evaluations
+                                            and evaluations[run["run_id"]] is None),
                 "converged_mean": converged_mean,
                 "converged_ci95": converged_t,
                 "converged_ci95_method": "t",
@@ -131,11 +139,27 @@ def _overlap(
 
 
 def format_interval(mean: float | None, half: float | None, digits: int = 2) -> str:
+    """``mean ± half``; ``-`` without a mean, n/a for a mean that is not finite."""
     if mean is None:
         return "-"
-    if half is None:
+    if not is_number(mean):
+        return NOT_AVAILABLE
+    if half is None or not is_number(half):
         return f"{mean:.{digits}f}"
     return f"{mean:.{digits}f} ± {half:.{digits}f}"
+
+
+def left_out_note(rows: list[dict[str, Any]]) -> str | None:
+    """One line on the NULL, NaN and infinite values left out of the rows' means, or None."""
+    scores = sum(row["scores_left_out"] for row in rows)
+    evaluations = sum(row["evaluations_left_out"] for row in rows)
+    without = sum(row["runs_without_finite_score"] for row in rows)
+    if not (scores or evaluations or without):
+        return None
+    parts = [f"{scores} score(s) of the runs' last 250 generations"] if scores else []
+    parts += [f"{evaluations} final evaluation(s)"] if evaluations else []
+    parts += [f"{without} run(s) without a finite converged score"] if without else []
+    return f"note: left out of the means as NULL, NaN or infinite: {', '.join(parts)}"
 
 
 def split_rows(

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from bfc.common.constants import N_MOVES, N_OBS, N_ROVERS, N_TARGET_TYPES
-from bfc.coordinator.store.queries import ResultsReader
+from bfc.coordinator.store.queries import ResultsReader, finite
 
 
 def _tables(reader: ResultsReader) -> set[str]:
@@ -44,21 +44,24 @@ def events(reader: ResultsReader, limit: int = 200) -> list[dict[str, Any]]:
 def run_columns(
     reader: ResultsReader, run_id: int, columns: tuple[str, ...] = ("score",)
 ) -> np.ndarray:
-    """float64[len(columns), generations] of the run's rows (NaN for NULL), generation order."""
+    """float64[len(columns), generations] of the run's rows, generation order; NaN where a
+    value is NULL or not a finite number."""
     allowed = {"score", "critic_f", "critic_error", "mean_return", "best_return", "trace_lambda"}
     if not set(columns) <= allowed:
         raise ValueError(f"unknown columns {set(columns) - allowed}")
     rows = reader.db.execute(
-        f"select {', '.join(columns)} from generations where run_id = ? order by generation",
-        [run_id]).fetchall()
+        f"select {', '.join(finite(column) for column in columns)} from generations "
+        "where run_id = ? order by generation", [run_id]).fetchall()
     if not rows:
         return np.zeros((len(columns), 0))
     return np.array(rows, dtype=float).T
 
 
 def generation_score(reader: ResultsReader, run_id: int, generation: int) -> float | None:
-    rows = reader.db.execute("select score from generations where run_id = ? and generation = ?",
-                             [run_id, generation]).fetchall()
+    """The generation's logged score; None if missing or not a finite number."""
+    rows = reader.db.execute(
+        f"select {finite('score')} from generations where run_id = ? and generation = ?",
+        [run_id, generation]).fetchall()
     return None if not rows else rows[0][0]
 
 

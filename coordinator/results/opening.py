@@ -1,0 +1,83 @@
+"""How the ``bfc-results`` commands open their databases, and what they say when one cannot be
+read: one ``error:`` line and exit code 2, never a traceback.
+
+:func:`open_reader` opens a database read-only (store/queries.py) and remembers it for the
+command being run (one at a time in a process). :class:`ReadingCommands`, the group of every
+``bfc-results`` command, turns an SQLite error raised anywhere in a command (a damaged page
+that a query met halfway) into that line: it asks SQLite's quick_check which of the command's
+databases is damaged (``compare`` may read two) and names it with how to recover it
+(store/health.py).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from typer.core import TyperGroup
+
+from bfc.common.errors import BfcError
+from bfc.coordinator.store import health
+from bfc.coordinator.store.queries import ResultsReader, open_read_only
+
+EXIT_ERROR = 2
+#: the databases the command being run has opened, in order: path, whether its -wal and -shm
+#: files were there before, and the reader
+_opened: list[tuple[Path, tuple[bool, bool], ResultsReader | None]] = []
+
+
+def fail(message: str) -> None:
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(EXIT_ERROR)
+
+
+def open_reader(db: Path) -> ResultsReader:
+    """The database, read-only; one error line and exit 2 if it cannot be read."""
+    existed = health.files_beside(db)
+    try:
+        reader = open_read_only(db)
+    except BfcError as error:
+        health.remove_created(db, existed)
+        fail(str(error))
+        raise  # (fail raised)
+    _opened.append((db, existed, reader))
+    return reader
+
+
+def _close_all() -> None:
+    """Close the command's readers; remove the -wal and -shm files that they created."""
+    for path, existed, reader in _opened:
+        if reader is not None:
+            reader.close()
+        health.remove_created(path, existed)
+
+
+def explain(error: BaseException, opened: list[Path]) -> str | None:
+    """The line for an SQLite error met while reading ``opened`` (None: not SQLite's)."""
+    problem = health.storage_error(error, opened[0] if opened else Path("the database"))
+    if problem is None:
+        return None
+    for path in opened:  # which one is damaged, in quick_check's words
+        try:
+            health.check_file(path)
+        except BfcError as found:
+            return str(found)
+    if len(opened) > 1:  # SQLite's check passes them all: name them all
+        return f"cannot read {' or '.join(map(str, opened))}: {error}"
+    return str(problem)
+
+
+class ReadingCommands(TyperGroup):
+    """The commands' group: an SQLite error in any command becomes one line, exit 2."""
+
+    def invoke(self, ctx: typer.Context):
+        _opened.clear()
+        try:
+            return super().invoke(ctx)
+        except Exception as error:
+            line = explain(error, [path for path, _, _ in _opened])
+            if line is None:
+                raise
+            _close_all()
+            typer.echo(f"error: {line}", err=True)
+            raise typer.Exit(EXIT_ERROR) from None
