@@ -18,6 +18,7 @@ from bfc.common.errors import ConfigurationError
 from bfc.coordinator import serving
 from bfc.coordinator.critics import paper_variant_names, variant_names
 from bfc.coordinator.critics.registry import unknown_variant_message
+from bfc.coordinator.limits import DEFAULT_MAX_RUNS
 from bfc.coordinator.serving import ServeSettings, exit_with
 from bfc.coordinator.status_command import status
 
@@ -208,7 +209,7 @@ def start(
     runs: Annotated[
         int, typer.Option(min=1, help="Runs per variant, seeds SEED..SEED+RUNS-1.")
     ] = 1,
-    seed: Annotated[int, typer.Option(min=0, help="Root seed of the first run.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Root seed of the first run (< 2^63).")] = 0,
     generations: Annotated[
         int, typer.Option(min=1, help="Generations per run (SPEC 5: 6000).")
     ] = DEFAULT_GENERATIONS,
@@ -250,6 +251,8 @@ def start(
         bool,
         typer.Option(help="Run every asked-for run anew, even those already in the database."),
     ] = False,
+    max_runs: Annotated[int, typer.Option(min=1, help="Refuse more runs than this (grid "
+                        "points x variants x runs); or [service] max_runs.")] = DEFAULT_MAX_RUNS,
 ) -> None:
     """Start runs and serve them until they complete (Ctrl-C stops cleanly, keeping results;
     `bfc-coordinator resume` continues). A run already completed in the database with the
@@ -258,19 +261,20 @@ def start(
     from bfc.coordinator.experiment_file import (
         ExperimentFileError,
         configs_of,
+        printed,
         resolved,
-        to_toml,
     )
 
     try:
-        settings, grid = resolved(config, assignments or [], _explicit_options(ctx))
+        settings, grid = resolved(config, assignments or [], _explicit_options(ctx),
+                                  refuse_too_many=not print_config)
+        if print_config:  # says how many runs, without making them
+            typer.echo(printed(settings, grid, parse_variants), nl=False)
+            raise typer.Exit(0)
         configs = configs_of(settings, grid, parse_variants)
     except ExperimentFileError as error:
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(2) from None
-    if print_config:
-        typer.echo(to_toml(settings, grid), nl=False)
-        raise typer.Exit(0)
     service = {key[len("service."):]: value for key, value in settings.items()
                if key.startswith("service.")}
     db = Path(service["db"])
@@ -301,7 +305,7 @@ _FILE_KEYS = {"variant": "variant", "runs": "runs", "seed": "seed",
               "deadline": "service.deadline", "checkpoint_seconds": "service.checkpoint_seconds",
               "procs": "service.procs", "apply_threads": "service.apply_threads",
               "max_active_runs": "service.max_active_runs", "quiet": "service.quiet",
-              "again": "service.again"}
+              "again": "service.again", "max_runs": "service.max_runs"}
 
 
 def _explicit_options(ctx: typer.Context) -> dict:
@@ -375,7 +379,6 @@ def join(
                          checkpoint_seconds, quiet, 1, apply_threads, max_active_runs)
     _setup_logging(quiet)
     exit_with(lambda: serving.serve_joined(settings, connect, experiment))
-
 
 
 def _setup_logging(quiet: bool) -> None:

@@ -25,6 +25,7 @@ import difflib
 import itertools
 import json
 import tomllib
+from collections.abc import Iterator
 from dataclasses import fields
 from pathlib import Path
 from typing import Any
@@ -33,6 +34,7 @@ from bfc.common.constants import DEFAULT_GENERATIONS
 from bfc.common.domain import SENSING_MODES, sensing_code
 from bfc.common.errors import BfcError
 from bfc.common.parameters import CemParameters, CriticParameters, DomainParameters, Parameters
+from bfc.coordinator import limits
 from bfc.coordinator.records import RunConfig
 
 #: the experiment's own keys (top level of the file) and their defaults
@@ -42,7 +44,8 @@ EXPERIMENT = {"variant": None, "runs": 1, "seed": 0, "generations": DEFAULT_GENE
 SERVICE = {"db": "results.db", "listen": "tcp/127.0.0.1:7447", "workers": None,
            "worker_processes": 0, "zenoh_config": None, "deadline": 30.0,
            "checkpoint_seconds": 300.0, "procs": None, "apply_threads": None,
-           "max_active_runs": None, "quiet": False, "again": False}
+           "max_active_runs": None, "quiet": False, "again": False,
+           "max_runs": limits.DEFAULT_MAX_RUNS}
 SECTIONS = {"domain": DomainParameters, "cem": CemParameters, "critic": CriticParameters}
 #: keys a [grid] may sweep besides the parameters
 GRID_EXPERIMENT_KEYS = ("variant", "seed", "generations", "sensing", "evaluation_episodes")
@@ -149,8 +152,12 @@ def _check_type(key: str, value: Any) -> None:
         raise ExperimentFileError(f"{key} must be {expected}, got {value!r}")
 
 
-def resolve(flat: dict[str, Any], grid: dict[str, list]) -> tuple[dict[str, Any], dict]:
-    """Every key's value (defaults filled in) and the grid, checked; ExperimentFileError."""
+def resolve(flat: dict[str, Any], grid: dict[str, list], refuse_too_many: bool = True
+            ) -> tuple[dict[str, Any], dict]:
+    """Every key's value (defaults filled in) and the grid, checked; ExperimentFileError.
+    An experiment of more runs than ``service.max_runs`` is refused (limits.py) before any
+    point is built; with ``refuse_too_many`` False (--print-config) it is returned, its grid
+    points not checked one by one."""
     settings = defaults()
     for key, value in flat.items():
         _check_type(key, value)
@@ -173,16 +180,28 @@ def resolve(flat: dict[str, Any], grid: dict[str, list]) -> tuple[dict[str, Any]
     for key, values in checked_grid.items():
         if isinstance(_DEFAULTS[key], float):
             checked_grid[key] = [float(value) for value in values]
+    for problem in (limits.max_runs_problem(settings),
+                    limits.seed_problem(settings, checked_grid)):
+        if problem is not None:
+            raise ExperimentFileError(problem)
+    too_many = limits.too_many_runs(limits.size(settings, checked_grid),
+                                    settings["service.max_runs"])
+    if too_many is not None:
+        if refuse_too_many:
+            raise ExperimentFileError(too_many)
+        return settings, checked_grid
+    one_seed = {"runs": min(settings["runs"], 1)}  # a point's runs differ by their seed only
     for point in grid_points(checked_grid):
-        run_configs(settings | point)  # every point must make valid runs
+        run_configs(settings | point | one_seed)  # every point must make valid runs
     return settings, checked_grid
 
 
-def grid_points(grid: dict[str, list]) -> list[dict[str, Any]]:
-    """The product of the grid's lists, in the file's order (one empty point if no grid)."""
+def grid_points(grid: dict[str, list]) -> Iterator[dict[str, Any]]:
+    """The product of the grid's lists, in the file's order (one empty point if no grid),
+    one at a time."""
     keys = list(grid)
-    return [dict(zip(keys, values, strict=True))
-            for values in itertools.product(*(grid[key] for key in keys))]
+    return (dict(zip(keys, values, strict=True))
+            for values in itertools.product(*(grid[key] for key in keys)))
 
 
 def parameters_of(settings: dict[str, Any]) -> Parameters:
@@ -211,6 +230,8 @@ def run_configs(settings: dict[str, Any], parse_variants=None) -> list[RunConfig
     for name, low in (("runs", 1), ("seed", 0), ("generations", 1), ("evaluation_episodes", 0)):
         if settings[name] < low:
             raise ExperimentFileError(f"{name} must be at least {low}, got {settings[name]}")
+    if settings["seed"] + settings["runs"] > limits.SEED_LIMIT:
+        raise ExperimentFileError(limits.seed_problem(settings, {}))
     try:
         sensing = sensing_code(settings["sensing"])
     except BfcError:
@@ -225,10 +246,11 @@ def run_configs(settings: dict[str, Any], parse_variants=None) -> list[RunConfig
             for name in variants for offset in range(settings["runs"])]
 
 
-def resolved(path: Path | None, assignments: list[str], explicit: dict[str, Any]
-             ) -> tuple[dict[str, Any], dict[str, list]]:
+def resolved(path: Path | None, assignments: list[str], explicit: dict[str, Any],
+             refuse_too_many: bool = True) -> tuple[dict[str, Any], dict[str, list]]:
     """The settings and grid of ``start``: the defaults, the file at ``path``, the ``--set``
-    assignments and the ``explicit`` command-line options, in that order."""
+    assignments and the ``explicit`` command-line options, in that order (see
+    :func:`resolve` for ``refuse_too_many``)."""
     flat, grid = read_file(path) if path is not None else ({}, {})
     for assignment in assignments:
         key, value = parse_set(assignment)
@@ -237,21 +259,27 @@ def resolved(path: Path | None, assignments: list[str], explicit: dict[str, Any]
     flat.update(explicit)
     for key in explicit:
         grid.pop(key, None)
-    return resolve(flat, grid)
+    return resolve(flat, grid, refuse_too_many)
 
 
 def configs_of(settings: dict[str, Any], grid: dict[str, list], parse_variants
                ) -> list[RunConfig]:
     """Every run of the experiment, in grid order, each once."""
+    variants = _variant_parser(parse_variants)
+    configs = [config for point in grid_points(grid)
+               for config in run_configs(settings | point, variants)]
+    return list(dict.fromkeys(configs))
+
+
+def _variant_parser(parse_variants):
+    """``parse_variants`` (cli.py's), raising ExperimentFileError."""
     def variants(values: list[str]) -> list[str]:
         try:
             return parse_variants(values)
         except Exception as error:  # typer's BadParameter: say it without the option's name
             raise ExperimentFileError(f"variant: {getattr(error, 'message', error)}") from None
 
-    configs = [config for point in grid_points(grid)
-               for config in run_configs(settings | point, variants)]
-    return list(dict.fromkeys(configs))
+    return variants
 
 
 def _check_message_sizes(parameters: Parameters, evaluation_episodes: int) -> None:
@@ -275,10 +303,23 @@ def _check_message_sizes(parameters: Parameters, evaluation_episodes: int) -> No
             "domain.rovers, cem.population or evaluation_episodes")
 
 
-def to_toml(settings: dict[str, Any], grid: dict[str, list]) -> str:
-    """The resolved configuration as an experiment file (``start --print-config``)."""
+def printed(settings: dict[str, Any], grid: dict[str, list], parse_variants) -> str:
+    """``start --print-config``: the configuration, with how many runs it makes (counted, not
+    made), once its variants' names are checked."""
+    variants = _variant_parser(parse_variants)
+    for value in grid.get("variant", [settings["variant"]]):
+        if value is not None:
+            variants([value] if isinstance(value, str) else list(value))
+    found = limits.size(settings, grid)
+    return to_toml(settings, grid, limits.size_comment(found, settings["service.max_runs"]))
+
+
+def to_toml(settings: dict[str, Any], grid: dict[str, list], comment: str | None = None
+            ) -> str:
+    """The resolved configuration as an experiment file (``start --print-config``), with an
+    optional comment line under the first."""
     lines = ["# bfc experiment: the full resolved configuration (bfc-coordinator start "
-             "--config FILE runs it)"]
+             "--config FILE runs it)"] + ([comment] if comment else [])
     for key in EXPERIMENT:
         lines.append(_line(key, settings[key]))
     for section in (*SECTIONS, "service"):
