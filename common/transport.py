@@ -102,6 +102,33 @@ def plain_error(text: str) -> str:
     return re.sub(r"\s+", " ", cleaned).strip().rstrip("!.") or text
 
 
+#: config keys that make a listening session check who connects (a password, a known key)
+AUTHENTICATION_FILES = ("transport/auth/usrpwd/dictionary_file",
+                        "transport/auth/pubkey/known_keys_file")
+
+
+def checks_passwords(config: zenoh.Config) -> bool:
+    """Does a session of ``config`` refuse clients it cannot authenticate: a usrpwd
+    dictionary file (user:password lines), or pubkey authentication's known keys?"""
+    for key in AUTHENTICATION_FILES:
+        try:
+            value = json.loads(config.get_json(key))
+        except (zenoh.ZError, ValueError):
+            continue
+        if isinstance(value, str) and value:
+            return True
+    return False
+
+
+def requires_client_certificates(config: zenoh.Config) -> bool:
+    """Mutual TLS: does a TLS listener of ``config`` refuse clients without a certificate
+    of its CA (``transport/link/tls/enable_mtls``)?"""
+    try:
+        return json.loads(config.get_json("transport/link/tls/enable_mtls")) is True
+    except (zenoh.ZError, ValueError):
+        return False
+
+
 #: config keys whose values are files that zenoh reads when a session opens
 NAMED_FILES = (
     "transport/link/tls/root_ca_certificate",

@@ -139,9 +139,9 @@ def serve_first(settings: ServeSettings, prepare, code_version: str) -> int:
             typer.echo(taken_over, err=True)
             store.add_event("owner_taken_over", taken_over)
         _write_unsaved(settings, store)
-        session = open_session(
-            coordinator_config(settings.listen, settings.zenoh_config), settings.listen
-        )
+        config = coordinator_config(settings.listen, settings.zenoh_config)
+        preflight.warn_if_open(settings.listen, config)
+        session = open_session(config, settings.listen)
     except BaseException:
         lease.release(db)
         db.close()
