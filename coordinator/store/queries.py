@@ -68,9 +68,13 @@ def open_read_only(path: str | Path) -> ResultsReader:
         raise StorageError(f"{path} does not exist")
     try:
         connection = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True)
+    except sqlite3.Error as error:  # unreadable (permissions, a directory)
+        raise health.storage_error(error, path) from None
+    try:
         tables = {row[0] for row in connection.execute(
             "select name from sqlite_master where type = 'table'")}
     except sqlite3.DatabaseError as error:
+        connection.close()
         raise health.storage_error(error, path) from None
     if not _REQUIRED <= tables:
         connection.close()
