@@ -1,4 +1,7 @@
-"""Corrupt and foreign messages over real Zenoh: rejected, logged, and nothing is lost."""
+"""Corrupt and foreign messages over real Zenoh: rejected, logged, and nothing is lost.
+
+The messages are sent at once, before any worker is there; then a worker computes the run,
+whose rows must be those of the same run computed in this process."""
 
 from __future__ import annotations
 
@@ -10,17 +13,17 @@ import pytest
 import zenoh
 
 from bfc.common import protocol
+from tests.support.hostile import honest_rows
 from tests.support.processes import (
     count,
     free_port,
     generation_rows,
-    run_coordinator,
     start_coordinator,
     start_worker,
     wait_for,
 )
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 ARGUMENTS = ("--variant", "stepwise", "--generations", "30", "--seed", "9")
 
 
@@ -39,10 +42,13 @@ def find_experiment(session: zenoh.Session) -> str | None:
     return None
 
 
-def test_garbage_on_every_key_is_rejected_and_the_run_is_unharmed(tmp_path: Path) -> None:
-    reference = tmp_path / "reference.db"
-    assert run_coordinator(reference, *ARGUMENTS, "--workers", "1").returncode == 0
+def serving(session: zenoh.Session, experiment: str) -> bool:
+    """Whether the coordinator's service loop answers (its status)."""
+    return any(reply.ok is not None
+               for reply in session.get(protocol.key_status(experiment), timeout=1.0))
 
+
+def test_garbage_on_every_key_is_rejected_and_the_run_is_unharmed(tmp_path: Path) -> None:
     db, port = tmp_path / "attacked.db", free_port()
     coordinator = start_coordinator(db, port, *ARGUMENTS, "--workers", "0",
                                     log=tmp_path / "coordinator.log")
@@ -53,6 +59,7 @@ def test_garbage_on_every_key_is_rejected_and_the_run_is_unharmed(tmp_path: Path
         session = client(port)
         assert wait_for(lambda: find_experiment(session) is not None, 60)
         experiment = find_experiment(session)
+        assert wait_for(lambda: serving(session, experiment), 60)
         bad_payloads = [
             b"\xc1 not msgpack",
             msgpack.packb({"v": 99, "exp": experiment, "type": "result"}),
@@ -64,11 +71,11 @@ def test_garbage_on_every_key_is_rejected_and_the_run_is_unharmed(tmp_path: Path
             protocol.pack(experiment, "work_request"),  # no worker id
             protocol.pack(experiment, "ack", accepted=True),
         ]
-        answers = []
-        for key in (protocol.key_result(experiment), protocol.key_work(experiment)):
-            for payload in bad_payloads:
-                for reply in session.get(key, payload=payload, timeout=5.0):
-                    answers.append(reply.ok is not None)
+        # every query at once (each get returns its replies' channel), then their replies
+        pending = [session.get(key, payload=payload, timeout=5.0)
+                   for key in (protocol.key_result(experiment), protocol.key_work(experiment))
+                   for payload in bad_payloads]
+        answers = [reply.ok is not None for replies in pending for reply in replies]
         assert answers and answers.count(True) <= len(bad_payloads)  # mostly errors
         assert coordinator.poll() is None  # still serving
         worker = start_worker(port, log=tmp_path / "worker.log")
@@ -84,7 +91,7 @@ def test_garbage_on_every_key_is_rejected_and_the_run_is_unharmed(tmp_path: Path
                 "where kind = 'rejected_messages'")
     assert count(db, rejected) >= 6
     assert count(db, "select count(*) from events where kind = 'rejected_messages'") < 12
-    assert generation_rows(db) == generation_rows(reference)
+    assert generation_rows(db) == honest_rows("stepwise", (9,), 30)
 
 
 def _can_connect(port: int) -> bool:

@@ -1,7 +1,11 @@
 """Hostile and faulty peers against a live coordinator: none changes a row, fails a run or
 freezes the experiment (issue 13). Each test is a real coordinator process, a real Zenoh
-client playing the peer (tests/hostile.py) and, where the runs need one, a real bfc-worker;
-each ends with rows bit-identical to a reference run of the same config."""
+client playing the peer (tests/support/hostile.py) and, where the runs need one, a real
+bfc-worker; each ends with rows bit-identical to the same runs computed in this process, with
+no peer at all (tests.support.hostile.honest_rows).
+
+The runs are short (100 generations): each attack shows within the first batches, and the
+runs need only outlast it."""
 
 from __future__ import annotations
 
@@ -15,29 +19,27 @@ from pathlib import Path
 import pytest
 
 from bfc.common import protocol
-from tests.support.hostile import Peer, connect, honest, random_token, zeros
+from tests.support.hostile import Peer, connect, honest, honest_rows, random_token, zeros
 from tests.support.processes import (
     coordinator_command,
     count,
     environment,
     free_port,
     generation_rows,
-    run_coordinator,
     start_worker,
     wait_for,
 )
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
-RUNS = ("--variant", "bidi_ens_td_lambda", "--runs", "2", "--generations", "400")
+VARIANT, GENERATIONS = "bidi_ens_td_lambda", 100
+RUNS = ("--variant", VARIANT, "--runs", "2", "--generations", str(GENERATIONS))
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory) -> list[tuple]:
-    db = tmp_path_factory.mktemp("reference") / "r.db"
-    done = run_coordinator(db, *RUNS, "--workers", "1")
-    assert done.returncode == 0, done.stderr
-    return generation_rows(db)
+def reference() -> list[tuple]:
+    """The rows of RUNS (seeds 0 and 1) with no peer at all, computed in this process."""
+    return honest_rows(VARIANT, (0, 1), GENERATIONS)
 
 
 def start(tmp_path: Path, port: int, *arguments: str, env: dict | None = None
@@ -54,23 +56,28 @@ def events(db: Path, kind: str) -> int:
 
 def attack_while_serving(tmp_path: Path, attack, *arguments: str, env: dict | None = None,
                          worker_when=None) -> Path:
-    """Start a coordinator, run ``attack(peer)`` on a thread against it until it exits, and
-    start an honest bfc-worker once ``worker_when(db)`` holds (if given). Returns the DB."""
+    """Start a coordinator, run ``attack(peer)`` (or each of a tuple of attacks, each on its
+    own thread, sharing the peer) against it until it exits, and start an honest bfc-worker
+    once ``worker_when(db)`` holds (if given). Returns the DB."""
+    attacks = attack if isinstance(attack, tuple) else (attack,)
     port = free_port()
     coordinator = start(tmp_path, port, *arguments, env=env)
     peer = Peer(port)
     worker = None
     try:
         peer.find_experiment()
-        thread = threading.Thread(target=attack, args=(peer,), daemon=True)
-        thread.start()
+        threads = [threading.Thread(target=each, args=(peer,), daemon=True)
+                   for each in attacks]
+        for thread in threads:
+            thread.start()
         if worker_when is not None:
             assert wait_for(lambda: worker_when(tmp_path / "r.db"), 120), (
                 tmp_path / "coordinator.log").read_text()
             worker = start_worker(port, log=tmp_path / "worker.log")
         assert coordinator.wait(240) == 0, (tmp_path / "coordinator.log").read_text()
         peer.stop.set()
-        thread.join(15)
+        for thread in threads:
+            thread.join(15)
     finally:
         for process in (coordinator, worker):
             if process is not None and process.poll() is None:
@@ -160,9 +167,14 @@ def _guess_batches(peer: Peer) -> list[tuple[str, int]]:
     return guesses
 
 
-def test_results_for_guessed_batch_ids_without_a_lease_are_dropped(
+def test_results_and_failures_for_guessed_batch_ids_without_a_lease_change_nothing(
         tmp_path: Path, reference: list[tuple]) -> None:
+    """Two peers read the runs' progress from status and send, for the batches each run is
+    likely on, made-up lease tokens: one results of zeros (under its own id and the local
+    threads'), which are all refused and logged as not from a lease's holder; the other
+    failures (under two made-up ids and the local threads'), which fail no run."""
     answers = []
+    sent = []
 
     def guesser(peer: Peer) -> None:
         while not peer.stop.is_set():
@@ -173,16 +185,6 @@ def test_results_for_guessed_batch_ids_without_a_lease_are_dropped(
                     if answer is not None:
                         answers.append(answer.get("accepted"))
 
-    db = attack_while_serving(tmp_path, guesser, "--workers", "1")
-    assert answers and not any(answers)
-    assert statuses(db) == ["completed", "completed"]
-    assert generation_rows(db) == reference
-    assert "not from a lease's holder" in (tmp_path / "coordinator.log").read_text()
-
-
-def test_spoofed_failures_fail_no_run(tmp_path: Path, reference: list[tuple]) -> None:
-    sent = []
-
     def spoofer(peer: Peer) -> None:
         while not peer.stop.is_set():
             for batch_id, _ in _guess_batches(peer):
@@ -191,62 +193,75 @@ def test_spoofed_failures_fail_no_run(tmp_path: Path, reference: list[tuple]) ->
                                                       random_token(), "spoofed"))
                     sent.append(batch_id)
 
-    db = attack_while_serving(tmp_path, spoofer, "--workers", "1")
+    db = attack_while_serving(tmp_path, (guesser, spoofer), "--workers", "1")
+    assert answers and not any(answers)
+    assert "not from a lease's holder" in (tmp_path / "coordinator.log").read_text()
     assert len(sent) > 30
-    assert statuses(db) == ["completed", "completed"]
     assert events(db, "run_failed") == 0
+    assert statuses(db) == ["completed", "completed"]
     assert generation_rows(db) == reference
 
 
 def test_work_requests_that_are_never_answered_do_not_freeze_the_runs(
         tmp_path: Path, reference: list[tuple]) -> None:
-    """Fresh worker ids without a liveliness token are refused; ids with one hold at most
-    two batches each, which an idle local thread takes over; a different kernel is refused
-    at once. The runs finish long before the 30 s deadline would have let them."""
+    """A different kernel is refused at once and fresh worker ids without a liveliness token
+    are refused; meanwhile ids with a token take batches and never answer (each may hold two
+    at once), and an idle local thread takes each over: no hoarded batch is left to its 30 s
+    deadline (no requeue_deadline event)."""
     reasons: list[str] = []
+    hoarded: list[str] = []
 
-    def hoarder(peer: Peer) -> None:
+    def asker(peer: Peer) -> None:
         answer = peer.ask("other-code", kernel="0" * 16)
         reasons.append(answer["reason"] if answer else "")
         answer = peer.ask("no-token")
         reasons.append(answer["reason"] if answer and answer["type"] == "refused" else repr(answer))
-        for index in range(3):
-            peer.declare_worker(f"hoarder-{index}")
         fresh = 0
         while not peer.stop.is_set():
             fresh += 1
-            for worker_id in (f"fresh-{fresh}", f"hoarder-{fresh % 3}"):
-                answer = peer.ask(worker_id, timeout=3.0)
-                if answer is not None and answer["type"] == "refused":
-                    reasons.append(answer["reason"])
+            answer = peer.ask(f"fresh-{fresh}", timeout=3.0)
+            if answer is not None and answer["type"] == "refused":
+                reasons.append(answer["reason"])
 
-    started = time.monotonic()
-    db = attack_while_serving(tmp_path, hoarder, "--workers", "1")
-    assert time.monotonic() - started < 25  # a hoarded batch waits 30 s for its deadline
+    def hoarder(peer: Peer) -> None:
+        for index in range(3):
+            peer.declare_worker(f"hoarder-{index}")
+        turn = 0
+        while not peer.stop.is_set() and len(hoarded) < 4:  # each costs its run 0.5 s
+            turn += 1
+            answer = peer.ask(f"hoarder-{turn % 3}", timeout=3.0)
+            if answer is not None and answer["type"] == "batch":
+                hoarded.append(answer["batch_id"])
+
+    db = attack_while_serving(tmp_path, (asker, hoarder), "--workers", "1")
     assert "kernel" in reasons[0]
     assert "liveliness" in reasons[1], reasons
+    assert all("liveliness" in reason for reason in reasons[1:]), reasons
+    assert hoarded
+    assert events(db, "requeue_deadline") == 0  # each hoarded batch was taken over
     assert statuses(db) == ["completed", "completed"]
     assert generation_rows(db) == reference
 
 
 def test_a_fake_coordinator_token_does_not_capture_a_worker(
         tmp_path: Path, reference: list[tuple]) -> None:
-    """A token for experiment '0' (sorted before any real one), once with no one answering
-    on its keys and once with a queryable that never replies: the worker backs off from it
-    and serves the real coordinator, without a flood of log lines."""
+    """A token for experiment '0' (sorted before any real one) with a queryable that never
+    replies: the worker tries it, backs off from it and serves the real coordinator (the only
+    one computing the runs), without a flood of log lines."""
     port = free_port()
     coordinator = start(tmp_path, port, "--workers", "0")
     fake_session = None
     worker = None
+    asked: list[float] = []  # work requests that reached the fake (the queries are not kept)
     try:
         fake_session = connect(port)
         token = fake_session.liveliness().declare_token(protocol.key_coordinator("0"))
-        silent = fake_session.declare_queryable(protocol.key_work("0"), lambda query: None)
+        silent = fake_session.declare_queryable(protocol.key_work("0"),
+                                                lambda query: asked.append(time.monotonic()))
         assert wait_for(lambda: count(tmp_path / "r.db", "select count(*) from runs") == 2, 60)
-        started = time.monotonic()
+        assert wait_for(lambda: _real_coordinator_in_view(fake_session), 60)
         worker = start_worker(port, "--verbose", log=tmp_path / "worker.log")
         assert coordinator.wait(180) == 0, (tmp_path / "coordinator.log").read_text()
-        elapsed = time.monotonic() - started
         worker.wait(30)
         silent.undeclare()
         token.undeclare()
@@ -257,10 +272,17 @@ def test_a_fake_coordinator_token_does_not_capture_a_worker(
         if fake_session is not None:
             fake_session.close()
     lines = (tmp_path / "worker.log").read_text().splitlines()
-    assert elapsed < 90
+    assert 1 <= len(asked) <= 3, asked  # tried, then backed off while the real one answers
     assert len([line for line in lines if "bfc/0" in line or " 0 " in line]) < 40, lines[:50]
     assert len(lines) < 400
     assert generation_rows(tmp_path / "r.db") == reference
+
+
+def _real_coordinator_in_view(session) -> bool:
+    """Whether a coordinator token other than the fake's is in view (the real one serves)."""
+    return any(reply.ok is not None and not str(reply.ok.key_expr).startswith("bfc/0/")
+               for reply in session.liveliness().get(protocol.COORDINATOR_DISCOVERY_KEY,
+                                                     timeout=1.0))
 
 
 def test_a_worker_pinned_to_a_coordinator_of_another_protocol_version_exits_saying_so(

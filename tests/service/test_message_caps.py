@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import signal
 import sqlite3
-import time
 from pathlib import Path
 
 import pytest
@@ -45,7 +44,7 @@ def test_every_session_caps_messages_and_hides_its_admin_space(tmp_path: Path) -
 
 
 def test_the_caps_hold_the_largest_legitimate_messages() -> None:
-    from bench.fuzz_messages import legitimate_sizes
+    from tests.support.mutations import legitimate_sizes
 
     sizes = legitimate_sizes(generations=2)
     assert sizes["result, MAX_EPISODES_PER_BATCH"] < transport.MAX_RESULT_BYTES
@@ -55,6 +54,7 @@ def test_the_caps_hold_the_largest_legitimate_messages() -> None:
 
 
 @pytest.mark.integration
+@pytest.mark.slow
 def test_oversize_queries_are_refused_and_the_coordinator_serves_on(tmp_path: Path) -> None:
     db, port = tmp_path / "results.db", free_port()
     process = start_coordinator(db, port, *ARGUMENTS, log=tmp_path / "coordinator.log")
@@ -75,13 +75,12 @@ def test_oversize_queries_are_refused_and_the_coordinator_serves_on(tmp_path: Pa
                     if reply.ok is not None]
         assert all(key.startswith(own) for key in answered), answered
 
-        # On the key itself, Zenoh drops an oversize query on arrival: no reply, at once.
-        started = time.monotonic()
+        # On the key itself, Zenoh drops an oversize query on arrival: no reply, at once (a
+        # query that waited for its 5 s timeout would end with Zenoh's "Timeout" error reply).
         oversize = b"x" * (transport.MAX_RESULT_BYTES + 2**20)
         assert replies(protocol.key_result(experiment), oversize) == []
         assert replies(protocol.key_work(experiment), b"x" * (100 * 2**10)) == []
         assert replies(rp.key_run_lease(experiment), b"x" * (100 * 2**10)) == []
-        assert time.monotonic() - started < 4.0  # not the 5 s timeout
         # On a wildcard, the filter does not apply: the coordinator refuses it itself.
         answers = replies(f"bfc/{experiment}/**", oversize)
         reasons = sorted(protocol.unpack(answer, experiment).get("reason", "?")[:8]

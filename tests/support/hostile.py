@@ -1,7 +1,9 @@
 """A Zenoh client that plays a hostile or faulty peer against a live coordinator (tests only).
 
 It speaks the real protocol (common/protocol.py) over a real Zenoh session, so each test in
-test_hostile_peers.py is what someone who can reach the coordinator could do.
+tests/service/test_hostile_workers.py is what someone who can reach the coordinator could do.
+:func:`honest_rows` is what the attacked runs must still end with: the rows of the same runs
+computed in this process, no peer and no coordinator involved.
 """
 
 from __future__ import annotations
@@ -9,6 +11,7 @@ from __future__ import annotations
 import secrets
 import threading
 import time
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -19,6 +22,8 @@ from bfc.common.constants import N_ROVERS, N_STEPS
 from bfc.common.domain import rollout
 from bfc.common.numba_cache import kernel_version
 from bfc.common.trajectories import Trajectories
+from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run import Run
 from bfc.workers.transport import worker_config
 
 
@@ -109,3 +114,30 @@ def honest(body: dict) -> Trajectories:
 
 def random_token() -> str:
     return secrets.token_hex(16)
+
+
+def honest_records(variant: str, seed: int, generations: int, evaluation_episodes: int = 100,
+                   sensing: int = 0) -> Iterator[tuple]:
+    """The rows of the run ``bfc-coordinator start --variant VARIANT --seed SEED
+    --generations GENERATIONS`` makes, in tests.support.processes.generation_rows's columns,
+    computed here (Run.apply on rollouts of this process) one at a time as they are asked
+    for."""
+    run = Run(1, RunConfig(variant, seed, sensing, generations, evaluation_episodes))
+    while not run.finished:
+        batch = run.next_batch()
+        record = run.apply(rollout(batch.move_populations, batch.target_populations,
+                                   batch.move_members, batch.target_members, batch.seeds,
+                                   batch.sensing))
+        if record is not None:
+            yield (variant, seed, record.generation, record.score, record.trace_lambda,
+                   record.mean_fitness, record.best_fitness, record.mean_return,
+                   record.best_return, record.critic_f, record.critic_error)
+
+
+def honest_rows(variant: str, seeds: tuple[int, ...], generations: int,
+                evaluation_episodes: int = 100, sensing: int = 0) -> list[tuple]:
+    """tests.support.processes.generation_rows of the runs of ``seeds`` (as ``start --runs``
+    makes them) with no peer at all, computed here (:func:`honest_records`)."""
+    return [row for seed in seeds
+            for row in honest_records(variant, seed, generations, evaluation_episodes,
+                                      sensing)]
