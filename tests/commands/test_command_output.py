@@ -1,4 +1,8 @@
-"""Issue 15: one test per rough edge (commands, their output and exit codes)."""
+"""Issue 15: one test per rough edge (commands, their output and exit codes).
+
+``bfc-results`` runs in this process (typer's CliRunner on its app, what the console script
+calls): its output and exit code are the command's. The worker's retry warning is checked on a
+real process, since Zenoh's own log lines go to the process's stderr, past Python."""
 
 from __future__ import annotations
 
@@ -6,7 +10,7 @@ import json
 import sqlite3
 import subprocess
 import sys
-import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -14,11 +18,10 @@ from typer.testing import CliRunner
 
 from bfc.common.errors import StorageError
 from bfc.coordinator.records import GenerationRecord, RunConfig
+from bfc.coordinator.results.cli import app as results_app
 from bfc.coordinator.store.results_store import ResultsStore, open_database
 from bfc.coordinator.store.run_config import config_from_json, config_to_json
 from tests.support.processes import environment
-
-RESULTS = [sys.executable, "-m", "bfc.coordinator.results.cli"]
 
 
 def flat(text: str) -> str:
@@ -26,9 +29,20 @@ def flat(text: str) -> str:
     return " ".join(text.replace("│", " ").split())
 
 
-def results(*arguments: str) -> subprocess.CompletedProcess:
-    return subprocess.run([*RESULTS, *arguments], capture_output=True, text=True,
-                          env=environment(), timeout=300)
+@dataclass
+class Done:
+    """What ``bfc-results ARGUMENTS`` printed and exited with."""
+
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+def results(*arguments: str) -> Done:
+    done = CliRunner().invoke(results_app, list(arguments))
+    if done.exception is not None and not isinstance(done.exception, SystemExit):
+        raise done.exception  # a crash, not an exit code
+    return Done(done.exit_code, done.stdout, done.stderr)
 
 
 def sweep_database(path: Path, scores: dict[tuple[str, int], float], generations: int = 300,
@@ -137,6 +151,7 @@ ELEVEN = ["bidi_ens_td_lambda", "bidi_ens_td0", "bidi_ens_td1", "bidi_td_lambda"
           "stepwise", "trajwise", "no_critic"]
 
 
+@pytest.mark.slow
 def test_curves_write_real_pdf_and_svg_and_nothing_when_empty(tmp_path: Path) -> None:
     path = tmp_path / "r.db"
     sweep_database(path, {("stepwise", 0): 1.0, ("stepwise", 1): 2.0})
@@ -235,19 +250,23 @@ def test_json_with_markdown_is_refused(tmp_path: Path) -> None:
 
 # -- 15. the worker's retry warning -------------------------------------------------------------
 
+@pytest.mark.integration
+@pytest.mark.slow
 def test_the_retry_warning_is_one_plain_line_and_verbose_has_the_detail() -> None:
     from tests.support.processes import free_port
 
     command = [sys.executable, "-m", "bfc.workers.cli", "--connect",
                f"tcp/127.0.0.1:{free_port()}", "--idle-exit", "0.5"]
-    done = subprocess.run(command, capture_output=True, text=True, env=environment(),
-                          timeout=120)
-    warnings = [line for line in done.stderr.splitlines() if "retrying in" in line]
-    assert warnings and all(".rs:" not in line for line in warnings), done.stderr
-    assert "no coordinator at" in warnings[0] and ".rs:" not in done.stderr
-    verbose = subprocess.run([*command, "--verbose"], capture_output=True, text=True,
-                             env=environment(), timeout=120)
-    assert "zenoh said:" in verbose.stderr
+    # the plain worker and the verbose one at once
+    plain, verbose = (subprocess.Popen(each, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                       text=True, env=environment(), stdin=subprocess.DEVNULL)
+                      for each in (command, [*command, "--verbose"]))
+    _, plain_stderr = plain.communicate(timeout=120)
+    _, verbose_stderr = verbose.communicate(timeout=120)
+    warnings = [line for line in plain_stderr.splitlines() if "retrying in" in line]
+    assert warnings and all(".rs:" not in line for line in warnings), plain_stderr
+    assert "no coordinator at" in warnings[0] and ".rs:" not in plain_stderr
+    assert "zenoh said:" in verbose_stderr
 
 
 # -- 16. the progress layout --------------------------------------------------------------------
@@ -266,6 +285,7 @@ def test_progress_lines_fit_the_width_and_keep_count_eta_and_elapsed(width: int)
 
 # -- 17. conventions ----------------------------------------------------------------------------
 
+@pytest.mark.integration  # the version asks git for the commit
 def test_version_and_did_you_mean_and_completion() -> None:
     from bfc.coordinator.cli import app as coordinator_app
     from bfc.coordinator.results.cli import app as results_app
@@ -311,4 +331,6 @@ def test_elapsed_clock() -> None:
     from bfc.coordinator.progress import clock
 
     assert clock(3725.9) == "1:02:05" and clock(None) == "-:--:--"
-    assert time.monotonic() > 0
+    # whole seconds, cut rather than rounded; never negative; hours do not wrap at a day
+    assert clock(59.99) == "0:00:59" and clock(60) == "0:01:00"
+    assert clock(-3.0) == "0:00:00" and clock(100 * 3600 + 1) == "100:00:01"

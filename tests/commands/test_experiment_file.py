@@ -1,17 +1,20 @@
 """Experiment files, --set and grids (coordinator/experiment_file.py; issue 14): every key
-checked before anything runs, one line per error, grids expanded as the product."""
+checked before anything runs, one line per error, grids expanded as the product.
+
+``bfc-coordinator start`` runs in this process (typer's CliRunner on its app, what the console
+script calls): what it prints, exits with and stores is the command's."""
 
 from __future__ import annotations
 
 import json
 import sqlite3
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from typer.testing import CliRunner
 
 from bfc.common.parameters import Parameters
+from bfc.coordinator.cli import app as coordinator_app
 from bfc.coordinator.cli import parse_variants
 from bfc.coordinator.experiment_file import (
     ExperimentFileError,
@@ -20,7 +23,7 @@ from bfc.coordinator.experiment_file import (
     resolved,
     to_toml,
 )
-from tests.support.processes import environment, free_port
+from tests.support.processes import free_port, start_in_process
 
 
 def write(tmp_path: Path, text: str) -> Path:
@@ -108,17 +111,19 @@ def test_the_printed_configuration_reads_back_as_the_same_experiment(tmp_path: P
     assert runs_of(printed)[2] == configs
 
 
-def start(tmp_path: Path, *arguments: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "bfc.coordinator.cli", "start", "--db",
-         str(tmp_path / "r.db"), "--listen", f"tcp/127.0.0.1:{free_port()}", "--quiet",
-         *arguments], capture_output=True, text=True, env=environment(), timeout=300,
-        stdin=subprocess.DEVNULL)
+def start(tmp_path: Path, *arguments: str):
+    """``bfc-coordinator start`` on ``tmp_path/r.db``, refused or printing before it serves."""
+    done = CliRunner().invoke(coordinator_app, [
+        "start", "--db", str(tmp_path / "r.db"), "--listen", f"tcp/127.0.0.1:{free_port()}",
+        "--quiet", *arguments])
+    if done.exception is not None and not isinstance(done.exception, SystemExit):
+        raise done.exception  # a crash, not an exit code
+    return done
 
 
 def test_a_bad_value_creates_nothing_and_says_one_line(tmp_path: Path) -> None:
     done = start(tmp_path, "--variant", "stepwise", "--set", "cem.elites=60")
-    assert done.returncode == 2
+    assert done.exit_code == 2
     assert done.stderr.strip() == ("error: cem.elites must be at most cem.population (50), "
                                    "got 60")
     assert not (tmp_path / "r.db").exists()
@@ -127,11 +132,12 @@ def test_a_bad_value_creates_nothing_and_says_one_line(tmp_path: Path) -> None:
 def test_print_config_prints_toml_and_runs_nothing(tmp_path: Path) -> None:
     done = start(tmp_path, "--variant", "stepwise", "--set", "domain.coupling=3",
                  "--print-config")
-    assert done.returncode == 0 and "coupling = 3" in done.stdout
+    assert done.exit_code == 0 and "coupling = 3" in done.stdout
     assert not (tmp_path / "r.db").exists()
 
 
-@pytest.mark.integration
+@pytest.mark.integration  # git, for the code version it stores
+@pytest.mark.slow
 def test_a_grid_runs_and_every_run_stores_its_full_configuration(tmp_path: Path) -> None:
     path = write(tmp_path, """
 variant = "sarsa_td_lambda"
@@ -145,8 +151,8 @@ workers = 1
 [grid]
 "domain.coupling" = [1, 3]
 """)
-    done = start(tmp_path, "--config", str(path))
-    assert done.returncode == 0, done.stderr
+    code, stderr = start_in_process(tmp_path / "r.db", "--config", str(path))
+    assert code == 0, stderr
     with sqlite3.connect(tmp_path / "r.db") as connection:
         stored = [json.loads(row[0]) for row in connection.execute(
             "select config from runs order by id")]

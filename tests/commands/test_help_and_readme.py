@@ -51,6 +51,7 @@ def test_variant_lists_and_all() -> None:
         parse_variants(["stepwise,bogus"])
 
 
+@pytest.mark.integration  # asks git for the commit
 def test_code_version_names_the_release_and_the_commit(tmp_path: Path, monkeypatch) -> None:
     import re
     import subprocess

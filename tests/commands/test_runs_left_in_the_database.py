@@ -1,4 +1,9 @@
-"""Issue 15, items 1, 3, 4: what the coordinator leaves in the database (real processes)."""
+"""Issue 15, items 1, 3, 4: what the coordinator leaves in the database.
+
+Rerunning is the command's planning, run in this process (tests.support.processes's
+start_in_process: the command's own code, a real Zenoh session); a port clash and a Ctrl-C
+during a cold compile are about the process (its exit, its stderr past Python), so those start
+one."""
 
 from __future__ import annotations
 
@@ -7,30 +12,31 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
-from tests.support.processes import count, environment, free_port, run_coordinator, wait_for
+from tests.support.processes import count, environment, free_port, start_in_process, wait_for
+
+pytestmark = pytest.mark.integration  # each starts a coordinator process, or git for its version
 
 TINY = ("--variant", "no_critic", "--generations", "3", "--evaluation-episodes", "2",
         "--workers", "1")
 
 
-@pytest.mark.integration
+@pytest.mark.slow
 def test_rerunning_skips_a_completed_run_and_again_forces_one(tmp_path: Path) -> None:
     db = tmp_path / "r.db"
-    assert run_coordinator(db, *TINY).returncode == 0
-    again = run_coordinator(db, *TINY)
-    assert again.returncode == 0 and "already completed" in again.stderr
-    assert "--again" in again.stderr
+    code, stderr = start_in_process(db, *TINY)
+    assert code == 0, stderr
+    code, stderr = start_in_process(db, *TINY)
+    assert code == 0 and "already completed" in stderr, stderr
+    assert "--again" in stderr
     assert count(db, "select count(*) from runs") == 1
-    forced = run_coordinator(db, *TINY, "--again")
-    assert forced.returncode == 0 and count(db, "select count(*) from runs") == 2
+    code, stderr = start_in_process(db, *TINY, "--again")
+    assert code == 0 and count(db, "select count(*) from runs") == 2, stderr
 
 
-@pytest.mark.integration
 def test_a_port_clash_leaves_no_phantom_run(tmp_path: Path) -> None:
     db = tmp_path / "r.db"
     with socket.socket() as held:
@@ -46,10 +52,10 @@ def test_a_port_clash_leaves_no_phantom_run(tmp_path: Path) -> None:
     assert count(db, "select count(*) from runs") == 0
 
 
-@pytest.mark.integration
+@pytest.mark.slow
 def test_ctrl_c_while_kernels_compile_marks_the_run_interrupted(tmp_path: Path) -> None:
-    db = tmp_path / "r.db"
-    env = environment() | {"NUMBA_CACHE_DIR": str(tmp_path / "cold-cache")}  # a cold start
+    db, cold = tmp_path / "r.db", tmp_path / "cold-cache"
+    env = environment() | {"NUMBA_CACHE_DIR": str(cold)}  # a cold start: 30 s of compiling
     process = subprocess.Popen(
         [sys.executable, "-m", "bfc.coordinator.cli", "start", "--db", str(db), "--listen",
          f"tcp/127.0.0.1:{free_port()}", "--variant", "bidi_ens_td_lambda", "--generations",
@@ -58,7 +64,8 @@ def test_ctrl_c_while_kernels_compile_marks_the_run_interrupted(tmp_path: Path) 
         stdin=subprocess.DEVNULL)
     try:
         assert wait_for(lambda: count(db, "select count(*) from runs") == 1, 120)
-        time.sleep(3)  # into the cold compile (about 30 s)
+        # the first kernel written to the cold cache: the compile is under way
+        assert wait_for(lambda: any(cold.rglob("*.nbi")), 120)
         os.kill(process.pid, signal.SIGINT)
         _, stderr = process.communicate(timeout=120)
     finally:

@@ -3,6 +3,10 @@
 replay rendered, that the console logged no error, and keep a screenshot.
 
 Screenshots go to the test's tmp_path, and also to $BFC_SCREENSHOTS when that is set.
+
+The sweep is computed by ``bfc-coordinator start`` and the report written by ``bfc-results
+report``, both in this process (typer's CliRunner on their apps); the pages are then loaded by
+Chromium and served, for the live page, by a real ``bfc-results serve``.
 """
 
 from __future__ import annotations
@@ -12,34 +16,36 @@ import re
 import shutil
 import subprocess
 import sys
-import time
 import urllib.request
 from pathlib import Path
 
 import pytest
+from typer.testing import CliRunner
 
-from tests.support.processes import environment, free_port, run_coordinator
+from bfc.coordinator.results.cli import app as results_app
+from tests.support.processes import environment, free_port, start_in_process, wait_for
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed")
+pytestmark = [pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed"),
+              pytest.mark.integration, pytest.mark.slow]
 RESULTS = [sys.executable, "-m", "bfc.coordinator.results.cli"]
 
 
 def browse(url: str, *, screenshot: Path | None = None, wait_ms: int = 3000) -> tuple[str, str]:
-    """(the DOM after the page's scripts ran, Chromium's log) of ``url``.
+    """(the DOM after the page's scripts ran, Chromium's log) of ``url``, and its screenshot
+    if asked for, from one Chromium run.
 
     A file page runs on virtual time (its scripts finish at once); the live page polls
     forever and fetches from the server, which stalls virtual time, so it gets ``wait_ms``
     of real time instead (--timeout)."""
     wait = (f"--virtual-time-budget={wait_ms}" if url.startswith("file:")
             else f"--timeout={wait_ms}")
-    base = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
-            "--enable-logging=stderr", "--v=0", wait, "--window-size=1400,2000"]
-    dom = subprocess.run([*base, "--dump-dom", url], capture_output=True, text=True,
-                         timeout=180)
+    command = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+               "--enable-logging=stderr", "--v=0", wait, "--window-size=1400,2000",
+               "--dump-dom", *([f"--screenshot={screenshot}"] if screenshot else []), url]
+    dom = subprocess.run(command, capture_output=True, text=True, timeout=180)
     if screenshot is not None:
-        subprocess.run([*base, f"--screenshot={screenshot}", url], capture_output=True,
-                       timeout=180, check=True)
+        assert dom.returncode == 0, dom.stderr[-2000:]
         assert screenshot.stat().st_size > 20_000
         keep = os.environ.get("BFC_SCREENSHOTS")
         if keep:
@@ -57,9 +63,15 @@ def console_errors(log: str) -> list[str]:
 def database(tmp_path_factory) -> Path:
     """A real sweep: two variants (one with a critic) of two seeds, 120 generations."""
     db = tmp_path_factory.mktemp("sweep") / "results.db"
-    done = run_coordinator(db, "--variant", "stepwise,no_critic", "--runs", "2",
-                           "--generations", "120", "--evaluation-episodes", "5", "--workers", "1")
-    assert done.returncode == 0, done.stderr
+    arguments = ("--variant", "stepwise,no_critic", "--runs", "2", "--generations", "120",
+                 "--evaluation-episodes", "5", "--workers", "1")
+    argv = sys.argv
+    sys.argv = ["bfc-coordinator", "start", "--db", str(db), *arguments]  # the stored command
+    try:
+        code, stderr = start_in_process(db, *arguments)
+    finally:
+        sys.argv = argv
+    assert code == 0, stderr
     return db
 
 
@@ -83,8 +95,8 @@ def test_the_console_check_sees_an_uncaught_error(tmp_path: Path) -> None:
 
 def test_the_report_renders_from_disk_with_no_network(database: Path, tmp_path: Path) -> None:
     out = tmp_path / "report.html"
-    subprocess.run([*RESULTS, "report", "--db", str(database), "--out", str(out)], check=True,
-                   capture_output=True, env=environment())
+    done = CliRunner().invoke(results_app, ["report", "--db", str(database), "--out", str(out)])
+    assert done.exit_code == 0, done.output
     html = out.read_text()
     assert not re.search(r"<(script|link|img)[^>]+(src|href)=", html)  # everything inline
     # the SVG namespace is a name, not a fetch
@@ -102,12 +114,7 @@ def test_the_live_page_renders_and_polls_progress(database: Path, tmp_path: Path
                               stderr=subprocess.STDOUT, env=environment(), text=True)
     try:
         url = f"http://127.0.0.1:{port}/"
-        for _ in range(600):
-            try:
-                urllib.request.urlopen(url, timeout=2).read()
-                break
-            except OSError:
-                time.sleep(0.2)
+        assert wait_for(lambda: _answers(url), 120, interval=0.1), "the server never answered"
         dom, log = browse(url, screenshot=tmp_path / "live.png", wait_ms=8000)
         check_rendered(dom)
         status = re.search(r'id="live-status">([^<]*)', dom)
@@ -120,3 +127,11 @@ def test_the_live_page_renders_and_polls_progress(database: Path, tmp_path: Path
     finally:
         server.terminate()
         server.wait(timeout=10)
+
+
+def _answers(url: str) -> bool:
+    try:
+        urllib.request.urlopen(url, timeout=2).read()
+    except OSError:
+        return False
+    return True

@@ -1,23 +1,25 @@
 """Replays: the drawing stepper is the rollout kernel, and a stored logging team replays to the
-generation's stored score (in-process and through a real coordinator's database)."""
+generation's stored score (in-process and through a real coordinator's database: that of
+``bfc-coordinator start``, read by ``bfc-results replay``, both run in this process by typer's
+CliRunner)."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
 from bfc.common.domain import SENSING_MODES, rollout
 from bfc.coordinator.records import RunConfig
 from bfc.coordinator.results import replay, replay_draw
+from bfc.coordinator.results.cli import app as results_app
 from bfc.coordinator.results.episode import step_episode
 from bfc.coordinator.run import Run
 from bfc.coordinator.store import report_queries
 from bfc.coordinator.store.queries import open_read_only
-from tests.support.processes import environment, run_coordinator
+from tests.support.processes import start_in_process
 
 
 def _random_team(rng: np.random.Generator, sharp: bool):
@@ -64,11 +66,13 @@ def test_logging_team_replays_to_every_logged_score_in_process() -> None:
     assert len(scores) == 6
 
 
+@pytest.mark.integration  # the coordinator's Zenoh session, and git for its code version
+@pytest.mark.slow
 def test_a_coordinator_database_replays_its_stored_generations(tmp_path: Path) -> None:
     db = tmp_path / "results.db"
-    done = run_coordinator(db, "--variant", "stepwise", "--generations", "30", "--workers", "1",
-                           "--evaluation-episodes", "5")
-    assert done.returncode == 0, done.stderr
+    code, stderr = start_in_process(db, "--variant", "stepwise", "--generations", "30",
+                                    "--workers", "1", "--evaluation-episodes", "5")
+    assert code == 0, stderr
     reader = open_read_only(db)
     [run_id] = [row["run_id"] for row in reader.run_summaries()]
     assert report_queries.replay_generations(reader, run_id) == [0, 29]  # K = 100 and the last
@@ -84,18 +88,17 @@ def test_a_coordinator_database_replays_its_stored_generations(tmp_path: Path) -
     with pytest.raises(replay.ReplayError, match="nearest 29"):
         replay.replay_generation(reader, run_id, 20)
     reader.close()
-    command = [sys.executable, "-m", "bfc.coordinator.results.cli", "replay", str(run_id),
-               "--db", str(db)]
+    command = ["replay", str(run_id), "--db", str(db)]
     for suffix in ("gif", "png", "svg", "json"):
         out = tmp_path / f"episode.{suffix}"
-        written = subprocess.run([*command, "--out", str(out)], capture_output=True, text=True,
-                                 env=environment())
-        assert written.returncode == 0, written.stderr
+        written = CliRunner().invoke(results_app, [*command, "--out", str(out)])
+        assert written.exit_code == 0, written.output
         assert out.stat().st_size > 1000
     assert (tmp_path / "episode.gif").read_bytes()[:6] == b"GIF89a"
     final_out = tmp_path / "final.svg"
-    subprocess.run([*command, "--final", "--sample-seed", "2", "--out", str(final_out)],
-                   check=True, env=environment(), capture_output=True)
+    written = CliRunner().invoke(results_app, [*command, "--final", "--sample-seed", "2",
+                                               "--out", str(final_out)])
+    assert written.exit_code == 0, written.output
     assert "sample seed 2" in final_out.read_text()
 
 

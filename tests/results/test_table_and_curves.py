@@ -1,19 +1,30 @@
-"""bfc-results on hand-made databases: the table arithmetic and the curves PNG."""
+"""bfc-results on hand-made databases: the table arithmetic and the curves PNG.
+
+The commands run in this process (typer's CliRunner on the app the console script calls)."""
 
 from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 import uuid
 from pathlib import Path
 
+from typer.testing import CliRunner
+
 from bfc.coordinator.records import EvaluationRecord, GenerationRecord, RunConfig
+from bfc.coordinator.results.cli import app as results_app
 from bfc.coordinator.results.table import mean_and_half_width, table_rows
 from bfc.coordinator.store.queries import open_read_only
 from bfc.coordinator.store.results_store import ResultsStore, open_database
-from tests.support.processes import environment
+
+
+def results(*arguments: str, check: bool = False):
+    """``bfc-results ARGUMENTS``: its exit_code, stdout and stderr (``check``: it exited 0)."""
+    done = CliRunner().invoke(results_app, list(arguments))
+    if done.exception is not None and not isinstance(done.exception, SystemExit):
+        raise done.exception  # a crash, not an exit code
+    assert not check or done.exit_code == 0, done.output
+    return done
 
 
 def make_database(path: Path) -> None:
@@ -75,16 +86,13 @@ def test_table_rows_on_a_known_database(tmp_path: Path) -> None:
 def test_table_json_and_curves_png_from_the_cli(tmp_path: Path) -> None:
     path = tmp_path / "known.db"
     make_database(path)
-    command = [sys.executable, "-m", "bfc.coordinator.results.cli"]
-    listing = subprocess.run([*command, "table", "--db", str(path), "--json"],
-                             capture_output=True, text=True, env=environment(), check=True)
+    listing = results("table", "--db", str(path), "--json", check=True)
     rows = json.loads(listing.stdout)
     for row in rows:
         assert {"variant", "runs", "converged_mean", "converged_ci95", "paper_mean",
                 "paper_ci95"} <= set(row)
     png = tmp_path / "curves.png"
-    subprocess.run([*command, "curves", "--db", str(path), "--out", str(png)], check=True,
-                   capture_output=True, env=environment())
+    results("curves", "--db", str(path), "--out", str(png), check=True)
     data = png.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
     import matplotlib.image
@@ -94,10 +102,8 @@ def test_table_json_and_curves_png_from_the_cli(tmp_path: Path) -> None:
 
 
 def test_results_on_a_missing_database_is_a_clear_error(tmp_path: Path) -> None:
-    done = subprocess.run(
-        [sys.executable, "-m", "bfc.coordinator.results.cli", "runs", "--db",
-         str(tmp_path / "none.db")], capture_output=True, text=True, env=environment())
-    assert done.returncode == 2 and "does not exist" in done.stderr
+    done = results("runs", "--db", str(tmp_path / "none.db"))
+    assert done.exit_code == 2 and "does not exist" in done.stderr
 
 
 def _constant_database(path: Path, scores: dict[tuple[str, int], float], sensing: str) -> None:
@@ -148,21 +154,18 @@ def test_compare_from_the_cli_and_its_errors(tmp_path: Path) -> None:
     first, baseline = tmp_path / "first.db", tmp_path / "baseline.db"
     _constant_database(first, {("stepwise", 0): 3.0, ("stepwise", 1): 4.5}, "corrected")
     _constant_database(baseline, {("stepwise", 0): 2.0, ("stepwise", 1): 4.0}, "published")
-    command = [sys.executable, "-m", "bfc.coordinator.results.cli", "compare", "--db", str(first)]
-    done = subprocess.run([*command, "--baseline-db", str(baseline), "--json"],
-                          capture_output=True, text=True, env=environment(), check=True)
+    command = ["compare", "--db", str(first)]
+    done = results(*command, "--baseline-db", str(baseline), "--json", check=True)
     (row,) = json.loads(done.stdout)
     assert row["variant"] == "stepwise" and row["difference_mean"] == 0.75
-    done = subprocess.run([*command, "--baseline-db", str(baseline), "--markdown"],
-                          capture_output=True, text=True, env=environment(), check=True)
+    done = results(*command, "--baseline-db", str(baseline), "--markdown", check=True)
     assert "| `stepwise` (corrected) | `stepwise` (published) | 2 |" in done.stdout
-    neither = subprocess.run(command, capture_output=True, text=True, env=environment())
-    assert neither.returncode == 2 and "--baseline-db" in neither.stderr
+    neither = results(*command)
+    assert neither.exit_code == 2 and "--baseline-db" in neither.stderr
     # two runs of one (variant, seed) on a side cannot be paired by seed
     _constant_database(first, {("stepwise", 0): 5.0}, "corrected")
-    ambiguous = subprocess.run([*command, "--baseline-db", str(baseline)],
-                               capture_output=True, text=True, env=environment())
-    assert ambiguous.returncode == 2
+    ambiguous = results(*command, "--baseline-db", str(baseline))
+    assert ambiguous.exit_code == 2
     assert "more than one run of stepwise with seed 0" in ambiguous.stderr
 
 
