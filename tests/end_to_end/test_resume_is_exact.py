@@ -19,11 +19,12 @@ from bfc.coordinator.run import Run
 from bfc.coordinator.store import checkpoint
 from tests.support.processes import (
     coordinator_command,
+    coordinator_in_process,
     count,
     environment,
     free_port,
     generation_rows,
-    run_coordinator,
+    start_in_process,
     wait_for,
 )
 
@@ -62,66 +63,121 @@ def test_a_checkpoint_of_another_config_is_refused() -> None:
         checkpoint.load(1, RunConfig("stepwise", 1, 0, 5), b"\x00garbage")
 
 
-ARGUMENTS = ("--variant", "stepwise,bidi_ens_td_lambda", "--generations", "300", "--runs", "1",
-             "--seed", "5", "--checkpoint-seconds", "1")
+#: a plain and a combined-ensemble critic (the largest checkpoint), 150 generations each
+ARGUMENTS = ("--variant", "stepwise,bidi_ens_td_lambda", "--generations", "150", "--runs", "1",
+             "--seed", "5")
+TOTAL = 300
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The sweep never stopped (in this process, without checkpoints: the reference)."""
+    db = tmp_path_factory.mktemp("reference") / "reference.db"
+    code, stderr = start_in_process(db, *ARGUMENTS, "--workers", "2")
+    assert code == 0, stderr
+    assert len(generation_rows(db)) == TOTAL
+    return db
+
+
+def start_stoppable(db: Path, command: str, log: Path) -> subprocess.Popen:
+    """``start`` (with the sweep's options) or ``resume`` of ``db`` as a process group, so a
+    SIGKILL takes its rollout threads' process and all."""
+    if command == "start":
+        arguments = coordinator_command(db, free_port(), *ARGUMENTS, "--workers", "2",
+                                        "--checkpoint-seconds", "1")
+    else:
+        arguments = [sys.executable, "-m", "bfc.coordinator.cli", "resume", "--db", str(db),
+                     "--listen", f"tcp/127.0.0.1:{free_port()}", "--workers", "2",
+                     "--checkpoint-seconds", "1", "--quiet"]
+    return subprocess.Popen(arguments, env=environment(), stdin=subprocess.DEVNULL,
+                            stdout=subprocess.DEVNULL, stderr=log.open("w"),
+                            start_new_session=True)
+
+
+def rows(db: Path) -> int:
+    return count(db, "select count(*) from generations")
+
+
+def running_and_checkpointed(db: Path) -> int:
+    """Runs still running with a checkpoint stored (a completed run's is deleted)."""
+    return count(db, "select count(*) from checkpoints c join runs r on r.id = c.run_id "
+                     "where r.status = 'running'")
 
 
 @pytest.mark.integration
-@pytest.mark.parametrize("how", ["sigkill", "sigint"])
-def test_stopped_and_resumed_sweep_equals_an_uninterrupted_one(tmp_path: Path, how: str) -> None:
-    reference = tmp_path / "reference.db"
-    assert run_coordinator(reference, *ARGUMENTS, "--workers", "2").returncode == 0
-
+@pytest.mark.slow
+def test_a_sweep_stopped_by_ctrl_c_then_killed_and_resumed_equals_an_uninterrupted_one(
+        tmp_path: Path, uninterrupted: Path) -> None:
+    """One sweep stopped both ways, each mid-run and after checkpoints: ``start`` stopped by
+    SIGINT (exit code 130, its runs interrupted), then its ``resume`` killed by SIGKILL (the
+    coordinator and its rollout threads, runs left running, the owner lease stale); a last
+    ``resume`` completes it with every row and evaluation of a sweep never stopped."""
     db = tmp_path / "stopped.db"
-    stopped_log = (tmp_path / "stopped.log").open("w")
-    process = subprocess.Popen(
-        coordinator_command(db, free_port(), *ARGUMENTS, "--workers", "2"),
-        env=environment(), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-        stderr=stopped_log, start_new_session=True,
-    )
+    logs = [tmp_path / "started.log", tmp_path / "resumed.log"]
+    started = start_stoppable(db, "start", logs[0])
     try:
-        assert wait_for(lambda: count(db, "select count(*) from checkpoints") >= 2
-                        and count(db, "select count(*) from generations") >= 100, 240)
-        if how == "sigkill":
-            os.killpg(process.pid, signal.SIGKILL)  # the coordinator and its local workers
-            process.wait(10)
-        else:
-            process.send_signal(signal.SIGINT)
-            assert process.wait(60) == 130
-            assert count(db, "select count(*) from runs where status = 'interrupted'") >= 1
+        # Stopped mid-run once a running run is checkpointed (stepwise's may be over).
+        assert wait_for(lambda: running_and_checkpointed(db) >= 1 and rows(db) >= 50, 240)
+        started.send_signal(signal.SIGINT)
+        assert started.wait(60) == 130, logs[0].read_text()[-3000:]
     finally:
-        if process.poll() is None:
-            os.killpg(process.pid, signal.SIGKILL)
-    assert count(db, "select count(*) from generations") < 600
+        if started.poll() is None:
+            os.killpg(started.pid, signal.SIGKILL)
+    assert count(db, "select count(*) from runs where status = 'interrupted'") >= 1
+    stopped_at = rows(db)
+    assert stopped_at < TOTAL
 
-    stopped_log.close()
+    resumed = start_stoppable(db, "resume", logs[1])
     try:
-        resumed = subprocess.run(
+        # Killed once it has stored rows and a checkpoint of its own.
+        assert wait_for(lambda: rows(db) >= stopped_at + 30 and count(
+            db, "select count(*) from checkpoints where created_at > (select max(time) "
+                "from events where kind = 'resumed')") >= 1, 240)
+        os.killpg(resumed.pid, signal.SIGKILL)
+        resumed.wait(10)
+    finally:
+        if resumed.poll() is None:
+            os.killpg(resumed.pid, signal.SIGKILL)
+    killed_at = rows(db)
+    assert killed_at < TOTAL
+    assert count(db, "select count(*) from runs where status = 'running'") >= 1
+
+    try:
+        done = subprocess.run(
             [sys.executable, "-m", "bfc.coordinator.cli", "resume", "--db", str(db), "--listen",
              f"tcp/127.0.0.1:{free_port()}", "--workers", "2", "--quiet"],
             capture_output=True, text=True, timeout=300, env=environment(),
             stdin=subprocess.DEVNULL,
         )
-    except subprocess.TimeoutExpired as error:  # say what both coordinators logged
+    except subprocess.TimeoutExpired as error:  # say what the coordinators logged
         stderr = error.stderr.decode(errors="replace") if error.stderr else ""
-        stopped = (tmp_path / "stopped.log").read_text(errors="replace")
-        pytest.fail(f"resume did not finish in 300 s.\n--- stopped coordinator (tail):\n"
-                    f"{stopped[-3000:]}\n--- resumed coordinator:\n{stderr[:6000]}\n...\n"
-                    f"{stderr[-3000:]}")
-    assert resumed.returncode == 0, resumed.stderr
+        before = "".join(f"--- {log.stem} coordinator (tail):\n{log.read_text()[-3000:]}\n"
+                         for log in logs)
+        pytest.fail(f"resume did not finish in 300 s.\n{before}--- the last resume:\n"
+                    f"{stderr[:6000]}\n...\n{stderr[-3000:]}")
+    assert done.returncode == 0, done.stderr
+    assert "taking over" in done.stderr and "is not running" in done.stderr
     assert count(db, "select count(*) from runs where status = 'completed'") == 2
-    assert generation_rows(db) == generation_rows(reference)
-    assert count(db, "select count(*) from evaluations") == 2
+    assert generation_rows(db) == generation_rows(uninterrupted)
+    evaluations = "select run_id, episodes, mean_return, sd_return from evaluations order by 1"
+    assert query(db, evaluations) == query(uninterrupted, evaluations)
+    assert count(db, "select count(*) from events where kind = 'row_mismatch'") == 0
+
+
+def query(db: Path, sql: str) -> list[tuple]:
+    import sqlite3
+
+    with sqlite3.connect(db) as connection:
+        return connection.execute(sql).fetchall()
 
 
 def test_resume_with_nothing_to_do_says_so(tmp_path: Path) -> None:
     db = tmp_path / "done.db"
-    assert run_coordinator(db, "--variant", "no_critic", "--generations", "3",
-                           "--workers", "1").returncode == 0
-    done = subprocess.run(
-        [sys.executable, "-m", "bfc.coordinator.cli", "resume", "--db", str(db), "--quiet"],
-        capture_output=True, text=True, timeout=60, env=environment())
-    assert done.returncode == 0 and "nothing to resume" in done.stderr
+    code, stderr = start_in_process(db, "--variant", "no_critic", "--generations", "3",
+                                    "--workers", "1")
+    assert code == 0, stderr
+    code, stderr = coordinator_in_process("resume", db)
+    assert code == 0 and "nothing to resume" in stderr
 
 
 def test_checkpoints_come_due_spread_over_the_interval() -> None:

@@ -3,10 +3,12 @@ over Zenoh on loopback, certificates made by deploy/make-certificates.sh, real S
 
 Each process runs in a folder that holds what its config names (``tls/...``,
 ``credentials.txt``), as it would on its own machine. A refused worker is given
-``--idle-exit``, so that its refusal ends in a bounded time with exit code 2."""
+``--idle-exit 0.5``, so that its refusal ends in a bounded time with exit code 2 (after a
+first try and two more, 0.2 s and 0.4 s later)."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 import subprocess
@@ -22,7 +24,13 @@ from bfc.common.errors import ConfigurationError
 from bfc.coordinator.service.transport import coordinator_config, open_session
 from bfc.coordinator.service.worker_processes import LocalWorkers
 from bfc.workers.transport import worker_config
-from tests.support.processes import count, environment, free_port, generation_rows, run_coordinator
+from tests.support.processes import (
+    count,
+    environment,
+    free_port,
+    generation_rows,
+    start_in_process,
+)
 
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 SHORT_RUN = ("--variant", "bidi_ens_td_lambda", "--generations", "3",
@@ -63,11 +71,11 @@ def machines(tmp_path_factory: pytest.TempPathFactory) -> SimpleNamespace:
 
 @pytest.fixture(scope="module")
 def plain_rows(tmp_path_factory: pytest.TempPathFactory) -> list[tuple]:
-    """The short run's rows over plain TCP with a bfc-worker process, the reference."""
+    """The short run's rows without TLS or passwords, the reference (in this process, rolled
+    out by a local thread: a reference is not about processes)."""
     db = tmp_path_factory.mktemp("plain") / "plain.db"
-    done = run_coordinator(db, *SHORT_RUN, "--workers", "0", "--worker-processes", "1",
-                           timeout=120)
-    assert done.returncode == 0, done.stderr
+    code, stderr = start_in_process(db, *SHORT_RUN, "--workers", "1")
+    assert code == 0, stderr
     rows = generation_rows(db)
     assert len(rows) == 3
     return rows
@@ -96,10 +104,19 @@ def worker(connect: str, config: Path | None, cwd: Path, log: Path, *arguments: 
 
 
 def status(connect: str, config: Path | None, cwd: Path) -> subprocess.CompletedProcess:
-    command = [sys.executable, "-m", "bfc.coordinator.cli", "status", "--connect", connect,
-               "--json"] + ([] if config is None else ["--zenoh-config", str(config)])
-    return subprocess.run(command, cwd=cwd, capture_output=True, text=True, timeout=60,
-                          env=environment(), stdin=subprocess.DEVNULL)
+    """``bfc-coordinator status --json`` with ``config``, run in this process in the folder
+    ``cwd`` (a client like the workers; its process is not what these tests are about)."""
+    from typer.testing import CliRunner
+
+    from bfc.coordinator.cli import app
+
+    command = ["status", "--connect", connect, "--json"] + (
+        [] if config is None else ["--zenoh-config", str(config)])
+    with contextlib.chdir(cwd):
+        result = CliRunner().invoke(app, command)
+    if result.exception is not None and not isinstance(result.exception, SystemExit):
+        raise result.exception
+    return subprocess.CompletedProcess(command, result.exit_code, result.stdout, result.stderr)
 
 
 def wait_until_serving(process: subprocess.Popen, connect: str, config: Path, cwd: Path,
@@ -120,7 +137,7 @@ def refused_workers(attempts: dict[str, tuple[str, Path | None, Path]], tmp_path
     started = {}
     for name, (endpoint, config, cwd) in attempts.items():
         log = tmp_path / f"{name}.log"
-        started[name] = (worker(endpoint, config, cwd, log, "--idle-exit", "2"), endpoint, log)
+        started[name] = (worker(endpoint, config, cwd, log, "--idle-exit", "0.5"), endpoint, log)
     return started
 
 
@@ -147,6 +164,7 @@ def stop(*processes: subprocess.Popen) -> None:
 
 
 @pytest.mark.integration
+@pytest.mark.slow
 @needs_openssl
 def test_mutual_tls_admits_only_workers_with_a_certificate_of_its_ca(
         machines: SimpleNamespace, plain_rows: list[tuple], tmp_path: Path) -> None:
@@ -158,13 +176,13 @@ def test_mutual_tls_admits_only_workers_with_a_certificate_of_its_ca(
     try:
         worker_file = DEPLOY / "worker-mtls.json5"
         assert wait_until_serving(served, connect, worker_file, home)["generations"] == 3
-        assert status(connect, machines.bare_config, machines.bare).returncode == 1
         refused = refused_workers({
             "plain-tcp": (f"tcp/127.0.0.1:{port}", None, tmp_path),
             "certificate-less": (connect, machines.bare_config, machines.bare),
             "foreign-CA": (connect, worker_file, machines.intruder),
         }, tmp_path)
         processes += [process for process, _, _ in refused.values()]
+        assert status(connect, machines.bare_config, machines.bare).returncode == 1
         assert_refused(refused)
         answer = wait_until_serving(served, connect, worker_file, home)
         assert answer["generations_done"] == 0 and answer["workers"] == 0
@@ -179,6 +197,7 @@ def test_mutual_tls_admits_only_workers_with_a_certificate_of_its_ca(
 
 
 @pytest.mark.integration
+@pytest.mark.slow
 def test_user_and_password_admit_only_listed_clients(
         plain_rows: list[tuple], tmp_path: Path) -> None:
     credentials = []
@@ -199,10 +218,10 @@ def test_user_and_password_admit_only_listed_clients(
     try:
         worker_file = DEPLOY / "worker-usrpwd.json5"
         wait_until_serving(served, connect, worker_file, tmp_path)
-        assert status(connect, wrong, tmp_path).returncode == 1
         refused = refused_workers({"wrong-password": (connect, wrong, tmp_path),
                                    "anonymous": (connect, None, tmp_path)}, tmp_path)
         processes += [process for process, _, _ in refused.values()]
+        assert status(connect, wrong, tmp_path).returncode == 1
         assert_refused(refused)
         assert count(db, "select count(*) from generations") == 0
 
@@ -215,6 +234,7 @@ def test_user_and_password_admit_only_listed_clients(
 
 
 @pytest.mark.integration
+@pytest.mark.slow
 @needs_openssl
 def test_worker_processes_get_the_coordinators_tls_config(
         machines: SimpleNamespace, plain_rows: list[tuple], tmp_path: Path) -> None:
@@ -248,6 +268,8 @@ def test_local_worker_processes_are_given_the_zenoh_config(tmp_path: Path) -> No
     assert "--zenoh-config" not in LocalWorkers(1, "tcp/127.0.0.1:7447", "e1").command()
 
 
+@pytest.mark.integration  # its certificates are made by deploy/make-certificates.sh (openssl)
+@pytest.mark.slow
 @needs_openssl
 def test_the_mutual_tls_coordinator_refuses_to_listen_in_clear(
         machines: SimpleNamespace, monkeypatch) -> None:

@@ -1,6 +1,7 @@
 """A database that refuses writes (locked, full) or is served by another coordinator: the
 store waits, pauses, keeps its rows and says so (real SQLite files, no processes; the
-processes are in test_store_faults_processes.py)."""
+processes are in test_database_neighbours.py). What is checked is what happens in which
+order (a lock freed by another thread, a clock of the test's), never how long it took."""
 
 from __future__ import annotations
 
@@ -26,6 +27,7 @@ from bfc.coordinator.store.write_retry import (
     Backoff,
     DatabaseFullError,
     DatabaseLockedError,
+    WritePause,
     retrying,
 )
 
@@ -57,21 +59,51 @@ def stored(path: Path, sql: str) -> list[tuple]:
 
 def test_a_deferred_transaction_fails_at_once_where_begin_immediate_waits(tmp_path) -> None:
     """Why every write is BEGIN IMMEDIATE: a transaction that reads before it writes cannot
-    wait for the lock (SQLite answers busy at once); IMMEDIATE waits the busy timeout."""
+    wait for the lock (SQLite answers busy at once); IMMEDIATE waits the busy timeout. The
+    busy timeout is long, and the lock is freed by another thread while a write waits: the
+    deferred transaction has failed before that, the flush gets in after it."""
     path = tmp_path / "r.db"
-    store, run_id = new_store(path, busy_timeout=2.0)
+    store, run_id = new_store(path, busy_timeout=30.0)
     other = hold_lock(path)
-    started = time.monotonic()
-    with pytest.raises(sqlite3.OperationalError, match="locked"):
-        with store.db.atomic():  # what the store did before
-            store.db.execute("select count(*) from generations").fetchone()
-            store.db.execute("update runs set generations_done = 1")
-    assert time.monotonic() - started < 0.5
-    threading.Timer(0.4, other.rollback).start()
+    released = threading.Event()
+
+    def release() -> None:
+        other.rollback()
+        released.set()
+
+    late = threading.Timer(10.0, release)  # what a deferred transaction that waited would get
+    late.start()
+    try:
+        with pytest.raises(sqlite3.OperationalError, match="locked"):
+            with store.db.atomic():  # what the store did before
+                store.db.execute("select count(*) from generations").fetchone()
+                store.db.execute("update runs set generations_done = 1")
+        assert not released.is_set()  # it failed while the lock was held: it did not wait
+    finally:
+        late.cancel()
+
+    began = threading.Event()
+    order: list[str] = []
+
+    def traced(statement: str) -> None:
+        if statement.upper().startswith("BEGIN IMMEDIATE"):
+            order.append("begin")
+            began.set()
+
+    def release_once_it_began() -> None:
+        assert began.wait(30)
+        time.sleep(0.2)  # into SQLite's busy wait
+        order.append("released")
+        release()
+
+    store.db.conn.set_trace_callback(traced)
+    releaser = threading.Thread(target=release_once_it_began)
+    releaser.start()
     store.add_generation(run_id, record(0), 1)
-    started = time.monotonic()
     store.flush()  # waits for the lock instead of failing
-    assert 0.3 < time.monotonic() - started < 2.0
+    releaser.join(30)
+    store.db.conn.set_trace_callback(None)
+    assert order == ["begin", "released"]  # it began while locked, and got in once freed
     assert stored(path, "select count(*) from generations") == [(1,)]
     other.close()
 
@@ -79,17 +111,25 @@ def test_a_deferred_transaction_fails_at_once_where_begin_immediate_waits(tmp_pa
 def test_a_locked_flush_pauses_keeps_its_rows_and_resumes_when_free(tmp_path: Path) -> None:
     path = tmp_path / "r.db"
     store, run_id = new_store(path)
+    store.pause = WritePause(clock=lambda: 0.0)  # the next patient try never comes due here
     other = hold_lock(path)
     store.add_generation(run_id, record(0), 1)
     with pytest.raises(DatabaseLockedError):
-        store.flush()
+        store.flush()  # a patient try: it waits the busy timeout, then pauses
     assert store.pause.active and store.unsaved_rows() == 1
     assert store.paused_text().startswith("paused: database locked")
     store.add_generation(run_id, record(1), 2)
-    started = time.monotonic()
-    with pytest.raises(DatabaseLockedError):
-        store.flush()  # before the next patient try: does not wait the busy timeout
-    assert time.monotonic() - started < 0.05
+    # A try that waited a busy timeout (now a long one) would outlast the lock and get in.
+    store.db.execute("pragma busy_timeout = 30000")
+    freed = threading.Event()
+    late = threading.Timer(10.0, lambda: (other.rollback(), freed.set()))
+    late.start()
+    try:
+        with pytest.raises(DatabaseLockedError):
+            store.flush()  # before the next patient try: does not wait the busy timeout
+        assert not freed.is_set()  # refused while the lock was held
+    finally:
+        late.cancel()
     other.rollback()
     store.flush()  # the lock is free: the next flush gets in at once
     assert not store.pause.active and store.paused_text() is None
@@ -159,18 +199,39 @@ def test_rows_computed_twice_while_the_writes_wait_are_written_once(tmp_path: Pa
     other.close()
 
 
-def test_flush_waiting_waits_with_backoff_then_gives_up(tmp_path: Path) -> None:
+def test_flush_waiting_waits_with_backoff_then_gives_up(tmp_path: Path, monkeypatch) -> None:
+    """flush_waiting tries again after growing pauses until its wait is over, then raises,
+    keeping the rows; a lock freed during a pause lets the next try in. The pauses are
+    counted on the test's clock instead of slept (each try still waits the busy timeout)."""
+    from bfc.coordinator.store import results_store, write_retry
+
     path = tmp_path / "r.db"
     store, run_id = new_store(path)
     other = hold_lock(path)
+    now = [0.0]
+    pauses: list[float] = []
+    during_a_pause = []  # what happens while flush_waiting pauses
+
+    def sleep(seconds: float) -> None:
+        pauses.append(seconds)
+        now[0] += seconds
+        while during_a_pause:
+            during_a_pause.pop()()
+
+    def retrying(attempt, wait_seconds, on_refused=None):
+        return write_retry.retrying(attempt, wait_seconds, on_refused, sleep=sleep,
+                                    clock=lambda: now[0])
+
+    monkeypatch.setattr(results_store, "retrying", retrying)
     store.add_generation(run_id, record(0), 1)
-    started = time.monotonic()
     with pytest.raises(DatabaseLockedError):
         store.flush_waiting(0.6)
-    assert 0.6 <= time.monotonic() - started < 2.0
+    assert pauses == [0.25, 0.35]  # three tries, the last when the wait is over
     assert store.unsaved_rows() == 1
-    threading.Timer(0.5, other.rollback).start()
+    pauses.clear()
+    during_a_pause.append(other.rollback)
     store.flush_waiting(10.0)
+    assert pauses == [0.25]  # refused once, then in
     assert stored(path, "select count(*) from generations") == [(1,)]
     other.close()
 

@@ -91,3 +91,56 @@ def wait_for(predicate, timeout: float, interval: float = 0.05) -> bool:
             return True
         time.sleep(interval)
     return False
+
+
+def start_in_process(db: Path, *arguments: str) -> tuple[int, str]:
+    """``bfc-coordinator start --db DB ARGUMENTS`` run in this process: see
+    :func:`coordinator_in_process`."""
+    return coordinator_in_process("start", db, *arguments)
+
+
+def coordinator_in_process(command: str, db: Path, *arguments: str, timeout: float = 300
+                           ) -> tuple[int, str]:
+    """``bfc-coordinator COMMAND --db DB ARGUMENTS`` (``start`` or ``resume``) run in this
+    process by typer's CliRunner: the command's own code path (option parsing, planning, the
+    owner lease, the store, the service loop and its local rollout threads over a real Zenoh
+    session) without a process start, for a run whose process is not what a test is about (a
+    reference, a command refused before it serves). The kernels are loaded already (the
+    session's warm-up), so it costs the computing only. ``--listen`` (a free port),
+    ``--procs 1`` and ``--quiet`` come first, so nothing is spawned unless the arguments ask.
+    Past ``timeout`` seconds it is stopped as by Ctrl-C and the test fails. Returns (exit
+    code, what it wrote to stderr)."""
+    import _thread
+    import logging
+    import threading
+
+    from typer.testing import CliRunner
+
+    from bfc.coordinator.cli import app
+
+    root = logging.getLogger()
+    handlers, level = list(root.handlers), root.level
+    overdue = threading.Event()
+
+    def interrupt() -> None:
+        overdue.set()
+        _thread.interrupt_main()  # the command's SIGINT handler: a clean stop
+
+    watchdog = threading.Timer(timeout, interrupt)
+    watchdog.start()
+    try:
+        result = CliRunner().invoke(app, [
+            command, "--db", str(db), "--listen", f"tcp/127.0.0.1:{free_port()}",
+            "--procs", "1", "--quiet", *arguments])
+    finally:
+        watchdog.cancel()
+        for handler in root.handlers:  # the command's logging.basicConfig ends with it
+            if handler not in handlers:
+                root.removeHandler(handler)
+        root.setLevel(level)
+    if overdue.is_set():
+        raise AssertionError(f"{command} did not finish in {timeout:.0f} s:\n"
+                             f"{result.stderr[-3000:]}")
+    if result.exception is not None and not isinstance(result.exception, SystemExit):
+        raise result.exception
+    return result.exit_code, result.stderr

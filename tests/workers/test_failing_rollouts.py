@@ -40,8 +40,9 @@ def _serve(db_path: Path, fail, local_threads: int = 2) -> bool:
     source = OwnerSource(store, run_ids)
     session = zenoh.open(coordinator_config(f"tcp/127.0.0.1:{free_port()}"))
     try:
-        coordinator = Coordinator(session, "efailtest01", source, store,
-                                  ServiceOptions(local_threads=local_threads),
+        # No worker process to tell to stop at the end: no grace period for one.
+        options = ServiceOptions(local_threads=local_threads, stop_grace_seconds=0.0)
+        coordinator = Coordinator(session, "efailtest01", source, store, options,
                                   owner=Owner("efailtest01", source, store))
         completed = coordinator.serve()
         store.flush()

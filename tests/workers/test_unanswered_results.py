@@ -59,7 +59,7 @@ def test_a_result_whose_answer_is_lost_is_sent_again() -> None:
         token = coordinator.liveliness().declare_token(protocol.key_coordinator(EXPERIMENT))
         session = zenoh.open(worker_config(endpoint))
         try:
-            worker = Worker(session, WorkerOptions(request_timeout_seconds=1.0))
+            worker = Worker(session, WorkerOptions(request_timeout_seconds=0.5))
             thread = threading.Thread(target=worker.run, daemon=True)
             thread.start()
             assert acknowledged.wait(30)
