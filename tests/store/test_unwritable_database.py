@@ -5,6 +5,7 @@ order (a lock freed by another thread, a clock of the test's), never how long it
 
 from __future__ import annotations
 
+import logging
 import os
 import sqlite3
 import threading
@@ -363,3 +364,56 @@ def test_the_progress_display_shows_a_paused_line(capsys: pytest.CaptureFixture)
         state["paused"] = "paused: database locked for 3 s, 40 row(s) kept in memory"
         display.update(Progress({1: 3}, {1: 10}, {}, 0, 0))
     assert "paused: database locked for 3 s" in capsys.readouterr().err
+
+
+def test_the_heartbeat_skips_a_beat_under_a_lock_and_notices_a_take_over(
+        tmp_path, monkeypatch) -> None:
+    """The holder's heartbeat thread: a beat that meets another connection's write lock is
+    skipped (the lease stays), the next one lands, and one that finds another token stops
+    the thread and marks the lease lost."""
+    from bfc.coordinator.store import owner_lease
+
+    monkeypatch.setattr(owner_lease, "HEARTBEAT_SECONDS", 0.05)
+    path = tmp_path / "r.db"
+    db = open_database(path, busy_timeout_seconds=0.5)
+    db.execute("pragma busy_timeout = 50")
+    lease = OwnerLease(path, "ebeat", "test")
+    assert lease.acquire(db, 1.0) is None
+    db.execute("update owner set heartbeat_at = 'before the lock'")
+    other = hold_lock(path)
+    skipped = threading.Event()
+
+    class Watch(logging.Handler):
+        def emit(self, entry: logging.LogRecord) -> None:
+            if "heartbeat skipped" in entry.getMessage():
+                skipped.set()
+
+    logger = logging.getLogger("bfc")
+    watch, level = Watch(), logger.level
+    logger.addHandler(watch)
+    logger.setLevel(logging.DEBUG)
+    try:
+        assert skipped.wait(10)  # a beat met the lock
+        assert stored(path, "select heartbeat_at from owner") == [("before the lock",)]
+        other.execute("rollback")
+        assert wait_until(lambda: stored(path, "select heartbeat_at from owner")
+                          != [("before the lock",)])
+        assert not lease.lost
+        with sqlite3.connect(path) as connection:  # another process takes the lease over
+            connection.execute("update owner set token = 'someone else'")
+        assert wait_until(lambda: lease.lost)
+        lease._thread.join(5)
+        assert not lease._thread.is_alive()
+    finally:
+        logger.removeHandler(watch)
+        logger.setLevel(level)
+        other.close()
+
+
+def wait_until(predicate, seconds: float = 10.0) -> bool:
+    until = time.monotonic() + seconds
+    while time.monotonic() < until:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return False
