@@ -59,7 +59,7 @@ FAULTS = (
           "the 95 % t interval uses n instead of n - 1 degrees of freedom"),
 )
 
-SUITES = {"fast": ["-m", "not slow"], "whole": []}
+SUITES = {"fast": ["-m", "not slow"], "whole": ["-n", "auto"]}
 
 
 def plant(fault: Fault) -> None:
