@@ -1,9 +1,11 @@
 """A database that refuses writes (locked, full) or is served by another coordinator: the
 store waits, pauses, keeps its rows and says so (real SQLite files, no processes; the
-processes are in test_store_faults_processes.py)."""
+processes are in test_database_neighbours.py). What is checked is what happens in which
+order (a lock freed by another thread, a clock of the test's), never how long it took."""
 
 from __future__ import annotations
 
+import logging
 import os
 import sqlite3
 import threading
@@ -26,6 +28,7 @@ from bfc.coordinator.store.write_retry import (
     Backoff,
     DatabaseFullError,
     DatabaseLockedError,
+    WritePause,
     retrying,
 )
 
@@ -57,21 +60,51 @@ def stored(path: Path, sql: str) -> list[tuple]:
 
 def test_a_deferred_transaction_fails_at_once_where_begin_immediate_waits(tmp_path) -> None:
     """Why every write is BEGIN IMMEDIATE: a transaction that reads before it writes cannot
-    wait for the lock (SQLite answers busy at once); IMMEDIATE waits the busy timeout."""
+    wait for the lock (SQLite answers busy at once); IMMEDIATE waits the busy timeout. The
+    busy timeout is long, and the lock is freed by another thread while a write waits: the
+    deferred transaction has failed before that, the flush gets in after it."""
     path = tmp_path / "r.db"
-    store, run_id = new_store(path, busy_timeout=2.0)
+    store, run_id = new_store(path, busy_timeout=30.0)
     other = hold_lock(path)
-    started = time.monotonic()
-    with pytest.raises(sqlite3.OperationalError, match="locked"):
-        with store.db.atomic():  # what the store did before
-            store.db.execute("select count(*) from generations").fetchone()
-            store.db.execute("update runs set generations_done = 1")
-    assert time.monotonic() - started < 0.5
-    threading.Timer(0.4, other.rollback).start()
+    released = threading.Event()
+
+    def release() -> None:
+        other.rollback()
+        released.set()
+
+    late = threading.Timer(10.0, release)  # what a deferred transaction that waited would get
+    late.start()
+    try:
+        with pytest.raises(sqlite3.OperationalError, match="locked"):
+            with store.db.atomic():  # what the store did before
+                store.db.execute("select count(*) from generations").fetchone()
+                store.db.execute("update runs set generations_done = 1")
+        assert not released.is_set()  # it failed while the lock was held: it did not wait
+    finally:
+        late.cancel()
+
+    began = threading.Event()
+    order: list[str] = []
+
+    def traced(statement: str) -> None:
+        if statement.upper().startswith("BEGIN IMMEDIATE"):
+            order.append("begin")
+            began.set()
+
+    def release_once_it_began() -> None:
+        assert began.wait(30)
+        time.sleep(0.2)  # into SQLite's busy wait
+        order.append("released")
+        release()
+
+    store.db.conn.set_trace_callback(traced)
+    releaser = threading.Thread(target=release_once_it_began)
+    releaser.start()
     store.add_generation(run_id, record(0), 1)
-    started = time.monotonic()
     store.flush()  # waits for the lock instead of failing
-    assert 0.3 < time.monotonic() - started < 2.0
+    releaser.join(30)
+    store.db.conn.set_trace_callback(None)
+    assert order == ["begin", "released"]  # it began while locked, and got in once freed
     assert stored(path, "select count(*) from generations") == [(1,)]
     other.close()
 
@@ -79,17 +112,25 @@ def test_a_deferred_transaction_fails_at_once_where_begin_immediate_waits(tmp_pa
 def test_a_locked_flush_pauses_keeps_its_rows_and_resumes_when_free(tmp_path: Path) -> None:
     path = tmp_path / "r.db"
     store, run_id = new_store(path)
+    store.pause = WritePause(clock=lambda: 0.0)  # the next patient try never comes due here
     other = hold_lock(path)
     store.add_generation(run_id, record(0), 1)
     with pytest.raises(DatabaseLockedError):
-        store.flush()
+        store.flush()  # a patient try: it waits the busy timeout, then pauses
     assert store.pause.active and store.unsaved_rows() == 1
     assert store.paused_text().startswith("paused: database locked")
     store.add_generation(run_id, record(1), 2)
-    started = time.monotonic()
-    with pytest.raises(DatabaseLockedError):
-        store.flush()  # before the next patient try: does not wait the busy timeout
-    assert time.monotonic() - started < 0.05
+    # A try that waited a busy timeout (now a long one) would outlast the lock and get in.
+    store.db.execute("pragma busy_timeout = 30000")
+    freed = threading.Event()
+    late = threading.Timer(10.0, lambda: (other.rollback(), freed.set()))
+    late.start()
+    try:
+        with pytest.raises(DatabaseLockedError):
+            store.flush()  # before the next patient try: does not wait the busy timeout
+        assert not freed.is_set()  # refused while the lock was held
+    finally:
+        late.cancel()
     other.rollback()
     store.flush()  # the lock is free: the next flush gets in at once
     assert not store.pause.active and store.paused_text() is None
@@ -159,18 +200,39 @@ def test_rows_computed_twice_while_the_writes_wait_are_written_once(tmp_path: Pa
     other.close()
 
 
-def test_flush_waiting_waits_with_backoff_then_gives_up(tmp_path: Path) -> None:
+def test_flush_waiting_waits_with_backoff_then_gives_up(tmp_path: Path, monkeypatch) -> None:
+    """flush_waiting tries again after growing pauses until its wait is over, then raises,
+    keeping the rows; a lock freed during a pause lets the next try in. The pauses are
+    counted on the test's clock instead of slept (each try still waits the busy timeout)."""
+    from bfc.coordinator.store import results_store, write_retry
+
     path = tmp_path / "r.db"
     store, run_id = new_store(path)
     other = hold_lock(path)
+    now = [0.0]
+    pauses: list[float] = []
+    during_a_pause = []  # what happens while flush_waiting pauses
+
+    def sleep(seconds: float) -> None:
+        pauses.append(seconds)
+        now[0] += seconds
+        while during_a_pause:
+            during_a_pause.pop()()
+
+    def retrying(attempt, wait_seconds, on_refused=None):
+        return write_retry.retrying(attempt, wait_seconds, on_refused, sleep=sleep,
+                                    clock=lambda: now[0])
+
+    monkeypatch.setattr(results_store, "retrying", retrying)
     store.add_generation(run_id, record(0), 1)
-    started = time.monotonic()
     with pytest.raises(DatabaseLockedError):
         store.flush_waiting(0.6)
-    assert 0.6 <= time.monotonic() - started < 2.0
+    assert pauses == [0.25, 0.35]  # three tries, the last when the wait is over
     assert store.unsaved_rows() == 1
-    threading.Timer(0.5, other.rollback).start()
+    pauses.clear()
+    during_a_pause.append(other.rollback)
     store.flush_waiting(10.0)
+    assert pauses == [0.25]  # refused once, then in
     assert stored(path, "select count(*) from generations") == [(1,)]
     other.close()
 
@@ -302,3 +364,56 @@ def test_the_progress_display_shows_a_paused_line(capsys: pytest.CaptureFixture)
         state["paused"] = "paused: database locked for 3 s, 40 row(s) kept in memory"
         display.update(Progress({1: 3}, {1: 10}, {}, 0, 0))
     assert "paused: database locked for 3 s" in capsys.readouterr().err
+
+
+def test_the_heartbeat_skips_a_beat_under_a_lock_and_notices_a_take_over(
+        tmp_path, monkeypatch) -> None:
+    """The holder's heartbeat thread: a beat that meets another connection's write lock is
+    skipped (the lease stays), the next one lands, and one that finds another token stops
+    the thread and marks the lease lost."""
+    from bfc.coordinator.store import owner_lease
+
+    monkeypatch.setattr(owner_lease, "HEARTBEAT_SECONDS", 0.05)
+    path = tmp_path / "r.db"
+    db = open_database(path, busy_timeout_seconds=0.5)
+    db.execute("pragma busy_timeout = 50")
+    lease = OwnerLease(path, "ebeat", "test")
+    assert lease.acquire(db, 1.0) is None
+    db.execute("update owner set heartbeat_at = 'before the lock'")
+    other = hold_lock(path)
+    skipped = threading.Event()
+
+    class Watch(logging.Handler):
+        def emit(self, entry: logging.LogRecord) -> None:
+            if "heartbeat skipped" in entry.getMessage():
+                skipped.set()
+
+    logger = logging.getLogger("bfc")
+    watch, level = Watch(), logger.level
+    logger.addHandler(watch)
+    logger.setLevel(logging.DEBUG)
+    try:
+        assert skipped.wait(10)  # a beat met the lock
+        assert stored(path, "select heartbeat_at from owner") == [("before the lock",)]
+        other.execute("rollback")
+        assert wait_until(lambda: stored(path, "select heartbeat_at from owner")
+                          != [("before the lock",)])
+        assert not lease.lost
+        with sqlite3.connect(path) as connection:  # another process takes the lease over
+            connection.execute("update owner set token = 'someone else'")
+        assert wait_until(lambda: lease.lost)
+        lease._thread.join(5)
+        assert not lease._thread.is_alive()
+    finally:
+        logger.removeHandler(watch)
+        logger.setLevel(level)
+        other.close()
+
+
+def wait_until(predicate, seconds: float = 10.0) -> bool:
+    until = time.monotonic() + seconds
+    while time.monotonic() < until:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return False
