@@ -39,6 +39,7 @@ import zenoh
 
 from bfc.common import protocol, transport
 from tests.support.mutations import Mutator, accepted_on, roles
+from tests.support.processes import wait_for
 
 #: the run under attack: two short stepwise runs (the first coordinator and the joined one
 #: compute one each), long enough to outlast the fuzzing
@@ -84,15 +85,6 @@ def worker(port: int, log: Path) -> subprocess.Popen:
                "--quiet"]
     return subprocess.Popen(command, stdout=open(log, "wb"), stderr=subprocess.STDOUT,
                             stdin=subprocess.DEVNULL, env=os.environ.copy())
-
-
-def wait_for(predicate, timeout: float, interval: float = 0.05) -> bool:
-    until = time.monotonic() + timeout
-    while time.monotonic() < until:
-        if predicate():
-            return True
-        time.sleep(interval)
-    return False
 
 
 def rows(db: Path) -> list[tuple]:
