@@ -15,14 +15,14 @@ import warnings
 import numpy as np
 from scipy import stats
 
+from bfc.coordinator.results.values import is_number
+
 Z95 = 1.96
 
 
 def finite_values(values) -> list[float]:
     """The finite numbers of ``values``: None, NaN and +-inf are left out of every mean."""
-    return [float(value) for value in values
-            if value is not None and not isinstance(value, bool)
-            and isinstance(value, (int, float)) and math.isfinite(value)]
+    return [float(value) for value in values if is_number(value)]
 
 
 def mean_and_se(values: list[float]) -> tuple[float | None, float | None]:
