@@ -30,7 +30,7 @@ from bfc.common.errors import ProtocolError
 from bfc.common.parameters import DEFAULT_DOMAIN, DomainParameters
 from bfc.common.trajectories import Trajectories
 
-PROTOCOL_VERSION = 2
+PROTOCOL_VERSION = 3
 LEASE_TOKEN_LENGTH = 32  #: hex characters of a lease token (128 random bits)
 MAX_EPISODES_PER_BATCH = 1024
 MAX_MEMBERS = 1024

@@ -5,16 +5,24 @@ runs. A joined coordinator (``bfc-coordinator join``) leases runs, computes them
 what they produce back; only the first one writes SQLite (DESIGN 7). Messages are envelopes of
 common/protocol.py (version and experiment checked), each a Zenoh ``get`` whose reply answers:
 
-- ``run_lease_request`` {member_id, count}  ->  ``run_lease`` {runs, finished}: up to ``count``
-  runs, each {run_id, lease, config, state}: ``lease`` a random token naming this lease,
+- ``run_join`` {label}  ->  ``run_joined`` {member_id, secret}: the first coordinator names the
+  new member (its label, a readable host-pid text, plus random characters) and gives it a
+  random 128-bit ``secret``, which every later request of the member carries. The id is
+  public (the member's liveliness token shows it), the secret never leaves the two processes.
+- ``run_lease_request`` {member_id, secret, count}  ->  ``run_lease`` {runs, finished}: up to
+  ``count`` runs, each {run_id, lease, config, state}: ``lease`` a random token naming this lease,
   ``config`` the stored RunConfig (its JSON text, as stored), ``state`` the latest
   checkpoint's bytes or None (start at generation 0). ``finished``: every run of the
   experiment is finished; the member may exit.
-- ``run_report`` {member_id, rate, runs, events}  ->  ``run_report_ack`` {refused}: for each
-  leased run, {run_id, lease, rows, generations_done, status, evaluation, checkpoint}; the
-  runs whose lease the member no longer holds are ``refused`` and must be dropped.
+- ``run_report`` {member_id, secret, rate, runs, events}  ->  ``run_report_ack`` {refused,
+  quarantined}: for each leased run, {run_id, lease, rows, generations_done, status,
+  evaluation, checkpoint}; the runs whose lease the member no longer holds are ``refused`` and
+  must be dropped. ``quarantined`` (a text, or absent): the first coordinator found this
+  member's work wrong and refuses it from now on; the member stops.
 
-A member holds its leases only while its liveliness token ``bfc/<exp>/members/<id>`` lives.
+A member holds its leases only while its liveliness token ``bfc/<exp>/members/<id>`` lives,
+and only while it makes progress (coordinator/service/member_trust.py). What a report may say
+is checked by coordinator/service/report_checks.py.
 """
 
 from __future__ import annotations
@@ -33,6 +41,8 @@ ROW_FIELDS = (
 STATUSES = ("running", "completed", "failed", "released")
 MAX_RUNS_PER_MESSAGE = 4096
 MAX_ROWS_PER_RUN = 1_000_000
+MAX_EVENTS_PER_REPORT = 256  #: a report with more is refused as malformed
+SECRET_LENGTH = 32  #: hex characters of a member's secret (128 random bits)
 
 
 def key_members(experiment: str) -> str:
@@ -49,6 +59,45 @@ def key_run_lease(experiment: str) -> str:
 
 def key_run_report(experiment: str) -> str:
     return f"bfc/{experiment}/runs/report"
+
+
+def key_run_join(experiment: str) -> str:
+    return f"bfc/{experiment}/runs/join"
+
+
+def encode_join(experiment: str, label: str) -> bytes:
+    return pack(experiment, "run_join", label=label[:64])
+
+
+def decode_join(body: dict[str, Any]) -> str:
+    """The label a joining member asks to be named by (letters, digits, '-', '_', '.')."""
+    label = _str(body, "label")
+    if len(label) > 64 or not all(c.isascii() and (c.isalnum() or c in "-_.") for c in label):
+        raise ProtocolError("field 'label' must be up to 64 letters, digits, '-', '_' or '.'")
+    return label
+
+
+def encode_joined(experiment: str, member_id: str, secret: str) -> bytes:
+    return pack(experiment, "run_joined", member_id=member_id, secret=secret)
+
+
+def decode_joined(body: dict[str, Any]) -> tuple[str, str]:
+    if body.get("type") != "run_joined":
+        raise ProtocolError(f"expected run_joined, got {shown(body.get('type'))}")
+    return _str(body, "member_id"), decode_secret(body)
+
+
+def decode_secret(body: dict[str, Any]) -> str:
+    secret = body.get("secret")
+    if not (isinstance(secret, str) and len(secret) == SECRET_LENGTH
+            and all(c in "0123456789abcdef" for c in secret)):
+        raise ProtocolError(f"field 'secret' must be {SECRET_LENGTH} hex characters")
+    return secret
+
+
+def encode_lease_request(experiment: str, member_id: str, secret: str, count: int) -> bytes:
+    return pack(experiment, "run_lease_request", member_id=member_id, secret=secret,
+                count=count)
 
 
 @dataclass(frozen=True)
@@ -103,8 +152,9 @@ def decode_lease(body: dict[str, Any]) -> tuple[list[LeasedRun], bool]:
 
 
 def encode_report(experiment: str, member_id: str, rate: float, runs: list[RunReport],
-                  events: list[list[Any]]) -> bytes:
-    return pack(experiment, "run_report", member_id=member_id, rate=float(rate), events=events,
+                  events: list[list[Any]], secret: str = "0" * SECRET_LENGTH) -> bytes:
+    return pack(experiment, "run_report", member_id=member_id, secret=secret,
+                rate=float(rate), events=events,
                 runs=[{"run_id": r.run_id, "lease": r.lease, "status": r.status,
                        "generations_done": r.generations_done, "rows": r.rows,
                        "evaluation": r.evaluation, "checkpoint": r.checkpoint,
@@ -115,7 +165,9 @@ def encode_report(experiment: str, member_id: str, rate: float, runs: list[RunRe
 
 def decode_report(body: dict[str, Any]) -> tuple[str, float, list[RunReport], list[list[Any]]]:
     """(member id, its rate in generations/s, the run reports, the events); ProtocolError on
-    anything malformed (row shapes and types are checked here, values by the store)."""
+    anything malformed. Shapes and types are checked here; whether the values fit the lease
+    they claim is coordinator/service/report_checks.py's to say. The secret is
+    :func:`decode_secret`'s."""
     member = _str(body, "member_id")
     rate = body.get("rate")
     if not isinstance(rate, float) or not 0.0 <= rate < 1e9:
@@ -163,6 +215,8 @@ def decode_report(body: dict[str, Any]) -> tuple[str, float, list[RunReport], li
                                  _int(item, "generations_done"), rows, evaluation, checkpoint,
                                  final_state, teams, rewind))
     events = _list(body, "events")
+    if len(events) > MAX_EVENTS_PER_REPORT:
+        raise ProtocolError(f"a report may carry at most {MAX_EVENTS_PER_REPORT} events")
     for event in events:
         if not (isinstance(event, list) and len(event) == 4 and isinstance(event[0], str)):
             raise ProtocolError("an event must be [kind, detail, worker_id, run_id]")

@@ -268,7 +268,8 @@ def _serve_runs(settings: ServeSettings, session, store, run_ids: list[int]) -> 
 
         coordinator = Coordinator(session, experiment_id, source, store, options,
                                   on_progress=on_progress,
-                                  owner=Owner(experiment_id, source, store))
+                                  owner=Owner.with_options(experiment_id, source, store,
+                                                           options))
         previous = install_stop_handlers(coordinator.stop_requested.set)
         try:
             with display:
@@ -319,16 +320,18 @@ def serve_joined(settings: ServeSettings, connect: str, experiment: str | None) 
     is finished (0) or on a stop (130; the runs held go back to the queue)."""
     from bfc.coordinator.run import warm_up
     from bfc.coordinator.service.loop import Coordinator
-    from bfc.coordinator.service.member import MemberSource, RemoteStore
+    from bfc.coordinator.service.member import MemberSource, RemoteStore, join
     from bfc.coordinator.service.options import ServiceOptions
     from bfc.coordinator.service.transport import find_experiment
 
     session = _wait_for_first(connect, settings)
     try:
         experiment = experiment or find_experiment(session, connect)
-        member_id = f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
+        member_id, secret = join(session, experiment, on_wait=lambda: None if settings.quiet
+                                 else typer.echo(f"asking to join experiment {experiment} "
+                                                 f"at {connect} ...", err=True))
         source = MemberSource(session, experiment, member_id,
-                              on_variant=lambda variant: warm_up([variant]))
+                              on_variant=lambda variant: warm_up([variant]), secret=secret)
         store = RemoteStore(session, experiment, member_id, source)
         options = ServiceOptions(
             deadline_seconds=settings.deadline,
@@ -342,6 +345,7 @@ def serve_joined(settings: ServeSettings, connect: str, experiment: str | None) 
         if not settings.quiet:
             typer.echo(f"joined experiment {experiment} at {connect} as {member_id}",
                        err=True)
+        store.on_quarantined = coordinator.stop_requested.set
         previous = install_stop_handlers(coordinator.stop_requested.set)
         try:
             completed = coordinator.serve()
@@ -350,6 +354,10 @@ def serve_joined(settings: ServeSettings, connect: str, experiment: str | None) 
         if not settings.quiet:
             typer.echo(f"{member_id}: {coordinator.completed_runs} run(s) completed here; "
                        + ("the experiment is finished" if completed else "stopped"), err=True)
+        if store.quarantined is not None:
+            typer.echo(f"error: the first coordinator refused this process: "
+                       f"{store.quarantined}", err=True)
+            return 2
         return 0 if completed else 130
     finally:
         session.close()

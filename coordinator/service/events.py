@@ -93,6 +93,13 @@ class Applied:
 
 
 @dataclass(frozen=True)
+class JoinAsked:
+    """A coordinator process asking to join (first coordinator only)."""
+
+    query: zenoh.Query
+
+
+@dataclass(frozen=True)
 class LeaseAsked:
     """A joined coordinator asking for runs (first coordinator only)."""
 
@@ -115,4 +122,4 @@ class MemberTokenChanged:
 
 
 Event = (WorkAsked | ResultSent | StatusAsked | WorkerTokenChanged | LocalRolled | Applied
-         | LeaseAsked | ReportSent | MemberTokenChanged)
+         | JoinAsked | LeaseAsked | ReportSent | MemberTokenChanged)

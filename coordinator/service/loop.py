@@ -36,6 +36,7 @@ from bfc.coordinator.service.dispatch import MAX_FAILURES_PER_BATCH, Accepted, D
 from bfc.coordinator.service.events import (
     Applied,
     ApplyOutcome,
+    JoinAsked,
     LeaseAsked,
     LocalRolled,
     MemberTokenChanged,
@@ -91,6 +92,9 @@ class Coordinator:
         self.rejections = Rejections()
         self._events: EventQueue = EventQueue(experiment_id, self.rejections)
         self._busy: set[int] = set()  # runs being applied on a pool thread
+        #: runs of this process to compute again from generation 0: a quarantined member
+        #: computed part of them (owner_reports.py); dropped once no apply is running
+        self._revoked: set[int] = set()
         self.compute = ComputePolicy(self.options.apply_threads)
         self.dispatch = Dispatch(
             experiment_id,
@@ -108,6 +112,7 @@ class Coordinator:
         self.dispatch.rejections = self.rejections
         if owner is not None:
             owner.rejections = self.rejections
+            owner.runs.revoke_own = self._revoked.add
         self._last_score: dict[int, float] = {}
         self._checkpointed: dict[int, float] = {}
         self._draining = False  # set on stop: applies in flight start no new ones
@@ -131,6 +136,9 @@ class Coordinator:
 
     def _on_status(self, query: zenoh.Query) -> None:
         self._events.put_query(StatusAsked(query), "status")
+
+    def _on_join(self, query: zenoh.Query) -> None:
+        self._events.put_query(JoinAsked(query), "run join")
 
     def _on_lease(self, query: zenoh.Query) -> None:
         self._events.put_query(LeaseAsked(query), "run lease")
@@ -158,7 +166,8 @@ class Coordinator:
             ]
             if self.owner is not None:
                 declared += self.owner.declare(
-                    self.session, self._on_lease, self._on_report, self._on_member_token
+                    self.session, self._on_join, self._on_lease, self._on_report,
+                    self._on_member_token
                 )
             token = self.session.liveliness().declare_token(protocol.key_coordinator(exp))
         else:
@@ -184,6 +193,8 @@ class Coordinator:
             self.rejections.write(self.store, final=True)  # those of the stop's grace period
             return completed
         finally:
+            if self.owner is not None:
+                self.owner.stop()
             token.undeclare()
             for entity in declared:
                 entity.undeclare()
@@ -207,6 +218,8 @@ class Coordinator:
                 log.warning("batch %s passed its deadline; handing it out again", batch_id)
                 self.store.add_event("requeue_deadline", batch_id)
             self.dispatch.serve(now)
+            if self.owner is not None:
+                self.owner.tick()
             self.rejections.write(self.store)  # the intervals closed by now
             if now >= next_flush:
                 self._flush()
@@ -246,6 +259,8 @@ class Coordinator:
                     self.dispatch.hold(query, time.monotonic())
                 case StatusAsked(query):
                     self._answer_status(query)
+                case JoinAsked(query) if self.owner is not None:
+                    self.owner.answer_join(query)
                 case LeaseAsked(query) if self.owner is not None:
                     self.owner.answer_lease(query)
                 case ReportSent(query) if self.owner is not None:
@@ -282,7 +297,17 @@ class Coordinator:
         for run in list(self.runs.values()):
             if run.run_id in self._busy:
                 continue
-            if refused and run.run_id in refused:
+            if run.run_id in self._revoked:
+                self._revoked.discard(run.run_id)
+                self.rewinds.forget(run.run_id)
+                self._drop(run)
+                self.store.rewind(run.run_id, 0, None)
+                self.source.note(run.run_id, 0)
+                self.source.leases.release(run.run_id)
+                self.store.add_event("run_rewound", "to generation 0 (a quarantined "
+                                     "coordinator process computed part of it)",
+                                     run_id=run.run_id)
+            elif refused and run.run_id in refused:
                 refused.discard(run.run_id)
                 self.rewinds.forget(run.run_id)
                 self._drop(run)

@@ -8,6 +8,11 @@ statuses and events, and each flush sends them as one ``run_report``. The first 
 writes them, or refuses the runs whose lease this process no longer holds (it was thought
 lost, and the run was leased again); the loop then drops those runs.
 
+A process joins by asking the first coordinator for a name (:func:`join`): it gets its
+member id and a secret, which every lease request and report carries (DESIGN 7.1). A leased
+run that cannot be restored is handed back at once, with one error line. A report answered
+``quarantined`` stops the process: the first coordinator found its work wrong.
+
 While the first coordinator cannot be reached, nothing is lost: rows stay buffered and every
 flush tries again; leases are asked for again with a growing pause.
 """
@@ -15,6 +20,8 @@ flush tries again; leases are asked for again with a growing pause.
 from __future__ import annotations
 
 import logging
+import os
+import socket
 import time
 from typing import Any
 
@@ -22,7 +29,7 @@ import zenoh
 
 from bfc.common import protocol
 from bfc.common import run_protocol as rp
-from bfc.common.errors import ProtocolError
+from bfc.common.errors import BfcError, ConfigurationError, ProtocolError
 from bfc.coordinator.records import EvaluationRecord, GenerationRecord
 from bfc.coordinator.run import Run
 from bfc.coordinator.service.rejections import UNKNOWN, Rejections, kind_of
@@ -57,15 +64,47 @@ def _ask(session: zenoh.Session, key: str, payload: bytes, experiment: str) -> d
     return None
 
 
+def label() -> str:
+    """This process's readable part of its member id: host and pid."""
+    host = "".join(c if c.isascii() and (c.isalnum() or c in "-_.") else "-"
+                   for c in socket.gethostname())[:40] or "host"
+    return f"{host}-{os.getpid()}"
+
+
+def join(session: zenoh.Session, experiment: str, timeout: float = 3600.0,
+         on_wait=None) -> tuple[str, str]:
+    """(member id, secret) from the first coordinator, asking until it answers."""
+    pause, until, said = 0.2, time.monotonic() + timeout, False
+    request = rp.encode_join(experiment, label())
+    while True:
+        body = _ask(session, rp.key_run_join(experiment), request, experiment)
+        if body is not None:
+            try:
+                return rp.decode_joined(body)
+            except ProtocolError as error:
+                _refusals.record(kind_of(error), UNKNOWN, "run join", f"a bad reply: {error}")
+        if time.monotonic() > until:
+            raise ConfigurationError(f"the coordinator of experiment {experiment} did not "
+                                     f"let this process join for {timeout:.0f} s")
+        if not said and on_wait is not None:
+            on_wait()
+        said = True
+        time.sleep(pause)
+        pause = min(5.0, pause * 1.5)
+
+
 class MemberSource:
     """Runs leased from the first coordinator, at most what the caller asks for."""
 
     def __init__(self, session: zenoh.Session, experiment: str, member_id: str,
-                 on_variant=None) -> None:
+                 on_variant=None, secret: str = "0" * rp.SECRET_LENGTH) -> None:
         self.session = session
         self.experiment = experiment
         self.member_id = member_id
+        self.secret = secret
         self.tokens: dict[int, str] = {}  #: run id -> the lease it is held under
+        #: runs leased that could not be restored: handed back by the next report
+        self.unusable: dict[int, str] = {}
         self._finished = False
         self._next_ask = 0.0
         self._pause = 0.25
@@ -76,9 +115,8 @@ class MemberSource:
         now = time.monotonic()
         if count <= 0 or self._finished or now < self._next_ask:
             return []
-        body = _ask(self.session, rp.key_run_lease(self.experiment), protocol.pack(
-            self.experiment, "run_lease_request", member_id=self.member_id, count=count),
-            self.experiment)
+        body = _ask(self.session, rp.key_run_lease(self.experiment), rp.encode_lease_request(
+            self.experiment, self.member_id, self.secret, count), self.experiment)
         runs = []
         try:
             leased, finished = ([], False) if body is None else rp.decode_lease(body)
@@ -86,7 +124,12 @@ class MemberSource:
             _refusals.record(kind_of(error), UNKNOWN, "run lease", f"a bad reply: {error}")
             leased, finished = [], False
         for item in leased:
-            run = restore_run(item.run_id, item.config, item.state)
+            try:
+                run = restore_run(item.run_id, item.config, item.state)
+            except BfcError as error:
+                log.error("a leased run cannot be restored (%s); it is handed back", error)
+                self.unusable[item.run_id] = item.lease
+                continue
             if self._on_variant is not None and run.config.variant not in self._variants:
                 self._variants.add(run.config.variant)
                 self._on_variant(run.config.variant)
@@ -128,6 +171,9 @@ class RemoteStore:
         self._generations = 0
         self._started = time.monotonic()
         self._last_warning = 0.0
+        #: why the first coordinator refuses this process, once it does
+        self.quarantined: str | None = None
+        self.on_quarantined = None  #: called (no arguments) when that happens
 
     def _report(self, run_id: int) -> rp.RunReport:
         report = self._reports.get(run_id)
@@ -190,11 +236,16 @@ class RemoteStore:
 
     def flush(self) -> bool:
         """Send everything buffered as one report; keep it if no answer came (True: sent)."""
+        for run_id, lease in self.source.unusable.items():
+            self._reports[run_id] = rp.RunReport(run_id, lease, status="released")
+        self.source.unusable.clear()
         if not self._reports and not self._events:
             return True
         rate = self._generations / max(1e-9, time.monotonic() - self._started)
         payload = rp.encode_report(self.experiment, self.member_id, rate,
-                                   list(self._reports.values()), self._events)
+                                   list(self._reports.values()),
+                                   self._events[:rp.MAX_EVENTS_PER_REPORT],
+                                   secret=self.source.secret)
         body = _ask(self.session, rp.key_run_report(self.experiment), payload, self.experiment)
         if body is None or body.get("type") != "run_report_ack":
             now = time.monotonic()
@@ -206,11 +257,18 @@ class RemoteStore:
         if self._last_warning:
             log.info("the first coordinator took the rows kept while it was away")
             self._last_warning = 0.0
+        quarantined = body.get("quarantined")
+        if isinstance(quarantined, str) and self.quarantined is None:
+            self.quarantined = quarantined[:500]
+            log.error("the first coordinator refuses this process from now on: %s",
+                      self.quarantined)
+            if self.on_quarantined is not None:
+                self.on_quarantined()
         refused = body.get("refused")
         if isinstance(refused, list):
             self.refused.update(run_id for run_id in refused if isinstance(run_id, int))
         self._finished_runs.update(run_id for run_id, report in self._reports.items()
                                    if report.status == "completed")
         self._reports.clear()
-        self._events.clear()
+        del self._events[:rp.MAX_EVENTS_PER_REPORT]
         return True

@@ -45,6 +45,22 @@ class ServiceOptions:
     #: seeds which results are checked (BFC_SPOT_CHECK_SEED; tests only): None = unpredictable
     spot_check_seed: int | None = field(
         default_factory=_from_environment("BFC_SPOT_CHECK_SEED", None, int))
+    #: a joined coordinator's first spans computed again by the first one (span_checks.py);
+    #: BFC_MEMBER_PROBATION_SPANS sets it
+    member_probation_spans: int = field(
+        default_factory=_from_environment("BFC_MEMBER_PROBATION_SPANS", 2, int))
+    #: the share of its later spans computed again (BFC_MEMBER_CHECK_FRACTION)
+    member_check_fraction: float = field(
+        default_factory=_from_environment("BFC_MEMBER_CHECK_FRACTION", 1 / 32))
+    #: seeds which spans are checked (BFC_MEMBER_CHECK_SEED; tests only): None = unpredictable
+    member_check_seed: int | None = field(
+        default_factory=_from_environment("BFC_MEMBER_CHECK_SEED", None, int))
+    #: a member's run lease without a new row for this long expires (BFC_RUN_LEASE_SECONDS)
+    run_lease_seconds: float = field(
+        default_factory=_from_environment("BFC_RUN_LEASE_SECONDS", 120.0))
+    #: the most runs one joined coordinator holds at once (BFC_MEMBER_MAX_RUNS)
+    member_max_runs: int = field(
+        default_factory=_from_environment("BFC_MEMBER_MAX_RUNS", 64, int))
 
 
 @dataclass

@@ -1,30 +1,43 @@
 """The first coordinator's side of scale-out: the queue of runs and what members report.
 
 :class:`OwnerSource` is the run source of the first coordinator's own loop: it takes runs from
-the queue (:class:`~bfc.coordinator.service.run_leases.RunLeases`) as the member ``owner``,
-restoring each from its latest checkpoint, so at most ``max_active_runs`` are in memory.
+the queue (:class:`~bfc.coordinator.service.run_leases.RunLeases`) as
+:data:`~bfc.coordinator.service.run_leases.OWNER`, restoring each from its latest checkpoint,
+so at most ``max_active_runs`` are in memory. A checkpoint that cannot be restored does not
+stop it: the run starts again from generation 0, with an error line and an event.
 
-:class:`Owner` answers the joined coordinators on the loop's thread: run leases, run reports
-(rows, evaluations, checkpoints, statuses; accepted only under a lease the member holds), and
-the members' liveliness. It alone writes the store.
+:class:`Owner` answers the joined coordinators on the loop's thread: joins, run leases, run
+reports and the members' liveliness (DESIGN 7.1). Only a member it named, with that member's
+secret, may lease or report; a report is accepted only under a lease the member holds, and
+only if it passes owner_reports.py's checks; a member that breaks a rule, or whose work does
+not verify (span_checks.py), is quarantined and its work undone. It alone writes the store.
 """
 
 from __future__ import annotations
 
 import logging
+import time
 
 import zenoh
 
 from bfc.common import protocol
 from bfc.common import run_protocol as rp
-from bfc.common.errors import ProtocolError
-from bfc.coordinator.records import EvaluationRecord
+from bfc.common.errors import ProtocolError, RunStateError
 from bfc.coordinator.run import Run
 from bfc.coordinator.service.dispatch import payload_of
+from bfc.coordinator.service.member_trust import Member, Members
+from bfc.coordinator.service.owner_reports import LeasedRuns
 from bfc.coordinator.service.rejections import Rejections, kind_of, sender_of
+from bfc.coordinator.service.report_checks import ReportRefused
 from bfc.coordinator.service.run_leases import OWNER, RunLeases
+from bfc.coordinator.service.span_checks import NOT_CHECKED, SpanPolicy, SpanVerifier
 from bfc.coordinator.store.results_store import ResultsStore
 from bfc.coordinator.store.resume import restore_run
+
+#: a member's lease on a run without a new row for this long expires (seconds)
+RUN_LEASE_SECONDS = 120.0
+#: the most runs one member holds at once
+MEMBER_MAX_RUNS = 64
 
 log = logging.getLogger("bfc.coordinator")
 
@@ -46,7 +59,16 @@ class OwnerSource:
         runs = []
         for run_id, _ in self.leases.lease(OWNER, count):
             config_text, blob = self.store.run_config_and_checkpoint(run_id)
-            runs.append(restore_run(run_id, config_text, blob))
+            try:
+                runs.append(restore_run(run_id, config_text, blob))
+            except RunStateError as error:
+                if blob is None:
+                    raise  # its config itself is unreadable: nothing to fall back on
+                log.error("%s; run %d starts again from generation 0", error, run_id)
+                self.store.add_event("checkpoint_refused", str(error)[:500], run_id=run_id)
+                self.store.rewind(run_id, 0, None)
+                self.note(run_id, 0)
+                runs.append(restore_run(run_id, config_text, None))
         return runs
 
     def finished(self) -> bool:
@@ -65,19 +87,35 @@ class OwnerSource:
 
 
 class Owner:
-    """Answers run leases and run reports; tracks the members' liveliness."""
+    """Answers joins, run leases and run reports; tracks the members' liveliness."""
 
-    def __init__(self, experiment: str, source: OwnerSource, store: ResultsStore) -> None:
+    def __init__(self, experiment: str, source: OwnerSource, store: ResultsStore,
+                 policy: SpanPolicy | None = None, lease_seconds: float = RUN_LEASE_SECONDS,
+                 member_max_runs: int = MEMBER_MAX_RUNS) -> None:
         self.experiment = experiment
         self.source = source
         self.leases = source.leases
         self.store = store
-        self.members: set[str] = set()
-        self.rates: dict[str, float] = {}  #: member -> its generations/s, from its reports
+        self.members = Members()
+        self.policy = policy or SpanPolicy()
+        self.verifier = SpanVerifier()
+        self.runs = LeasedRuns(self.leases, store, source, self.policy, self.verifier)
+        self.lease_seconds = lease_seconds
+        self.member_max_runs = member_max_runs
 
-    def declare(self, session: zenoh.Session, on_lease, on_report, on_member) -> list:
+    @classmethod
+    def with_options(cls, experiment: str, source: OwnerSource, store: ResultsStore,
+                     options) -> Owner:
+        """An Owner with the member-trust settings of ``options`` (ServiceOptions)."""
+        policy = SpanPolicy(options.member_probation_spans, options.member_check_fraction,
+                            options.member_check_seed)
+        return cls(experiment, source, store, policy, options.run_lease_seconds,
+                   options.member_max_runs)
+
+    def declare(self, session: zenoh.Session, on_join, on_lease, on_report, on_member) -> list:
         exp = self.experiment
         return [
+            session.declare_queryable(rp.key_run_join(exp), on_join),
             session.declare_queryable(rp.key_run_lease(exp), on_lease),
             session.declare_queryable(rp.key_run_report(exp), on_report),
             session.liveliness().declare_subscriber(rp.key_members(exp), on_member,
@@ -85,19 +123,45 @@ class Owner:
         ]
 
     def member_changed(self, key: str, kind: zenoh.SampleKind) -> None:
-        member = key.rsplit("/", 1)[-1]
+        """A member's liveliness token came or went; a token of an id this process never
+        gave (or of a member gone already) changes nothing."""
+        member_id = key.rsplit("/", 1)[-1]
         if kind == zenoh.SampleKind.PUT:
-            if member not in self.members:
-                self.members.add(member)
-                log.info("coordinator process %s joined", member)
-                self.store.add_event("member_joined", worker_id=member)
+            if self.members.token_appeared(member_id) is not None:
+                log.info("coordinator process %s joined", member_id)
+                self.store.add_event("member_joined", worker_id=member_id)
             return
-        self.members.discard(member)
-        self.rates.pop(member, None)
-        lost = self.leases.member_lost(member)
+        if self.members.token_gone(member_id) is None:
+            return
+        lost = self.leases.member_lost(member_id)
+        for run_id in lost:
+            self.runs.forget(run_id)
         log.warning("coordinator process %s left; its %d run(s) go back to the queue",
-                    member, len(lost))
-        self.store.add_event("member_lost", ",".join(map(str, lost)), worker_id=member)
+                    member_id, len(lost))
+        self.store.add_event("member_lost", ",".join(map(str, lost)), worker_id=member_id)
+
+    def answer_join(self, query: zenoh.Query) -> None:
+        body = None
+        try:
+            body = protocol.unpack(payload_of(query), self.experiment)
+            if body["type"] != "run_join":
+                raise ProtocolError(f"unexpected {body['type'][:64]!r} on the join key")
+            member = self.members.join(rp.decode_join(body))
+        except (ProtocolError, OverflowError) as error:
+            self._reject(query, "run join", error, body)
+            return
+        query.reply(rp.key_run_join(self.experiment),
+                    rp.encode_joined(self.experiment, member.member_id, member.secret))
+        query.drop()
+
+    def _member(self, body: dict) -> Member:
+        """The member a request claims to be, if its secret is right; ProtocolError if not."""
+        member_id = protocol.decode_worker_id({"worker_id": body.get("member_id")})
+        member = self.members.get(member_id, rp.decode_secret(body))
+        if member is None:
+            raise ProtocolError(f"{member_id[:64]!r} is not a member this coordinator named, "
+                                "or its secret is wrong")
+        return member
 
     def answer_lease(self, query: zenoh.Query, finishing: bool = False) -> None:
         body = None
@@ -105,19 +169,23 @@ class Owner:
             body = protocol.unpack(payload_of(query), self.experiment)
             if body["type"] != "run_lease_request":
                 raise ProtocolError(f"unexpected {body['type'][:64]!r} on the lease key")
-            member = protocol.decode_worker_id({"worker_id": body.get("member_id")})
+            member = self._member(body)
             count = body.get("count")
             if not isinstance(count, int) or not 0 <= count <= rp.MAX_RUNS_PER_MESSAGE:
                 raise ProtocolError("field 'count' must be a small non-negative integer")
+            if member.quarantined is not None:
+                raise ProtocolError(f"quarantined: {member.quarantined}")
         except ProtocolError as error:
             self._reject(query, "run lease", error, body)
             return
         leased = []
-        if member in self.members and not finishing:
-            for run_id, token in self.leases.lease(member, count):
+        if self.members.present(member) and not finishing:
+            for run_id, token in self.leases.lease(member.member_id, count,
+                                                   self.member_max_runs):
                 config_text, blob = self.store.run_config_and_checkpoint(run_id)
+                self.runs.leased(member, run_id, token, config_text, blob)
                 leased.append(rp.LeasedRun(run_id, token, config_text, blob))
-                self.store.add_event("run_leased", f"run {run_id}", worker_id=member,
+                self.store.add_event("run_leased", f"run {run_id}", worker_id=member.member_id,
                                      run_id=run_id)
         finished = finishing or self.leases.all_finished()
         query.reply(rp.key_run_lease(self.experiment),
@@ -130,77 +198,120 @@ class Owner:
             body = protocol.unpack(payload_of(query), self.experiment)
             if body["type"] != "run_report":
                 raise ProtocolError(f"unexpected {body['type'][:64]!r} on the report key")
-            member, rate, reports, events = rp.decode_report(body)
+            member = self._member(body)
+            _, rate, reports, events = rp.decode_report(body)
         except ProtocolError as error:
             self._reject(query, "run report", error, body)
             return
         refused = []
         for report in reports:
-            if member in self.members and self.leases.holds(member, report.run_id,
-                                                            report.lease):
-                self._apply(member, report)
-            elif (member in self.members and report.status == "released"
-                  and report.rewind == 0
-                  and self.leases.finished_under(member, report.run_id, report.lease)):
-                self.store.rewind(report.run_id, 0, None)  # its results were not all right
+            if member.quarantined is not None:
+                refused.append(report.run_id)
+            elif self.leases.holds(member.member_id, report.run_id, report.lease):
+                try:
+                    self.runs.accept(member, report)
+                except ReportRefused as error:
+                    self.quarantine(member, f"run {report.run_id}: {error}")
+                    refused.append(report.run_id)
+            elif (report.status == "released" and report.rewind == 0
+                  and self.leases.finished_under(member.member_id, report.run_id,
+                                                 report.lease)):
+                # A worker it trusted lied, after the run completed there: from the start.
+                self.store.rewind(report.run_id, 0, None)
                 self.source.reopen(report.run_id)
-                self.store.add_event("run_reopened", worker_id=member, run_id=report.run_id)
+                self.store.add_event("run_reopened", worker_id=member.member_id,
+                                     run_id=report.run_id)
             else:
                 refused.append(report.run_id)
-        if refused:
+        if refused and member.quarantined is None:
             log.info("refused reports of run(s) %s from %s: not its lease (any more)",
-                     refused, member)
-        if member in self.members:
-            self.rates[member] = rate
-            for kind, detail, worker_id, run_id in events:
-                self.store.add_event(str(kind)[:64], str(detail)[:2000],
-                                     worker_id=None if worker_id is None else str(worker_id),
-                                     run_id=run_id if isinstance(run_id, int) else None)
+                     refused, member.member_id)
+        if member.quarantined is None:
+            member.rate = rate
+            self._add_events(member, events)
+        reply = {"refused": refused}
+        if member.quarantined is not None:
+            reply["quarantined"] = member.quarantined[:500]
         query.reply(rp.key_run_report(self.experiment),
-                    protocol.pack(self.experiment, "run_report_ack", refused=refused))
+                    protocol.pack(self.experiment, "run_report_ack", **reply))
         query.drop()
 
-    def _apply(self, member: str, report: rp.RunReport) -> None:
-        run_id = report.run_id
-        if report.rewind is not None:
-            self.store.rewind(run_id, report.rewind, None)
-            self.source.note(run_id, report.rewind)
-        for row in report.rows:  # checked by decode_report: ROW_FIELDS, typed
-            self.store.add_generation_values(run_id, row, report.generations_done)
-        if report.rows:
-            self.source.note(run_id, report.generations_done)
-        if report.checkpoint is not None:
-            self.store.add_checkpoint(run_id, report.checkpoint[0], report.checkpoint[1])
-        for generation, seed, move, target in report.logging_teams:
-            self.store.add_logging_team_bytes(run_id, generation, seed, move, target)
-        if report.final_state is not None:
-            self.store.add_final_state(run_id, report.final_state[0], report.final_state[1])
-        if report.evaluation is not None:
-            episodes, mean, sd = report.evaluation
-            self.store.add_evaluation(run_id, EvaluationRecord(episodes, mean, sd))
-        if report.status in ("completed", "failed"):
-            self.store.set_status(run_id, report.status)
-            self.leases.finish(run_id)
-        elif report.status == "released":
+    def _add_events(self, member: Member, events: list[list]) -> None:
+        """A member's own events: about no run or one it holds, at most EVENTS_PER_MINUTE;
+        the rest are counted as refused messages are, not stored one by one."""
+        now = time.monotonic()
+        for kind, detail, worker_id, run_id in events:
+            if run_id is not None and not (isinstance(run_id, int) and self.leases.holds_any(
+                    member.member_id, run_id)):
+                why = "an event about a run it does not hold"
+            elif not member.may_add_event(now):
+                why = "events past the per-minute limit"
+            else:
+                worker = str(worker_id) if worker_id is not None else member.member_id
+                if worker != member.member_id:
+                    worker = f"{member.member_id}/{worker}"
+                self.store.add_event(str(kind)[:64], str(detail)[:500], worker_id=worker[:200],
+                                     run_id=run_id)
+                continue
+            self._count("member event", member.member_id, why, str(kind)[:64])
+
+    def tick(self) -> None:
+        """On the loop's thread, every turn: span verdicts, and leases that stalled."""
+        for span, verdict in self.verifier.verdicts():
+            member = self.members.named(span.member_id)
+            if member is None or member.quarantined is not None:
+                continue
+            if verdict is None:
+                member.spans_checked += 1
+            elif verdict != NOT_CHECKED:
+                member.unverified.setdefault(span.run_id, span.start_step)
+                self.quarantine(member, f"run {span.run_id}: its generations from step "
+                                f"{span.start_step} to {span.end_step} do not verify: {verdict}")
+        for run_id, member_id in self.leases.stalled(self.lease_seconds):
             self.leases.release(run_id)
-            self.store.add_event("run_released", worker_id=member, run_id=run_id)
+            self.runs.forget(run_id)
+            log.warning("coordinator process %s made no progress on run %d for %.0f s; the "
+                        "run goes back to the queue", member_id, run_id, self.lease_seconds)
+            self.store.add_event("run_lease_expired", f"no progress for "
+                                 f"{self.lease_seconds:.0f} s", worker_id=member_id,
+                                 run_id=run_id)
+
+    def quarantine(self, member: Member, reason: str) -> None:
+        """Refuse ``member`` from now on and undo its work (owner_reports.LeasedRuns.undo)."""
+        member.quarantined = reason
+        rewound = self.runs.undo(member)
+        log.error("coordinator process %s is quarantined: %s; its %d run(s) are computed "
+                  "again from before its work", member.member_id, reason, len(rewound))
+        self.store.add_event("member_quarantined", f"{reason[:400]}; rewinding run(s) "
+                             f"{rewound}", worker_id=member.member_id)
+
+    def stop(self) -> None:
+        self.verifier.stop()
 
     #: where refused messages are counted; the Coordinator gives its own (rejections.py)
     rejections: Rejections | None = None
 
+    def _count(self, kind: str, sender: str, where: str, example: str) -> None:
+        if self.rejections is None:  # an Owner used on its own
+            self.rejections = Rejections()
+        self.rejections.record(kind, sender, where, example)
+
     def _reject(self, query: zenoh.Query, where: str, error: Exception,
                 body: dict | None = None) -> None:
         """Answer a bad message with an error and count it (per interval, rejections.py)."""
-        if self.rejections is None:  # an Owner used on its own
-            self.rejections = Rejections()
-        self.rejections.record(kind_of(error), sender_of(body, query.payload), where,
-                               str(error))
+        self._count(kind_of(error), sender_of(body, query.payload), where, str(error))
         query.reply_err(protocol.pack(self.experiment, "error", reason=str(error)[:200]))
         query.drop()
 
     def status(self) -> dict:
         held = self.leases.held_by()
-        return {"members": [{"id": member, "runs": held.get(member, []),
-                             "rate": self.rates.get(member, 0.0)}
-                            for member in sorted(self.members | set(held) - {OWNER})],
+        alive = {member.member_id: member for member in self.members.alive()}
+        names = sorted(set(alive) | set(held) - {OWNER})
+        return {"members": [{"id": name, "runs": held.get(name, []),
+                             "rate": alive[name].rate if name in alive else 0.0}
+                            for name in names],
+                "quarantined": [m.member_id for m in self.members.quarantined()],
+                "verification": {"checked": self.verifier.checked,
+                                 "waiting": self.verifier.pending(),
+                                 "skipped": self.verifier.skipped},
                 "waiting_runs": self.leases.waiting()}

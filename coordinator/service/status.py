@@ -17,6 +17,7 @@ import zenoh
 
 from bfc.common import protocol
 from bfc.coordinator.service.events import (
+    JoinAsked,
     LeaseAsked,
     ReportSent,
     ResultSent,
@@ -84,7 +85,7 @@ def answer_until_stopped(loop) -> None:
     # A joined process's end is not the experiment's: its workers go on with the others.
     stop = protocol.pack(loop.experiment, "stop" if loop.member_id is None else "idle")
     grace = loop.options.stop_grace_seconds
-    if loop.owner is not None and loop.owner.members:
+    if loop.owner is not None and loop.owner.members.alive():
         grace = max(grace, 3.0)  # joined processes ask for runs every 0.25 s or so
     until = time.monotonic() + grace
     while True:
@@ -103,6 +104,8 @@ def answer_until_stopped(loop) -> None:
                 loop.dispatch.ack(query, accepted=False, reason="coordinator stopping")
             case StatusAsked(query):
                 answer(loop, query)
+            case JoinAsked(query) if loop.owner is not None:
+                loop.owner.answer_join(query)
             case LeaseAsked(query) if loop.owner is not None:
                 loop.owner.answer_lease(query, finishing=True)
             case ReportSent(query) if loop.owner is not None:

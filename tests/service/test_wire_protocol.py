@@ -60,11 +60,11 @@ def test_golden_result_message_is_stable() -> None:
     """The bytes of a fixed message pin the wire format: a change here is a protocol change
     and needs a PROTOCOL_VERSION bump."""
     payload = protocol.encode_result(EXP, "w1", "7:3", LEASE, small_trajectories(2), 0.5)
-    assert protocol.PROTOCOL_VERSION == 2  # 2: lease tokens, the kernel digest
+    assert protocol.PROTOCOL_VERSION == 3  # 2: lease tokens, the kernel digest; 3: member join
     assert hashlib.sha256(payload).hexdigest()[:16] == GOLDEN_RESULT_SHA256_PREFIX
 
 
-GOLDEN_RESULT_SHA256_PREFIX = "7794171ff7ca2d45"
+GOLDEN_RESULT_SHA256_PREFIX = "03c2e8ae4e31ce99"
 
 
 @pytest.mark.parametrize(

@@ -1,0 +1,239 @@
+"""The runs the first coordinator has leased to members: what it accepts of them, and what it
+undoes when a member turns out wrong (DESIGN 7.1).
+
+:class:`LeasedRuns` keeps, for each run a member holds, the lease's start (the checkpoint it
+went out with), where its rows have reached, and the open :class:`~.span_checks.Span`. A
+report is checked first (report_checks.py; a checkpoint is decoded and validated as
+``resume`` would load it), then written to the store. Each checkpoint or final state a member
+reports closes a span; the span policy chooses which are computed again (span_checks.py).
+
+:meth:`LeasedRuns.undo` is what a quarantine does to a member's work: every run it computed
+goes back to a point before its work. A run it holds now restarts from its lease's start;
+one it computed earlier (since handed back, completed, or held by another process) restarts
+from generation 0, the last point this process can vouch for without keeping every
+checkpoint. Determinism makes the recomputed rows exact.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import msgpack
+import numpy as np
+
+from bfc.common import run_protocol as rp
+from bfc.common.errors import BfcError
+from bfc.coordinator.records import EvaluationRecord, RunConfig
+from bfc.coordinator.run import Run
+from bfc.coordinator.service.member_trust import Member
+from bfc.coordinator.service.report_checks import LeaseView, ReportRefused, check_run_report
+from bfc.coordinator.service.run_leases import OWNER, RunLeases
+from bfc.coordinator.service.span_checks import Span, SpanPolicy, SpanVerifier
+from bfc.coordinator.store import checkpoint
+from bfc.coordinator.store.final_state import load_final
+from bfc.coordinator.store.run_config import config_from_json
+
+log = logging.getLogger("bfc.coordinator")
+
+
+def step_of(blob: bytes | None) -> int:
+    """The step a stored checkpoint is at (0 for none)."""
+    if blob is None:
+        return 0
+    return int(msgpack.unpackb(blob, raw=False)["step"])
+
+
+def check_final_state(run_id: int, config: RunConfig, blob: bytes) -> None:
+    """ReportRefused unless ``blob`` is a final state of this run's config, in range."""
+    try:
+        body = load_final(blob)
+        fresh = Run(run_id, config).cem_state
+        if checkpoint._config_of(body.get("config")) != config or body.get("step") != (
+                config.generations + 1):
+            raise ReportRefused("a final state of another config or step")
+        for name in ("move_alpha", "target_alpha"):
+            ours, theirs = getattr(fresh, name), body[name]
+            if theirs.shape != ours.shape or theirs.dtype != ours.dtype:
+                raise ReportRefused(f"a final state's {name} of the wrong shape or dtype")
+            if not (np.isfinite(theirs).all() and (theirs > 0).all()):
+                raise ReportRefused(f"a final state's {name} is not finite and positive")
+    except ReportRefused:
+        raise
+    except (BfcError, KeyError, TypeError, ValueError, AttributeError) as error:
+        raise ReportRefused(f"a damaged final state ({error})") from None
+
+
+@dataclass
+class HeldRun:
+    member_id: str
+    config_text: str
+    start: tuple[int, bytes | None]  #: (step, checkpoint) the lease started from
+    view: LeaseView
+    span: Span | None
+    evaluated: bool = False
+    final: bool = False
+
+
+class LeasedRuns:
+    def __init__(self, leases: RunLeases, store, source, policy: SpanPolicy,
+                 verifier: SpanVerifier) -> None:
+        self.leases = leases
+        self.store = store
+        self.source = source
+        self.policy = policy
+        self.verifier = verifier
+        self.held: dict[int, HeldRun] = {}
+        #: called with a run id this process holds itself, to compute again from generation 0
+        self.revoke_own: Callable[[int], None] | None = None
+
+    def leased(self, member: Member, run_id: int, token: str, config_text: str,
+               blob: bytes | None) -> None:
+        config = config_from_json(config_text)
+        step = step_of(blob)
+        done = min(max(0, step - 1), config.generations)
+        self.held[run_id] = HeldRun(
+            member.member_id, config_text, (step, blob), LeaseView(config, done, done),
+            Span(member.member_id, run_id, token, config_text, step, blob))
+        member.unverified.setdefault(run_id, step)
+
+    def forget(self, run_id: int) -> None:
+        self.held.pop(run_id, None)
+
+    # -- a report of a run the member holds ---------------------------------------------------
+
+    def accept(self, member: Member, report: rp.RunReport) -> None:
+        """Check ``report`` and write it; ReportRefused (nothing written) if it breaks a rule."""
+        held = self.held.get(report.run_id)
+        if held is None or held.member_id != member.member_id:
+            raise ReportRefused(f"run {report.run_id} has no lease record")
+        config = held.view.config
+        expected = check_run_report(report, held.view)
+        if report.checkpoint is not None:
+            try:
+                checkpoint.load(report.run_id, config, report.checkpoint[1])
+            except BfcError as error:
+                raise ReportRefused(f"checkpoint refused: {error}") from None
+        if report.final_state is not None:
+            check_final_state(report.run_id, config, report.final_state[1])
+        evaluated = held.evaluated or report.evaluation is not None
+        final = held.final or report.final_state is not None
+        if report.status == "completed" and not (
+                final and (evaluated or config.evaluation_episodes == 0)):
+            raise ReportRefused("completed without its final state and evaluation")
+        held.view.next_generation = expected
+        held.evaluated, held.final = evaluated, final
+        self._write(member, report)
+        self._follow_span(member, held, report)
+        if report.rows:
+            self.leases.progressed(report.run_id)
+        if report.status in ("completed", "failed", "released"):
+            self._close_lease(member, held, report)
+
+    def _write(self, member: Member, report: rp.RunReport) -> None:
+        run_id, store = report.run_id, self.store
+        if report.rewind is not None:
+            store.rewind(run_id, report.rewind, None)
+            self.source.note(run_id, report.rewind)
+        for row in report.rows:
+            store.add_generation_values(run_id, row, report.generations_done)
+        if report.rows:
+            self.source.note(run_id, report.generations_done)
+        if report.checkpoint is not None:
+            store.add_checkpoint(run_id, report.checkpoint[0], report.checkpoint[1])
+        for generation, seed, move, target in report.logging_teams:
+            store.add_logging_team_bytes(run_id, generation, seed, move, target)
+        if report.final_state is not None:
+            store.add_final_state(run_id, report.final_state[0], report.final_state[1])
+        if report.evaluation is not None:
+            episodes, mean, sd = report.evaluation
+            store.add_evaluation(run_id, EvaluationRecord(episodes, mean, sd))
+        if report.status == "completed":
+            store.set_status(run_id, "completed")
+
+    def _follow_span(self, member: Member, held: HeldRun, report: rp.RunReport) -> None:
+        span = held.span
+        if report.rewind is not None:
+            # Undone inside the member (a worker of its own lied): the open span restarts at
+            # the member's next checkpoint; its work stays among what a quarantine undoes.
+            held.span = span = None
+        if span is not None:
+            span.rows.extend(report.rows)
+            if report.evaluation is not None:
+                span.evaluation = report.evaluation
+        if report.final_state is not None and span is not None:
+            span.end_step, span.final_state = report.final_state
+            self._close_span(member, span)
+            held.span = None
+        elif report.checkpoint is not None:
+            step, blob = report.checkpoint
+            boundary = max(0, step - 1)
+            if span is not None:
+                later = [row for row in span.rows if row[0] >= boundary]
+                span.rows = [row for row in span.rows if row[0] < boundary]
+                span.end_step, span.end_state = step, blob
+                self._close_span(member, span)
+            else:
+                later = [row for row in report.rows if row[0] >= boundary]
+            held.span = Span(member.member_id, report.run_id, span.lease if span else "",
+                             held.config_text, step, blob, later)
+
+    def _close_span(self, member: Member, span: Span) -> None:
+        before = member.spans_closed
+        member.spans_closed += 1
+        if self.policy.should_check(before):
+            self.verifier.submit(span, must=before < self.policy.probation)
+
+    def _close_lease(self, member: Member, held: HeldRun, report: rp.RunReport) -> None:
+        run_id = report.run_id
+        self.held.pop(run_id, None)
+        if report.status == "completed":
+            self.leases.finish(run_id)
+        elif report.status == "released":
+            self.leases.release(run_id)
+            self.store.add_event("run_released", worker_id=member.member_id, run_id=run_id)
+        else:  # failed: only a failure the first coordinator sees itself fails a run
+            self.leases.release(run_id)
+            self.leases.owner_only(run_id)
+            log.warning("coordinator process %s says run %d failed; this process computes "
+                        "it again itself", member.member_id, run_id)
+            self.store.add_event("member_run_failed", "computed again by the first "
+                                 "coordinator", worker_id=member.member_id, run_id=run_id)
+
+    # -- undoing a member's work --------------------------------------------------------------
+
+    def undo(self, member: Member) -> list[int]:
+        """Every run ``member`` computed goes back to before its work; returns their ids."""
+        rewound = []
+        for run_id, _ in sorted(member.unverified.items()):
+            held = self.held.get(run_id)
+            lease = self.leases.lease_of(run_id)
+            if held is not None and held.member_id == member.member_id:
+                step, blob = held.start
+                self.held.pop(run_id)
+                self.leases.release(run_id)
+                generation = min(max(0, step - 1), held.view.config.generations)
+                self._rewind(run_id, generation if blob is not None else 0,
+                             None if blob is None else (step, blob))
+            elif lease is not None and lease.member == OWNER:
+                if self.revoke_own is not None:
+                    self.revoke_own(run_id)  # rewinds it once its apply is over
+            else:
+                if lease is not None:  # another member's, built on this one's work
+                    self.held.pop(run_id, None)
+                    self.leases.release(run_id)
+                state = self.leases.state_of(run_id)
+                self._rewind(run_id, 0, None)
+                if state in ("finished", "unknown"):
+                    self.source.reopen(run_id)
+            rewound.append(run_id)
+        member.unverified.clear()
+        return rewound
+
+    def _rewind(self, run_id: int, generation: int,
+                restart: tuple[int, bytes] | None) -> None:
+        self.store.rewind(run_id, generation, restart)
+        self.source.note(run_id, generation)
+        self.store.add_event("run_rewound", f"to generation {generation} (a quarantined "
+                             "coordinator process computed it)", run_id=run_id)
