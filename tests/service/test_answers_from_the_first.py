@@ -1,0 +1,117 @@
+"""Answers taken from the first coordinator alone (coordinator/service/transport.py): replies
+sorted by the session that sent them, the first coordinator's id from a client session, and
+discovery from the first coordinator's status answer, over fake sessions and replies (the
+real processes: tests/end_to_end/test_answers_from_the_coordinator.py)."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import pytest
+import zenoh
+
+from bfc.common.errors import ConfigurationError
+from bfc.coordinator.service import transport
+
+FIRST, OTHER = "5d42d94f1e6101f5f7a82cbeb227257d", "8176926900bec1abf2dd05cd743cd4f6"
+
+
+class Zid:
+    """Like zenoh.ZenohId: a value that is its hex string only when asked with str()."""
+
+    def __init__(self, text: str) -> None:
+        self.text = text
+
+    def __str__(self) -> str:
+        return self.text
+
+    def __eq__(self, other: object) -> bool:  # a ZenohId equals no str
+        return isinstance(other, Zid) and other.text == self.text
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+def reply(zid: str | None, key: str = "bfc/e1/status", payload: bytes | None = None,
+          error: bytes | None = None) -> SimpleNamespace:
+    sample = None if error is not None else SimpleNamespace(
+        key_expr=key, payload=SimpleNamespace(to_bytes=lambda: payload or b""))
+    failure = None if error is None else SimpleNamespace(
+        payload=SimpleNamespace(to_bytes=lambda: error))
+    replier = None if zid is None else SimpleNamespace(zid=Zid(zid), eid=6)
+    return SimpleNamespace(ok=sample, err=failure, replier_id=replier)
+
+
+class Session:
+    """A client session's face: its peers and routers, and the replies a get gives."""
+
+    def __init__(self, peers=(FIRST,), routers=(), replies=(), later_peers=None) -> None:
+        self.peers, self.routers, self.replies = list(peers), list(routers), list(replies)
+        self.later_peers, self.asked = later_peers, []
+        self.info = SimpleNamespace(peers_zid=self._peers, routers_zid=lambda: self.routers)
+
+    def _peers(self) -> list[Zid]:
+        peers = self.peers
+        if self.later_peers is not None:  # the link shows at the second look
+            self.peers = self.later_peers
+        return [Zid(zid) for zid in peers]
+
+    def get(self, selector, **options):
+        self.asked.append((selector, options))
+        replies = self.replies.pop(0) if self.replies and isinstance(self.replies[0], list) \
+            else self.replies
+        return iter(replies)
+
+
+def test_replies_are_sorted_by_the_session_that_sent_them() -> None:
+    mine, others = transport.sort_replies(
+        [reply(OTHER), reply(FIRST), reply(None), reply(FIRST, error=b"refused"), reply(OTHER)],
+        FIRST)
+    assert [transport.replier_of(each) for each in mine] == [FIRST, FIRST]
+    assert others == 3  # one that does not say whose it is counts as another's
+
+
+def test_a_zenoh_id_and_its_string_are_the_same_session() -> None:
+    mine, others = transport.sort_replies([reply(FIRST)], Zid(FIRST))  # type: ignore[arg-type]
+    assert len(mine) == 1 and others == 0
+    assert transport.replier_of(reply(FIRST)) == FIRST
+    assert transport.replier_of(SimpleNamespace(ok=None, err=None, replier_id=None)) is None
+
+
+def test_stop_at_first_reads_nothing_after_the_first_coordinators_reply() -> None:
+    def replies():
+        yield reply(OTHER)
+        yield reply(FIRST)
+        raise AssertionError("read past the first coordinator's reply")
+
+    mine, others = transport.sort_replies(replies(), FIRST, stop_at_first=True)
+    assert len(mine) == 1 and others == 1
+
+
+def test_answers_from_asks_every_queryable_unconsolidated_and_keeps_the_first_ok_ones() -> None:
+    session = Session(replies=[reply(OTHER, payload=b"fake"), reply(FIRST, payload=b"real"),
+                               reply(FIRST, error=b"Timeout")])
+    samples, others = transport.answers_from(session, FIRST, "bfc/*/status", payload=b"p",
+                                             timeout=1.5)
+    assert [sample.payload.to_bytes() for sample in samples] == [b"real"] and others == 1
+    selector, options = session.asked[0]
+    assert selector == "bfc/*/status" and options["payload"] == b"p"
+    assert options["timeout"] == 1.5
+    assert options["target"] == zenoh.QueryTarget.ALL
+    assert options["consolidation"] == zenoh.ConsolidationMode.NONE
+
+
+def test_the_first_coordinator_is_the_client_sessions_one_peer() -> None:
+    assert transport.first_coordinator_id(Session(), "tcp/h:1") == FIRST
+    late = Session(peers=[], later_peers=[FIRST])
+    assert transport.first_coordinator_id(late, "tcp/h:1", wait=1.0) == FIRST
+
+
+@pytest.mark.parametrize("session, message", [
+    (Session(peers=[]), "did not show within 0.05 s"),
+    (Session(peers=[], routers=[OTHER]), "is a Zenoh router"),
+    (Session(peers=[FIRST, OTHER]), "2 Zenoh peers"),
+])
+def test_no_first_coordinator_is_a_clear_error(session: Session, message: str) -> None:
+    with pytest.raises(ConfigurationError, match=message) as error:
+        transport.first_coordinator_id(session, "tcp/h:1", wait=0.05)
+    assert "tcp/h:1" in str(error.value)
