@@ -31,10 +31,13 @@ def status(
     except ConfigurationError as error:
         raise typer.BadParameter(str(error), param_hint="--connect") from None
     try:
-        answers = query_status(connect, timeout, zenoh_config)
+        answers, ignored = query_status(connect, timeout, zenoh_config)
     except ConfigurationError as error:
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(1) from None
+    if ignored:
+        typer.echo(f"ignored {ignored} answer(s) from other sessions, not the coordinator at "
+                   f"{connect}", err=True)
     experiments = [_status_body(body) for body in answers]
     if as_json:
         typer.echo(json.dumps(experiments, indent=2))

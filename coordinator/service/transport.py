@@ -61,24 +61,26 @@ def member_session(connect: str, config_file: Path | None = None) -> zenoh.Sessi
     )
 
 
-def query_status(connect: str, timeout: float, config_file: Path | None = None) -> list[dict]:
-    """Ask every coordinator reachable at ``connect`` for its status message (with the
-    optional Zenoh config file's settings: TLS certificates, credentials)."""
+def query_status(connect: str, timeout: float, config_file: Path | None = None
+                 ) -> tuple[list[dict], int]:
+    """The status message(s) of the first coordinator at ``connect`` (with the optional Zenoh
+    config file's settings: TLS certificates, credentials), and how many answers other
+    sessions gave, which are ignored."""
     config = transport.session_config("client", connect, config_file)
     transport.check_named_files(config, config_file)
     session = transport.open_session(config, f"no coordinator reachable at {connect}")
-    answers = []
     try:
-        for reply in session.get("bfc/*/status", timeout=timeout):
-            if reply.ok is None:
-                continue
-            try:
-                answers.append(protocol.unpack(reply.ok.payload.to_bytes(), None))
-            except ProtocolError:
-                continue
+        first = first_coordinator_id(session, connect)
+        samples, ignored = answers_from(session, first, STATUS_KEYS, timeout=timeout)
     finally:
         session.close()
-    return answers
+    answers = []
+    for sample in samples:
+        try:
+            answers.append(protocol.unpack(sample.payload.to_bytes(), None))
+        except ProtocolError:
+            continue
+    return answers, ignored
 
 
 def first_coordinator_id(session: zenoh.Session, connect: str,
