@@ -5,7 +5,9 @@ Any peer that reaches the first coordinator's port can declare a queryable on it
 coordinator liveliness token of its own. A client session connected to the first coordinator
 (``status``, a joined process) knows that coordinator's Zenoh id (:func:`first_coordinator_id`:
 a client's one peer), and every reply says which session sent it (``replier_id``), so
-:func:`answers_from` keeps the replies of that session and only counts the others.
+:func:`answers_from` keeps the replies of that session and only counts the others. Liveliness
+replies say nothing of their source, so discovery asks the first coordinator's status instead
+(:func:`find_experiment`).
 
 A query reaches every matching queryable either way; these ask with target ALL and without
 consolidation, as Zenoh's default (latest-per-key consolidation) keeps one reply per key, and
@@ -156,20 +158,40 @@ def answers_from(session: zenoh.Session, first: str, selector: str, *,
     return [reply.ok for reply in replies if reply.ok is not None], others
 
 
+def status_experiment(key: str, payload: bytes) -> str | None:
+    """The experiment a status answer is of, if its key (``bfc/<exp>/status``) and its body
+    name the same one; None if it is not a status answer."""
+    parts = key.split("/")
+    if len(parts) != 3 or parts[0] != "bfc" or parts[2] != "status" or not parts[1]:
+        return None
+    try:
+        body = protocol.unpack(payload, parts[1])
+    except ProtocolError:
+        return None
+    return parts[1] if body.get("type") == "status" else None
+
+
 def find_experiment(session: zenoh.Session, connect: str, timeout: float = 10.0) -> str:
-    """The one experiment served at ``connect`` (from the coordinators' liveliness tokens);
-    ConfigurationError if there is none or several (then --experiment chooses)."""
+    """The one experiment served at ``connect``: the one the first coordinator's own status
+    answer names (not the coordinator liveliness tokens: any peer can declare one, and a
+    liveliness reply does not say whose it is). ConfigurationError if the first coordinator
+    names none within ``timeout`` seconds, or several (then --experiment chooses)."""
+    first = first_coordinator_id(session, connect)
     found: set[str] = set()
+    ignored = 0
     deadline = time.monotonic() + timeout
-    while not found and time.monotonic() < deadline:
-        for reply in session.liveliness().get("bfc/*/coordinator", timeout=1.0):
-            if reply.ok is not None:
-                try:
-                    found.add(protocol.experiment_from_coordinator_key(str(reply.ok.key_expr)))
-                except ProtocolError:
-                    continue
+    while not found and (remaining := deadline - time.monotonic()) > 0:
+        samples, others = answers_from(session, first, STATUS_KEYS,
+                                       timeout=min(2.0, max(remaining, 0.1)))
+        ignored += others
+        found = {experiment for sample in samples
+                 if (experiment := status_experiment(str(sample.key_expr),
+                                                     sample.payload.to_bytes()))}
         if not found:
-            time.sleep(0.2)
+            time.sleep(min(0.2, max(deadline - time.monotonic(), 0.0)))
+    if ignored:
+        log.warning("ignored %d status answer(s) from other sessions, not the coordinator "
+                    "at %s", ignored, connect)
     if not found:
         raise ConfigurationError(f"no coordinator serves an experiment at {connect}")
     if len(found) > 1:

@@ -1,7 +1,7 @@
-"""``bfc-coordinator status`` takes the first coordinator's answers only: a peer that
-reaches its port (tests/support/hostile.py's Peer, a real Zenoh client) and answers on its
-status key, for the same experiment and another, or declares coordinator tokens of its own,
-changes nothing it prints.
+"""``bfc-coordinator status`` and a joined process's discovery take the first coordinator's
+answers only: a peer that reaches its port (tests/support/hostile.py's Peer, a real Zenoh
+client) and answers on its status key, for the same experiment and another, or declares
+coordinator tokens of its own, changes neither what status prints nor the experiment found.
 
 The coordinator is a real process with ``--workers 0`` (no local rollout threads, and no
 worker connects): it serves its experiment, computing nothing, until it is stopped."""
@@ -16,6 +16,8 @@ import pytest
 import zenoh
 
 from bfc.common import protocol, transport
+from bfc.common.errors import ConfigurationError
+from bfc.coordinator.service.transport import find_experiment, member_session
 from tests.support.hostile import Peer
 from tests.support.processes import environment, free_port, start_coordinator
 
@@ -85,10 +87,28 @@ def test_status_prints_the_coordinators_answer_and_says_it_ignored_the_others(
         f"ignored 2 answer(s) from other sessions, not the coordinator at {connect}"]
 
 
-def test_status_without_the_coordinators_answer_fails_as_before() -> None:
-    """A listening session that does not answer status (a Zenoh peer of this process, the
-    first coordinator as ``status`` sees it), and another session that does: ``status``
-    prints none of it, says it ignored one answer, and fails as when nobody answers."""
+def test_discovery_picks_the_coordinators_experiment_despite_fake_tokens_and_answers(
+        attacked: tuple[str, str]) -> None:
+    connect, experiment = attacked
+    session = member_session(connect)
+    try:
+        tokens = {str(reply.ok.key_expr)
+                  for reply in session.liveliness().get(protocol.COORDINATOR_DISCOVERY_KEY,
+                                                        timeout=1.0)
+                  if reply.ok is not None}
+        # the tokens alone would say two experiments
+        assert tokens == {protocol.key_coordinator(experiment),
+                          protocol.key_coordinator(FAKE_EXPERIMENT)}
+        assert find_experiment(session, connect, timeout=10.0) == experiment
+    finally:
+        session.close()
+
+
+@pytest.fixture
+def silent() -> Iterator[str]:
+    """An endpoint whose listening session does not answer status (a Zenoh peer of this
+    process: the first coordinator as ``status`` and ``join`` see it, before it serves), and
+    another session that does, for another experiment, and declares its coordinator token."""
     port = free_port()
     listening = zenoh.open(transport.session_config("peer", f"tcp/127.0.0.1:{port}"))
     peer = Peer(port)
@@ -97,12 +117,30 @@ def test_status_without_the_coordinators_answer_fails_as_before() -> None:
             protocol.key_status(FAKE_EXPERIMENT),
             lambda query: query.reply(protocol.key_status(FAKE_EXPERIMENT),
                                       fake_status(FAKE_EXPERIMENT)))
-        result = status(f"tcp/127.0.0.1:{port}")
+        peer.tokens.append(peer.session.liveliness().declare_token(
+            protocol.key_coordinator(FAKE_EXPERIMENT)))
+        yield f"tcp/127.0.0.1:{port}"
         queryable.undeclare()
     finally:
         peer.close()
         listening.close()
+
+
+def test_status_without_the_coordinators_answer_fails_as_before(silent: str) -> None:
+    """``status`` prints nothing of the other session's answer, says it ignored it, and fails
+    as when nobody answers."""
+    result = status(silent)
     assert result.returncode == 1 and result.stdout == ""
     assert result.stderr.strip().splitlines() == [
-        f"ignored 1 answer(s) from other sessions, not the coordinator at tcp/127.0.0.1:{port}",
-        f"no coordinator answered at tcp/127.0.0.1:{port}"]
+        f"ignored 1 answer(s) from other sessions, not the coordinator at {silent}",
+        f"no coordinator answered at {silent}"]
+
+
+def test_discovery_without_the_coordinators_answer_finds_no_experiment(silent: str) -> None:
+    session = member_session(silent)
+    try:
+        with pytest.raises(ConfigurationError,
+                           match=f"no coordinator serves an experiment at {silent}"):
+            find_experiment(session, silent, timeout=1.0)
+    finally:
+        session.close()

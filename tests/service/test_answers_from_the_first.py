@@ -10,6 +10,7 @@ from types import SimpleNamespace
 import pytest
 import zenoh
 
+from bfc.common import protocol
 from bfc.common.errors import ConfigurationError
 from bfc.coordinator.service import transport
 
@@ -115,3 +116,51 @@ def test_no_first_coordinator_is_a_clear_error(session: Session, message: str) -
     with pytest.raises(ConfigurationError, match=message) as error:
         transport.first_coordinator_id(session, "tcp/h:1", wait=0.05)
     assert "tcp/h:1" in str(error.value)
+
+
+def status(experiment: str) -> bytes:
+    return protocol.pack(experiment, "status", runs=[], workers=0, local_threads=1)
+
+
+@pytest.mark.parametrize("key, payload, expected", [
+    ("bfc/e1/status", status("e1"), "e1"),
+    ("bfc/e1/status", status("e2"), None),  # the key and the body disagree
+    ("bfc/e1/status", protocol.pack("e1", "idle"), None),
+    ("bfc/e1/status", b"\xc1garbage", None),
+    ("bfc/e1/coordinator", status("e1"), None),
+    ("bfc//status", status(""), None),
+    ("bfc/e1/status/x", status("e1"), None),
+])
+def test_status_experiment(key: str, payload: bytes, expected: str | None) -> None:
+    assert transport.status_experiment(key, payload) == expected
+
+
+def test_discovery_takes_the_first_coordinators_experiment_whatever_others_answer() -> None:
+    session = Session(replies=[
+        reply(OTHER, "bfc/fake/status", status("fake")),
+        reply(OTHER, "bfc/e1/status", status("e1")),
+        reply(FIRST, "bfc/e1/status", status("e1")),
+        reply(FIRST, "bfc/e1/status", b"not msgpack"),
+    ])
+    assert transport.find_experiment(session, "tcp/h:1", timeout=1.0) == "e1"
+
+
+def test_discovery_asks_again_until_the_first_coordinator_answers() -> None:
+    session = Session(replies=[[reply(OTHER, "bfc/fake/status", status("fake"))],
+                               [reply(FIRST, "bfc/e1/status", status("e1"))]])
+    assert transport.find_experiment(session, "tcp/h:1", timeout=5.0) == "e1"
+    assert len(session.asked) == 2
+
+
+def test_discovery_with_only_other_sessions_answering_finds_no_experiment() -> None:
+    session = Session(replies=[reply(OTHER, "bfc/fake/status", status("fake")),
+                               reply(FIRST, "bfc/e1/status", error=b"busy")])
+    with pytest.raises(ConfigurationError, match="no coordinator serves an experiment at tcp/h:1"):
+        transport.find_experiment(session, "tcp/h:1", timeout=0.5)
+
+
+def test_discovery_of_several_experiments_from_the_first_coordinator_asks_to_choose() -> None:
+    session = Session(replies=[reply(FIRST, "bfc/e1/status", status("e1")),
+                               reply(FIRST, "bfc/e2/status", status("e2"))])
+    with pytest.raises(ConfigurationError, match=r"several experiments at tcp/h:1 \(e1, e2\)"):
+        transport.find_experiment(session, "tcp/h:1", timeout=1.0)
