@@ -322,16 +322,19 @@ def serve_joined(settings: ServeSettings, connect: str, experiment: str | None) 
     from bfc.coordinator.service.loop import Coordinator
     from bfc.coordinator.service.member import MemberSource, RemoteStore, join
     from bfc.coordinator.service.options import ServiceOptions
-    from bfc.coordinator.service.transport import find_experiment
+    from bfc.coordinator.service.transport import find_experiment, first_coordinator_id
 
     session = _wait_for_first(connect, settings)
     try:
         experiment = experiment or find_experiment(session, connect)
-        member_id, secret = join(session, experiment, on_wait=lambda: None if settings.quiet
+        first = first_coordinator_id(session, connect)
+        member_id, secret = join(session, experiment, first,
+                                 on_wait=lambda: None if settings.quiet
                                  else typer.echo(f"asking to join experiment {experiment} "
                                                  f"at {connect} ...", err=True))
         source = MemberSource(session, experiment, member_id,
-                              on_variant=lambda variant: warm_up([variant]), secret=secret)
+                              on_variant=lambda variant: warm_up([variant]), secret=secret,
+                              first=first)
         store = RemoteStore(session, experiment, member_id, source)
         options = ServiceOptions(
             deadline_seconds=settings.deadline,

@@ -33,6 +33,7 @@ from bfc.common.errors import BfcError, ConfigurationError, ProtocolError
 from bfc.coordinator.records import EvaluationRecord, GenerationRecord
 from bfc.coordinator.run import Run
 from bfc.coordinator.service.rejections import UNKNOWN, Rejections, kind_of
+from bfc.coordinator.service.transport import replies_from
 from bfc.coordinator.store import checkpoint
 from bfc.coordinator.store.resume import restore_run
 
@@ -46,15 +47,43 @@ REPLY_TIMEOUT = 10.0  #: seconds a lease or report query waits for the first coo
 _refusals = Rejections()
 
 
-def _ask(session: zenoh.Session, key: str, payload: bytes, experiment: str) -> dict | None:
-    """The first coordinator's reply to one query, or None if none came (or it was bad)."""
+#: what the first coordinator says of a member it did not name: it restarted (``resume``),
+#: so this process joins it again (keeping its id when it can)
+NOT_NAMED = "is not a member this coordinator named"
+
+
+class NotNamedError(Exception):
+    pass
+
+
+def _ask(session: zenoh.Session, key: str, payload: bytes, experiment: str,
+         first: str | None = None) -> dict | None:
+    """The first coordinator's reply to one query, or None if none came (or it was bad).
+    With ``first`` (its Zenoh id, transport.first_coordinator_id), only that session's reply
+    counts; other sessions' replies are counted and logged, never believed."""
     where = "run " + key.rsplit("/", 1)[-1]  # run lease, run report
     try:
-        for reply in session.get(key, payload=payload, timeout=REPLY_TIMEOUT):
+        if first is not None:
+            # A client session's one peer is the session at the endpoint it connects to: the
+            # first coordinator, which may have restarted (a new id) since the join.
+            peers = [str(zid) for zid in session.info.peers_zid()]
+            first = peers[0] if len(peers) == 1 else first
+        if first is None:
+            replies, others = list(session.get(key, payload=payload, timeout=REPLY_TIMEOUT)), 0
+        else:
+            replies, others = replies_from(session, first, key, payload=payload,
+                                           timeout=REPLY_TIMEOUT, stop_at_first=True)
+        if others:
+            _refusals.record("another session's reply", UNKNOWN, where,
+                             f"{others} reply(ies) not from the first coordinator, ignored")
+        for reply in replies:
             if reply.ok is None:
                 # the first coordinator's refusal, or Zenoh's own error (a timeout)
-                text = reply.err.payload.to_bytes()[:200] if reply.err else b""
-                _refusals.record("error reply", UNKNOWN, where, text.decode(errors="replace"))
+                text = reply.err.payload.to_bytes()[:300] if reply.err else b""
+                said = text.decode(errors="replace")
+                _refusals.record("error reply", UNKNOWN, where, said)
+                if NOT_NAMED in said:
+                    raise NotNamedError(said)
                 return None
             return protocol.unpack(reply.ok.payload.to_bytes(), experiment)
     except ProtocolError as error:
@@ -71,13 +100,17 @@ def label() -> str:
     return f"{host}-{os.getpid()}"
 
 
-def join(session: zenoh.Session, experiment: str, timeout: float = 3600.0,
-         on_wait=None) -> tuple[str, str]:
-    """(member id, secret) from the first coordinator, asking until it answers."""
+def join(session: zenoh.Session, experiment: str, first: str | None = None,
+         timeout: float = 3600.0, on_wait=None, name: str | None = None) -> tuple[str, str]:
+    """(member id, secret) from the first coordinator, asking until it answers; ``name``:
+    the id to ask for (default: :func:`label`)."""
     pause, until, said = 0.2, time.monotonic() + timeout, False
-    request = rp.encode_join(experiment, label())
+    request = rp.encode_join(experiment, name or label())
     while True:
-        body = _ask(session, rp.key_run_join(experiment), request, experiment)
+        try:
+            body = _ask(session, rp.key_run_join(experiment), request, experiment, first)
+        except NotNamedError:
+            body = None
         if body is not None:
             try:
                 return rp.decode_joined(body)
@@ -97,8 +130,10 @@ class MemberSource:
     """Runs leased from the first coordinator, at most what the caller asks for."""
 
     def __init__(self, session: zenoh.Session, experiment: str, member_id: str,
-                 on_variant=None, secret: str = "0" * rp.SECRET_LENGTH) -> None:
+                 on_variant=None, secret: str = "0" * rp.SECRET_LENGTH,
+                 first: str | None = None) -> None:
         self.session = session
+        self.first = first  #: the first coordinator's Zenoh id: only its replies count
         self.experiment = experiment
         self.member_id = member_id
         self.secret = secret
@@ -115,8 +150,13 @@ class MemberSource:
         now = time.monotonic()
         if count <= 0 or self._finished or now < self._next_ask:
             return []
-        body = _ask(self.session, rp.key_run_lease(self.experiment), rp.encode_lease_request(
-            self.experiment, self.member_id, self.secret, count), self.experiment)
+        try:
+            body = _ask(self.session, rp.key_run_lease(self.experiment),
+                        rp.encode_lease_request(self.experiment, self.member_id, self.secret,
+                                                count), self.experiment, self.first)
+        except NotNamedError:
+            self.join_again()
+            body = None
         runs = []
         try:
             leased, finished = ([], False) if body is None else rp.decode_lease(body)
@@ -140,6 +180,17 @@ class MemberSource:
         self._pause = 0.25 if runs else min(5.0, self._pause * 2)
         self._next_ask = time.monotonic() + (0.0 if runs else self._pause)
         return runs
+
+    def join_again(self) -> None:
+        """The first coordinator does not know this process (it restarted): join it again,
+        under the same id if it is free. The runs held are refused by its reports then."""
+        member_id, self.secret = join(self.session, self.experiment, self.first,
+                                      name=self.member_id)
+        log.warning("joined the first coordinator again (it restarted)%s",
+                    "" if member_id == self.member_id else f", now as {member_id}")
+        if member_id != self.member_id:
+            self.member_id = member_id  # its token keeps the old id: it is thought alive
+            # only while it reports (owner.py's lease expiry)
 
     def finished(self) -> bool:
         return self._finished
@@ -246,7 +297,13 @@ class RemoteStore:
                                    list(self._reports.values()),
                                    self._events[:rp.MAX_EVENTS_PER_REPORT],
                                    secret=self.source.secret)
-        body = _ask(self.session, rp.key_run_report(self.experiment), payload, self.experiment)
+        try:
+            body = _ask(self.session, rp.key_run_report(self.experiment), payload,
+                        self.experiment, self.source.first)
+        except NotNamedError:
+            self.source.join_again()
+            self.member_id = self.source.member_id
+            return False
         if body is None or body.get("type") != "run_report_ack":
             now = time.monotonic()
             if now - self._last_warning >= 30.0:

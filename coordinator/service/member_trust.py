@@ -4,7 +4,8 @@
 thread like the run queue:
 
 - **Identity.** A process joins by asking; the first coordinator answers with the member's id
-  (the process's label plus random characters) and a random 128-bit secret. Every lease
+  (the label it asked for, or that plus random characters if taken) and a random 128-bit
+  secret. Every lease
   request and report must carry both. The id is public (the member's liveliness token shows
   it), the secret is not, so no other peer can lease or report as a member, and no peer can
   speak for the first coordinator's own runs: they are leased under
@@ -23,6 +24,7 @@ import time
 from dataclasses import dataclass, field
 
 from bfc.common import run_protocol as rp
+from bfc.coordinator.service.run_leases import OWNER
 
 #: members joined but never seen alive are forgotten after this (seconds)
 JOIN_TIMEOUT = 120.0
@@ -59,17 +61,24 @@ class Member:
 class Members:
     def __init__(self, clock=time.monotonic) -> None:
         self._members: dict[str, Member] = {}
+        #: ids whose token lives but that have not joined this process (yet): a process
+        #: that joined an earlier first coordinator, which joins again (bounded)
+        self._tokens_before_join: set[str] = set()
         self._clock = clock
 
     def join(self, label: str) -> Member:
-        """A new member, named after ``label`` (rp.decode_join checked it)."""
+        """A new member (rp.decode_join checked ``label``), named ``label`` itself if no one
+        has that name (a process that joined an earlier first coordinator keeps its id), else
+        ``label`` plus random characters. No member is ever named like OWNER."""
         self._forget_stale()
         if len(self._members) >= MAX_MEMBERS:
             raise OverflowError(f"{MAX_MEMBERS} members are known already")
-        member_id = f"{label[:40]}-{secrets.token_hex(4)}"
-        while member_id in self._members:
+        member_id = label
+        while member_id in self._members or member_id.startswith(OWNER):
             member_id = f"{label[:40]}-{secrets.token_hex(4)}"
         member = Member(member_id, secrets.token_hex(rp.SECRET_LENGTH // 2), self._clock())
+        member.alive = member_id in self._tokens_before_join
+        self._tokens_before_join.discard(member_id)
         self._members[member_id] = member
         return member
 
@@ -86,7 +95,11 @@ class Members:
     def token_appeared(self, member_id: str) -> Member | None:
         """A liveliness token came: the member, if it is one this process named."""
         member = self._members.get(member_id)
-        if member is None or member.gone:
+        if member is None:
+            if len(self._tokens_before_join) < MAX_MEMBERS:
+                self._tokens_before_join.add(member_id)
+            return None
+        if member.gone:
             return None
         member.alive = True
         return member
@@ -94,6 +107,7 @@ class Members:
     def token_gone(self, member_id: str) -> Member | None:
         """A liveliness token went: the member that is now gone, or None if the token was
         nobody's (never named, never alive, or gone already)."""
+        self._tokens_before_join.discard(member_id)
         member = self._members.get(member_id)
         if member is None or not member.alive or member.gone:
             return None

@@ -82,10 +82,16 @@ def start_join(port: int, log: Path, prefix: list[str] | None = None,
                             env=environment(), stdin=subprocess.DEVNULL)
 
 
+def member_of(pid: int) -> tuple[str, str]:
+    """LIKE patterns of the member id of the joined process with this pid: HOST-PID, or
+    HOST-PID-RANDOM when that name was taken (member_trust.Members.join)."""
+    return f"%-{pid}", f"%-{pid}-%"
+
+
 def leased_to(db: Path, pid: int) -> int:
     """Runs leased to the joined process with this pid (its member id holds the pid)."""
     return count(db, "select count(*) from events where kind = 'run_leased' "
-                     "and worker_id like ?", (f"%-{pid}-%",))
+                     "and (worker_id like ? or worker_id like ?)", member_of(pid))
 
 
 def query(db: Path, sql: str) -> list[tuple]:
@@ -100,7 +106,7 @@ def lost(db: Path, pid: int | None = None) -> int:
     if pid is None:
         return count(db, "select count(*) from events where kind = 'member_lost'")
     return count(db, "select count(*) from events where kind = 'member_lost' "
-                     "and worker_id like ?", (f"%-{pid}-%",))
+                     "and (worker_id like ? or worker_id like ?)", member_of(pid))
 
 
 def holds_a_running_run(db: Path, pid: int) -> bool:
@@ -108,7 +114,8 @@ def holds_a_running_run(db: Path, pid: int) -> bool:
     checkpointed (so losing it means computing generations again)."""
     return count(db, "select count(*) from events e join runs r on r.id = e.run_id "
                      "join checkpoints c on c.run_id = r.id where e.kind = 'run_leased' "
-                     "and e.worker_id like ? and r.status = 'running'", (f"%-{pid}-%",)) >= 1
+                     "and (e.worker_id like ? or e.worker_id like ?) and r.status = 'running'",
+                 member_of(pid)) >= 1
 
 
 def assert_complete_and_identical(db: Path, reference: tuple[list, list], runs: int = RUNS,
@@ -150,7 +157,8 @@ def test_a_spawned_and_a_started_joined_process_give_the_rows_of_one(
     assert leased_to(db, joined.pid) >= 1
     members = query(db, "select distinct worker_id from events where kind = 'member_joined'")
     assert len(members) == 2  # the one --procs 2 spawned, and the one started here
-    assert sum(f"-{joined.pid}-" in member for (member,) in members) == 1
+    assert sum(member.endswith(f"-{joined.pid}") or f"-{joined.pid}-" in member
+               for (member,) in members) == 1
 
 
 #: two runs of a few generations: one for the first coordinator, one for the joined process
