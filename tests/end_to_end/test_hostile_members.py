@@ -308,3 +308,44 @@ def test_a_damaged_stored_checkpoint_restarts_its_run_from_generation_0(
     assert "starts again from generation 0" in resumed.stderr
     assert "Traceback" not in resumed.stderr
     assert generation_rows(served.db) == reference
+
+
+def test_a_fake_first_coordinator_cannot_stop_a_join(tmp_path: Path, reference) -> None:
+    """A peer answers the join and run-lease keys itself, with a damaged run: the joined
+    process hears only the first coordinator, leases real runs and exits 0 with the
+    experiment finished."""
+    served = Served(tmp_path)
+    peer = served.peer
+    experiment = peer.experiment
+    damaged = rp.encode_lease(experiment, [rp.LeasedRun(2, random_token(), "{}", b"\x93x")],
+                              False)
+    fake_secret = "0" * rp.SECRET_LENGTH
+
+    def answer(query) -> None:
+        if str(query.key_expr).endswith("/join"):
+            query.reply(query.key_expr, rp.encode_joined(experiment, "fake", fake_secret))
+        else:
+            query.reply(query.key_expr, damaged)
+        query.drop()
+
+    queryables = [peer.session.declare_queryable(rp.key_run_join(experiment), answer),
+                  peer.session.declare_queryable(rp.key_run_lease(experiment), answer)]
+    log = tmp_path / "join.log"
+    joined = subprocess.Popen(
+        [*coordinator_command(served.db, served.port)[:3], "join", "--connect",
+         f"tcp/127.0.0.1:{served.port}", "--workers", "1", "--apply-threads", "1",
+         "--max-active-runs", "1", "--checkpoint-seconds", "1"],
+        stdout=open(log, "wb"), stderr=subprocess.STDOUT, env=environment(),
+        stdin=subprocess.DEVNULL)
+    try:
+        served.finish()
+        assert joined.wait(60) == 0, log.read_text()
+    finally:
+        for queryable in queryables:
+            queryable.undeclare()
+        if joined.poll() is None:
+            joined.kill()
+        served.close()
+    assert generation_rows(served.db) == reference
+    assert count(served.db, "select count(*) from events where kind = 'run_leased' and "
+                 "worker_id != 'fake'") >= 1, log.read_text()
