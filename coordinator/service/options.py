@@ -51,7 +51,7 @@ class ServiceOptions:
         default_factory=_from_environment("BFC_MEMBER_PROBATION_SPANS", 2, int))
     #: the share of its later spans computed again (BFC_MEMBER_CHECK_FRACTION)
     member_check_fraction: float = field(
-        default_factory=_from_environment("BFC_MEMBER_CHECK_FRACTION", 1 / 32))
+        default_factory=_from_environment("BFC_MEMBER_CHECK_FRACTION", 1 / 40))
     #: seeds which spans are checked (BFC_MEMBER_CHECK_SEED; tests only): None = unpredictable
     member_check_seed: int | None = field(
         default_factory=_from_environment("BFC_MEMBER_CHECK_SEED", None, int))

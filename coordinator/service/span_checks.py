@@ -37,7 +37,7 @@ log = logging.getLogger("bfc.coordinator")
 #: every span of a member's first spans is checked
 PROBATION_SPANS = 2
 #: after probation, the share of a member's spans checked
-CHECK_FRACTION = 1 / 32
+CHECK_FRACTION = 1 / 40
 #: spans waiting to be checked at most; past it, spans drawn at random are not checked (their
 #: count is in the status), while probation spans always are
 MAX_QUEUED_SPANS = 64
