@@ -4,13 +4,15 @@ A run is (step, CEM state, critic tables, the pending statistics of the last tra
 generation, failed flag); every random draw derives from (root seed, purpose, generation), so no
 RNG state needs saving. The blob is a msgpack map of arrays (common/protocol.py's array
 encoding) with its format version and the run's config, so that a checkpoint cannot be loaded
-into the wrong run. It is not compressed: zlib level 1 took 0.7 s for the 15 MB of a combined
-ensemble's tables and saved only 40 %, while packing takes about 15 ms.
+into the wrong run. A checkpoint may come from another process (a joined coordinator's), so
+``load`` believes nothing it has not checked (checkpoint_checks.py). It is not compressed:
+zlib level 1 took 0.7 s for the 15 MB of a combined ensemble's tables and saved only 40 %,
+while packing takes about 15 ms.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, fields
+from dataclasses import asdict
 from typing import Any
 
 import msgpack
@@ -18,12 +20,15 @@ import numpy as np
 
 from bfc.common.errors import ProtocolError, RunStateError
 from bfc.common.protocol import decode_array, encode_array
-from bfc.coordinator.records import EvaluationRecord, RunConfig
-from bfc.coordinator.run import PendingStatistics, Run, RunState
-from bfc.coordinator.science.cem import CemState
+from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run import Run
+from bfc.coordinator.store.checkpoint_checks import (
+    CEM_FIELDS,
+    CHECKPOINT_FORMAT,
+    checked_run,
+)
 
-CHECKPOINT_FORMAT = 1
-_CEM_FIELDS = ("move_alpha", "target_alpha", "move_policies", "target_policies")
+__all__ = ["CHECKPOINT_FORMAT", "dump", "load", "staggered_clock", "staggered_clocks"]
 
 
 def _array(value: np.ndarray) -> dict[str, Any]:
@@ -31,12 +36,16 @@ def _array(value: np.ndarray) -> dict[str, Any]:
 
 
 def _decode(value: Any, name: str) -> np.ndarray:
+    """An array of any dtype and shape (final_state.py's; a checkpoint's are checked against
+    its run's, checkpoint_checks.py)."""
     if not isinstance(value, dict) or not isinstance(value.get("shape"), list):
         raise RunStateError(f"checkpoint field {name!r} is not an array")
     try:
         return decode_array(value, name, str(value.get("dtype")), tuple(value["shape"])).copy()
     except ProtocolError as error:
         raise RunStateError(f"checkpoint field {name!r}: {error}") from None
+    except (TypeError, ValueError, OverflowError) as error:  # a dtype numpy does not know
+        raise RunStateError(f"checkpoint field {name!r} is not an array ({error})") from None
 
 
 def dump(run: Run) -> bytes:
@@ -47,7 +56,7 @@ def dump(run: Run) -> bytes:
         "config": asdict(run.config),
         "step": state.step,
         "failed": state.failed,
-        "cem": {name: _array(getattr(state.cem, name)) for name in _CEM_FIELDS},
+        "cem": {name: _array(getattr(state.cem, name)) for name in CEM_FIELDS},
         "critic": {name: _array(array) for name, array in state.critic.items()},
         "pending": None if state.pending is None else asdict(state.pending),
         "evaluation": None if state.evaluation is None else asdict(state.evaluation),
@@ -56,42 +65,10 @@ def dump(run: Run) -> bytes:
 
 
 def load(run_id: int, config: RunConfig, blob: bytes) -> Run:
-    """A Run restored from ``dump``'s bytes; raises RunStateError if they do not fit."""
-    try:
-        body = msgpack.unpackb(blob, raw=False)
-    except (ValueError, msgpack.UnpackException) as error:
-        raise RunStateError(f"run {run_id}: checkpoint is damaged ({error})") from None
-    if not isinstance(body, dict) or body.get("format") != CHECKPOINT_FORMAT:
-        raise RunStateError(f"run {run_id}: unknown checkpoint format")
-    if _config_of(body.get("config")) != config:
-        raise RunStateError(f"run {run_id}: checkpoint belongs to another config")
-    pending = body["pending"]
-    if pending is not None:
-        names = {field.name for field in fields(PendingStatistics)}
-        if set(pending) != names:
-            raise RunStateError(f"run {run_id}: checkpoint statistics do not fit")
-        pending = PendingStatistics(**pending)
-    evaluation = body.get("evaluation")
-    state = RunState(
-        step=int(body["step"]),
-        failed=bool(body["failed"]),
-        cem=CemState(**{name: _decode(body["cem"][name], name) for name in _CEM_FIELDS}),
-        critic={name: _decode(value, name) for name, value in body["critic"].items()},
-        pending=pending,
-        evaluation=None if evaluation is None else EvaluationRecord(**evaluation),
-    )
-    return Run.from_state(run_id, config, state)
-
-
-def _config_of(stored: object) -> RunConfig | None:
-    """The RunConfig a checkpoint was taken of. One written before the experiment's
-    parameters were part of the config has none: it is of the default parameters."""
-    if not isinstance(stored, dict):
-        return None
-    try:
-        return RunConfig(**stored)
-    except (TypeError, ValueError):
-        return None
+    """A Run restored from ``dump``'s bytes. Every part is checked first
+    (checkpoint_checks.py): any blob that is not a sane checkpoint of ``config`` raises
+    RunStateError, with one line naming the run and the fault, and nothing else."""
+    return checked_run(run_id, config, blob)
 
 
 #: the golden ratio's fractional part: run ids times it spread evenly over [0, 1)
