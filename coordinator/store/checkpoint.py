@@ -5,9 +5,10 @@ generation, failed flag); every random draw derives from (root seed, purpose, ge
 RNG state needs saving. The blob is a msgpack map of arrays (common/protocol.py's array
 encoding) with its format version and the run's config, so that a checkpoint cannot be loaded
 into the wrong run. A checkpoint may come from another process (a joined coordinator's), so
-``load`` believes nothing it has not checked (checkpoint_checks.py). It is not compressed:
-zlib level 1 took 0.7 s for the 15 MB of a combined ensemble's tables and saved only 40 %,
-while packing takes about 15 ms.
+``load`` believes nothing it has not checked (checkpoint_checks.py, which also has the
+``state_digest`` that two honest computations of a span agree on). It is not compressed: zlib
+level 1 took 0.7 s for the 15 MB of a combined ensemble's tables and saved only 40 %, while
+packing takes about 15 ms.
 """
 
 from __future__ import annotations
@@ -26,9 +27,11 @@ from bfc.coordinator.store.checkpoint_checks import (
     CEM_FIELDS,
     CHECKPOINT_FORMAT,
     checked_run,
+    state_digest,
 )
 
-__all__ = ["CHECKPOINT_FORMAT", "dump", "load", "staggered_clock", "staggered_clocks"]
+__all__ = ["CHECKPOINT_FORMAT", "dump", "load", "state_digest", "staggered_clock",
+           "staggered_clocks"]
 
 
 def _array(value: np.ndarray) -> dict[str, Any]:

@@ -1,4 +1,4 @@
-"""What a checkpoint must hold before it is believed.
+"""What a checkpoint must hold before it is believed, and a digest of the state it holds.
 
 A checkpoint can come from another process (a joined coordinator hands its runs back with one,
 service/member.py), so its bytes are checked in full before they become a run:
@@ -13,11 +13,15 @@ service/member.py), so its bytes are checked in full before they become a run:
 
 Anything wrong raises RunStateError with one line naming the run and the fault; no byte string
 raises anything else (:func:`checked_run`).
+
+:func:`state_digest` is a sha256 of the state alone, without its wall-clock timing, so that two
+honest computations of the same span of a run give the same digest.
 """
 
 from __future__ import annotations
 
 import functools
+import hashlib
 import math
 from dataclasses import dataclass, fields
 from typing import Any
@@ -38,9 +42,12 @@ CEM_FIELDS = ("move_alpha", "target_alpha", "move_policies", "target_policies")
 KEYS = ("format", "config", "step", "failed", "cem", "critic", "pending", "evaluation")
 PENDING_FIELDS = tuple(field.name for field in fields(PendingStatistics))
 EVALUATION_FIELDS = tuple(field.name for field in fields(EvaluationRecord))
+#: Wall-clock timings: they differ between two honest computations, so no digest holds them.
+TIMING_FIELDS = frozenset({"train_seconds"})
 _ARRAY_KEYS = frozenset({"dtype", "shape", "data"})
 #: The dtypes of a run's arrays, and their sizes in bytes.
 _DTYPES = {"float64": 8, "int64": 8}
+_DIGEST_DOMAIN = b"bfc checkpoint state 1\n"
 #: A policy entry is a Dirichlet draw x / sum(x), computed as x * (1 / sum): in [0, 1] up to
 #: the rounding of that product.
 _POLICY_CEILING = 1.0 + 1e-12
@@ -74,6 +81,36 @@ def checked_run(run_id: int, config: RunConfig, blob: bytes) -> Run:
         raise RunStateError(f"{where} is nested too deeply") from None
     except Exception as error:  # a fault no check above names: still one clean error
         raise RunStateError(_line(f"{where} does not load ({_reason(error)})")) from error
+
+
+def state_digest(blob: bytes) -> str:
+    """Hex sha256 of the state a checkpoint holds: step, failed, every array's name, dtype,
+    shape and bytes, the pending statistics but their timing, and the evaluation. Leaves out
+    the format and config (a digest is compared between computations of one run) and
+    TIMING_FIELDS. Raises RunStateError if ``blob`` is not a checkpoint's structure."""
+    try:
+        body = _body(blob)
+        pending = body["pending"]
+        header = [
+            body["step"], body["failed"],
+            [[section, name, value["dtype"], value["shape"]]
+             for section, name, value in _arrays(body)],
+            None if pending is None
+            else [[name, pending[name]] for name in PENDING_FIELDS if name not in TIMING_FIELDS],
+            None if body["evaluation"] is None
+            else [body["evaluation"][name] for name in EVALUATION_FIELDS],
+        ]
+        digest = hashlib.sha256(_DIGEST_DOMAIN)
+        digest.update(msgpack.packb(header, use_bin_type=True))  # deterministic, sizes implied
+        for _, _, value in _arrays(body):
+            digest.update(value["data"])
+        return digest.hexdigest()
+    except _Bad as fault:
+        raise RunStateError(_line(f"checkpoint {fault}")) from None
+    except RecursionError:
+        raise RunStateError("checkpoint is nested too deeply") from None
+    except Exception as error:
+        raise RunStateError(_line(f"checkpoint does not load ({_reason(error)})")) from error
 
 
 # -- the structure -------------------------------------------------------------------------------

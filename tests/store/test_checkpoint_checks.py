@@ -4,6 +4,7 @@ variant load and dump back to the same bytes, and the state digest ignores timin
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 
@@ -15,7 +16,7 @@ from bfc.common.errors import RunStateError
 from bfc.coordinator.critics import variant_names
 from bfc.coordinator.run import Run
 from bfc.coordinator.store import checkpoint
-from bfc.coordinator.store.checkpoint_checks import KEYS, PENDING_FIELDS
+from bfc.coordinator.store.checkpoint_checks import KEYS, PENDING_FIELDS, state_digest
 from tests.support.checkpoints import (
     GENERATIONS,
     array_of,
@@ -336,3 +337,76 @@ def test_every_honest_checkpoint_of_every_variant_loads(variant: str) -> None:
 def test_dump_load_dump_is_byte_identical(variant: str, step: int) -> None:
     blob = blob_of(variant, step)
     assert checkpoint.dump(checkpoint.load(1, config_of(variant), blob)) == blob
+
+
+# -- the state digest -----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("variant", [PLAIN, ENSEMBLE])
+def test_two_computations_of_one_span_have_one_digest(variant: str) -> None:
+    start = blob_of(variant, 1)
+    first = stepped(checkpoint.load(1, config_of(variant), start), 2)
+    second = stepped(checkpoint.load(1, config_of(variant), start), 2)
+    # Their timings differ (or are made to): the digest does not see them.
+    slower = dataclasses.replace(second.state().pending, train_seconds=123.0)
+    second._pending = slower
+    first_blob, second_blob = checkpoint.dump(first), checkpoint.dump(second)
+    assert first_blob != second_blob
+    assert state_digest(first_blob) == state_digest(second_blob)
+    assert state_digest(first_blob) != state_digest(start)
+
+
+@pytest.mark.parametrize("section, name", [
+    ("cem", "move_policies"), ("cem", "target_alpha"), ("critic", "move_value"),
+    ("critic", "target_last_generation"),
+])
+def test_one_array_element_changes_the_digest(section: str, name: str) -> None:
+    blob = blob_of(PLAIN, MID)
+    damaged = unpacked(blob)
+    array = array_of(damaged, section, name)
+    array.flat[array.size // 2] += 1
+    assert state_digest(with_array(damaged, section, name, array)) != state_digest(blob)
+
+
+@pytest.mark.parametrize("key, change", [
+    ("step", lambda body: body.update(step=body["step"] + 1)),
+    ("failed", lambda body: body.update(failed=True)),
+    ("pending", lambda body: body["pending"].update(mean_return=0.125)),
+    ("evaluation", lambda body: body.update(evaluation={"episodes": 2, "mean_return": 0.0,
+                                                        "sd_return": 0.0})),
+    ("array name", lambda body: body["critic"].update(
+        spare_value=body["critic"].pop("move_value"))),
+])
+def test_every_other_part_of_the_state_changes_the_digest(key: str, change) -> None:
+    blob = blob_of(PLAIN, MID)
+    changed = unpacked(blob)
+    change(changed)
+    assert state_digest(packed(changed)) != state_digest(blob), key
+
+
+def test_the_digest_is_a_fixed_function_of_the_state() -> None:
+    # The same in every process (no hash(), no dict order): a known answer of a tiny state.
+    def array(values: list, dtype: str) -> dict:
+        return {"dtype": dtype, "shape": [len(values)],
+                "data": np.array(values, dtype).tobytes()}
+    body = {"format": 1, "config": {}, "step": 2, "failed": False,
+            "cem": {name: array([0.5, 1.0], "float64") for name in
+                    ("move_alpha", "target_alpha", "move_policies", "target_policies")},
+            "critic": {"move_last_generation": array([0, 1], "int64")},
+            "pending": dict.fromkeys(PENDING_FIELDS, 0.25),
+            "evaluation": None}
+    digest = state_digest(packed(body))
+    body["pending"]["train_seconds"] = 9.0
+    body["config"] = {"anything": 1}
+    assert state_digest(packed(body)) == digest
+    assert digest == "d4c7a069042f6d84143dd85e8064338a66be2ec5136a87045467ab9e861356ca"
+
+
+def test_the_digest_refuses_what_is_not_a_checkpoint() -> None:
+    for blob in (b"", b"\xc1", msgpack.packb([1]), blob_of(PLAIN, MID)[:-1]):
+        with pytest.raises(RunStateError, match="^checkpoint "):
+            state_digest(blob)
+    damaged = body()
+    damaged["critic"]["move_value"]["data"] = b"short"
+    with pytest.raises(RunStateError, match="does not fit its shape"):
+        state_digest(packed(damaged))
