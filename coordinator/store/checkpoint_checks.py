@@ -143,7 +143,7 @@ def _body(blob: bytes) -> dict[str, Any]:
     for section in ("cem", "critic"):
         if not isinstance(body[section], dict):
             raise _Bad(f"{section} is {_shown(body[section])}, not a map")
-    cem_names = sorted(body["cem"])
+    cem_names = sorted(body["cem"], key=str)
     if cem_names != sorted(CEM_FIELDS):
         raise _Bad(f"cem arrays are {_shown(cem_names)}, expected {sorted(CEM_FIELDS)}")
     for section, name, value in _arrays(body):
@@ -172,7 +172,7 @@ def _array_problem(value: Any) -> str | None:
 def _arrays(body: dict[str, Any]) -> list[tuple[str, str, Any]]:
     """(section, name, encoded array) of every array, CEM then critic, in name order."""
     return [(section, name, body[section][name])
-            for section in ("cem", "critic") for name in sorted(body[section])]
+            for section in ("cem", "critic") for name in sorted(body[section], key=str)]
 
 
 def _record(value: Any, what: str, names: tuple[str, ...]) -> None:
@@ -228,10 +228,10 @@ def _layout(variant: str, parameters: Parameters) -> dict[str, dict[str, _Table]
 
 def _state(body: dict[str, Any], config: RunConfig) -> RunState:
     layout = _layout(config.variant, config.parameters)
-    names = sorted(body["critic"])
+    names = sorted(body["critic"], key=str)
     expected = sorted(layout["critic"])
     if names != expected:
-        missing = sorted(set(expected) - set(names))
+        missing = sorted(set(expected) - set(names), key=str)
         extra = sorted(str(name) for name in set(names) - set(expected))
         raise _Bad(f"critic tables do not fit {config.variant}: missing {missing}, "
                    f"unexpected {_shown(extra)}")

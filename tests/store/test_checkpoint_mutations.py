@@ -138,7 +138,7 @@ def value_mutations(draw: st.DrawFn) -> tuple[str, bytes]:
         elif kind == "delete" and isinstance(parent, dict):
             del parent[last]
         elif kind == "add" and isinstance(parent, dict):
-            parent[draw(st.text(max_size=12))] = draw(VALUES)
+            parent[draw(st.text(max_size=12) | st.binary(max_size=4))] = draw(VALUES)
         else:
             parent[last] = draw(VALUES)
     return variant, packed(body)
