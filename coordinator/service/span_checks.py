@@ -93,17 +93,6 @@ def same_row(ours: list, theirs: list) -> bool:
     return True
 
 
-def state_digest(blob: bytes) -> str:  # TEMPORARY until checkpoint.state_digest lands
-    import hashlib
-
-    import msgpack
-
-    body = msgpack.unpackb(blob, raw=False)
-    if body.get("pending"):
-        body["pending"]["train_seconds"] = 0.0
-    return hashlib.sha256(msgpack.packb(body, use_bin_type=True)).hexdigest()
-
-
 def verify(span: Span) -> str | None:
     """None if the span computes again to what the member said; else what differs."""
     try:
@@ -121,8 +110,8 @@ def verify(span: Span) -> str | None:
         if not same_row(ours, theirs):
             return f"generation {ours[0]} differs (score {ours[1]}, reported {theirs[1]})"
     if span.end_state is not None:
-        theirs = state_digest(span.end_state)
-        if state_digest(checkpoint.dump(run)) != theirs:
+        theirs = checkpoint.state_digest(span.end_state)
+        if checkpoint.state_digest(checkpoint.dump(run)) != theirs:
             return f"the state at step {span.end_step} differs"
     if span.final_state is not None and dump_final(run) != span.final_state:
         return "the final distributions differ"
