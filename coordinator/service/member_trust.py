@@ -73,9 +73,10 @@ class Members:
         self._forget_stale()
         if len(self._members) >= MAX_MEMBERS:
             raise OverflowError(f"{MAX_MEMBERS} members are known already")
-        member_id = label
-        while member_id in self._members or member_id.startswith(OWNER):
-            member_id = f"{label[:40]}-{secrets.token_hex(4)}"
+        base = f"m-{label}"[:64] if label.startswith(OWNER) else label
+        member_id = base
+        while member_id in self._members:
+            member_id = f"{base[:40]}-{secrets.token_hex(4)}"
         member = Member(member_id, secrets.token_hex(rp.SECRET_LENGTH // 2), self._clock())
         member.alive = member_id in self._tokens_before_join
         self._tokens_before_join.discard(member_id)

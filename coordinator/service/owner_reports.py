@@ -32,6 +32,7 @@ from bfc.coordinator.service.report_checks import LeaseView, ReportRefused, chec
 from bfc.coordinator.service.run_leases import OWNER, RunLeases
 from bfc.coordinator.service.span_checks import Span, SpanPolicy, SpanVerifier
 from bfc.coordinator.store import checkpoint
+from bfc.coordinator.store.checkpoint_checks import config_of
 from bfc.coordinator.store.final_state import load_final
 from bfc.coordinator.store.run_config import config_from_json
 
@@ -50,7 +51,7 @@ def check_final_state(run_id: int, config: RunConfig, blob: bytes) -> None:
     try:
         body = load_final(blob)
         fresh = Run(run_id, config).cem_state
-        if checkpoint._config_of(body.get("config")) != config or body.get("step") != (
+        if config_of(body.get("config")) != config or body.get("step") != (
                 config.generations + 1):
             raise ReportRefused("a final state of another config or step")
         for name in ("move_alpha", "target_alpha"):
@@ -61,7 +62,7 @@ def check_final_state(run_id: int, config: RunConfig, blob: bytes) -> None:
                 raise ReportRefused(f"a final state's {name} is not finite and positive")
     except ReportRefused:
         raise
-    except (BfcError, KeyError, TypeError, ValueError, AttributeError) as error:
+    except (BfcError, KeyError, TypeError, ValueError) as error:
         raise ReportRefused(f"a damaged final state ({error})") from None
 
 

@@ -63,7 +63,7 @@ def checked_run(run_id: int, config: RunConfig, blob: bytes) -> Run:
     where = f"run {run_id}: checkpoint"
     try:
         body = _body(blob)
-        if _config_of(body["config"]) != config:
+        if config_of(body["config"]) != config:
             raise _Bad("belongs to another config")
         state = _state(body, config)
         run = Run.from_state(run_id, config, state)
@@ -190,7 +190,7 @@ def _record(value: Any, what: str, names: tuple[str, ...]) -> None:
             raise _Bad(f"{what} {name} is {_shown(value[name])}, not a number")
 
 
-def _config_of(stored: object) -> RunConfig | None:
+def config_of(stored: object) -> RunConfig | None:
     """The RunConfig a checkpoint was taken of. One written before the experiment's
     parameters were part of the config has none: it is of the default parameters."""
     if not isinstance(stored, dict):
