@@ -141,15 +141,22 @@ class ResultsStore(RunReads):
     # -- the queue of runs (scale-out and resume; the reads are RunReads') -------------
 
     def run_config_and_checkpoint(self, run_id: int) -> tuple[str, bytes | None]:
-        """The run's stored config (JSON) and its latest checkpoint's bytes, or None; a
-        checkpoint still in the buffer (the database refused the last flushes) is newer."""
+        """The run's stored config (JSON) and its latest checkpoint's bytes, or None. What
+        the buffer holds is newer: a checkpoint not flushed yet (the database refused the last
+        flushes, or the flush is due), or a rewind not flushed yet, which replaces the stored
+        checkpoint with its own (or none)."""
         row = next(self.db.query(
             "select runs.config, checkpoints.state from runs left join checkpoints "
             "on checkpoints.run_id = runs.id where runs.id = ?", [run_id]), None)
         if row is None:
             raise StorageError(f"run {run_id} is not in the database")
         held = self.buffer.checkpoints.get(run_id)
-        return row["config"], row["state"] if held is None else held["state"]
+        if held is not None:
+            return row["config"], held["state"]
+        if run_id in self.buffer.rewinds:
+            _, restart = self.buffer.rewinds[run_id]
+            return row["config"], None if restart is None else restart[1]
+        return row["config"], row["state"]
 
     # -- buffered writes ------------------------------------------------------------------------
 

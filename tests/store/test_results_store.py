@@ -111,3 +111,18 @@ def test_a_flush_writes_each_buffered_row_once(tmp_path: Path) -> None:
     store.flush()
     assert db.execute("select count(*) from logging_teams").fetchone()[0] == 0
     assert store.pending() == 0
+
+
+def test_a_rewind_not_yet_flushed_replaces_the_stored_checkpoint(tmp_path: Path) -> None:
+    """A run leased right after a rewind (a quarantined member's, before the next flush)
+    starts from the rewind's checkpoint, not from the stored one the rewind deletes."""
+    store, run_id = store_with_run(tmp_path / "r.db")
+    store.add_checkpoint(run_id, 61, b"the member's checkpoint")
+    store.flush()
+    assert store.run_config_and_checkpoint(run_id)[1] == b"the member's checkpoint"
+    store.rewind(run_id, 0, None)
+    assert store.run_config_and_checkpoint(run_id)[1] is None
+    store.rewind(run_id, 5, (6, b"a later point"))
+    assert store.run_config_and_checkpoint(run_id)[1] is None  # the earlier rewind wins
+    store.flush()
+    assert store.run_config_and_checkpoint(run_id)[1] is None
