@@ -1,4 +1,5 @@
-"""Fixed constants of the tightly coupled multi-rover domain and the experiment (SPEC 1, 2, 6)."""
+"""Fixed constants of the tightly coupled multi-rover domain and the experiment (method §1, §2, §6:
+docs/method.md)."""
 
 from typing import Final
 
@@ -12,7 +13,7 @@ N_STEPS: Final = 100
 START_ROW: Final = GRID_ROWS // 2
 START_COL: Final = GRID_COLS // 2
 
-# Actions (SPEC 1.1).
+# Actions (method §1.1).
 LEFT: Final = 0
 RIGHT: Final = 1
 UP: Final = 2
@@ -21,12 +22,12 @@ STAY: Final = 4
 N_MOVES: Final = 5
 N_TARGET_TYPES: Final = 4  # 0 = POI, 1..3 = 1st..3rd ranked rover
 
-# Observation (SPEC 1.2): target_type * 20 + quadrant * 5 + distance_bin.
+# Observation (method §1.2): target_type * 20 + quadrant * 5 + distance_bin.
 N_QUADRANTS: Final = 4
 N_DISTANCE_BINS: Final = 5
 N_OBS: Final = N_TARGET_TYPES * N_QUADRANTS * N_DISTANCE_BINS  # 80
 
-# CEM (SPEC 2).
+# CEM (method §2).
 POPULATION_SIZE: Final = 50
 N_TEAMS: Final = POPULATION_SIZE
 N_ELITES: Final = 25
@@ -35,11 +36,11 @@ N_REINSERTED: Final = 3 * POPULATION_SIZE // 4  # 37
 N_SURVIVORS: Final = POPULATION_SIZE - N_REINSERTED  # 13
 N_POPULATIONS: Final = 2 * N_ROVERS  # moving and targeting population per rover
 
-# Critics (SPEC 4): process noise q per generation, shared by every critic's tables;
-# Trajectory-Wise scales it per step (SPEC 4.5).
+# Critics (method §4): process noise q per generation, shared by every critic's tables;
+# Trajectory-Wise scales it per step (method §4.5).
 PROCESS_NOISE: Final = 0.001
 
-# Experiment (SPEC 5).
+# Experiment (method §5).
 DEFAULT_GENERATIONS: Final = 6000
 CONVERGED_WINDOW: Final = 250
 

@@ -1,9 +1,9 @@
-"""The tightly coupled multi-rover domain, batched and compiled (SPEC 1).
+"""The tightly coupled multi-rover domain, batched and compiled (method §1).
 
 :func:`rollout` plays E episodes of 100 steps, each with its own team of policies (picked out of
 per-rover populations by member indices) and its own random stream, and returns their
 trajectories. The hot loop is one numba kernel over episodes; what a rover senses lives in
-common/sensing.py. tests/references/domain.py is the slow step-by-step transcription of SPEC 1
+common/sensing.py. tests/references/domain.py is the slow step-by-step transcription of method §1
 that this module must equal bit for bit.
 
 Random-stream contract (shared with the reference; changing it changes every result), with
@@ -69,12 +69,12 @@ from bfc.common.sensing import (
 )
 from bfc.common.trajectories import Trajectories
 
-# Sensing modes by name (SPEC 1.3); the codes are part of the wire protocol, never renumber.
+# Sensing modes by name (method §1.3); the codes are part of the wire protocol, never renumber.
 SENSING_MODES: dict[str, int] = {"published": 0, "corrected": 1}
 SENSING_PUBLISHED = SENSING_MODES["published"]
 SENSING_CORRECTED = SENSING_MODES["corrected"]
 
-# Cell change of each move LEFT, RIGHT, UP, DOWN, STAY (SPEC 1.1); numba freezes these globals.
+# Cell change of each move LEFT, RIGHT, UP, DOWN, STAY (method §1.1); numba freezes these globals.
 MOVE_ROW_DELTA = np.array([0, 0, -1, 1, 0], dtype=np.int64)
 MOVE_COL_DELTA = np.array([-1, 1, 0, 0, 0], dtype=np.int64)
 # Allowed-action bitmask with every target type allowed.
@@ -211,7 +211,7 @@ def captures_of_step(
     respawn_first_draw: int,
     draws_per_step: int,
 ) -> int:
-    """Captures of step ``step`` after the moves (SPEC 1.4 step 3); returns the step reward.
+    """Captures of step ``step`` after the moves (method §1.4 step 3); returns the step reward.
 
     rover_row, rover_col: int64[R]; poi_row, poi_col: int64[P], updated in place: a slot with
     at least ``coupling`` rovers on its cell respawns at once, at cell ``int(u * cells)`` of
@@ -486,7 +486,7 @@ def rollout(
     *,
     domain: DomainParameters = DEFAULT_DOMAIN,
 ) -> Trajectories:
-    """Play E episodes of the rover domain (SPEC 1.4) and return their trajectories.
+    """Play E episodes of the rover domain (method §1.4) and return their trajectories.
 
     move_populations:   float32[4, P, 80, 5], per rover P moving policies, a probability row
                         per observation (rows need not sum to 1; they are renormalised).

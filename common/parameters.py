@@ -1,7 +1,8 @@
 """The experiment's parameters as frozen dataclasses: the domain, the CEM and the critics.
 
-Every field defaults to SPEC's value (so ``Parameters()`` is the paper's experiment, and the
-constants of common/constants.py are these defaults). The field names are the keys of an
+Every field defaults to its value in docs/method.md §7 (so ``Parameters()`` is the paper's
+experiment, and the constants of common/constants.py are these defaults).
+The field names are the keys of an
 experiment file: ``[domain] rovers = 4`` sets :attr:`DomainParameters.rovers`, and
 ``domain.coupling`` names :attr:`DomainParameters.coupling`. Each dataclass checks itself with
 ``validate()``, which raises ValueError naming the field, what was expected and what it got.
@@ -20,10 +21,10 @@ from typing import Any
 
 #: Per rover per step: the is_top coin, the is_left coin, the move and the target-type draw.
 DRAWS_PER_ROVER_STEP = 4
-#: Observation = target_type * 20 + quadrant * 5 + distance_bin (SPEC 1.2).
+#: Observation = target_type * 20 + quadrant * 5 + distance_bin (method §1.2).
 QUADRANTS = 4
 DISTANCE_BINS = 5
-#: Moves LEFT, RIGHT, UP, DOWN, STAY (SPEC 1.1).
+#: Moves LEFT, RIGHT, UP, DOWN, STAY (method §1.1).
 MOVES = 5
 #: Observations, moves and target types travel as uint8, rewards too (common/trajectories.py).
 _UINT8_LIMIT = 256
@@ -60,7 +61,7 @@ def _check_float(prefix: str, name: str, value: object, positive: bool) -> None:
 
 @dataclass(frozen=True)
 class DomainParameters:
-    """The tightly coupled multi-rover domain (SPEC 1)."""
+    """The tightly coupled multi-rover domain (method §1)."""
 
     grid_rows: int = 10  #: rows of the grid; rovers start on row grid_rows // 2
     grid_cols: int = 10  #: columns of the grid; rovers start on column grid_cols // 2
@@ -95,7 +96,7 @@ class DomainParameters:
 
     @property
     def target_types(self) -> int:
-        """0 = the POI, k = the k-th ranked other rover (SPEC 1.1): one per rover."""
+        """0 = the POI, k = the k-th ranked other rover (method §1.1): one per rover."""
         return self.rovers
 
     @property
@@ -105,7 +106,7 @@ class DomainParameters:
 
     @property
     def observations(self) -> int:
-        """target_types * 4 quadrants * 5 distance bins (SPEC 1.2; 80 by default)."""
+        """target_types * 4 quadrants * 5 distance bins (method §1.2; 80 by default)."""
         return self.target_types * QUADRANTS * DISTANCE_BINS
 
     @property
@@ -136,7 +137,7 @@ class DomainParameters:
 
 @dataclass(frozen=True)
 class CemParameters:
-    """The cross-entropy method over Dirichlet policies (SPEC 2)."""
+    """The cross-entropy method over Dirichlet policies (method §2)."""
 
     population: int = 50  #: policies per population, and so teams (episodes) per generation
     elites: int = 25  #: best members whose policies the new distribution is fitted to
@@ -166,17 +167,17 @@ class CemParameters:
 
 @dataclass(frozen=True)
 class CriticParameters:
-    """The fitness critics (SPEC 4)."""
+    """The fitness critics (method §4)."""
 
-    #: q, variance added per generation to every table's keys (SPEC 4.2, 4.3); the
-    #: Trajectory-Wise variants add q / steps (SPEC 4.5)
+    #: q, variance added per generation to every table's keys (method §4.2, 4.3); the
+    #: Trajectory-Wise variants add q / steps (method §4.5)
     process_noise: float = 0.001
-    #: the combined ensemble's own q (SPEC 4.3)
+    #: the combined ensemble's own q (method §4.3)
     combined_process_noise: float = 0.001
-    #: variance of one measurement: per occurrence in the plain tables (SPEC 4.2), of G in
+    #: variance of one measurement: per occurrence in the plain tables (method §4.2), of G in
     #: the Trajectory-Wise variants (4.5); an ensemble update's weight omega is its inverse (4.3)
     measurement_variance: float = 1.0
-    #: c of the TD(lambda) schedule lambda_g = c / (c + g) (SPEC 4.6)
+    #: c of the TD(lambda) schedule lambda_g = c / (c + g) (method §4.6)
     lambda_constant: float = 10000.0
 
     def validate(self) -> CriticParameters:
@@ -233,7 +234,7 @@ class Parameters:
         return cls(**sections).validate()
 
 
-#: SPEC's parameters, the defaults everywhere.
+#: docs/method.md's parameters, the defaults everywhere.
 DEFAULT_DOMAIN = DomainParameters()
 DEFAULT_CEM = CemParameters()
 DEFAULT_CRITIC = CriticParameters()

@@ -1,4 +1,4 @@
-"""What a rover senses: its targets and its observation index (SPEC 1.2 and 1.3).
+"""What a rover senses: its targets and its observation index (method §1.2 and §1.3).
 
 Small pure numba functions over scalars and tiny int64 arrays, used by the rollout kernel in
 common/domain.py and tested one by one against tests/references/domain.py. None allocates, so the
@@ -31,7 +31,7 @@ from bfc.common.portable_math import select
 
 
 def _distance_bin_rule(distance: int) -> int:
-    """SPEC 1.2 as written; only used to fill DISTANCE_BINS at import."""
+    """method §1.2 as written; only used to fill DISTANCE_BINS at import."""
     if distance <= 1:
         return distance
     if distance <= 3:
@@ -64,13 +64,13 @@ def manhattan(row_a: int, col_a: int, row_b: int, col_b: int) -> int:
 
 @numba.njit(cache=True, inline="always")
 def distance_bin(distance: int) -> int:
-    """SPEC 1.2 bin of a Manhattan distance: 0 -> 0, 1 -> 1, 2..3 -> 2, 4..7 -> 3, >= 8 -> 4."""
+    """method §1.2 bin of a Manhattan distance: 0 -> 0, 1 -> 1, 2..3 -> 2, 4..7 -> 3, >= 8 -> 4."""
     return DISTANCE_BINS[min(distance, MAX_DISTANCE)]
 
 
 @numba.njit(cache=True, inline="always")
 def observation_index(target_type: int, quadrant: int, bin_index: int) -> int:
-    """obs = target_type * 20 + quadrant * 5 + distance_bin (SPEC 1.2), in 0..79."""
+    """obs = target_type * 20 + quadrant * 5 + distance_bin (method §1.2), in 0..79."""
     return (target_type * N_QUADRANTS + quadrant) * N_DISTANCE_BINS + bin_index
 
 
@@ -78,7 +78,7 @@ def observation_index(target_type: int, quadrant: int, bin_index: int) -> int:
 def quadrant(
     my_row: int, my_col: int, target_row: int, target_col: int, u_top: float, u_left: float
 ) -> int:
-    """quadrant = is_top + 2 * is_left of a target seen from (my_row, my_col) (SPEC 1.2).
+    """quadrant = is_top + 2 * is_left of a target seen from (my_row, my_col) (method §1.2).
 
     ``u_top`` / ``u_left`` are the rover's coin draws; each decides its flag (``u < 0.5``) only
     when its coordinate is equal, and is ignored otherwise.
@@ -92,7 +92,7 @@ def quadrant(
 def initial_published_previous(rover: int, out: np.ndarray) -> None:
     """Write the first-step list P of ``published`` sensing into out (int64[K], K = R - 1).
 
-    SPEC 1.3: P = [0, 1, 2] with the rover's own index replaced by 3; with R rovers,
+    method §1.3: P = [0, 1, 2] with the rover's own index replaced by 3; with R rovers,
     P = [0, ..., R - 2] with the rover's own index replaced by R - 1.
     """
     others = out.shape[0]
@@ -125,7 +125,7 @@ def _sort3(key_a: int, key_b: int, key_c: int) -> tuple[int, int, int]:
 def published_ranking(
     rover: int, distances: np.ndarray, previous: np.ndarray, out: np.ndarray
 ) -> None:
-    """One update of the ``published`` rover ranking (SPEC 1.3 steps 2 to 4), into out.
+    """One update of the ``published`` rover ranking (method §1.3 steps 2 to 4), into out.
 
     distances: int64[4] from this rover to every rover. previous: int64[3], the list P (may
     repeat). out: int64[3], receives L; it may be the same array as previous.
@@ -148,7 +148,7 @@ def published_ranking(
         candidate = previous[position]
         distance = distances[candidate]
         into_1 = distance <= distance_1
-        # Compared with slot 0 as it stands now, per the SPEC text.
+        # Compared with slot 0 as it stands now, per the docs/method.md text.
         into_0 = into_1 & (distance <= distance_0)
         # into_1 only: (x, d) -> slot 1, old slot 1 -> slot 2.
         # into_0 too:  then old slot 0 -> slot 1 and (x, d) -> slot 0.
@@ -204,7 +204,7 @@ def nearest_poi(poi_distances: np.ndarray, previous_slot: int) -> int:
     return select(keep, previous_slot, best_slot)
 
 
-# --- the same rules for any number of rovers and POIs (domains other than SPEC 1's) ----------
+# --- the same rules for any number of rovers and POIs (domains other than method §1's) ----------
 # Plain loops: these serve the non-default domains, where no size is known in advance. The
 # default domain's kernel uses the branch-free forms above; tests check both against the
 # reference.
@@ -222,10 +222,10 @@ def published_ranking_any(
     """:func:`published_ranking` for K = R - 1 others (any R >= 2), into out (int64[K]).
 
     distances int64[R]; previous int64[K], the list P; ranked, ranked_distances int64[K] are
-    scratch. SPEC 1.3 with K slots: L = the others stable-sorted by distance; then for x in
+    scratch. method §1.3 with K slots: L = the others stable-sorted by distance; then for x in
     reversed(P), x bubbles up from slot K - 2: while d(x) <= D of the slot above the one it
     would take, it moves up one; slots it passes shift down by one and the old slot K - 1 is
-    dropped (with K = 3: compare D[1], then D[0], exactly SPEC's two steps). Slot K - 1's
+    dropped (with K = 3: compare D[1], then D[0], exactly docs/method.md's two steps). Slot K - 1's
     distance is never compared; with K = 1 nothing is ever inserted.
     """
     others = out.shape[0]

@@ -1,6 +1,6 @@
 """The trajectories of a batch of episodes: what a worker returns and what critics consume.
 
-Shapes use E = episodes, R = 4 rovers, T = 100 steps (SPEC 1.4: a rover's trajectory is
+Shapes use E = episodes, R = 4 rovers, T = 100 steps (method §1.4: a rover's trajectory is
 (obs_t, move_t, target_t) for t = 0..99 with the shared rewards r_t).
 """
 

@@ -40,7 +40,7 @@ from bfc.common.errors import ConfigurationError
 #: a real one, 11.9 MB the largest the protocol allows (MAX_MEMBERS, MAX_EPISODES_PER_BATCH).
 MAX_MESSAGE_BYTES = 2**30
 #: A query on the result keys: a result of MAX_EPISODES_PER_BATCH (1024) episodes is
-#: 1,331,506 bytes in SPEC's domain (a real batch's, 51 episodes, 66,594), a failure under
+#: 1,331,506 bytes in docs/method.md's domain (a real batch's, 51 episodes, 66,594), a failure under
 #: 3 KB. Experiment files may ask for more rovers and steps: a result is about episodes x
 #: rovers x steps x 3 bytes, so 16 MiB leaves room (e.g. 201 episodes of 12 rovers for 2000
 #: steps), and an experiment whose largest result would not fit is refused before it starts

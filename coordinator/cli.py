@@ -211,19 +211,21 @@ def start(
     ] = 1,
     seed: Annotated[int, typer.Option(min=0, help="Root seed of the first run (< 2^63).")] = 0,
     generations: Annotated[
-        int, typer.Option(min=1, help="Generations per run (SPEC 5: 6000).")
+        int, typer.Option(min=1, help="Generations per run (docs/method.md §5: 6000).")
     ] = DEFAULT_GENERATIONS,
     sensing: Annotated[
         str, typer.Option(help=f"Sensing mode: {', '.join(SENSING_MODES)}.")
     ] = "published",
     evaluation_episodes: Annotated[
-        int, typer.Option(min=0, help="Episodes of the final evaluation of each run (SPEC 5).")
+        int, typer.Option(min=0, help="Episodes of the final evaluation of each run "
+                     "(docs/method.md §5).")
     ] = 100,
     config: Annotated[
         Path | None,
         typer.Option("--config", exists=True, dir_okay=False, help=(
-            "Experiment file (TOML): these options, every SPEC parameter ([domain], [cem], "
-            "[critic]), [service] and a [grid] to sweep; options given here win over it.")),
+            "Experiment file (TOML): these options, every parameter of docs/method.md §7 "
+            "([domain], [cem], [critic]), [service] and a [grid] to sweep; options given here "
+            "win over it.")),
     ] = None,
     assignments: Annotated[
         list[str] | None,

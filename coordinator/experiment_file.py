@@ -1,11 +1,12 @@
-"""Experiment files: everything ``bfc-coordinator start`` takes, and every SPEC parameter, in
-one TOML file, with ``--set`` overrides and grids (README, "Your own experiments").
+"""Experiment files: everything ``bfc-coordinator start`` takes, and every parameter of
+docs/method.md §7, in one TOML file, with ``--set`` overrides and grids (README, "Your own
+experiments").
 
     variant = ["bidi_ens_td_lambda", "sarsa_td_lambda"]
     runs = 5                       # seeds seed .. seed + runs - 1
     generations = 2000
 
-    [domain]                       # SPEC 1; [cem] SPEC 2; [critic] SPEC 4
+    [domain]                       # method §1; [cem] method §2; [critic] method §4
     rovers = 4
 
     [service]                      # how it is served: db, workers, listen, ...
@@ -14,8 +15,8 @@ one TOML file, with ``--set`` overrides and grids (README, "Your own experiments
     [grid]                         # the product of these lists, times the seeds
     "domain.coupling" = [1, 2, 3]
 
-A value comes from, lowest first: the defaults (SPEC's), the file, ``--set key=value``, and
-the options given on the command line. :func:`resolve` checks every key, type and value before
+A value comes from, lowest first: the defaults (docs/method.md §7), the file, ``--set key=value``,
+and the options given on the command line. :func:`resolve` checks every key, type and value before
 anything runs; an error names the key, what was expected and the nearest valid key.
 """
 

@@ -173,7 +173,7 @@ class ProgressDisplay:
             self.console.print(paused)
 
     def summary(self, db_path: Path) -> None:
-        """Each run's converged score (SPEC 5: mean of the last 250 logged scores)."""
+        """Each run's converged score (method §5: mean of the last 250 logged scores)."""
         if not self.enabled:
             return
         from bfc.coordinator.store.queries import run_summaries

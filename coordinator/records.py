@@ -16,13 +16,13 @@ class RunConfig:
     turned into Parameters, validated, so ``RunConfig(**asdict(config)) == config``.
     """
 
-    variant: str  #: critic variant CLI name (SPEC 4.4)
+    variant: str  #: critic variant CLI name (method §4.4)
     seed: int  #: root seed; every random draw of the run derives from it
     sensing: int  #: sensing mode code (bfc.common.domain.SENSING_MODES)
-    generations: int  #: number of generations G (SPEC 5: 6000)
+    generations: int  #: number of generations G (method §5: 6000)
     #: episodes of the final evaluation: teams of fresh samples of the final distributions
     evaluation_episodes: int = 100
-    #: the domain, CEM and critic parameters (common/parameters.py); SPEC's by default
+    #: the domain, CEM and critic parameters (common/parameters.py); docs/method.md's by default
     parameters: Parameters = field(default_factory=Parameters)
 
     def __post_init__(self) -> None:
@@ -39,7 +39,7 @@ class GenerationRecord:
     """One row of the ``generations`` table (all deterministic but ``train_seconds``)."""
 
     generation: int
-    score: float  #: G of the logging episode (SPEC 3), the paper's logged score
+    score: float  #: G of the logging episode (method §3), the paper's logged score
     trace_lambda: float | None
     mean_fitness: float  #: mean over the 400 policy fitnesses of the generation
     best_fitness: float
@@ -52,7 +52,7 @@ class GenerationRecord:
 
 @dataclass(frozen=True)
 class EvaluationRecord:
-    """The final multi-episode evaluation of a run (SPEC 5's stronger score)."""
+    """The final multi-episode evaluation of a run (method §5's stronger score)."""
 
     episodes: int
     mean_return: float

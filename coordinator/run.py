@@ -1,10 +1,10 @@
-"""One run of the experiment as a pure state machine: the generation loop of SPEC 3.
+"""One run of the experiment as a pure state machine: the generation loop of method §3.
 
 A run alternates ``next_batch()`` (what to roll out) and ``apply(trajectories)`` (train the
 critics, score, evolve). Step s of a run rolls out, in one batch:
 - the 50 training teams of generation s (if s < generations), and
 - at the last step (s = G), the final evaluation: ``evaluation_episodes`` teams of fresh
-  samples of the final distributions (SPEC 5), then
+  samples of the final distributions (method §5), then
 - the logging episode of generation s - 1 (if s >= 1), always last. That team is drawn from
   the populations left by generation s - 1's CEM update and reinsertion, which are exactly
   the populations of step s, so it travels in the same batch and costs no extra round trip.

@@ -1,10 +1,10 @@
-"""The fitness-critic interface every variant implements (SPEC 3 and 4).
+"""The fitness-critic interface every variant implements (method §3 and §4).
 
 A ``FitnessCritic`` holds the 8 critics of one run: for each of the 4 rovers, one critic of its
 moving policy (Q-type keys obs * 5 + move, 400 of them) and one of its targeting policy
 (keys obs * 4 + target, 320), plus any obs-keyed U/V tables (80 keys). The generation loop
 calls it once per generation with the 50 training episodes; the critic updates team by team,
-in order, and scores each team right after that team's own update (SPEC 3).
+in order, and scores each team right after that team's own update (method §3).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from bfc.coordinator.science.pieces import Split
 class FitnessCritic(ABC):
     """The 8 fitness critics of one run. Variants are listed in critics/registry.py."""
 
-    #: CLI name, fixed (SPEC 4.4).
+    #: CLI name, fixed (method §4.4).
     name: ClassVar[str]
 
     def __init__(self, parameters: Parameters = DEFAULT_PARAMETERS) -> None:
@@ -32,7 +32,7 @@ class FitnessCritic(ABC):
         self.parameters = parameters.validate()
 
     def lambda_for(self, generation: int) -> float:
-        """Trace factor used in ``generation``; NaN for variants without traces (SPEC 4.6)."""
+        """Trace factor used in ``generation``; NaN for variants without traces (method §4.6)."""
         return math.nan
 
     @abstractmethod

@@ -1,4 +1,4 @@
-"""The six ensemble (EEFCLT) critic variants of Table 1 (SPEC 4.3, 4.4).
+"""The six ensemble (EEFCLT) critic variants of Table 1 (method §4.3, 4.4).
 
 | CLI name              | tables                         | targets              | C(o, a)    |
 |-----------------------|--------------------------------|----------------------|------------|
@@ -54,7 +54,7 @@ class _EnsembleCritic(FitnessCritic):
     #: Table names -> kind of keys: "move" (obs, move), "target" (obs, target type) or
     #: "obs"; "move*" / "target*" tables are the policy critics'.
     table_keys: ClassVar[dict[str, str]]
-    #: Lambda schedule (SPEC 4.6); None for the variants without traces (lambda_for is NaN).
+    #: Lambda schedule (method §4.6); None for the variants without traces (lambda_for is NaN).
     schedule: ClassVar[Callable[[int, float], float] | None] = None
     #: Name of the moving / targeting table whose V is C(o, a).
     move_output: ClassVar[str]

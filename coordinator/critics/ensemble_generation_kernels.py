@@ -1,8 +1,9 @@
-"""One generation of training and scoring of the ensemble critics, as numba kernels (SPEC 3, 4.3).
+"""One generation of training and scoring of the ensemble critics, as numba kernels
+(method §3, §4.3).
 
 Each kernel runs the whole generation in one call: for team k = 0..E-1 in order, every rover's
 critics are updated with that team's trajectories, and the rover's moving and targeting
-fitness F = (1/T) sum_t C(o_t, a_t) are read from the just-updated tables (SPEC 3).
+fitness F = (1/T) sum_t C(o_t, a_t) are read from the just-updated tables (method §3).
 
 Inputs shared by both kernels:
 
@@ -17,7 +18,7 @@ Inputs shared by both kernels:
   (obs * 5 + move), targeting tables K = 320 (obs * 4 + target), obs-keyed tables K = 80.
   Critic index = rover.
 
-Targets are computed from the tables as they were before the trajectory's updates (SPEC 4.1):
+Targets are computed from the tables as they were before the trajectory's updates (method §4.1):
 all of a trajectory's targets for a table are formed before that table is touched. Bootstraps
 use the time-specific sub-values v_{t+1} = v_{t+1}(x_{t+1}) and u_{t-1} = u_{t-1}(o_{t-1}).
 
@@ -99,7 +100,7 @@ def _combined_targets(
     targets: np.ndarray,
     omegas: np.ndarray,
 ) -> None:
-    """The combined ensemble's z_t and omega_t from the just-updated sub-entries t (SPEC 4.3).
+    """The combined ensemble's z_t and omega_t from the just-updated sub-entries t (method §4.3).
 
     z = q_t(x_t) + u_t(o_t) (advantage: q_t - v_t); omega = 1 / (1/w_q + 1/w_u), 0 if either
     weight is 0, with both weights caught up to their key's M.
@@ -155,7 +156,7 @@ def train_single_generation(
 
     ``stepwise`` False: SARSA (forward lambda-returns on the ensemble's own sub-values);
     True: Step-Wise, z_t = G at every step (lam unused). noise: q; omega: every update's
-    weight, 1 / measurement variance (1 in SPEC 4.3); n_target_types: 4 in SPEC.
+    weight, 1 / measurement variance (1 in method §4.3); n_target_types: 4 in docs/method.md.
     """
     episodes, _, steps = observations.shape
     keys = np.empty(steps, dtype=np.int64)
@@ -225,7 +226,7 @@ def train_combined_generation(
     ``advantage`` False: Bidirectional (Q forward, U reverse, z = q + u);
     True: Advantage (Q and V forward, z = q - v). noise: q of the Q and U (V) ensembles,
     combined_noise: the combined ensemble's own q; omega: the weight of a Q or U (V) update,
-    1 / measurement variance (1 in SPEC 4.3); n_target_types: 4 in SPEC.
+    1 / measurement variance (1 in method §4.3); n_target_types: 4 in docs/method.md.
     """
     episodes, _, steps = observations.shape
     keys = np.empty(steps, dtype=np.int64)

@@ -1,4 +1,4 @@
-"""Storage of EEFCLT ensemble tables as dense arrays, and their checkpoint form (SPEC 4.3).
+"""Storage of EEFCLT ensemble tables as dense arrays, and their checkpoint form (method §4.3).
 
 :class:`EnsembleTables` packs the ensembles of C critics over K keys into two arrays, an
 aggregate (V, W, M, g_last) per key and a sub-entry (v_j, w_j, mu_j) per key and step, so that
@@ -51,7 +51,7 @@ class EnsembleTables:
 
     @classmethod
     def zeros(cls, n_critics: int, n_keys: int, n_subs: int = N_STEPS) -> EnsembleTables:
-        """Fresh tables, every entry 0 (SPEC 4)."""
+        """Fresh tables, every entry 0 (method §4)."""
         return cls(
             aggregate=np.zeros((n_critics, n_keys, N_AGGREGATE_FIELDS)),
             subs=np.zeros((n_critics, n_keys, n_subs, N_SUB_FIELDS)),

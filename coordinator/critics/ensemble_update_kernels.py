@@ -1,8 +1,8 @@
-"""EEFCLT ensemble updates with lazy decay, as numba kernels (SPEC 4.3, eq. 11).
+"""EEFCLT ensemble updates with lazy decay, as numba kernels (method §4.3, eq. 11).
 
 An ensemble of one critic holds, per key x, an aggregate (V, W, M, g_last) and, per step
 j = 0..99, a sub-entry (v_j, w_j, mu_j); everything starts at 0 (storage: ensemble_tables).
-Updating sub-critic j of x with target z and weight omega at generation g (SPEC 4.3 steps 1-4):
+Updating sub-critic j of x with target z and weight omega at generation g (method §4.3 steps 1-4):
 
 1. decay:    if W > 0: W' = 1 / (1/W + q (g - g_last)); M <- M + ln(W'/W); W <- W'
 2. catch up: w_j <- w_j exp(M - mu_j); mu_j <- M

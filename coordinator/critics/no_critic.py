@@ -1,4 +1,4 @@
-"""No fitness critic: every policy's fitness is its episode's team score G (SPEC 4.4)."""
+"""No fitness critic: every policy's fitness is its episode's team score G (method §4.4)."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """The non-ensemble fitness critics: Step-Wise, SARSA TD(lambda), Bidirectional TD(lambda),
 Trajectory-Wise as the authors ran it and Trajectory-Wise Kalman, the same critic done right
-(not a paper row) (SPEC 4.2, 4.4, 4.5, 4.6; training order of SPEC 3).
+(not a paper row) (method §4.2, 4.4, 4.5, 4.6; training order of method §3).
 
 Each class holds the 8 critics of one run (the kernels and their memory layout are in
 coordinator/critics/tables.py). :meth:`PlainTableCritic.state` names their tables:
@@ -14,11 +14,11 @@ coordinator/critics/tables.py). :meth:`PlainTableCritic.state` names their table
   moving and the targeting critic of a rover train their U on the same obs, rewards, lambda and
   generation, so their two U tables are identical at all times; they are stored and trained once.
 
-Values start at 0; variances at +inf (SPEC 4.2, and Trajectory-Wise) or 1 (Trajectory-Wise
-Kalman, SPEC 4.5);
+Values start at 0; variances at +inf (method §4.2, and Trajectory-Wise) or 1 (Trajectory-Wise
+Kalman, method §4.5);
 last_generation at 0. All the arithmetic is in one numba kernel call per generation.
 Trajectory arrays must be uint8 (coordinator/critics/base.py, common/trajectories.py); any T >= 1
-is accepted, F being the mean over the T steps. The sizes above are SPEC's; the critic's
+is accepted, F being the mean over the T steps. The sizes above are docs/method.md's; the critic's
 parameters (common/parameters.py) give R rovers, O observations and K target types:
 [R, O * 5], [R, O * K] and [R, O].
 """
@@ -76,7 +76,7 @@ class PlainTableCritic(FitnessCritic):
     with_u: ClassVar[bool] = False
     #: Initial variance of every key.
     initial_variance: ClassVar[float] = math.inf
-    #: Whether q is per step (q / T per generation, the Trajectory-Wise variants, SPEC 4.5).
+    #: Whether q is per step (q / T per generation, the Trajectory-Wise variants, method §4.5).
     noise_per_step: ClassVar[bool] = False
 
     def __init__(self, parameters: Parameters = DEFAULT_PARAMETERS) -> None:
@@ -184,7 +184,7 @@ class PlainTableCritic(FitnessCritic):
 
 
 class StepWise(PlainTableCritic):
-    """Step-Wise: every step's value regresses to the episode's G (SPEC 4.2, 4.4)."""
+    """Step-Wise: every step's value regresses to the episode's G (method §4.2, 4.4)."""
 
     name = "stepwise"
     variant = STEPWISE
@@ -192,7 +192,7 @@ class StepWise(PlainTableCritic):
 
 class SarsaTdLambda(PlainTableCritic):
     """SARSA TD(lambda): Q on (obs, action) with forward lambda-returns bootstrapping on the
-    next (obs, action) actually taken (SPEC 4.1, 4.2, 4.4)."""
+    next (obs, action) actually taken (method §4.1, 4.2, 4.4)."""
 
     name = "sarsa_td_lambda"
     variant = SARSA
@@ -203,10 +203,10 @@ class SarsaTdLambda(PlainTableCritic):
 
 class BidirectionalTdLambda(PlainTableCritic):
     """Bidirectional TD(lambda): Q with forward targets plus U on obs with reverse targets,
-    C = Q + U (SPEC 4.1, 4.2, 4.4).
+    C = Q + U (method §4.1, 4.2, 4.4).
 
     U is trained with *reverse* targets as the paper describes; the code behind the published
-    1.3 used forward targets by mistake (SPEC 4.4).
+    1.3 used forward targets by mistake (method §4.4).
     """
 
     name = "bidi_td_lambda"
@@ -218,23 +218,23 @@ class BidirectionalTdLambda(PlainTableCritic):
 
 
 class TrajectoryWise(PlainTableCritic):
-    """Trajectory-Wise as the authors' published run did it (SPEC 4.5): variances start at +inf;
+    """Trajectory-Wise as the authors' published run did it (method §4.5): variances start at +inf;
     a trajectory with unseen keys teaches only those, by e / (h_x n), so that F lands on G;
     otherwise a Kalman value step followed by the original's chained variance rule, the bug
     that stops it learning."""
 
     name = "trajwise"
     variant = TRAJWISE
-    # SPEC 4.5: q / 100 per generation (100 = steps per episode).
+    # method §4.5: q / 100 per generation (100 = steps per episode).
     noise_per_step = True
 
 
 class TrajectoryWiseKalman(PlainTableCritic):
     """Trajectory-Wise done right, not a paper row: one correct Kalman step per trajectory for
-    the measurement G, variances starting at 1 (SPEC 4.5)."""
+    the measurement G, variances starting at 1 (method §4.5)."""
 
     name = "trajwise_kalman"
     variant = TRAJWISE_KALMAN
     initial_variance = 1.0
-    # SPEC 4.5: q / 100 per generation (100 = steps per episode).
+    # method §4.5: q / 100 per generation (100 = steps per episode).
     noise_per_step = True

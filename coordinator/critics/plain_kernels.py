@@ -1,8 +1,8 @@
-"""Numba kernels of the plain (non-ensemble) critic tables (SPEC 4.2, 4.5; order of SPEC 3).
+"""Numba kernels of the plain (non-ensemble) critic tables (method §4.2, 4.5; order of method §3).
 
 Layout. Every key of a table is one record of 4 float64: (value, variance, last generation,
-scratch count), fields VALUE, VARIANCE, LAST, COUNT. Value starts at 0, variance at +inf (SPEC
-4.2 tables and Trajectory-Wise) or 1 (Trajectory-Wise Kalman), last at 0; COUNT holds a key's
+scratch count), fields VALUE, VARIANCE, LAST, COUNT. Value starts at 0, variance at +inf (method
+§4.2 tables and Trajectory-Wise) or 1 (Trajectory-Wise Kalman), last at 0; COUNT holds a key's
 occurrences in the trajectory being processed, is zero between teams and is not state. A key's
 fields share one cache line: updates touch random keys, and separate arrays would cost a line per
 field. (The last generation is an integer below 2**53, so a float64 holds it exactly.)
@@ -20,7 +20,7 @@ The last generation makes the per-generation process noise lazy: a key's varianc
 q (g - g_last) only when the key is next visited, which is the same as growing every finite
 variance by q every generation (tests/references/plain_critics.py does it eagerly).
 
-The SPEC 4.2 gain rule in closed form: for a key with m occurrences in a trajectory and decayed
+The method §4.2 gain rule in closed form: for a key with m occurrences in a trajectory and decayed
 prior variance p0, the m measurements of variance 1 leave p = p0 / (1 + m p0), which is also the
 gain k* of the key's last occurrence; with p0 = inf both are 1/m. Every step computes its key's
 k* from the untouched table, and the update pass writes variance = k* and last = g at every
@@ -31,16 +31,16 @@ Speed: the tables of a team's critics are independent, so every pass steps all o
 trajectories together, as the columns of [T, C] arrays of flat keys into ``records``: the 8 Q
 trajectories, then (Bidirectional) the 4 U trajectories. Their recursions (lambda returns,
 sequential TD updates, sums) then overlap in the CPU instead of waiting on each other.
-``train_generation`` takes a generation's E episodes in one call and walks SPEC 3 literally:
+``train_generation`` takes a generation's E episodes in one call and walks method §3 literally:
 for team k in order, train every critic on team k, then score team k.
 
 Shapes: obs, moves, targets uint8[E, 4, T]; rewards uint8[E, T]; fitness outputs float64[E, 4].
 Kernels accept any T >= 1 (T = 100 in a run) and compute F = (1/T) sum_t C (eq. 2).
 
-Sizes. The figures above are SPEC's domain; in general R rovers (the trajectories' second
+Sizes. The figures above are docs/method.md's domain; in general R rovers (the trajectories' second
 axis), O observations and K target types (arguments), so 2R critics with rows of O * 5 keys,
 U_OFFSET = 2R * O * 5 and U rows of O keys (common/parameters.py). The measurement variance
-(1 in SPEC) and q are arguments too.
+(1 in docs/method.md) and q are arguments too.
 """
 
 from __future__ import annotations
@@ -136,8 +136,8 @@ def team_keys(
     (:func:`team_fitness` clears it), so it ends as the key's occurrences in its trajectory.
     """
     rovers = obs.shape[0]
-    # SPEC's sizes as constants, so that the rover loop unrolls as it did before sizes were
-    # parameters; any other sizes take the same code with variable bounds.
+    # the method's sizes (docs/method.md) as constants, so that the rover loop unrolls as it did
+    # before sizes were parameters; any other sizes take the same code with variable bounds.
     if rovers == N_ROVERS and n_obs == N_OBS and n_target_types == N_TARGET_TYPES:
         _fill_team_keys(
             obs, moves, targets, keys, records, count, N_ROVERS, N_OBS, N_TARGET_TYPES
@@ -155,7 +155,7 @@ def plain_gain(
     process_noise: float,
     measurement_variance: float,
 ) -> float:
-    """SPEC 4.2 k* of a (counted) key: p0 / (r + m p0), or 1/m when p0 = inf.
+    """method §4.2 k* of a (counted) key: p0 / (r + m p0), or 1/m when p0 = inf.
 
     p0 = p + q (g - g_last) (inf stays inf); r = measurement variance; reciprocals[m] = 1/m.
     The key's variance after its m measurements is r k*.
@@ -185,7 +185,7 @@ def td_update(
     gains: np.ndarray,
     records: np.ndarray,
 ) -> None:
-    """SPEC 4.1 + 4.2 TD(lambda) on the C trajectories in keys uint64[T, C] (counted).
+    """method §4.1 + 4.2 TD(lambda) on the C trajectories in keys uint64[T, C] (counted).
 
     Targets from the values before the update: columns c < n_forward take forward
     lambda-returns bootstrapping on the next key actually taken (SARSA, Q), the others reverse
@@ -230,7 +230,7 @@ def stepwise_update(
     gains: np.ndarray,
     records: np.ndarray,
 ) -> None:
-    """SPEC 4.2 Step-Wise (keys counted): each key present, once, v <- v + m k* (G - v_old).
+    """method §4.2 Step-Wise (keys counted): each key present, once, v <- v + m k* (G - v_old).
 
     Every occurrence writes the same value, computed from v_old. old, gains float64[T, C] are
     scratch.
@@ -265,10 +265,10 @@ def trajwise_kalman_update(
     sums: np.ndarray,
     records: np.ndarray,
 ) -> None:
-    """SPEC 4.5 Trajectory-Wise Kalman (``trajwise_kalman``, not a paper row): the correct
+    """method §4.5 Trajectory-Wise Kalman (``trajwise_kalman``, not a paper row): the correct
     per-key Kalman step for the measurement G of F = sum_x h_x v_x.
 
-    Keys counted; h_x = m_x / T; process_noise per generation (q / 100 in SPEC 4.5). Per
+    Keys counted; h_x = m_x / T; process_noise per generation (q / 100 in method §4.5). Per
     trajectory (column): e = G - F (F before the update) and S = 1 + sum_x h_x^2 p_x over its
     distinct keys, summed as sum_t h_t^2 p_t / m_t = sum_t m_t p_t / T^2 (each of a key's m
     occurrences adds 1/m of its term); then v_x <- v_x + e h_x p_x / S and
@@ -310,7 +310,7 @@ def trajwise_update(
     prior: np.ndarray,
     records: np.ndarray,
 ) -> None:
-    """SPEC 4.5 ``trajwise``: the Trajectory-Wise critic as the authors' published run did it.
+    """method §4.5 ``trajwise``: the Trajectory-Wise critic as the authors' published run did it.
 
     Keys counted; h_x = m_x / T; variances start at +inf; process_noise per generation (q / 100),
     applied to a finite variance when its key is next in a trajectory (lazy, so once per key per
@@ -408,7 +408,8 @@ def team_fitness(
     general). With ``clear_counts``, zero records[x, COUNT] of every key, ready for the next
     team.
     """
-    # SPEC's 8 critics as a constant (the loops unroll), else the same code with variable bounds.
+    # the method's 8 critics as a constant (the loops unroll), else the same code with variable
+    # bounds.
     if out.shape[0] == N_CRITICS:
         _sum_team_fitness(keys, records, N_CRITICS, out)
     else:
@@ -444,8 +445,8 @@ def train_generation(
 
     variant: STEPWISE, SARSA, BIDIRECTIONAL, TRAJWISE_KALMAN or TRAJWISE. records float64[N, 4]
     (module docstring), N = 3200 + 320 for BIDIRECTIONAL, else 3200. lam is read by the TD
-    variants; process_noise is q per generation (q / T for the Trajectory-Wise ones, SPEC 4.5);
-    n_obs and n_target_types size the keys (80 and 4 in SPEC).
+    variants; process_noise is q per generation (q / T for the Trajectory-Wise ones, method §4.5);
+    n_obs and n_target_types size the keys (80 and 4 in docs/method.md).
     move_fitness, target_fitness: float64[E, 4] out.
     """
     episodes, rovers, steps = obs.shape

@@ -1,4 +1,4 @@
-"""The one registry of critic variants (SPEC 4.4): an ordered ``name -> VariantSpec`` dict.
+"""The one registry of critic variants (method §4.4): an ordered ``name -> VariantSpec`` dict.
 
 The order of :data:`VARIANTS` is the row order of the paper's Table 1, then the variants that are
 not paper rows (``paper_row`` None), so every command that lists variants (``--variant all`` for
@@ -23,10 +23,10 @@ from bfc.coordinator.critics.base import FitnessCritic
 class VariantSpec:
     """What the rest of bfc needs to know of a variant, without building its tables."""
 
-    name: str  #: CLI name (SPEC 4.4), fixed: it is stored in every results database
+    name: str  #: CLI name (method §4.4), fixed: it is stored in every results database
     critic: type[FitnessCritic]  #: the class holding the run's 8 critics
-    #: the kernel family that trains it: "plain" (one record table, SPEC 4.1-4.2, 4.5),
-    #: "single_ensemble", "combined_ensemble" (SPEC 4.3) or "none"
+    #: the kernel family that trains it: "plain" (one record table, method §4.1-4.2, 4.5),
+    #: "single_ensemble", "combined_ensemble" (method §4.3) or "none"
     kernel: str
     paper_row: str | None  #: its row in the paper's Table 1; None if not a paper row
     #: the paper's converged score and its 95 % half-width

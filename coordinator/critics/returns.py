@@ -1,8 +1,8 @@
-"""Forward and reverse lambda-returns of one trajectory (SPEC 4.1), gamma = 1.
+"""Forward and reverse lambda-returns of one trajectory (method §4.1), gamma = 1.
 
 Both are numba kernels on float64 arrays of one trajectory of T steps (T = 100 in a run, any
 T >= 1 here). The caller gathers the bootstrap values from its tables *before* the trajectory's
-updates (SPEC 4.1) and passes them aligned with the step they are used at:
+updates (method §4.1) and passes them aligned with the step they are used at:
 
 - forward:  z_{T-1} = r_{T-1};  z_t = r_t + (1 - lam) v_{t+1} + lam z_{t+1}
   with ``next_values[t] = v_{t+1}`` (``next_values[T-1]`` is not read);

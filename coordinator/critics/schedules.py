@@ -1,8 +1,8 @@
-"""Trace-factor (lambda) schedules of the TD variants (SPEC 4.6)."""
+"""Trace-factor (lambda) schedules of the TD variants (method §4.6)."""
 
 from __future__ import annotations
 
-#: c of lambda_g = c / (c + g), SPEC 4.6's (common/parameters.py: critic.lambda_constant).
+#: c of lambda_g = c / (c + g), method §4.6's (common/parameters.py: critic.lambda_constant).
 LAMBDA_CONSTANT = 10000.0
 
 

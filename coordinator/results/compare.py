@@ -3,7 +3,7 @@
 Two sets of runs are paired by seed: run (variant V, seed s) of the first against run (variant
 W, seed s) of the baseline, from the same database or from another one (the same sweep with
 another sensing mode, for example). A pair's difference is first minus baseline, of converged
-scores (the mean logged score over a run's last 250 generations, SPEC 5). The comparison reports
+scores (the mean logged score over a run's last 250 generations, method §5). The comparison reports
 the mean difference with a 95 % t interval over the pairs (stats.py), how many pairs went each
 way, and two-sided p-values of a paired t test and a Wilcoxon signed-rank test. Seeds present
 on one side only are left out and counted.

@@ -2,7 +2,7 @@
 
 The rollout kernel (bfc.common.domain) returns only obs, moves, targets and rewards; a replay also
 needs where the rovers and the POIs were, what each rover was heading for and which POI was
-captured when. This module steps SPEC 1 one step at a time, as tests/references/domain.py does,
+captured when. This module steps method §1 one step at a time, as tests/references/domain.py does,
 and records all of that. tests/results/test_replays.py checks that its obs, moves, targets
 and rewards equal the kernel's bit for bit on random policies, so a drawn episode is the
 episode that ran.

@@ -79,7 +79,7 @@ def _run(reader: ResultsReader, run_id: int) -> dict[str, Any]:
         raise ReplayError(
             f"run {run_id} is of another domain ({domain.grid_rows} x {domain.grid_cols} grid, "
             f"{domain.rovers} rovers, {domain.pois} POIs, coupling {domain.coupling}, "
-            f"{domain.steps} steps); replays draw SPEC's domain only")
+            f"{domain.steps} steps); replays draw docs/method.md's domain only")
     return row
 
 

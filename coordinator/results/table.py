@@ -1,4 +1,4 @@
-"""The Table 1 layout of ``bfc-results table`` (SPEC 5), beside the paper's figures.
+"""The Table 1 layout of ``bfc-results table`` (method §5), beside the paper's figures.
 
 A run's converged score is the mean logged score over its last 250 generations; a variant's is
 the mean over its completed runs of *distinct* seeds (a seed run twice is the same

@@ -1,4 +1,4 @@
-"""The cross-entropy method over Dirichlet-distributed policies (SPEC 2).
+"""The cross-entropy method over Dirichlet-distributed policies (method §2).
 
 A run has 8 populations (4 rovers x {moving, targeting}) of 50 policies. A policy is one
 categorical distribution per observation (80 of them) over 5 moves or 4 target types, and each
@@ -46,7 +46,7 @@ TINY = 5e-324
 def state_shapes(
     domain: DomainParameters = DEFAULT_DOMAIN, cem: CemParameters = DEFAULT_CEM
 ) -> dict[str, tuple[int, ...]]:
-    """The CemState array shapes of a configuration (SPEC 2's: [4, 80, 5], [4, 80, 4],
+    """The CemState array shapes of a configuration (method §2's: [4, 80, 5], [4, 80, 4],
     [4, 50, 80, 5], [4, 50, 80, 4])."""
     rovers, obs, population = domain.rovers, domain.observations, cem.population
     return {
@@ -288,7 +288,7 @@ def update(
     split: Split | None = None,
     cem: CemParameters = DEFAULT_CEM,
 ) -> CemState:
-    """One generation's CEM update and reinsertion of all 8 populations (SPEC 2, 3).
+    """One generation's CEM update and reinsertion of all 8 populations (method §2, 3).
 
     move_fitness, target_fitness: float64[50, 4], fitness of team k's member of rover i.
     move_order, target_order: int64[4, 50], team k used member order[i, k] of rover i.

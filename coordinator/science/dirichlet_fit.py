@@ -1,4 +1,4 @@
-"""Dirichlet sampling from counter-based streams, and the CEM's smoothed Dirichlet fit (SPEC 2).
+"""Dirichlet sampling from counter-based streams, and the CEM's smoothed Dirichlet fit (method §2).
 
 Sampling
 --------
@@ -39,7 +39,7 @@ Fit
 ---
 Per row (one population's observation), with t_k = [m_k + s (psi(alpha_old_k) - psi(A_old))]
 / (1 + s), solve psi(alpha_k) - psi(A) = t_k (A = sum alpha): the stationarity condition of the
-convex L(alpha) = sum_k ln Gamma(alpha_k) - ln Gamma(A) - sum_k alpha_k t_k (SPEC 2's objective
+convex L(alpha) = sum_k ln Gamma(alpha_k) - ln Gamma(A) - sum_k alpha_k t_k (method §2's objective
 over 1 + s, up to a constant), whose Hessian diag(psi'(alpha_k)) - psi'(A) 1 1^T is diagonal
 plus rank one: a Newton step costs O(K) (Sherman-Morrison; Minka, "Estimating a Dirichlet
 distribution").

@@ -1,7 +1,7 @@
 """Cutting one run's generation into independent pieces, with bit-identical results.
 
 Within one generation, the critics of different rovers never read each other's tables, and the
-CEM updates of the moving and the targeting populations are independent (SPEC 2 to 4). So a
+CEM updates of the moving and the targeting populations are independent (method §2 to 4). So a
 run's apply can be cut into pieces that write disjoint arrays; whoever runs them, in whatever
 order or on however many threads, gets exactly the numbers of one thread doing them in order.
 

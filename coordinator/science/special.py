@@ -1,4 +1,4 @@
-"""Digamma, trigamma and inverse digamma in numba, for the CEM's Dirichlet update (SPEC 2).
+"""Digamma, trigamma and inverse digamma in numba, for the CEM's Dirichlet update (method §2).
 
 The CEM solves psi(alpha_k) - psi(sum alpha) = target_k for 640 Dirichlet rows a generation, so
 these functions sit on the hot path and are compiled scalar kernels (float64 -> float64).

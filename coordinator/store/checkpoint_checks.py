@@ -277,7 +277,7 @@ def _value_problem(name: str, array: np.ndarray, table: _Table, latest: int,
                    config: RunConfig) -> str | None:
     """What is wrong with the values of one array, or None. Every float must be finite, but
     that a table whose fresh value is +inf (the plain critics' variances: a key never visited
-    keeps p0 = inf, SPEC 4.2, so a run of any length may hold some) may hold +inf there."""
+    keeps p0 = inf, method §4.2, so a run of any length may hold some) may hold +inf there."""
     if array.dtype.kind in "iu":
         # the critics' clocks (g_last): generations already trained, 0 before any
         if array.size and (array.min() < 0 or array.max() > latest):

@@ -1,4 +1,4 @@
-"""Tests of the ensemble (EEFCLT) critics, SPEC 4.3 and 4.4.
+"""Tests of the ensemble (EEFCLT) critics, method §4.3 and §4.4.
 
 Hand-worked examples with exact values, invariants on random runs, and property tests of all
 six variants against the slow eager reference (tests/references/ensemble_critics.py).
@@ -88,7 +88,7 @@ def test_registered_with_table_1_row(name: str) -> None:
 
 
 def test_lambda_schedules() -> None:
-    # SPEC 4.6's "lambda_5999 = 0.625" is rounded: 10000 / 15999 = 0.62504.
+    # method §4.6's "lambda_5999 = 0.625" is rounded: 10000 / 15999 = 0.62504.
     assert create_critic("bidi_ens_td_lambda").lambda_for(5999) == 10000 / 15999
     assert create_critic("sarsa_ens_td_lambda").lambda_for(0) == 1.0
     assert create_critic("adv_ens_td_lambda").lambda_for(10000) == 0.5

@@ -1,4 +1,4 @@
-"""Forward and reverse lambda-returns (SPEC 4.1): worked examples, lambda = 1 invariant, and
+"""Forward and reverse lambda-returns (method §4.1): worked examples, lambda = 1 invariant, and
 agreement with the pure-Python transcription in tests/references/plain_critics.py."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The non-ensemble critics (SPEC 3, 4.1, 4.2, 4.4, 4.5, 4.6): worked examples by hand,
+"""The non-ensemble critics (method §3, 4.1, 4.2, 4.4, 4.5, 4.6): worked examples by hand,
 invariants, the fast kernels against tests/references/plain_critics.py, and checkpoints."""
 
 from __future__ import annotations
@@ -125,7 +125,7 @@ def test_bidirectional_by_hand_uses_reverse_targets_for_u() -> None:
 
 
 def test_trajwise_by_hand() -> None:
-    # SPEC 4.5 "trajwise", as the authors ran it: v = 0 and p = +inf at first.
+    # method §4.5 "trajwise", as the authors ran it: v = 0 and p = +inf at first.
     critic = create_critic("trajwise")
     move_fitness, _ = critic.train_and_score(A, 0)
     # Fresh table: both keys unseen, n = 2, N = 1 (no finite key); F = 0, e = 1;
@@ -205,7 +205,7 @@ def test_trajwise_kalman_by_hand() -> None:
 
 
 def test_later_team_sees_earlier_team_of_same_generation() -> None:
-    # SPEC 3: team 1 is scored after training on teams 0 and 1; no decay within a generation.
+    # method §3: team 1 is scored after training on teams 0 and 1; no decay within a generation.
     two = Trajectories(
         obs=np.concatenate([A.obs, A.obs]),
         moves=np.concatenate([A.moves, A.moves]),

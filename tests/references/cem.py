@@ -1,12 +1,13 @@
-"""Slow reference of the CEM (SPEC 2), transcribed from the SPEC and the docstrings of
+"""Slow reference of the CEM (method §2), transcribed from the docs/method.md and the docstrings of
 coordinator/cem.py, coordinator/dirichlet.py and coordinator/gamma.py.
 
 Plain Python for the sampler, draw for draw: SplitMix64 on Python ints, the ziggurat tables
 rebuilt from their documented construction (decimal arithmetic, as coordinator/gamma.py), and
 fdlibm's log and exp on Python floats with struct for the bit operations, so that it gives the
 same doubles as the kernels. numpy and scipy.special for the rest: the elite mean by
-np.log(...).mean, the SPEC objective written out with gammaln, and a row-by-row Newton solver
-with a dense Hessian, np.linalg.solve and a line search on the objective. Used only by tests, to
+np.log(...).mean, the objective of method §2.2 written out with gammaln, and a row-by-row Newton
+solver with a dense Hessian, np.linalg.solve and a line search on the objective. Used only by
+tests, to
 check the fast kernels.
 """
 
@@ -242,7 +243,8 @@ def dirichlet_kl(beta: np.ndarray, alpha: np.ndarray) -> float:
 def objective(
     alpha: np.ndarray, elites: np.ndarray, alpha_old: np.ndarray, smoothing: float = SMOOTHING
 ) -> float:
-    """SPEC 2: H(elites, Dir(alpha)) + s KL(Dir(alpha_old) || Dir(alpha)); elites float64[E, K]."""
+    """method §2: H(elites, Dir(alpha)) + s KL(Dir(alpha_old) || Dir(alpha)); elites
+    float64[E, K]."""
     cross_entropy = -float(np.mean(log_dirichlet_pdf(elites, alpha)))
     return cross_entropy + smoothing * dirichlet_kl(alpha_old, alpha)
 
@@ -261,8 +263,8 @@ def residual(alpha: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 
 def reduced_objective(alpha: np.ndarray, target: np.ndarray) -> float:
-    """L = sum ln Gamma(alpha_k) - ln Gamma(A) - sum alpha_k t_k: the SPEC objective divided by
-    1 + s, up to a constant (its gradient is the residual)."""
+    """L = sum ln Gamma(alpha_k) - ln Gamma(A) - sum alpha_k t_k: the objective of method §2.2
+    divided by 1 + s, up to a constant (its gradient is the residual)."""
     return float(gammaln(alpha).sum() - gammaln(alpha.sum()) - alpha @ target)
 
 

@@ -1,10 +1,10 @@
-"""Slow reference of the rover domain: SPEC 1 transcribed step by step in plain Python.
+"""Slow reference of the rover domain: method §1 transcribed step by step in plain Python.
 
 No numba and no numpy arithmetic: cells are (row, col) tuples of ints, lists hold everything,
-and each rule is written the way SPEC 1 (and the random-stream contract in common/domain.py's
+and each rule is written the way method §1 (and the random-stream contract in common/domain.py's
 docstring) states it. common/domain.py must equal this bit for bit.
 
-Every function whose rule depends on a size takes ``domain`` (common/parameters.py), SPEC 1's
+Every function whose rule depends on a size takes ``domain`` (common/parameters.py), method §1's
 by default: R rovers, P POI slots, D = 4 R + P draws per step, a rows x cols grid.
 """
 
@@ -22,7 +22,6 @@ N_ROVERS = 4
 N_POIS = 4
 N_STEPS = 100
 START = (5, 5)
-SPEC = DEFAULT_DOMAIN
 LEFT, RIGHT, UP, DOWN, STAY = 0, 1, 2, 3, 4
 MOVE_DELTAS = {LEFT: (0, -1), RIGHT: (0, 1), UP: (-1, 0), DOWN: (1, 0), STAY: (0, 0)}
 
@@ -37,33 +36,33 @@ def initial_poi_draw(slot: int) -> int:
     return slot
 
 
-def step_draw(step: int, k: int, domain: DomainParameters = SPEC) -> int:
-    """Stream index of draw k (0..D-1; 0..19 in SPEC) of step ``step``."""
+def step_draw(step: int, k: int, domain: DomainParameters = DEFAULT_DOMAIN) -> int:
+    """Stream index of draw k (0..D-1; 0..19 in docs/method.md) of step ``step``."""
     draws_per_step = 4 * domain.rovers + domain.pois
     return domain.pois + step * draws_per_step + k
 
 
-def coin_top_draw(step: int, rover: int, domain: DomainParameters = SPEC) -> int:
+def coin_top_draw(step: int, rover: int, domain: DomainParameters = DEFAULT_DOMAIN) -> int:
     return step_draw(step, 4 * rover + 0, domain)
 
 
-def coin_left_draw(step: int, rover: int, domain: DomainParameters = SPEC) -> int:
+def coin_left_draw(step: int, rover: int, domain: DomainParameters = DEFAULT_DOMAIN) -> int:
     return step_draw(step, 4 * rover + 1, domain)
 
 
-def move_draw(step: int, rover: int, domain: DomainParameters = SPEC) -> int:
+def move_draw(step: int, rover: int, domain: DomainParameters = DEFAULT_DOMAIN) -> int:
     return step_draw(step, 4 * rover + 2, domain)
 
 
-def target_draw(step: int, rover: int, domain: DomainParameters = SPEC) -> int:
+def target_draw(step: int, rover: int, domain: DomainParameters = DEFAULT_DOMAIN) -> int:
     return step_draw(step, 4 * rover + 3, domain)
 
 
-def respawn_draw(step: int, slot: int, domain: DomainParameters = SPEC) -> int:
+def respawn_draw(step: int, slot: int, domain: DomainParameters = DEFAULT_DOMAIN) -> int:
     return step_draw(step, 4 * domain.rovers + slot, domain)
 
 
-def cell_from_uniform(u: float, domain: DomainParameters = SPEC) -> Cell:
+def cell_from_uniform(u: float, domain: DomainParameters = DEFAULT_DOMAIN) -> Cell:
     cell = int(u * (domain.grid_rows * domain.grid_cols))
     return (cell // domain.grid_cols, cell % domain.grid_cols)
 
@@ -103,7 +102,7 @@ def quadrant(my: Cell, target: Cell, u_top: float, u_left: float) -> int:
     return int(is_top) + 2 * int(is_left)
 
 
-def valid_moves(cell: Cell, domain: DomainParameters = SPEC) -> list[int]:
+def valid_moves(cell: Cell, domain: DomainParameters = DEFAULT_DOMAIN) -> list[int]:
     moves = []
     for move in [LEFT, RIGHT, UP, DOWN, STAY]:
         row = cell[0] + MOVE_DELTAS[move][0]
@@ -138,7 +137,7 @@ def sample_categorical(probabilities: list[float], allowed: list[int], u: float)
 
 
 def initial_published_previous(i: int, rovers: int = N_ROVERS) -> list[int]:
-    """P = [0, 1, .., R - 2] with i replaced by R - 1 ([0, 1, 2] and 3 in SPEC)."""
+    """P = [0, 1, .., R - 2] with i replaced by R - 1 ([0, 1, 2] and 3 in docs/method.md)."""
     previous = list(range(rovers - 1))
     for slot in range(rovers - 1):
         if previous[slot] == i:
@@ -147,11 +146,12 @@ def initial_published_previous(i: int, rovers: int = N_ROVERS) -> list[int]:
 
 
 def published_ranking(i: int, positions: list[Cell], previous: list[int]) -> list[int]:
-    """SPEC 1.3 ``published`` steps 2 to 4; returns the new L (which is also the next P).
+    """method §1.3 ``published`` steps 2 to 4; returns the new L (which is also the next P).
 
-    With K = R - 1 others (K = 3 in SPEC): x is compared with D[K - 2] first; if d <= D[K - 2]
+    With K = R - 1 others (K = 3 in method §1.2): x is compared with D[K - 2] first; if
+    d <= D[K - 2]
     it takes slot K - 2 (the old entry moves to slot K - 1, the old slot K - 1 is dropped),
-    then the same with the slot above, while d <= D of it. With K = 3 that is SPEC's "if
+    then the same with the slot above, while d <= D of it. With K = 3 that is docs/method.md's "if
     d <= D[1] ... then if also d <= D[0]". The rovers are the positions' count.
     """
     rovers = len(positions)
@@ -195,9 +195,9 @@ def nearest_poi(my: Cell, pois: list[Cell], previous_slot: int | None) -> int:
 
 def resolve_captures(
     rovers: list[Cell], pois: list[Cell], seed: int, step: int,
-    domain: DomainParameters = SPEC,
+    domain: DomainParameters = DEFAULT_DOMAIN,
 ) -> tuple[int, list[Cell]]:
-    """SPEC 1.4 step 3 (2 = domain.coupling rovers capture). Returns (r_t, the POIs after
+    """method §1.4 step 3 (2 = domain.coupling rovers capture). Returns (r_t, the POIs after
     respawns)."""
     pois = list(pois)
     reward = 0
@@ -218,7 +218,7 @@ def rollout_episode(
     target_tables: list[list[list[float]]],
     seed: int,
     sensing: str,
-    domain: DomainParameters = SPEC,
+    domain: DomainParameters = DEFAULT_DOMAIN,
 ) -> tuple[list[list[int]], list[list[int]], list[list[int]], list[int]]:
     """One episode. move_tables[i][o] is rover i's 5 move probabilities for observation o;
     target_tables[i][o] its 4 (R) target-type probabilities. Returns obs[i][t], moves[i][t],
@@ -297,7 +297,7 @@ def rollout_reference(
     target_members: np.ndarray,
     seeds: np.ndarray,
     sensing: str,
-    domain: DomainParameters = SPEC,
+    domain: DomainParameters = DEFAULT_DOMAIN,
 ) -> Trajectories:
     """Same arguments as bfc.common.domain.rollout, but sensing by name; numpy only at the edges."""
     n_episodes = len(seeds)

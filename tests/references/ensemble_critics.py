@@ -1,12 +1,12 @@
-"""Slow reference of the six ensemble critics: SPEC 3, 4.1, 4.3, 4.4 and 4.6 transcribed.
+"""Slow reference of the six ensemble critics: method §3, 4.1, 4.3, 4.4 and 4.6 transcribed.
 
 Plain Python: dicts keyed by table key, one object per critic (8 per run, each with its own
-tables, including its own U or V ensemble), loops in the order the SPEC states them, and no
-numba, numpy or laziness. It is the arbiter of coordinator/critics/ensemble*.py.
+tables, including its own U or V ensemble), loops in the order docs/method.md §4.3 states
+them, and no numba, numpy or laziness. It is the arbiter of coordinator/critics/ensemble*.py.
 
 Eager instead of lazy decay
 ---------------------------
-SPEC 4.3 step 1 decays W of key x to W' = 1 / (1/W + q (g - g_last)) and records the factor
+method §4.3 step 1 decays W of key x to W' = 1 / (1/W + q (g - g_last)) and records the factor
 W'/W in M; step 2 applies to a sub-entry, when it is next touched, every factor recorded since
 it was last touched: exp(M - mu_j) is the product of those factors, since M - mu_j is the sum
 of their logs. Here, instead, step 1 multiplies every w_j of x by W'/W at once, so every stored
@@ -38,13 +38,13 @@ import numpy as np
 from bfc.common.parameters import DEFAULT_PARAMETERS, Parameters
 from bfc.common.trajectories import Trajectories
 
-Q = 0.001  # process noise per generation (SPEC 4)
+Q = 0.001  # process noise per generation (method §4)
 STEPS = 100
 ROVERS = 4
 N_MOVES = 5
 N_TARGET_TYPES = 4
 
-#: variant -> (kind, lambda schedule); kind in sarsa, stepwise, bidi, advantage (SPEC 4.4).
+#: variant -> (kind, lambda schedule); kind in sarsa, stepwise, bidi, advantage (method §4.4).
 VARIANTS = {
     "bidi_ens_td_lambda": ("bidi", "td_lambda"),
     "bidi_ens_td0": ("bidi", "td0"),
@@ -56,7 +56,7 @@ VARIANTS = {
 
 
 def trace_factor(schedule: str | None, generation: int, constant: float = 10000.0) -> float:
-    """lambda_g of SPEC 4.6."""
+    """lambda_g of method §4.6."""
     if schedule is None:
         return float("nan")
     if schedule == "td1":
@@ -87,14 +87,14 @@ def reverse_returns(rewards: list[float], previous_values: list[float], lam: flo
 
 @dataclass
 class EagerEnsemble:
-    """One critic's EEFCLT ensemble (SPEC 4.3) with eager decay. Absent entries are 0."""
+    """One critic's EEFCLT ensemble (method §4.3) with eager decay. Absent entries are 0."""
 
     value: dict[int, float] = field(default_factory=dict)
     weight: dict[int, float] = field(default_factory=dict)
     last_generation: dict[int, int] = field(default_factory=dict)
     sub_value: dict[int, dict[int, float]] = field(default_factory=dict)
     sub_weight: dict[int, dict[int, float]] = field(default_factory=dict)
-    noise: float = Q  #: q of this ensemble (SPEC 4.3)
+    noise: float = Q  #: q of this ensemble (method §4.3)
     steps: int = STEPS  #: sub-critics per key
 
     def V(self, key: int) -> float:
@@ -109,7 +109,7 @@ class EagerEnsemble:
     def update(
         self, key: int, j: int, z: float, omega: float, replace: bool, generation: int
     ) -> None:
-        """Update sub-critic j of key with target z and weight omega (SPEC 4.3 steps 1-4)."""
+        """Update sub-critic j of key with target z and weight omega (method §4.3 steps 1-4)."""
         V = self.value.get(key, 0.0)
         W = self.weight.get(key, 0.0)
         g_last = self.last_generation.get(key, 0)
@@ -170,7 +170,7 @@ class ReferencePolicyCritic:
         self.n_actions = n_actions
         critic = parameters.critic
         self.steps = steps = parameters.domain.steps
-        #: the weight omega of a Q, U or V update: 1 / measurement variance (1 in SPEC 4.3)
+        #: the weight omega of a Q, U or V update: 1 / measurement variance (1 in method §4.3)
         self.omega = 1.0 / critic.measurement_variance
         self.q = EagerEnsemble(noise=critic.process_noise, steps=steps)
         self.obs = EagerEnsemble(noise=critic.process_noise, steps=steps)
@@ -206,7 +206,7 @@ class ReferencePolicyCritic:
             for t in range(STEPS):
                 self.q.update(x[t], t, score, omega, False, g)
             return
-        # SPEC 4.1: every target from the tables as they are before this trajectory.
+        # method §4.1: every target from the tables as they are before this trajectory.
         q_next = [self.q.v(x[t + 1], t + 1) for t in range(STEPS - 1)] + [0.0]
         q_targets = forward_returns(rewards, q_next, lam)
         if self.kind == "sarsa":
@@ -238,7 +238,7 @@ class ReferencePolicyCritic:
 
 
 class ReferenceEnsembleCritic:
-    """The 8 critics of one run of ``variant`` (SPEC 3's per-team order)."""
+    """The 8 critics of one run of ``variant`` (method §3's per-team order)."""
 
     def __init__(self, variant: str, parameters: Parameters = DEFAULT_PARAMETERS) -> None:
         self.kind, self.schedule = VARIANTS[variant]

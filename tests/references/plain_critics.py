@@ -1,4 +1,4 @@
-"""Slow reference of the non-ensemble critics, transcribed from SPEC 3, 4.1, 4.2, 4.5 and 4.6.
+"""Slow reference of the non-ensemble critics, transcribed from method §3, 4.1, 4.2, 4.5 and 4.6.
 
 Plain Python: dicts keyed by (obs, action) or obs, float arithmetic, no numba and no laziness.
 Process noise is applied eagerly: when a generation starts, every finite variance of every key
@@ -16,19 +16,19 @@ import numpy as np
 from bfc.common.parameters import DEFAULT_PARAMETERS, Parameters
 from bfc.common.trajectories import Trajectories
 
-Q_NOISE = 0.001  # SPEC 4: process noise per generation
+Q_NOISE = 0.001  # method §4: process noise per generation
 N_OBS = 80
 N_ROVERS = 4
 N_ACTIONS = {"move": 5, "target": 4}
 
 
 def spec_lambda(generation: int, constant: float = 10000.0) -> float:
-    """SPEC 4.6 TD(lambda): lambda_0 = 1, lambda_g = 10000 / (10000 + g) (c / (c + g))."""
+    """method §4.6 TD(lambda): lambda_0 = 1, lambda_g = 10000 / (10000 + g) (c / (c + g))."""
     return 1.0 if generation == 0 else constant / (constant + generation)
 
 
 def forward_returns(rewards: list[float], next_values: list[float], lam: float) -> list[float]:
-    """SPEC 4.1: z_{T-1} = r_{T-1}; z_t = r_t + (1 - lam) v_{t+1} + lam z_{t+1}.
+    """method §4.1: z_{T-1} = r_{T-1}; z_t = r_t + (1 - lam) v_{t+1} + lam z_{t+1}.
 
     next_values[t] is v_{t+1}.
     """
@@ -41,7 +41,7 @@ def forward_returns(rewards: list[float], next_values: list[float], lam: float) 
 
 
 def reverse_returns(rewards: list[float], previous_values: list[float], lam: float) -> list[float]:
-    """SPEC 4.1: z_0 = 0; z_t = r_{t-1} + (1 - lam) u_{t-1} + lam z_{t-1}.
+    """method §4.1: z_0 = 0; z_t = r_{t-1} + (1 - lam) u_{t-1} + lam z_{t-1}.
 
     previous_values[t] is u_{t-1}.
     """
@@ -53,12 +53,12 @@ def reverse_returns(rewards: list[float], previous_values: list[float], lam: flo
 
 
 class DictTable:
-    """One critic's table: value and variance per key (SPEC 4.2 / 4.5)."""
+    """One critic's table: value and variance per key (method §4.2 / 4.5)."""
 
     def __init__(self, keys: list, initial_variance: float, measurement: float = 1.0) -> None:
         self.value = {key: 0.0 for key in keys}
         self.variance = {key: initial_variance for key in keys}
-        self.measurement = measurement  # variance of one measurement (1 in SPEC)
+        self.measurement = measurement  # variance of one measurement (1 in docs/method.md)
 
     def decay(self, amount: float) -> None:
         """Eager process noise: every finite variance grows by ``amount``."""
@@ -67,7 +67,7 @@ class DictTable:
                 self.variance[key] = p + amount
 
     def gains(self, keys: list) -> dict:
-        """SPEC 4.2: per key, one measurement (variance 1, or r) per occurrence, in step order;
+        """method §4.2: per key, one measurement (variance 1, or r) per occurrence, in step order;
         every occurrence uses the gain of the key's last occurrence. Returns {key: (k*, m)}."""
         result = {}
         r = self.measurement
@@ -102,7 +102,7 @@ class ReferencePlainCritic:
         self.rovers = domain.rovers
         self.measurement = critic.measurement_variance
         initial_variance = 1.0 if variant == "trajwise_kalman" else math.inf
-        # SPEC 4.5 uses q / 100 per generation (100 = steps); the others q.
+        # method §4.5 uses q / 100 per generation (100 = steps); the others q.
         q = critic.process_noise
         self.noise = q / domain.steps if variant.startswith("trajwise") else q
         self.actions = {"move": 5, "target": domain.target_types}
@@ -143,7 +143,7 @@ class ReferencePlainCritic:
                 table.value[key] += error * h[key] * p / s
                 table.variance[key] = p * (1 - h[key] ** 2 * p / s)
         else:
-            # Targets first, from the values before this trajectory (SPEC 4.1).
+            # Targets first, from the values before this trajectory (method §4.1).
             next_values = [table.value[pairs[t + 1]] for t in range(steps - 1)] + [0.0]
             z = forward_returns(rewards, next_values, lam)
             gains = table.gains(pairs)
@@ -159,7 +159,7 @@ class ReferencePlainCritic:
                     u_table.value[o] += gains[o][0] * (z[t] - u_table.value[o])
 
     def _train_trajwise(self, table: DictTable, pairs: list, score: float) -> None:
-        """SPEC 4.5 ``trajwise``, line by line (the noise step was done eagerly)."""
+        """method §4.5 ``trajwise``, line by line (the noise step was done eagerly)."""
         steps = len(pairs)
         error = score - sum(table.value[pair] for pair in pairs) / steps  # F before the update
         h = {key: pairs.count(key) / steps for key in dict.fromkeys(pairs)}  # distinct keys
@@ -188,7 +188,7 @@ class ReferencePlainCritic:
     def train_and_score(
         self, trajectories: Trajectories, generation: int
     ) -> tuple[np.ndarray, np.ndarray]:
-        """SPEC 3: teams in order; each team's F right after its own update."""
+        """method §3: teams in order; each team's F right after its own update."""
         for table in [*self.q.values(), *self.u.values()]:
             table.decay(self.noise * (generation - self.clock))
         self.clock = generation

@@ -1,4 +1,4 @@
-"""The CEM (SPEC 2): the Dirichlet sampler, the smoothed Dirichlet fit and the update, against
+"""The CEM (method §2): the Dirichlet sampler, the smoothed Dirichlet fit and the update, against
 tests/references/cem.py, scipy and hand-made cases."""
 
 from __future__ import annotations

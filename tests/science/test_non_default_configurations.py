@@ -111,8 +111,8 @@ def test_rollout_refuses_shapes_of_another_domain() -> None:
 
 @pytest.mark.parametrize("others", [1, 2, 3, 4, 6])
 def test_general_rankings_equal_reference(others: int) -> None:
-    """The general ranking functions, including on SPEC's 3 others where the kernel uses the
-    branch-free forms (so both forms meet the same reference)."""
+    """The general ranking functions, including on the method's 3 others where the kernel uses
+    the branch-free forms (so both forms meet the same reference)."""
     rng = np.random.default_rng(others)
     rovers = others + 1
     scratch = np.empty((2, others), np.int64)

@@ -1,4 +1,5 @@
-"""common/parameters.py: SPEC's defaults, validate()'s messages, and RunConfig's parameters."""
+"""common/parameters.py: the defaults of docs/method.md §7, validate()'s messages, and RunConfig's
+parameters."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The rover domain (SPEC 1): hand-built cases for every rule, the fast kernel against the slow
+"""The rover domain (method §1): hand-built cases for every rule, the fast kernel against the slow
 reference in tests/references/domain.py bit for bit, and whole-domain sanity checks."""
 
 from __future__ import annotations
@@ -495,7 +495,7 @@ def test_fast_sampling_equals_reference(probabilities: list[float], cell: Cell, 
 
 
 def test_published_lists_hold_duplicates_about_98_percent(monkeypatch: pytest.MonkeyPatch) -> None:
-    """SPEC 1.3 says so of random play; a check that the transcription is the one that ran."""
+    """method §1.3 says so of random play; a check that the transcription is the one that ran."""
     duplicates = []
     original = reference.published_ranking
 
@@ -630,8 +630,9 @@ def test_coin_decides_the_quadrant_of_a_target_on_my_cell() -> None:
 def test_random_team_scores_about_0_3() -> None:
     """A back-of-envelope value: with the rovers spread about uniformly, a given cell holds >= 2
     of 4 rovers with probability about C(4, 2) / 100**2 = 6e-4, so 4 POIs x 100 steps give about
-    0.24, plus a little from the start where all four rovers stand together; the SPEC says about
-    0.3. G has an SD of about 0.55, so the mean of 2000 episodes has an SE of about 0.012 and the
+    0.24, plus a little from the start where all four rovers stand together; docs/method.md says
+    about 0.3. G has an SD of about 0.55, so the mean of 2000 episodes has an SE of about 0.012
+    and the
     band [0.2, 0.4] is +-8 SE around 0.3: it only fails on a broken domain."""
     moves, targets = uniform_tables()
     members = np.zeros((2000, 4), dtype=np.int64)

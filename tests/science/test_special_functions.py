@@ -1,4 +1,4 @@
-"""coordinator/special.py against scipy.special (SPEC 2 needs psi, psi' and psi^-1)."""
+"""coordinator/special.py against scipy.special (method §2 needs psi, psi' and psi^-1)."""
 
 from __future__ import annotations
 

@@ -39,7 +39,7 @@ def report(**fields) -> rp.RunReport:
 
 
 def test_the_score_bound_is_every_poi_captured_at_every_step() -> None:
-    assert score_bound(CONFIG) == 100 * 4  # SPEC's domain: 100 steps, 4 POIs
+    assert score_bound(CONFIG) == 100 * 4  # docs/method.md's domain: 100 steps, 4 POIs
 
 
 def test_contiguous_rows_in_range_are_accepted_and_move_the_lease_on() -> None:

@@ -184,7 +184,7 @@ def test_a_critic_table_that_is_not_finite_is_refused(variant: str, name: str,
 
 
 def test_plain_variances_may_be_infinite_where_they_start_so() -> None:
-    # A key never visited keeps its initial +inf (SPEC 4.2): legitimate at any step.
+    # A key never visited keeps its initial +inf (method §4.2): legitimate at any step.
     honest = body(PLAIN, END)
     variance = array_of(honest, "critic", "move_variance")
     assert np.isposinf(variance).any()
