@@ -107,28 +107,25 @@ def same_value(documented: Any, default: Any) -> bool:
     return type(documented) is type(default) and documented == default
 
 
-def test_parameter_table_is_the_code_defaults() -> None:
-    text = DOCUMENT.read_text()
-    documented = document_rows(PARAMETER_ROW, section_lines(text, "7-1-science-parameters"))
-    defaults = code_parameters()
+def assert_same_table(documented: dict, defaults: dict, whose: str) -> None:
     assert list(documented) == list(defaults), (
-        f"the table's keys are not the code's, in order: missing {set(defaults) - set(documented)}"
-        f", extra {set(documented) - set(defaults)}")
+        f"the table's keys are not the {whose}, in order: missing "
+        f"{set(defaults) - set(documented)}, extra {set(documented) - set(defaults)}")
     wrong = {key: (documented[key], value) for key, value in defaults.items()
              if not same_value(documented[key], value)}
     assert not wrong, f"documented defaults differ from the code's (documented, code): {wrong}"
+
+
+def test_parameter_table_is_the_code_defaults() -> None:
+    text = DOCUMENT.read_text()
+    assert_same_table(document_rows(PARAMETER_ROW, section_lines(text, "7-1-science-parameters")),
+                      code_parameters(), "code's")
 
 
 def test_run_level_table_is_the_experiment_file_defaults() -> None:
     text = DOCUMENT.read_text()
-    documented = document_rows(SETTING_ROW, section_lines(text, "7-2-run-level-settings"))
-    defaults = code_settings()
-    assert list(documented) == list(defaults), (
-        f"the table's keys are not the file's, in order: missing {set(defaults) - set(documented)}"
-        f", extra {set(documented) - set(defaults)}")
-    wrong = {key: (documented[key], value) for key, value in defaults.items()
-             if not same_value(documented[key], value)}
-    assert not wrong, f"documented defaults differ from the code's (documented, code): {wrong}"
+    assert_same_table(document_rows(SETTING_ROW, section_lines(text, "7-2-run-level-settings")),
+                      code_settings(), "file's")
 
 
 def anchors(text: str) -> dict[str, int]:
