@@ -9,10 +9,11 @@ second run) serves a run to a real ``bfc-worker`` over Zenoh on a free loopback 
 process send (work requests, results, run lease requests, run reports), and a status reply;
 then the spy leaves and :func:`fuzz` sends mutations of them (mutations.py) as Zenoh ``get``
 queries to the work, result and status keys, the run lease and report keys, and the joined
-process's own work and result keys, a few at once. Mutants that the project's own decoders
-accept on their key are not sent: a well-formed work request, lease request or report under a
-real id is batch or lease theft, not a malformed message, and the lease tokens are the answer
-to that.
+process's own work and result keys, and the run join key, a few at once. Mutants that the
+project's own decoders accept on their key are not sent: a well-formed work request, join,
+lease request or report under a real id (and, for a member, with its secret) is batch or lease
+theft, not a malformed message, and the lease tokens and members' secrets are the answer to
+that. (tests/support/member_fuzzing.py sends those: well-formed messages of members, lying.)
 
 Figures (:class:`Figures`): messages sent and their rate, replies by kind, the database's
 ``events`` rows and bytes, the coordinator's log, and its RSS (``/proc/PID/status``) before
@@ -38,6 +39,7 @@ from pathlib import Path
 import zenoh
 
 from bfc.common import protocol, transport
+from bfc.common import run_protocol as rp
 from tests.support.mutations import Mutator, accepted_on, roles
 from tests.support.processes import wait_for
 
@@ -67,16 +69,18 @@ def status_kb(pid: int, field_name: str) -> int:
 
 def coordinator(db: Path, port: int, generations: int | None, *extra: str,
                 log: Path | None = None, run: tuple[str, ...] = RUN,
-                own_group: bool = False) -> subprocess.Popen:
+                own_group: bool = False, env: dict[str, str] | None = None
+                ) -> subprocess.Popen:
     """``bfc-coordinator start`` of ``run`` (``--generations`` unless None); ``own_group``:
-    in a process group of its own (with its joined processes), for a Ctrl-C to all of it."""
+    in a process group of its own (with its joined processes), for a Ctrl-C to all of it;
+    ``env``: more environment variables (options.py's settings)."""
     command = [sys.executable, "-m", "bfc.coordinator.cli", "start", "--db", str(db),
                "--listen", f"tcp/127.0.0.1:{port}", "--quiet",
                *(() if generations is None else ("--generations", str(generations))),
                *run, *extra]
     return subprocess.Popen(command, stdout=open(log, "wb") if log else subprocess.DEVNULL,
                             stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                            env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
                             start_new_session=own_group)
 
 
@@ -281,6 +285,8 @@ class Target:
         more = more or (lambda spy: spy.count("run_report") >= 3)
         wait_for(lambda: more(spy), capture_more_seconds)
         self.captured = spy.close()
+        if "run_join" not in self.captured:  # the joined process asked before the spy was up
+            self.captured["run_join"] = [rp.encode_join(self.experiment, "fuzz-host-1")]
         for reply in self.session.get(protocol.key_status(self.experiment), timeout=5):
             if reply.ok is not None:
                 self.captured["status"] = [reply.ok.payload.to_bytes()]

@@ -14,6 +14,9 @@ So it follows the protocol as it changes (a field added to a message is mutated 
 
 :func:`accepted_on` is the filter: a mutant that the project's own decoders accept on the key
 it is sent to is a well-formed message, not a malformed one, and is left out (see fuzzing.py).
+For a run lease request or report that means also a captured member's id with that member's
+secret (:func:`member_of`): under any other pair the first coordinator refuses it, so it is
+sent. (tests/support/member_mutations.py sends the well-formed ones too.)
 :func:`legitimate_sizes` measures the largest legitimate messages, which the transport's caps
 rest on.
 """
@@ -35,11 +38,12 @@ from bfc.common.transport import MAX_REQUEST_BYTES, MAX_RESULT_BYTES
 ACCEPTS: dict[str, set[str] | None] = {
     "work": {"work_request"}, "member work": {"work_request"},
     "result": {"result", "failure"}, "member result": {"result", "failure"},
-    "run lease": {"run_lease_request"}, "run report": {"run_report"}, "status": None,
+    "run join": {"run_join"}, "run lease": {"run_lease_request"}, "run report": {"run_report"},
+    "status": None,
 }
 #: the type most often mutated for each key (the rest of the time, any captured type)
 NATURAL = {"work": "work_request", "member work": "work_request", "result": "result",
-           "member result": "result", "run lease": "run_lease_request",
+           "member result": "result", "run join": "run_join", "run lease": "run_lease_request",
            "run report": "run_report", "status": "status"}
 CAPS = {"work": MAX_REQUEST_BYTES, "member work": MAX_REQUEST_BYTES, "status": MAX_REQUEST_BYTES,
         "run lease": MAX_REQUEST_BYTES, "result": MAX_RESULT_BYTES,
@@ -51,8 +55,8 @@ def roles(experiment: str, member: str) -> dict[str, str]:
     """Every key the first coordinator and its joined process serve, by role."""
     return {
         "work": protocol.key_work(experiment), "result": protocol.key_result(experiment),
-        "status": protocol.key_status(experiment), "run lease": rp.key_run_lease(experiment),
-        "run report": rp.key_run_report(experiment),
+        "status": protocol.key_status(experiment), "run join": rp.key_run_join(experiment),
+        "run lease": rp.key_run_lease(experiment), "run report": rp.key_run_report(experiment),
         "member work": protocol.key_work(experiment, member),
         "member result": protocol.key_result(experiment, member),
         "wildcard": f"bfc/{experiment}/**",  # reaches every queryable of the experiment
@@ -97,6 +101,9 @@ class Mutator:
         self.experiment = experiment
         self.rng = random.Random(seed)
         self.episodes = self._episodes()
+        #: member id -> secret of every member whose requests were captured: a request under
+        #: one of these pairs passes the first coordinator's secret check
+        self.credentials = credentials_of(self.captured)
         self.count = 0
         self._byte_mutations = [self.flip, self.truncate, self.append, self.garbage,
                                 self.empty, self.promise, self.raw_nesting]
@@ -241,6 +248,33 @@ class Mutator:
         return msgpack.packb(_replace(body, path, b"\x00" * filler), use_bin_type=True)
 
 
+def credentials_of(captured: dict[str, list[bytes]]) -> dict[str, str]:
+    """member id -> secret, from the captured run lease requests and run reports."""
+    found = {}
+    for kind in ("run_lease_request", "run_report"):
+        for payload in captured.get(kind, ()):
+            body = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+            if isinstance(body.get("member_id"), str) and isinstance(body.get("secret"), str):
+                found[body["member_id"]] = body["secret"]
+    return found
+
+
+def member_of(body: dict, credentials: dict[str, str]) -> str:
+    """The member id of a lease request or report if the first coordinator would take it as
+    that member's (a well-formed id and secret, and the secret is the member's); else
+    ProtocolError, as owner.py says."""
+    member_id = protocol.decode_worker_id({"worker_id": body.get("member_id")})
+    if credentials.get(member_id) != rp.decode_secret(body):
+        raise ProtocolError(f"{member_id[:64]!r} is not a member, or its secret is wrong")
+    return member_id
+
+
+def valid_count(body: dict) -> bool:
+    """Whether owner.py takes the lease request's count (it takes True and False too)."""
+    count = body.get("count")
+    return isinstance(count, int) and 0 <= count <= rp.MAX_RUNS_PER_MESSAGE
+
+
 def _at(node: Any, path: tuple) -> Any:
     for step in path:
         node = node[step]
@@ -260,9 +294,14 @@ def accepted_on(role: str, payload: bytes, mutator: Mutator) -> bool:
         match body["type"]:
             case "work_request":
                 protocol.decode_work_request(body)
+            case "run_join":
+                rp.decode_join(body)
             case "run_lease_request":
-                protocol.decode_worker_id({"worker_id": body.get("member_id")})
+                member_of(body, mutator.credentials)
+                if not valid_count(body):
+                    return False
             case "run_report":
+                member_of(body, mutator.credentials)
                 rp.decode_report(body)
             case "result":
                 protocol.decode_result(body, mutator.episodes)
@@ -322,6 +361,7 @@ def legitimate_sizes(generations: int = 20) -> dict[str, int]:
         np.zeros((4, members, 80, 4), np.float32), np.zeros((episodes, 4), np.int64),
         np.zeros((episodes, 4), np.int64), np.zeros(episodes, np.uint64)), lease))
     sizes["work request"] = len(protocol.encode_work_request(experiment, worker, "k" * 16))
-    sizes["run lease request"] = len(protocol.pack(experiment, "run_lease_request",
-                                                   member_id=worker, count=4096))
+    sizes["run lease request"] = len(rp.encode_lease_request(experiment, worker, "f" * 32,
+                                                             rp.MAX_RUNS_PER_MESSAGE))
+    sizes["run join"] = len(rp.encode_join(experiment, "h" * 64))
     return sizes
