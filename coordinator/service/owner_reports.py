@@ -100,7 +100,22 @@ class LeasedRuns:
         member.unverified.setdefault(run_id, step)
 
     def forget(self, run_id: int) -> None:
-        self.held.pop(run_id, None)
+        """The member lost the run (it left, or its lease stalled)."""
+        held = self.held.pop(run_id, None)
+        if held is not None:
+            self._drop_unchecked(run_id, held)
+
+    def _drop_unchecked(self, run_id: int, held: HeldRun) -> None:
+        """A lease ends before its run completed: the rows it wrote past the run's latest
+        checkpoint are in no closed span, so never verified, and whoever computes the run
+        next starts from that checkpoint. They are deleted and computed again, not kept (a
+        redone row that differs keeps the stored one, store/redone_rows.py)."""
+        _, blob = self.store.run_config_and_checkpoint(run_id)
+        step = step_of(blob)
+        generation = min(max(0, step - 1), held.view.config.generations)
+        if held.view.next_generation > generation:
+            self.store.rewind(run_id, generation, None if blob is None else (step, blob))
+            self.source.note(run_id, generation)
 
     # -- a report of a run the member holds ---------------------------------------------------
 
@@ -189,6 +204,8 @@ class LeasedRuns:
     def _close_lease(self, member: Member, held: HeldRun, report: rp.RunReport) -> None:
         run_id = report.run_id
         self.held.pop(run_id, None)
+        if report.status != "completed":
+            self._drop_unchecked(run_id, held)
         if report.status == "completed":
             self.leases.finish(run_id)
         elif report.status == "released":

@@ -3,8 +3,10 @@ and ResultsStore on a temporary file, no Zenoh): the cases tests/support/member_
 found, each as small as it gets.
 
 - a checkpoint of the right format and config with a field missing or of the wrong type is
-  refused (the member is quarantined), it does not stop the first coordinator (fixed on main
-  by checkpoint_checks.py while the fuzz found it: an exit 1 at 06715e5).
+  refused (the member is quarantined), it does not stop the first coordinator;
+- rows a member wrote after the run's last checkpoint were never verified (a span ends at a
+  checkpoint): when its lease ends before the run completes (it stalls, the member leaves,
+  or hands the run back or says it failed) they are deleted and computed again, not kept.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import zenoh
 
 from bfc.common import protocol
 from bfc.common import run_protocol as rp
+from bfc.common.domain import rollout
 from bfc.common.errors import RunStateError
 from bfc.coordinator.records import RunConfig
 from bfc.coordinator.run import Run
@@ -86,6 +89,23 @@ class Member:
                                   zenoh.SampleKind.DELETE)
 
 
+def checkpoint_at(run_id: int, step: int) -> bytes:
+    """A real checkpoint of the run at ``step`` (computed here)."""
+    run = Run(run_id, CONFIG)
+    while run.step < step:
+        batch = run.next_batch()
+        run.apply(rollout(batch.move_populations, batch.target_populations,
+                          batch.move_members, batch.target_members, batch.seeds,
+                          batch.sensing))
+    return checkpoint.dump(run)
+
+
+def plausible_rows(start: int, count: int) -> list[list]:
+    """Rows every check lets through, of values no run computed."""
+    return [[generation, 3.0, None, 0.5, 1.5, 1.0, 3.0, None, None, 0.01]
+            for generation in range(start, start + count)]
+
+
 @pytest.fixture
 def owner(tmp_path: Path) -> Owner:
     store = ResultsStore(open_database(tmp_path / "results.db"), EXPERIMENT)
@@ -94,6 +114,11 @@ def owner(tmp_path: Path) -> Owner:
     store.flush()
     # no span is checked: what is undone here is undone without a verdict
     return Owner(EXPERIMENT, OwnerSource(store, run_ids), store, SpanPolicy(0, 0.0))
+
+
+def stored_rows(owner: Owner) -> int:
+    owner.store.flush()
+    return owner.store.db["generations"].count
 
 
 def test_every_damaged_field_of_a_checkpoint_is_refused_as_such() -> None:
@@ -126,3 +151,38 @@ def test_a_checkpoint_with_a_table_missing_quarantines_its_member(owner: Owner) 
         0, msgpack.packb(body, use_bin_type=True)]))
     assert "checkpoint" in answer["quarantined"]
     assert owner.leases.state_of(leased.run_id) == "waiting"
+
+
+@pytest.mark.parametrize("end", ["stalls", "leaves", "released", "failed"])
+def test_rows_past_the_last_checkpoint_go_when_a_lease_ends_early(owner: Owner,
+                                                                  end: str) -> None:
+    liar = Member(owner)
+    leased = liar.lease()
+    rows = plausible_rows(0, 5)
+    report = rp.RunReport(leased.run_id, leased.lease, rows=rows, generations_done=5)
+    answer = liar.report(report)
+    assert answer["refused"] == [] and "quarantined" not in answer  # nothing to tell
+    assert stored_rows(owner) == 5
+    if end == "stalls":
+        owner.lease_seconds = -1.0
+        owner.tick()
+    elif end == "leaves":
+        liar.leave()
+    else:
+        liar.report(rp.RunReport(leased.run_id, leased.lease, status=end,
+                                 generations_done=5))
+    assert stored_rows(owner) == 0  # computed again from the start, not kept
+    assert owner.source.done[leased.run_id] == 0
+
+
+def test_rows_before_a_checkpoint_stay_when_the_lease_ends(owner: Owner) -> None:
+    """A span closed at a checkpoint is the span policy's to check; only what follows the
+    checkpoint goes."""
+    liar = Member(owner)
+    leased = liar.lease()
+    answer = liar.report(rp.RunReport(  # a checkpoint of step 4: rows 0..2 before it
+        leased.run_id, leased.lease, rows=plausible_rows(0, 5), generations_done=5,
+        checkpoint=[4, checkpoint_at(leased.run_id, 4)]))
+    assert "quarantined" not in answer
+    liar.leave()
+    assert stored_rows(owner) == 3
