@@ -14,7 +14,9 @@ thread like the run queue:
   A token of an id that was never given (or of a member already gone) changes nothing.
 - **Quarantine.** A member whose report breaks a rule (report_checks.py) or whose work does
   not verify (span_checks.py) is refused from then on, for the life of this process.
-- **Events.** What a member may add to the events table is bounded per minute.
+- **Events.** What a member may add to the events table is bounded per minute, and so is
+  what all of them together may add (a join makes a member, so a bound per member alone
+  bounds nothing).
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ JOIN_TIMEOUT = 120.0
 MAX_MEMBERS = 4096
 #: events a member may add to the events table per minute; the rest are counted, not stored
 EVENTS_PER_MINUTE = 120
+#: events all members together may add per minute
+ALL_EVENTS_PER_MINUTE = 600
 
 
 @dataclass
@@ -65,6 +69,19 @@ class Members:
         #: that joined an earlier first coordinator, which joins again (bounded)
         self._tokens_before_join: set[str] = set()
         self._clock = clock
+        self._minute = -1
+        self._events_this_minute = 0
+
+    def may_add_event(self, member: Member, now: float) -> bool:
+        """Whether ``member`` may add one more event now: under its own bound per minute and
+        under all members' together."""
+        minute = int(now // 60)
+        if minute != self._minute:
+            self._minute, self._events_this_minute = minute, 0
+        if self._events_this_minute >= ALL_EVENTS_PER_MINUTE or not member.may_add_event(now):
+            return False
+        self._events_this_minute += 1
+        return True
 
     def join(self, label: str) -> Member:
         """A new member (rp.decode_join checked ``label``), named ``label`` itself if no one

@@ -237,14 +237,15 @@ class Owner:
         query.drop()
 
     def _add_events(self, member: Member, events: list[list]) -> None:
-        """A member's own events: about no run or one it holds, at most EVENTS_PER_MINUTE;
-        the rest are counted as refused messages are, not stored one by one."""
+        """A member's own events: about no run or one it holds, at most EVENTS_PER_MINUTE
+        (and ALL_EVENTS_PER_MINUTE of all members); the rest are counted as refused messages
+        are, not stored one by one."""
         now = time.monotonic()
         for kind, detail, worker_id, run_id in events:
             if run_id is not None and not (isinstance(run_id, int) and self.leases.holds_any(
                     member.member_id, run_id)):
                 why = "an event about a run it does not hold"
-            elif not member.may_add_event(now):
+            elif not self.members.may_add_event(member, now):
                 why = "events past the per-minute limit"
             else:
                 worker = str(worker_id) if worker_id is not None else member.member_id

@@ -6,7 +6,8 @@ found, each as small as it gets.
   refused (the member is quarantined), it does not stop the first coordinator;
 - rows a member wrote after the run's last checkpoint were never verified (a span ends at a
   checkpoint): when its lease ends before the run completes (it stalls, the member leaves,
-  or hands the run back or says it failed) they are deleted and computed again, not kept.
+  or hands the run back or says it failed) they are deleted and computed again, not kept;
+- all members together add a bounded number of events per minute (a join makes a member).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from bfc.common.domain import rollout
 from bfc.common.errors import RunStateError
 from bfc.coordinator.records import RunConfig
 from bfc.coordinator.run import Run
+from bfc.coordinator.service.member_trust import ALL_EVENTS_PER_MINUTE, EVENTS_PER_MINUTE
 from bfc.coordinator.service.owner import Owner, OwnerSource
 from bfc.coordinator.service.span_checks import SpanPolicy
 from bfc.coordinator.store import checkpoint
@@ -186,3 +188,15 @@ def test_rows_before_a_checkpoint_stay_when_the_lease_ends(owner: Owner) -> None
     assert "quarantined" not in answer
     liar.leave()
     assert stored_rows(owner) == 3
+
+
+def test_members_together_add_a_bounded_number_of_events(owner: Owner) -> None:
+    """Each new member may add its own share; all of them together, no more than the bound."""
+    events = [["spam", "x" * 500, None, None]] * rp.MAX_EVENTS_PER_REPORT
+    for index in range(4 * ALL_EVENTS_PER_MINUTE // EVENTS_PER_MINUTE):
+        Member(owner, f"spammer-{index}").report(events=events)
+    owner.store.flush()
+    stored = owner.store.db.execute(
+        "select count(*) from events where kind = 'spam'").fetchone()[0]
+    assert stored == ALL_EVENTS_PER_MINUTE or (  # unless the minute turned meanwhile
+        ALL_EVENTS_PER_MINUTE < stored <= 2 * ALL_EVENTS_PER_MINUTE)
