@@ -40,6 +40,8 @@ from bfc.coordinator.store.resume import restore_run
 log = logging.getLogger("bfc.coordinator")
 
 REPLY_TIMEOUT = 10.0  #: seconds a lease or report query waits for the first coordinator
+#: the longest pause between two lease requests (with nothing to lease, the pause doubles)
+LEASE_PAUSE_MAX = 5.0
 
 #: Bad replies and refusals, logged per interval rather than one line each (rejections.py).
 #: Only logged: a joined process's events reach the database in the reports that may be what
@@ -177,7 +179,7 @@ class MemberSource:
             runs.append(run)
         self._finished = finished
         # Nothing to do, or no answer: ask again later, more slowly each time (up to 5 s).
-        self._pause = 0.25 if runs else min(5.0, self._pause * 2)
+        self._pause = 0.25 if runs else min(LEASE_PAUSE_MAX, self._pause * 2)
         self._next_ask = time.monotonic() + (0.0 if runs else self._pause)
         return runs
 

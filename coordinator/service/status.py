@@ -24,6 +24,7 @@ from bfc.coordinator.service.events import (
     StatusAsked,
     WorkAsked,
 )
+from bfc.coordinator.service.member import LEASE_PAUSE_MAX
 from bfc.coordinator.service.options import Progress
 from bfc.coordinator.store.results_store import DatabaseUnwritableError
 
@@ -86,7 +87,9 @@ def answer_until_stopped(loop) -> None:
     stop = protocol.pack(loop.experiment, "stop" if loop.member_id is None else "idle")
     grace = loop.options.stop_grace_seconds
     if loop.owner is not None and loop.owner.members.alive():
-        grace = max(grace, 3.0)  # joined processes ask for runs every 0.25 s or so
+        # a joined process with nothing to do asks for runs every LEASE_PAUSE_MAX s: it must
+        # ask once more in the grace period, to hear that the experiment is finished
+        grace = max(grace, LEASE_PAUSE_MAX + 1.0)
     until = time.monotonic() + grace
     while True:
         loop.dispatch.answer_held(stop)

@@ -7,12 +7,17 @@ found, each as small as it gets.
 - rows a member wrote after the run's last checkpoint were never verified (a span ends at a
   checkpoint): when its lease ends before the run completes (it stalls, the member leaves,
   or hands the run back or says it failed) they are deleted and computed again, not kept;
-- all members together add a bounded number of events per minute (a join makes a member).
+- all members together add a bounded number of events per minute (a join makes a member);
+- once the experiment is finished, the first coordinator says so for longer than an idle
+  joined process waits between two lease requests (one was found still running, asking,
+  a minute after the first coordinator had exited).
 """
 
 from __future__ import annotations
 
+import queue
 from pathlib import Path
+from types import SimpleNamespace
 
 import msgpack
 import pytest
@@ -24,9 +29,12 @@ from bfc.common.domain import rollout
 from bfc.common.errors import RunStateError
 from bfc.coordinator.records import RunConfig
 from bfc.coordinator.run import Run
+from bfc.coordinator.service.member import LEASE_PAUSE_MAX
 from bfc.coordinator.service.member_trust import ALL_EVENTS_PER_MINUTE, EVENTS_PER_MINUTE
+from bfc.coordinator.service.options import ServiceOptions
 from bfc.coordinator.service.owner import Owner, OwnerSource
 from bfc.coordinator.service.span_checks import SpanPolicy
+from bfc.coordinator.service.status import answer_until_stopped
 from bfc.coordinator.store import checkpoint
 from bfc.coordinator.store.results_store import ResultsStore, open_database
 
@@ -200,3 +208,22 @@ def test_members_together_add_a_bounded_number_of_events(owner: Owner) -> None:
         "select count(*) from events where kind = 'spam'").fetchone()[0]
     assert stored == ALL_EVENTS_PER_MINUTE or (  # unless the minute turned meanwhile
         ALL_EVENTS_PER_MINUTE < stored <= 2 * ALL_EVENTS_PER_MINUTE)
+
+
+def test_the_end_is_told_for_longer_than_an_idle_member_waits(owner: Owner) -> None:
+    """A joined process with nothing to lease asks again every LEASE_PAUSE_MAX s; once the
+    experiment is finished, the first coordinator says so for longer than that, or an idle
+    process may never hear it and run on after the first coordinator is gone."""
+    Member(owner)  # alive
+    waited = []
+
+    class Events:
+        def get(self, timeout: float):
+            waited.append(timeout)
+            raise queue.Empty
+
+    loop = SimpleNamespace(experiment=EXPERIMENT, member_id=None, owner=owner,
+                           options=ServiceOptions(), _events=Events(),
+                           dispatch=SimpleNamespace(answer_held=lambda stop: None))
+    answer_until_stopped(loop)
+    assert waited and waited[0] > LEASE_PAUSE_MAX
