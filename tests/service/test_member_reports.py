@@ -3,10 +3,15 @@ and ResultsStore on a temporary file, no Zenoh): the cases tests/support/member_
 found, each as small as it gets.
 
 - a checkpoint of the right format and config with a field missing or of the wrong type is
-  refused (the member is quarantined), it does not stop the first coordinator;
+  refused (the member is quarantined), it does not stop the first coordinator (an exit 1 at
+  06715e5; checkpoint_checks.py refuses it since);
 - rows a member wrote after the run's last checkpoint were never verified (a span ends at a
   checkpoint): when its lease ends before the run completes (it stalls, the member leaves,
   or hands the run back or says it failed) they are deleted and computed again, not kept;
+- a run a quarantine rewound in the store's buffer and leased again before the flush starts
+  from where the rewind put it, not from the member's checkpoint that the flush deletes (a
+  completed run without its first rows at 06715e5; results_store.py reads the buffered
+  rewind since);
 - all members together add a bounded number of events per minute (a join makes a member);
 - once the experiment is finished, the first coordinator says so for longer than an idle
   joined process waits between two lease requests (one was found still running, asking,
@@ -227,3 +232,23 @@ def test_the_end_is_told_for_longer_than_an_idle_member_waits(owner: Owner) -> N
                            dispatch=SimpleNamespace(answer_held=lambda stop: None))
     answer_until_stopped(loop)
     assert waited and waited[0] > LEASE_PAUSE_MAX
+
+
+def test_a_run_undone_before_the_flush_is_leased_again_from_the_undoing(owner: Owner) -> None:
+    """A quarantine rewinds the member's runs in the store's buffer; the run, back in the
+    queue, may be leased again before the flush. It must start from where the rewind put it,
+    not from the checkpoint the member had stored (which the flush deletes): else the rows
+    before that checkpoint are deleted and never computed again."""
+    liar = Member(owner)
+    leased = liar.lease()
+    answer = liar.report(rp.RunReport(leased.run_id, leased.lease, rows=plausible_rows(0, 3),
+                                      generations_done=3,
+                                      checkpoint=[4, checkpoint_at(leased.run_id, 4)]))
+    assert "quarantined" not in answer
+    owner.store.flush()  # its checkpoint is in the database
+    answer = liar.report(rp.RunReport(leased.run_id, leased.lease, rows=plausible_rows(0, 1),
+                                      generations_done=1))
+    assert "quarantined" in answer  # its run goes back to generation 0, in the buffer
+    again = Member(owner, "next").lease()
+    assert (again.run_id, again.state) == (leased.run_id, None)
+    assert owner.runs.held[leased.run_id].view.start_generation == 0
