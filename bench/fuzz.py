@@ -29,8 +29,9 @@ infinite, huge or fractional values, wrong generations and statuses, damaged che
 rewinds, full and foreign event lists, stale tokens, other members' ids, wrong secrets. The
 honest process is quarantined on the way and replaced; the experiment must still end with the
 rows and evaluations of a reference, the first coordinator exit 0, and the database and RSS
-stay bounded. ``--generations`` (default 300) and ``--runs`` (per variant, default 4) size
-its sweep of stepwise and no_critic.
+stay bounded. ``--generations`` (default 600) and ``--runs`` (per variant, default 5) size
+its sweep of stepwise and no_critic: 6,000 generations, so that runs wait in the queue for the
+whole attack at about 200 messages a second (the reference alone takes about a minute).
 """
 
 from __future__ import annotations
@@ -71,10 +72,10 @@ def main(argv: list[str] | None = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--messages", type=int, default=10_000)
     parser.add_argument("--generations", type=int,
-                        help="generations per run (default 1500; 300 with --members)")
+                        help="generations per run (default 1500; 600 with --members)")
     parser.add_argument("--members", action="store_true",
                         help="fuzz the member keys with well-formed lies instead")
-    parser.add_argument("--runs", type=int, default=4,
+    parser.add_argument("--runs", type=int, default=5,
                         help="with --members: runs per variant (stepwise and no_critic)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, help="also write the figures here")
@@ -91,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
 
         with tempfile.TemporaryDirectory(prefix="bfc-fuzz-members-") as folder:
             figures = member_attack(Path(folder), arguments.messages, arguments.runs,
-                                    arguments.generations or 300, arguments.seed)
+                                    arguments.generations or 600, arguments.seed)
         ok = figures.rows_identical and figures.evaluations_identical
     else:
         with tempfile.TemporaryDirectory(prefix="bfc-fuzz-") as folder:
