@@ -72,7 +72,12 @@ class OwnerSource:
         return runs
 
     def finished(self) -> bool:
-        return self.leases.all_finished()
+        """Every run finished, and no span of a member waits for its check (its verdict may
+        send runs back to the queue)."""
+        return self.leases.all_finished() and (self.verifying is None or not self.verifying())
+
+    #: whether member spans are still being checked (set by the Owner)
+    verifying = None
 
     def done_with(self, run: Run) -> None:
         self.leases.finish(run.run_id)
@@ -100,6 +105,7 @@ class Owner:
         self.policy = policy or SpanPolicy()
         self.verifier = SpanVerifier()
         self.runs = LeasedRuns(self.leases, store, source, self.policy, self.verifier)
+        source.verifying = lambda: not self.verifier.idle()
         self.lease_seconds = lease_seconds
         self.member_max_runs = member_max_runs
 
@@ -171,7 +177,8 @@ class Owner:
                 raise ProtocolError(f"unexpected {body['type'][:64]!r} on the lease key")
             member = self._member(body)
             count = body.get("count")
-            if not isinstance(count, int) or not 0 <= count <= rp.MAX_RUNS_PER_MESSAGE:
+            if (not isinstance(count, int) or isinstance(count, bool)
+                    or not 0 <= count <= rp.MAX_RUNS_PER_MESSAGE):
                 raise ProtocolError("field 'count' must be a small non-negative integer")
             if member.quarantined is not None:
                 raise ProtocolError(f"quarantined: {member.quarantined}")

@@ -97,7 +97,6 @@ class LeasedRuns:
         self.held[run_id] = HeldRun(
             member.member_id, config_text, (step, blob), LeaseView(config, done, done),
             Span(member.member_id, run_id, token, config_text, step, blob))
-        member.unverified.setdefault(run_id, step)
 
     def forget(self, run_id: int) -> None:
         """The member lost the run (it left, or its lease stalled)."""
@@ -140,6 +139,8 @@ class LeasedRuns:
             raise ReportRefused("completed without its final state and evaluation")
         held.view.next_generation = expected
         held.evaluated, held.final = evaluated, final
+        if report.rows or report.checkpoint or report.final_state or report.rewind is not None:
+            member.unverified.setdefault(report.run_id, held.start[0])  # it wrote to the run
         self._write(member, report)
         self._follow_span(member, held, report)
         if report.rows:
@@ -222,8 +223,13 @@ class LeasedRuns:
     # -- undoing a member's work --------------------------------------------------------------
 
     def undo(self, member: Member) -> list[int]:
-        """Every run ``member`` computed goes back to before its work; returns their ids."""
+        """Every run ``member`` wrote to goes back to before its work, and those it holds
+        without having written go back to the queue as they are; returns the rewound ids."""
         rewound = []
+        for run_id, held in list(self.held.items()):
+            if held.member_id == member.member_id and run_id not in member.unverified:
+                self.held.pop(run_id)  # held, but nothing of it written: handed back as is
+                self.leases.release(run_id)
         for run_id, _ in sorted(member.unverified.items()):
             held = self.held.get(run_id)
             lease = self.leases.lease_of(run_id)

@@ -129,7 +129,8 @@ NOT_CHECKED = "not checked"
 
 class SpanVerifier:
     """Checks spans on a thread of its own; :meth:`verdicts` hands back (span, verdict):
-    None if it verified, :data:`NOT_CHECKED`, or what differs."""
+    None if it verified, :data:`NOT_CHECKED`, or what differs. :meth:`submit`,
+    :meth:`verdicts` and :meth:`idle` are the service loop's thread's."""
 
     def __init__(self) -> None:
         self._queue: queue.Queue[Span | None] = queue.Queue()
@@ -138,6 +139,7 @@ class SpanVerifier:
         self.skipped = 0  #: spans drawn for a check but not checked (the queue was full)
         self.checked = 0
         self.cpu_seconds = 0.0  #: thread CPU time spent checking
+        self._outstanding = 0  #: spans submitted whose verdict was not handed back yet
 
     def submit(self, span: Span, must: bool) -> bool:
         if not must and self._queue.qsize() >= MAX_QUEUED_SPANS:
@@ -148,10 +150,15 @@ class SpanVerifier:
                                             daemon=True)
             self._thread.start()
         self._queue.put(span)
+        self._outstanding += 1
         return True
 
     def pending(self) -> int:
         return self._queue.qsize()
+
+    def idle(self) -> bool:
+        """No span waiting, being checked, or with a verdict not handed back yet."""
+        return self._outstanding == 0
 
     def verdicts(self) -> list[tuple[Span, str | None]]:
         done = []
@@ -159,6 +166,7 @@ class SpanVerifier:
             try:
                 done.append(self._verdicts.get_nowait())
             except queue.Empty:
+                self._outstanding -= len(done)
                 return done
 
     def stop(self) -> None:

@@ -252,3 +252,28 @@ def test_a_run_undone_before_the_flush_is_leased_again_from_the_undoing(owner: O
     again = Member(owner, "next").lease()
     assert (again.run_id, again.state) == (leased.run_id, None)
     assert owner.runs.held[leased.run_id].view.start_generation == 0
+
+
+def test_a_quarantine_leaves_alone_a_run_its_member_never_wrote_to(owner: Owner) -> None:
+    """Join, lease, hand back untouched, then a bad report: the run's rows (computed by
+    someone else meanwhile) are not rewound, so four messages cannot undo honest work."""
+    liar = Member(owner)
+    leased = liar.lease()
+    liar.report(rp.RunReport(leased.run_id, leased.lease, status="released"))
+    owner.store.add_generation_values(leased.run_id, plausible_rows(0, 1)[0], 1)
+    assert stored_rows(owner) == 1
+    again = liar.lease()
+    answer = liar.report(rp.RunReport(again.run_id, again.lease, rewind=3))
+    assert "outside its own span" in answer["quarantined"]
+    assert stored_rows(owner) == 1
+    assert owner.leases.state_of(leased.run_id) == "waiting"
+
+
+def test_the_owner_is_not_finished_while_a_members_span_waits_for_its_check(
+        owner: Owner) -> None:
+    owner.runs.verifier._outstanding = 1  # a span submitted, its verdict not handed back
+    owner.leases._waiting.clear()
+    assert owner.leases.all_finished()
+    assert not owner.source.finished()
+    owner.runs.verifier._outstanding = 0
+    assert owner.source.finished()
