@@ -46,8 +46,7 @@ class Member:
     alive: bool = False
     gone: bool = False
     quarantined: str | None = None  #: why, once quarantined
-    spans_checked: int = 0  #: spans verified so far (probation counts these)
-    spans_closed: int = 0  #: spans closed so far, checked or not
+    spans_closed: int = 0  #: spans closed so far, checked or not (probation counts these)
     rate: float = 0.0  #: generations/s, from its reports
     _minute: int = -1
     _events_this_minute: int = 0

@@ -269,9 +269,7 @@ class Owner:
             member = self.members.named(span.member_id)
             if member is None or member.quarantined is not None:
                 continue
-            if verdict is None:
-                member.spans_checked += 1
-            elif verdict != NOT_CHECKED:
+            if verdict is not None and verdict != NOT_CHECKED:
                 member.unverified.setdefault(span.run_id, span.start_step)
                 self.quarantine(member, f"run {span.run_id}: its generations from step "
                                 f"{span.start_step} to {span.end_step} do not verify: {verdict}")

@@ -21,19 +21,16 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import msgpack
-import numpy as np
 
 from bfc.common import run_protocol as rp
 from bfc.common.errors import BfcError
-from bfc.coordinator.records import EvaluationRecord, RunConfig
-from bfc.coordinator.run import Run
+from bfc.coordinator.records import EvaluationRecord
 from bfc.coordinator.service.member_trust import Member
 from bfc.coordinator.service.report_checks import LeaseView, ReportRefused, check_run_report
 from bfc.coordinator.service.run_leases import OWNER, RunLeases
 from bfc.coordinator.service.span_checks import Span, SpanPolicy, SpanVerifier
 from bfc.coordinator.store import checkpoint
-from bfc.coordinator.store.checkpoint_checks import config_of
-from bfc.coordinator.store.final_state import load_final
+from bfc.coordinator.store.final_state import check_final
 from bfc.coordinator.store.run_config import config_from_json
 
 log = logging.getLogger("bfc.coordinator")
@@ -44,26 +41,6 @@ def step_of(blob: bytes | None) -> int:
     if blob is None:
         return 0
     return int(msgpack.unpackb(blob, raw=False)["step"])
-
-
-def check_final_state(run_id: int, config: RunConfig, blob: bytes) -> None:
-    """ReportRefused unless ``blob`` is a final state of this run's config, in range."""
-    try:
-        body = load_final(blob)
-        fresh = Run(run_id, config).cem_state
-        if config_of(body.get("config")) != config or body.get("step") != (
-                config.generations + 1):
-            raise ReportRefused("a final state of another config or step")
-        for name in ("move_alpha", "target_alpha"):
-            ours, theirs = getattr(fresh, name), body[name]
-            if theirs.shape != ours.shape or theirs.dtype != ours.dtype:
-                raise ReportRefused(f"a final state's {name} of the wrong shape or dtype")
-            if not (np.isfinite(theirs).all() and (theirs > 0).all()):
-                raise ReportRefused(f"a final state's {name} is not finite and positive")
-    except ReportRefused:
-        raise
-    except (BfcError, KeyError, TypeError, ValueError) as error:
-        raise ReportRefused(f"a damaged final state ({error})") from None
 
 
 @dataclass
@@ -131,7 +108,10 @@ class LeasedRuns:
             except BfcError as error:
                 raise ReportRefused(f"checkpoint refused: {error}") from None
         if report.final_state is not None:
-            check_final_state(report.run_id, config, report.final_state[1])
+            try:
+                check_final(report.run_id, config, report.final_state[1])
+            except BfcError as error:
+                raise ReportRefused(f"final state refused: {error}") from None
         evaluated = held.evaluated or report.evaluation is not None
         final = held.final or report.final_state is not None
         if report.status == "completed" and not (

@@ -75,10 +75,6 @@ class SpanPolicy:
             return True
         return self._chooser.random() < self.fraction
 
-    @property
-    def off(self) -> bool:
-        return self.probation == 0 and self.fraction == 0.0
-
 
 def same_row(ours: list, theirs: list) -> bool:
     """Every value equal, bit for bit, but the wall-clock train_seconds."""

@@ -13,10 +13,13 @@ from dataclasses import asdict
 from typing import Any
 
 import msgpack
+import numpy as np
 
 from bfc.common.errors import RunStateError
+from bfc.coordinator.records import RunConfig
 from bfc.coordinator.run import Run
 from bfc.coordinator.store.checkpoint import _array, _decode
+from bfc.coordinator.store.checkpoint_checks import config_of
 
 FINAL_STATE_FORMAT = 1
 
@@ -45,3 +48,25 @@ def load_final(blob: bytes) -> dict[str, Any]:
     body["move_alpha"] = _decode(body["move_alpha"], "move_alpha")
     body["target_alpha"] = _decode(body["target_alpha"], "target_alpha")
     return body
+
+
+def check_final(run_id: int, config: RunConfig, blob: bytes) -> None:
+    """RunStateError (one line) unless ``blob`` is a final state of this run's config, at its
+    last step, with alphas of the run's shapes and dtypes, finite and positive (a joined
+    process's report, coordinator/service/owner_reports.py)."""
+    try:
+        body = load_final(blob)
+        fresh = Run(run_id, config).cem_state
+        if config_of(body.get("config")) != config or body.get("step") != (
+                config.generations + 1):
+            raise RunStateError("a final state of another config or step")
+        for name in ("move_alpha", "target_alpha"):
+            ours, theirs = getattr(fresh, name), body[name]
+            if theirs.shape != ours.shape or theirs.dtype != ours.dtype:
+                raise RunStateError(f"a final state's {name} of the wrong shape or dtype")
+            if not (np.isfinite(theirs).all() and (theirs > 0).all()):
+                raise RunStateError(f"a final state's {name} is not finite and positive")
+    except RunStateError:
+        raise
+    except (KeyError, TypeError, ValueError) as error:
+        raise RunStateError(f"a damaged final state ({error})") from None
