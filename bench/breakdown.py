@@ -228,7 +228,7 @@ def _serve(out: str, arguments: list[str]) -> int:
     """Child: bfc-coordinator under cProfile, from the end of its kernel warm-up (so that
     loading or compiling kernels is not in the profile) to its exit."""
     import bfc.coordinator.run
-    from bfc.coordinator import cli
+    from bfc.coordinator.app import commands as cli
 
     profiler = cProfile.Profile()
     threads: list[cProfile.Profile] = []

@@ -58,7 +58,7 @@ def main() -> None:
         arguments.db.parent.mkdir(parents=True, exist_ok=True)
         started = time.monotonic()
         subprocess.run(
-            [sys.executable, "-m", "bfc.coordinator.cli", "start", "--variant", "all",
+            [sys.executable, "-m", "bfc.coordinator.app", "start", "--variant", "all",
              "--runs", str(arguments.runs), "--generations", str(arguments.generations),
              "--seed", str(arguments.seed), "--db", str(arguments.db), "--quiet",
              "--listen", "tcp/127.0.0.1:7461"],

@@ -1,6 +1,6 @@
 """End-to-end figures: ``bfc-coordinator start`` as a subprocess, watched from outside.
 
-Each measured run is ``[sys.executable, "-m", "bfc.coordinator.cli", "start", ...]`` with
+Each measured run is ``[sys.executable, "-m", "bfc.coordinator.app", "start", ...]`` with
 ``--quiet``, a free loopback port and a database in a temp folder. While it runs the bench
 polls, every 0.1 s:
 
@@ -148,10 +148,10 @@ def run_coordinator(
     launcher: list[str] | None = None,
 ) -> dict[str, object]:
     """Run ``bfc-coordinator start ARGUMENTS --quiet --listen ... --db ...`` and measure it
-    (``launcher`` replaces ``-m bfc.coordinator.cli``, e.g. to run it under a profiler)."""
+    (``launcher`` replaces ``-m bfc.coordinator.app``, e.g. to run it under a profiler)."""
     db_path = workdir / "results.db"
     listen = f"tcp/127.0.0.1:{free_port()}"
-    command = [sys.executable, *(launcher or ["-m", "bfc.coordinator.cli"]), "start", *arguments,
+    command = [sys.executable, *(launcher or ["-m", "bfc.coordinator.app"]), "start", *arguments,
                "--quiet", "--listen", listen, "--db", str(db_path)]
     log_path = workdir / "coordinator.log"
     monitor = resource.getrusage(resource.RUSAGE_SELF)

@@ -15,17 +15,12 @@ import typer
 
 from bfc.common.endpoints import validate_endpoint
 from bfc.common.errors import BfcError, ConfigurationError
+from bfc.common.version import version_option
+from bfc.workers.transport import open_session, worker_config
 
 app = typer.Typer()
 log = logging.getLogger("bfc.worker")
-
-
-def _show_version(value: bool) -> None:
-    if value:
-        from bfc.coordinator.cli import code_version
-
-        typer.echo(f"bfc-worker {code_version()}")
-        raise typer.Exit(0)
+VersionOption = version_option("bfc-worker")
 
 
 @app.command()
@@ -51,11 +46,7 @@ def serve(
     verbose: Annotated[
         bool, typer.Option(help="Log details too (such as zenoh's full error texts).")
     ] = False,
-    version: Annotated[
-        bool,
-        typer.Option("--version", is_eager=True, callback=_show_version,
-                     help="Print the version and exit."),
-    ] = False,
+    version: VersionOption = False,
     exit_with_parent: Annotated[
         bool, typer.Option(hidden=True, help="Exit when the parent process dies (local workers).")
     ] = False,
@@ -90,7 +81,8 @@ def _serve_one(
     zenoh_config: Path | None,
     parent_pid: int | None,
 ) -> None:
-    from bfc.workers.transport import worker_config
+    # Imported here, not for --help: the worker's rollout code costs about 60 ms of the
+    # start-up (python -X importtime).
     from bfc.workers.worker import Worker, WorkerOptions, warm_up
 
     warm_up()
@@ -117,8 +109,6 @@ def _serve_one(
 
 def _open_with_retry(config, connect: str, idle_exit: float | None):
     """Open the session, waiting for the coordinator to come up (it may start later)."""
-    from bfc.workers.transport import open_session
-
     started = time.monotonic()
     delay = 0.2
     while True:

@@ -10,30 +10,18 @@ from rich.console import Console
 from rich.table import Table
 
 from bfc.common.errors import BfcError
+from bfc.common.version import version_option
 from bfc.coordinator.results.opening import ReadingCommands, open_reader
 from bfc.coordinator.results.values import json_text, left_out_note, number
 from bfc.coordinator.store.queries import ResultsReader
 
 app = typer.Typer(help="Query the results database of bfc.", no_args_is_help=True,
                   cls=ReadingCommands)
-
-
-def _show_version(value: bool) -> None:
-    if value:
-        from bfc.coordinator.cli import code_version
-
-        typer.echo(f"bfc-results {code_version()}")
-        raise typer.Exit(0)
+VersionOption = version_option("bfc-results")
 
 
 @app.callback()
-def _main(
-    version: Annotated[
-        bool,
-        typer.Option("--version", is_eager=True, callback=_show_version,
-                     help="Print the version (release and git commit) and exit."),
-    ] = False,
-) -> None:
+def _main(version: VersionOption = False) -> None:
     """Query the results database of bfc."""
 
 
@@ -311,9 +299,12 @@ def curves(
     filters = _where(where)
     chosen = None
     if variant:
-        from bfc.coordinator.cli import parse_variants
+        from bfc.coordinator.critics.variant_lists import VariantListError, parse_variants
 
-        chosen = parse_variants(variant)
+        try:
+            chosen = parse_variants(variant)
+        except VariantListError as error:
+            raise typer.BadParameter(str(error), param_hint="--variant") from None
     database = _open(db)
     labels = plot_curves(database, out, window, title, chosen, paper, filters)
     if not labels:

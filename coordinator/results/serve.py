@@ -67,7 +67,7 @@ def bfc_processes() -> list[dict[str, Any]]:
         try:
             arguments = (entry / "cmdline").read_bytes().decode().split("\0")
             command = " ".join(arguments).strip()
-            if "bfc-coordinator" in command or "bfc.coordinator.cli" in command:
+            if "bfc-coordinator" in command or "bfc.coordinator.app" in command:
                 kind = "coordinator"
             elif "bfc-worker" in command or "bfc.workers.cli" in command:
                 kind = "worker"

@@ -110,7 +110,7 @@ class MemberProcesses(LocalWorkers):
     def command(self) -> list[str]:
         settings = self.settings
         return [
-            sys.executable, "-m", "bfc.coordinator.cli", "join",
+            sys.executable, "-m", "bfc.coordinator.app", "join",
             "--connect", self.connect, "--experiment", self.experiment,
             "--workers", str(settings.workers),
             "--apply-threads", str(settings.apply_threads),

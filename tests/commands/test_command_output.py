@@ -113,7 +113,7 @@ def test_a_database_in_a_missing_directory_says_so(tmp_path: Path) -> None:
 # -- 6. resume's rate ---------------------------------------------------------------------------
 
 def test_the_rate_counts_only_generations_done_by_this_process() -> None:
-    from bfc.coordinator.progress import ProgressDisplay
+    from bfc.coordinator.app.progress import ProgressDisplay
 
     # one run of 4000 generations, 1717 of them restored
     display = ProgressDisplay([1], 4000, 1717, False, "e", "tcp/x:1", Path("r.db"))
@@ -273,7 +273,7 @@ def test_the_retry_warning_is_one_plain_line_and_verbose_has_the_detail() -> Non
 
 @pytest.mark.parametrize("width", [80, 100, 160, 200])
 def test_progress_lines_fit_the_width_and_keep_count_eta_and_elapsed(width: int) -> None:
-    from bfc.coordinator.progress import layout
+    from bfc.coordinator.app.progress import layout
 
     lines = layout(width, 1234, 3300, 41.0, 62.0, "workers 2 local + 0 remote",
                    "score 3.21 (mean of last 100 gen, over runs)")
@@ -287,7 +287,7 @@ def test_progress_lines_fit_the_width_and_keep_count_eta_and_elapsed(width: int)
 
 @pytest.mark.integration  # the version asks git for the commit
 def test_version_and_did_you_mean_and_completion() -> None:
-    from bfc.coordinator.cli import app as coordinator_app
+    from bfc.coordinator.app.commands import app as coordinator_app
     from bfc.coordinator.results.cli import app as results_app
     from bfc.workers.cli import app as worker_app
 
@@ -304,7 +304,7 @@ def test_version_and_did_you_mean_and_completion() -> None:
 
 
 def test_status_json_names_each_runs_variant_and_seed() -> None:
-    from bfc.coordinator.status_command import _status_body
+    from bfc.coordinator.app.status_command import _status_body
 
     body = _status_body({"exp": "e1", "workers": 1, "local_threads": 2,
                          "runs": [[1, 10, 300, "stepwise", 4], [2, 5, 300]]})
@@ -316,9 +316,9 @@ def test_status_json_names_each_runs_variant_and_seed() -> None:
 # -- 18. the environment of each experiment -----------------------------------------------------
 
 def test_runs_json_shows_the_environment(tmp_path: Path) -> None:
-    from bfc.coordinator.environment import environment_record
+    from bfc.coordinator.app.provenance import provenance_record
 
-    record = environment_record()
+    record = provenance_record()
     assert {"python", "packages", "host", "machine", "cpu_count"} <= set(record)
     assert {"numpy", "numba", "eclipse-zenoh"} <= set(record["packages"])
     path = tmp_path / "r.db"
@@ -328,7 +328,7 @@ def test_runs_json_shows_the_environment(tmp_path: Path) -> None:
 
 
 def test_elapsed_clock() -> None:
-    from bfc.coordinator.progress import clock
+    from bfc.coordinator.app.progress import clock
 
     assert clock(3725.9) == "1:02:05" and clock(None) == "-:--:--"
     # whole seconds, cut rather than rounded; never negative; hours do not wrap at a day

@@ -14,9 +14,8 @@ import pytest
 from typer.testing import CliRunner
 
 from bfc.common.parameters import Parameters
-from bfc.coordinator.cli import app as coordinator_app
-from bfc.coordinator.cli import parse_variants
-from bfc.coordinator.experiment_file import (
+from bfc.coordinator.app.commands import app as coordinator_app
+from bfc.coordinator.app.experiment_file import (
     ExperimentFileError,
     configs_of,
     read_file,
@@ -34,7 +33,7 @@ def write(tmp_path: Path, text: str) -> Path:
 
 def runs_of(path: Path | None, *assignments: str, explicit: dict | None = None):
     settings, grid = resolved(path, list(assignments), explicit or {})
-    return settings, grid, configs_of(settings, grid, parse_variants)
+    return settings, grid, configs_of(settings, grid)
 
 
 def test_a_grid_expands_to_the_product_times_the_seeds(tmp_path: Path) -> None:

@@ -8,8 +8,8 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from bfc.coordinator.cli import app as coordinator_app
-from bfc.coordinator.cli import parse_variants
+from bfc.coordinator.app.commands import app as coordinator_app
+from bfc.coordinator.critics.variant_lists import VariantListError, parse_variants
 from bfc.coordinator.results.cli import app as results_app
 from bfc.workers.cli import app as worker_app
 
@@ -47,7 +47,7 @@ def test_variant_lists_and_all() -> None:
     assert extended[:11] == parse_variants(["all"]) and extended[11:] == ["trajwise_kalman"]
     assert parse_variants(["trajwise_kalman,all"])[0] == "trajwise_kalman"
     assert parse_variants(["stepwise,no_critic", "stepwise"]) == ["stepwise", "no_critic"]
-    with pytest.raises(typer.BadParameter, match="valid variants"):
+    with pytest.raises(VariantListError, match="valid variants"):
         parse_variants(["stepwise,bogus"])
 
 
@@ -56,11 +56,11 @@ def test_code_version_names_the_release_and_the_commit(tmp_path: Path, monkeypat
     import re
     import subprocess
 
-    from bfc.coordinator import cli
+    from bfc.common import version
 
-    version = cli.code_version()
+    version = version.code_version()
     inside_checkout = subprocess.run(
-        ["git", "-C", str(Path(cli.__file__).parent), "rev-parse", "HEAD"], capture_output=True
+        ["git", "-C", str(Path(version.__file__).parent), "rev-parse", "HEAD"], capture_output=True
     ).returncode == 0
     if inside_checkout:
         assert re.fullmatch(r"[\w.]+\+g[0-9a-f]{4,40}(\.dirty)?", version), version
@@ -71,4 +71,4 @@ def test_code_version_names_the_release_and_the_commit(tmp_path: Path, monkeypat
         raise FileNotFoundError("git")
 
     monkeypatch.setattr(subprocess, "run", no_git)
-    assert "+g" not in cli.code_version()
+    assert "+g" not in version.code_version()

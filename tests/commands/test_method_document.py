@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from bfc.common.parameters import Parameters
-from bfc.coordinator import experiment_file
+from bfc.coordinator.app import experiment_file
 
 DOCUMENT = Path(__file__).resolve().parents[2] / "docs" / "method.md"
 

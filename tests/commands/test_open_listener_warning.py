@@ -13,8 +13,8 @@ from typer.testing import CliRunner
 from bfc.common import transport
 from bfc.common.endpoints import is_loopback
 from bfc.common.errors import ConfigurationError
-from bfc.coordinator.cli import app
-from bfc.coordinator.preflight import listener_warning, open_listener_warning
+from bfc.coordinator.app.commands import app
+from bfc.coordinator.app.preflight import listener_warning, open_listener_warning
 from bfc.coordinator.store.results_store import open_database
 from tests.support.processes import free_port
 

@@ -44,7 +44,7 @@ def test_a_port_clash_leaves_no_phantom_run(tmp_path: Path) -> None:
         held.listen()
         port = held.getsockname()[1]
         done = subprocess.run(
-            [sys.executable, "-m", "bfc.coordinator.cli", "start", "--db", str(db), "--listen",
+            [sys.executable, "-m", "bfc.coordinator.app", "start", "--db", str(db), "--listen",
              f"tcp/127.0.0.1:{port}", "--quiet", *TINY],
             capture_output=True, text=True, timeout=120, env=environment(),
             stdin=subprocess.DEVNULL)
@@ -57,7 +57,7 @@ def test_ctrl_c_while_kernels_compile_marks_the_run_interrupted(tmp_path: Path) 
     db, cold = tmp_path / "r.db", tmp_path / "cold-cache"
     env = environment() | {"NUMBA_CACHE_DIR": str(cold)}  # a cold start: 30 s of compiling
     process = subprocess.Popen(
-        [sys.executable, "-m", "bfc.coordinator.cli", "start", "--db", str(db), "--listen",
+        [sys.executable, "-m", "bfc.coordinator.app", "start", "--db", str(db), "--listen",
          f"tcp/127.0.0.1:{free_port()}", "--variant", "bidi_ens_td_lambda", "--generations",
          "3", "--workers", "1"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,

@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from bfc.coordinator import limits
-from bfc.coordinator.cli import app
-from bfc.coordinator.experiment_file import resolved
+from bfc.coordinator.app import limits
+from bfc.coordinator.app.commands import app
+from bfc.coordinator.app.experiment_file import resolved
 
 #: 150 x 150 x 134 = 3,015,000 grid points
 HUGE_GRID = ("variant = \"stepwise\"\n[grid]\n"

@@ -69,7 +69,7 @@ def attacked(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, st
 def status(connect: str) -> subprocess.CompletedProcess:
     """``bfc-coordinator status --connect CONNECT``, a process of its own."""
     return subprocess.run(
-        [sys.executable, "-m", "bfc.coordinator.cli", "status", "--connect", connect,
+        [sys.executable, "-m", "bfc.coordinator.app", "status", "--connect", connect,
          "--timeout", "2"],
         capture_output=True, text=True, timeout=60, env=environment(), stdin=subprocess.DEVNULL)
 

@@ -70,7 +70,7 @@ def evaluations(db: Path) -> list[tuple]:
 
 
 def join_command(port: int, host: str = "127.0.0.1", *arguments: str) -> list[str]:
-    return [sys.executable, "-m", "bfc.coordinator.cli", "join", "--connect",
+    return [sys.executable, "-m", "bfc.coordinator.app", "join", "--connect",
             f"tcp/{host}:{port}", "--workers", "1", "--apply-threads", "1",
             "--max-active-runs", "1", "--checkpoint-seconds", "1", "--quiet", *arguments]
 
@@ -256,7 +256,7 @@ def test_a_joined_process_in_a_namespace_survives_a_link_cut_until_it_is_thought
     computes them."""
     db, port = tmp_path / "cut.db", free_port()
     log = tmp_path / "first.log"
-    command = [sys.executable, "-m", "bfc.coordinator.cli", "start", "--db", str(db),
+    command = [sys.executable, "-m", "bfc.coordinator.app", "start", "--db", str(db),
                "--listen", f"tcp/10.77.0.1:{port}", "--quiet", *SWEEP, *FIRST]
     first = subprocess.Popen(command, stdout=open(log, "wb"), stderr=subprocess.STDOUT,
                              env=environment(), stdin=subprocess.DEVNULL)

@@ -86,7 +86,7 @@ def start_stoppable(db: Path, command: str, log: Path) -> subprocess.Popen:
         arguments = coordinator_command(db, free_port(), *ARGUMENTS, "--workers", "2",
                                         "--checkpoint-seconds", "1")
     else:
-        arguments = [sys.executable, "-m", "bfc.coordinator.cli", "resume", "--db", str(db),
+        arguments = [sys.executable, "-m", "bfc.coordinator.app", "resume", "--db", str(db),
                      "--listen", f"tcp/127.0.0.1:{free_port()}", "--workers", "2",
                      "--checkpoint-seconds", "1", "--quiet"]
     return subprocess.Popen(arguments, env=environment(), stdin=subprocess.DEVNULL,
@@ -144,7 +144,7 @@ def test_a_sweep_stopped_by_ctrl_c_then_killed_and_resumed_equals_an_uninterrupt
 
     try:
         done = subprocess.run(
-            [sys.executable, "-m", "bfc.coordinator.cli", "resume", "--db", str(db), "--listen",
+            [sys.executable, "-m", "bfc.coordinator.app", "resume", "--db", str(db), "--listen",
              f"tcp/127.0.0.1:{free_port()}", "--workers", "2", "--quiet"],
             capture_output=True, text=True, timeout=300, env=environment(),
             stdin=subprocess.DEVNULL,

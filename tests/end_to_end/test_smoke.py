@@ -82,7 +82,7 @@ def test_start_a_worker_ctrl_c_and_resume_give_the_in_process_rows(tmp_path: Pat
     assert stopped_at < len(SEEDS) * GENERATIONS
 
     resumed = subprocess.run(
-        [sys.executable, "-m", "bfc.coordinator.cli", "resume", "--db", str(db), "--listen",
+        [sys.executable, "-m", "bfc.coordinator.app", "resume", "--db", str(db), "--listen",
          f"tcp/127.0.0.1:{free_port()}", "--workers", "1", "--quiet"],
         capture_output=True, text=True, timeout=120, env=environment(),
         stdin=subprocess.DEVNULL)

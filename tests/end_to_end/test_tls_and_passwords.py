@@ -88,7 +88,7 @@ def start(command: list[str], cwd: Path, log: Path) -> subprocess.Popen:
 
 def coordinator(db: Path, listen: str, config: str, cwd: Path, *arguments: str
                 ) -> subprocess.Popen:
-    command = [sys.executable, "-m", "bfc.coordinator.cli", "start", "--db", str(db),
+    command = [sys.executable, "-m", "bfc.coordinator.app", "start", "--db", str(db),
                "--listen", listen, "--zenoh-config", str(DEPLOY / config), "--quiet",
                *SHORT_RUN, *arguments]
     return start(command, cwd, db.with_suffix(".log"))
@@ -108,7 +108,7 @@ def status(connect: str, config: Path | None, cwd: Path) -> subprocess.Completed
     ``cwd`` (a client like the workers; its process is not what these tests are about)."""
     from typer.testing import CliRunner
 
-    from bfc.coordinator.cli import app
+    from bfc.coordinator.app.commands import app
 
     command = ["status", "--connect", connect, "--json"] + (
         [] if config is None else ["--zenoh-config", str(config)])

@@ -146,7 +146,7 @@ def status(port: int):
     """``bfc-coordinator status`` (in this process: a client, not what is tested)."""
     from typer.testing import CliRunner
 
-    from bfc.coordinator.cli import app
+    from bfc.coordinator.app.commands import app
 
     return CliRunner().invoke(app, ["status", "--connect", f"tcp/127.0.0.1:{port}",
                                     "--timeout", "0.5"])

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from bfc.coordinator.cli import app
+from bfc.coordinator.app.commands import app
 from bfc.coordinator.records import GenerationRecord, RunConfig
 from bfc.coordinator.store import health
 from bfc.coordinator.store.results_store import ResultsStore, open_database

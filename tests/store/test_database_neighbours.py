@@ -109,7 +109,7 @@ def start(db: Path, *extra: str, arguments: tuple[str, ...] = ARGUMENTS) -> Serv
 
 
 def resume_command(db: Path, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "bfc.coordinator.cli", "resume", "--db", str(db), "--listen",
+    return [sys.executable, "-m", "bfc.coordinator.app", "resume", "--db", str(db), "--listen",
             f"tcp/127.0.0.1:{free_port()}", "--workers", "1", "--quiet", *extra]
 
 

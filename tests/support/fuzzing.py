@@ -74,7 +74,7 @@ def coordinator(db: Path, port: int, generations: int | None, *extra: str,
     """``bfc-coordinator start`` of ``run`` (``--generations`` unless None); ``own_group``:
     in a process group of its own (with its joined processes), for a Ctrl-C to all of it;
     ``env``: more environment variables (options.py's settings)."""
-    command = [sys.executable, "-m", "bfc.coordinator.cli", "start", "--db", str(db),
+    command = [sys.executable, "-m", "bfc.coordinator.app", "start", "--db", str(db),
                "--listen", f"tcp/127.0.0.1:{port}", "--quiet",
                *(() if generations is None else ("--generations", str(generations))),
                *run, *extra]

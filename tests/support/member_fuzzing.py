@@ -95,7 +95,7 @@ def sweep(runs: int, generations: int) -> tuple[str, ...]:
 
 
 def join_process(port: int, log: Path) -> subprocess.Popen:
-    command = [sys.executable, "-m", "bfc.coordinator.cli", "join", "--connect",
+    command = [sys.executable, "-m", "bfc.coordinator.app", "join", "--connect",
                f"tcp/127.0.0.1:{port}", *PROCESS]
     return subprocess.Popen(command, stdout=open(log, "wb"), stderr=subprocess.STDOUT,
                             env=environment(), stdin=subprocess.DEVNULL)

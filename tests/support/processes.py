@@ -30,7 +30,7 @@ def environment() -> dict[str, str]:
 
 def coordinator_command(db: Path, port: int, *arguments: str) -> list[str]:
     return [
-        sys.executable, "-m", "bfc.coordinator.cli", "start", "--db", str(db),
+        sys.executable, "-m", "bfc.coordinator.app", "start", "--db", str(db),
         "--listen", f"tcp/127.0.0.1:{port}", "--quiet", *arguments,
     ]
 
@@ -116,7 +116,7 @@ def coordinator_in_process(command: str, db: Path, *arguments: str, timeout: flo
 
     from typer.testing import CliRunner
 
-    from bfc.coordinator.cli import app
+    from bfc.coordinator.app.commands import app
 
     root = logging.getLogger()
     handlers, level = list(root.handlers), root.level

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import platform
 import socket
+import sqlite3  # noqa: TID251 - only its library version is read
 import sys
 from importlib.metadata import PackageNotFoundError, version
 
@@ -12,10 +13,8 @@ from importlib.metadata import PackageNotFoundError, version
 PACKAGES = ("numpy", "numba", "llvmlite", "eclipse-zenoh", "msgpack", "sqlite-utils")
 
 
-def environment_record() -> dict[str, object]:
+def provenance_record() -> dict[str, object]:
     """Python, the key packages' versions, SQLite, and the machine (host, OS, CPU, cores)."""
-    import sqlite3  # noqa: TID251 - only its library version is read
-
     packages = {}
     for name in PACKAGES:
         try:

@@ -2,7 +2,7 @@
 
 Importing numba and the kernels' modules takes seconds on a cold disk cache; without a word
 the terminal looks hung. This module imports nothing heavy, prints one line (terminal only,
-not with --quiet, --help or --version), then loads the real CLI.
+not with --quiet, --help or --version), then loads the commands (app/commands.py).
 """
 
 from __future__ import annotations
@@ -19,9 +19,9 @@ def main() -> None:
     ):
         print("bfc-coordinator: loading numba and the experiment's modules…", file=sys.stderr,
               flush=True)
-    from bfc.coordinator.cli import main as cli_main
+    from bfc.coordinator.app.commands import main as commands_main  # after the line: slow
 
-    cli_main()
+    commands_main()
 
 
 if __name__ == "__main__":

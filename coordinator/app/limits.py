@@ -1,5 +1,5 @@
 """How big an experiment may be, and which seeds it may use, checked before anything is built
-or created (``bfc-coordinator start``, coordinator/experiment_file.py).
+or created (``bfc-coordinator start``, coordinator/app/experiment_file.py).
 
 - **Runs.** An experiment makes (the product of its grid's lists) x (its variants) x (``runs``
   seeds) runs. That count is computed from the lists' lengths, never by listing the runs, and
@@ -17,6 +17,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from typing import Any
+
+from bfc.coordinator.critics import paper_variant_names, variant_names
 
 #: runs an experiment may make unless told otherwise (--max-runs, [service] max_runs)
 DEFAULT_MAX_RUNS = 100_000
@@ -52,8 +54,6 @@ def counted(number: int, thing: str) -> str:
 def _variant_count(value: Any) -> int:
     """The distinct variants of a ``variant`` value: a name, a comma-separated list, a list
     of them; ``all`` and ``extended`` stand for their sets."""
-    from bfc.coordinator.critics import paper_variant_names, variant_names
-
     sets = {"all": paper_variant_names(), "extended": variant_names()}
     items = [value] if isinstance(value, str) else list(value or [])
     names = set()

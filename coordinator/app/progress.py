@@ -19,8 +19,10 @@ from rich.spinner import Spinner
 from rich.text import Text
 
 from bfc.common.constants import CONVERGED_WINDOW
+from bfc.coordinator.run import warm_up
 from bfc.coordinator.service.options import Progress as ServiceProgress
-from bfc.coordinator.store.queries import RECENT_WINDOW
+from bfc.coordinator.store.queries import RECENT_WINDOW, run_summaries
+from bfc.coordinator.store.results_store import open_database
 
 MIN_BAR = 20
 SCORE_SECONDS = 2.0  #: how often the smoothed score is read back from the database
@@ -176,9 +178,6 @@ class ProgressDisplay:
         """Each run's converged score (method §5: mean of the last 250 logged scores)."""
         if not self.enabled:
             return
-        from bfc.coordinator.store.queries import run_summaries
-        from bfc.coordinator.store.results_store import open_database
-
         db = open_database(db_path)
         try:
             ids = set(self.run_ids)
@@ -220,8 +219,6 @@ class _WarmUpView:
 def warm_up_with_status(variants: list[str], enabled: bool, domains: list | None = None
                         ) -> None:
     """:func:`bfc.coordinator.run.warm_up` with a spinner, the variant count and the time."""
-    from bfc.coordinator.run import warm_up
-
     console = Console(stderr=True)
     if not enabled:
         warm_up(variants, domains=domains)

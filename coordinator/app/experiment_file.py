@@ -35,7 +35,10 @@ from bfc.common.constants import DEFAULT_GENERATIONS
 from bfc.common.domain import SENSING_MODES, sensing_code
 from bfc.common.errors import BfcError
 from bfc.common.parameters import CemParameters, CriticParameters, DomainParameters, Parameters
-from bfc.coordinator import limits
+from bfc.common.protocol import MAX_EPISODES_PER_BATCH, MAX_MEMBERS
+from bfc.common.transport import MAX_RESULT_BYTES
+from bfc.coordinator.app import limits
+from bfc.coordinator.critics.variant_lists import VariantListError, parse_variants
 from bfc.coordinator.records import RunConfig
 
 #: the experiment's own keys (top level of the file) and their defaults
@@ -219,15 +222,16 @@ def parameters_of(settings: dict[str, Any]) -> Parameters:
     return parameters
 
 
-def run_configs(settings: dict[str, Any], parse_variants=None) -> list[RunConfig]:
-    """The runs of one grid point: each variant times ``runs`` seeds."""
+def run_configs(settings: dict[str, Any], check_variants: bool = False) -> list[RunConfig]:
+    """The runs of one grid point: each variant times ``runs`` seeds (with
+    ``check_variants``, its variant lists resolved to names: ``all``, ``a,b``)."""
     variants = settings["variant"]
     if variants is None:
         raise ExperimentFileError("no variant: give --variant, `variant = ...` in the "
                                   "experiment file, or a [grid] of variants")
     variants = [variants] if isinstance(variants, str) else list(variants)
-    if parse_variants is not None:
-        variants = parse_variants(variants)
+    if check_variants:
+        variants = _variant_names(variants)
     for name, low in (("runs", 1), ("seed", 0), ("generations", 1), ("evaluation_episodes", 0)):
         if settings[name] < low:
             raise ExperimentFileError(f"{name} must be at least {low}, got {settings[name]}")
@@ -263,31 +267,23 @@ def resolved(path: Path | None, assignments: list[str], explicit: dict[str, Any]
     return resolve(flat, grid, refuse_too_many)
 
 
-def configs_of(settings: dict[str, Any], grid: dict[str, list], parse_variants
-               ) -> list[RunConfig]:
+def configs_of(settings: dict[str, Any], grid: dict[str, list]) -> list[RunConfig]:
     """Every run of the experiment, in grid order, each once."""
-    variants = _variant_parser(parse_variants)
     configs = [config for point in grid_points(grid)
-               for config in run_configs(settings | point, variants)]
+               for config in run_configs(settings | point, check_variants=True)]
     return list(dict.fromkeys(configs))
 
 
-def _variant_parser(parse_variants):
-    """``parse_variants`` (cli.py's), raising ExperimentFileError."""
-    def variants(values: list[str]) -> list[str]:
-        try:
-            return parse_variants(values)
-        except Exception as error:  # typer's BadParameter: say it without the option's name
-            raise ExperimentFileError(f"variant: {getattr(error, 'message', error)}") from None
-
-    return variants
+def _variant_names(values: list[str]) -> list[str]:
+    """The variants a list names (critics/variant_lists.py), or ExperimentFileError."""
+    try:
+        return parse_variants(values)
+    except VariantListError as error:
+        raise ExperimentFileError(f"variant: {error}") from None
 
 
 def _check_message_sizes(parameters: Parameters, evaluation_episodes: int) -> None:
     """The largest batch of such a run must fit the protocol and the result key's cap."""
-    from bfc.common.protocol import MAX_EPISODES_PER_BATCH, MAX_MEMBERS
-    from bfc.common.transport import MAX_RESULT_BYTES
-
     domain = parameters.domain
     episodes = max(parameters.cem.population, evaluation_episodes) + 1  # + the logging one
     if parameters.cem.population > MAX_MEMBERS or episodes > MAX_EPISODES_PER_BATCH:
@@ -304,13 +300,12 @@ def _check_message_sizes(parameters: Parameters, evaluation_episodes: int) -> No
             "domain.rovers, cem.population or evaluation_episodes")
 
 
-def printed(settings: dict[str, Any], grid: dict[str, list], parse_variants) -> str:
+def printed(settings: dict[str, Any], grid: dict[str, list]) -> str:
     """``start --print-config``: the configuration, with how many runs it makes (counted, not
     made), once its variants' names are checked."""
-    variants = _variant_parser(parse_variants)
     for value in grid.get("variant", [settings["variant"]]):
         if value is not None:
-            variants([value] if isinstance(value, str) else list(value))
+            _variant_names([value] if isinstance(value, str) else list(value))
     found = limits.size(settings, grid)
     return to_toml(settings, grid, limits.size_comment(found, settings["service.max_runs"]))
 

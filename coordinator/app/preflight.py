@@ -16,7 +16,8 @@ from pathlib import Path
 
 import typer
 
-from bfc.common import endpoints
+from bfc.common import endpoints, transport
+from bfc.coordinator.store import health
 
 SECURITY_SECTION = "deploy/README.md, section 5"
 
@@ -24,8 +25,6 @@ SECURITY_SECTION = "deploy/README.md, section 5"
 def check_database(db: Path, quiet: bool) -> None:
     """StorageError unless the existing file ``db`` is sound (SQLite's quick_check); a new
     or empty file passes. Says so first when the check will take a while (a large file)."""
-    from bfc.coordinator.store import health
-
     if not quiet and db.is_file() and db.stat().st_size > health.ANNOUNCED_BYTES:
         typer.echo(f"checking {db} ({db.stat().st_size / 2**30:.1f} GiB) with SQLite's "
                    "quick_check...", err=True)
@@ -49,8 +48,6 @@ def open_listener_warning(listen: str, encrypted: bool, mutual_tls: bool,
 def listener_warning(listen: str, config) -> str | None:
     """:func:`open_listener_warning` for ``--listen`` and the session's Zenoh config (the
     ``--zenoh-config`` file's settings, coordinator/service/transport.coordinator_config)."""
-    from bfc.common import transport
-
     return open_listener_warning(listen, endpoints.is_encrypted(listen),
                                  transport.requires_client_certificates(config),
                                  transport.checks_passwords(config))

@@ -1,34 +1,51 @@
-"""Serving an experiment: the first coordinator (``start``, ``resume``) and a joined one
-(``join``), with their local worker and coordinator processes (DESIGN 2 and 7).
+"""Launching an experiment's coordinator processes: the first coordinator (``start``,
+``resume``) and a joined one (``join``), with their local worker and coordinator processes
+(DESIGN 2 and 7).
 
-The command-line layer (cli.py) parses options into :class:`ServeSettings`; this module opens
-the database or the Zenoh session, spawns processes, warms the kernels up and runs the service
-loop until every run is finished or a stop is asked for.
+The command line (app/commands.py) resolves its options into :class:`LaunchSettings`; this
+module opens the database or the Zenoh session, spawns processes, warms the kernels up and
+runs the service loop until every run is finished or a stop is asked for.
 """
 
 from __future__ import annotations
 
 import logging
-import os
 import signal
 import socket
 import sys
 import time
 import uuid
 from collections.abc import Callable
-from dataclasses import dataclass
-from pathlib import Path
 
 import typer
 
-from bfc.common.errors import BfcError
-from bfc.coordinator import preflight
-from bfc.coordinator.store.write_retry import (
-    MAX_UNSAVED_ROWS,
-    WAIT_SECONDS,
-    DatabaseLockedError,
-    DatabaseUnwritableError,
+from bfc.common.errors import BfcError, ConfigurationError
+from bfc.coordinator.app import preflight
+from bfc.coordinator.app.launch_settings import LaunchSettings, service_options
+from bfc.coordinator.app.plan import NothingToDo
+from bfc.coordinator.app.progress import ProgressDisplay, warm_up_with_status
+from bfc.coordinator.app.provenance import provenance_record
+from bfc.coordinator.run import warm_up
+from bfc.coordinator.service.loop import Coordinator
+from bfc.coordinator.service.member import MemberSource, RemoteStore, join
+from bfc.coordinator.service.owner import Owner, OwnerSource
+from bfc.coordinator.service.transport import (
+    coordinator_config,
+    find_experiment,
+    first_coordinator_id,
+    member_session,
+    open_session,
 )
+from bfc.coordinator.service.worker_processes import (
+    LocalWorkers,
+    MemberProcesses,
+    connect_endpoint,
+)
+from bfc.coordinator.store import unsaved
+from bfc.coordinator.store.owner_lease import OwnerLease
+from bfc.coordinator.store.queries import recent_mean_score
+from bfc.coordinator.store.results_store import ResultsStore, open_database
+from bfc.coordinator.store.write_retry import DatabaseLockedError, DatabaseUnwritableError
 
 log = logging.getLogger("bfc.coordinator")
 
@@ -39,59 +56,12 @@ log = logging.getLogger("bfc.coordinator")
 EXIT_DATABASE_UNWRITABLE = 3
 EXIT_INTERRUPTED = 130
 
-#: memory a run may need at most (a combined-ensemble run's tables are 16 MB, plus copies)
-RUN_MEMORY_BYTES = 48 * 2**20
 
-
-@dataclass(frozen=True)
-class ServeSettings:
-    workers: int  #: local rollout threads of each process
-    worker_processes: int
-    listen: str
-    db: Path
-    zenoh_config: Path | None
-    deadline: float
-    checkpoint_seconds: float
-    quiet: bool
-    procs: int = 1  #: coordinator processes on this machine (the first plus procs - 1 joined)
-    apply_threads: int = 1  #: apply threads of each process
-    max_active_runs: int = 8  #: runs each process holds in memory at once
-    #: rows held while the database refuses writes before the coordinator stops
-    max_unsaved_rows: int = MAX_UNSAVED_ROWS
-    #: how long to wait for a database that refuses writes, at start and stop
-    db_wait_seconds: float = WAIT_SECONDS
-
-
-def cores() -> int:
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-               else os.cpu_count() or 1)
-
-
-def default_procs(core_count: int) -> int:
-    """One process per 6 cores: a process's loop holds the GIL for about 0.6-1 ms of a
-    sweep's 8 ms of CPU per generation, so it can feed about 6 cores before the GIL binds
-    (bench/README.md, scale model)."""
-    return max(1, -(-core_count // 6))
-
-
-def default_max_active_runs(threads: int) -> int:
-    """Enough runs to keep a process's threads busy (each run alternates between an apply
-    and a rollout), and no more than half the machine's memory can hold."""
+def exit_with(launching: Callable[[], int]) -> None:
+    """Exit with the code ``launching()`` returns; an error is one line, exit code 2 (3: the
+    database could not be written; 0: there was nothing to do)."""
     try:
-        available = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError):
-        available = 8 * 2**30
-    return max(2, min(4 * threads, available // 2 // RUN_MEMORY_BYTES))
-
-
-class NothingToDo(BfcError):
-    """Every asked-for run is already complete (or resume found no unfinished run)."""
-
-
-
-def exit_with(serve: Callable[[], int]) -> None:
-    try:
-        code = serve()
+        code = launching()
     except NothingToDo as error:
         typer.echo(str(error), err=True)
         raise typer.Exit(0) from None
@@ -104,9 +74,9 @@ def exit_with(serve: Callable[[], int]) -> None:
     raise typer.Exit(code)
 
 
-def serve_first(settings: ServeSettings, prepare, code_version: str) -> int:
-    """Serve as an experiment's first coordinator. ``prepare(store, begin)`` returns the ids
-    of the runs to serve; it calls ``begin()`` (which records the experiment) before writing
+def launch_first(settings: LaunchSettings, prepare, code_version: str) -> int:
+    """Run an experiment's first coordinator. ``prepare(store, begin)`` returns the ids
+    of the runs to compute; it calls ``begin()`` (which records the experiment) before writing
     anything, or raises NothingToDo.
 
     The order matters to what a failure leaves behind: an existing file is checked (SQLite's
@@ -116,11 +86,6 @@ def serve_first(settings: ServeSettings, prepare, code_version: str) -> int:
     run. From the moment runs exist, Ctrl-C (also while the kernels compile) marks every
     unfinished run ``interrupted`` and says how to continue; so does a database that stays
     unwritable (exit code 3), after keeping what it could not write beside it."""
-    from bfc.coordinator.environment import environment_record
-    from bfc.coordinator.service.transport import coordinator_config, open_session
-    from bfc.coordinator.store.owner_lease import OwnerLease
-    from bfc.coordinator.store.results_store import ResultsStore, open_database
-
     preflight.check_database(settings.db, settings.quiet)  # a damaged file: refused untouched
     # A short busy timeout keeps a reader's lock from stalling the service loop; a locked
     # flush keeps its rows and is retried (store/results_store.py).
@@ -149,14 +114,14 @@ def serve_first(settings: ServeSettings, prepare, code_version: str) -> int:
 
     def begin() -> None:
         store.create_experiment(command_line(), code_version, socket.gethostname(),
-                                environment_record())
+                                provenance_record())
 
     run_ids: list[int] = []
     try:
         run_ids = prepare(store, begin)
         lease.set_experiment(db, store.experiment_id, settings.db_wait_seconds)
         store.flush_waiting()
-        return _serve_runs(settings, session, store, run_ids)
+        return _compute_runs(settings, session, store, run_ids)
     except KeyboardInterrupt:  # before the stop handlers are installed (start-up, warm-up)
         if not run_ids:  # stopped while the runs were being set up
             if not store.interrupt_new_runs():
@@ -171,16 +136,14 @@ def serve_first(settings: ServeSettings, prepare, code_version: str) -> int:
         db.close()
 
 
-def _write_unsaved(settings: ServeSettings, store) -> None:
+def _write_unsaved(settings: LaunchSettings, store) -> None:
     """Write the rows a coordinator could not write (store/unsaved.py), if it left any."""
-    from bfc.coordinator.store import unsaved
-
     said = unsaved.write_back(store, settings.db)
     if said:
         typer.echo(said, err=True)
 
 
-def _interrupted(settings: ServeSettings, store, run_ids: list[int]) -> int:
+def _interrupted(settings: LaunchSettings, store, run_ids: list[int]) -> int:
     """Mark the unfinished runs interrupted, write everything, say how to continue. When
     the store's bound on unsaved rows stopped the runs, exit code 3, else 130."""
     store.interrupt_unfinished(run_ids)
@@ -212,29 +175,18 @@ def _flush_waiting(store) -> None:
         raise DatabaseLockedError("stopped while waiting for the database") from None
 
 
-def _keep_unsaved(settings: ServeSettings, store, run_ids: list[int],
+def _keep_unsaved(settings: LaunchSettings, store, run_ids: list[int],
                   error: DatabaseUnwritableError) -> int:
     """The database stayed unwritable for the whole wait: keep what the store holds beside it
     (store/unsaved.py) for the next start or resume to write; exit code 3."""
-    from bfc.coordinator.store import unsaved
-
     store.interrupt_unfinished(run_ids)
     typer.echo(unsaved.keep(store, settings.db, error, settings.db_wait_seconds), err=True)
     return EXIT_DATABASE_UNWRITABLE
 
 
-def _serve_runs(settings: ServeSettings, session, store, run_ids: list[int]) -> int:
-    from bfc.coordinator.progress import ProgressDisplay, warm_up_with_status
-    from bfc.coordinator.service.loop import Coordinator
-    from bfc.coordinator.service.options import ServiceOptions
-    from bfc.coordinator.service.owner import Owner, OwnerSource
-    from bfc.coordinator.service.worker_processes import (
-        LocalWorkers,
-        MemberProcesses,
-        connect_endpoint,
-    )
-    from bfc.coordinator.store.queries import recent_mean_score
-
+def _compute_runs(settings: LaunchSettings, session, store, run_ids: list[int]) -> int:
+    """Compute the runs ``run_ids`` with this process's threads, its local workers and
+    joined processes, showing progress; the exit code."""
     experiment_id = store.experiment_id
     connect = connect_endpoint(settings.listen)
     workers = LocalWorkers(settings.worker_processes, connect, experiment_id,
@@ -253,13 +205,7 @@ def _serve_runs(settings: ServeSettings, session, store, run_ids: list[int]) -> 
             recent_score=lambda: recent_mean_score(store.db, run_ids),
             paused=store.paused_text,
         )
-        options = ServiceOptions(
-            deadline_seconds=settings.deadline,
-            checkpoint_seconds=settings.checkpoint_seconds,
-            apply_threads=settings.apply_threads,
-            local_threads=settings.workers,
-            max_active_runs=settings.max_active_runs,
-        )
+        options = service_options(settings)
 
         def on_progress(progress) -> None:
             workers.watch()
@@ -314,16 +260,10 @@ def new_experiment_id() -> str:
     return "e" + uuid.uuid4().hex[:10]
 
 
-def serve_joined(settings: ServeSettings, connect: str, experiment: str | None) -> int:
-    """Serve as a coordinator joined to the first one at ``connect``: lease runs, compute
+def launch_joined(settings: LaunchSettings, connect: str, experiment: str | None) -> int:
+    """Run a coordinator joined to the first one at ``connect``: lease runs, compute
     them on this process's threads, stream their results back. Returns when the experiment
     is finished (0) or on a stop (130; the runs held go back to the queue)."""
-    from bfc.coordinator.run import warm_up
-    from bfc.coordinator.service.loop import Coordinator
-    from bfc.coordinator.service.member import MemberSource, RemoteStore, join
-    from bfc.coordinator.service.options import ServiceOptions
-    from bfc.coordinator.service.transport import find_experiment, first_coordinator_id
-
     session = _wait_for_first(connect, settings)
     try:
         experiment = experiment or find_experiment(session, connect)
@@ -336,13 +276,7 @@ def serve_joined(settings: ServeSettings, connect: str, experiment: str | None) 
                               on_variant=lambda variant: warm_up([variant]), secret=secret,
                               first=first)
         store = RemoteStore(session, experiment, member_id, source)
-        options = ServiceOptions(
-            deadline_seconds=settings.deadline,
-            checkpoint_seconds=settings.checkpoint_seconds,
-            apply_threads=settings.apply_threads,
-            local_threads=settings.workers,
-            max_active_runs=settings.max_active_runs,
-        )
+        options = service_options(settings)
         coordinator = Coordinator(session, experiment, source, store, options,
                                   member_id=member_id)
         if not settings.quiet:
@@ -366,12 +300,9 @@ def serve_joined(settings: ServeSettings, connect: str, experiment: str | None) 
         session.close()
 
 
-def _wait_for_first(connect: str, settings: ServeSettings, timeout: float = 3600.0):
+def _wait_for_first(connect: str, settings: LaunchSettings, timeout: float = 3600.0):
     """A session with the first coordinator at ``connect``, waiting for it to listen (a
     joined process may start first, or outlive a crash of the first until ``resume``)."""
-    from bfc.common.errors import ConfigurationError
-    from bfc.coordinator.service.transport import member_session
-
     pause, until, said = 0.2, time.monotonic() + timeout, False
     while True:
         try:

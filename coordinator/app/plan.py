@@ -13,9 +13,13 @@ from pathlib import Path
 
 import typer
 
+from bfc.common.errors import BfcError
 from bfc.coordinator.records import RunConfig
-from bfc.coordinator.serving import NothingToDo
 from bfc.coordinator.store.run_config import sensing_name
+
+
+class NothingToDo(BfcError):
+    """Every asked-for run is already complete (or resume found no unfinished run)."""
 
 
 def plan_runs(store, begin, configs: list[RunConfig], again: bool,

@@ -10,6 +10,7 @@ import typer
 
 from bfc.common.endpoints import DEFAULT_LISTEN, validate_endpoint
 from bfc.common.errors import ConfigurationError
+from bfc.coordinator.service.transport import query_status
 
 
 def status(
@@ -24,8 +25,6 @@ def status(
     ] = None,
 ) -> None:
     """Ask a running coordinator for its progress."""
-    from bfc.coordinator.service.transport import query_status
-
     try:
         validate_endpoint(connect)
     except ConfigurationError as error:
