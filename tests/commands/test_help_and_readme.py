@@ -56,11 +56,11 @@ def test_code_version_names_the_release_and_the_commit(tmp_path: Path, monkeypat
     import re
     import subprocess
 
-    from bfc.common import version
+    from bfc.common.version import CHECKOUT, code_version
 
-    version = version.code_version()
+    version = code_version()
     inside_checkout = subprocess.run(
-        ["git", "-C", str(Path(version.__file__).parent), "rev-parse", "HEAD"], capture_output=True
+        ["git", "-C", str(CHECKOUT), "rev-parse", "HEAD"], capture_output=True
     ).returncode == 0
     if inside_checkout:
         assert re.fullmatch(r"[\w.]+\+g[0-9a-f]{4,40}(\.dirty)?", version), version
@@ -71,4 +71,4 @@ def test_code_version_names_the_release_and_the_commit(tmp_path: Path, monkeypat
         raise FileNotFoundError("git")
 
     monkeypatch.setattr(subprocess, "run", no_git)
-    assert "+g" not in version.code_version()
+    assert "+g" not in code_version()

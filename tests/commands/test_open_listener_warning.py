@@ -64,12 +64,12 @@ def test_the_shipped_zenoh_configs_are_read_for_tls_and_passwords(
 @pytest.fixture()
 def no_session(monkeypatch: pytest.MonkeyPatch) -> None:
     """Opening the Zenoh session fails at once: nothing is bound, nothing computed."""
-    from bfc.coordinator.service import transport as service_transport
+    from bfc.coordinator.app import launch
 
     def refuse(config, listen):
         raise ConfigurationError(f"cannot listen on {listen}: stopped by the test")
 
-    monkeypatch.setattr(service_transport, "open_session", refuse)
+    monkeypatch.setattr(launch, "open_session", refuse)
 
 
 @pytest.mark.parametrize("command", ["start", "resume"])
