@@ -24,7 +24,7 @@ VersionOption = version_option("bfc-worker")
 
 
 @app.command()
-def serve(
+def roll_out(
     connect: Annotated[
         str, typer.Option(help="Coordinator endpoint, e.g. tcp/HOST:7447.")
     ] = "tcp/127.0.0.1:7447",
@@ -65,7 +65,7 @@ def serve(
         raise typer.Exit(_supervise(procs))
     try:
         parent = os.getppid() if exit_with_parent else None
-        _serve_one(connect, experiment, stay, idle_exit, zenoh_config, parent)
+        _roll_out_in_this_process(connect, experiment, stay, idle_exit, zenoh_config, parent)
     except KeyboardInterrupt:  # during the warm-up, before the stop handlers are installed
         raise typer.Exit(130) from None
     except BfcError as error:
@@ -73,7 +73,7 @@ def serve(
         raise typer.Exit(2) from None
 
 
-def _serve_one(
+def _roll_out_in_this_process(
     connect: str,
     experiment: str | None,
     stay: bool,

@@ -44,7 +44,7 @@ from bfc.coordinator.records import RunConfig
 #: the experiment's own keys (top level of the file) and their defaults
 EXPERIMENT = {"variant": None, "runs": 1, "seed": 0, "generations": DEFAULT_GENERATIONS,
               "sensing": "published", "evaluation_episodes": 100}
-#: the [service] table: start's serving options (None: chosen at start, e.g. per core)
+#: the [service] table: start's launch options (None: chosen at start, e.g. per core)
 SERVICE = {"db": "results.db", "listen": "tcp/127.0.0.1:7447", "workers": None,
            "worker_processes": 0, "zenoh_config": None, "deadline": 30.0,
            "checkpoint_seconds": 300.0, "procs": None, "apply_threads": None,

@@ -1,4 +1,4 @@
-"""Which runs ``bfc-coordinator start`` and ``resume`` serve, of those the database has.
+"""Which runs ``bfc-coordinator start`` and ``resume`` compute, of those the database has.
 
 Results are deterministic functions of (configuration, seed), so a completed run of the same
 configuration and seed is never recomputed: ``start`` skips it, and says so. An unfinished one
@@ -24,7 +24,7 @@ class NothingToDo(BfcError):
 
 def plan_runs(store, begin, configs: list[RunConfig], again: bool,
               code_version: str, quiet: bool) -> list[int]:
-    """The ids of the runs to serve: the unfinished ones of the same configuration (marked
+    """The ids of the runs to compute: the unfinished ones of the same configuration (marked
     running again), then new ones for the configurations never run."""
     fresh: list[RunConfig] = []
     continued: list[int] = []
