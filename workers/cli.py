@@ -15,21 +15,16 @@ import typer
 
 from bfc.common.endpoints import validate_endpoint
 from bfc.common.errors import BfcError, ConfigurationError
+from bfc.common.version import version_option
+from bfc.workers.transport import open_session, worker_config
 
 app = typer.Typer()
 log = logging.getLogger("bfc.worker")
-
-
-def _show_version(value: bool) -> None:
-    if value:
-        from bfc.coordinator.cli import code_version
-
-        typer.echo(f"bfc-worker {code_version()}")
-        raise typer.Exit(0)
+VersionOption = version_option("bfc-worker")
 
 
 @app.command()
-def serve(
+def roll_out(
     connect: Annotated[
         str, typer.Option(help="Coordinator endpoint, e.g. tcp/HOST:7447.")
     ] = "tcp/127.0.0.1:7447",
@@ -51,11 +46,7 @@ def serve(
     verbose: Annotated[
         bool, typer.Option(help="Log details too (such as zenoh's full error texts).")
     ] = False,
-    version: Annotated[
-        bool,
-        typer.Option("--version", is_eager=True, callback=_show_version,
-                     help="Print the version and exit."),
-    ] = False,
+    version: VersionOption = False,
     exit_with_parent: Annotated[
         bool, typer.Option(hidden=True, help="Exit when the parent process dies (local workers).")
     ] = False,
@@ -74,7 +65,7 @@ def serve(
         raise typer.Exit(_supervise(procs))
     try:
         parent = os.getppid() if exit_with_parent else None
-        _serve_one(connect, experiment, stay, idle_exit, zenoh_config, parent)
+        _roll_out_in_this_process(connect, experiment, stay, idle_exit, zenoh_config, parent)
     except KeyboardInterrupt:  # during the warm-up, before the stop handlers are installed
         raise typer.Exit(130) from None
     except BfcError as error:
@@ -82,7 +73,7 @@ def serve(
         raise typer.Exit(2) from None
 
 
-def _serve_one(
+def _roll_out_in_this_process(
     connect: str,
     experiment: str | None,
     stay: bool,
@@ -90,7 +81,8 @@ def _serve_one(
     zenoh_config: Path | None,
     parent_pid: int | None,
 ) -> None:
-    from bfc.workers.transport import worker_config
+    # Imported here, not for --help: the worker's rollout code costs about 60 ms of the
+    # start-up (python -X importtime).
     from bfc.workers.worker import Worker, WorkerOptions, warm_up
 
     warm_up()
@@ -117,8 +109,6 @@ def _serve_one(
 
 def _open_with_retry(config, connect: str, idle_exit: float | None):
     """Open the session, waiting for the coordinator to come up (it may start later)."""
-    from bfc.workers.transport import open_session
-
     started = time.monotonic()
     delay = 0.2
     while True:

@@ -1,4 +1,4 @@
-"""Which runs ``bfc-coordinator start`` and ``resume`` serve, of those the database has.
+"""Which runs ``bfc-coordinator start`` and ``resume`` compute, of those the database has.
 
 Results are deterministic functions of (configuration, seed), so a completed run of the same
 configuration and seed is never recomputed: ``start`` skips it, and says so. An unfinished one
@@ -13,14 +13,18 @@ from pathlib import Path
 
 import typer
 
+from bfc.common.errors import BfcError
 from bfc.coordinator.records import RunConfig
-from bfc.coordinator.serving import NothingToDo
 from bfc.coordinator.store.run_config import sensing_name
+
+
+class NothingToDo(BfcError):
+    """Every asked-for run is already complete (or resume found no unfinished run)."""
 
 
 def plan_runs(store, begin, configs: list[RunConfig], again: bool,
               code_version: str, quiet: bool) -> list[int]:
-    """The ids of the runs to serve: the unfinished ones of the same configuration (marked
+    """The ids of the runs to compute: the unfinished ones of the same configuration (marked
     running again), then new ones for the configurations never run."""
     fresh: list[RunConfig] = []
     continued: list[int] = []
