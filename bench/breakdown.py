@@ -41,7 +41,7 @@ from pathlib import Path
 from numba.core.dispatcher import Dispatcher
 
 from bench.inprocess import PHASES, plain_step, timed_step
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run import Run, warm_up
 
 _PACKAGES = ("common", "coordinator", "workers")

@@ -33,7 +33,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from bfc.common.constants import N_ROVERS, N_STEPS
-from bfc.coordinator.records import GenerationRecord, RunConfig
+from bfc.coordinator.run_records import GenerationRecord, RunConfig
 from bfc.coordinator.run import Run, warm_up
 from bfc.coordinator.science.pieces import Split
 from bfc.coordinator.service.compute import ThreadSplit

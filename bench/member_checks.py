@@ -20,7 +20,7 @@ import statistics
 import time
 
 from bfc.common import run_protocol as rp
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run import Run
 from bfc.coordinator.service.rollout_threads import roll_out
 from bfc.coordinator.service.span_checks import (

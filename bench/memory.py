@@ -42,7 +42,7 @@ def child(variants: list[str], seeds: int) -> dict[str, object]:
     from bench.inprocess import plain_step
     from bench.messaging import free_port
     from bfc.common import protocol
-    from bfc.coordinator.records import RunConfig
+    from bfc.coordinator.run_records import RunConfig
     from bfc.coordinator.run import Run, warm_up
     from bfc.coordinator.service.transport import coordinator_config, open_session
 

@@ -81,7 +81,7 @@ def _report_payloads(runs: int, rows_per_report: int, reports: int) -> list[byte
 def absorb(runs: int = 20, rows_per_report: int = 100, reports: int = 400) -> dict[str, object]:
     from bfc.common import protocol
     from bfc.common import run_protocol as rp
-    from bfc.coordinator.records import RunConfig
+    from bfc.coordinator.run_records import RunConfig
     from bfc.coordinator.service.owner import Owner, OwnerSource
     from bfc.coordinator.store.results_store import ResultsStore, open_database
 
@@ -122,7 +122,7 @@ def absorb(runs: int = 20, rows_per_report: int = 100, reports: int = 400) -> di
 
 def wire_bytes() -> dict[str, object]:
     from bfc.common import run_protocol as rp
-    from bfc.coordinator.records import RunConfig
+    from bfc.coordinator.run_records import RunConfig
     from bfc.coordinator.run import Run
     from bfc.coordinator.store import checkpoint
 

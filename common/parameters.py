@@ -9,7 +9,7 @@ experiment file: ``[domain] rovers = 4`` sets :attr:`DomainParameters.rovers`, a
 Sizes that follow from the fields (observation count, draws per step, survivors, ...) are
 properties, never fields, so they cannot disagree with them.
 
-The sensing mode stays a field of the run's config (coordinator/records.py): the wire protocol
+The sensing mode stays a field of the run's config (coordinator/run_records.py): the wire protocol
 carries it per batch already, and it picks a code path, not a size.
 """
 

@@ -36,7 +36,7 @@ from bfc.common.domain import SENSING_MODES, sensing_code
 from bfc.common.errors import BfcError
 from bfc.common.parameters import CemParameters, CriticParameters, DomainParameters, Parameters
 from bfc.coordinator import limits
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run_records import RunConfig
 
 #: the experiment's own keys (top level of the file) and their defaults
 EXPERIMENT = {"variant": None, "runs": 1, "seed": 0, "generations": DEFAULT_GENERATIONS,

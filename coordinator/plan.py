@@ -13,7 +13,7 @@ from pathlib import Path
 
 import typer
 
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.serving import NothingToDo
 from bfc.coordinator.store.run_config import sensing_name
 

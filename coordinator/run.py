@@ -36,7 +36,7 @@ from bfc.common.rng import (
 )
 from bfc.common.trajectories import Trajectories
 from bfc.coordinator.critics import FitnessCritic, variant
-from bfc.coordinator.records import EvaluationRecord, GenerationRecord, RunConfig
+from bfc.coordinator.run_records import EvaluationRecord, GenerationRecord, RunConfig
 from bfc.coordinator.science import cem
 from bfc.coordinator.science.dirichlet_fit import sample_into
 from bfc.coordinator.science.pieces import Split

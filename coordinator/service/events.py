@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import zenoh
 
 from bfc.common.trajectories import Trajectories
-from bfc.coordinator.records import GenerationRecord
+from bfc.coordinator.run_records import GenerationRecord
 
 if TYPE_CHECKING:
     from bfc.coordinator.run import Run

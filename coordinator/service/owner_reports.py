@@ -24,7 +24,7 @@ import msgpack
 
 from bfc.common import run_protocol as rp
 from bfc.common.errors import BfcError
-from bfc.coordinator.records import EvaluationRecord
+from bfc.coordinator.run_records import EvaluationRecord
 from bfc.coordinator.service.member_trust import Member
 from bfc.coordinator.service.report_checks import LeaseView, ReportRefused, check_run_report
 from bfc.coordinator.service.run_leases import OWNER, RunLeases

@@ -24,7 +24,7 @@ import math
 from dataclasses import dataclass
 
 from bfc.common import run_protocol as rp
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run_records import RunConfig
 
 _SCORE_FIELDS = ("score", "mean_return", "best_return")
 _INTEGER_SCORES = ("score", "best_return")

@@ -21,7 +21,7 @@ import numpy as np
 
 from bfc.common.errors import ProtocolError, RunStateError
 from bfc.common.protocol import decode_array, encode_array
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run import Run
 from bfc.coordinator.store.checkpoint_checks import (
     CEM_FIELDS,

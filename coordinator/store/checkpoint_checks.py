@@ -32,7 +32,7 @@ import numpy as np
 from bfc.common.errors import ProtocolError, RunStateError
 from bfc.common.parameters import Parameters
 from bfc.common.protocol import decode_array
-from bfc.coordinator.records import EvaluationRecord, RunConfig
+from bfc.coordinator.run_records import EvaluationRecord, RunConfig
 from bfc.coordinator.run import PendingStatistics, Run, RunState
 from bfc.coordinator.science.cem import CemState
 from bfc.coordinator.science.dirichlet_fit import ALPHA_FLOOR

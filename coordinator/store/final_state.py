@@ -16,7 +16,7 @@ import msgpack
 import numpy as np
 
 from bfc.common.errors import RunStateError
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run import Run
 from bfc.coordinator.store.checkpoint import _array, _decode
 from bfc.coordinator.store.checkpoint_checks import config_of

@@ -29,7 +29,7 @@ from typing import Any
 import sqlite_utils
 
 from bfc.common.errors import StorageError
-from bfc.coordinator.records import EvaluationRecord, GenerationRecord, RunConfig
+from bfc.coordinator.run_records import EvaluationRecord, GenerationRecord, RunConfig
 from bfc.coordinator.store.redone_rows import (  # noqa: F401  (the store's public names)
     DETERMINISTIC_FIELDS,
     GENERATION_COLUMNS,

@@ -11,7 +11,7 @@ import json
 from dataclasses import asdict
 
 from bfc.common.domain import SENSING_MODES, sensing_code
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run_records import RunConfig
 
 _NAMES = {code: name for name, code in SENSING_MODES.items()}
 

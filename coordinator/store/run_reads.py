@@ -11,7 +11,7 @@ from __future__ import annotations
 from typing import Any
 
 from bfc.common.errors import BfcError
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.store.run_config import config_from_json
 
 

@@ -17,7 +17,7 @@ import pytest
 from typer.testing import CliRunner
 
 from bfc.common.errors import StorageError
-from bfc.coordinator.records import GenerationRecord, RunConfig
+from bfc.coordinator.run_records import GenerationRecord, RunConfig
 from bfc.coordinator.results.cli import app as results_app
 from bfc.coordinator.store.results_store import ResultsStore, open_database
 from bfc.coordinator.store.run_config import config_from_json, config_to_json

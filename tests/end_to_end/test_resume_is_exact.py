@@ -14,7 +14,7 @@ import pytest
 
 from bfc.common.domain import rollout
 from bfc.coordinator.critics import variant_names
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run import Run
 from bfc.coordinator.store import checkpoint
 from tests.support.processes import (

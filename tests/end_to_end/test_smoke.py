@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from bfc.common.domain import rollout
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run import Run
 from tests.support.processes import (
     count,

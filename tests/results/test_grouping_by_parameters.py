@@ -10,7 +10,7 @@ from pathlib import Path
 from typer.testing import CliRunner
 
 from bfc.common.parameters import DomainParameters, Parameters
-from bfc.coordinator.records import GenerationRecord, RunConfig
+from bfc.coordinator.run_records import GenerationRecord, RunConfig
 from bfc.coordinator.results.cli import app
 from bfc.coordinator.results.compare import compare_rows
 from bfc.coordinator.results.curves import curve_data

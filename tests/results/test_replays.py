@@ -12,7 +12,7 @@ import pytest
 from typer.testing import CliRunner
 
 from bfc.common.domain import SENSING_MODES, rollout
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.results import replay, replay_draw
 from bfc.coordinator.results.cli import app as results_app
 from bfc.coordinator.results.episode import step_episode

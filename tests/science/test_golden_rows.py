@@ -13,7 +13,7 @@ import hashlib
 
 from bfc.common.domain import rollout
 from bfc.coordinator.critics import VariantSpec, variant_names
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run import Run
 
 GENERATIONS = 50

@@ -17,7 +17,7 @@ from bfc.common.parameters import (
 )
 from bfc.common.trajectories import Trajectories
 from bfc.coordinator.critics import VARIANTS, create_critic
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run import Run
 from bfc.coordinator.science import cem
 from tests.references import cem as reference_cem

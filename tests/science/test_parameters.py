@@ -15,7 +15,7 @@ from bfc.common.parameters import (
     DomainParameters,
     Parameters,
 )
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run_records import RunConfig
 
 
 def test_defaults_are_the_constants() -> None:

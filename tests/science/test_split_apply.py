@@ -11,7 +11,7 @@ import pytest
 
 from bfc.common.domain import rollout
 from bfc.coordinator.critics import VariantSpec
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run import Run
 from bfc.coordinator.science.pieces import Split, run_pieces
 from bfc.coordinator.service.compute import ThreadSplit

@@ -32,7 +32,7 @@ from bfc.common import protocol
 from bfc.common import run_protocol as rp
 from bfc.common.domain import rollout
 from bfc.common.errors import RunStateError
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run import Run
 from bfc.coordinator.service.member import LEASE_PAUSE_MAX
 from bfc.coordinator.service.member_trust import ALL_EVENTS_PER_MINUTE, EVENTS_PER_MINUTE

@@ -9,7 +9,7 @@ import math
 import pytest
 
 from bfc.common import run_protocol as rp
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.service.member_trust import EVENTS_PER_MINUTE, Members
 from bfc.coordinator.service.report_checks import (
     LeaseView,

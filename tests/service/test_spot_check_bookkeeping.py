@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bfc.coordinator.records import GenerationRecord, RunConfig
+from bfc.coordinator.run_records import GenerationRecord, RunConfig
 from bfc.coordinator.service.verification import RunHistory, WorkerTrust, same_trajectories
 from bfc.coordinator.store.results_store import ResultsStore, open_database
 from bfc.workers.choice import FIRST_BACKOFF_SECONDS, MAX_BACKOFF_SECONDS, CoordinatorChoice

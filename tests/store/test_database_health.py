@@ -12,7 +12,7 @@ import pytest
 from typer.testing import CliRunner
 
 from bfc.coordinator.cli import app
-from bfc.coordinator.records import GenerationRecord, RunConfig
+from bfc.coordinator.run_records import GenerationRecord, RunConfig
 from bfc.coordinator.store import health
 from bfc.coordinator.store.results_store import ResultsStore, open_database
 from tests.support.processes import free_port

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from bfc.common.errors import StorageError
-from bfc.coordinator.records import GenerationRecord, RunConfig
+from bfc.coordinator.run_records import GenerationRecord, RunConfig
 from bfc.coordinator.store.results_store import (
     DatabaseLockedError,
     ResultsStore,
@@ -97,7 +97,7 @@ def test_a_flush_writes_each_buffered_row_once(tmp_path: Path) -> None:
     flush (which once made a 1,100-run sweep slow down flush after flush)."""
     import numpy as np
 
-    from bfc.coordinator.records import RunConfig
+    from bfc.coordinator.run_records import RunConfig
     from bfc.coordinator.store.results_store import ResultsStore
 
     db = open_database(tmp_path / "r.db")

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bfc.coordinator.records import GenerationRecord, RunConfig
+from bfc.coordinator.run_records import GenerationRecord, RunConfig
 from bfc.coordinator.store import unsaved
 from bfc.coordinator.store.owner_lease import (
     OwnerLease,

@@ -9,7 +9,7 @@ import msgpack
 import numpy as np
 
 from bfc.common.protocol import encode_array
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run import Run
 from bfc.coordinator.service.rollout_threads import roll_out
 from bfc.coordinator.store import checkpoint

@@ -53,7 +53,7 @@ import msgpack
 from bfc.common import protocol
 from bfc.common import run_protocol as rp
 from bfc.common.errors import ProtocolError
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.service.report_checks import (
     LeaseView,
     ReportRefused,

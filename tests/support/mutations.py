@@ -323,7 +323,7 @@ def legitimate_sizes(generations: int = 20) -> dict[str, int]:
     from bfc.common.domain import rollout
     from bfc.common.trajectories import Trajectories
     from bfc.coordinator.critics import variant_names
-    from bfc.coordinator.records import RunConfig
+    from bfc.coordinator.run_records import RunConfig
     from bfc.coordinator.run import Run
     from bfc.coordinator.store import checkpoint
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.service import applying
 from bfc.coordinator.service import rollout_threads as local_rollout
 from bfc.coordinator.service.loop import Coordinator, ServiceOptions

@@ -10,7 +10,7 @@ import threading
 import zenoh
 
 from bfc.common import protocol
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run import Run
 from bfc.coordinator.service.transport import coordinator_config
 from bfc.workers.transport import worker_config

@@ -20,7 +20,7 @@ import sqlite3  # noqa: TID251 - a one-off read-only script outside the service
 import sys
 from pathlib import Path
 
-from bfc.coordinator.records import EvaluationRecord, GenerationRecord, RunConfig
+from bfc.coordinator.run_records import EvaluationRecord, GenerationRecord, RunConfig
 from bfc.coordinator.store.results_store import ResultsStore, open_database
 
 FOLDER = Path(__file__).resolve().parent.parent
