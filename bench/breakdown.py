@@ -21,7 +21,7 @@ only run the callbacks that enqueue and are not profiled. The parent reads the s
 "ms per generation" adds up all threads, and time blocked on locks and queues is "waiting".
 
 Compile times (``python -m bench.breakdown compile VARIANT``): a child on an empty numba cache
-folder runs ``bfc.coordinator.run.warm_up([VARIANT])`` with numba's ``numba:compile`` event
+folder runs ``bfc.coordinator.warm_up.warm_up([VARIANT])`` with numba's ``numba:compile`` event
 recorder on, and reports each function's compile seconds, inclusive (with the functions it
 compiles on the way) and exclusive: what a cold start spends where.
 """
@@ -42,7 +42,8 @@ from numba.core.dispatcher import Dispatcher
 
 from bench.inprocess import PHASES, plain_step, timed_step
 from bfc.coordinator.run_records import RunConfig
-from bfc.coordinator.run import Run, warm_up
+from bfc.coordinator.run import Run
+from bfc.coordinator.warm_up import warm_up
 
 _PACKAGES = ("common", "coordinator", "workers")
 
@@ -227,12 +228,12 @@ def service_profile(
 def _serve(out: str, arguments: list[str]) -> int:
     """Child: bfc-coordinator under cProfile, from the end of its kernel warm-up (so that
     loading or compiling kernels is not in the profile) to its exit."""
-    import bfc.coordinator.run
+    import bfc.coordinator.warm_up
     from bfc.coordinator import cli
 
     profiler = cProfile.Profile()
     threads: list[cProfile.Profile] = []
-    original = bfc.coordinator.run.warm_up
+    original = bfc.coordinator.warm_up.warm_up
 
     def profile_new_thread(frame, event, arg):
         threads.append(cProfile.Profile())
@@ -243,7 +244,7 @@ def _serve(out: str, arguments: list[str]) -> int:
         threading.setprofile(profile_new_thread)
         profiler.enable()
 
-    bfc.coordinator.run.warm_up = warm_up_then_profile
+    bfc.coordinator.warm_up.warm_up = warm_up_then_profile
     sys.argv = ["bfc-coordinator", *arguments]
     code = 0
     try:

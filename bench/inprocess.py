@@ -34,7 +34,8 @@ import numpy as np
 
 from bfc.common.constants import N_ROVERS, N_STEPS
 from bfc.coordinator.run_records import GenerationRecord, RunConfig
-from bfc.coordinator.run import Run, warm_up
+from bfc.coordinator.run import Run
+from bfc.coordinator.warm_up import warm_up
 from bfc.coordinator.science.pieces import Split
 from bfc.coordinator.service.compute import ThreadSplit
 from bfc.coordinator.service.rollout_threads import roll_out

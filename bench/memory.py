@@ -1,7 +1,7 @@
 """Peak RSS of a coordinator process holding many concurrent runs.
 
 ``python -m bench.memory --variants all --seeds 10`` is the child process: it imports what the
-coordinator imports, loads every kernel of the chosen variants (``bfc.coordinator.run.warm_up``, as
+coordinator imports, loads every kernel of the chosen variants (``bfc.coordinator.warm_up.warm_up``, as
 ``bfc-coordinator start`` does), opens a Zenoh peer session (the coordinator's transport, with
 its runtime threads), then records a *baseline*. It then constructs ``variants x seeds``
 :class:`~bfc.coordinator.run.Run` objects of 6000 generations, drives each through two steps
@@ -43,7 +43,8 @@ def child(variants: list[str], seeds: int) -> dict[str, object]:
     from bench.messaging import free_port
     from bfc.common import protocol
     from bfc.coordinator.run_records import RunConfig
-    from bfc.coordinator.run import Run, warm_up
+    from bfc.coordinator.run import Run
+from bfc.coordinator.warm_up import warm_up
     from bfc.coordinator.service.transport import coordinator_config, open_session
 
     warm_up(variants)

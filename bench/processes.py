@@ -255,7 +255,7 @@ def ensure_warm(variants: list[str], initial_digest: str) -> dict[str, object]:
     timed run finds a warm cache: compiling them there if no earlier section did (``--sections``
     without ``inprocess``) or if someone edited bfc's sources since the bench started."""
     started = time.perf_counter()
-    code = "import sys; from bfc.coordinator.run import warm_up; warm_up(sys.argv[1:])"
+    code = "import sys; from bfc.coordinator.warm_up import warm_up; warm_up(sys.argv[1:])"
     subprocess.run([sys.executable, "-c", code, *variants], cwd=REPO, check=True,
                    stdin=subprocess.DEVNULL, capture_output=True)
     digest = source_digest()

@@ -219,8 +219,8 @@ class _WarmUpView:
 
 def warm_up_with_status(variants: list[str], enabled: bool, domains: list | None = None
                         ) -> None:
-    """:func:`bfc.coordinator.run.warm_up` with a spinner, the variant count and the time."""
-    from bfc.coordinator.run import warm_up
+    """:func:`bfc.coordinator.warm_up.warm_up` with a spinner, the variant count and the time."""
+    from bfc.coordinator.warm_up import warm_up
 
     console = Console(stderr=True)
     if not enabled:

@@ -61,7 +61,7 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     if os.environ.get("PYTEST_XDIST_WORKER") or os.environ.get("BFC_TESTS_SKIP_WARM_UP"):
         return
     from bfc.coordinator.critics import variant_names
-    from bfc.coordinator.run import warm_up
+    from bfc.coordinator.warm_up import warm_up
 
     began = time.monotonic()
     warm_up(list(variant_names()))

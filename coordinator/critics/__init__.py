@@ -1,22 +1,25 @@
-"""Fitness critics (method §4): the interface, the plain and ensemble tables, and the registry.
+"""Fitness critics (method §4): the registry of variants and the functions over their tables.
 
 Look a variant up in :data:`VARIANTS` (an ordered dict in Table 1 order) or with
-:func:`variant`; :func:`create_critic` builds its tables.
+:func:`variant`; :func:`initial_tables` builds its tables, and ``critic_tables`` trains,
+scores and names them.
 
-- ``base``: the :class:`FitnessCritic` interface and the bookkeeping every variant shares;
-- ``plain`` (classes), ``plain_kernels`` (numba kernels and the record-table layout): the
+- ``registry``: one frozen :class:`VariantSpec` row per variant (kernel family, lambda
+  schedule, the switches of its kernels);
+- ``critic_tables``: a run's critics as functions over a dict of arrays, for every family;
+- ``plain`` (functions), ``plain_kernels`` (numba kernels and the record-table layout): the
   one-table critics of method §4.1, 4.2 and 4.5;
-- ``ensemble`` (classes), ``ensemble_storage`` (the tables), ``ensemble_update_kernels``
+- ``ensemble`` (functions), ``ensemble_storage`` (the tables), ``ensemble_update_kernels``
   (one update of one ensemble) and ``ensemble_generation_kernels`` (a whole generation):
   method §4.3;
+- ``no_critic``: the baseline without tables;
 - ``returns`` and ``schedules``: the per-step targets and the lambda schedules (method §4.6).
 """
 
-from bfc.coordinator.critics.base import FitnessCritic
+from bfc.coordinator.critics.critic_tables import CriticTables, initial_tables
 from bfc.coordinator.critics.registry import (
     VARIANTS,
     VariantSpec,
-    create_critic,
     paper_variant_names,
     table_rank,
     variant,
@@ -25,9 +28,9 @@ from bfc.coordinator.critics.registry import (
 
 __all__ = [
     "VARIANTS",
-    "FitnessCritic",
+    "CriticTables",
     "VariantSpec",
-    "create_critic",
+    "initial_tables",
     "paper_variant_names",
     "table_rank",
     "variant",

@@ -1,30 +1,34 @@
-"""No fitness critic: every policy's fitness is its episode's team score G (method §4.4)."""
+"""No fitness critic: every policy's fitness is its episode's team score G (method §4.4).
+
+It has no tables: its tables are the empty dict."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from bfc.common.parameters import Parameters
 from bfc.common.trajectories import Trajectories
-from bfc.coordinator.critics.base import FitnessCritic
-from bfc.coordinator.science.pieces import Split
+from bfc.coordinator.critics.registry import VariantSpec
 
 
-class NoCritic(FitnessCritic):
-    name = "no_critic"
+def fresh_tables(spec: VariantSpec, parameters: Parameters) -> dict[str, np.ndarray]:
+    return {}
 
-    def train_and_score(
-        self, trajectories: Trajectories, generation: int, split: Split | None = None
-    ) -> tuple[np.ndarray, np.ndarray]:
-        return self.evaluate(trajectories)
 
-    def evaluate(self, trajectories: Trajectories) -> tuple[np.ndarray, np.ndarray]:
-        returns = trajectories.returns()
-        fitness = np.repeat(returns[:, None], self.parameters.domain.rovers, axis=1)
-        return fitness, fitness.copy()
+def evaluate(spec: VariantSpec, parameters: Parameters, tables: dict[str, np.ndarray],
+             trajectories: Trajectories) -> tuple[np.ndarray, np.ndarray]:
+    returns = trajectories.returns()
+    fitness = np.repeat(returns[:, None], parameters.domain.rovers, axis=1)
+    return fitness, fitness.copy()
 
-    def state(self) -> dict[str, np.ndarray]:
-        return {}
 
-    def load_state(self, state: dict[str, np.ndarray]) -> None:
-        if state:
-            raise ValueError("no_critic has no state to load")
+def named_tables(spec: VariantSpec, parameters: Parameters,
+                 tables: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    return {}
+
+
+def tables_from_named(spec: VariantSpec, parameters: Parameters,
+                      named: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    if named:
+        raise ValueError("no_critic has no state to load")
+    return {}
