@@ -91,13 +91,14 @@ def phase_breakdown(variant: str, burn_in: int, generations: int) -> dict[str, o
     run = Run(1, RunConfig(variant, seed=2000, sensing=0, generations=burn_in + generations + 2))
     for _ in range(burn_in):
         plain_step(run)
+    config, state = run.config, run.state()
     wall = dict.fromkeys(PHASES, 0.0)
     kernels: dict[str, dict[str, float]] = {phase: {} for phase in PHASES}
     with kernel_timers() as events:
         for _ in range(generations):
             marks: dict[str, tuple[float, float]] = {}
             events.clear()
-            _, seconds, _ = timed_step(run, marks)
+            state, _, seconds, _ = timed_step(config, state, marks)
             for phase in PHASES:
                 wall[phase] += seconds[phase]
             for label, start, end in events:

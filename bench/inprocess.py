@@ -1,19 +1,19 @@
 """Per-generation cost of every variant, in one process, split into its pieces.
 
-The bench drives a real :class:`bfc.coordinator.run.Run` and times one *step* (one batch: the
-50 training episodes of generation g plus the logging episode of g - 1) through ``Run.apply``'s
-own timing hook (``bfc.coordinator.run.PhaseTimer``), with ``time.perf_counter`` at each mark:
+The bench drives a run's state (coordinator/run_state.py) through one *step* (one batch: the
+50 training episodes of generation g plus the logging episode of g - 1) by calling the pieces
+of :func:`bfc.coordinator.generation.advance` itself, with ``time.perf_counter`` around each:
 
-- ``batch``:   ``run.next_batch()`` (shuffle, seeds, float32 copies of the populations);
+- ``batch``:   ``generation.batch_for`` (shuffle, seeds, float32 copies of the populations);
 - ``rollout``: the coordinator's local rollout of that batch
   (``bfc.coordinator.service.rollout_threads.roll_out``, 51 episodes = 20,400 rover-steps);
-- ``log``:     ``run._log`` (the critic's F of the logging episode, the generation row);
-- ``critic``:  ``run.critic.train_and_score`` (critic update + scoring of 50 teams);
-- ``cem``:     ``bfc.coordinator.science.cem.update`` (8 Dirichlet fits + resampling);
-- ``other``:   the rest of ``apply``/``_train`` (shuffle orders again, lambda, seeds, stats);
-- ``total``:   the whole step, ``next_batch`` to the end of ``apply``.
+- ``log``:     ``generation.generation_record`` (the critic's F of the logging episode, the row);
+- ``critic``:  ``generation.train_critic`` (critic update + scoring of 50 teams);
+- ``cem``:     ``generation.evolve`` (``cem.update``: 8 Dirichlet fits + resampling);
+- ``other``:   the rest of the step (episode check, selections, statistics, the new state);
+- ``total``:   the whole step, the batch to the new state.
 
-After the timed generations, a second Run of the same config is driven by the plain
+After the timed generations, a Run of the same config is driven by the plain
 ``next_batch``/``apply`` loop and its GenerationRecords (all but ``train_seconds``), CEM state
 and critic tables must equal the bench's bit for bit: the bench measures the real thing.
 
@@ -33,13 +33,16 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from bfc.common.constants import N_ROVERS, N_STEPS
-from bfc.coordinator.run_records import GenerationRecord, RunConfig
+from bfc.coordinator import generation
+from bfc.coordinator import run_checkpoints as checkpoint
+from bfc.coordinator.critics import critic_tables
 from bfc.coordinator.run import Run
-from bfc.coordinator.warm_up import warm_up
+from bfc.coordinator.run_records import GenerationRecord, RunConfig
+from bfc.coordinator.run_state import RunState, initial_state
 from bfc.coordinator.science.pieces import Split
 from bfc.coordinator.service.compute import ThreadSplit
 from bfc.coordinator.service.rollout_threads import roll_out
-from bfc.coordinator.store import checkpoint
+from bfc.coordinator.warm_up import warm_up
 
 PHASES = ("batch", "rollout", "log", "critic", "cem", "other", "total")
 _clock = time.perf_counter
@@ -51,45 +54,56 @@ def roll(batch) -> object:
 
 
 def timed_step(
-    run: Run, marks: dict[str, tuple[float, float]] | None = None
-) -> tuple[GenerationRecord | None, dict[str, float], int]:
-    """One step of ``run``: Run.next_batch, the rollout and Run.apply, timed piece by piece
-    through Run.apply's own timing hook (bfc.coordinator.run.PhaseTimer).
+    config: RunConfig, state: RunState, marks: dict[str, tuple[float, float]] | None = None
+) -> tuple[RunState, GenerationRecord | None, dict[str, float], int]:
+    """One step of the run of ``config`` at ``state`` (which the step owns, as
+    generation.advance does): the batch, the rollout and advance's pieces, timed one by one.
 
-    Returns (the generation row or None, seconds per phase, rover-steps rolled out); fills
-    ``marks`` (if given) with each phase's (start, end) clock readings.
+    Returns (the next state, the generation row or None, seconds per phase, rover-steps rolled
+    out); fills ``marks`` (if given) with each phase's (start, end) clock readings.
     """
-    if run._has_evaluation():
+    if generation.has_evaluation(config, state):
         raise AssertionError("the bench must stop before the final evaluation step")
     t_start = _clock()
-    batch = run.next_batch()
+    batch = generation.batch_for(config, state, f"1:{state.step}")
     t_batch = _clock()
     trajectories = roll(batch)
     t_rollout = _clock()
-    clock: dict[str, float] = {}
-
-    def timer(name: str) -> None:
-        clock[name] = _clock()
-
-    record = run.apply(trajectories, timer=timer)
+    started = _clock()  # advance's own clock, for train_seconds
+    generation.check_episodes(config, state, trajectories, 1)
+    record = None
+    t_log0 = t_log = _clock()
+    if generation.has_logging(state):
+        logging = trajectories.select(slice(-1, None))
+        t_log0 = _clock()
+        record = generation.generation_record(config, state, logging)
+        t_log = _clock()
+    t0 = t1 = t2 = t3 = t_log
+    populations, pending = state.cem, None
+    if generation.has_training(config, state):
+        training = trajectories.select(slice(0, config.parameters.cem.teams))
+        t0 = _clock()
+        move_fitness, target_fitness = generation.train_critic(config, state, training)
+        t1 = t2 = _clock()
+        populations = generation.evolve(config, state, move_fitness, target_fitness)
+        t3 = _clock()
+        pending = generation.pending_statistics(config, state, training, move_fitness,
+                                                target_fitness, started)
+    after = dataclasses.replace(state, step=state.step + 1, cem=populations, pending=pending)
     t_end = _clock()
-    t_log0, t_log = clock.get("log", t_rollout), clock.get("logged", t_rollout)
-    t0, t1 = clock.get("critic", t_log), clock.get("criticised", t_log)
-    t2, t3 = clock.get("cem", t_log), clock.get("evolved", t_log)
-    critic_s, cem_s = t1 - t0, t3 - t2
     seconds = {
         "batch": t_batch - t_start,
         "rollout": t_rollout - t_batch,
         "log": t_log - t_log0,
-        "critic": critic_s,
-        "cem": cem_s,
+        "critic": t1 - t0,
+        "cem": t3 - t2,
         "total": t_end - t_start,
     }
     seconds["other"] = seconds["total"] - sum(seconds[p] for p in PHASES[:5])
     if marks is not None:
         marks.update(batch=(t_start, t_batch), rollout=(t_batch, t_rollout), log=(t_log0, t_log),
                      critic=(t0, t1), cem=(t2, t3), total=(t_start, t_end))
-    return record, seconds, trajectories.episodes * N_ROVERS * N_STEPS
+    return after, record, seconds, trajectories.episodes * N_ROVERS * N_STEPS
 
 
 def plain_step(run: Run, split: Split | None = None) -> GenerationRecord | None:
@@ -113,7 +127,7 @@ def measure_split(variant: str, burn_in: int, generations: int) -> dict[str, obj
                 cpus.append(time.process_time() - cpu)
     reference = Run(1, config)
     expected = [_strip(plain_step(reference)) for _ in range(len(records))]
-    if expected != records or not _same_state(run, reference):
+    if expected != records or not _same_state(config, run.state(), reference):
         raise AssertionError(f"{variant}: the split step differs from the one-thread step")
     return {
         "variant": variant,
@@ -131,11 +145,14 @@ def _strip(record: GenerationRecord | None) -> GenerationRecord | None:
     return None if record is None else dataclasses.replace(record, train_seconds=0.0)
 
 
-def _same_state(a: Run, b: Run) -> bool:
+def _same_state(config: RunConfig, state: RunState, run: Run) -> bool:
+    """Whether ``state`` is ``run``'s current state, bit for bit (but its timings)."""
     for name in ("move_alpha", "target_alpha", "move_policies", "target_policies"):
-        if not np.array_equal(getattr(a.cem_state, name), getattr(b.cem_state, name)):
+        if not np.array_equal(getattr(state.cem, name), getattr(run.cem_state, name)):
             return False
-    sa, sb = a.critic.state(), b.critic.state()
+    spec, parameters = run.variant, config.parameters
+    sa = critic_tables.named_tables(spec, parameters, state.critic)
+    sb = critic_tables.named_tables(spec, parameters, run.critic_tables)
     return sa.keys() == sb.keys() and all(np.array_equal(sa[k], sb[k]) for k in sa)
 
 
@@ -153,13 +170,14 @@ def measure_variant(
     for round_index in range(rounds):
         config = RunConfig(variant, seed=1000 + round_index, sensing=0,
                            generations=burn_in + generations + 2)
-        run = Run(1, config)
+        state = initial_state(config)
         records = []
         for _ in range(burn_in):
-            records.append(_strip(timed_step(run)[0]))
+            state, record, _, _ = timed_step(config, state)
+            records.append(_strip(record))
         totals = []
         for _ in range(generations):
-            record, seconds, steps = timed_step(run)
+            state, record, seconds, steps = timed_step(config, state)
             records.append(_strip(record))
             for phase in PHASES:
                 per_phase[phase].append(seconds[phase])
@@ -170,10 +188,10 @@ def measure_variant(
             if verify:
                 reference = Run(1, config)
                 expected = [_strip(plain_step(reference)) for _ in range(len(records))]
-                verified = expected == records and _same_state(run, reference)
+                verified = expected == records and _same_state(config, state, reference)
                 if not verified:
                     raise AssertionError(f"{variant}: bench step differs from Run.apply")
-            checkpoint_ms, checkpoint_bytes = _checkpoint_cost(run)
+            checkpoint_ms, checkpoint_bytes = _checkpoint_cost(Run(1, config, state))
     medians = {phase: statistics.median(values) * 1e3 for phase, values in per_phase.items()}
     steps = statistics.median(rover_steps)
     rollout_s = statistics.median(per_phase["rollout"])
@@ -195,7 +213,7 @@ def measure_variant(
 
 
 def _checkpoint_cost(run: Run) -> tuple[float, int]:
-    """What a checkpoint of this run costs the service loop (coordinator/checkpoint.dump)."""
+    """What a checkpoint of this run costs the service loop (run_checkpoints.dump)."""
     samples = []
     blob = b""
     for _ in range(3):

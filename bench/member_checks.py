@@ -29,7 +29,7 @@ from bfc.coordinator.service.span_checks import (
     Span,
     verify,
 )
-from bfc.coordinator.store import checkpoint
+from bfc.coordinator import run_checkpoints as checkpoint
 from bfc.coordinator.store.run_config import config_to_json
 
 

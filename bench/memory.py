@@ -75,7 +75,7 @@ from bfc.coordinator.warm_up import warm_up
             "vm_hwm_bytes": _status_kib("VmHWM") * 1024,
             "held_batch_bytes": sum(len(b) for b in held),
             "critic_table_bytes": sum(
-                sum(a.nbytes for a in r.critic.state().values()) for r in runs
+                sum(a.nbytes for a in r.critic_tables.values()) for r in runs
             ),
         }
     finally:

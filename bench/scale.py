@@ -124,7 +124,7 @@ def wire_bytes() -> dict[str, object]:
     from bfc.common import run_protocol as rp
     from bfc.coordinator.run_records import RunConfig
     from bfc.coordinator.run import Run
-    from bfc.coordinator.store import checkpoint
+    from bfc.coordinator import run_checkpoints as checkpoint
 
     report = _report_payloads(1, 100, 1)[0]
     state = checkpoint.dump(Run(1, RunConfig("bidi_ens_td_lambda", 0, 0, 6000)))

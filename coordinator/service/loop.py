@@ -52,8 +52,8 @@ from bfc.coordinator.service.rejections import EventQueue, Rejections
 from bfc.coordinator.service.rewinds import Rewinds
 from bfc.coordinator.service.rollout_threads import LOCAL_WORKER_ID
 from bfc.coordinator.service.scheduler import Scheduler
-from bfc.coordinator.store import checkpoint
-from bfc.coordinator.store.final_state import dump_final
+from bfc.coordinator import run_checkpoints as checkpoint
+from bfc.coordinator.run_checkpoints import dump_final
 from bfc.coordinator.store.results_store import DatabaseUnwritableError
 
 log = logging.getLogger("bfc.coordinator")

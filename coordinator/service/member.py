@@ -34,8 +34,8 @@ from bfc.coordinator.run_records import EvaluationRecord, GenerationRecord
 from bfc.coordinator.run import Run
 from bfc.coordinator.service.rejections import UNKNOWN, Rejections, kind_of
 from bfc.coordinator.service.transport import replies_from
-from bfc.coordinator.store import checkpoint
-from bfc.coordinator.store.resume import restore_run
+from bfc.coordinator import run_checkpoints as checkpoint
+from bfc.coordinator.run_checkpoints import restore_run
 
 log = logging.getLogger("bfc.coordinator")
 

@@ -32,7 +32,7 @@ from bfc.coordinator.service.report_checks import ReportRefused
 from bfc.coordinator.service.run_leases import OWNER, RunLeases
 from bfc.coordinator.service.span_checks import NOT_CHECKED, SpanPolicy, SpanVerifier
 from bfc.coordinator.store.results_store import ResultsStore
-from bfc.coordinator.store.resume import restore_run
+from bfc.coordinator.run_checkpoints import restore_run
 
 #: a member's lease on a run without a new row for this long expires (seconds)
 RUN_LEASE_SECONDS = 120.0

@@ -23,7 +23,7 @@ from bfc.coordinator.service.dispatch import Accepted
 from bfc.coordinator.service.events import ApplyOutcome
 from bfc.coordinator.service.scheduler import Scheduler
 from bfc.coordinator.service.verification import RunHistory, WorkerTrust
-from bfc.coordinator.store import checkpoint
+from bfc.coordinator import run_checkpoints as checkpoint
 
 log = logging.getLogger("bfc.coordinator")
 

@@ -28,9 +28,9 @@ from dataclasses import dataclass, field
 from bfc.common import run_protocol as rp
 from bfc.common.errors import BfcError
 from bfc.coordinator.service.rollout_threads import roll_out
-from bfc.coordinator.store import checkpoint
-from bfc.coordinator.store.final_state import dump_final
-from bfc.coordinator.store.resume import restore_run
+from bfc.coordinator import run_checkpoints as checkpoint
+from bfc.coordinator.run_checkpoints import dump_final
+from bfc.coordinator.run_checkpoints import restore_run
 
 log = logging.getLogger("bfc.coordinator")
 

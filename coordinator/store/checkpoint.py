@@ -9,6 +9,9 @@ into the wrong run. A checkpoint may come from another process (a joined coordin
 ``state_digest`` that two honest computations of a span agree on). It is not compressed: zlib
 level 1 took 0.7 s for the 15 MB of a combined ensemble's tables and saved only 40 %, while
 packing takes about 15 ms.
+
+The store knows a run's state (coordinator/run_state.py), not the run engine:
+coordinator/run_checkpoints.py turns a Run into these bytes and back.
 """
 
 from __future__ import annotations
@@ -22,16 +25,17 @@ import numpy as np
 from bfc.common.errors import ProtocolError, RunStateError
 from bfc.common.protocol import decode_array, encode_array
 from bfc.coordinator.run_records import RunConfig
-from bfc.coordinator.run import Run
+from bfc.coordinator.run_state import RunState
 from bfc.coordinator.store.checkpoint_checks import (
     CEM_FIELDS,
     CHECKPOINT_FORMAT,
-    checked_run,
+    checked_state,
+    named_critic_tables,
     state_digest,
 )
 
-__all__ = ["CHECKPOINT_FORMAT", "dump", "load", "state_digest", "staggered_clock",
-           "staggered_clocks"]
+__all__ = ["CHECKPOINT_FORMAT", "decode_state", "encode_state", "state_digest",
+           "staggered_clock", "staggered_clocks"]
 
 
 def _array(value: np.ndarray) -> dict[str, Any]:
@@ -51,27 +55,27 @@ def _decode(value: Any, name: str) -> np.ndarray:
         raise RunStateError(f"checkpoint field {name!r} is not an array ({error})") from None
 
 
-def dump(run: Run) -> bytes:
-    """The run's full state as bytes."""
-    state = run.state()
+def encode_state(config: RunConfig, state: RunState) -> bytes:
+    """The full state of ``config``'s run as bytes."""
     body = {
         "format": CHECKPOINT_FORMAT,
-        "config": asdict(run.config),
+        "config": asdict(config),
         "step": state.step,
         "failed": state.failed,
         "cem": {name: _array(getattr(state.cem, name)) for name in CEM_FIELDS},
-        "critic": {name: _array(array) for name, array in state.critic.items()},
+        "critic": {name: _array(array)
+                   for name, array in named_critic_tables(config, state).items()},
         "pending": None if state.pending is None else asdict(state.pending),
         "evaluation": None if state.evaluation is None else asdict(state.evaluation),
     }
     return msgpack.packb(body, use_bin_type=True)
 
 
-def load(run_id: int, config: RunConfig, blob: bytes) -> Run:
-    """A Run restored from ``dump``'s bytes. Every part is checked first
+def decode_state(run_id: int, config: RunConfig, blob: bytes) -> RunState:
+    """The state ``encode_state``'s bytes hold. Every part is checked first
     (checkpoint_checks.py): any blob that is not a sane checkpoint of ``config`` raises
-    RunStateError, with one line naming the run and the fault, and nothing else."""
-    return checked_run(run_id, config, blob)
+    RunStateError, with one line naming run ``run_id`` and the fault, and nothing else."""
+    return checked_state(run_id, config, blob)
 
 
 #: the golden ratio's fractional part: run ids times it spread evenly over [0, 1)

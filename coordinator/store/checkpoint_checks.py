@@ -8,11 +8,13 @@ service/member.py), so its bytes are checked in full before they become a run:
 - ``step`` is an int in [0, G + 1], ``failed`` a bool, ``pending`` and ``evaluation`` None or
   maps of exactly their record's fields, of the right types;
 - the CEM arrays and the critic's tables have the names, dtypes and shapes of a fresh run's
-  (``Run(run_id, config).state()``), and values a run can hold (:func:`_value_problem`);
+  (:func:`~bfc.coordinator.run_state.initial_state`), and values a run can hold
+  (:func:`_value_problem`);
 - the parts that follow from the step agree with it (:func:`_step_problem`).
 
 Anything wrong raises RunStateError with one line naming the run and the fault; no byte string
-raises anything else (:func:`checked_run`).
+raises anything else (:func:`checked_state`). The store knows a run's state, not the run
+engine: what becomes a Run is coordinator/run_checkpoints.py's.
 
 :func:`state_digest` is a sha256 of the state alone, without its wall-clock timing, so that two
 honest computations of the same span of a run give the same digest.
@@ -32,8 +34,9 @@ import numpy as np
 from bfc.common.errors import ProtocolError, RunStateError
 from bfc.common.parameters import Parameters
 from bfc.common.protocol import decode_array
+from bfc.coordinator.critics import critic_tables, variant
 from bfc.coordinator.run_records import EvaluationRecord, RunConfig
-from bfc.coordinator.run import PendingStatistics, Run, RunState
+from bfc.coordinator.run_state import PendingStatistics, RunState, initial_state
 from bfc.coordinator.science.cem import CemState
 from bfc.coordinator.science.dirichlet_fit import ALPHA_FLOOR
 
@@ -57,24 +60,24 @@ class _Bad(Exception):
     """A fault found; becomes ``RunStateError("run N: checkpoint <text>")``."""
 
 
-def checked_run(run_id: int, config: RunConfig, blob: bytes) -> Run:
-    """The Run of ``config`` that ``blob`` holds, once every check has passed. Raises
-    RunStateError (one line) for any blob that is not a sane checkpoint of this config."""
+def checked_state(run_id: int, config: RunConfig, blob: bytes) -> RunState:
+    """The state of ``config``'s run that ``blob`` holds, once every check has passed. Raises
+    RunStateError (one line, naming run ``run_id``) for any blob that is not a sane
+    checkpoint of this config."""
     where = f"run {run_id}: checkpoint"
     try:
         body = _body(blob)
         if config_of(body["config"]) != config:
             raise _Bad("belongs to another config")
         state = _state(body, config)
-        run = Run.from_state(run_id, config, state)
         if state.pending is not None and not state.failed:
             # The statistics' lambda is the schedule's of the generation they are of (NaN for
-            # the variants without traces, as Run._log expects).
-            expected = run.critic.lambda_for(state.step - 1)
+            # the variants without traces, as generation.generation_record expects).
+            expected = variant(config.variant).lambda_for(state.step - 1, config.parameters)
             if not _same_float(state.pending.trace_lambda, expected):
                 raise _Bad(f"pending trace_lambda is {state.pending.trace_lambda!r}, "
                            f"expected {expected!r} at step {state.step}")
-        return run
+        return state
     except _Bad as fault:
         raise RunStateError(_line(f"{where} {fault}")) from None
     except RecursionError:
@@ -217,10 +220,11 @@ class _Table:
 def _layout(variant: str, parameters: Parameters) -> dict[str, dict[str, _Table]]:
     """{"cem": ..., "critic": ...} name -> _Table of a fresh run of the variant and parameters
     (the seed, sensing mode and generations change no array's dtype or shape)."""
-    state = Run(0, RunConfig(variant, seed=0, sensing=0, generations=1, evaluation_episodes=0,
-                             parameters=parameters)).state()
+    config = RunConfig(variant, seed=0, sensing=0, generations=1, evaluation_episodes=0,
+                       parameters=parameters)
+    state = initial_state(config)
     arrays = {"cem": {name: getattr(state.cem, name) for name in CEM_FIELDS},
-              "critic": state.critic}
+              "critic": named_critic_tables(config, state)}
     return {section: {name: _Table(array.dtype, array.shape, bool(np.isposinf(array).any()))
                       for name, array in named.items()}
             for section, named in arrays.items()}
@@ -268,9 +272,16 @@ def _state(body: dict[str, Any], config: RunConfig) -> RunState:
         if problem:
             raise _Bad(problem)
     cem = {name: _read_only_copy(array) for name, array in arrays["cem"].items()}
-    # The critic copies its tables in (load_state), so they are passed as views of the blob.
-    return RunState(step=step, failed=failed, cem=CemState(**cem), critic=arrays["critic"],
+    # The critic's tables are copied into fresh ones of the variant's layout.
+    tables = critic_tables.tables_from_named(variant(config.variant), config.parameters,
+                                             arrays["critic"])
+    return RunState(step=step, failed=failed, cem=CemState(**cem), critic=tables,
                     pending=pending, evaluation=evaluation)
+
+
+def named_critic_tables(config: RunConfig, state: RunState) -> dict[str, np.ndarray]:
+    """The state's critic tables as a checkpoint names them (copies)."""
+    return critic_tables.named_tables(variant(config.variant), config.parameters, state.critic)
 
 
 def _value_problem(name: str, array: np.ndarray, table: _Table, latest: int,

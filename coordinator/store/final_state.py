@@ -17,28 +17,29 @@ import numpy as np
 
 from bfc.common.errors import RunStateError
 from bfc.coordinator.run_records import RunConfig
-from bfc.coordinator.run import Run
+from bfc.coordinator.run_state import RunState
+from bfc.coordinator.science.cem import state_shapes
 from bfc.coordinator.store.checkpoint import _array, _decode
 from bfc.coordinator.store.checkpoint_checks import config_of
 
 FINAL_STATE_FORMAT = 1
 
 
-def dump_final(run: Run) -> bytes:
+def encode_final(config: RunConfig, state: RunState) -> bytes:
     """The completed run's final distributions and evaluation, as bytes."""
     body = {
         "format": FINAL_STATE_FORMAT,
-        "config": asdict(run.config),
-        "step": run.step,
-        "move_alpha": _array(run.cem_state.move_alpha),
-        "target_alpha": _array(run.cem_state.target_alpha),
-        "evaluation": None if run.evaluation is None else asdict(run.evaluation),
+        "config": asdict(config),
+        "step": state.step,
+        "move_alpha": _array(state.cem.move_alpha),
+        "target_alpha": _array(state.cem.target_alpha),
+        "evaluation": None if state.evaluation is None else asdict(state.evaluation),
     }
     return msgpack.packb(body, use_bin_type=True)
 
 
 def load_final(blob: bytes) -> dict[str, Any]:
-    """``dump_final``'s bytes as a dict: config, step, move_alpha, target_alpha, evaluation."""
+    """``encode_final``'s bytes as a dict: config, step, move_alpha, target_alpha, evaluation."""
     try:
         body = msgpack.unpackb(blob, raw=False)
     except (ValueError, msgpack.UnpackException) as error:
@@ -56,13 +57,13 @@ def check_final(run_id: int, config: RunConfig, blob: bytes) -> None:
     process's report, coordinator/service/owner_reports.py)."""
     try:
         body = load_final(blob)
-        fresh = Run(run_id, config).cem_state
+        shapes = state_shapes(config.parameters.domain, config.parameters.cem)
         if config_of(body.get("config")) != config or body.get("step") != (
                 config.generations + 1):
             raise RunStateError("a final state of another config or step")
         for name in ("move_alpha", "target_alpha"):
-            ours, theirs = getattr(fresh, name), body[name]
-            if theirs.shape != ours.shape or theirs.dtype != ours.dtype:
+            theirs = body[name]
+            if theirs.shape != shapes[name] or theirs.dtype != np.float64:
                 raise RunStateError(f"a final state's {name} of the wrong shape or dtype")
             if not (np.isfinite(theirs).all() and (theirs > 0).all()):
                 raise RunStateError(f"a final state's {name} is not finite and positive")

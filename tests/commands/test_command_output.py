@@ -79,8 +79,9 @@ def test_a_seed_run_twice_counts_once(tmp_path: Path) -> None:
 
 def test_a_completed_run_keeps_its_final_state_not_its_checkpoint(tmp_path: Path) -> None:
     from bfc.coordinator.run import Run
-    from bfc.coordinator.store import checkpoint
-    from bfc.coordinator.store.final_state import dump_final, load_final
+    from bfc.coordinator import run_checkpoints as checkpoint
+    from bfc.coordinator.run_checkpoints import dump_final
+    from bfc.coordinator.store.final_state import load_final
 
     db = open_database(tmp_path / "r.db")
     store = ResultsStore(db, "etest")
@@ -137,7 +138,7 @@ def test_stored_config_names_the_sensing_mode_and_legacy_codes_still_load(tmp_pa
     store.create_experiment("t", "0", "h")
     store.create_runs([(config, "corrected")], "0")
     db.execute("update runs set config = ?", [legacy])  # a database from before the fix
-    from bfc.coordinator.store.resume import restore_run
+    from bfc.coordinator.run_checkpoints import restore_run
 
     [run_id] = store.unfinished_run_ids()
     config_text, blob = store.run_config_and_checkpoint(run_id)

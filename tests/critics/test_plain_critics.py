@@ -11,9 +11,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from bfc.common.trajectories import Trajectories
-from bfc.coordinator.critics import create_critic
+from tests.critics.critic_handle import CriticHandle, create_critic
 from bfc.coordinator.critics import variant as variant_spec
-from bfc.coordinator.critics.plain import PlainTableCritic
+
 from tests.references.plain_critics import ReferencePlainCritic
 from tests.support.examples import examples
 
@@ -277,7 +277,7 @@ def test_fitness_is_mean_of_step_values(variant: str) -> None:
 # --- fast code against the slow reference ----------------------------------------------------
 
 
-def effective_variances(critic: PlainTableCritic, clock: int) -> dict[str, np.ndarray]:
+def effective_variances(critic: CriticHandle, clock: int) -> dict[str, np.ndarray]:
     """The fast tables' variances with the lazily deferred process noise applied up to clock."""
     state = critic.state()
     out = {}

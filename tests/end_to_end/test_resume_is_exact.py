@@ -16,7 +16,7 @@ from bfc.common.domain import rollout
 from bfc.coordinator.critics import variant_names
 from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run import Run
-from bfc.coordinator.store import checkpoint
+from bfc.coordinator import run_checkpoints as checkpoint
 from tests.support.processes import (
     coordinator_command,
     coordinator_in_process,

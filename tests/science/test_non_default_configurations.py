@@ -16,7 +16,9 @@ from bfc.common.parameters import (
     Parameters,
 )
 from bfc.common.trajectories import Trajectories
-from bfc.coordinator.critics import VARIANTS, create_critic
+from bfc.coordinator.critics import VARIANTS
+from bfc.coordinator.critics.critic_tables import named_tables
+from tests.critics.critic_handle import create_critic
 from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run import Run
 from bfc.coordinator.science import cem
@@ -304,8 +306,10 @@ def test_whole_runs_are_deterministic(variant: str, configuration: str) -> None:
         parameters.domain.rovers, parameters.cem.population
     )
     assert run.evaluation == again.evaluation
-    for name, table in run.critic.state().items():
-        assert np.array_equal(table, again.critic.state()[name]), name
+    tables = named_tables(run.variant, parameters, run.critic_tables)
+    for name, table in tables.items():
+        assert np.array_equal(table, named_tables(again.variant, parameters,
+                                                  again.critic_tables)[name]), name
     # A different seed gives a different run (the parameters do not pin the randomness).
     _, other = drive(RunConfig(variant, seed=12, sensing=config.sensing, generations=3,
                                evaluation_episodes=2, parameters=parameters))

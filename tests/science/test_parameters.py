@@ -125,7 +125,7 @@ def test_a_checkpoint_written_before_the_parameters_existed_still_loads() -> Non
     import msgpack
 
     from bfc.coordinator.run import Run
-    from bfc.coordinator.store import checkpoint
+    from bfc.coordinator import run_checkpoints as checkpoint
 
     config = RunConfig("stepwise", seed=1, sensing=0, generations=5)
     body = msgpack.unpackb(checkpoint.dump(Run(1, config)), raw=False)

@@ -15,7 +15,7 @@ from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run import Run
 from bfc.coordinator.science.pieces import Split, run_pieces
 from bfc.coordinator.service.compute import ThreadSplit
-from bfc.coordinator.store import checkpoint
+from bfc.coordinator import run_checkpoints as checkpoint
 
 
 def drive(run: Run, split: Split | None) -> list:

@@ -40,7 +40,7 @@ from bfc.coordinator.service.options import ServiceOptions
 from bfc.coordinator.service.owner import Owner, OwnerSource
 from bfc.coordinator.service.span_checks import SpanPolicy
 from bfc.coordinator.service.status import answer_until_stopped
-from bfc.coordinator.store import checkpoint
+from bfc.coordinator import run_checkpoints as checkpoint
 from bfc.coordinator.store.results_store import ResultsStore, open_database
 
 EXPERIMENT = "etest"

@@ -14,8 +14,9 @@ import pytest
 
 from bfc.common.errors import RunStateError
 from bfc.coordinator.critics import variant_names
+from bfc.coordinator.critics.critic_tables import named_tables
 from bfc.coordinator.run import Run
-from bfc.coordinator.store import checkpoint
+from bfc.coordinator import run_checkpoints as checkpoint
 from bfc.coordinator.store.checkpoint_checks import KEYS, PENDING_FIELDS, state_digest
 from tests.support.checkpoints import (
     GENERATIONS,
@@ -191,7 +192,8 @@ def test_plain_variances_may_be_infinite_where_they_start_so() -> None:
     variance[np.isfinite(variance)] = np.inf
     run = checkpoint.load(7, config_of(PLAIN), with_array(honest, "critic", "move_variance",
                                                            variance))
-    assert np.isposinf(run.critic.state()["move_variance"]).all()
+    named = named_tables(run.variant, run.parameters, run.critic_tables)
+    assert np.isposinf(named["move_variance"]).all()
     for value in (math.nan, -math.inf, -1.0):
         damaged = body(PLAIN, END)
         variance = array_of(damaged, "critic", "target_variance")

@@ -12,7 +12,7 @@ from bfc.common.protocol import encode_array
 from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run import Run
 from bfc.coordinator.service.rollout_threads import roll_out
-from bfc.coordinator.store import checkpoint
+from bfc.coordinator import run_checkpoints as checkpoint
 
 GENERATIONS = 3
 EVALUATION_EPISODES = 2

@@ -15,9 +15,9 @@ from bfc.common import protocol
 from bfc.common import run_protocol as rp
 from bfc.common.domain import rollout
 from bfc.coordinator.run import Run
-from bfc.coordinator.store import checkpoint
-from bfc.coordinator.store.final_state import dump_final
-from bfc.coordinator.store.resume import restore_run
+from bfc.coordinator import run_checkpoints as checkpoint
+from bfc.coordinator.run_checkpoints import dump_final
+from bfc.coordinator.run_checkpoints import restore_run
 from tests.support.hostile import Peer
 
 

@@ -325,7 +325,7 @@ def legitimate_sizes(generations: int = 20) -> dict[str, int]:
     from bfc.coordinator.critics import variant_names
     from bfc.coordinator.run_records import RunConfig
     from bfc.coordinator.run import Run
-    from bfc.coordinator.store import checkpoint
+    from bfc.coordinator import run_checkpoints as checkpoint
 
     experiment, worker = "e0123456789", "h" * 40 + "-123456-abcdef"
     sizes: dict[str, int] = {}
