@@ -59,6 +59,12 @@ class Run:
     def step(self) -> int:
         return self._state.step
 
+    @step.setter
+    def step(self, value: int) -> None:
+        """Move the run to another step, its state otherwise kept (kept for the callers that
+        set ``run.step`` to fake a finished run; a step is otherwise made only by apply)."""
+        self._state = replace(self._state, step=value)
+
     @property
     def failed(self) -> bool:
         """Whether the run cannot go on (a batch failed on every worker that tried it)."""

@@ -63,7 +63,7 @@ def table_keys(spec: VariantSpec) -> dict[str, str]:
     return _ADVANTAGE_TABLES if spec.advantage else _BIDI_TABLES
 
 
-def _outputs_of(spec: VariantSpec) -> tuple[str, str]:
+def outputs_of(spec: VariantSpec) -> tuple[str, str]:
     """The moving and the targeting table whose V is C(o, a)."""
     if spec.kernel == SINGLE_ENSEMBLE:
         return "move", "target"
@@ -156,7 +156,7 @@ def evaluate(spec: VariantSpec, parameters: Parameters, tables: dict[str, np.nda
     obs, moves, targets, _ = _checked_arrays(trajectories, domain)
     move_fitness = np.zeros((trajectories.episodes, domain.rovers))
     target_fitness = np.zeros((trajectories.episodes, domain.rovers))
-    move_output, target_output = _outputs_of(spec)
+    move_output, target_output = outputs_of(spec)
     evaluate_kernel(obs, moves, N_MOVES, tables[f"{move_output}.aggregate"], move_fitness)
     evaluate_kernel(obs, targets, domain.target_types, tables[f"{target_output}.aggregate"],
                     target_fitness)

@@ -54,6 +54,14 @@ class CriticHandle:
         return ensemble.table_keys(self.spec)
 
     @property
+    def move_output(self) -> str:
+        return ensemble.outputs_of(self.spec)[0]
+
+    @property
+    def target_output(self) -> str:
+        return ensemble.outputs_of(self.spec)[1]
+
+    @property
     def process_noise(self) -> float:
         return plain.process_noise(self.spec, self.parameters)
 
