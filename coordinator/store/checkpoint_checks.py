@@ -344,7 +344,7 @@ def _pending(value: dict[str, Any] | None) -> PendingStatistics | None:
         number = value[name]
         if not isinstance(number, float):
             raise _Bad(f"pending {name} is {_shown(number)}, not a float")
-        # trace_lambda is NaN for the variants without traces (checked in checked_run)
+        # trace_lambda is NaN for the variants without traces (checked in checked_state)
         if name != "trace_lambda" and not math.isfinite(number):
             raise _Bad(f"pending {name} is {number!r}")
     if value["train_seconds"] < 0.0:
