@@ -44,7 +44,7 @@ def child(variants: list[str], seeds: int) -> dict[str, object]:
     from bfc.common import protocol
     from bfc.coordinator.run_records import RunConfig
     from bfc.coordinator.run import Run
-from bfc.coordinator.warm_up import warm_up
+    from bfc.coordinator.warm_up import warm_up
     from bfc.coordinator.service.transport import coordinator_config, open_session
 
     warm_up(variants)
