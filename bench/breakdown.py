@@ -41,8 +41,8 @@ from pathlib import Path
 from numba.core.dispatcher import Dispatcher
 
 from bench.inprocess import PHASES, plain_step, timed_step
-from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run import Run
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.warm_up import warm_up
 
 _PACKAGES = ("common", "coordinator", "workers")

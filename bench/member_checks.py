@@ -20,8 +20,9 @@ import statistics
 import time
 
 from bfc.common import run_protocol as rp
-from bfc.coordinator.run_records import RunConfig
+from bfc.coordinator import run_checkpoints as checkpoint
 from bfc.coordinator.run import Run
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.service.rollout_threads import roll_out
 from bfc.coordinator.service.span_checks import (
     CHECK_FRACTION,
@@ -29,7 +30,6 @@ from bfc.coordinator.service.span_checks import (
     Span,
     verify,
 )
-from bfc.coordinator import run_checkpoints as checkpoint
 from bfc.coordinator.store.run_config import config_to_json
 
 

@@ -1,13 +1,14 @@
 """Peak RSS of a coordinator process holding many concurrent runs.
 
 ``python -m bench.memory --variants all --seeds 10`` is the child process: it imports what the
-coordinator imports, loads every kernel of the chosen variants (``bfc.coordinator.warm_up.warm_up``, as
-``bfc-coordinator start`` does), opens a Zenoh peer session (the coordinator's transport, with
-its runtime threads), then records a *baseline*. It then constructs ``variants x seeds``
-:class:`~bfc.coordinator.run.Run` objects of 6000 generations, drives each through two steps
-(generation 0 trained, its row logged: every critic table and CEM array is allocated and
-written), and keeps each run's next batch encoded, as the service's scheduler does. It prints
-one JSON line: ``ru_maxrss`` of ``getrusage(RUSAGE_SELF)`` (Linux: KiB), VmRSS and VmHWM.
+coordinator imports, loads every kernel of the chosen variants
+(``bfc.coordinator.warm_up.warm_up``, as ``bfc-coordinator start`` does), opens a Zenoh peer
+session (the coordinator's transport, with its runtime threads), then records a *baseline*. It
+then constructs ``variants x seeds`` :class:`~bfc.coordinator.run.Run` objects of 6000
+generations, drives each through two steps (generation 0 trained, its row logged: every critic
+table and CEM array is allocated and written), and keeps each run's next batch encoded, as the
+service's scheduler does. It prints one JSON line: ``ru_maxrss`` of ``getrusage(RUSAGE_SELF)``
+(Linux: KiB), VmRSS and VmHWM.
 
 The parent (:func:`measure`) runs the child and, when it held fewer runs than the target
 (``--quick``), extrapolates linearly: baseline + target x (peak - baseline) / runs, labelled
@@ -42,10 +43,10 @@ def child(variants: list[str], seeds: int) -> dict[str, object]:
     from bench.inprocess import plain_step
     from bench.messaging import free_port
     from bfc.common import protocol
-    from bfc.coordinator.run_records import RunConfig
     from bfc.coordinator.run import Run
-    from bfc.coordinator.warm_up import warm_up
+    from bfc.coordinator.run_records import RunConfig
     from bfc.coordinator.service.transport import coordinator_config, open_session
+    from bfc.coordinator.warm_up import warm_up
 
     warm_up(variants)
     listen = f"tcp/127.0.0.1:{free_port()}"

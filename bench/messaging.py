@@ -28,8 +28,8 @@ import numpy as np
 from bench.inprocess import plain_step, roll
 from bfc.common import protocol
 from bfc.common.constants import N_TEAMS
-from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run import Run
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.warm_up import warm_up
 
 LEASE = "aaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaa"  # a lease token

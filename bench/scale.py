@@ -122,9 +122,9 @@ def absorb(runs: int = 20, rows_per_report: int = 100, reports: int = 400) -> di
 
 def wire_bytes() -> dict[str, object]:
     from bfc.common import run_protocol as rp
-    from bfc.coordinator.run_records import RunConfig
-    from bfc.coordinator.run import Run
     from bfc.coordinator import run_checkpoints as checkpoint
+    from bfc.coordinator.run import Run
+    from bfc.coordinator.run_records import RunConfig
 
     report = _report_payloads(1, 100, 1)[0]
     state = checkpoint.dump(Run(1, RunConfig("bidi_ens_td_lambda", 0, 0, 6000)))

@@ -196,7 +196,8 @@ def evaluation_record(evaluation: Trajectories) -> EvaluationRecord:
     )
 
 
-def generation_record(config: RunConfig, state: RunState, logging: Trajectories) -> GenerationRecord:
+def generation_record(config: RunConfig, state: RunState,
+                      logging: Trajectories) -> GenerationRecord:
     """Generation step - 1's row: its pending statistics and its logging episode, scored by
     the critic as that generation left it (the logging episode trains nothing)."""
     pending = state.pending

@@ -318,11 +318,11 @@ def serve_joined(settings: ServeSettings, connect: str, experiment: str | None) 
     """Serve as a coordinator joined to the first one at ``connect``: lease runs, compute
     them on this process's threads, stream their results back. Returns when the experiment
     is finished (0) or on a stop (130; the runs held go back to the queue)."""
-    from bfc.coordinator.warm_up import warm_up
     from bfc.coordinator.service.loop import Coordinator
     from bfc.coordinator.service.member import MemberSource, RemoteStore, join
     from bfc.coordinator.service.options import ServiceOptions
     from bfc.coordinator.service.transport import find_experiment, first_coordinator_id
+    from bfc.coordinator.warm_up import warm_up
 
     session = _wait_for_first(connect, settings)
     try:

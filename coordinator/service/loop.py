@@ -28,7 +28,9 @@ import zenoh
 
 from bfc.common import protocol
 from bfc.common import run_protocol as rp
+from bfc.coordinator import run_checkpoints as checkpoint
 from bfc.coordinator.run import Run
+from bfc.coordinator.run_checkpoints import dump_final
 from bfc.coordinator.service import status
 from bfc.coordinator.service.applying import ApplySettings, apply_result
 from bfc.coordinator.service.compute import ComputePolicy
@@ -52,8 +54,6 @@ from bfc.coordinator.service.rejections import EventQueue, Rejections
 from bfc.coordinator.service.rewinds import Rewinds
 from bfc.coordinator.service.rollout_threads import LOCAL_WORKER_ID
 from bfc.coordinator.service.scheduler import Scheduler
-from bfc.coordinator import run_checkpoints as checkpoint
-from bfc.coordinator.run_checkpoints import dump_final
 from bfc.coordinator.store.results_store import DatabaseUnwritableError
 
 log = logging.getLogger("bfc.coordinator")

@@ -30,12 +30,12 @@ import zenoh
 from bfc.common import protocol
 from bfc.common import run_protocol as rp
 from bfc.common.errors import BfcError, ConfigurationError, ProtocolError
-from bfc.coordinator.run_records import EvaluationRecord, GenerationRecord
+from bfc.coordinator import run_checkpoints as checkpoint
 from bfc.coordinator.run import Run
+from bfc.coordinator.run_checkpoints import restore_run
+from bfc.coordinator.run_records import EvaluationRecord, GenerationRecord
 from bfc.coordinator.service.rejections import UNKNOWN, Rejections, kind_of
 from bfc.coordinator.service.transport import replies_from
-from bfc.coordinator import run_checkpoints as checkpoint
-from bfc.coordinator.run_checkpoints import restore_run
 
 log = logging.getLogger("bfc.coordinator")
 

@@ -24,6 +24,7 @@ from bfc.common import protocol
 from bfc.common import run_protocol as rp
 from bfc.common.errors import ProtocolError, RunStateError
 from bfc.coordinator.run import Run
+from bfc.coordinator.run_checkpoints import restore_run
 from bfc.coordinator.service.dispatch import payload_of
 from bfc.coordinator.service.member_trust import Member, Members
 from bfc.coordinator.service.owner_reports import LeasedRuns
@@ -32,7 +33,6 @@ from bfc.coordinator.service.report_checks import ReportRefused
 from bfc.coordinator.service.run_leases import OWNER, RunLeases
 from bfc.coordinator.service.span_checks import NOT_CHECKED, SpanPolicy, SpanVerifier
 from bfc.coordinator.store.results_store import ResultsStore
-from bfc.coordinator.run_checkpoints import restore_run
 
 #: a member's lease on a run without a new row for this long expires (seconds)
 RUN_LEASE_SECONDS = 120.0

@@ -24,12 +24,12 @@ import msgpack
 
 from bfc.common import run_protocol as rp
 from bfc.common.errors import BfcError
+from bfc.coordinator import run_checkpoints as checkpoint
 from bfc.coordinator.run_records import EvaluationRecord
 from bfc.coordinator.service.member_trust import Member
 from bfc.coordinator.service.report_checks import LeaseView, ReportRefused, check_run_report
 from bfc.coordinator.service.run_leases import OWNER, RunLeases
 from bfc.coordinator.service.span_checks import Span, SpanPolicy, SpanVerifier
-from bfc.coordinator import run_checkpoints as checkpoint
 from bfc.coordinator.store.final_state import check_final
 from bfc.coordinator.store.run_config import config_from_json
 

@@ -18,12 +18,12 @@ import logging
 import time
 from collections.abc import Callable
 
+from bfc.coordinator import run_checkpoints as checkpoint
 from bfc.coordinator.run import Run
 from bfc.coordinator.service.dispatch import Accepted
 from bfc.coordinator.service.events import ApplyOutcome
 from bfc.coordinator.service.scheduler import Scheduler
 from bfc.coordinator.service.verification import RunHistory, WorkerTrust
-from bfc.coordinator import run_checkpoints as checkpoint
 
 log = logging.getLogger("bfc.coordinator")
 

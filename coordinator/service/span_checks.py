@@ -27,10 +27,9 @@ from dataclasses import dataclass, field
 
 from bfc.common import run_protocol as rp
 from bfc.common.errors import BfcError
-from bfc.coordinator.service.rollout_threads import roll_out
 from bfc.coordinator import run_checkpoints as checkpoint
-from bfc.coordinator.run_checkpoints import dump_final
-from bfc.coordinator.run_checkpoints import restore_run
+from bfc.coordinator.run_checkpoints import dump_final, restore_run
+from bfc.coordinator.service.rollout_threads import roll_out
 
 log = logging.getLogger("bfc.coordinator")
 

@@ -17,8 +17,8 @@ import pytest
 from typer.testing import CliRunner
 
 from bfc.common.errors import StorageError
-from bfc.coordinator.run_records import GenerationRecord, RunConfig
 from bfc.coordinator.results.cli import app as results_app
+from bfc.coordinator.run_records import GenerationRecord, RunConfig
 from bfc.coordinator.store.results_store import ResultsStore, open_database
 from bfc.coordinator.store.run_config import config_from_json, config_to_json
 from tests.support.processes import environment
@@ -78,8 +78,8 @@ def test_a_seed_run_twice_counts_once(tmp_path: Path) -> None:
 # -- 2. completed runs keep a few KB ------------------------------------------------------------
 
 def test_a_completed_run_keeps_its_final_state_not_its_checkpoint(tmp_path: Path) -> None:
-    from bfc.coordinator.run import Run
     from bfc.coordinator import run_checkpoints as checkpoint
+    from bfc.coordinator.run import Run
     from bfc.coordinator.run_checkpoints import dump_final
     from bfc.coordinator.store.final_state import load_final
 

@@ -21,14 +21,14 @@ from hypothesis import strategies as st
 from bfc.common.constants import PROCESS_NOISE
 from bfc.common.portable_math import exp_nonpositive, exp_nonpositive_into
 from bfc.common.trajectories import Trajectories
-from bfc.coordinator.critics import variant_names
-from tests.critics.critic_handle import create_critic
 from bfc.coordinator.critics import variant as variant_spec
+from bfc.coordinator.critics import variant_names
 from bfc.coordinator.critics.ensemble_storage import EnsembleTables
 from bfc.coordinator.critics.ensemble_update_kernels import (
     SCRATCH_ROWS,
     update_trajectory,
 )
+from tests.critics.critic_handle import create_critic
 from tests.references.ensemble_critics import (
     VARIANTS,
     EagerEnsemble,

@@ -11,9 +11,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from bfc.common.trajectories import Trajectories
-from tests.critics.critic_handle import CriticHandle, create_critic
 from bfc.coordinator.critics import variant as variant_spec
-
+from tests.critics.critic_handle import CriticHandle, create_critic
 from tests.references.plain_critics import ReferencePlainCritic
 from tests.support.examples import examples
 

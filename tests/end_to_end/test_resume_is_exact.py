@@ -13,10 +13,10 @@ from pathlib import Path
 import pytest
 
 from bfc.common.domain import rollout
-from bfc.coordinator.critics import variant_names
-from bfc.coordinator.run_records import RunConfig
-from bfc.coordinator.run import Run
 from bfc.coordinator import run_checkpoints as checkpoint
+from bfc.coordinator.critics import variant_names
+from bfc.coordinator.run import Run
+from bfc.coordinator.run_records import RunConfig
 from tests.support.processes import (
     coordinator_command,
     coordinator_in_process,

@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 
 from bfc.common.domain import rollout
-from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run import Run
+from bfc.coordinator.run_records import RunConfig
 from tests.support.processes import (
     count,
     environment,

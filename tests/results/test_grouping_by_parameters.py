@@ -10,12 +10,12 @@ from pathlib import Path
 from typer.testing import CliRunner
 
 from bfc.common.parameters import DomainParameters, Parameters
-from bfc.coordinator.run_records import GenerationRecord, RunConfig
 from bfc.coordinator.results.cli import app
 from bfc.coordinator.results.compare import compare_rows
 from bfc.coordinator.results.curves import curve_data
 from bfc.coordinator.results.grouping import parse_where, short_name
 from bfc.coordinator.results.table import is_paper_configuration, table_rows
+from bfc.coordinator.run_records import GenerationRecord, RunConfig
 from bfc.coordinator.store.queries import open_read_only
 from bfc.coordinator.store.results_store import ResultsStore, open_database
 

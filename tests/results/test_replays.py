@@ -12,11 +12,11 @@ import pytest
 from typer.testing import CliRunner
 
 from bfc.common.domain import SENSING_MODES, rollout
-from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.results import replay, replay_draw
 from bfc.coordinator.results.cli import app as results_app
 from bfc.coordinator.results.episode import step_episode
 from bfc.coordinator.run import Run
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.store import report_queries
 from bfc.coordinator.store.queries import open_read_only
 from tests.support.processes import start_in_process

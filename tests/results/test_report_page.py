@@ -84,8 +84,8 @@ def test_rebuild_from_csvs_gives_the_same_table(tmp_path: Path) -> None:
 
 
 def test_the_live_page_follows_new_rows(tmp_path: Path) -> None:
-    from bfc.coordinator.run_records import GenerationRecord
     from bfc.coordinator.results.serve import LivePage
+    from bfc.coordinator.run_records import GenerationRecord
     from bfc.coordinator.store.results_store import ResultsStore, open_database
 
     path = tmp_path / "live.db"

@@ -11,9 +11,9 @@ from pathlib import Path
 
 from typer.testing import CliRunner
 
-from bfc.coordinator.run_records import EvaluationRecord, GenerationRecord, RunConfig
 from bfc.coordinator.results.cli import app as results_app
 from bfc.coordinator.results.table import mean_and_half_width, table_rows
+from bfc.coordinator.run_records import EvaluationRecord, GenerationRecord, RunConfig
 from bfc.coordinator.store.queries import open_read_only
 from bfc.coordinator.store.results_store import ResultsStore, open_database
 

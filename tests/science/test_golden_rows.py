@@ -13,8 +13,8 @@ import hashlib
 
 from bfc.common.domain import rollout
 from bfc.coordinator.critics import VariantSpec, variant_names
-from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run import Run
+from bfc.coordinator.run_records import RunConfig
 
 GENERATIONS = 50
 

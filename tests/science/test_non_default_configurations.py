@@ -18,10 +18,10 @@ from bfc.common.parameters import (
 from bfc.common.trajectories import Trajectories
 from bfc.coordinator.critics import VARIANTS
 from bfc.coordinator.critics.critic_tables import named_tables
-from tests.critics.critic_handle import create_critic
-from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run import Run
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.science import cem
+from tests.critics.critic_handle import create_critic
 from tests.references import cem as reference_cem
 from tests.references.ensemble_critics import VARIANTS as ENSEMBLE_VARIANTS
 from tests.references.ensemble_critics import ReferenceEnsembleCritic

@@ -124,8 +124,8 @@ def test_run_config_holds_hashable_parameters() -> None:
 def test_a_checkpoint_written_before_the_parameters_existed_still_loads() -> None:
     import msgpack
 
-    from bfc.coordinator.run import Run
     from bfc.coordinator import run_checkpoints as checkpoint
+    from bfc.coordinator.run import Run
 
     config = RunConfig("stepwise", seed=1, sensing=0, generations=5)
     body = msgpack.unpackb(checkpoint.dump(Run(1, config)), raw=False)

@@ -10,12 +10,12 @@ from concurrent.futures import ThreadPoolExecutor
 import pytest
 
 from bfc.common.domain import rollout
+from bfc.coordinator import run_checkpoints as checkpoint
 from bfc.coordinator.critics import VariantSpec
-from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run import Run
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.science.pieces import Split, run_pieces
 from bfc.coordinator.service.compute import ThreadSplit
-from bfc.coordinator import run_checkpoints as checkpoint
 
 
 def drive(run: Run, split: Split | None) -> list:

@@ -32,15 +32,15 @@ from bfc.common import protocol
 from bfc.common import run_protocol as rp
 from bfc.common.domain import rollout
 from bfc.common.errors import RunStateError
-from bfc.coordinator.run_records import RunConfig
+from bfc.coordinator import run_checkpoints as checkpoint
 from bfc.coordinator.run import Run
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.service.member import LEASE_PAUSE_MAX
 from bfc.coordinator.service.member_trust import ALL_EVENTS_PER_MINUTE, EVENTS_PER_MINUTE
 from bfc.coordinator.service.options import ServiceOptions
 from bfc.coordinator.service.owner import Owner, OwnerSource
 from bfc.coordinator.service.span_checks import SpanPolicy
 from bfc.coordinator.service.status import answer_until_stopped
-from bfc.coordinator import run_checkpoints as checkpoint
 from bfc.coordinator.store.results_store import ResultsStore, open_database
 
 EXPERIMENT = "etest"

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from bfc.common.errors import RunStateError
+from bfc.coordinator import run_checkpoints as checkpoint
 from bfc.coordinator.critics import variant_names
 from bfc.coordinator.critics.critic_tables import named_tables
 from bfc.coordinator.run import Run
-from bfc.coordinator import run_checkpoints as checkpoint
 from bfc.coordinator.store.checkpoint_checks import KEYS, PENDING_FIELDS, state_digest
 from tests.support.checkpoints import (
     GENERATIONS,

@@ -15,8 +15,8 @@ from hypothesis import HealthCheck, given
 from hypothesis import strategies as st
 
 from bfc.common.errors import RunStateError
-from bfc.coordinator.run import Run
 from bfc.coordinator import run_checkpoints as checkpoint
+from bfc.coordinator.run import Run
 from bfc.coordinator.store.checkpoint_checks import state_digest
 from tests.support.checkpoints import (
     GENERATIONS,

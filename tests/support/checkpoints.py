@@ -9,10 +9,10 @@ import msgpack
 import numpy as np
 
 from bfc.common.protocol import encode_array
-from bfc.coordinator.run_records import RunConfig
-from bfc.coordinator.run import Run
-from bfc.coordinator.service.rollout_threads import roll_out
 from bfc.coordinator import run_checkpoints as checkpoint
+from bfc.coordinator.run import Run
+from bfc.coordinator.run_records import RunConfig
+from bfc.coordinator.service.rollout_threads import roll_out
 
 GENERATIONS = 3
 EVALUATION_EPISODES = 2

@@ -22,8 +22,8 @@ from bfc.common.constants import N_ROVERS, N_STEPS
 from bfc.common.domain import rollout
 from bfc.common.numba_cache import kernel_version
 from bfc.common.trajectories import Trajectories
-from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run import Run
+from bfc.coordinator.run_records import RunConfig
 from bfc.workers.transport import worker_config
 
 

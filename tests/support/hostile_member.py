@@ -14,10 +14,9 @@ from typing import Any
 from bfc.common import protocol
 from bfc.common import run_protocol as rp
 from bfc.common.domain import rollout
-from bfc.coordinator.run import Run
 from bfc.coordinator import run_checkpoints as checkpoint
-from bfc.coordinator.run_checkpoints import dump_final
-from bfc.coordinator.run_checkpoints import restore_run
+from bfc.coordinator.run import Run
+from bfc.coordinator.run_checkpoints import dump_final, restore_run
 from tests.support.hostile import Peer
 
 

@@ -322,10 +322,10 @@ def legitimate_sizes(generations: int = 20) -> dict[str, int]:
     from bfc.common.constants import N_ROVERS, N_STEPS
     from bfc.common.domain import rollout
     from bfc.common.trajectories import Trajectories
-    from bfc.coordinator.critics import variant_names
-    from bfc.coordinator.run_records import RunConfig
-    from bfc.coordinator.run import Run
     from bfc.coordinator import run_checkpoints as checkpoint
+    from bfc.coordinator.critics import variant_names
+    from bfc.coordinator.run import Run
+    from bfc.coordinator.run_records import RunConfig
 
     experiment, worker = "e0123456789", "h" * 40 + "-123456-abcdef"
     sizes: dict[str, int] = {}

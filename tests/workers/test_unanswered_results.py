@@ -10,8 +10,8 @@ import threading
 import zenoh
 
 from bfc.common import protocol
-from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run import Run
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.service.transport import coordinator_config
 from bfc.workers.transport import worker_config
 from bfc.workers.worker import Worker, WorkerOptions
