@@ -272,9 +272,10 @@ def advance(config: RunConfig, state: RunState, trajectories: Trajectories,
             split: Split | None = None, run_id: int = 0) -> Advanced:
     """Consume the step's trajectories: the next state and the records the step finished.
 
-    Takes ownership of ``state``: its critic tables are trained in place (a copy of a
-    combined ensemble's 15 MB of tables would cost more than the rest of the step's
-    bookkeeping), so the caller must not use ``state`` afterwards. ``split``: run the critic
+    Takes ownership of ``state``: its critic tables are trained in place, so the caller must
+    not use ``state`` afterwards. Copying them instead would cost bidi_ens_td_lambda's step
+    (6.3 ms, bench inprocess) 4.4 ms more for its 15 MB of tables, array by array, and 38 ms
+    through critic_tables.copy_tables (which keeps their interleaving; 2026-12-22, 2 cores). ``split``: run the critic
     and CEM kernels in independent pieces (science/pieces.py), on more threads when the
     caller has idle cores; the results are the same either way. ``run_id`` names the run in
     the error of a batch with the wrong number of episodes."""
