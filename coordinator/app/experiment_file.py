@@ -39,7 +39,7 @@ from bfc.common.protocol import MAX_EPISODES_PER_BATCH, MAX_MEMBERS
 from bfc.common.transport import MAX_RESULT_BYTES
 from bfc.coordinator.app import limits
 from bfc.coordinator.critics.variant_lists import VariantListError, parse_variants
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run_records import RunConfig
 
 #: the experiment's own keys (top level of the file) and their defaults
 EXPERIMENT = {"variant": None, "runs": 1, "seed": 0, "generations": DEFAULT_GENERATIONS,

@@ -25,7 +25,6 @@ from bfc.coordinator.app.launch_settings import LaunchSettings, service_options
 from bfc.coordinator.app.plan import NothingToDo
 from bfc.coordinator.app.progress import ProgressDisplay, warm_up_with_status
 from bfc.coordinator.app.provenance import provenance_record
-from bfc.coordinator.run import warm_up
 from bfc.coordinator.service.loop import Coordinator
 from bfc.coordinator.service.member import MemberSource, RemoteStore, join
 from bfc.coordinator.service.owner import Owner, OwnerSource
@@ -46,6 +45,7 @@ from bfc.coordinator.store.owner_lease import OwnerLease
 from bfc.coordinator.store.queries import recent_mean_score
 from bfc.coordinator.store.results_store import ResultsStore, open_database
 from bfc.coordinator.store.write_retry import DatabaseLockedError, DatabaseUnwritableError
+from bfc.coordinator.warm_up import warm_up
 
 log = logging.getLogger("bfc.coordinator")
 

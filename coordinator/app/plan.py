@@ -14,7 +14,7 @@ from pathlib import Path
 import typer
 
 from bfc.common.errors import BfcError
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.store.run_config import sensing_name
 
 

@@ -19,10 +19,10 @@ from rich.spinner import Spinner
 from rich.text import Text
 
 from bfc.common.constants import CONVERGED_WINDOW
-from bfc.coordinator.run import warm_up
 from bfc.coordinator.service.options import Progress as ServiceProgress
 from bfc.coordinator.store.queries import RECENT_WINDOW, run_summaries
 from bfc.coordinator.store.results_store import open_database
+from bfc.coordinator.warm_up import warm_up
 
 MIN_BAR = 20
 SCORE_SECONDS = 2.0  #: how often the smoothed score is read back from the database
@@ -218,7 +218,7 @@ class _WarmUpView:
 
 def warm_up_with_status(variants: list[str], enabled: bool, domains: list | None = None
                         ) -> None:
-    """:func:`bfc.coordinator.run.warm_up` with a spinner, the variant count and the time."""
+    """:func:`bfc.coordinator.warm_up.warm_up` with a spinner, the variant count and the time."""
     console = Console(stderr=True)
     if not enabled:
         warm_up(variants, domains=domains)
