@@ -276,9 +276,9 @@ def advance(config: RunConfig, state: RunState, trajectories: Trajectories,
     not use ``state`` afterwards. Copying them instead would cost bidi_ens_td_lambda's step
     (6.3 ms, bench inprocess) 4.4 ms more for its 15 MB of tables, array by array, and 38 ms
     through critic_tables.copy_tables (which keeps their interleaving; 2026-12-22, 2 cores).
-    ``split``: run the critic and CEM kernels in independent pieces (science/pieces.py), on more threads when the
-    caller has idle cores; the results are the same either way. ``run_id`` names the run in
-    the error of a batch with the wrong number of episodes."""
+    ``split``: run the critic and CEM kernels in independent pieces (science/pieces.py), on
+    more threads when the caller has idle cores; the results are the same either way.
+    ``run_id`` names the run in the error of a batch with the wrong number of episodes."""
     started = time.perf_counter()
     check_episodes(config, state, trajectories, run_id)
     evaluation = None
