@@ -117,10 +117,10 @@ def zenoh_round_trips(batch_bytes: bytes, result_bytes: bytes, request: bytes,
                       repeats: int) -> dict[str, object]:
     import zenoh
 
-    from bfc.coordinator.service.transport import coordinator_config
-    from bfc.coordinator.service.transport import open_session as open_peer
-    from bfc.workers.transport import open_session as open_client
-    from bfc.workers.transport import worker_config
+    from bfc.coordinator.service.member_zenoh_edge import coordinator_config
+    from bfc.coordinator.service.member_zenoh_edge import open_session as open_peer
+    from bfc.workers.zenoh_edge import open_session as open_client
+    from bfc.workers.zenoh_edge import worker_config
 
     listen = f"tcp/127.0.0.1:{free_port()}"
     ack = protocol.pack(EXPERIMENT, "ack", accepted=True, reason="accepted")

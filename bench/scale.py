@@ -6,7 +6,7 @@
   The rows of the two databases must be identical, or the section fails. Cores used are
   given start to exit (``wait4``) and over the serving window (first row to exit, /proc).
 - :func:`absorb`: the first coordinator's cost per stored row: ``run_report`` messages of
-  100 rows each (real encoding) decoded and applied by the real ``Owner`` into a real
+  100 rows each (real encoding) decoded and applied by the real ``RunLending`` into a real
   ResultsStore on a temp file, flushed every 0.5 s worth of rows as the loop does, on one
   thread without Zenoh. Rows/s is what one first coordinator can take in.
 - :func:`wire_bytes`: bytes per generation on the wire between a joined process and the first
@@ -73,7 +73,7 @@ def _report_payloads(runs: int, rows_per_report: int, reports: int) -> list[byte
         first = (index // runs) * rows_per_report
         rows = [[first + k, 2.0, 0.625, 1.5, 3.0, 1.25, 4.0, 1.75, 0.0625, 0.002]
                 for k in range(rows_per_report)]
-        payloads.append(rp.encode_report("ebench", "m1", 100.0, [rp.RunReport(
+        payloads.append(rp.encode_run_rows("ebench", "m1", 100.0, [rp.RunRows(
             run_id, f"t{run_id}", "running", first + rows_per_report, rows)], []))
     return payloads
 
@@ -82,7 +82,7 @@ def absorb(runs: int = 20, rows_per_report: int = 100, reports: int = 400) -> di
     from bfc.common import protocol
     from bfc.common import run_protocol as rp
     from bfc.coordinator.records import RunConfig
-    from bfc.coordinator.service.owner import Owner, OwnerSource
+    from bfc.coordinator.service.run_lending import RunLending, LendingSource
     from bfc.coordinator.store.results_store import ResultsStore, open_database
 
     payloads = _report_payloads(runs, rows_per_report, reports)
@@ -92,8 +92,8 @@ def absorb(runs: int = 20, rows_per_report: int = 100, reports: int = 400) -> di
         store.create_experiment("bench", "bench", "bench")
         config = RunConfig("no_critic", 0, 0, 1_000_000, 0)
         run_ids = store.create_runs(((config, "published") for _ in range(runs)), "bench")
-        source = OwnerSource(store, run_ids)
-        owner = Owner("ebench", source, store)
+        source = LendingSource(store, run_ids)
+        owner = RunLending("ebench", source, store)
         member = owner.members.join("m1")
         tokens = {}
         for run_id, token in source.leases.lease(member.member_id, runs):
@@ -103,7 +103,7 @@ def absorb(runs: int = 20, rows_per_report: int = 100, reports: int = 400) -> di
         started = time.perf_counter()
         flushed_at = 0
         for count, payload in enumerate(payloads, start=1):
-            _, _, reports_in, _ = rp.decode_report(protocol.unpack(payload, "ebench"))
+            _, _, reports_in, _ = rp.decode_run_rows(protocol.unpack(payload, "ebench"))
             for report in reports_in:  # checked (report_checks.py), then written
                 report.lease = tokens[report.run_id]
                 owner.runs.accept(member, report)

@@ -1,6 +1,6 @@
 """Shared by coordinator and workers: the rover domain, the random streams, the wire protocol.
 
-Nothing here imports sqlite, and only transport.py imports zenoh (ruff's banned-api rule in
+Nothing here imports sqlite, and only zenoh_sessions.py imports zenoh (ruff's banned-api rule in
 pyproject.toml and tests/test_structure.py enforce it).
 """
 

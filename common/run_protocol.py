@@ -41,7 +41,7 @@ ROW_FIELDS = (
 STATUSES = ("running", "completed", "failed", "released")
 MAX_RUNS_PER_MESSAGE = 4096
 MAX_ROWS_PER_RUN = 1_000_000
-MAX_EVENTS_PER_REPORT = 256  #: a report with more is refused as malformed
+MAX_EVENTS_PER_RUN_ROWS = 256  #: a report with more is refused as malformed
 SECRET_LENGTH = 32  #: hex characters of a member's secret (128 random bits)
 
 
@@ -57,7 +57,7 @@ def key_run_lease(experiment: str) -> str:
     return f"bfc/{experiment}/runs/lease"
 
 
-def key_run_report(experiment: str) -> str:
+def key_run_rows(experiment: str) -> str:
     return f"bfc/{experiment}/runs/report"
 
 
@@ -109,7 +109,7 @@ class LeasedRun:
 
 
 @dataclass
-class RunReport:
+class RunRows:
     """What a member says of one leased run since its last report."""
 
     run_id: int
@@ -151,7 +151,7 @@ def decode_lease(body: dict[str, Any]) -> tuple[list[LeasedRun], bool]:
     return leased, bool(body.get("finished"))
 
 
-def encode_report(experiment: str, member_id: str, rate: float, runs: list[RunReport],
+def encode_run_rows(experiment: str, member_id: str, rate: float, runs: list[RunRows],
                   events: list[list[Any]], secret: str = "0" * SECRET_LENGTH) -> bytes:
     return pack(experiment, "run_report", member_id=member_id, secret=secret,
                 rate=float(rate), events=events,
@@ -163,7 +163,7 @@ def encode_report(experiment: str, member_id: str, rate: float, runs: list[RunRe
                       for r in runs])
 
 
-def decode_report(body: dict[str, Any]) -> tuple[str, float, list[RunReport], list[list[Any]]]:
+def decode_run_rows(body: dict[str, Any]) -> tuple[str, float, list[RunRows], list[list[Any]]]:
     """(member id, its rate in generations/s, the run reports, the events); ProtocolError on
     anything malformed. Shapes and types are checked here; whether the values fit the lease
     they claim is coordinator/service/report_checks.py's to say. The secret is
@@ -211,12 +211,12 @@ def decode_report(body: dict[str, Any]) -> tuple[str, float, list[RunReport], li
         rewind = item.get("rewind")
         if rewind is not None:
             rewind = _int(item, "rewind")
-        reports.append(RunReport(_int(item, "run_id"), _str(item, "lease"), status,
+        reports.append(RunRows(_int(item, "run_id"), _str(item, "lease"), status,
                                  _int(item, "generations_done"), rows, evaluation, checkpoint,
                                  final_state, teams, rewind))
     events = _list(body, "events")
-    if len(events) > MAX_EVENTS_PER_REPORT:
-        raise ProtocolError(f"a report may carry at most {MAX_EVENTS_PER_REPORT} events")
+    if len(events) > MAX_EVENTS_PER_RUN_ROWS:
+        raise ProtocolError(f"a report may carry at most {MAX_EVENTS_PER_RUN_ROWS} events")
     for event in events:
         if not (isinstance(event, list) and len(event) == 4 and isinstance(event[0], str)):
             raise ProtocolError("an event must be [kind, detail, worker_id, run_id]")

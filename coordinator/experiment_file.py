@@ -286,7 +286,7 @@ def _variant_parser(parse_variants):
 def _check_message_sizes(parameters: Parameters, evaluation_episodes: int) -> None:
     """The largest batch of such a run must fit the protocol and the result key's cap."""
     from bfc.common.protocol import MAX_EPISODES_PER_BATCH, MAX_MEMBERS
-    from bfc.common.transport import MAX_RESULT_BYTES
+    from bfc.common.zenoh_sessions import MAX_RESULT_BYTES
 
     domain = parameters.domain
     episodes = max(parameters.cem.population, evaluation_episodes) + 1  # + the logging one

@@ -48,12 +48,12 @@ def open_listener_warning(listen: str, encrypted: bool, mutual_tls: bool,
 
 def listener_warning(listen: str, config) -> str | None:
     """:func:`open_listener_warning` for ``--listen`` and the session's Zenoh config (the
-    ``--zenoh-config`` file's settings, coordinator/service/transport.coordinator_config)."""
-    from bfc.common import transport
+    ``--zenoh-config`` file's settings, coordinator/service/zenoh_edge.coordinator_config)."""
+    from bfc.common import zenoh_sessions
 
     return open_listener_warning(listen, endpoints.is_encrypted(listen),
-                                 transport.requires_client_certificates(config),
-                                 transport.checks_passwords(config))
+                                 zenoh_sessions.requires_client_certificates(config),
+                                 zenoh_sessions.checks_passwords(config))
 
 
 def warn_if_open(listen: str, config) -> None:

@@ -19,7 +19,7 @@ from rich.spinner import Spinner
 from rich.text import Text
 
 from bfc.common.constants import CONVERGED_WINDOW
-from bfc.coordinator.service.options import Progress as ServiceProgress
+from bfc.coordinator.service.status import ProgressSnapshot as ServiceProgress
 from bfc.coordinator.store.queries import RECENT_WINDOW
 
 MIN_BAR = 20

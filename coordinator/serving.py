@@ -117,7 +117,7 @@ def serve_first(settings: ServeSettings, prepare, code_version: str) -> int:
     unfinished run ``interrupted`` and says how to continue; so does a database that stays
     unwritable (exit code 3), after keeping what it could not write beside it."""
     from bfc.coordinator.environment import environment_record
-    from bfc.coordinator.service.transport import coordinator_config, open_session
+    from bfc.coordinator.service.member_zenoh_edge import coordinator_config, open_session
     from bfc.coordinator.store.owner_lease import OwnerLease
     from bfc.coordinator.store.results_store import ResultsStore, open_database
 
@@ -226,8 +226,8 @@ def _keep_unsaved(settings: ServeSettings, store, run_ids: list[int],
 def _serve_runs(settings: ServeSettings, session, store, run_ids: list[int]) -> int:
     from bfc.coordinator.progress import ProgressDisplay, warm_up_with_status
     from bfc.coordinator.service.loop import Coordinator
-    from bfc.coordinator.service.options import ServiceOptions
-    from bfc.coordinator.service.owner import Owner, OwnerSource
+    from bfc.coordinator.service.settings import ServiceSettings
+    from bfc.coordinator.service.run_lending import RunLending, LendingSource
     from bfc.coordinator.service.worker_processes import (
         LocalWorkers,
         MemberProcesses,
@@ -240,7 +240,7 @@ def _serve_runs(settings: ServeSettings, session, store, run_ids: list[int]) -> 
     workers = LocalWorkers(settings.worker_processes, connect, experiment_id,
                            settings.zenoh_config)
     members = MemberProcesses(settings.procs - 1, connect, experiment_id, settings)
-    source = OwnerSource(store, run_ids)
+    source = LendingSource(store, run_ids)
     try:
         # Local processes import and load their kernels while this one loads its own.
         workers.start()
@@ -253,7 +253,7 @@ def _serve_runs(settings: ServeSettings, session, store, run_ids: list[int]) -> 
             recent_score=lambda: recent_mean_score(store.db, run_ids),
             paused=store.paused_text,
         )
-        options = ServiceOptions(
+        options = ServiceSettings(
             deadline_seconds=settings.deadline,
             checkpoint_seconds=settings.checkpoint_seconds,
             apply_threads=settings.apply_threads,
@@ -268,12 +268,12 @@ def _serve_runs(settings: ServeSettings, session, store, run_ids: list[int]) -> 
 
         coordinator = Coordinator(session, experiment_id, source, store, options,
                                   on_progress=on_progress,
-                                  owner=Owner.with_options(experiment_id, source, store,
+                                  owner=RunLending.with_settings(experiment_id, source, store,
                                                            options))
         previous = install_stop_handlers(coordinator.stop_requested.set)
         try:
             with display:
-                completed = coordinator.serve()
+                completed = coordinator.run_until_done()
         except KeyboardInterrupt:  # a second Ctrl-C while stopping
             completed = False
         finally:
@@ -321,8 +321,8 @@ def serve_joined(settings: ServeSettings, connect: str, experiment: str | None) 
     from bfc.coordinator.run import warm_up
     from bfc.coordinator.service.loop import Coordinator
     from bfc.coordinator.service.member import MemberSource, RemoteStore, join
-    from bfc.coordinator.service.options import ServiceOptions
-    from bfc.coordinator.service.transport import find_experiment, first_coordinator_id
+    from bfc.coordinator.service.settings import ServiceSettings
+    from bfc.coordinator.service.member_zenoh_edge import find_experiment, first_coordinator_id
 
     session = _wait_for_first(connect, settings)
     try:
@@ -336,7 +336,7 @@ def serve_joined(settings: ServeSettings, connect: str, experiment: str | None) 
                               on_variant=lambda variant: warm_up([variant]), secret=secret,
                               first=first)
         store = RemoteStore(session, experiment, member_id, source)
-        options = ServiceOptions(
+        options = ServiceSettings(
             deadline_seconds=settings.deadline,
             checkpoint_seconds=settings.checkpoint_seconds,
             apply_threads=settings.apply_threads,
@@ -351,7 +351,7 @@ def serve_joined(settings: ServeSettings, connect: str, experiment: str | None) 
         store.on_quarantined = coordinator.stop_requested.set
         previous = install_stop_handlers(coordinator.stop_requested.set)
         try:
-            completed = coordinator.serve()
+            completed = coordinator.run_until_done()
         finally:
             restore_handlers(previous)
         if not settings.quiet:
@@ -370,7 +370,7 @@ def _wait_for_first(connect: str, settings: ServeSettings, timeout: float = 3600
     """A session with the first coordinator at ``connect``, waiting for it to listen (a
     joined process may start first, or outlive a crash of the first until ``resume``)."""
     from bfc.common.errors import ConfigurationError
-    from bfc.coordinator.service.transport import member_session
+    from bfc.coordinator.service.member_zenoh_edge import member_session
 
     pause, until, said = 0.2, time.monotonic() + timeout, False
     while True:

@@ -24,7 +24,7 @@ def status(
     ] = None,
 ) -> None:
     """Ask a running coordinator for its progress."""
-    from bfc.coordinator.service.transport import query_status
+    from bfc.coordinator.service.member_zenoh_edge import query_status
 
     try:
         validate_endpoint(connect)

@@ -90,11 +90,11 @@ def _serve_one(
     zenoh_config: Path | None,
     parent_pid: int | None,
 ) -> None:
-    from bfc.workers.transport import worker_config
-    from bfc.workers.worker import Worker, WorkerOptions, warm_up
+    from bfc.workers.zenoh_edge import worker_config
+    from bfc.workers.worker import Worker, WorkerSettings, warm_up
 
     warm_up()
-    options = WorkerOptions(
+    options = WorkerSettings(
         experiment=experiment,
         exit_on_stop=not stay,
         idle_exit_seconds=idle_exit,
@@ -117,7 +117,7 @@ def _serve_one(
 
 def _open_with_retry(config, connect: str, idle_exit: float | None):
     """Open the session, waiting for the coordinator to come up (it may start later)."""
-    from bfc.workers.transport import open_session
+    from bfc.workers.zenoh_edge import open_session
 
     started = time.monotonic()
     delay = 0.2

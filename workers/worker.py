@@ -38,7 +38,7 @@ RESULT_ATTEMPTS = 3
 
 
 @dataclass
-class WorkerOptions:
+class WorkerSettings:
     experiment: str | None = None  #: serve this experiment only; None = discover
     exit_on_stop: bool = True  #: exit when the coordinator says its runs are done
     idle_exit_seconds: float | None = None  #: exit after this long without a coordinator
@@ -76,7 +76,7 @@ def _error_text(payload: bytes) -> str | None:
 
 class Worker:
     def __init__(
-        self, session: zenoh.Session, options: WorkerOptions, worker_id: str | None = None
+        self, session: zenoh.Session, options: WorkerSettings, worker_id: str | None = None
     ) -> None:
         self.session = session
         self.options = options

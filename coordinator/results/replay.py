@@ -1,7 +1,7 @@
 """Replays of stored episodes (``bfc-results replay``, and the report's animations).
 
 What is stored (schema version 2, written by the coordinator's loop):
-- ``logging_teams``: every K-th generation's logging team (K = ServiceOptions.replay_every,
+- ``logging_teams``: every K-th generation's logging team (K = ServiceSettings.replay_every,
   100 by default, plus generation 0 and the last): the 4 move and 4 target policies exactly as
   the batch carried them (float32, 4 x (80 x 5 + 80 x 4) x 4 B = 11,520 B) and the episode's
   seed. Re-stepping them (episode.py) gives the logging episode bit for bit, so its score is

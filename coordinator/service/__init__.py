@@ -9,7 +9,9 @@
 - ``compute``: where computing happens (apply pool, split helpers, chaining);
 - ``rollout_threads``: local workers as threads of this process;
 - ``worker_processes``: local ``bfc-worker`` processes (``--worker-processes``);
-- ``scheduler``: pure lease bookkeeping; ``transport``: Zenoh session set-up;
-- ``options``: ServiceOptions and Progress;
-- ``run_leases``, ``owner``, ``member``: runs shared among coordinator processes (DESIGN 7).
+- ``scheduler``: pure assignment bookkeeping (which worker holds which batch);
+- ``settings``: ServiceSettings; ``status``: ProgressSnapshot and the ``status`` answer;
+- ``zenoh_edge``, ``member_zenoh_edge``: the only modules here that import Zenoh;
+- ``run_leases``, ``run_lending``, ``member``: runs shared among coordinator processes
+  (DESIGN 7).
 """

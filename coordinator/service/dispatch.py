@@ -39,8 +39,8 @@ from bfc.common.trajectories import Trajectories
 from bfc.coordinator.run import Run
 from bfc.coordinator.science.pieces import Split
 from bfc.coordinator.service.events import Event, LocalRolled
-from bfc.coordinator.service.options import ServiceOptions
-from bfc.coordinator.service.rejections import Rejections, kind_of, sender_of
+from bfc.coordinator.service.settings import ServiceSettings
+from bfc.coordinator.service.event_queue import Rejections, kind_of, sender_of
 from bfc.coordinator.service.rollout_threads import LOCAL_WORKER_ID, LocalRollouts
 from bfc.coordinator.service.scheduler import Scheduler
 from bfc.coordinator.service.verification import WorkerTrust
@@ -100,7 +100,7 @@ class Dispatch:
     def __init__(
         self,
         experiment: str,
-        options: ServiceOptions,
+        options: ServiceSettings,
         scheduler: Scheduler,
         store: ResultsStore,
         post: Callable[[Event], None],
@@ -158,10 +158,10 @@ class Dispatch:
     def next_hold_expiry(self) -> float | None:
         return self._held[0][0] + self.options.hold_seconds if self._held else None
 
-    def serve(self, now: float) -> None:
+    def answer_waiting(self, now: float) -> None:
         """Hand queued batches out: to idle local rollout threads first, then to the remote
         workers' held work queries (answered ``idle`` once held for ``hold_seconds``)."""
-        self._serve_local(now)
+        self._start_local(now)
         kept: deque[tuple[float, zenoh.Query, str]] = deque()
         while self._held:
             arrived, query, worker_id = self._held.popleft()
@@ -172,8 +172,8 @@ class Dispatch:
                 continue
             leased = None
             if worker_id in self.workers and (
-                    len(self.scheduler.leases_of(worker_id)) < MAX_LEASES_PER_WORKER):
-                leased = self.scheduler.lease(worker_id, now, self._failed_by_only(worker_id))
+                    len(self.scheduler.assignments_of(worker_id)) < MAX_LEASES_PER_WORKER):
+                leased = self.scheduler.assign(worker_id, now, self._failed_by_only(worker_id))
             if leased is not None:
                 lease, prepared = leased
                 query.reply(self.work_key, prepared.wire(self.experiment).under(lease.token))
@@ -210,9 +210,9 @@ class Dispatch:
             _, query, _ = self._held.popleft()
             query.drop()
 
-    def _serve_local(self, now: float) -> None:
+    def _start_local(self, now: float) -> None:
         while self.local.idle() > 0:
-            leased = self.scheduler.lease(LOCAL_WORKER_ID, now) or self._take_over(now)
+            leased = self.scheduler.assign(LOCAL_WORKER_ID, now) or self._take_over(now)
             if leased is None:
                 return
             lease, prepared = leased
@@ -231,7 +231,7 @@ class Dispatch:
         and a peer that takes batches and never answers must not stall the runs until the
         deadline. None if there is no such batch."""
         probation = self.trust.probation
-        for batch_id, lease in self.scheduler.leases():
+        for batch_id, lease in self.scheduler.assignments():
             if (lease.worker_id != LOCAL_WORKER_ID
                     and self.trust.passed.get(lease.worker_id, 0) < probation
                     and now - (lease.deadline - self.scheduler.deadline_seconds)

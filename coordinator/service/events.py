@@ -107,7 +107,7 @@ class LeaseAsked:
 
 
 @dataclass(frozen=True)
-class ReportSent:
+class RunRowsSent:
     """A joined coordinator's run report (first coordinator only)."""
 
     query: zenoh.Query
@@ -122,4 +122,4 @@ class MemberTokenChanged:
 
 
 Event = (WorkAsked | ResultSent | StatusAsked | WorkerTokenChanged | LocalRolled | Applied
-         | JoinAsked | LeaseAsked | ReportSent | MemberTokenChanged)
+         | JoinAsked | LeaseAsked | RunRowsSent | MemberTokenChanged)

@@ -8,7 +8,7 @@ Zenoh and a store that streams reports back (member.py). Either way the loop hol
 nothing more to give. Only the first coordinator serves bfc-worker processes and status.
 
 Zenoh callbacks and the pool threads only post events (events.py); one thread (the caller of
-:meth:`Coordinator.serve`) owns every run, the scheduler and the store, so the core needs no
+:meth:`Coordinator.run_until_done`) owns every run, the scheduler and the store, so the core needs no
 locks. Applies (critics, CEM, the next batch) run on the apply pool, since the kernels release
 the GIL; where each piece of work runs is decided in one place (compute.py). Handing batches
 out and taking results back is :class:`~bfc.coordinator.service.dispatch.Dispatch`. Result
@@ -30,6 +30,7 @@ from bfc.common import protocol
 from bfc.common import run_protocol as rp
 from bfc.coordinator.run import Run
 from bfc.coordinator.service import status
+from bfc.coordinator.service.status import ProgressSnapshot
 from bfc.coordinator.service.applying import ApplySettings, apply_result
 from bfc.coordinator.service.compute import ComputePolicy
 from bfc.coordinator.service.dispatch import MAX_FAILURES_PER_BATCH, Accepted, Dispatch, Prepared
@@ -40,15 +41,15 @@ from bfc.coordinator.service.events import (
     LeaseAsked,
     LocalRolled,
     MemberTokenChanged,
-    ReportSent,
+    RunRowsSent,
     ResultSent,
     StatusAsked,
     WorkAsked,
     WorkerTokenChanged,
 )
-from bfc.coordinator.service.options import Progress, ServiceOptions
-from bfc.coordinator.service.owner import Owner
-from bfc.coordinator.service.rejections import EventQueue, Rejections
+from bfc.coordinator.service.settings import ServiceSettings
+from bfc.coordinator.service.run_lending import RunLending
+from bfc.coordinator.service.event_queue import EventQueue, Rejections
 from bfc.coordinator.service.rewinds import Rewinds
 from bfc.coordinator.service.rollout_threads import LOCAL_WORKER_ID
 from bfc.coordinator.service.scheduler import Scheduler
@@ -58,7 +59,7 @@ from bfc.coordinator.store.results_store import DatabaseUnwritableError
 
 log = logging.getLogger("bfc.coordinator")
 
-__all__ = ["MAX_FAILURES_PER_BATCH", "Coordinator", "Progress", "ServiceOptions"]
+__all__ = ["MAX_FAILURES_PER_BATCH", "Coordinator", "ProgressSnapshot", "ServiceSettings"]
 
 
 class Coordinator:
@@ -68,12 +69,12 @@ class Coordinator:
         experiment_id: str,
         source,
         store,
-        options: ServiceOptions | None = None,
-        on_progress: Callable[[Progress], None] | None = None,
-        owner: Owner | None = None,
+        options: ServiceSettings | None = None,
+        on_progress: Callable[[ProgressSnapshot], None] | None = None,
+        owner: RunLending | None = None,
         member_id: str | None = None,
     ) -> None:
-        """``source``: where runs come from (OwnerSource, MemberSource); ``store``: where what
+        """``source``: where runs come from (LendingSource, MemberSource); ``store``: where what
         they produce goes (ResultsStore, RemoteStore); ``owner``: the first coordinator's
         answers to joined ones; ``member_id``: this process's id when it joined another."""
         self.session = session
@@ -84,7 +85,7 @@ class Coordinator:
         self.owner = owner
         self.member_id = member_id
         self._completed = 0  # runs completed here (see completed_runs)
-        self.options = options or ServiceOptions()
+        self.options = options or ServiceSettings()
         self.on_progress = on_progress
         self.scheduler = Scheduler(self.options.deadline_seconds)
         # Bad messages are counted per interval (rejections.py); the queue bounds the queries
@@ -144,14 +145,14 @@ class Coordinator:
         self._events.put_query(LeaseAsked(query), "run lease")
 
     def _on_report(self, query: zenoh.Query) -> None:
-        self._events.put_query(ReportSent(query), "run report")
+        self._events.put_query(RunRowsSent(query), "run report")
 
     def _on_member_token(self, sample: zenoh.Sample) -> None:
         self._events.put(MemberTokenChanged(str(sample.key_expr), sample.kind))
 
     # -- the loop --------------------------------------------------------------------------------
 
-    def serve(self) -> bool:
+    def run_until_done(self) -> bool:
         """Run until every run finished (True) or a stop was requested (False)."""
         exp = self.experiment
         declared = []
@@ -217,7 +218,7 @@ class Coordinator:
             for batch_id in self.scheduler.expire(now):
                 log.warning("batch %s passed its deadline; handing it out again", batch_id)
                 self.store.add_event("requeue_deadline", batch_id)
-            self.dispatch.serve(now)
+            self.dispatch.answer_waiting(now)
             if self.owner is not None:
                 self.owner.tick()
             self.rejections.write(self.store)  # the intervals closed by now
@@ -263,15 +264,15 @@ class Coordinator:
                     self.owner.answer_join(query)
                 case LeaseAsked(query) if self.owner is not None:
                     self.owner.answer_lease(query)
-                case ReportSent(query) if self.owner is not None:
-                    self.owner.receive_report(query)
-        self.dispatch.serve(time.monotonic())
+                case RunRowsSent(query) if self.owner is not None:
+                    self.owner.receive_run_rows(query)
+        self.dispatch.answer_waiting(time.monotonic())
         for accepted in to_apply:
             self._start_apply(accepted)
         for event in events:
             if isinstance(event, Applied):
                 self._finish_apply(event)
-        self.dispatch.serve(time.monotonic())
+        self.dispatch.answer_waiting(time.monotonic())
 
     # -- the runs in memory ------------------------------------------------------------------
 
@@ -454,7 +455,7 @@ class Coordinator:
         if self.on_progress is not None:
             self.on_progress(self.progress())
 
-    def progress(self) -> Progress:
+    def progress(self) -> ProgressSnapshot:
         """Every run of the experiment for the first coordinator; its own for a joined one."""
         return status.progress_of(self)
 

@@ -32,8 +32,8 @@ from bfc.common import run_protocol as rp
 from bfc.common.errors import BfcError, ConfigurationError, ProtocolError
 from bfc.coordinator.records import EvaluationRecord, GenerationRecord
 from bfc.coordinator.run import Run
-from bfc.coordinator.service.rejections import UNKNOWN, Rejections, kind_of
-from bfc.coordinator.service.transport import replies_from
+from bfc.coordinator.service.event_queue import UNKNOWN, Rejections, kind_of
+from bfc.coordinator.service.member_zenoh_edge import replies_from
 from bfc.coordinator.store import checkpoint
 from bfc.coordinator.store.resume import restore_run
 
@@ -61,7 +61,7 @@ class NotNamedError(Exception):
 def _ask(session: zenoh.Session, key: str, payload: bytes, experiment: str,
          first: str | None = None) -> dict | None:
     """The first coordinator's reply to one query, or None if none came (or it was bad).
-    With ``first`` (its Zenoh id, transport.first_coordinator_id), only that session's reply
+    With ``first`` (its Zenoh id, member_zenoh_edge.first_coordinator_id), only that session's reply
     counts; other sessions' replies are counted and logged, never believed."""
     where = "run " + key.rsplit("/", 1)[-1]  # run lease, run report
     try:
@@ -217,7 +217,7 @@ class RemoteStore:
         self.experiment = experiment
         self.member_id = member_id
         self.source = source
-        self._reports: dict[int, rp.RunReport] = {}
+        self._reports: dict[int, rp.RunRows] = {}
         self._events: list[list[Any]] = []
         self.refused: set[int] = set()  #: runs the first coordinator refused; drop them
         self._finished_runs: set[int] = set()  #: runs whose completion was reported
@@ -228,10 +228,10 @@ class RemoteStore:
         self.quarantined: str | None = None
         self.on_quarantined = None  #: called (no arguments) when that happens
 
-    def _report(self, run_id: int) -> rp.RunReport:
+    def _report(self, run_id: int) -> rp.RunRows:
         report = self._reports.get(run_id)
         if report is None:
-            report = rp.RunReport(run_id, self.source.tokens.get(run_id, "-"))
+            report = rp.RunRows(run_id, self.source.tokens.get(run_id, "-"))
             self._reports[run_id] = report
         return report
 
@@ -290,17 +290,17 @@ class RemoteStore:
     def flush(self) -> bool:
         """Send everything buffered as one report; keep it if no answer came (True: sent)."""
         for run_id, lease in self.source.unusable.items():
-            self._reports[run_id] = rp.RunReport(run_id, lease, status="released")
+            self._reports[run_id] = rp.RunRows(run_id, lease, status="released")
         self.source.unusable.clear()
         if not self._reports and not self._events:
             return True
         rate = self._generations / max(1e-9, time.monotonic() - self._started)
-        payload = rp.encode_report(self.experiment, self.member_id, rate,
+        payload = rp.encode_run_rows(self.experiment, self.member_id, rate,
                                    list(self._reports.values()),
-                                   self._events[:rp.MAX_EVENTS_PER_REPORT],
+                                   self._events[:rp.MAX_EVENTS_PER_RUN_ROWS],
                                    secret=self.source.secret)
         try:
-            body = _ask(self.session, rp.key_run_report(self.experiment), payload,
+            body = _ask(self.session, rp.key_run_rows(self.experiment), payload,
                         self.experiment, self.source.first)
         except NotNamedError:
             self.source.join_again()
@@ -329,5 +329,5 @@ class RemoteStore:
         self._finished_runs.update(run_id for run_id, report in self._reports.items()
                                    if report.status == "completed")
         self._reports.clear()
-        del self._events[:rp.MAX_EVENTS_PER_REPORT]
+        del self._events[:rp.MAX_EVENTS_PER_RUN_ROWS]
         return True

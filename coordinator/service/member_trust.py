@@ -9,7 +9,7 @@ thread like the run queue:
   request and report must carry both. The id is public (the member's liveliness token shows
   it), the secret is not, so no other peer can lease or report as a member, and no peer can
   speak for the first coordinator's own runs: they are leased under
-  :data:`~bfc.coordinator.service.run_leases.OWNER`, a name no member is ever given.
+  :data:`~bfc.coordinator.service.run_leases.FIRST_COORDINATOR`, a name no member is ever given.
 - **Liveliness.** A member counts as present from its join until its liveliness token goes.
   A token of an id that was never given (or of a member already gone) changes nothing.
 - **Quarantine.** A member whose report breaks a rule (report_checks.py) or whose work does
@@ -26,7 +26,7 @@ import time
 from dataclasses import dataclass, field
 
 from bfc.common import run_protocol as rp
-from bfc.coordinator.service.run_leases import OWNER
+from bfc.coordinator.service.run_leases import FIRST_COORDINATOR
 
 #: members joined but never seen alive are forgotten after this (seconds)
 JOIN_TIMEOUT = 120.0
@@ -85,11 +85,11 @@ class Members:
     def join(self, label: str) -> Member:
         """A new member (rp.decode_join checked ``label``), named ``label`` itself if no one
         has that name (a process that joined an earlier first coordinator keeps its id), else
-        ``label`` plus random characters. No member is ever named like OWNER."""
+        ``label`` plus random characters. No member is ever named like FIRST_COORDINATOR."""
         self._forget_stale()
         if len(self._members) >= MAX_MEMBERS:
             raise OverflowError(f"{MAX_MEMBERS} members are known already")
-        base = f"m-{label}"[:64] if label.startswith(OWNER) else label
+        base = f"m-{label}"[:64] if label.startswith(FIRST_COORDINATOR) else label
         member_id = base
         while member_id in self._members:
             member_id = f"{base[:40]}-{secrets.token_hex(4)}"

@@ -26,8 +26,8 @@ from bfc.common import run_protocol as rp
 from bfc.common.errors import BfcError
 from bfc.coordinator.records import EvaluationRecord
 from bfc.coordinator.service.member_trust import Member
-from bfc.coordinator.service.report_checks import LeaseView, ReportRefused, check_run_report
-from bfc.coordinator.service.run_leases import OWNER, RunLeases
+from bfc.coordinator.service.run_rows_checks import LeaseView, RunRowsRefused, check_run_rows
+from bfc.coordinator.service.run_leases import FIRST_COORDINATOR, RunLeases
 from bfc.coordinator.service.span_checks import Span, SpanPolicy, SpanVerifier
 from bfc.coordinator.store import checkpoint
 from bfc.coordinator.store.final_state import check_final
@@ -95,28 +95,28 @@ class LeasedRuns:
 
     # -- a report of a run the member holds ---------------------------------------------------
 
-    def accept(self, member: Member, report: rp.RunReport) -> None:
-        """Check ``report`` and write it; ReportRefused (nothing written) if it breaks a rule."""
+    def accept(self, member: Member, report: rp.RunRows) -> None:
+        """Check ``report`` and write it; RunRowsRefused (nothing written) if it breaks a rule."""
         held = self.held.get(report.run_id)
         if held is None or held.member_id != member.member_id:
-            raise ReportRefused(f"run {report.run_id} has no lease record")
+            raise RunRowsRefused(f"run {report.run_id} has no lease record")
         config = held.view.config
-        expected = check_run_report(report, held.view)
+        expected = check_run_rows(report, held.view)
         if report.checkpoint is not None:
             try:
                 checkpoint.load(report.run_id, config, report.checkpoint[1])
             except BfcError as error:
-                raise ReportRefused(f"checkpoint refused: {error}") from None
+                raise RunRowsRefused(f"checkpoint refused: {error}") from None
         if report.final_state is not None:
             try:
                 check_final(report.run_id, config, report.final_state[1])
             except BfcError as error:
-                raise ReportRefused(f"final state refused: {error}") from None
+                raise RunRowsRefused(f"final state refused: {error}") from None
         evaluated = held.evaluated or report.evaluation is not None
         final = held.final or report.final_state is not None
         if report.status == "completed" and not (
                 final and (evaluated or config.evaluation_episodes == 0)):
-            raise ReportRefused("completed without its final state and evaluation")
+            raise RunRowsRefused("completed without its final state and evaluation")
         held.view.next_generation = expected
         held.evaluated, held.final = evaluated, final
         if report.rows or report.checkpoint or report.final_state or report.rewind is not None:
@@ -128,7 +128,7 @@ class LeasedRuns:
         if report.status in ("completed", "failed", "released"):
             self._close_lease(member, held, report)
 
-    def _write(self, member: Member, report: rp.RunReport) -> None:
+    def _write(self, member: Member, report: rp.RunRows) -> None:
         run_id, store = report.run_id, self.store
         if report.rewind is not None:
             store.rewind(run_id, report.rewind, None)
@@ -149,7 +149,7 @@ class LeasedRuns:
         if report.status == "completed":
             store.set_status(run_id, "completed")
 
-    def _follow_span(self, member: Member, held: HeldRun, report: rp.RunReport) -> None:
+    def _follow_span(self, member: Member, held: HeldRun, report: rp.RunRows) -> None:
         span = held.span
         if report.rewind is not None:
             # Undone inside the member (a worker of its own lied): the open span restarts at
@@ -182,7 +182,7 @@ class LeasedRuns:
         if self.policy.should_check(before):
             self.verifier.submit(span, must=before < self.policy.probation)
 
-    def _close_lease(self, member: Member, held: HeldRun, report: rp.RunReport) -> None:
+    def _close_lease(self, member: Member, held: HeldRun, report: rp.RunRows) -> None:
         run_id = report.run_id
         self.held.pop(run_id, None)
         if report.status != "completed":
@@ -220,7 +220,7 @@ class LeasedRuns:
                 generation = min(max(0, step - 1), held.view.config.generations)
                 self._rewind(run_id, generation if blob is not None else 0,
                              None if blob is None else (step, blob))
-            elif lease is not None and lease.member == OWNER:
+            elif lease is not None and lease.member == FIRST_COORDINATOR:
                 if self.revoke_own is not None:
                     self.revoke_own(run_id)  # rewinds it once its apply is over
             else:

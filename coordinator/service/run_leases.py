@@ -3,7 +3,7 @@
 Pure bookkeeping, driven by the service loop's thread, like the batch scheduler:
 - every unfinished run of the experiment waits in the queue, in id order;
 - ``lease`` hands the first waiting runs to a member (a joined coordinator, or this process
-  itself as :data:`OWNER`), each under a fresh random token;
+  itself as :data:`FIRST_COORDINATOR`), each under a fresh random token;
 - a report or a finish is accepted only from the member holding the run with that token;
 - a member that is lost (its liveliness token gone) or that releases a run puts it back at
   the front of the queue, to be computed again from its last checkpoint. Determinism makes the
@@ -22,11 +22,11 @@ from collections import deque
 from dataclasses import dataclass
 
 #: The member id of the first coordinator's own computing.
-OWNER = "owner"
+FIRST_COORDINATOR = "owner"
 
 
 @dataclass(frozen=True)
-class Lease:
+class RunLease:
     member: str
     token: str
 
@@ -34,8 +34,8 @@ class Lease:
 class RunLeases:
     def __init__(self, unfinished: list[int], clock=time.monotonic) -> None:
         self._waiting: deque[int] = deque(sorted(unfinished))
-        self._held: dict[int, Lease] = {}
-        self._finished: dict[int, Lease] = {}  #: run -> the lease it finished under
+        self._held: dict[int, RunLease] = {}
+        self._finished: dict[int, RunLease] = {}  #: run -> the lease it finished under
         self._progress: dict[int, float] = {}  #: held run -> when it last made progress
         self._owner_only: set[int] = set()
         self._clock = clock
@@ -51,17 +51,17 @@ class RunLeases:
         skipped: list[int] = []
         while self._waiting and len(leased) < count:
             run_id = self._waiting.popleft()
-            if member != OWNER and run_id in self._owner_only:
+            if member != FIRST_COORDINATOR and run_id in self._owner_only:
                 skipped.append(run_id)
                 continue
             token = secrets.token_hex(16)
-            self._held[run_id] = Lease(member, token)
+            self._held[run_id] = RunLease(member, token)
             self._progress[run_id] = self._clock()
             leased.append((run_id, token))
         self._waiting.extendleft(reversed(skipped))
         return leased
 
-    def lease_of(self, run_id: int) -> Lease | None:
+    def lease_of(self, run_id: int) -> RunLease | None:
         return self._held.get(run_id)
 
     def progressed(self, run_id: int) -> None:
@@ -73,7 +73,7 @@ class RunLeases:
         """(run id, member) of every member's lease without progress for ``seconds``."""
         now = self._clock()
         return [(run_id, lease.member) for run_id, lease in sorted(self._held.items())
-                if lease.member != OWNER and now - self._progress.get(run_id, now) > seconds]
+                if lease.member != FIRST_COORDINATOR and now - self._progress.get(run_id, now) > seconds]
 
     def owner_only(self, run_id: int) -> None:
         """From now on, only the first coordinator itself computes this run."""

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import queue
 import time
+from dataclasses import dataclass, field
 
 import zenoh
 
@@ -19,17 +20,31 @@ from bfc.common import protocol
 from bfc.coordinator.service.events import (
     JoinAsked,
     LeaseAsked,
-    ReportSent,
+    RunRowsSent,
     ResultSent,
     StatusAsked,
     WorkAsked,
 )
 from bfc.coordinator.service.member import LEASE_PAUSE_MAX
-from bfc.coordinator.service.options import Progress
 from bfc.coordinator.store.results_store import DatabaseUnwritableError
 
 
-def progress_of(loop) -> Progress:
+@dataclass
+class ProgressSnapshot:
+    """What the CLI shows: per run (run id -> generations done)."""
+
+    done: dict[int, int]
+    total: dict[int, int]
+    last_score: dict[int, float]
+    workers: int  #: remote workers (bfc-worker processes) that announced themselves
+    batches_in_flight: int
+    local_threads: int = 0  #: rollout threads in the coordinator's process
+    #: the first coordinator's view of the joined processes: [{id, runs, rate}]
+    members: list = field(default_factory=list)
+    active_runs: int = 0  #: runs this process holds in memory now
+
+
+def progress_of(loop) -> ProgressSnapshot:
     """``loop``: the service loop (loop.py's Coordinator)."""
     if loop.owner is not None:
         done, total = dict(loop.source.done), dict(loop.source.total)
@@ -38,7 +53,7 @@ def progress_of(loop) -> Progress:
         done = {run_id: run.generations_done for run_id, run in loop.runs.items()}
         total = {run_id: run.config.generations for run_id, run in loop.runs.items()}
         members = []
-    return Progress(
+    return ProgressSnapshot(
         done=done,
         total=total,
         last_score=dict(loop._last_score),
@@ -111,8 +126,8 @@ def answer_until_stopped(loop) -> None:
                 loop.owner.answer_join(query)
             case LeaseAsked(query) if loop.owner is not None:
                 loop.owner.answer_lease(query, finishing=True)
-            case ReportSent(query) if loop.owner is not None:
-                loop.owner.receive_report(query)
+            case RunRowsSent(query) if loop.owner is not None:
+                loop.owner.receive_run_rows(query)
                 try:
                     loop.store.flush()
                 except DatabaseUnwritableError:

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from bfc.common import transport
+from bfc.common import zenoh_sessions
 from bfc.common.endpoints import is_loopback
 from bfc.common.errors import ConfigurationError
 from bfc.coordinator.cli import app
@@ -57,14 +57,14 @@ def test_the_warning_is_for_a_port_open_to_any_host_only() -> None:
 def test_the_shipped_zenoh_configs_are_read_for_tls_and_passwords(
         listen: str, config_file: str | None, warns: bool) -> None:
     path = None if config_file is None else DEPLOY / config_file
-    config = transport.session_config("peer", listen, path)
+    config = zenoh_sessions.session_config("peer", listen, path)
     assert (listener_warning(listen, config) is not None) is warns
 
 
 @pytest.fixture()
 def no_session(monkeypatch: pytest.MonkeyPatch) -> None:
     """Opening the Zenoh session fails at once: nothing is bound, nothing computed."""
-    from bfc.coordinator.service import transport as service_transport
+    from bfc.coordinator.service import member_zenoh_edge as service_transport
 
     def refuse(config, listen):
         raise ConfigurationError(f"cannot listen on {listen}: stopped by the test")

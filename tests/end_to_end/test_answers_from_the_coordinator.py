@@ -15,9 +15,9 @@ from collections.abc import Iterator
 import pytest
 import zenoh
 
-from bfc.common import protocol, transport
+from bfc.common import protocol, zenoh_sessions
 from bfc.common.errors import ConfigurationError
-from bfc.coordinator.service.transport import find_experiment, member_session
+from bfc.coordinator.service.member_zenoh_edge import find_experiment, member_session
 from tests.support.hostile import Peer
 from tests.support.processes import environment, free_port, start_coordinator
 
@@ -110,7 +110,7 @@ def silent() -> Iterator[str]:
     process: the first coordinator as ``status`` and ``join`` see it, before it serves), and
     another session that does, for another experiment, and declares its coordinator token."""
     port = free_port()
-    listening = zenoh.open(transport.session_config("peer", f"tcp/127.0.0.1:{port}"))
+    listening = zenoh.open(zenoh_sessions.session_config("peer", f"tcp/127.0.0.1:{port}"))
     peer = Peer(port)
     try:
         queryable = peer.session.declare_queryable(

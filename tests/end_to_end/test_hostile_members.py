@@ -118,14 +118,14 @@ def test_the_owner_token_and_made_up_members_change_nothing(served: Served, refe
         with pytest.raises(Refused, match="not a member this coordinator named"):
             outsider.lease(4096, member_id=member_id, secret=secret)
         with pytest.raises(Refused, match="not a member"):
-            outsider.report([rp.RunReport(1, random_token(), rows=bad_rows(1, score=9.99),
+            outsider.report([rp.RunRows(1, random_token(), rows=bad_rows(1, score=9.99),
                                           generations_done=1)],
                             member_id=member_id, secret=secret)
     liar = served.member()
     with pytest.raises(Refused, match="not a member"):  # the id is public, the secret not
         outsider.lease(1, member_id=liar.member_id, secret=random_token())
     leased = served.leased(liar)
-    ack = liar.report([rp.RunReport(leased.run_id, leased.lease,
+    ack = liar.report([rp.RunRows(leased.run_id, leased.lease,
                                     rows=bad_rows(1, score=9.99), generations_done=1)])
     assert "score 9.99" in ack["quarantined"]
     served.finish()
@@ -139,9 +139,9 @@ def test_rewinds_only_inside_a_members_own_span(served: Served, reference) -> No
     quarantines it. No stored row of anyone else is deleted."""
     liar = served.member()
     leased = served.leased(liar)
-    ack = liar.report([rp.RunReport(1, random_token(), status="released", rewind=0)])
+    ack = liar.report([rp.RunRows(1, random_token(), status="released", rewind=0)])
     assert ack["refused"] == [1] and "quarantined" not in ack
-    ack = liar.report([rp.RunReport(leased.run_id, leased.lease, rewind=7)])
+    ack = liar.report([rp.RunRows(leased.run_id, leased.lease, rewind=7)])
     assert "outside its own span" in ack["quarantined"]
     served.finish()
     assert generation_rows(served.db) == reference
@@ -154,7 +154,7 @@ def test_a_damaged_checkpoint_is_refused_and_the_run_goes_on(served: Served, ref
     for blob in (b"\x93damaged" * 10, msgpack.packb({"format": 1})):
         member = served.member()
         leased = served.leased(member)
-        ack = member.report([rp.RunReport(leased.run_id, leased.lease, status="released",
+        ack = member.report([rp.RunRows(leased.run_id, leased.lease, status="released",
                                           checkpoint=[1, blob])])
         assert "checkpoint refused" in ack["quarantined"]
     served.finish()
@@ -185,10 +185,10 @@ def test_impossible_reports_are_refused(served: Served, reference, tmp_path: Pat
         member = served.member(f"impossible-{number}")
         leased = served.leased(member)
         try:
-            ack = member.report([rp.RunReport(leased.run_id, leased.lease, **fields)])
+            ack = member.report([rp.RunRows(leased.run_id, leased.lease, **fields)])
         except Refused as error:  # refused as malformed before any lease is looked at
             assert "must be" in str(error), name
-            member.report([rp.RunReport(leased.run_id, leased.lease, status="released")])
+            member.report([rp.RunRows(leased.run_id, leased.lease, status="released")])
             continue
         assert ack.get("quarantined"), name
     served.finish()

@@ -1,4 +1,4 @@
-"""Answers taken from the first coordinator alone (coordinator/service/transport.py): replies
+"""Answers taken from the first coordinator alone (coordinator/service/member_zenoh_edge.py): replies
 sorted by the session that sent them, the first coordinator's id from a client session, and
 discovery from the first coordinator's status answer, over fake sessions and replies (the
 real processes: tests/end_to_end/test_answers_from_the_coordinator.py)."""
@@ -12,7 +12,7 @@ import zenoh
 
 from bfc.common import protocol
 from bfc.common.errors import ConfigurationError
-from bfc.coordinator.service import transport
+from bfc.coordinator.service import member_zenoh_edge
 
 FIRST, OTHER = "5d42d94f1e6101f5f7a82cbeb227257d", "8176926900bec1abf2dd05cd743cd4f6"
 
@@ -64,18 +64,18 @@ class Session:
 
 
 def test_replies_are_sorted_by_the_session_that_sent_them() -> None:
-    mine, others = transport.sort_replies(
+    mine, others = member_zenoh_edge.sort_replies(
         [reply(OTHER), reply(FIRST), reply(None), reply(FIRST, error=b"refused"), reply(OTHER)],
         FIRST)
-    assert [transport.replier_of(each) for each in mine] == [FIRST, FIRST]
+    assert [member_zenoh_edge.replier_of(each) for each in mine] == [FIRST, FIRST]
     assert others == 3  # one that does not say whose it is counts as another's
 
 
 def test_a_zenoh_id_and_its_string_are_the_same_session() -> None:
-    mine, others = transport.sort_replies([reply(FIRST)], Zid(FIRST))  # type: ignore[arg-type]
+    mine, others = member_zenoh_edge.sort_replies([reply(FIRST)], Zid(FIRST))  # type: ignore[arg-type]
     assert len(mine) == 1 and others == 0
-    assert transport.replier_of(reply(FIRST)) == FIRST
-    assert transport.replier_of(SimpleNamespace(ok=None, err=None, replier_id=None)) is None
+    assert member_zenoh_edge.replier_of(reply(FIRST)) == FIRST
+    assert member_zenoh_edge.replier_of(SimpleNamespace(ok=None, err=None, replier_id=None)) is None
 
 
 def test_stop_at_first_reads_nothing_after_the_first_coordinators_reply() -> None:
@@ -84,14 +84,14 @@ def test_stop_at_first_reads_nothing_after_the_first_coordinators_reply() -> Non
         yield reply(FIRST)
         raise AssertionError("read past the first coordinator's reply")
 
-    mine, others = transport.sort_replies(replies(), FIRST, stop_at_first=True)
+    mine, others = member_zenoh_edge.sort_replies(replies(), FIRST, stop_at_first=True)
     assert len(mine) == 1 and others == 1
 
 
 def test_answers_from_asks_every_queryable_unconsolidated_and_keeps_the_first_ok_ones() -> None:
     session = Session(replies=[reply(OTHER, payload=b"fake"), reply(FIRST, payload=b"real"),
                                reply(FIRST, error=b"Timeout")])
-    samples, others = transport.answers_from(session, FIRST, "bfc/*/status", payload=b"p",
+    samples, others = member_zenoh_edge.answers_from(session, FIRST, "bfc/*/status", payload=b"p",
                                              timeout=1.5)
     assert [sample.payload.to_bytes() for sample in samples] == [b"real"] and others == 1
     selector, options = session.asked[0]
@@ -102,9 +102,9 @@ def test_answers_from_asks_every_queryable_unconsolidated_and_keeps_the_first_ok
 
 
 def test_the_first_coordinator_is_the_client_sessions_one_peer() -> None:
-    assert transport.first_coordinator_id(Session(), "tcp/h:1") == FIRST
+    assert member_zenoh_edge.first_coordinator_id(Session(), "tcp/h:1") == FIRST
     late = Session(peers=[], later_peers=[FIRST])
-    assert transport.first_coordinator_id(late, "tcp/h:1", wait=1.0) == FIRST
+    assert member_zenoh_edge.first_coordinator_id(late, "tcp/h:1", wait=1.0) == FIRST
 
 
 @pytest.mark.parametrize("session, message", [
@@ -114,7 +114,7 @@ def test_the_first_coordinator_is_the_client_sessions_one_peer() -> None:
 ])
 def test_no_first_coordinator_is_a_clear_error(session: Session, message: str) -> None:
     with pytest.raises(ConfigurationError, match=message) as error:
-        transport.first_coordinator_id(session, "tcp/h:1", wait=0.05)
+        member_zenoh_edge.first_coordinator_id(session, "tcp/h:1", wait=0.05)
     assert "tcp/h:1" in str(error.value)
 
 
@@ -132,7 +132,7 @@ def status(experiment: str) -> bytes:
     ("bfc/e1/status/x", status("e1"), None),
 ])
 def test_status_experiment(key: str, payload: bytes, expected: str | None) -> None:
-    assert transport.status_experiment(key, payload) == expected
+    assert member_zenoh_edge.status_experiment(key, payload) == expected
 
 
 def test_discovery_takes_the_first_coordinators_experiment_whatever_others_answer() -> None:
@@ -142,13 +142,13 @@ def test_discovery_takes_the_first_coordinators_experiment_whatever_others_answe
         reply(FIRST, "bfc/e1/status", status("e1")),
         reply(FIRST, "bfc/e1/status", b"not msgpack"),
     ])
-    assert transport.find_experiment(session, "tcp/h:1", timeout=1.0) == "e1"
+    assert member_zenoh_edge.find_experiment(session, "tcp/h:1", timeout=1.0) == "e1"
 
 
 def test_discovery_asks_again_until_the_first_coordinator_answers() -> None:
     session = Session(replies=[[reply(OTHER, "bfc/fake/status", status("fake"))],
                                [reply(FIRST, "bfc/e1/status", status("e1"))]])
-    assert transport.find_experiment(session, "tcp/h:1", timeout=5.0) == "e1"
+    assert member_zenoh_edge.find_experiment(session, "tcp/h:1", timeout=5.0) == "e1"
     assert len(session.asked) == 2
 
 
@@ -156,11 +156,11 @@ def test_discovery_with_only_other_sessions_answering_finds_no_experiment() -> N
     session = Session(replies=[reply(OTHER, "bfc/fake/status", status("fake")),
                                reply(FIRST, "bfc/e1/status", error=b"busy")])
     with pytest.raises(ConfigurationError, match="no coordinator serves an experiment at tcp/h:1"):
-        transport.find_experiment(session, "tcp/h:1", timeout=0.5)
+        member_zenoh_edge.find_experiment(session, "tcp/h:1", timeout=0.5)
 
 
 def test_discovery_of_several_experiments_from_the_first_coordinator_asks_to_choose() -> None:
     session = Session(replies=[reply(FIRST, "bfc/e1/status", status("e1")),
                                reply(FIRST, "bfc/e2/status", status("e2"))])
     with pytest.raises(ConfigurationError, match=r"several experiments at tcp/h:1 \(e1, e2\)"):
-        transport.find_experiment(session, "tcp/h:1", timeout=1.0)
+        member_zenoh_edge.find_experiment(session, "tcp/h:1", timeout=1.0)

@@ -11,7 +11,7 @@ from tests.support.examples import examples
 
 def leased(scheduler: Scheduler, worker: str, now: float) -> tuple[str, object] | None:
     """(batch id, payload) of a lease, as the tests below compare them."""
-    got = scheduler.lease(worker, now)
+    got = scheduler.assign(worker, now)
     return None if got is None else (got[0].batch_id, got[1])
 
 
@@ -19,7 +19,7 @@ def test_lease_complete_and_duplicate() -> None:
     scheduler = Scheduler(deadline_seconds=5)
     scheduler.submit("a", "payload-a")
     assert leased(scheduler, "w1", now=0) == ("a", "payload-a")
-    assert scheduler.lease("w2", now=0) is None
+    assert scheduler.assign("w2", now=0) is None
     assert scheduler.complete("a") is Outcome.ACCEPTED
     assert scheduler.complete("a") is Outcome.DUPLICATE
     assert scheduler.outstanding() == 0
@@ -29,8 +29,8 @@ def test_lost_worker_batches_go_back_to_the_front() -> None:
     scheduler = Scheduler(deadline_seconds=5)
     for batch_id in ("a", "b", "c"):
         scheduler.submit(batch_id, batch_id)
-    scheduler.lease("w1", now=0)  # a
-    scheduler.lease("w2", now=0)  # b
+    scheduler.assign("w1", now=0)  # a
+    scheduler.assign("w2", now=0)  # b
     assert scheduler.worker_lost("w1") == ["a"]
     assert leased(scheduler, "w3", now=1) == ("a", "a")  # before c
     assert leased(scheduler, "w3", now=1) == ("c", "c")
@@ -39,10 +39,10 @@ def test_lost_worker_batches_go_back_to_the_front() -> None:
 def test_overdue_batches_are_handed_out_again_and_late_results_still_count_once() -> None:
     scheduler = Scheduler(deadline_seconds=5)
     scheduler.submit("a", "a")
-    scheduler.lease("slow", now=0)
+    scheduler.assign("slow", now=0)
     assert scheduler.expire(now=4.9) == []
     assert scheduler.expire(now=5.0) == ["a"]
-    scheduler.lease("fast", now=5)
+    scheduler.assign("fast", now=5)
     assert scheduler.complete("a") is Outcome.ACCEPTED  # fast's result
     assert scheduler.complete("a") is Outcome.DUPLICATE  # slow's late result is ignored
 
@@ -50,22 +50,22 @@ def test_overdue_batches_are_handed_out_again_and_late_results_still_count_once(
 def test_result_for_a_requeued_unleased_batch_is_accepted_once() -> None:
     scheduler = Scheduler(deadline_seconds=5)
     scheduler.submit("a", "a")
-    scheduler.lease("w1", now=0)
+    scheduler.assign("w1", now=0)
     scheduler.worker_lost("w1")  # token lost, but its result still arrives
-    assert scheduler.complete("a") is Outcome.NOT_LEASED
-    assert scheduler.lease("w2", now=1) is None
+    assert scheduler.complete("a") is Outcome.NOT_ASSIGNED
+    assert scheduler.assign("w2", now=1) is None
 
 
 def test_only_the_holder_with_its_token_holds_a_lease() -> None:
     scheduler = Scheduler(deadline_seconds=5)
     scheduler.submit("a", "a")
-    lease, _ = scheduler.lease("w1", now=0)
+    lease, _ = scheduler.assign("w1", now=0)
     assert len(lease.token) == 32 and scheduler.holds("a", "w1", lease.token)
     assert not scheduler.holds("a", "w2", lease.token)  # another worker with the token
     assert not scheduler.holds("a", "w1", "0" * 32)  # the holder with a guessed token
     assert not scheduler.holds("b", "w1", lease.token)  # another batch
     scheduler.expire(now=5)
-    again, _ = scheduler.lease("w1", now=5)
+    again, _ = scheduler.assign("w1", now=5)
     assert again.token != lease.token and not scheduler.holds("a", "w1", lease.token)
 
 
@@ -79,7 +79,7 @@ def test_a_skipped_batch_waits_for_another_worker() -> None:
 
 
 def leased_skipping(scheduler: Scheduler, worker: str, skipped: set[str]) -> str | None:
-    got = scheduler.lease(worker, 0, lambda batch_id: batch_id in skipped)
+    got = scheduler.assign(worker, 0, lambda batch_id: batch_id in skipped)
     return None if got is None else got[0].batch_id
 
 
@@ -120,7 +120,7 @@ class SchedulerMachine(RuleBasedStateMachine):
         if batch_id in self.completed:
             assert outcome is Outcome.DUPLICATE
         else:
-            assert outcome in (Outcome.ACCEPTED, Outcome.NOT_LEASED)
+            assert outcome in (Outcome.ACCEPTED, Outcome.NOT_ASSIGNED)
             self.completed.add(batch_id)
 
     @rule(worker=st.sampled_from(["w1", "w2", "w3"]))
@@ -137,7 +137,7 @@ class SchedulerMachine(RuleBasedStateMachine):
         assert self.scheduler.outstanding() == len(self.submitted - self.completed)
         assert self.scheduler.queued() <= self.scheduler.outstanding()
         for worker in ("w1", "w2", "w3"):
-            for batch_id in self.scheduler.leases_of(worker):
+            for batch_id in self.scheduler.assignments_of(worker):
                 assert batch_id not in self.completed
 
 

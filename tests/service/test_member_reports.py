@@ -1,4 +1,4 @@
-"""What a member that joined can make the first coordinator do, in this process (the real Owner
+"""What a member that joined can make the first coordinator do, in this process (the real RunLending
 and ResultsStore on a temporary file, no Zenoh): the cases tests/support/member_fuzzing.py
 found, each as small as it gets.
 
@@ -36,8 +36,8 @@ from bfc.coordinator.records import RunConfig
 from bfc.coordinator.run import Run
 from bfc.coordinator.service.member import LEASE_PAUSE_MAX
 from bfc.coordinator.service.member_trust import ALL_EVENTS_PER_MINUTE, EVENTS_PER_MINUTE
-from bfc.coordinator.service.options import ServiceOptions
-from bfc.coordinator.service.owner import Owner, OwnerSource
+from bfc.coordinator.service.settings import ServiceSettings
+from bfc.coordinator.service.run_lending import RunLending, LendingSource
 from bfc.coordinator.service.span_checks import SpanPolicy
 from bfc.coordinator.service.status import answer_until_stopped
 from bfc.coordinator.store import checkpoint
@@ -59,7 +59,7 @@ class Payload:
 
 
 class Query:
-    """What Owner uses of a zenoh.Query."""
+    """What RunLending uses of a zenoh.Query."""
 
     def __init__(self, payload: bytes) -> None:
         self.payload = Payload(payload)
@@ -79,7 +79,7 @@ class Query:
 class Member:
     """A process that joined, as the first coordinator sees its messages."""
 
-    def __init__(self, owner: Owner, label: str = "liar") -> None:
+    def __init__(self, owner: RunLending, label: str = "liar") -> None:
         self.owner = owner
         query = Query(rp.encode_join(EXPERIMENT, label))
         owner.answer_join(query)
@@ -92,10 +92,10 @@ class Member:
         [leased], _ = rp.decode_lease(query.answer)
         return leased
 
-    def report(self, *runs: rp.RunReport, events: list | None = None) -> dict:
-        query = Query(rp.encode_report(EXPERIMENT, self.member_id, 1.0, list(runs),
+    def report(self, *runs: rp.RunRows, events: list | None = None) -> dict:
+        query = Query(rp.encode_run_rows(EXPERIMENT, self.member_id, 1.0, list(runs),
                                        events or [], secret=self.secret))
-        self.owner.receive_report(query)
+        self.owner.receive_run_rows(query)
         assert query.error is None, query.error
         return query.answer
 
@@ -122,16 +122,16 @@ def plausible_rows(start: int, count: int) -> list[list]:
 
 
 @pytest.fixture
-def owner(tmp_path: Path) -> Owner:
+def owner(tmp_path: Path) -> RunLending:
     store = ResultsStore(open_database(tmp_path / "results.db"), EXPERIMENT)
     store.create_experiment("test", "0", "host")
     run_ids = store.create_runs([(CONFIG, "published")], "0")
     store.flush()
     # no span is checked: what is undone here is undone without a verdict
-    return Owner(EXPERIMENT, OwnerSource(store, run_ids), store, SpanPolicy(0, 0.0))
+    return RunLending(EXPERIMENT, LendingSource(store, run_ids), store, SpanPolicy(0, 0.0))
 
 
-def stored_rows(owner: Owner) -> int:
+def stored_rows(owner: RunLending) -> int:
     owner.store.flush()
     return owner.store.db["generations"].count
 
@@ -157,24 +157,24 @@ def test_every_damaged_field_of_a_checkpoint_is_refused_as_such() -> None:
                 pass  # refused as a checkpoint that does not fit; loading it is fine too
 
 
-def test_a_checkpoint_with_a_table_missing_quarantines_its_member(owner: Owner) -> None:
+def test_a_checkpoint_with_a_table_missing_quarantines_its_member(owner: RunLending) -> None:
     liar = Member(owner)
     leased = liar.lease()
     body = msgpack.unpackb(checkpoint.dump(Run(leased.run_id, CONFIG)), raw=False)
     del body["critic"][sorted(body["critic"])[0]]
-    answer = liar.report(rp.RunReport(leased.run_id, leased.lease, checkpoint=[
+    answer = liar.report(rp.RunRows(leased.run_id, leased.lease, checkpoint=[
         0, msgpack.packb(body, use_bin_type=True)]))
     assert "checkpoint" in answer["quarantined"]
     assert owner.leases.state_of(leased.run_id) == "waiting"
 
 
 @pytest.mark.parametrize("end", ["stalls", "leaves", "released", "failed"])
-def test_rows_past_the_last_checkpoint_go_when_a_lease_ends_early(owner: Owner,
+def test_rows_past_the_last_checkpoint_go_when_a_lease_ends_early(owner: RunLending,
                                                                   end: str) -> None:
     liar = Member(owner)
     leased = liar.lease()
     rows = plausible_rows(0, 5)
-    report = rp.RunReport(leased.run_id, leased.lease, rows=rows, generations_done=5)
+    report = rp.RunRows(leased.run_id, leased.lease, rows=rows, generations_done=5)
     answer = liar.report(report)
     assert answer["refused"] == [] and "quarantined" not in answer  # nothing to tell
     assert stored_rows(owner) == 5
@@ -184,18 +184,18 @@ def test_rows_past_the_last_checkpoint_go_when_a_lease_ends_early(owner: Owner,
     elif end == "leaves":
         liar.leave()
     else:
-        liar.report(rp.RunReport(leased.run_id, leased.lease, status=end,
+        liar.report(rp.RunRows(leased.run_id, leased.lease, status=end,
                                  generations_done=5))
     assert stored_rows(owner) == 0  # computed again from the start, not kept
     assert owner.source.done[leased.run_id] == 0
 
 
-def test_rows_before_a_checkpoint_stay_when_the_lease_ends(owner: Owner) -> None:
+def test_rows_before_a_checkpoint_stay_when_the_lease_ends(owner: RunLending) -> None:
     """A span closed at a checkpoint is the span policy's to check; only what follows the
     checkpoint goes."""
     liar = Member(owner)
     leased = liar.lease()
-    answer = liar.report(rp.RunReport(  # a checkpoint of step 4: rows 0..2 before it
+    answer = liar.report(rp.RunRows(  # a checkpoint of step 4: rows 0..2 before it
         leased.run_id, leased.lease, rows=plausible_rows(0, 5), generations_done=5,
         checkpoint=[4, checkpoint_at(leased.run_id, 4)]))
     assert "quarantined" not in answer
@@ -203,9 +203,9 @@ def test_rows_before_a_checkpoint_stay_when_the_lease_ends(owner: Owner) -> None
     assert stored_rows(owner) == 3
 
 
-def test_members_together_add_a_bounded_number_of_events(owner: Owner) -> None:
+def test_members_together_add_a_bounded_number_of_events(owner: RunLending) -> None:
     """Each new member may add its own share; all of them together, no more than the bound."""
-    events = [["spam", "x" * 500, None, None]] * rp.MAX_EVENTS_PER_REPORT
+    events = [["spam", "x" * 500, None, None]] * rp.MAX_EVENTS_PER_RUN_ROWS
     for index in range(4 * ALL_EVENTS_PER_MINUTE // EVENTS_PER_MINUTE):
         Member(owner, f"spammer-{index}").report(events=events)
     owner.store.flush()
@@ -215,7 +215,7 @@ def test_members_together_add_a_bounded_number_of_events(owner: Owner) -> None:
         ALL_EVENTS_PER_MINUTE < stored <= 2 * ALL_EVENTS_PER_MINUTE)
 
 
-def test_the_end_is_told_for_longer_than_an_idle_member_waits(owner: Owner) -> None:
+def test_the_end_is_told_for_longer_than_an_idle_member_waits(owner: RunLending) -> None:
     """A joined process with nothing to lease asks again every LEASE_PAUSE_MAX s; once the
     experiment is finished, the first coordinator says so for longer than that, or an idle
     process may never hear it and run on after the first coordinator is gone."""
@@ -228,25 +228,25 @@ def test_the_end_is_told_for_longer_than_an_idle_member_waits(owner: Owner) -> N
             raise queue.Empty
 
     loop = SimpleNamespace(experiment=EXPERIMENT, member_id=None, owner=owner,
-                           options=ServiceOptions(), _events=Events(),
+                           options=ServiceSettings(), _events=Events(),
                            dispatch=SimpleNamespace(answer_held=lambda stop: None))
     answer_until_stopped(loop)
     assert waited and waited[0] > LEASE_PAUSE_MAX
 
 
-def test_a_run_undone_before_the_flush_is_leased_again_from_the_undoing(owner: Owner) -> None:
+def test_a_run_undone_before_the_flush_is_leased_again_from_the_undoing(owner: RunLending) -> None:
     """A quarantine rewinds the member's runs in the store's buffer; the run, back in the
     queue, may be leased again before the flush. It must start from where the rewind put it,
     not from the checkpoint the member had stored (which the flush deletes): else the rows
     before that checkpoint are deleted and never computed again."""
     liar = Member(owner)
     leased = liar.lease()
-    answer = liar.report(rp.RunReport(leased.run_id, leased.lease, rows=plausible_rows(0, 3),
+    answer = liar.report(rp.RunRows(leased.run_id, leased.lease, rows=plausible_rows(0, 3),
                                       generations_done=3,
                                       checkpoint=[4, checkpoint_at(leased.run_id, 4)]))
     assert "quarantined" not in answer
     owner.store.flush()  # its checkpoint is in the database
-    answer = liar.report(rp.RunReport(leased.run_id, leased.lease, rows=plausible_rows(0, 1),
+    answer = liar.report(rp.RunRows(leased.run_id, leased.lease, rows=plausible_rows(0, 1),
                                       generations_done=1))
     assert "quarantined" in answer  # its run goes back to generation 0, in the buffer
     again = Member(owner, "next").lease()
@@ -254,23 +254,23 @@ def test_a_run_undone_before_the_flush_is_leased_again_from_the_undoing(owner: O
     assert owner.runs.held[leased.run_id].view.start_generation == 0
 
 
-def test_a_quarantine_leaves_alone_a_run_its_member_never_wrote_to(owner: Owner) -> None:
+def test_a_quarantine_leaves_alone_a_run_its_member_never_wrote_to(owner: RunLending) -> None:
     """Join, lease, hand back untouched, then a bad report: the run's rows (computed by
     someone else meanwhile) are not rewound, so four messages cannot undo honest work."""
     liar = Member(owner)
     leased = liar.lease()
-    liar.report(rp.RunReport(leased.run_id, leased.lease, status="released"))
+    liar.report(rp.RunRows(leased.run_id, leased.lease, status="released"))
     owner.store.add_generation_values(leased.run_id, plausible_rows(0, 1)[0], 1)
     assert stored_rows(owner) == 1
     again = liar.lease()
-    answer = liar.report(rp.RunReport(again.run_id, again.lease, rewind=3))
+    answer = liar.report(rp.RunRows(again.run_id, again.lease, rewind=3))
     assert "outside its own span" in answer["quarantined"]
     assert stored_rows(owner) == 1
     assert owner.leases.state_of(leased.run_id) == "waiting"
 
 
 def test_the_owner_is_not_finished_while_a_members_span_waits_for_its_check(
-        owner: Owner) -> None:
+        owner: RunLending) -> None:
     owner.runs.verifier._outstanding = 1  # a span submitted, its verdict not handed back
     owner.leases._waiting.clear()
     assert owner.leases.all_finished()

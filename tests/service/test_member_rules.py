@@ -11,13 +11,13 @@ import pytest
 from bfc.common import run_protocol as rp
 from bfc.coordinator.records import RunConfig
 from bfc.coordinator.service.member_trust import EVENTS_PER_MINUTE, Members
-from bfc.coordinator.service.report_checks import (
+from bfc.coordinator.service.run_rows_checks import (
     LeaseView,
-    ReportRefused,
-    check_run_report,
+    RunRowsRefused,
+    check_run_rows,
     score_bound,
 )
-from bfc.coordinator.service.run_leases import OWNER, RunLeases
+from bfc.coordinator.service.run_leases import FIRST_COORDINATOR, RunLeases
 from bfc.coordinator.service.span_checks import SpanPolicy, same_row
 
 CONFIG = RunConfig("stepwise", 0, 0, 10, 3)
@@ -34,8 +34,8 @@ def view(start: int = 0, next_generation: int | None = None) -> LeaseView:
     return LeaseView(CONFIG, start, start if next_generation is None else next_generation)
 
 
-def report(**fields) -> rp.RunReport:
-    return rp.RunReport(2, "t" * 32, **fields)
+def report(**fields) -> rp.RunRows:
+    return rp.RunRows(2, "t" * 32, **fields)
 
 
 def test_the_score_bound_is_every_poi_captured_at_every_step() -> None:
@@ -43,8 +43,8 @@ def test_the_score_bound_is_every_poi_captured_at_every_step() -> None:
 
 
 def test_contiguous_rows_in_range_are_accepted_and_move_the_lease_on() -> None:
-    assert check_run_report(report(rows=[row(3), row(4)], generations_done=5), view(3)) == 5
-    assert check_run_report(report(), view(3)) == 3  # nothing new
+    assert check_run_rows(report(rows=[row(3), row(4)], generations_done=5), view(3)) == 5
+    assert check_run_rows(report(), view(3)) == 3  # nothing new
 
 
 @pytest.mark.parametrize("fields, reason", [
@@ -64,30 +64,30 @@ def test_contiguous_rows_in_range_are_accepted_and_move_the_lease_on() -> None:
     (dict(checkpoint=[9, b""]), "checkpoint at step 9"),
 ])
 def test_impossible_reports_are_refused(fields: dict, reason: str) -> None:
-    with pytest.raises(ReportRefused, match=reason.replace("[", r"\[").replace("]", r"\]")):
-        check_run_report(report(**fields), view(3))
+    with pytest.raises(RunRowsRefused, match=reason.replace("[", r"\[").replace("]", r"\]")):
+        check_run_rows(report(**fields), view(3))
 
 
 def test_no_row_past_the_run_and_the_evaluation_is_checked_at_its_end() -> None:
-    with pytest.raises(ReportRefused, match="past the run"):
-        check_run_report(report(rows=[row(10)], generations_done=11), view(10))
+    with pytest.raises(RunRowsRefused, match="past the run"):
+        check_run_rows(report(rows=[row(10)], generations_done=11), view(10))
     end = view(9)
-    with pytest.raises(ReportRefused, match="evaluation mean nan"):
-        check_run_report(report(rows=[row(9)], generations_done=10,
+    with pytest.raises(RunRowsRefused, match="evaluation mean nan"):
+        check_run_rows(report(rows=[row(9)], generations_done=10,
                                 evaluation=[3, math.nan, 0.0]), end)
-    with pytest.raises(ReportRefused, match="3 episodes|asks for 3"):
-        check_run_report(report(rows=[row(9)], generations_done=10,
+    with pytest.raises(RunRowsRefused, match="3 episodes|asks for 3"):
+        check_run_rows(report(rows=[row(9)], generations_done=10,
                                 evaluation=[100, 1.0, 0.0]), view(9))
-    assert check_run_report(report(rows=[row(9)], generations_done=10, status="completed",
+    assert check_run_rows(report(rows=[row(9)], generations_done=10, status="completed",
                                    evaluation=[3, 1.0, 0.5], final_state=[11, b""]),
                             view(9)) == 10
 
 
 def test_a_rewind_inside_the_span_then_rows_from_there() -> None:
-    assert check_run_report(report(rewind=4, rows=[row(4)], generations_done=5),
+    assert check_run_rows(report(rewind=4, rows=[row(4)], generations_done=5),
                             view(3, 6)) == 5
     # a checkpoint taken between the report's rows (a run at step 5 has rows through 3)
-    assert check_run_report(report(rows=[row(3), row(4), row(5)], generations_done=6,
+    assert check_run_rows(report(rows=[row(3), row(4), row(5)], generations_done=6,
                                    checkpoint=[5, b""]), view(3)) == 6
 
 
@@ -96,7 +96,7 @@ def test_members_are_named_with_a_secret_and_never_like_the_owner() -> None:
     first = members.join("host-1")
     assert first.member_id == "host-1" and len(first.secret) == rp.SECRET_LENGTH
     assert members.join("host-1").member_id.startswith("host-1-")  # taken: random suffix
-    assert members.join(OWNER).member_id != OWNER
+    assert members.join(FIRST_COORDINATOR).member_id != FIRST_COORDINATOR
     assert members.get("host-1", first.secret) is first
     assert members.get("host-1", "0" * rp.SECRET_LENGTH) is None
     assert members.get("made-up", first.secret) is None
@@ -104,8 +104,8 @@ def test_members_are_named_with_a_secret_and_never_like_the_owner() -> None:
 
 def test_a_token_of_no_member_changes_nothing() -> None:
     members = Members()
-    assert members.token_appeared(OWNER) is None
-    assert members.token_gone(OWNER) is None
+    assert members.token_appeared(FIRST_COORDINATOR) is None
+    assert members.token_gone(FIRST_COORDINATOR) is None
     member = members.join("host-2")
     assert members.token_gone("host-2") is None  # never seen alive
     assert members.token_appeared("host-2") is member
@@ -137,7 +137,7 @@ def test_leases_are_capped_per_member_and_expire_without_progress() -> None:
     leases.progressed(1)
     now[0] = 121.0
     assert leases.stalled(120.0) == [(2, "m")]
-    [(own, _)] = leases.lease(OWNER, 1)
+    [(own, _)] = leases.lease(FIRST_COORDINATOR, 1)
     now[0] = 10_000.0
     assert own not in [run for run, _ in leases.stalled(120.0)]  # the owner's never expire
 
@@ -146,7 +146,7 @@ def test_a_run_a_member_said_failed_goes_to_the_owner_alone() -> None:
     leases = RunLeases([1, 2])
     leases.owner_only(1)
     assert [run for run, _ in leases.lease("m", 2)] == [2]
-    assert [run for run, _ in leases.lease(OWNER, 2)] == [1]
+    assert [run for run, _ in leases.lease(FIRST_COORDINATOR, 2)] == [1]
 
 
 def test_probation_spans_are_all_checked_then_a_fraction() -> None:

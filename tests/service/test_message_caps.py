@@ -1,4 +1,4 @@
-"""What a peer can make a coordinator take (common/transport.py): messages over their key's cap
+"""What a peer can make a coordinator take (common/zenoh_sessions.py): messages over their key's cap
 are refused on arrival while the coordinator goes on serving, and the admin space tells an
 anonymous client nothing, whatever the configuration file says."""
 
@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from bfc.common import protocol, transport
+from bfc.common import protocol, zenoh_sessions
 from bfc.common import run_protocol as rp
 from tests.support.processes import count, free_port, start_coordinator, wait_for
 
@@ -28,29 +28,29 @@ def test_every_session_caps_messages_and_hides_its_admin_space(tmp_path: Path) -
                       "shared_memory": {"enabled": True}},
     }))
     for mode in ("peer", "client"):
-        config = json.loads(str(transport.session_config(mode, "tcp/127.0.0.1:7447",
+        config = json.loads(str(zenoh_sessions.session_config(mode, "tcp/127.0.0.1:7447",
                                                          generous)))
         assert config["adminspace"]["enabled"] is False
         assert config["adminspace"]["permissions"] == {"read": False, "write": False}
         assert config["transport"]["link"]["rx"]["max_message_size"] \
-            == transport.MAX_MESSAGE_BYTES
+            == zenoh_sessions.MAX_MESSAGE_BYTES
         assert config["transport"]["shared_memory"]["enabled"] is False
         limits = {key: rule["size_limit"] for rule in config["low_pass_filter"]
                   for key in rule["key_exprs"]}
-        assert limits[protocol.key_result("*")] == transport.MAX_RESULT_BYTES
-        assert limits[protocol.key_work("*", "*")] == transport.MAX_REQUEST_BYTES
-        assert limits[rp.key_run_lease("*")] == transport.MAX_REQUEST_BYTES
-        assert rp.key_run_report("*") not in limits  # under the whole-message cap only
+        assert limits[protocol.key_result("*")] == zenoh_sessions.MAX_RESULT_BYTES
+        assert limits[protocol.key_work("*", "*")] == zenoh_sessions.MAX_REQUEST_BYTES
+        assert limits[rp.key_run_lease("*")] == zenoh_sessions.MAX_REQUEST_BYTES
+        assert rp.key_run_rows("*") not in limits  # under the whole-message cap only
 
 
 def test_the_caps_hold_the_largest_legitimate_messages() -> None:
     from tests.support.mutations import legitimate_sizes
 
     sizes = legitimate_sizes(generations=2)
-    assert sizes["result, MAX_EPISODES_PER_BATCH"] < transport.MAX_RESULT_BYTES
-    assert max(sizes["work request"], sizes["run lease request"]) < transport.MAX_REQUEST_BYTES
+    assert sizes["result, MAX_EPISODES_PER_BATCH"] < zenoh_sessions.MAX_RESULT_BYTES
+    assert max(sizes["work request"], sizes["run lease request"]) < zenoh_sessions.MAX_REQUEST_BYTES
     one_run = max(size for name, size in sizes.items() if name.startswith("lease of one run"))
-    assert 48 * one_run < transport.MAX_MESSAGE_BYTES  # a joined process's runs, by default
+    assert 48 * one_run < zenoh_sessions.MAX_MESSAGE_BYTES  # a joined process's runs, by default
 
 
 @pytest.mark.integration
@@ -61,7 +61,7 @@ def test_oversize_queries_are_refused_and_the_coordinator_serves_on(tmp_path: Pa
     session = None
     try:
         assert wait_for(lambda: count(db, "select count(*) from generations") > 0, 120)
-        session = zenoh.open(transport.session_config("client", f"tcp/127.0.0.1:{port}"))
+        session = zenoh.open(zenoh_sessions.session_config("client", f"tcp/127.0.0.1:{port}"))
         experiment = _experiment(session)
 
         def replies(key: str, payload: bytes | None) -> list[bytes | None]:
@@ -77,7 +77,7 @@ def test_oversize_queries_are_refused_and_the_coordinator_serves_on(tmp_path: Pa
 
         # On the key itself, Zenoh drops an oversize query on arrival: no reply, at once (a
         # query that waited for its 5 s timeout would end with Zenoh's "Timeout" error reply).
-        oversize = b"x" * (transport.MAX_RESULT_BYTES + 2**20)
+        oversize = b"x" * (zenoh_sessions.MAX_RESULT_BYTES + 2**20)
         assert replies(protocol.key_result(experiment), oversize) == []
         assert replies(protocol.key_work(experiment), b"x" * (100 * 2**10)) == []
         assert replies(rp.key_run_lease(experiment), b"x" * (100 * 2**10)) == []

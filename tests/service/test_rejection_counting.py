@@ -11,9 +11,9 @@ import pytest
 
 from bfc.common import protocol
 from bfc.common.errors import ProtocolError
-from bfc.common.transport import MAX_REQUEST_BYTES
+from bfc.common.zenoh_sessions import MAX_REQUEST_BYTES
 from bfc.coordinator.service.events import Applied, LocalRolled, WorkAsked, WorkerTokenChanged
-from bfc.coordinator.service.rejections import (
+from bfc.coordinator.service.event_queue import (
     EVENT_KIND,
     EXAMPLE_CHARS,
     EXAMPLES_KEPT,
@@ -187,14 +187,14 @@ def test_the_queue_answers_busy_past_its_bound_and_never_refuses_internal_events
 def test_the_queue_bounds_the_bytes_waiting_but_lets_one_big_query_in() -> None:
     rejections = Rejections(Clock())
     events = EventQueue("e1", rejections, max_queries=100, max_bytes=1000)
-    from bfc.coordinator.service.events import ReportSent
+    from bfc.coordinator.service.events import RunRowsSent
 
-    assert events.put_query(ReportSent(Query(b"x" * 5000)), "run report")  # alone: let in
-    assert not events.put_query(ReportSent(Query(b"x" * 10)), "run report")
+    assert events.put_query(RunRowsSent(Query(b"x" * 5000)), "run report")  # alone: let in
+    assert not events.put_query(RunRowsSent(Query(b"x" * 10)), "run report")
     events.get_nowait()
     assert events.waiting == 0 and events.waiting_bytes == 0
-    assert events.put_query(ReportSent(Query(b"x" * 600)), "run report")
-    assert not events.put_query(ReportSent(Query(b"x" * 600)), "run report")
+    assert events.put_query(RunRowsSent(Query(b"x" * 600)), "run report")
+    assert not events.put_query(RunRowsSent(Query(b"x" * 600)), "run report")
 
 
 def test_a_payload_over_its_keys_cap_is_refused_on_arrival() -> None:
@@ -208,7 +208,7 @@ def test_a_payload_over_its_keys_cap_is_refused_on_arrival() -> None:
 
 
 def test_freed_memory_is_given_back_after_a_big_query_and_once_a_minute() -> None:
-    from bfc.coordinator.service import rejections as module
+    from bfc.coordinator.service import event_queue as module
 
     clock = Clock()
     events = EventQueue("e1", Rejections(clock), clock=clock)
@@ -224,9 +224,9 @@ def test_freed_memory_is_given_back_after_a_big_query_and_once_a_minute() -> Non
     events.put(LocalRolled("1:3", None))
     events.get(timeout=0.1)
     assert events.trims == 1
-    from bfc.coordinator.service.events import ReportSent
+    from bfc.coordinator.service.events import RunRowsSent
 
-    events.put_query(ReportSent(Query(b"x" * module.BIG_PAYLOAD_BYTES)), "run report")
+    events.put_query(RunRowsSent(Query(b"x" * module.BIG_PAYLOAD_BYTES)), "run report")
     events.put(LocalRolled("1:3", None))
     events.get(timeout=0.1)  # takes the big report (and the rollout): nothing handled yet
     events.get_nowait()
@@ -251,6 +251,6 @@ def test_a_huge_refused_value_makes_no_huge_error_text() -> None:
     report = {"v": 1, "exp": "e1", "type": "run_report", "member_id": "m", "rate": 0.0,
               "events": [], "runs": [{"status": big}]}
     with pytest.raises(ProtocolError) as refused:
-        rp.decode_report(report)
+        rp.decode_run_rows(report)
     texts.append(str(refused.value))
     assert max(len(text) for text in texts) < 10_000

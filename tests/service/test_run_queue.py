@@ -48,7 +48,7 @@ def _report_body(**changes) -> dict:
     run = {"run_id": 1, "lease": "t", "status": "running", "generations_done": 1,
            "rows": [row], "evaluation": None, "checkpoint": [1, b"state"]}
     run.update(changes)
-    payload = rp.encode_report("e1", "m1", 10.0, [rp.RunReport(**{
+    payload = rp.encode_run_rows("e1", "m1", 10.0, [rp.RunRows(**{
         "run_id": run["run_id"], "lease": run["lease"], "status": run["status"],
         "generations_done": run["generations_done"], "rows": run["rows"],
         "evaluation": run["evaluation"], "checkpoint": run["checkpoint"]})], [])
@@ -56,7 +56,7 @@ def _report_body(**changes) -> dict:
 
 
 def test_a_report_round_trips() -> None:
-    member, rate, (report,), events = rp.decode_report(_report_body())
+    member, rate, (report,), events = rp.decode_run_rows(_report_body())
     assert (member, rate, report.run_id, report.checkpoint, events) == (
         "m1", 10.0, 1, [1, b"state"], [])
     assert report.rows[0][1] == 1.0
@@ -73,4 +73,4 @@ def test_a_report_round_trips() -> None:
 ])
 def test_a_malformed_report_is_refused(changes: dict, message: str) -> None:
     with pytest.raises(ProtocolError, match=message):
-        rp.decode_report(_report_body(**changes))
+        rp.decode_run_rows(_report_body(**changes))

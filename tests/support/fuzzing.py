@@ -38,7 +38,7 @@ from pathlib import Path
 
 import zenoh
 
-from bfc.common import protocol, transport
+from bfc.common import protocol, zenoh_sessions
 from bfc.common import run_protocol as rp
 from tests.support.mutations import Mutator, accepted_on, roles
 from tests.support.processes import wait_for
@@ -356,7 +356,7 @@ def _connect(port: int) -> zenoh.Session:
     """A client session as soon as the coordinator listens (before its runs start)."""
     if not wait_for(lambda: _listening(port), 120, interval=0.1):
         raise RuntimeError("the coordinator never listened")
-    return zenoh.open(transport.session_config("client", f"tcp/127.0.0.1:{port}"))
+    return zenoh.open(zenoh_sessions.session_config("client", f"tcp/127.0.0.1:{port}"))
 
 
 def _listening(port: int) -> bool:

@@ -24,7 +24,7 @@ from bfc.common.numba_cache import kernel_version
 from bfc.common.trajectories import Trajectories
 from bfc.coordinator.records import RunConfig
 from bfc.coordinator.run import Run
-from bfc.workers.transport import worker_config
+from bfc.workers.zenoh_edge import worker_config
 
 
 class Peer:

@@ -68,10 +68,10 @@ class Member:
             self.peer.experiment, member_id or self.member_id, secret or self.secret, count))
         return rp.decode_lease(body)[0]
 
-    def report(self, runs: list[rp.RunReport], events: list | None = None,
+    def report(self, runs: list[rp.RunRows], events: list | None = None,
                member_id: str | None = None, secret: str | None = None) -> dict:
         """The ack: {refused: [...], quarantined: reason (if so)}."""
-        return self.ask(rp.key_run_report(self.peer.experiment), rp.encode_report(
+        return self.ask(rp.key_run_rows(self.peer.experiment), rp.encode_run_rows(
             self.peer.experiment, member_id or self.member_id, 1.0, runs, events or [],
             secret=secret or self.secret))
 
@@ -101,14 +101,14 @@ class HonestRun:
                 rows.append(rp.row_of(record))
         return rows
 
-    def span(self, generations: int, lie=None) -> rp.RunReport:
+    def span(self, generations: int, lie=None) -> rp.RunRows:
         """A report of the next ``generations`` rows and a checkpoint after them (or, at
         the run's end, its final state, evaluation and ``completed``). ``lie(row)`` may
         change each row as it is sent; the run itself goes on as computed."""
         rows = self.rows(generations)
         run = self.run
         sent = [lie(list(row)) if lie else row for row in rows]
-        report = rp.RunReport(run.run_id, self.leased.lease, rows=sent,
+        report = rp.RunRows(run.run_id, self.leased.lease, rows=sent,
                               generations_done=run.generations_done)
         if run.finished:
             evaluation = run.evaluation

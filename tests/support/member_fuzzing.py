@@ -209,9 +209,9 @@ class Anchor:
 
     def _report(self, rows: list[list]) -> dict | None:
         lease = self.lease
-        run = rp.RunReport(lease.run_id, lease.token, generations_done=lease.next + len(rows),
+        run = rp.RunRows(lease.run_id, lease.token, generations_done=lease.next + len(rows),
                            rows=rows)
-        return self._ask("run report", rp.encode_report(
+        return self._ask("run report", rp.encode_run_rows(
             self.experiment, self.credentials.member_id, 1.0, [run], [],
             secret=self.credentials.secret))
 
@@ -288,7 +288,7 @@ class Listener:
         self._sent: set[bytes] = set()
         self._lock = threading.Lock()
         self.session = _connect(port)
-        self._queryable = self.session.declare_queryable(rp.key_run_report(experiment),
+        self._queryable = self.session.declare_queryable(rp.key_run_rows(experiment),
                                                          self._on_query)
 
     def sent(self, payload: bytes) -> None:
@@ -459,7 +459,7 @@ def member_attack(workdir: Path, messages: int = 10_000, runs: int = 3, generati
         anchor.catch()
         figures.anchor_rows, figures.anchor_quarantined = anchor.rows, anchor.quarantined
         for _, payload in mutator.closing():
-            list(session.get(rp.key_run_report(experiment), payload=payload, timeout=10))
+            list(session.get(rp.key_run_rows(experiment), payload=payload, timeout=10))
         figures.members = asdict(mutator.tally)
         figures.events_rows_after = sum(events(db).values())
         figures.db_bytes_after = db_bytes(db)

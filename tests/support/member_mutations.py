@@ -54,10 +54,10 @@ from bfc.common import protocol
 from bfc.common import run_protocol as rp
 from bfc.common.errors import ProtocolError
 from bfc.coordinator.records import RunConfig
-from bfc.coordinator.service.report_checks import (
+from bfc.coordinator.service.run_rows_checks import (
     LeaseView,
-    ReportRefused,
-    check_run_report,
+    RunRowsRefused,
+    check_run_rows,
     score_bound,
 )
 from bfc.coordinator.store.run_config import config_from_json
@@ -229,7 +229,7 @@ class MemberMutator:
         if self.spammers:  # a new member's first and only report: its full share of events
             who = self.spammers.pop()
             body = self._envelope(who, [], [["fuzz", "s" * 500, None, None]] *
-                                  rp.MAX_EVENTS_PER_REPORT)
+                                  rp.MAX_EVENTS_PER_RUN_ROWS)
             return Message("run report", _pack(body), "events of a new member", "fake")
         roll = rng.random()
         if roll < 0.02:
@@ -408,7 +408,7 @@ class MemberMutator:
             "rate not finite": lambda: body.update(rate=rng.choice(
                 [math.nan, math.inf, -1.0, 1e9, 1, None, "1.0"])),
             "events over the cap": lambda: body.update(events=[
-                ["x", "", None, None]] * (rp.MAX_EVENTS_PER_REPORT + rng.randint(1, 5000))),
+                ["x", "", None, None]] * (rp.MAX_EVENTS_PER_RUN_ROWS + rng.randint(1, 5000))),
             "event malformed": lambda: body.update(events=[rng.choice(
                 [["x"], [1, "", None, None], "x", None, ["x", "", None, None, None]])]),
             "runs not a list": lambda: body.update(runs=rng.choice([None, {}, "runs", 1])),
@@ -438,10 +438,10 @@ class MemberMutator:
             "no runs": lambda: body.update(runs=[]),
             "events, no run": lambda: body.update(runs=[], events=[
                 ["fuzz", "x" * rng.randint(0, 600), None, None]
-                for _ in range(rng.randint(1, rp.MAX_EVENTS_PER_REPORT))]),
+                for _ in range(rng.randint(1, rp.MAX_EVENTS_PER_RUN_ROWS))]),
             "events about other runs": lambda: body.update(runs=[], events=[
                 ["fuzz", "", None, rng.choice([1, 2, 3, 4, 5, 6, 999, 2**40])]
-                for _ in range(rng.randint(1, rp.MAX_EVENTS_PER_REPORT))]),
+                for _ in range(rng.randint(1, rp.MAX_EVENTS_PER_RUN_ROWS))]),
             "events odd values": lambda: body.update(runs=[], events=[
                 [rng.choice(["k" * 10_000, "member_quarantined", "", "\x00"]),
                  rng.choice(["d" * 100_000, 5, None, b"x", [1, 2], {"a": 1}]),
@@ -562,13 +562,13 @@ class MemberMutator:
             "run not held": lambda: run.update(run_id=other_run),
             "run twice": lambda: body["runs"].append(json_copy(run)),
             "events full": lambda: body.update(events=[
-                ["fuzz", "e" * 500, None, None]] * rp.MAX_EVENTS_PER_REPORT),
+                ["fuzz", "e" * 500, None, None]] * rp.MAX_EVENTS_PER_RUN_ROWS),
             "events about no run": lambda: body.update(events=[
                 ["fuzz", "e" * rng.randint(0, 500), rng.choice([None, "w1", "owner"]), None]
                 for _ in range(rng.randint(1, 32))]),
             "events about other runs": lambda: body.update(events=[
                 ["fuzz", "", None, rng.choice([other_run, 999, 2**40, -1])]
-                for _ in range(rng.randint(1, rp.MAX_EVENTS_PER_REPORT))]),
+                for _ in range(rng.randint(1, rp.MAX_EVENTS_PER_RUN_ROWS))]),
             "events about its run, odd": lambda: body.update(events=[
                 [rng.choice(["run_rewound", "member_quarantined", "k" * 5000]),
                  rng.choice(["d" * 50_000, 5, None, b"x"]),
@@ -667,16 +667,16 @@ class MemberMutator:
         # Taken: where the lease stands now, as the first coordinator's own checks say.
         self.tally.fake_reports_taken += 1
         try:
-            _, _, reports, _ = rp.decode_report(_body(message.payload))
+            _, _, reports, _ = rp.decode_run_rows(_body(message.payload))
         except ProtocolError:
             return
         for report in reports:
             if report.run_id != lease.run_id or report.lease != lease.token:
                 continue
             try:
-                expected = check_run_report(report, LeaseView(lease.config, lease.start,
+                expected = check_run_rows(report, LeaseView(lease.config, lease.start,
                                                               lease.next))
-            except ReportRefused:
+            except RunRowsRefused:
                 continue
             self.tally.fake_rows_taken += len(report.rows)
             lease.next = expected
@@ -726,7 +726,7 @@ def reaches_checks(body: dict) -> bool:
     """Whether a report under a member's credentials would reach the report checks: it
     decodes, and says something of a run."""
     try:
-        return bool(rp.decode_report(body)[2])
+        return bool(rp.decode_run_rows(body)[2])
     except ProtocolError:
         return False
 
@@ -769,7 +769,7 @@ def damaged(blob: bytes, rng: random.Random) -> bytes:
 
 def key_of(experiment: str, role: str) -> str:
     return {"run join": rp.key_run_join(experiment), "run lease": rp.key_run_lease(experiment),
-            "run report": rp.key_run_report(experiment)}[role]
+            "run report": rp.key_run_rows(experiment)}[role]
 
 
 def decode_reply(payload: bytes, experiment: str) -> dict | None:

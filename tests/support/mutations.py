@@ -32,7 +32,7 @@ import msgpack
 from bfc.common import protocol
 from bfc.common import run_protocol as rp
 from bfc.common.errors import ProtocolError
-from bfc.common.transport import MAX_REQUEST_BYTES, MAX_RESULT_BYTES
+from bfc.common.zenoh_sessions import MAX_REQUEST_BYTES, MAX_RESULT_BYTES
 
 #: the message types each key accepts (None: any payload, the status key ignores it)
 ACCEPTS: dict[str, set[str] | None] = {
@@ -56,7 +56,7 @@ def roles(experiment: str, member: str) -> dict[str, str]:
     return {
         "work": protocol.key_work(experiment), "result": protocol.key_result(experiment),
         "status": protocol.key_status(experiment), "run join": rp.key_run_join(experiment),
-        "run lease": rp.key_run_lease(experiment), "run report": rp.key_run_report(experiment),
+        "run lease": rp.key_run_lease(experiment), "run report": rp.key_run_rows(experiment),
         "member work": protocol.key_work(experiment, member),
         "member result": protocol.key_result(experiment, member),
         "wildcard": f"bfc/{experiment}/**",  # reaches every queryable of the experiment
@@ -302,7 +302,7 @@ def accepted_on(role: str, payload: bytes, mutator: Mutator) -> bool:
                     return False
             case "run_report":
                 member_of(body, mutator.credentials)
-                rp.decode_report(body)
+                rp.decode_run_rows(body)
             case "result":
                 protocol.decode_result(body, mutator.episodes)
             case "failure":
@@ -315,7 +315,7 @@ def accepted_on(role: str, payload: bytes, mutator: Mutator) -> bool:
 
 
 def legitimate_sizes(generations: int = 20) -> dict[str, int]:
-    """The largest legitimate messages, in bytes (common/transport.py's caps rest on them),
+    """The largest legitimate messages, in bytes (common/zenoh_sessions.py's caps rest on them),
     with every variant's checkpoint ``generations`` in (its size does not change after)."""
     import numpy as np
 
@@ -344,8 +344,8 @@ def legitimate_sizes(generations: int = 20) -> dict[str, int]:
         sizes[f"lease of one run {variant}"] = len(rp.encode_lease(
             experiment, [rp.LeasedRun(1, "t" * 32, "{" + "x" * 400 + "}", state)], False))
     row = [1, 1.0, None, 1.0, 1.0, 1.0, 1.0, None, None, 0.01]
-    sizes["report of one run: 600 rows and the biggest checkpoint"] = len(rp.encode_report(
-        experiment, worker, 1.0, [rp.RunReport(1, "t" * 32, rows=[row] * 600,
+    sizes["report of one run: 600 rows and the biggest checkpoint"] = len(rp.encode_run_rows(
+        experiment, worker, 1.0, [rp.RunRows(1, "t" * 32, rows=[row] * 600,
                                                checkpoint=[600, biggest])], []))
     lease = "0" * protocol.LEASE_TOKEN_LENGTH
     sizes["batch, real"] = len(protocol.encode_batch(experiment, batch, lease))

@@ -12,9 +12,9 @@ import zenoh
 from bfc.coordinator.records import RunConfig
 from bfc.coordinator.service import applying
 from bfc.coordinator.service import rollout_threads as local_rollout
-from bfc.coordinator.service.loop import Coordinator, ServiceOptions
-from bfc.coordinator.service.owner import Owner, OwnerSource
-from bfc.coordinator.service.transport import coordinator_config
+from bfc.coordinator.service.loop import Coordinator, ServiceSettings
+from bfc.coordinator.service.run_lending import RunLending, LendingSource
+from bfc.coordinator.service.member_zenoh_edge import coordinator_config
 from bfc.coordinator.store.results_store import ResultsStore, open_database
 from tests.support.processes import free_port, generation_rows
 
@@ -37,14 +37,14 @@ def _serve(db_path: Path, fail, local_threads: int = 2) -> bool:
     store = ResultsStore(db, "efailtest01")
     store.create_experiment("test", "test", "test")
     run_ids = store.create_runs(((config, "published") for config in CONFIGS), "test")
-    source = OwnerSource(store, run_ids)
+    source = LendingSource(store, run_ids)
     session = zenoh.open(coordinator_config(f"tcp/127.0.0.1:{free_port()}"))
     try:
         # No worker process to tell to stop at the end: no grace period for one.
-        options = ServiceOptions(local_threads=local_threads, stop_grace_seconds=0.0)
+        options = ServiceSettings(local_threads=local_threads, stop_grace_seconds=0.0)
         coordinator = Coordinator(session, "efailtest01", source, store, options,
-                                  owner=Owner("efailtest01", source, store))
-        completed = coordinator.serve()
+                                  owner=RunLending("efailtest01", source, store))
+        completed = coordinator.run_until_done()
         store.flush()
         return completed
     finally:

@@ -12,9 +12,9 @@ import zenoh
 from bfc.common import protocol
 from bfc.coordinator.records import RunConfig
 from bfc.coordinator.run import Run
-from bfc.coordinator.service.transport import coordinator_config
-from bfc.workers.transport import worker_config
-from bfc.workers.worker import Worker, WorkerOptions
+from bfc.coordinator.service.member_zenoh_edge import coordinator_config
+from bfc.workers.zenoh_edge import worker_config
+from bfc.workers.worker import Worker, WorkerSettings
 from tests.support.processes import free_port
 
 LEASE = "aaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaa"  # a lease token
@@ -59,7 +59,7 @@ def test_a_result_whose_answer_is_lost_is_sent_again() -> None:
         token = coordinator.liveliness().declare_token(protocol.key_coordinator(EXPERIMENT))
         session = zenoh.open(worker_config(endpoint))
         try:
-            worker = Worker(session, WorkerOptions(request_timeout_seconds=0.5))
+            worker = Worker(session, WorkerSettings(request_timeout_seconds=0.5))
             thread = threading.Thread(target=worker.run, daemon=True)
             thread.start()
             assert acknowledged.wait(30)

@@ -1,5 +1,5 @@
-"""The service's settings and what it reports: plain records, importable from anywhere in
-the service package without a cycle."""
+"""The service's settings (:class:`ServiceSettings`): a plain record, resolved before the
+service starts and importable from anywhere in the service package without a cycle."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ def _from_environment(name: str, default: float, kind: type = float):
 
 
 @dataclass
-class ServiceOptions:
+class ServiceSettings:
     hold_seconds: float = 1.0  #: longest a work query is held before the answer ``idle``
     deadline_seconds: float = 30.0  #: a leased batch not returned by then is handed out again
     flush_seconds: float = 0.5  #: how often buffered rows are committed
@@ -61,18 +61,3 @@ class ServiceOptions:
     #: the most runs one joined coordinator holds at once (BFC_MEMBER_MAX_RUNS)
     member_max_runs: int = field(
         default_factory=_from_environment("BFC_MEMBER_MAX_RUNS", 64, int))
-
-
-@dataclass
-class Progress:
-    """What the CLI shows: per run (run id -> generations done)."""
-
-    done: dict[int, int]
-    total: dict[int, int]
-    last_score: dict[int, float]
-    workers: int  #: remote workers (bfc-worker processes) that announced themselves
-    batches_in_flight: int
-    local_threads: int = 0  #: rollout threads in the coordinator's process
-    #: the first coordinator's view of the joined processes: [{id, runs, rate}]
-    members: list = field(default_factory=list)
-    active_runs: int = 0  #: runs this process holds in memory now

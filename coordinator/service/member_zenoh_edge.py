@@ -24,7 +24,7 @@ from pathlib import Path
 
 import zenoh
 
-from bfc.common import protocol, transport
+from bfc.common import protocol, zenoh_sessions
 from bfc.common.errors import ConfigurationError, ProtocolError
 
 log = logging.getLogger(__name__)
@@ -38,15 +38,15 @@ STATUS_KEYS = protocol.key_status("*")
 def coordinator_config(listen: str, config_file: Path | None = None) -> zenoh.Config:
     """A peer listening on ``listen`` (after the optional file's settings), multicast off;
     ConfigurationError if a certificate or credentials file the file names is missing."""
-    config = transport.session_config("peer", listen, config_file)
-    transport.check_named_files(config, config_file)
+    config = zenoh_sessions.session_config("peer", listen, config_file)
+    zenoh_sessions.check_named_files(config, config_file)
     return config
 
 
 def open_session(config: zenoh.Config, listen: str) -> zenoh.Session:
     zenoh.try_init_log_from_env()  # RUST_LOG=zenoh=warn logs the workers that TLS refused
     try:
-        return transport.open_session(config, f"cannot listen on {listen}")
+        return zenoh_sessions.open_session(config, f"cannot listen on {listen}")
     except ConfigurationError as error:
         if "already in use" not in getattr(error, "detail", ""):
             raise  # e.g. a TLS listener without its certificate, or a protocol not allowed
@@ -58,8 +58,8 @@ def open_session(config: zenoh.Config, listen: str) -> zenoh.Session:
 
 def member_session(connect: str, config_file: Path | None = None) -> zenoh.Session:
     """A joined coordinator's session: a client of the first coordinator at ``connect``."""
-    return transport.open_session(
-        transport.session_config("client", connect, config_file), f"cannot connect to {connect}"
+    return zenoh_sessions.open_session(
+        zenoh_sessions.session_config("client", connect, config_file), f"cannot connect to {connect}"
     )
 
 
@@ -68,9 +68,9 @@ def query_status(connect: str, timeout: float, config_file: Path | None = None
     """The status message(s) of the first coordinator at ``connect`` (with the optional Zenoh
     config file's settings: TLS certificates, credentials), and how many answers other
     sessions gave, which are ignored."""
-    config = transport.session_config("client", connect, config_file)
-    transport.check_named_files(config, config_file)
-    session = transport.open_session(config, f"no coordinator reachable at {connect}")
+    config = zenoh_sessions.session_config("client", connect, config_file)
+    zenoh_sessions.check_named_files(config, config_file)
+    session = zenoh_sessions.open_session(config, f"no coordinator reachable at {connect}")
     try:
         first = first_coordinator_id(session, connect)
         samples, ignored = answers_from(session, first, STATUS_KEYS, timeout=timeout)

@@ -14,7 +14,7 @@ a run early, or undo work that is not its own:
   asks for; the evaluation is finite and in range;
 - a checkpoint's step is one the report's rows passed (or the first one of them).
 
-:func:`check_run_report` raises :class:`ReportRefused` with a one-line reason, which
+:func:`check_run_rows` raises :class:`RunRowsRefused` with a one-line reason, which
 quarantines the member (owner.py). It is pure: no Zenoh, no store.
 """
 
@@ -30,7 +30,7 @@ _SCORE_FIELDS = ("score", "mean_return", "best_return")
 _INTEGER_SCORES = ("score", "best_return")
 
 
-class ReportRefused(ValueError):
+class RunRowsRefused(ValueError):
     """A report breaks a rule of its lease; the message says which, in one line."""
 
 
@@ -52,46 +52,46 @@ def score_bound(config: RunConfig) -> float:
 def check_row(row: list, config: RunConfig, expected_generation: int) -> None:
     generation = row[0]
     if generation != expected_generation:
-        raise ReportRefused(f"row of generation {generation}, expected {expected_generation}")
+        raise RunRowsRefused(f"row of generation {generation}, expected {expected_generation}")
     if generation >= config.generations:
-        raise ReportRefused(f"row of generation {generation}, past the run's "
+        raise RunRowsRefused(f"row of generation {generation}, past the run's "
                             f"{config.generations}")
     bound = score_bound(config)
     for name, value in zip(rp.ROW_FIELDS[1:], row[1:], strict=True):
         if value is None:
-            continue  # rp.decode_report allows None only where a variant has no value
+            continue  # rp.decode_run_rows allows None only where a variant has no value
         if not math.isfinite(value):
-            raise ReportRefused(f"generation {generation}: {name} is {value}")
+            raise RunRowsRefused(f"generation {generation}: {name} is {value}")
         if name in _SCORE_FIELDS and not 0.0 <= value <= bound:
-            raise ReportRefused(f"generation {generation}: {name} {value} outside [0, {bound}]")
+            raise RunRowsRefused(f"generation {generation}: {name} {value} outside [0, {bound}]")
         if name in _INTEGER_SCORES and not float(value).is_integer():
-            raise ReportRefused(f"generation {generation}: {name} {value} is not a whole score")
+            raise RunRowsRefused(f"generation {generation}: {name} {value} is not a whole score")
         if name == "trace_lambda" and not 0.0 <= value <= 1.0:
-            raise ReportRefused(f"generation {generation}: trace_lambda {value} outside [0, 1]")
+            raise RunRowsRefused(f"generation {generation}: trace_lambda {value} outside [0, 1]")
         if name in ("critic_error", "train_seconds") and value < 0.0:
-            raise ReportRefused(f"generation {generation}: {name} {value} is negative")
+            raise RunRowsRefused(f"generation {generation}: {name} {value} is negative")
 
 
 def check_evaluation(evaluation: list, config: RunConfig) -> None:
     episodes, mean, sd = evaluation
     if episodes != config.evaluation_episodes:
-        raise ReportRefused(f"evaluation of {episodes} episodes, the run asks for "
+        raise RunRowsRefused(f"evaluation of {episodes} episodes, the run asks for "
                             f"{config.evaluation_episodes}")
     bound = score_bound(config)
     if not (math.isfinite(mean) and 0.0 <= mean <= bound):
-        raise ReportRefused(f"evaluation mean {mean} outside [0, {bound}]")
+        raise RunRowsRefused(f"evaluation mean {mean} outside [0, {bound}]")
     if not (math.isfinite(sd) and 0.0 <= sd <= bound):
-        raise ReportRefused(f"evaluation sd {sd} outside [0, {bound}]")
+        raise RunRowsRefused(f"evaluation sd {sd} outside [0, {bound}]")
 
 
-def check_run_report(report: rp.RunReport, lease: LeaseView) -> int:
+def check_run_rows(report: rp.RunRows, lease: LeaseView) -> int:
     """Check ``report`` against ``lease``; returns the generation of the next row the lease
-    then expects. Raises ReportRefused."""
+    then expects. Raises RunRowsRefused."""
     config = lease.config
     expected = lease.next_generation
     if report.rewind is not None:
         if not lease.start_generation <= report.rewind <= expected:
-            raise ReportRefused(f"rewind to generation {report.rewind}, outside its own span "
+            raise RunRowsRefused(f"rewind to generation {report.rewind}, outside its own span "
                                 f"[{lease.start_generation}, {expected}]")
         expected = report.rewind
     first = expected
@@ -99,26 +99,26 @@ def check_run_report(report: rp.RunReport, lease: LeaseView) -> int:
         check_row(row, config, expected)
         expected += 1
     if report.generations_done != expected and (report.rows or report.rewind is not None):
-        raise ReportRefused(f"generations_done {report.generations_done} after rows up to "
+        raise RunRowsRefused(f"generations_done {report.generations_done} after rows up to "
                             f"{expected}")
     if report.checkpoint is not None:
         step = report.checkpoint[0]
         # A run at step s has rows through s - 2 (the logging episode of s - 1 is in step s);
         # it was taken between two of the report's rows, or after them.
         if not first <= max(0, step - 1) <= expected or step > config.generations + 1:
-            raise ReportRefused(f"checkpoint at step {step}, not within the report's rows "
+            raise RunRowsRefused(f"checkpoint at step {step}, not within the report's rows "
                                 f"[{first}, {expected}]")
     for team in report.logging_teams:
         if not lease.start_generation <= team[0] < expected:
-            raise ReportRefused(f"logging team of generation {team[0]}, outside its span")
+            raise RunRowsRefused(f"logging team of generation {team[0]}, outside its span")
     if report.evaluation is not None:
         if expected < config.generations:
-            raise ReportRefused(f"an evaluation at generation {expected} of "
+            raise RunRowsRefused(f"an evaluation at generation {expected} of "
                                 f"{config.generations}")
         check_evaluation(report.evaluation, config)
     if report.final_state is not None and (
             expected != config.generations or report.final_state[0] != config.generations + 1):
-        raise ReportRefused(f"a final state at generation {expected} of {config.generations}")
+        raise RunRowsRefused(f"a final state at generation {expected} of {config.generations}")
     if report.status == "completed" and expected != config.generations:
-        raise ReportRefused(f"completed after {expected} of {config.generations} generations")
+        raise RunRowsRefused(f"completed after {expected} of {config.generations} generations")
     return expected

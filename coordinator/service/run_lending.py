@@ -1,12 +1,12 @@
 """The first coordinator's side of scale-out: the queue of runs and what members report.
 
-:class:`OwnerSource` is the run source of the first coordinator's own loop: it takes runs from
+:class:`LendingSource` is the run source of the first coordinator's own loop: it takes runs from
 the queue (:class:`~bfc.coordinator.service.run_leases.RunLeases`) as
-:data:`~bfc.coordinator.service.run_leases.OWNER`, restoring each from its latest checkpoint,
+:data:`~bfc.coordinator.service.run_leases.FIRST_COORDINATOR`, restoring each from its latest checkpoint,
 so at most ``max_active_runs`` are in memory. A checkpoint that cannot be restored does not
 stop it: the run starts again from generation 0, with an error line and an event.
 
-:class:`Owner` answers the joined coordinators on the loop's thread: joins, run leases, run
+:class:`RunLending` answers the joined coordinators on the loop's thread: joins, run leases, run
 reports and the members' liveliness (DESIGN 7.1). Only a member it named, with that member's
 secret, may lease or report; a report is accepted only under a lease the member holds, and
 only if it passes owner_reports.py's checks; a member that breaks a rule, or whose work does
@@ -27,9 +27,9 @@ from bfc.coordinator.run import Run
 from bfc.coordinator.service.dispatch import payload_of
 from bfc.coordinator.service.member_trust import Member, Members
 from bfc.coordinator.service.owner_reports import LeasedRuns
-from bfc.coordinator.service.rejections import Rejections, kind_of, sender_of
-from bfc.coordinator.service.report_checks import ReportRefused
-from bfc.coordinator.service.run_leases import OWNER, RunLeases
+from bfc.coordinator.service.event_queue import Rejections, kind_of, sender_of
+from bfc.coordinator.service.run_rows_checks import RunRowsRefused
+from bfc.coordinator.service.run_leases import FIRST_COORDINATOR, RunLeases
 from bfc.coordinator.service.span_checks import NOT_CHECKED, SpanPolicy, SpanVerifier
 from bfc.coordinator.store.results_store import ResultsStore
 from bfc.coordinator.store.resume import restore_run
@@ -42,7 +42,7 @@ MEMBER_MAX_RUNS = 64
 log = logging.getLogger("bfc.coordinator")
 
 
-class OwnerSource:
+class LendingSource:
     """Runs for the first coordinator's own loop, and the progress of every run."""
 
     def __init__(self, store: ResultsStore, run_ids: list[int]) -> None:
@@ -57,7 +57,7 @@ class OwnerSource:
 
     def take(self, count: int) -> list[Run]:
         runs = []
-        for run_id, _ in self.leases.lease(OWNER, count):
+        for run_id, _ in self.leases.lease(FIRST_COORDINATOR, count):
             config_text, blob = self.store.run_config_and_checkpoint(run_id)
             try:
                 runs.append(restore_run(run_id, config_text, blob))
@@ -76,7 +76,7 @@ class OwnerSource:
         send runs back to the queue)."""
         return self.leases.all_finished() and (self.verifying is None or not self.verifying())
 
-    #: whether member spans are still being checked (set by the Owner)
+    #: whether member spans are still being checked (set by the RunLending)
     verifying = None
 
     def done_with(self, run: Run) -> None:
@@ -91,10 +91,10 @@ class OwnerSource:
         self.leases.reopen(run_id)
 
 
-class Owner:
+class RunLending:
     """Answers joins, run leases and run reports; tracks the members' liveliness."""
 
-    def __init__(self, experiment: str, source: OwnerSource, store: ResultsStore,
+    def __init__(self, experiment: str, source: LendingSource, store: ResultsStore,
                  policy: SpanPolicy | None = None, lease_seconds: float = RUN_LEASE_SECONDS,
                  member_max_runs: int = MEMBER_MAX_RUNS) -> None:
         self.experiment = experiment
@@ -110,9 +110,9 @@ class Owner:
         self.member_max_runs = member_max_runs
 
     @classmethod
-    def with_options(cls, experiment: str, source: OwnerSource, store: ResultsStore,
-                     options) -> Owner:
-        """An Owner with the member-trust settings of ``options`` (ServiceOptions)."""
+    def with_settings(cls, experiment: str, source: LendingSource, store: ResultsStore,
+                     options) -> RunLending:
+        """An RunLending with the member-trust settings of ``options`` (ServiceSettings)."""
         policy = SpanPolicy(options.member_probation_spans, options.member_check_fraction,
                             options.member_check_seed)
         return cls(experiment, source, store, policy, options.run_lease_seconds,
@@ -123,7 +123,7 @@ class Owner:
         return [
             session.declare_queryable(rp.key_run_join(exp), on_join),
             session.declare_queryable(rp.key_run_lease(exp), on_lease),
-            session.declare_queryable(rp.key_run_report(exp), on_report),
+            session.declare_queryable(rp.key_run_rows(exp), on_report),
             session.liveliness().declare_subscriber(rp.key_members(exp), on_member,
                                                     history=True),
         ]
@@ -199,14 +199,14 @@ class Owner:
                     rp.encode_lease(self.experiment, leased, finished))
         query.drop()
 
-    def receive_report(self, query: zenoh.Query) -> None:
+    def receive_run_rows(self, query: zenoh.Query) -> None:
         body = None
         try:
             body = protocol.unpack(payload_of(query), self.experiment)
             if body["type"] != "run_report":
                 raise ProtocolError(f"unexpected {body['type'][:64]!r} on the report key")
             member = self._member(body)
-            _, rate, reports, events = rp.decode_report(body)
+            _, rate, reports, events = rp.decode_run_rows(body)
         except ProtocolError as error:
             self._reject(query, "run report", error, body)
             return
@@ -217,7 +217,7 @@ class Owner:
             elif self.leases.holds(member.member_id, report.run_id, report.lease):
                 try:
                     self.runs.accept(member, report)
-                except ReportRefused as error:
+                except RunRowsRefused as error:
                     self.quarantine(member, f"run {report.run_id}: {error}")
                     refused.append(report.run_id)
             elif (report.status == "released" and report.rewind == 0
@@ -239,7 +239,7 @@ class Owner:
         reply = {"refused": refused}
         if member.quarantined is not None:
             reply["quarantined"] = member.quarantined[:500]
-        query.reply(rp.key_run_report(self.experiment),
+        query.reply(rp.key_run_rows(self.experiment),
                     protocol.pack(self.experiment, "run_report_ack", **reply))
         query.drop()
 
@@ -298,7 +298,7 @@ class Owner:
     rejections: Rejections | None = None
 
     def _count(self, kind: str, sender: str, where: str, example: str) -> None:
-        if self.rejections is None:  # an Owner used on its own
+        if self.rejections is None:  # an RunLending used on its own
             self.rejections = Rejections()
         self.rejections.record(kind, sender, where, example)
 
@@ -312,7 +312,7 @@ class Owner:
     def status(self) -> dict:
         held = self.leases.held_by()
         alive = {member.member_id: member for member in self.members.alive()}
-        names = sorted(set(alive) | set(held) - {OWNER})
+        names = sorted(set(alive) | set(held) - {FIRST_COORDINATOR})
         return {"members": [{"id": name, "runs": held.get(name, []),
                              "rate": alive[name].rate if name in alive else 0.0}
                             for name in names],

@@ -6,15 +6,15 @@ from pathlib import Path
 
 import zenoh
 
-from bfc.common import transport
+from bfc.common import zenoh_sessions
 
 
 def worker_config(connect: str, config_file: Path | None = None) -> zenoh.Config:
     """A client connecting to ``connect`` (after the optional file's settings), multicast off;
     ConfigurationError if a certificate or credentials file the file names is missing (which
     zenoh would report only as 'Unable to connect', again and again)."""
-    config = transport.session_config("client", connect, config_file)
-    transport.check_named_files(config, config_file)
+    config = zenoh_sessions.session_config("client", connect, config_file)
+    zenoh_sessions.check_named_files(config, config_file)
     return config
 
 
@@ -23,4 +23,4 @@ def open_session(config: zenoh.Config, connect: str) -> zenoh.Session:
     # coordinator refused this worker ("received fatal alert: UnknownCA"), which the
     # error of zenoh.open does not.
     zenoh.try_init_log_from_env()
-    return transport.open_session(config, f"cannot connect to {connect}")
+    return zenoh_sessions.open_session(config, f"cannot connect to {connect}")

@@ -17,7 +17,7 @@ pieces bound that cost:
   query is always let in when none waits, whatever its size). A query over the bound is
   answered ``busy`` at once from the Zenoh callback's thread, and counted as a rejection; so is
   one whose payload is over its key's cap (``oversize``: Zenoh's low-pass filter drops those
-  sent to the key itself, common/transport.py, but not those sent to a wildcard such as
+  sent to the key itself, common/zenoh_sessions.py, but not those sent to a wildcard such as
   ``bfc/**``, which reach every queryable).
 - Memory: glibc keeps what Zenoh's threads free in their own arenas, so each big message
   (even one to a key nobody serves) used to leave its buffers' worth resident (measured: six
@@ -31,7 +31,6 @@ rest and writes the rows.
 
 from __future__ import annotations
 
-import ctypes
 import json
 import logging
 import queue
@@ -45,7 +44,8 @@ import msgpack
 import zenoh
 
 from bfc.common import protocol
-from bfc.common.transport import MAX_MESSAGE_BYTES, MAX_REQUEST_BYTES, MAX_RESULT_BYTES
+from bfc.common.memory_return import give_back_memory
+from bfc.common.zenoh_sessions import MAX_MESSAGE_BYTES, MAX_REQUEST_BYTES, MAX_RESULT_BYTES
 
 log = logging.getLogger("bfc.coordinator")
 
@@ -306,11 +306,3 @@ def _payload_size(query: Any) -> int:
         return 0 if payload is None else len(payload)
     except Exception:  # a query already answered and dropped has no payload to measure
         return 0
-
-
-def give_back_memory() -> None:
-    """Return the heap's free pages to the system (glibc's ``malloc_trim``; else nothing)."""
-    try:
-        ctypes.CDLL(None).malloc_trim(0)
-    except (OSError, AttributeError):
-        pass
