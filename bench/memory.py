@@ -44,7 +44,7 @@ def child(variants: list[str], seeds: int) -> dict[str, object]:
     from bfc.common import protocol
     from bfc.coordinator.records import RunConfig
     from bfc.coordinator.run import Run, warm_up
-    from bfc.coordinator.service.member_zenoh_edge import coordinator_config, open_session
+    from bfc.coordinator.service.zenoh_edge import coordinator_config, open_session
 
     warm_up(variants)
     listen = f"tcp/127.0.0.1:{free_port()}"

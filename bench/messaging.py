@@ -4,7 +4,7 @@ A batch's life on the wire (DESIGN 2), all measured here with the project's own 
 
 - coordinator ``encode_batch`` (when the batch is submitted);
 - worker ``unpack`` + ``decode_batch`` (validation included);
-- worker ``encode_result``; coordinator ``unpack`` + ``decode_result`` (validation included);
+- worker ``encode_result``; coordinator ``decode_result_query`` + ``trajectories_for`` (validation included);
 - the small envelopes: ``work_request`` packed by the worker and read by the coordinator, the
   ``ack`` packed by the coordinator;
 - Zenoh ``work``: a ``get`` with the work request whose reply carries the real batch bytes;
@@ -76,7 +76,7 @@ def codec(batch, trajectories, repeats: int) -> dict[str, object]:
     episodes = trajectories.episodes
 
     def read_request():
-        protocol.decode_worker_id(protocol.unpack(request, EXPERIMENT))
+        protocol.decode_work_query(request, EXPERIMENT)
 
     def envelopes():
         protocol.encode_work_request(EXPERIMENT, "w1", "k")
@@ -97,7 +97,7 @@ def codec(batch, trajectories, repeats: int) -> dict[str, object]:
             repeats,
         ),
         "decode_result": _median_ms(
-            lambda: protocol.decode_result(protocol.unpack(result_bytes, EXPERIMENT), episodes),
+            lambda: protocol.decode_result_query(result_bytes, EXPERIMENT).trajectories_for(episodes),
             repeats,
         ),
         "envelopes": _median_ms(envelopes, repeats),
@@ -117,8 +117,8 @@ def zenoh_round_trips(batch_bytes: bytes, result_bytes: bytes, request: bytes,
                       repeats: int) -> dict[str, object]:
     import zenoh
 
-    from bfc.coordinator.service.member_zenoh_edge import coordinator_config
-    from bfc.coordinator.service.member_zenoh_edge import open_session as open_peer
+    from bfc.coordinator.service.zenoh_edge import coordinator_config
+    from bfc.coordinator.service.zenoh_edge import open_session as open_peer
     from bfc.workers.zenoh_edge import open_session as open_client
     from bfc.workers.zenoh_edge import worker_config
 

@@ -93,20 +93,20 @@ def absorb(runs: int = 20, rows_per_report: int = 100, reports: int = 400) -> di
         config = RunConfig("no_critic", 0, 0, 1_000_000, 0)
         run_ids = store.create_runs(((config, "published") for _ in range(runs)), "bench")
         source = LendingSource(store, run_ids)
-        owner = RunLending("ebench", source, store)
-        member = owner.members.join("m1")
+        lending = RunLending("ebench", source, store)
+        member = lending.members.join("m1")
         tokens = {}
         for run_id, token in source.leases.lease(member.member_id, runs):
             config_text, blob = store.run_config_and_checkpoint(run_id)
-            owner.runs.leased(member, run_id, token, config_text, blob)
+            lending.runs.leased(member, run_id, token, config_text, blob)
             tokens[run_id] = token
         started = time.perf_counter()
         flushed_at = 0
         for count, payload in enumerate(payloads, start=1):
-            _, _, reports_in, _ = rp.decode_run_rows(protocol.unpack(payload, "ebench"))
-            for report in reports_in:  # checked (report_checks.py), then written
+            reports_in = rp.decode_run_rows_query(payload, "ebench").runs
+            for report in reports_in:  # checked (run_rows_checks.py), then written
                 report.lease = tokens[report.run_id]
-                owner.runs.accept(member, report)
+                lending.runs.accept(member, report)
             if (count - flushed_at) * rows_per_report >= 10_000:  # ~0.5 s of a big sweep
                 store.flush()
                 flushed_at = count

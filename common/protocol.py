@@ -31,38 +31,44 @@ from bfc.common.parameters import DEFAULT_DOMAIN, DomainParameters
 from bfc.common.trajectories import Trajectories
 
 PROTOCOL_VERSION = 3
-LEASE_TOKEN_LENGTH = 32  #: hex characters of a lease token (128 random bits)
+ASSIGNMENT_TOKEN_LENGTH = 32  #: hex characters of an assignment token (128 random bits)
 MAX_EPISODES_PER_BATCH = 1024
 MAX_MEMBERS = 1024
 _ALLOWED_DTYPES = {"uint8", "int32", "int64", "uint64", "float32", "float64"}
 _MAX_ID_LENGTH = 128
 
 
+def key(experiment: str, *parts: str | None) -> str:
+    """The key expression ``bfc/<experiment>/<part>/...`` (a None part is left out): every
+    key of the service, this module's and run_protocol.py's, is built here."""
+    return "/".join(["bfc", experiment, *(part for part in parts if part is not None)])
+
+
 def key_coordinator(experiment: str) -> str:
     """Liveliness token of the coordinator serving ``experiment``."""
-    return f"bfc/{experiment}/coordinator"
+    return key(experiment, "coordinator")
 
 
 def key_worker(experiment: str, worker_id: str) -> str:
     """Liveliness token of one worker."""
-    return f"bfc/{experiment}/workers/{worker_id}"
+    return key(experiment, "workers", worker_id)
 
 
 def key_workers(experiment: str) -> str:
-    return f"bfc/{experiment}/workers/*"
+    return key(experiment, "workers", "*")
 
 
 def key_work(experiment: str, member: str | None = None) -> str:
     """Where workers ask for batches: the first coordinator's key, or a joined process's."""
-    return f"bfc/{experiment}/work" + ("" if member is None else f"/{member}")
+    return key(experiment, "work", member)
 
 
 def key_result(experiment: str, member: str | None = None) -> str:
-    return f"bfc/{experiment}/result" + ("" if member is None else f"/{member}")
+    return key(experiment, "result", member)
 
 
 def key_status(experiment: str) -> str:
-    return f"bfc/{experiment}/status"
+    return key(experiment, "status")
 
 
 COORDINATOR_DISCOVERY_KEY = "bfc/*/coordinator"
@@ -145,17 +151,43 @@ def unpack(payload: bytes, experiment: str | None) -> dict[str, Any]:
     return body
 
 
-def _text(body: dict[str, Any], name: str) -> str:
+def unpack_query(payload: bytes | None, experiment: str | None, message_type: str,
+                 where: str) -> dict[str, Any]:
+    """A query's envelope (:func:`unpack`; any experiment if ``experiment`` is None), which
+    must be of ``message_type``: the first step of every ``decode_*_query`` here and in
+    run_protocol.py. ``where``: the key's role, as the error names it."""
+    if payload is None:
+        raise ProtocolError("query has no payload")
+    body = unpack(payload, experiment)
+    if body["type"] != message_type:
+        raise ProtocolError(f"unexpected {shown(body['type'])} on the {where} key")
+    return body
+
+
+def text_field(body: dict[str, Any], name: str) -> str:
+    """A non-empty string field of at most 128 characters (an id, a label, a lease)."""
     value = body.get(name)
     if not isinstance(value, str) or not 0 < len(value) <= _MAX_ID_LENGTH:
         raise ProtocolError(f"field {name!r} must be a non-empty string")
     return value
 
 
-def _integer(body: dict[str, Any], name: str, low: int, high: int) -> int:
+def integer_field(body: dict[str, Any], name: str, low: int, high: int,
+                  meaning: str | None = None) -> int:
+    """An integer field in [low, high] (never a bool); ``meaning`` words the error."""
     value = body.get(name)
     if not isinstance(value, int) or isinstance(value, bool) or not low <= value <= high:
-        raise ProtocolError(f"field {name!r} must be an integer in [{low}, {high}]")
+        raise ProtocolError(f"field {name!r} must be "
+                            + (meaning or f"an integer in [{low}, {high}]"))
+    return value
+
+
+def hex_field(body: dict[str, Any], name: str, length: int, meaning: str) -> str:
+    """A field of exactly ``length`` lower-case hex characters (a token, a secret)."""
+    value = body.get(name)
+    if (not isinstance(value, str) or len(value) != length
+            or any(c not in "0123456789abcdef" for c in value)):
+        raise ProtocolError(f"field {name!r} must be {meaning}")
     return value
 
 
@@ -204,26 +236,23 @@ class BatchWire:
     each lease's message is the same bytes with the token written in (a 580 KB copy, not a
     new encoding)."""
 
-    _PLACEHOLDER = "0" * LEASE_TOKEN_LENGTH
+    _PLACEHOLDER = "0" * ASSIGNMENT_TOKEN_LENGTH
 
     def __init__(self, experiment: str, batch: Batch) -> None:
         self._template = encode_batch(experiment, batch, self._PLACEHOLDER)
         marker = msgpack.packb("lease") + msgpack.packb(self._PLACEHOLDER)
-        self._at = self._template.index(marker) + len(marker) - LEASE_TOKEN_LENGTH
+        self._at = self._template.index(marker) + len(marker) - ASSIGNMENT_TOKEN_LENGTH
 
     def under(self, lease: str) -> bytes:
-        if len(lease) != LEASE_TOKEN_LENGTH:
+        if len(lease) != ASSIGNMENT_TOKEN_LENGTH:
             raise ValueError("a lease token has 32 hex characters")
         at = self._at
         return b"".join((self._template[:at], lease.encode(), self._template[at + len(lease):]))
 
 
-def decode_lease_token(body: dict[str, Any]) -> str:
-    value = body.get("lease")
-    if (not isinstance(value, str) or len(value) != LEASE_TOKEN_LENGTH
-            or any(c not in "0123456789abcdef" for c in value)):
-        raise ProtocolError("field 'lease' must be a lease token (32 hex characters)")
-    return value
+def decode_assignment_token(body: dict[str, Any]) -> str:
+    """The assignment token a batch, result or failure carries (its wire field: ``lease``)."""
+    return hex_field(body, "lease", ASSIGNMENT_TOKEN_LENGTH, "a lease token (32 hex characters)")
 
 
 def decode_domain(body: dict[str, Any]) -> DomainParameters:
@@ -280,8 +309,8 @@ def decode_batch(body: dict[str, Any]) -> Batch:
         if not np.all(np.isfinite(tables)) or tables.min() < 0:
             raise ProtocolError(f"field {name!r} holds negative or non-finite probabilities")
     return Batch(
-        batch_id=_text(body, "batch_id"),
-        sensing=_integer(body, "sensing", 0, 1),
+        batch_id=text_field(body, "batch_id"),
+        sensing=integer_field(body, "sensing", 0, 1),
         move_populations=move_populations,
         target_populations=target_populations,
         move_members=move_members,
@@ -315,76 +344,94 @@ def encode_result(
 
 @dataclass(frozen=True)
 class Result:
+    """A worker's result as decoded from the wire: ids, token and the four arrays (dtype and
+    rank checked). Whether they fit the batch is :meth:`trajectories_for`'s to say, since only
+    the coordinator knows the batch."""
+
     worker_id: str
     batch_id: str
-    lease: str
-    trajectories: Trajectories
+    token: str  #: the assignment token (wire field ``lease``)
+    arrays: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]  #: obs, moves, targets, rewards
     compute_seconds: float
 
-
-def decode_result(body: dict[str, Any], episodes: int,
-                  domain: DomainParameters = DEFAULT_DOMAIN) -> Result:
-    """Validate a result for a batch of ``episodes`` episodes in ``domain`` (the caller knows
-    the batch)."""
-    shape = (episodes, domain.rovers, domain.steps)
-    obs = decode_array(body.get("obs"), "obs", "uint8", shape)
-    moves = decode_array(body.get("moves"), "moves", "uint8", shape)
-    targets = decode_array(body.get("targets"), "targets", "uint8", shape)
-    rewards = decode_array(body.get("rewards"), "rewards", "uint8", (episodes, domain.steps))
-    try:
-        # Writable copies (60 KB a batch): numba compiles a separate specialisation of every
-        # critic kernel for read-only buffers, which would stall the coordinator on first use.
-        trajectories = Trajectories(
-            obs=obs.copy(), moves=moves.copy(), targets=targets.copy(), rewards=rewards.copy()
-        ).validate(steps=domain.steps, domain=domain)
-    except ValueError as error:
-        raise ProtocolError(str(error)) from None
-    compute_seconds = body.get("compute_seconds")
-    if not isinstance(compute_seconds, float) or not 0.0 <= compute_seconds < 1e6:
-        raise ProtocolError("field 'compute_seconds' must be a non-negative float")
-    return Result(
-        worker_id=_text(body, "worker_id"),
-        batch_id=_text(body, "batch_id"),
-        lease=decode_lease_token(body),
-        trajectories=trajectories,
-        compute_seconds=compute_seconds,
-    )
+    def trajectories_for(self, episodes: int, domain: DomainParameters = DEFAULT_DOMAIN
+                         ) -> Trajectories:
+        """The trajectories, if they are those of a batch of ``episodes`` episodes in
+        ``domain``: shapes and values checked; ProtocolError if not."""
+        shape = (episodes, domain.rovers, domain.steps)
+        expected = dict(zip(_RESULT_ARRAYS, (shape, shape, shape, (episodes, domain.steps)),
+                            strict=True))
+        for name, array in zip(_RESULT_ARRAYS, self.arrays, strict=True):
+            if array.shape != expected[name]:
+                raise ProtocolError(f"field {name!r} has shape {list(array.shape)}, expected "
+                                    f"{list(expected[name])}")
+        obs, moves, targets, rewards = self.arrays
+        try:
+            # Writable copies (60 KB a batch): numba compiles a separate specialisation of
+            # every critic kernel for read-only buffers, which would stall the coordinator on
+            # first use.
+            return Trajectories(
+                obs=obs.copy(), moves=moves.copy(), targets=targets.copy(),
+                rewards=rewards.copy()).validate(steps=domain.steps, domain=domain)
+        except ValueError as error:
+            raise ProtocolError(str(error)) from None
 
 
-def decode_worker_id(body: dict[str, Any]) -> str:
-    return _text(body, "worker_id")
-
-
-def decode_batch_id(body: dict[str, Any]) -> str:
-    return _text(body, "batch_id")
-
-
-def encode_work_request(experiment: str, worker_id: str, kernel: str) -> bytes:
-    return pack(experiment, "work_request", worker_id=worker_id, kernel=kernel)
-
-
-def decode_work_request(body: dict[str, Any]) -> tuple[str, str]:
-    """(worker_id, kernel version) of a ``work_request``."""
-    return _text(body, "worker_id"), _text(body, "kernel")
+_RESULT_ARRAYS = ("obs", "moves", "targets", "rewards")
+_RESULT_RANKS = (3, 3, 3, 2)
 
 
 @dataclass(frozen=True)
 class Failure:
     worker_id: str
     batch_id: str
-    lease: str
+    token: str  #: the assignment token (wire field ``lease``)
     error: str
+
+
+def decode_result_query(payload: bytes | None, experiment: str) -> Result | Failure:
+    """A query on a result key, decoded once: a ``result`` or a ``failure``; ProtocolError on
+    anything malformed."""
+    if payload is None:
+        raise ProtocolError("query has no payload")
+    body = unpack(payload, experiment)
+    if body["type"] == "failure":
+        error = body.get("error")
+        if not isinstance(error, str):
+            raise ProtocolError("field 'error' must be a string")
+        return Failure(text_field(body, "worker_id"), text_field(body, "batch_id"),
+                       decode_assignment_token(body), error[:2000])
+    if body["type"] != "result":
+        raise ProtocolError(f"unexpected {shown(body['type'])} on the result key")
+    worker_id = text_field(body, "worker_id")
+    batch_id = text_field(body, "batch_id")
+    token = decode_assignment_token(body)
+    arrays = tuple(
+        decode_array(body.get(name), name, "uint8", (None,) * rank)
+        for name, rank in zip(_RESULT_ARRAYS, _RESULT_RANKS, strict=True))
+    compute_seconds = body.get("compute_seconds")
+    if not isinstance(compute_seconds, float) or not 0.0 <= compute_seconds < 1e6:
+        raise ProtocolError("field 'compute_seconds' must be a non-negative float")
+    return Result(worker_id, batch_id, token, arrays, compute_seconds)
+
+
+def encode_work_request(experiment: str, worker_id: str, kernel: str) -> bytes:
+    return pack(experiment, "work_request", worker_id=worker_id, kernel=kernel)
+
+
+@dataclass(frozen=True)
+class WorkRequest:
+    worker_id: str
+    kernel: str  #: the digest of the worker's rollout code
+
+
+def decode_work_query(payload: bytes | None, experiment: str) -> WorkRequest:
+    """A query on a work key, decoded once; ProtocolError on anything malformed."""
+    body = unpack_query(payload, experiment, "work_request", "work")
+    return WorkRequest(text_field(body, "worker_id"), text_field(body, "kernel"))
 
 
 def encode_failure(experiment: str, worker_id: str, batch_id: str, lease: str,
                    error: str) -> bytes:
     return pack(experiment, "failure", worker_id=worker_id, batch_id=batch_id, lease=lease,
                 error=error)
-
-
-def decode_failure(body: dict[str, Any]) -> Failure:
-    error = body.get("error")
-    if not isinstance(error, str):
-        raise ProtocolError("field 'error' must be a string")
-    return Failure(_text(body, "worker_id"), _text(body, "batch_id"), decode_lease_token(body),
-                   error[:2000])

@@ -22,7 +22,7 @@ common/protocol.py (version and experiment checked), each a Zenoh ``get`` whose 
 
 A member holds its leases only while its liveliness token ``bfc/<exp>/members/<id>`` lives,
 and only while it makes progress (coordinator/service/member_trust.py). What a report may say
-is checked by coordinator/service/report_checks.py.
+is checked by coordinator/service/run_rows_checks.py.
 """
 
 from __future__ import annotations
@@ -31,7 +31,15 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from bfc.common.errors import ProtocolError
-from bfc.common.protocol import pack, shown
+from bfc.common.protocol import (
+    hex_field,
+    integer_field,
+    key,
+    pack,
+    shown,
+    text_field,
+    unpack_query,
+)
 
 #: Fields of a generation row on the wire, in order (GenerationRecord's fields).
 ROW_FIELDS = (
@@ -41,37 +49,39 @@ ROW_FIELDS = (
 STATUSES = ("running", "completed", "failed", "released")
 MAX_RUNS_PER_MESSAGE = 4096
 MAX_ROWS_PER_RUN = 1_000_000
-MAX_EVENTS_PER_RUN_ROWS = 256  #: a report with more is refused as malformed
+MAX_EVENTS_PER_RUN_ROWS = 256  #: a run rows message with more is refused as malformed
 SECRET_LENGTH = 32  #: hex characters of a member's secret (128 random bits)
 
 
 def key_members(experiment: str) -> str:
-    return f"bfc/{experiment}/members/*"
+    return key(experiment, "members", "*")
 
 
 def key_member(experiment: str, member_id: str) -> str:
-    return f"bfc/{experiment}/members/{member_id}"
+    return key(experiment, "members", member_id)
 
 
 def key_run_lease(experiment: str) -> str:
-    return f"bfc/{experiment}/runs/lease"
+    return key(experiment, "runs", "lease")
 
 
 def key_run_rows(experiment: str) -> str:
-    return f"bfc/{experiment}/runs/report"
+    """Where a member sends its run rows (the wire key keeps its first name, ``report``)."""
+    return key(experiment, "runs", "report")
 
 
 def key_run_join(experiment: str) -> str:
-    return f"bfc/{experiment}/runs/join"
+    return key(experiment, "runs", "join")
 
 
 def encode_join(experiment: str, label: str) -> bytes:
     return pack(experiment, "run_join", label=label[:64])
 
 
-def decode_join(body: dict[str, Any]) -> str:
-    """The label a joining member asks to be named by (letters, digits, '-', '_', '.')."""
-    label = _str(body, "label")
+def decode_join_query(payload: bytes | None, experiment: str) -> str:
+    """The label a joining member asks to be named by (letters, digits, '-', '_', '.'), from a
+    query on the join key; ProtocolError on anything malformed."""
+    label = text_field(unpack_query(payload, experiment, "run_join", "join"), "label")
     if len(label) > 64 or not all(c.isascii() and (c.isalnum() or c in "-_.") for c in label):
         raise ProtocolError("field 'label' must be up to 64 letters, digits, '-', '_' or '.'")
     return label
@@ -84,20 +94,33 @@ def encode_joined(experiment: str, member_id: str, secret: str) -> bytes:
 def decode_joined(body: dict[str, Any]) -> tuple[str, str]:
     if body.get("type") != "run_joined":
         raise ProtocolError(f"expected run_joined, got {shown(body.get('type'))}")
-    return _str(body, "member_id"), decode_secret(body)
+    return text_field(body, "member_id"), decode_secret(body)
 
 
 def decode_secret(body: dict[str, Any]) -> str:
-    secret = body.get("secret")
-    if not (isinstance(secret, str) and len(secret) == SECRET_LENGTH
-            and all(c in "0123456789abcdef" for c in secret)):
-        raise ProtocolError(f"field 'secret' must be {SECRET_LENGTH} hex characters")
-    return secret
+    return hex_field(body, "secret", SECRET_LENGTH, f"{SECRET_LENGTH} hex characters")
 
 
 def encode_lease_request(experiment: str, member_id: str, secret: str, count: int) -> bytes:
     return pack(experiment, "run_lease_request", member_id=member_id, secret=secret,
                 count=count)
+
+
+@dataclass(frozen=True)
+class LeaseRequest:
+    """A member asking for up to ``count`` runs."""
+
+    member_id: str
+    secret: str
+    count: int
+
+
+def decode_lease_query(payload: bytes | None, experiment: str) -> LeaseRequest:
+    """A query on the run lease key, decoded once; ProtocolError on anything malformed."""
+    body = unpack_query(payload, experiment, "run_lease_request", "lease")
+    return LeaseRequest(text_field(body, "member_id"), decode_secret(body),
+                        integer_field(body, "count", 0, MAX_RUNS_PER_MESSAGE,
+                                      "a small non-negative integer"))
 
 
 @dataclass(frozen=True)
@@ -110,7 +133,7 @@ class LeasedRun:
 
 @dataclass
 class RunRows:
-    """What a member says of one leased run since its last report."""
+    """What a member says of one leased run since its last run rows message."""
 
     run_id: int
     lease: str
@@ -147,7 +170,7 @@ def decode_lease(body: dict[str, Any]) -> tuple[list[LeasedRun], bool]:
         config = item.get("config")
         if not isinstance(config, str) or len(config) > 65536:
             raise ProtocolError("a leased run's config is not a JSON text")
-        leased.append(LeasedRun(_int(item, "run_id"), _str(item, "lease"), config, state))
+        leased.append(LeasedRun(_int(item, "run_id"), text_field(item, "lease"), config, state))
     return leased, bool(body.get("finished"))
 
 
@@ -163,19 +186,32 @@ def encode_run_rows(experiment: str, member_id: str, rate: float, runs: list[Run
                       for r in runs])
 
 
-def decode_run_rows(body: dict[str, Any]) -> tuple[str, float, list[RunRows], list[list[Any]]]:
-    """(member id, its rate in generations/s, the run reports, the events); ProtocolError on
-    anything malformed. Shapes and types are checked here; whether the values fit the lease
-    they claim is coordinator/service/report_checks.py's to say. The secret is
-    :func:`decode_secret`'s."""
-    member = _str(body, "member_id")
+@dataclass(frozen=True)
+class RunRowsMessage:
+    """A member's run rows message: who sends it, its rate in generations/s, the rows of each
+    run it holds, and its own events ([kind, detail, worker_id, run_id])."""
+
+    member_id: str
+    secret: str
+    rate: float
+    runs: list[RunRows]
+    events: list[list[Any]]
+
+
+def decode_run_rows_query(payload: bytes | None, experiment: str | None) -> RunRowsMessage:
+    """A query on the run rows key, decoded once; ProtocolError on anything malformed. Shapes
+    and types are checked here; whether the values fit the lease they claim is
+    coordinator/service/run_rows_checks.py's to say."""
+    body = unpack_query(payload, experiment, "run_report", "report")
+    member = text_field(body, "member_id")
+    secret = decode_secret(body)
     rate = body.get("rate")
     if not isinstance(rate, float) or not 0.0 <= rate < 1e9:
         raise ProtocolError("field 'rate' must be a non-negative float")
     reports = []
     for item in _list(body, "runs"):
         if not isinstance(item, dict):
-            raise ProtocolError("a run report is not a map")
+            raise ProtocolError("a run's rows are not a map")
         status = item.get("status")
         if status not in STATUSES:
             raise ProtocolError(f"unknown run status {shown(status)}")
@@ -211,16 +247,16 @@ def decode_run_rows(body: dict[str, Any]) -> tuple[str, float, list[RunRows], li
         rewind = item.get("rewind")
         if rewind is not None:
             rewind = _int(item, "rewind")
-        reports.append(RunRows(_int(item, "run_id"), _str(item, "lease"), status,
+        reports.append(RunRows(_int(item, "run_id"), text_field(item, "lease"), status,
                                  _int(item, "generations_done"), rows, evaluation, checkpoint,
                                  final_state, teams, rewind))
     events = _list(body, "events")
     if len(events) > MAX_EVENTS_PER_RUN_ROWS:
-        raise ProtocolError(f"a report may carry at most {MAX_EVENTS_PER_RUN_ROWS} events")
+        raise ProtocolError(f"a run rows message may carry at most {MAX_EVENTS_PER_RUN_ROWS} events")
     for event in events:
         if not (isinstance(event, list) and len(event) == 4 and isinstance(event[0], str)):
             raise ProtocolError("an event must be [kind, detail, worker_id, run_id]")
-    return member, rate, reports, events
+    return RunRowsMessage(member, secret, rate, reports, events)
 
 
 def _check_row(row: Any) -> None:
@@ -241,18 +277,8 @@ def _list(body: dict[str, Any], name: str) -> list[Any]:
     return value
 
 
-def _str(body: dict[str, Any], name: str) -> str:
-    value = body.get(name)
-    if not isinstance(value, str) or not 0 < len(value) <= 128:
-        raise ProtocolError(f"field {name!r} must be a non-empty string")
-    return value
-
-
 def _int(body: dict[str, Any], name: str) -> int:
-    value = body.get(name)
-    if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value < 2**62:
-        raise ProtocolError(f"field {name!r} must be a non-negative integer")
-    return value
+    return integer_field(body, name, 0, 2**62 - 1, "a non-negative integer")
 
 
 def row_of(record: Any) -> list[Any]:

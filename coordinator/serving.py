@@ -117,7 +117,7 @@ def serve_first(settings: ServeSettings, prepare, code_version: str) -> int:
     unfinished run ``interrupted`` and says how to continue; so does a database that stays
     unwritable (exit code 3), after keeping what it could not write beside it."""
     from bfc.coordinator.environment import environment_record
-    from bfc.coordinator.service.member_zenoh_edge import coordinator_config, open_session
+    from bfc.coordinator.service.zenoh_edge import coordinator_config, open_session
     from bfc.coordinator.store.owner_lease import OwnerLease
     from bfc.coordinator.store.results_store import ResultsStore, open_database
 
@@ -268,7 +268,7 @@ def _serve_runs(settings: ServeSettings, session, store, run_ids: list[int]) -> 
 
         coordinator = Coordinator(session, experiment_id, source, store, options,
                                   on_progress=on_progress,
-                                  owner=RunLending.with_settings(experiment_id, source, store,
+                                  lending=RunLending.with_settings(experiment_id, source, store,
                                                            options))
         previous = install_stop_handlers(coordinator.stop_requested.set)
         try:

@@ -23,14 +23,15 @@ from dataclasses import dataclass
 
 import msgpack
 import numpy as np
-import zenoh
-
 from bfc.common import protocol
+from bfc.common import run_protocol as rp
+from bfc.common.batch_rollout import roll_out
 from bfc.common.domain import rollout
 from bfc.common.errors import ProtocolError
 from bfc.common.interrupts import compiling
 from bfc.common.numba_cache import kernel_version
 from bfc.workers.choice import CoordinatorChoice
+from bfc.workers.zenoh_edge import WorkerEdge
 
 log = logging.getLogger("bfc.worker")
 #: how many times a result is sent when its answer does not arrive
@@ -76,14 +77,15 @@ def _error_text(payload: bytes) -> str | None:
 
 class Worker:
     def __init__(
-        self, session: zenoh.Session, options: WorkerSettings, worker_id: str | None = None
+        self, session, options: WorkerSettings, worker_id: str | None = None
     ) -> None:
-        self.session = session
+        self.session = session  #: the Zenoh session (zenoh_edge.open_session)
+        self.edge = WorkerEdge(session)
         self.options = options
         self.worker_id = worker_id or new_worker_id()
         self.stop = threading.Event()
         self.batches_done = 0
-        self._token: zenoh.LivelinessToken | None = None
+        self._token = None  # this worker's liveliness token while it serves an experiment
         self._experiment: str | None = None
         #: whom to ask for work: the first coordinator (None) and the joined processes
         self._servers: list[str | None] = [None]
@@ -135,20 +137,17 @@ class Worker:
         wanted = self.options.experiment
         key = protocol.key_coordinator(wanted) if wanted else protocol.COORDINATOR_DISCOVERY_KEY
         found = []
-        for reply in self.session.liveliness().get(key, timeout=1.0):
-            if reply.ok is not None:
-                try:
-                    found.append(
-                        protocol.experiment_from_coordinator_key(str(reply.ok.key_expr)))
-                except ProtocolError:
-                    continue  # a token that is not a coordinator's: ignore it
+        for token_key in self.edge.token_keys(key):
+            try:
+                found.append(protocol.experiment_from_coordinator_key(token_key))
+            except ProtocolError:
+                continue  # a token that is not a coordinator's: ignore it
         experiment = self.choice.pick(found, time.monotonic())
         if experiment is None:
             return None
         self._experiment = experiment
-        self._token = self.session.liveliness().declare_token(
-            protocol.key_worker(self._experiment, self.worker_id)
-        )
+        self._token = self.edge.declare_token(protocol.key_worker(self._experiment,
+                                                                  self.worker_id))
         log.info("worker %s serving experiment %s", self.worker_id, self._experiment)
         return self._experiment
 
@@ -168,10 +167,8 @@ class Worker:
         if now - self._servers_seen < 5.0:
             return
         self._servers_seen = now
-        members = set()
-        for reply in self.session.liveliness().get(f"bfc/{experiment}/members/*", timeout=1.0):
-            if reply.ok is not None:
-                members.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+        members = {key.rsplit("/", 1)[-1]
+                   for key in self.edge.token_keys(rp.key_members(experiment))}
         servers: list[str | None] = [None, *sorted(members)]
         if servers != self._servers:
             self._servers, self._current = servers, 0
@@ -182,20 +179,15 @@ class Worker:
         self._refresh_servers(experiment)
         server = self._servers[self._current % len(self._servers)]
         request = protocol.encode_work_request(experiment, self.worker_id, kernel_version())
-        replies = list(
-            self.session.get(
-                protocol.key_work(experiment, server),
-                payload=request,
-                timeout=self.options.request_timeout_seconds,
-            )
-        )
+        replies = list(self.edge.ask(protocol.key_work(experiment, server), request,
+                                     self.options.request_timeout_seconds))
         answers = [reply.ok for reply in replies if reply.ok is not None]
         if not answers and server is not None:  # a joined process went away: ask the others
             self._servers.remove(server)
             return "idle"
         if not answers:
-            errors = [text for reply in replies if reply.err is not None
-                      for text in [_error_text(reply.err.payload.to_bytes())] if text]
+            errors = [text for reply in replies if reply.error is not None
+                      for text in [_error_text(reply.error)] if text]
             if errors and errors[0].startswith("busy"):  # overloaded: back off, then again
                 log.warning("the coordinator of %s is busy", experiment)
                 return "lost"
@@ -207,7 +199,7 @@ class Worker:
             log.warning("no answer from the coordinator of %s", experiment)
             return "lost"
         try:
-            body = protocol.unpack(answers[0].payload.to_bytes(), experiment)
+            body = protocol.unpack(answers[0], experiment)
         except ProtocolError as error:
             log.error("bad answer from the coordinator of %s: %s", experiment, error)
             return "lost"
@@ -228,30 +220,22 @@ class Worker:
     def _do_batch(self, experiment: str, body: dict, server: str | None = None) -> None:
         batch_id = body.get("batch_id") if isinstance(body.get("batch_id"), str) else "?"
         try:
-            lease = protocol.decode_lease_token(body)
+            token = protocol.decode_assignment_token(body)
         except ProtocolError as error:
             log.error("batch %s came without a valid lease: %s", batch_id, error)
             return
         try:
             batch = protocol.decode_batch(body)
             started = time.perf_counter()
-            trajectories = rollout(
-                batch.move_populations,
-                batch.target_populations,
-                batch.move_members,
-                batch.target_members,
-                batch.seeds,
-                batch.sensing,
-                domain=batch.domain,
-            )
+            trajectories = roll_out(batch)
             elapsed = time.perf_counter() - started
             payload = protocol.encode_result(
-                experiment, self.worker_id, batch.batch_id, lease, trajectories, elapsed
+                experiment, self.worker_id, batch.batch_id, token, trajectories, elapsed
             )
         except Exception as error:  # report any failure to the coordinator, never drop silently
             log.error("batch %s failed: %s", batch_id, error)
             payload = protocol.encode_failure(
-                experiment, self.worker_id, batch_id or "?", lease,
+                experiment, self.worker_id, batch_id or "?", token,
                 "".join(traceback.format_exception_only(error)).strip())
         self._send_result(experiment, batch_id, payload, server)
         self.batches_done += 1
@@ -266,16 +250,12 @@ class Worker:
             if self.stop.is_set():
                 return
             busy = False
-            for reply in self.session.get(
-                protocol.key_result(experiment, server),
-                payload=payload,
-                timeout=self.options.request_timeout_seconds,
-            ):
+            for reply in self.edge.ask(protocol.key_result(experiment, server), payload,
+                                       self.options.request_timeout_seconds):
                 if reply.ok is not None:
                     return
-                error = reply.err.payload.to_bytes() if reply.err else b""
                 try:
-                    reason = protocol.unpack(error, experiment).get("reason", "?")
+                    reason = protocol.unpack(reply.error, experiment).get("reason", "?")
                 except ProtocolError:
                     reason = None  # not the coordinator's answer: Zenoh's own (a timeout)
                 if reason is not None and str(reason).startswith("busy"):

@@ -1,8 +1,11 @@
-"""Zenoh session set-up for workers (DESIGN 2): a client of the coordinator."""
+"""The worker's Zenoh edge (DESIGN 2): its session, a client of the coordinator, and
+:class:`WorkerEdge`, the plain calls the worker loop (worker.py) makes over it."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
+from typing import NamedTuple
 
 import zenoh
 
@@ -24,3 +27,36 @@ def open_session(config: zenoh.Config, connect: str) -> zenoh.Session:
     # error of zenoh.open does not.
     zenoh.try_init_log_from_env()
     return zenoh_sessions.open_session(config, f"cannot connect to {connect}")
+
+
+class Answer(NamedTuple):
+    """One reply to a query, as plain bytes: ``ok`` the answer's payload, or ``error`` the
+    payload of an error reply (the coordinator's refusal, or Zenoh's own text)."""
+
+    ok: bytes | None
+    error: bytes | None
+
+
+class WorkerEdge:
+    """What a worker does over Zenoh, in plain terms: see liveliness tokens, declare its own,
+    ask a key and read the answers. workers/worker.py holds no Zenoh object but this."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+
+    def token_keys(self, key: str, timeout: float = 1.0) -> list[str]:
+        """The keys of the liveliness tokens alive on ``key`` (a wildcard)."""
+        return [str(reply.ok.key_expr) for reply in self.session.liveliness().get(
+            key, timeout=timeout) if reply.ok is not None]
+
+    def declare_token(self, key: str) -> zenoh.LivelinessToken:
+        """This worker's liveliness token on ``key`` (``undeclare()`` ends it)."""
+        return self.session.liveliness().declare_token(key)
+
+    def ask(self, key: str, payload: bytes, timeout: float) -> Iterator[Answer]:
+        """The replies to ``get(key, payload)``, one by one as they come."""
+        for reply in self.session.get(key, payload=payload, timeout=timeout):
+            if reply.ok is not None:
+                yield Answer(reply.ok.payload.to_bytes(), None)
+            else:
+                yield Answer(None, reply.err.payload.to_bytes() if reply.err else b"")

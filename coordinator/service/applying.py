@@ -1,6 +1,6 @@
 """What one apply does on a pool thread (the loop's thread only starts it and records it).
 
-:func:`apply_result` takes an accepted result (dispatch.py's :class:`Accepted`) and returns an
+:func:`apply_result` takes an accepted result (events.py's :class:`Accepted`) and returns an
 :class:`~bfc.coordinator.service.events.ApplyOutcome`:
 1. the spot-check, if the result was picked for one (verification.py): the batch is rolled
    out here and compared bit for bit, and the run applies this process's own trajectories
@@ -21,8 +21,7 @@ import logging
 from bfc.common.trajectories import Trajectories
 from bfc.coordinator.run import Run
 from bfc.coordinator.science.pieces import Split
-from bfc.coordinator.service.dispatch import Accepted, Prepared
-from bfc.coordinator.service.events import ApplyOutcome
+from bfc.coordinator.service.events import Accepted, ApplyOutcome, Prepared
 from bfc.coordinator.service.rollout_threads import roll_out
 from bfc.coordinator.service.verification import same_trajectories
 

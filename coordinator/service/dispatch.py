@@ -3,18 +3,20 @@
 :class:`Dispatch` is composed into :class:`~bfc.coordinator.service.loop.Coordinator` and runs
 on the service loop's thread only. It owns what concerns workers: the remote workers in view,
 their held work queries, the failures per batch and the local rollout threads. It shares the
-loop's scheduler and store, and posts events back to the loop's queue.
+loop's scheduler and store, and posts events back to the loop's queue. It sees no Zenoh:
+queries come as plain messages with a reply handle (events.py, zenoh_edge.py), so tests drive
+it with bytes and fake handles.
 
 - queued batches go to idle local rollout threads first (rollout_threads.py), then to remote
   workers' held work queries (long-poll; answered ``idle`` after ``hold_seconds``). A work
   request is served only for a worker whose liveliness token lives, whose rollout code is
   this process's (the ``kernel`` digest), that is not quarantined, and that holds fewer than
-  MAX_LEASES_PER_WORKER batches; each hand-out carries a fresh lease token;
-- a remote result is accepted only from the worker holding the batch's lease, with that
+  MAX_ASSIGNMENTS_PER_WORKER batches; each hand-out (an assignment) carries a fresh token;
+- a remote result is accepted only from the worker holding the batch's assignment, with that
   token; it is validated, acknowledged and returned for applying, marked for a check when
   WorkerTrust picks it (verification.py). Anything else is acknowledged as not accepted,
   dropped and counted; a bad message is rejected with a logged event;
-- a failure counts only from the lease's holder, once per distinct worker; the batch goes
+- a failure counts only from the assignment's holder, once per distinct worker; the batch goes
   back to the queue (not to that worker again while others ask) until
   MAX_FAILURES_PER_BATCH workers failed it, or MAX_ATTEMPTS_PER_BATCH tries did;
 - a worker's lost liveliness token re-queues its batches at once.
@@ -28,70 +30,27 @@ import time
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future
-from dataclasses import dataclass
-
-import zenoh
 
 from bfc.common import protocol
 from bfc.common.errors import ProtocolError
 from bfc.common.numba_cache import kernel_version
-from bfc.common.trajectories import Trajectories
-from bfc.coordinator.run import Run
 from bfc.coordinator.science.pieces import Split
-from bfc.coordinator.service.events import Event, LocalRolled
-from bfc.coordinator.service.settings import ServiceSettings
 from bfc.coordinator.service.event_queue import Rejections, kind_of, sender_of
+from bfc.coordinator.service.events import Accepted, Asked, Dropped, Event, LocalRolled
 from bfc.coordinator.service.rollout_threads import LOCAL_WORKER_ID, LocalRollouts
-from bfc.coordinator.service.scheduler import Scheduler
+from bfc.coordinator.service.scheduler import Assignment, Scheduler
+from bfc.coordinator.service.settings import ServiceSettings
 from bfc.coordinator.service.verification import WorkerTrust
-from bfc.coordinator.store.results_store import ResultsStore
 
 log = logging.getLogger("bfc.coordinator")
 
 MAX_FAILURES_PER_BATCH = 3  #: distinct workers failing a batch fail its run
 MAX_ATTEMPTS_PER_BATCH = 10  #: failed tries of a batch, by anyone, that fail its run
-MAX_LEASES_PER_WORKER = 2  #: batches one remote worker may hold at once
+MAX_ASSIGNMENTS_PER_WORKER = 2  #: batches one remote worker may hold at once
 #: an idle local thread takes over a batch held this long by a worker still on probation
 TAKE_OVER_SECONDS = 0.5
 #: work queries held at once; more are answered ``busy`` (the worker backs off and asks again)
 MAX_HELD_QUERIES = 1024
-
-
-@dataclass
-class Prepared:
-    """A run's next batch, as the scheduler holds it. It is encoded for the wire only when a
-    remote worker leases it: local rollout threads take the batch object itself."""
-
-    run: Run
-    batch: protocol.Batch
-    encoded: protocol.BatchWire | None = None
-
-    def wire(self, experiment: str) -> protocol.BatchWire:
-        if self.encoded is None:
-            self.encoded = protocol.BatchWire(experiment, self.batch)
-        return self.encoded
-
-
-@dataclass
-class Accepted:
-    """A result to apply: from a remote worker (``worker_id``) or a local thread (None).
-    With ``check``, that batch is rolled out again here and compared before the apply."""
-
-    run: Run
-    trajectories: Trajectories
-    worker_id: str | None = None
-    check: protocol.Batch | None = None
-
-
-@dataclass
-class Dropped:
-    """Results and failures not accepted, by why; logged at most every LOG_SECONDS."""
-
-    not_leased: int = 0  #: no such lease (late, repeated, guessed or spoofed)
-    quarantined: int = 0
-    logged_at: float = float("-inf")
-
-    LOG_SECONDS = 10.0
 
 
 class Dispatch:
@@ -100,39 +59,43 @@ class Dispatch:
     def __init__(
         self,
         experiment: str,
-        options: ServiceSettings,
+        settings: ServiceSettings,
         scheduler: Scheduler,
-        store: ResultsStore,
+        store,
         post: Callable[[Event], None],
         rollout_split: Callable[[], Split | None],
+        fail_run: Callable[[object, str], None],
         member: str | None = None,
     ) -> None:
+        """``store``: where events go (``add_event``); ``fail_run(run, detail)``: the loop's
+        one way to mark a run failed; ``member``: this process's id when it joined another."""
         self.experiment = experiment
-        #: the keys this process serves workers on (a joined process has its own)
-        self.work_key = protocol.key_work(experiment, member)
-        self.result_key = protocol.key_result(experiment, member)
-        self.options = options
+        self.settings = settings
         self.scheduler = scheduler
         self.store = store
         self._post = post
         self._rollout_split = rollout_split  # the split for a local rollout, when cores idle
-        self.local = LocalRollouts(options.local_threads)
+        self._fail_run = fail_run
+        self.local = LocalRollouts(settings.local_threads)
         self.workers: set[str] = set()  # remote workers whose liveliness token is up
         #: held work queries: (arrival, query, worker id)
-        self._held: deque[tuple[float, zenoh.Query, str]] = deque()
+        self._held: deque[tuple[float, Asked, str]] = deque()
         self._failed_by: dict[str, set[str]] = {}  # batch -> workers whose try failed
         self._attempts: dict[str, int] = {}  # batch -> failed tries
         self.trust = WorkerTrust(
-            options.probation_results, options.spot_check_fraction,
-            None if options.spot_check_seed is None else random.Random(options.spot_check_seed))
+            settings.probation_results, settings.spot_check_fraction,
+            None if settings.spot_check_seed is None else random.Random(settings.spot_check_seed))
         self.dropped = Dropped()
         self.kernel = kernel_version()
+        #: where refused messages are counted; the Coordinator gives its own (event_queue.py)
+        self.rejections = Rejections()
 
     # -- workers ---------------------------------------------------------------------------------
 
-    def token_changed(self, key: str, kind: zenoh.SampleKind) -> None:
-        worker_id = key.rsplit("/", 1)[-1]
-        if kind == zenoh.SampleKind.PUT:
+    def token_changed(self, worker_id: str, present: bool) -> None:
+        """A worker's liveliness token came (``present``) or went: a lost worker's batches
+        are handed out again at once."""
+        if present:
             if worker_id not in self.workers:
                 self.workers.add(worker_id)
                 log.info("worker %s joined", worker_id)
@@ -143,49 +106,46 @@ class Dispatch:
             log.info("worker %s left; re-queued %d batch(es)", worker_id, len(lost))
             self.store.add_event("worker_lost", ",".join(lost), worker_id=worker_id)
 
-    def hold(self, query: zenoh.Query, arrived: float) -> None:
+    def hold(self, asked: Asked, arrived: float) -> None:
         """Keep a work query until a batch is queued or ``hold_seconds`` pass; a bad one, or
         one from a worker that may not have work, is answered at once."""
         if len(self._held) >= MAX_HELD_QUERIES:
-            query.reply_err(protocol.pack(self.experiment, "error",
-                                          reason=f"busy: {len(self._held)} work requests wait"))
-            query.drop()
+            asked.handle.refuse(f"busy: {len(self._held)} work requests wait")
             return
-        worker_id = self._worker_of(query)
+        worker_id = self._worker_of(asked)
         if worker_id is not None:
-            self._held.append((arrived, query, worker_id))
+            self._held.append((arrived, asked, worker_id))
 
     def next_hold_expiry(self) -> float | None:
-        return self._held[0][0] + self.options.hold_seconds if self._held else None
+        return self._held[0][0] + self.settings.hold_seconds if self._held else None
 
     def answer_waiting(self, now: float) -> None:
         """Hand queued batches out: to idle local rollout threads first, then to the remote
         workers' held work queries (answered ``idle`` once held for ``hold_seconds``)."""
         self._start_local(now)
-        kept: deque[tuple[float, zenoh.Query, str]] = deque()
+        kept: deque[tuple[float, Asked, str]] = deque()
         while self._held:
-            arrived, query, worker_id = self._held.popleft()
-            expired = now - arrived >= self.options.hold_seconds
+            arrived, asked, worker_id = self._held.popleft()
+            expired = now - arrived >= self.settings.hold_seconds
             if self.trust.is_quarantined(worker_id):
-                self._refuse(query, f"worker {worker_id} is quarantined: its results were "
+                self._refuse(asked, f"worker {worker_id} is quarantined: its results were "
                              "wrong (see the coordinator's log)")
                 continue
-            leased = None
+            assigned = None
             if worker_id in self.workers and (
-                    len(self.scheduler.assignments_of(worker_id)) < MAX_LEASES_PER_WORKER):
-                leased = self.scheduler.assign(worker_id, now, self._failed_by_only(worker_id))
-            if leased is not None:
-                lease, prepared = leased
-                query.reply(self.work_key, prepared.wire(self.experiment).under(lease.token))
-                query.drop()
+                    len(self.scheduler.assignments_of(worker_id)) < MAX_ASSIGNMENTS_PER_WORKER):
+                assigned = self.scheduler.assign(worker_id, now,
+                                                 self._failed_by_only(worker_id))
+            if assigned is not None:
+                assignment, prepared = assigned
+                asked.handle.reply(prepared.wire(self.experiment).under(assignment.token))
             elif not expired:
-                kept.append((arrived, query, worker_id))
+                kept.append((arrived, asked, worker_id))
             elif worker_id not in self.workers:
-                self._refuse(query, f"worker {worker_id} has no liveliness token on "
+                self._refuse(asked, f"worker {worker_id} has no liveliness token on "
                              f"{protocol.key_worker(self.experiment, worker_id)}")
             else:
-                query.reply(self.work_key, protocol.pack(self.experiment, "idle"))
-                query.drop()
+                asked.handle.reply(protocol.pack(self.experiment, "idle"))
         self._held = kept
 
     def _failed_by_only(self, worker_id: str) -> Callable[[str], bool] | None:
@@ -194,29 +154,27 @@ class Dispatch:
             return None
         return lambda batch_id: worker_id in self._failed_by.get(batch_id, ())
 
-    def _refuse(self, query: zenoh.Query, reason: str) -> None:
-        query.reply(self.work_key, protocol.pack(self.experiment, "refused", reason=reason))
-        query.drop()
+    def _refuse(self, asked: Asked, reason: str) -> None:
+        asked.handle.reply(protocol.pack(self.experiment, "refused", reason=reason))
 
     def answer_held(self, body: bytes) -> None:
         """Answer every held work query with ``body`` (the ``stop`` message)."""
         while self._held:
-            _, query, _ = self._held.popleft()
-            query.reply(self.work_key, body)
-            query.drop()
+            _, asked, _ = self._held.popleft()
+            asked.handle.reply(body)
 
     def drop_held(self) -> None:
         while self._held:
-            _, query, _ = self._held.popleft()
-            query.drop()
+            _, asked, _ = self._held.popleft()
+            asked.handle.drop()
 
     def _start_local(self, now: float) -> None:
         while self.local.idle() > 0:
-            leased = self.scheduler.assign(LOCAL_WORKER_ID, now) or self._take_over(now)
-            if leased is None:
+            assigned = self.scheduler.assign(LOCAL_WORKER_ID, now) or self._take_over(now)
+            if assigned is None:
                 return
-            lease, prepared = leased
-            batch_id = lease.batch_id
+            assignment, prepared = assigned
+            batch_id = assignment.batch_id
             # Split the episodes over two threads while cores would otherwise idle.
             split = self._rollout_split() if self.scheduler.queued() == 0 else None
             self.local.start(
@@ -225,19 +183,19 @@ class Dispatch:
                 lambda done, batch_id=batch_id: self._post(LocalRolled(batch_id, done)),
             )
 
-    def _take_over(self, now: float):
-        """A batch held for TAKE_OVER_SECONDS by a remote worker still on probation, leased
+    def _take_over(self, now: float) -> tuple[Assignment, object] | None:
+        """A batch held for TAKE_OVER_SECONDS by a remote worker still on probation, assigned
         to a local thread instead: its result would be rolled out here anyway (to check it),
         and a peer that takes batches and never answers must not stall the runs until the
         deadline. None if there is no such batch."""
         probation = self.trust.probation
-        for batch_id, lease in self.scheduler.assignments():
-            if (lease.worker_id != LOCAL_WORKER_ID
-                    and self.trust.passed.get(lease.worker_id, 0) < probation
-                    and now - (lease.deadline - self.scheduler.deadline_seconds)
+        for batch_id, assignment in self.scheduler.assignments():
+            if (assignment.worker_id != LOCAL_WORKER_ID
+                    and self.trust.passed.get(assignment.worker_id, 0) < probation
+                    and now - (assignment.deadline - self.scheduler.deadline_seconds)
                     >= TAKE_OVER_SECONDS):
                 log.info("batch %s: taken over from %s (on probation, no answer after "
-                         "%.1f s)", batch_id, lease.worker_id, TAKE_OVER_SECONDS)
+                         "%.1f s)", batch_id, assignment.worker_id, TAKE_OVER_SECONDS)
                 return (self.scheduler.take_over(batch_id, LOCAL_WORKER_ID, now),
                         self.scheduler.payload(batch_id))
         return None
@@ -257,101 +215,89 @@ class Dispatch:
         self.forget_failures(batch_id)
         return Accepted(prepared.run, done.result())
 
-    def _worker_of(self, query: zenoh.Query) -> str | None:
+    def _worker_of(self, asked: Asked) -> str | None:
         """The asking worker's id, or None (the query is answered: an error for a bad one, a
         refusal for a worker whose rollout code differs)."""
-        body = None
         try:
-            body = protocol.unpack(payload_of(query), self.experiment)
-            if body["type"] != "work_request":
-                raise ProtocolError(f"unexpected {body['type']!r} on the work key")
-            worker_id, kernel = protocol.decode_work_request(body)
+            request = protocol.decode_work_query(asked.payload, self.experiment)
         except ProtocolError as error:
-            self._reject(query, "work", error, body)
+            self._reject(asked, error)
             return None
-        if kernel != self.kernel:
+        if request.kernel != self.kernel:
             log.warning("refused worker %s: its rollout code (kernel %s) is not this "
-                        "coordinator's (%s)", worker_id, kernel, self.kernel)
-            self._refuse(query, f"this worker's rollout code (kernel {kernel}) differs from "
-                         f"the coordinator's ({self.kernel}): install the same bfc version")
+                        "coordinator's (%s)", request.worker_id, request.kernel, self.kernel)
+            self._refuse(asked, f"this worker's rollout code (kernel {request.kernel}) "
+                         f"differs from the coordinator's ({self.kernel}): install the same "
+                         "bfc version")
             return None
-        return worker_id
+        return request.worker_id
 
-    #: where refused messages are counted; the Coordinator gives its own (rejections.py)
-    rejections: Rejections | None = None
-
-    def _reject(self, query: zenoh.Query, where: str, error: Exception,
-                body: dict | None = None) -> None:
+    def _reject(self, asked: Asked, error: Exception, worker_id: str | None = None) -> None:
         """Answer a bad message with an error; count it (per interval, not one event and one
-        log line each). ``body``: the message as far as it was decoded, to name its sender."""
-        if self.rejections is None:  # a Dispatch used on its own
-            self.rejections = Rejections()
-        self.rejections.record(kind_of(error), sender_of(body, query.payload), where,
-                               str(error))
-        query.reply_err(protocol.pack(self.experiment, "error", reason=str(error)[:200]))
+        log line each), under ``worker_id`` or whoever its payload names."""
+        sender = sender_of(None if worker_id is None else {"worker_id": worker_id},
+                           asked.payload)
+        self.rejections.record(kind_of(error), sender, asked.kind, str(error))
+        asked.handle.refuse(str(error)[:200])
 
     # -- results ---------------------------------------------------------------------------------
 
-    def receive_result(self, query: zenoh.Query) -> Accepted | None:
-        """Validate and acknowledge one result query; return what to apply, if anything."""
-        body = None
-        try:
-            body = protocol.unpack(payload_of(query), self.experiment)
-            if body["type"] == "failure":
-                failure = protocol.decode_failure(body)
-                if self._from_holder(failure.worker_id, failure.batch_id, failure.lease):
-                    self.worker_failed(failure.worker_id, failure.batch_id, failure.error)
-                    self.ack(query, accepted=False, reason="failure recorded")
-                else:
-                    self.ack(query, accepted=False, reason="not a lease you hold")
-                return None
-            if body["type"] != "result":
-                raise ProtocolError(f"unexpected {body['type']!r} on the result key")
-            worker_id = protocol.decode_worker_id(body)
-            batch_id = protocol.decode_batch_id(body)
-            if not self._from_holder(worker_id, batch_id, protocol.decode_lease_token(body)):
-                self.ack(query, accepted=False, reason="not a lease you hold (late, repeated "
-                         "or unknown)")
-                return None
-            prepared = self.scheduler.payload(batch_id)
-            run = prepared.run
-            result = protocol.decode_result(body, run.expected_episodes(),
-                                            run.config.parameters.domain)
-        except ProtocolError as error:
-            self._reject(query, "result", error, body)
-            query.drop()
+    def receive_result(self, asked: Asked,
+                       message: protocol.Result | protocol.Failure | ProtocolError
+                       ) -> Accepted | None:
+        """Acknowledge one result query, decoded on arrival (events.ResultArrived); return
+        what to apply, if anything."""
+        if isinstance(message, ProtocolError):
+            self._reject(asked, message)
             return None
-        self.scheduler.complete(batch_id)
-        self.forget_failures(batch_id)
-        self.ack(query, accepted=True, reason="accepted")
-        check = prepared.batch if self.trust.should_check(worker_id) else None
-        return Accepted(run, result.trajectories, worker_id, check)
+        if isinstance(message, protocol.Failure):
+            if self._from_holder(message.worker_id, message.batch_id, message.token):
+                self.worker_failed(message.worker_id, message.batch_id, message.error)
+                self.ack(asked, accepted=False, reason="failure recorded")
+            else:
+                self.ack(asked, accepted=False, reason="not a lease you hold")
+            return None
+        if not self._from_holder(message.worker_id, message.batch_id, message.token):
+            self.ack(asked, accepted=False, reason="not a lease you hold (late, repeated "
+                     "or unknown)")
+            return None
+        prepared = self.scheduler.payload(message.batch_id)
+        run = prepared.run
+        try:
+            trajectories = message.trajectories_for(run.expected_episodes(),
+                                                    run.config.parameters.domain)
+        except ProtocolError as error:
+            self._reject(asked, error, message.worker_id)
+            return None
+        self.scheduler.complete(message.batch_id)
+        self.forget_failures(message.batch_id)
+        self.ack(asked, accepted=True, reason="accepted")
+        check = prepared.batch if self.trust.should_check(message.worker_id) else None
+        return Accepted(run, trajectories, message.worker_id, check)
 
-    def _from_holder(self, worker_id: str, batch_id: str, lease: str) -> bool:
-        """Whether the sender holds the batch's lease now; if not, count and drop it."""
+    def _from_holder(self, worker_id: str, batch_id: str, token: str) -> bool:
+        """Whether the sender holds the batch's assignment now; if not, count and drop it."""
         if self.trust.is_quarantined(worker_id):
             self.dropped.quarantined += 1
-        elif self.scheduler.holds(batch_id, worker_id, lease):
+        elif self.scheduler.holds(batch_id, worker_id, token):
             return True
         else:
-            self.dropped.not_leased += 1
+            self.dropped.not_assigned += 1
         now = time.monotonic()
         if now - self.dropped.logged_at >= Dropped.LOG_SECONDS:
             self.dropped.logged_at = now
             log.warning("dropped results or failures not from a lease's holder: %d not "
                         "leased, %d from quarantined workers so far (last: %s from %s)",
-                        self.dropped.not_leased, self.dropped.quarantined, batch_id, worker_id)
+                        self.dropped.not_assigned, self.dropped.quarantined, batch_id,
+                        worker_id)
         return False
 
-    def ack(self, query: zenoh.Query, accepted: bool, reason: str) -> None:
-        query.reply(
-            self.result_key,
-            protocol.pack(self.experiment, "ack", accepted=accepted, reason=reason),
-        )
-        query.drop()
+    def ack(self, asked: Asked, accepted: bool, reason: str) -> None:
+        asked.handle.reply(protocol.pack(self.experiment, "ack", accepted=accepted,
+                                         reason=reason))
 
     def worker_failed(self, worker_id: str, batch_id: str, error: str) -> None:
-        """The holder of ``batch_id``'s lease (or a local thread) failed on it."""
+        """The holder of ``batch_id``'s assignment (or a local thread) failed on it."""
         log.error("worker %s failed on batch %s: %s", worker_id, batch_id, error)
         self.store.add_event("worker_failure", f"{batch_id}: {error}", worker_id=worker_id)
         if not self.scheduler.is_outstanding(batch_id):
@@ -366,22 +312,9 @@ class Dispatch:
         run = self.scheduler.payload(batch_id).run
         self.scheduler.complete(batch_id)
         self.forget_failures(batch_id)
-        run.failed = True
-        self.store.set_status(run.run_id, "failed")
-        self.store.add_event(
-            "run_failed",
-            f"batch {batch_id} failed on {len(failed_by)} worker(s), {attempts} tries; last "
-            f"error: {error}",
-            run_id=run.run_id,
-        )
+        self._fail_run(run, f"batch {batch_id} failed on {len(failed_by)} worker(s), "
+                       f"{attempts} tries; last error: {error}")
 
     def forget_failures(self, batch_id: str) -> None:
         self._failed_by.pop(batch_id, None)
         self._attempts.pop(batch_id, None)
-
-
-def payload_of(query: zenoh.Query) -> bytes:
-    """A query's payload bytes; ProtocolError if it has none."""
-    if query.payload is None:
-        raise ProtocolError("query has no payload")
-    return query.payload.to_bytes()

@@ -15,7 +15,7 @@ pieces bound that cost:
   and liveliness changes always go in; a query from outside goes in only while fewer than
   ``MAX_WAITING_QUERIES`` wait and their payloads hold less than ``MAX_WAITING_BYTES`` (one
   query is always let in when none waits, whatever its size). A query over the bound is
-  answered ``busy`` at once from the Zenoh callback's thread, and counted as a rejection; so is
+  answered ``busy`` at once from the Zenoh callback's thread (its reply handle), and counted as a rejection; so is
   one whose payload is over its key's cap (``oversize``: Zenoh's low-pass filter drops those
   sent to the key itself, common/zenoh_sessions.py, but not those sent to a wildcard such as
   ``bfc/**``, which reach every queryable).
@@ -41,11 +41,19 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import msgpack
-import zenoh
 
 from bfc.common import protocol
 from bfc.common.memory_return import give_back_memory
 from bfc.common.zenoh_sessions import MAX_MESSAGE_BYTES, MAX_REQUEST_BYTES, MAX_RESULT_BYTES
+from bfc.coordinator.service.events import (
+    RESULT,
+    RUN_LEASE,
+    RUN_ROWS,
+    STATUS,
+    WORK,
+    Asked,
+    ResultArrived,
+)
 
 log = logging.getLogger("bfc.coordinator")
 
@@ -71,9 +79,9 @@ BIG_PAYLOAD_BYTES = 8 * 2**20  #: after a query this big, freed memory is given 
 TRIM_SECONDS = 60.0  #: and at least this often
 
 #: The largest payload a query may carry, by the role of its key (``where``).
-QUERY_LIMITS = {"work": MAX_REQUEST_BYTES, "status": MAX_REQUEST_BYTES,
-                "run lease": MAX_REQUEST_BYTES, "result": MAX_RESULT_BYTES,
-                "run report": MAX_MESSAGE_BYTES}
+QUERY_LIMITS = {WORK: MAX_REQUEST_BYTES, STATUS: MAX_REQUEST_BYTES,
+                RUN_LEASE: MAX_REQUEST_BYTES, RESULT: MAX_RESULT_BYTES,
+                RUN_ROWS: MAX_MESSAGE_BYTES}
 
 #: (start of a ProtocolError's text, the kind it is counted as); anything else is a bad field
 _KINDS = (
@@ -221,9 +229,9 @@ class Rejections:
 class EventQueue(queue.Queue):
     """The service loop's queue, with a bound on what peers outside can put in it.
 
-    An event that carries a ``query`` (a Zenoh query from outside) is offered with
-    :meth:`put_query`; every other event (applies, local rollouts, liveliness changes) with
-    ``put``, which never refuses."""
+    A query from outside (an :class:`~bfc.coordinator.service.events.Asked`, or a
+    ``ResultArrived`` that holds one) is offered with :meth:`put_query`; every other event
+    (applies, local rollouts, liveliness changes) with ``put``, which never refuses."""
 
     def __init__(self, experiment: str, rejections: Rejections,
                  max_queries: int = MAX_WAITING_QUERIES,
@@ -236,7 +244,6 @@ class EventQueue(queue.Queue):
         self.max_bytes = max_bytes
         self.waiting = 0  #: queries in the queue now
         self.waiting_bytes = 0  #: their payloads' bytes
-        self._sizes: dict[int, int] = {}  # id of a queued query event -> its payload's bytes
         self._clock = clock
         self._trim_due = False
         self._next_trim = clock() + TRIM_SECONDS
@@ -253,11 +260,13 @@ class EventQueue(queue.Queue):
             self.trims += 1
         return super().get(block, timeout)
 
-    def put_query(self, event: Any, where: str) -> bool:
-        """Queue ``event`` (which holds a ``query`` on a key of role ``where``) unless the
-        bound is reached or its payload is over the key's cap; else answer the query now with
-        an error (``busy``, ``oversize``), count it, and return False."""
-        size = _payload_size(event.query)
+    def put_query(self, event: Asked | ResultArrived, where: str | None = None) -> bool:
+        """Queue ``event`` unless the bound is reached or its payload is over its key's cap;
+        else answer the query now with an error (``busy``, ``oversize``), count it, and return
+        False. ``where``: the key's role (default: the query's own kind)."""
+        asked = _asked(event)
+        size = _size(asked)
+        where = where or asked.kind
         limit = QUERY_LIMITS.get(where, MAX_MESSAGE_BYTES)
         with self.mutex:
             full = self.waiting >= self.max_queries or (
@@ -272,27 +281,22 @@ class EventQueue(queue.Queue):
             return True
         self.rejections.record(reason, UNKNOWN, where, example)
         self._trim_due = self._trim_due or size >= BIG_PAYLOAD_BYTES
-        try:
-            event.query.reply_err(protocol.pack(self.experiment, "error", reason=reason))
-        except zenoh.ZError:
-            pass  # the querier is gone
-        event.query.drop()
+        asked.handle.refuse(reason)
         return False
 
     # queue.Queue's hooks, called under its mutex
     def _put(self, item: Any) -> None:
         super()._put(item)
-        query = getattr(item, "query", None)
-        if query is not None:
-            size = _payload_size(query)
-            self._sizes[id(item)] = size
+        asked = _asked(item)
+        if asked is not None:
             self.waiting += 1
-            self.waiting_bytes += size
+            self.waiting_bytes += _size(asked)
 
     def _get(self) -> Any:
         item = super()._get()
-        if getattr(item, "query", None) is not None:
-            size = self._sizes.pop(id(item), 0)
+        asked = _asked(item)
+        if asked is not None:
+            size = _size(asked)
             self.waiting -= 1
             self.waiting_bytes -= size
             # handled before the loop blocks again: give its buffers back then
@@ -300,9 +304,14 @@ class EventQueue(queue.Queue):
         return item
 
 
-def _payload_size(query: Any) -> int:
-    try:
-        payload = query.payload
-        return 0 if payload is None else len(payload)
-    except Exception:  # a query already answered and dropped has no payload to measure
-        return 0
+def _asked(event: Any) -> Asked | None:
+    """The query an event holds, if it holds one."""
+    if isinstance(event, Asked):
+        return event
+    if isinstance(event, ResultArrived):
+        return event.asked
+    return None
+
+
+def _size(asked: Asked) -> int:
+    return 0 if asked.payload is None else len(asked.payload)

@@ -1,53 +1,88 @@
-"""What reaches the service loop's thread: one frozen dataclass per kind of event.
+"""What reaches the service loop's thread, and the work records it keeps: plain data only.
 
-Zenoh callbacks, the apply pool and the rollout threads never touch a run, the scheduler or
-the store; they put one of these on the loop's queue, and the loop handles each with ``match``
-(coordinator/service/loop.py).
+Zenoh callbacks (zenoh_edge.py), the apply pool and the rollout threads never touch a run,
+the scheduler or the store; they put one of these events on the loop's queue, and the loop
+handles each with ``match`` (loop.py). A query from outside arrives as :class:`Asked`: its
+role, its payload bytes and a :class:`ReplyHandle`; a result query arrives decoded already
+(:class:`ResultArrived`). No Zenoh object travels past the edge, so everything here, and
+everything that handles it, can be driven by tests with plain bytes and fake handles.
+
+The work records (:class:`Prepared`, :class:`Accepted`, :class:`Dropped`) are what the
+dispatch (dispatch.py), the applies (applying.py) and the rewinds (rewinds.py) pass around.
 """
 
 from __future__ import annotations
 
 from concurrent.futures import Future
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
-import zenoh
-
+from bfc.common import protocol
+from bfc.common.errors import ProtocolError
 from bfc.common.trajectories import Trajectories
-from bfc.coordinator.records import GenerationRecord
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # annotations only (no cycle: neither imports the service), kept out of
+    # the import of what only parses messages (member_zenoh_edge.py, for ``status``)
+    from bfc.coordinator.records import GenerationRecord
     from bfc.coordinator.run import Run
-    from bfc.coordinator.service.dispatch import Prepared
+
+# The roles of the keys a query comes on (``Asked.kind``): they name the key in rejection
+# counts, and they choose the payload cap (event_queue.QUERY_LIMITS).
+WORK = "work"
+RESULT = "result"
+STATUS = "status"
+RUN_JOIN = "run join"
+RUN_LEASE = "run lease"
+RUN_ROWS = "run report"  # the stored rejection rows keep the first name of the key
+
+
+class ReplyHandle(Protocol):
+    """How a query is answered. Each call ends the query (the asker hears no more); a query
+    whose asker is gone is answered into nothing, without an error."""
+
+    def reply(self, payload: bytes) -> None:
+        """Answer with ``payload`` on the query's key."""
+
+    def refuse(self, reason: str) -> None:
+        """Answer with an ``error`` message naming ``reason``."""
+
+    def drop(self) -> None:
+        """End the query without an answer."""
 
 
 @dataclass(frozen=True)
-class WorkAsked:
-    """A remote worker's work query (long-poll: held until a batch or ``hold_seconds``)."""
+class Asked:
+    """A query from outside: the role of its key (WORK, STATUS, RUN_JOIN, ...), its payload
+    (None if it had none) and the handle that answers it."""
 
-    query: zenoh.Query
-
-
-@dataclass(frozen=True)
-class ResultSent:
-    """A remote worker's result or failure query."""
-
-    query: zenoh.Query
+    kind: str
+    payload: bytes | None
+    handle: ReplyHandle
 
 
 @dataclass(frozen=True)
-class StatusAsked:
-    """``bfc-coordinator status`` asking for progress."""
+class ResultArrived:
+    """A query on a result key, decoded on arrival (protocol.decode_result_query): the result
+    or failure, or why it is not one."""
 
-    query: zenoh.Query
+    asked: Asked
+    message: protocol.Result | protocol.Failure | ProtocolError
 
 
 @dataclass(frozen=True)
 class WorkerTokenChanged:
-    """A remote worker's liveliness token appeared (PUT) or vanished (DELETE)."""
+    """A remote worker's liveliness token appeared (``present``) or vanished."""
 
-    key: str
-    kind: zenoh.SampleKind
+    worker_id: str
+    present: bool
+
+
+@dataclass(frozen=True)
+class MemberTokenChanged:
+    """A joined coordinator's liveliness token appeared (``present``) or vanished."""
+
+    member_id: str
+    present: bool
 
 
 @dataclass(frozen=True)
@@ -59,9 +94,49 @@ class LocalRolled:
     done: Future
 
 
+# -- the work records ----------------------------------------------------------------------------
+
+
+@dataclass
+class Prepared:
+    """A run's next batch, as the scheduler holds it. It is encoded for the wire only when a
+    remote worker is assigned it: local rollout threads take the batch object itself."""
+
+    run: Run
+    batch: protocol.Batch
+    encoded: protocol.BatchWire | None = None
+
+    def wire(self, experiment: str) -> protocol.BatchWire:
+        if self.encoded is None:
+            self.encoded = protocol.BatchWire(experiment, self.batch)
+        return self.encoded
+
+
+@dataclass
+class Accepted:
+    """A result to apply: from a remote worker (``worker_id``) or a local thread (None).
+    With ``check``, that batch is rolled out again here and compared before the apply."""
+
+    run: Run
+    trajectories: Trajectories
+    worker_id: str | None = None
+    check: protocol.Batch | None = None
+
+
+@dataclass
+class Dropped:
+    """Results and failures not accepted, by why; logged at most every LOG_SECONDS."""
+
+    not_assigned: int = 0  #: no such assignment (late, repeated, guessed or spoofed)
+    quarantined: int = 0
+    logged_at: float = float("-inf")
+
+    LOG_SECONDS = 10.0
+
+
 @dataclass(frozen=True)
 class ApplyOutcome:
-    """What one apply on a pool thread produced (see Coordinator._apply)."""
+    """What one apply on a pool thread produced (see Coordinator._start_apply)."""
 
     #: the generation row the apply completed, if any
     record: GenerationRecord | None = None
@@ -92,34 +167,5 @@ class Applied:
     chained: bool
 
 
-@dataclass(frozen=True)
-class JoinAsked:
-    """A coordinator process asking to join (first coordinator only)."""
-
-    query: zenoh.Query
-
-
-@dataclass(frozen=True)
-class LeaseAsked:
-    """A joined coordinator asking for runs (first coordinator only)."""
-
-    query: zenoh.Query
-
-
-@dataclass(frozen=True)
-class RunRowsSent:
-    """A joined coordinator's run report (first coordinator only)."""
-
-    query: zenoh.Query
-
-
-@dataclass(frozen=True)
-class MemberTokenChanged:
-    """A joined coordinator's liveliness token appeared (PUT) or vanished (DELETE)."""
-
-    key: str
-    kind: zenoh.SampleKind
-
-
-Event = (WorkAsked | ResultSent | StatusAsked | WorkerTokenChanged | LocalRolled | Applied
-         | JoinAsked | LeaseAsked | RunRowsSent | MemberTokenChanged)
+Event = (Asked | ResultArrived | WorkerTokenChanged | MemberTokenChanged | LocalRolled
+         | Applied)

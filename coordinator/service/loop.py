@@ -24,35 +24,38 @@ import threading
 import time
 from collections.abc import Callable
 
-import zenoh
-
 from bfc.common import protocol
-from bfc.common import run_protocol as rp
+from bfc.common.errors import ProtocolError
 from bfc.coordinator.run import Run
-from bfc.coordinator.service import status
-from bfc.coordinator.service.status import ProgressSnapshot
 from bfc.coordinator.service.applying import ApplySettings, apply_result
 from bfc.coordinator.service.compute import ComputePolicy
-from bfc.coordinator.service.dispatch import MAX_FAILURES_PER_BATCH, Accepted, Dispatch, Prepared
+from bfc.coordinator.service.dispatch import MAX_FAILURES_PER_BATCH, Dispatch
+from bfc.coordinator.service.event_queue import EventQueue, Rejections
 from bfc.coordinator.service.events import (
+    RESULT,
+    RUN_JOIN,
+    RUN_LEASE,
+    RUN_ROWS,
+    STATUS,
+    WORK,
+    Accepted,
     Applied,
     ApplyOutcome,
-    JoinAsked,
-    LeaseAsked,
+    Asked,
     LocalRolled,
     MemberTokenChanged,
-    RunRowsSent,
-    ResultSent,
-    StatusAsked,
-    WorkAsked,
+    Prepared,
+    ResultArrived,
     WorkerTokenChanged,
 )
-from bfc.coordinator.service.settings import ServiceSettings
-from bfc.coordinator.service.run_lending import RunLending
-from bfc.coordinator.service.event_queue import EventQueue, Rejections
+from bfc.coordinator.service.member import LEASE_PAUSE_MAX
 from bfc.coordinator.service.rewinds import Rewinds
 from bfc.coordinator.service.rollout_threads import LOCAL_WORKER_ID
+from bfc.coordinator.service.run_lending import RunLending
 from bfc.coordinator.service.scheduler import Scheduler
+from bfc.coordinator.service.settings import ServiceSettings
+from bfc.coordinator.service.status import ProgressSnapshot, status_body
+from bfc.coordinator.service.zenoh_edge import CoordinatorEdge
 from bfc.coordinator.store import checkpoint
 from bfc.coordinator.store.final_state import dump_final
 from bfc.coordinator.store.results_store import DatabaseUnwritableError
@@ -65,122 +68,106 @@ __all__ = ["MAX_FAILURES_PER_BATCH", "Coordinator", "ProgressSnapshot", "Service
 class Coordinator:
     def __init__(
         self,
-        session: zenoh.Session,
+        session,
         experiment_id: str,
         source,
         store,
-        options: ServiceSettings | None = None,
+        settings: ServiceSettings | None = None,
         on_progress: Callable[[ProgressSnapshot], None] | None = None,
-        owner: RunLending | None = None,
+        lending: RunLending | None = None,
         member_id: str | None = None,
     ) -> None:
-        """``source``: where runs come from (LendingSource, MemberSource); ``store``: where what
-        they produce goes (ResultsStore, RemoteStore); ``owner``: the first coordinator's
-        answers to joined ones; ``member_id``: this process's id when it joined another."""
-        self.session = session
+        """``session``: the Zenoh session (zenoh_edge.open_session, or a joined process's
+        client session); ``source``: where runs come from (LendingSource, MemberSource);
+        ``store``: where what they produce goes (ResultsStore, RemoteStore); ``lending``: the
+        first coordinator's answers to joined ones; ``member_id``: this process's id when it
+        joined another."""
         self.experiment = experiment_id
         self.source = source
         self.runs: dict[int, Run] = {}  # the runs in memory now
         self.store = store
-        self.owner = owner
+        self.lending = lending
         self.member_id = member_id
         self._completed = 0  # runs completed here (see completed_runs)
-        self.options = options or ServiceSettings()
+        self.settings = settings or ServiceSettings()
         self.on_progress = on_progress
-        self.scheduler = Scheduler(self.options.deadline_seconds)
-        # Bad messages are counted per interval (rejections.py); the queue bounds the queries
+        self.scheduler = Scheduler(self.settings.deadline_seconds)
+        # Bad messages are counted per interval (event_queue.py); the queue bounds the queries
         # that outside peers can pile up, and never refuses an internal event.
         self.rejections = Rejections()
         self._events: EventQueue = EventQueue(experiment_id, self.rejections)
+        self.edge = CoordinatorEdge(session, experiment_id, self._intake)
         self._busy: set[int] = set()  # runs being applied on a pool thread
         #: runs of this process to compute again from generation 0: a quarantined member
         #: computed part of them (owner_reports.py); dropped once no apply is running
         self._revoked: set[int] = set()
-        self.compute = ComputePolicy(self.options.apply_threads)
+        self.compute = ComputePolicy(self.settings.apply_threads)
         self.dispatch = Dispatch(
             experiment_id,
-            self.options,
+            self.settings,
             self.scheduler,
             store,
             self._events.put,
             lambda: self.compute.split_for(len(self._busy)),
+            self._fail_run,
             member_id,
         )
-        self.rewinds = Rewinds(self.runs, self._busy, self.scheduler, store, source,
-                               self.dispatch.trust, self._submit)
-        self._apply_settings = ApplySettings(experiment_id, self.options.replay_every,
-                                             self.options.local_threads == 0)
+        self.rewinds = Rewinds(self, self.scheduler, store, source, self.dispatch.trust,
+                               self._submit)
+        self._apply_settings = ApplySettings(experiment_id, self.settings.replay_every,
+                                             self.settings.local_threads == 0)
         self.dispatch.rejections = self.rejections
-        if owner is not None:
-            owner.rejections = self.rejections
-            owner.runs.revoke_own = self._revoked.add
+        if lending is not None:
+            lending.rejections = self.rejections
+            lending.runs.revoke_own = self._revoked.add
         self._last_score: dict[int, float] = {}
         self._checkpointed: dict[int, float] = {}
         self._draining = False  # set on stop: applies in flight start no new ones
         self.stop_requested = threading.Event()
+        #: the latest published progress (what status and the display read)
+        self.snapshot: ProgressSnapshot = self._publish()
 
     @property
     def completed_runs(self) -> int:
         """Runs completed here, less those sent back to the queue by a rewind."""
         return self._completed - self.rewinds.reopened
 
-    # -- zenoh callbacks (other threads): post only ----------------------------------------------
+    # -- the runs held, as rewinds.py sees them (rewinds.RunsHeld) -----------------------------
 
-    def _on_work(self, query: zenoh.Query) -> None:
-        self._events.put_query(WorkAsked(query), "work")
+    def run_of(self, run_id: int) -> Run | None:
+        return self.runs.get(run_id)
 
-    def _on_result(self, query: zenoh.Query) -> None:
-        self._events.put_query(ResultSent(query), "result")
+    def is_applying(self, run_id: int) -> bool:
+        return run_id in self._busy
 
-    def _on_worker_token(self, sample: zenoh.Sample) -> None:
-        self._events.put(WorkerTokenChanged(str(sample.key_expr), sample.kind))
+    def replace_run(self, run: Run) -> None:
+        self.runs[run.run_id] = run
 
-    def _on_status(self, query: zenoh.Query) -> None:
-        self._events.put_query(StatusAsked(query), "status")
+    # -- the edge's callbacks (Zenoh's threads): post only ------------------------------------
 
-    def _on_join(self, query: zenoh.Query) -> None:
-        self._events.put_query(JoinAsked(query), "run join")
-
-    def _on_lease(self, query: zenoh.Query) -> None:
-        self._events.put_query(LeaseAsked(query), "run lease")
-
-    def _on_report(self, query: zenoh.Query) -> None:
-        self._events.put_query(RunRowsSent(query), "run report")
-
-    def _on_member_token(self, sample: zenoh.Sample) -> None:
-        self._events.put(MemberTokenChanged(str(sample.key_expr), sample.kind))
+    def _intake(self, event, kind: str | None) -> None:
+        """Take an event from the edge: a liveliness change (``kind`` None) always; a query
+        within the queue's bounds (event_queue.py). A result query is decoded here, on
+        arrival, so the loop gets it ready (protocol.decode_result_query is pure)."""
+        if kind is None:
+            self._events.put(event)
+            return
+        if kind == RESULT:
+            try:
+                message = protocol.decode_result_query(event.payload, self.experiment)
+            except ProtocolError as error:
+                message = error
+            event = ResultArrived(event, message)
+        self._events.put_query(event)
 
     # -- the loop --------------------------------------------------------------------------------
 
     def run_until_done(self) -> bool:
         """Run until every run finished (True) or a stop was requested (False)."""
-        exp = self.experiment
-        declared = []
         if self.member_id is None:
-            declared = [
-                self.session.declare_queryable(protocol.key_work(exp), self._on_work),
-                self.session.declare_queryable(protocol.key_result(exp), self._on_result),
-                self.session.declare_queryable(protocol.key_status(exp), self._on_status),
-                self.session.liveliness().declare_subscriber(
-                    protocol.key_workers(exp), self._on_worker_token, history=True
-                ),
-            ]
-            if self.owner is not None:
-                declared += self.owner.declare(
-                    self.session, self._on_join, self._on_lease, self._on_report,
-                    self._on_member_token
-                )
-            token = self.session.liveliness().declare_token(protocol.key_coordinator(exp))
+            self.edge.open_first(lending=self.lending is not None)
         else:
-            # A joined process serves bfc-worker processes too, on keys of its own.
-            declared = [
-                self.session.declare_queryable(self.dispatch.work_key, self._on_work),
-                self.session.declare_queryable(self.dispatch.result_key, self._on_result),
-                self.session.liveliness().declare_subscriber(
-                    protocol.key_workers(exp), self._on_worker_token, history=True
-                ),
-            ]
-            token = self.session.liveliness().declare_token(rp.key_member(exp, self.member_id))
+            self.edge.open_joined(self.member_id)
         try:
             completed = self._loop()
             self._drain_applies()
@@ -188,21 +175,19 @@ class Coordinator:
                 for run in self.runs.values():
                     if not run.finished:
                         self.store.release(run)  # another process continues it
-            self.rejections.write(self.store, final=True)  # before the last report
+            self.rejections.write(self.store, final=True)  # before the last run rows
             self._flush(final=True)
             self._answer_stop()
             self.rejections.write(self.store, final=True)  # those of the stop's grace period
             return completed
         finally:
-            if self.owner is not None:
-                self.owner.stop()
-            token.undeclare()
-            for entity in declared:
-                entity.undeclare()
+            if self.lending is not None:
+                self.lending.stop()
+            self.edge.close()
             self.dispatch.drop_held()
 
     def _loop(self) -> bool:
-        next_flush = time.monotonic() + self.options.flush_seconds
+        next_flush = time.monotonic() + self.settings.flush_seconds
         while not self.stop_requested.is_set():
             self._retire_finished()
             self._refill()
@@ -219,12 +204,13 @@ class Coordinator:
                 log.warning("batch %s passed its deadline; handing it out again", batch_id)
                 self.store.add_event("requeue_deadline", batch_id)
             self.dispatch.answer_waiting(now)
-            if self.owner is not None:
-                self.owner.tick()
+            if self.lending is not None:
+                self.lending.tick()
             self.rejections.write(self.store)  # the intervals closed by now
             if now >= next_flush:
                 self._flush()
-                next_flush = now + self.options.flush_seconds
+                next_flush = now + self.settings.flush_seconds
+            self.snapshot = self._publish()
         return False
 
     def _handle_events(self, timeout: float) -> None:
@@ -241,31 +227,24 @@ class Coordinator:
             except queue.Empty:
                 break
         for event in events:
-            if isinstance(event, WorkerTokenChanged):
-                self.dispatch.token_changed(event.key, event.kind)
-            elif isinstance(event, MemberTokenChanged) and self.owner is not None:
-                self.owner.member_changed(event.key, event.kind)
+            match event:
+                case WorkerTokenChanged(worker_id, present):
+                    self.dispatch.token_changed(worker_id, present)
+                case MemberTokenChanged(member_id, present) if self.lending is not None:
+                    self.lending.member_changed(member_id, present)
         to_apply: list[Accepted] = []
         for event in events:
             match event:
-                case ResultSent(query):
-                    accepted = self.dispatch.receive_result(query)
+                case ResultArrived(asked, message):
+                    accepted = self.dispatch.receive_result(asked, message)
                     if accepted is not None:
                         to_apply.append(accepted)
                 case LocalRolled(batch_id, done):
                     accepted = self.dispatch.receive_local(batch_id, done)
                     if accepted is not None:
                         to_apply.append(accepted)
-                case WorkAsked(query):
-                    self.dispatch.hold(query, time.monotonic())
-                case StatusAsked(query):
-                    self._answer_status(query)
-                case JoinAsked(query) if self.owner is not None:
-                    self.owner.answer_join(query)
-                case LeaseAsked(query) if self.owner is not None:
-                    self.owner.answer_lease(query)
-                case RunRowsSent(query) if self.owner is not None:
-                    self.owner.receive_run_rows(query)
+                case Asked():
+                    self._answer(event, stopping=False)
         self.dispatch.answer_waiting(time.monotonic())
         for accepted in to_apply:
             self._start_apply(accepted)
@@ -274,17 +253,38 @@ class Coordinator:
                 self._finish_apply(event)
         self.dispatch.answer_waiting(time.monotonic())
 
+    def _answer(self, asked: Asked, stopping: bool) -> None:
+        """Answer a query other than a result; ``stopping``: in the stop's grace period."""
+        lending = self.lending
+        if asked.kind == WORK:
+            self.dispatch.hold(asked, 0.0 if stopping else time.monotonic())
+        elif asked.kind == STATUS:
+            asked.handle.reply(status_body(self.experiment, self.snapshot))
+        elif lending is None:
+            asked.handle.drop()  # a joined process declares no such key
+        elif asked.kind == RUN_JOIN:
+            lending.answer_join(asked)
+        elif asked.kind == RUN_LEASE:
+            lending.answer_lease(asked, finishing=stopping)
+        elif asked.kind == RUN_ROWS:
+            lending.receive_run_rows(asked)
+            if stopping:
+                try:
+                    self.store.flush()
+                except DatabaseUnwritableError:
+                    pass  # kept: the caller's last flush waits for the database
+
     # -- the runs in memory ------------------------------------------------------------------
 
     def _refill(self) -> None:
         """Take runs from the source up to ``max_active_runs`` and queue their next batch."""
         if self._draining:
             return
-        room = self.options.max_active_runs - len(self.runs)
+        room = self.settings.max_active_runs - len(self.runs)
         if room <= 0:
             return
         now = time.monotonic()
-        interval = self.options.checkpoint_seconds
+        interval = self.settings.checkpoint_seconds
         for run in self.source.take(room):
             self.runs[run.run_id] = run
             self._checkpointed[run.run_id] = checkpoint.staggered_clock(run.run_id, interval, now)
@@ -365,11 +365,7 @@ class Coordinator:
 
     def _record_apply(self, run: Run, outcome: ApplyOutcome) -> None:
         if outcome.error is not None:
-            run.failed = True
-            self.store.set_status(run.run_id, "failed")
-            self.store.add_event(
-                "run_failed", f"step {run.step}: {outcome.error!r}", run_id=run.run_id
-            )
+            self._fail_run(run, f"step {run.step}: {outcome.error!r}")
             return
         if outcome.record is not None:
             self.store.add_generation(run.run_id, outcome.record, run.generations_done)
@@ -396,6 +392,13 @@ class Coordinator:
             self._start_apply(Accepted(run, outcome.rolled))  # the batch never needed the queue
         else:
             self.scheduler.submit(prepared.batch.batch_id, prepared)
+
+    def _fail_run(self, run: Run, detail: str) -> None:
+        """The one place a run is marked failed (an apply that raised, or a batch that failed
+        on too many workers): it is let go at the next turn, its status and why stored."""
+        run.failed = True
+        self.store.set_status(run.run_id, "failed")
+        self.store.add_event("run_failed", detail, run_id=run.run_id)
 
     def _drain_applies(self) -> None:
         """Wait for the applies in flight and record their outcomes (on stop)."""
@@ -433,7 +436,7 @@ class Coordinator:
         """Queue the run's checkpoint if it is due; the run must not be mid-apply."""
         if run.finished or run.run_id not in self._checkpointed:
             return
-        if everything or now - self._checkpointed[run.run_id] >= self.options.checkpoint_seconds:
+        if everything or now - self._checkpointed[run.run_id] >= self.settings.checkpoint_seconds:
             self.store.add_checkpoint(run.run_id, run.step, checkpoint.dump(run))
             self._checkpointed[run.run_id] = now
 
@@ -455,12 +458,63 @@ class Coordinator:
         if self.on_progress is not None:
             self.on_progress(self.progress())
 
-    def progress(self) -> ProgressSnapshot:
-        """Every run of the experiment for the first coordinator; its own for a joined one."""
-        return status.progress_of(self)
+    def _publish(self) -> ProgressSnapshot:
+        """The progress now, as a frozen snapshot: every run of the experiment for the first
+        coordinator, its own for a joined one."""
+        if self.lending is not None:
+            done, total = dict(self.source.done), dict(self.source.total)
+            members = self.lending.status()["members"]
+            stored_labels = self.source.labels  # read once from the store, never changed
+        else:
+            done = {run_id: run.generations_done for run_id, run in self.runs.items()}
+            total = {run_id: run.config.generations for run_id, run in self.runs.items()}
+            members = []
+            stored_labels = {}
+        dropped = self.dispatch.dropped
+        return ProgressSnapshot(
+            done=done,
+            total=total,
+            last_score=dict(self._last_score),
+            workers=len(self.dispatch.workers),
+            batches_in_flight=self.scheduler.outstanding(),
+            local_threads=self.dispatch.local.threads,
+            members=members,
+            active_runs=len(self.runs),
+            labels={run_id: (run.config.variant, run.config.seed)
+                    for run_id, run in self.runs.items()},
+            stored_labels=stored_labels,
+            dropped=(dropped.not_assigned, dropped.quarantined),
+            quarantined=tuple(sorted(self.dispatch.trust.quarantined)[:100]),
+        )
 
-    def _answer_status(self, query: zenoh.Query) -> None:
-        status.answer(self, query)
+    def progress(self) -> ProgressSnapshot:
+        """The progress now (published afresh)."""
+        self.snapshot = self._publish()
+        return self.snapshot
 
     def _answer_stop(self) -> None:
-        status.answer_until_stopped(self)
+        """Tell asking workers to stop, for a short grace period; answer the other queries
+        that come meanwhile."""
+        self.snapshot = self._publish()
+        # A joined process's end is not the experiment's: its workers go on with the others.
+        stop = protocol.pack(self.experiment, "stop" if self.member_id is None else "idle")
+        grace = self.settings.stop_grace_seconds
+        if self.lending is not None and self.lending.members.alive():
+            # a joined process with nothing to do asks for runs every LEASE_PAUSE_MAX s: it
+            # must ask once more in the grace period, to hear that the experiment is finished
+            grace = max(grace, LEASE_PAUSE_MAX + 1.0)
+        until = time.monotonic() + grace
+        while True:
+            self.dispatch.answer_held(stop)
+            remaining = until - time.monotonic()
+            if remaining <= 0:
+                return
+            try:
+                event = self._events.get(timeout=remaining)
+            except queue.Empty:
+                return
+            match event:
+                case ResultArrived(asked, _):
+                    self.dispatch.ack(asked, accepted=False, reason="coordinator stopping")
+                case Asked():
+                    self._answer(event, stopping=True)

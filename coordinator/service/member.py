@@ -25,74 +25,24 @@ import socket
 import time
 from typing import Any
 
-import zenoh
+import zenoh  # only for RemoteStore's annotation, until that class leaves this module
 
-from bfc.common import protocol
 from bfc.common import run_protocol as rp
 from bfc.common.errors import BfcError, ConfigurationError, ProtocolError
 from bfc.coordinator.records import EvaluationRecord, GenerationRecord
 from bfc.coordinator.run import Run
-from bfc.coordinator.service.event_queue import UNKNOWN, Rejections, kind_of
-from bfc.coordinator.service.member_zenoh_edge import replies_from
+from bfc.coordinator.service.event_queue import UNKNOWN, kind_of
+from bfc.coordinator.service.member_zenoh_edge import FirstCoordinatorLink, NotNamedError
+from bfc.coordinator.service.member_zenoh_edge import ask_first as _ask  # RemoteStore's, until
+# it takes an ask(payload) callable (FirstCoordinatorLink.asker)
+from bfc.coordinator.service.member_zenoh_edge import refusals as _refusals
 from bfc.coordinator.store import checkpoint
 from bfc.coordinator.store.resume import restore_run
 
 log = logging.getLogger("bfc.coordinator")
 
-REPLY_TIMEOUT = 10.0  #: seconds a lease or report query waits for the first coordinator
 #: the longest pause between two lease requests (with nothing to lease, the pause doubles)
 LEASE_PAUSE_MAX = 5.0
-
-#: Bad replies and refusals, logged per interval rather than one line each (rejections.py).
-#: Only logged: a joined process's events reach the database in the reports that may be what
-#: fails.
-_refusals = Rejections()
-
-
-#: what the first coordinator says of a member it did not name: it restarted (``resume``),
-#: so this process joins it again (keeping its id when it can)
-NOT_NAMED = "is not a member this coordinator named"
-
-
-class NotNamedError(Exception):
-    pass
-
-
-def _ask(session: zenoh.Session, key: str, payload: bytes, experiment: str,
-         first: str | None = None) -> dict | None:
-    """The first coordinator's reply to one query, or None if none came (or it was bad).
-    With ``first`` (its Zenoh id, member_zenoh_edge.first_coordinator_id), only that session's reply
-    counts; other sessions' replies are counted and logged, never believed."""
-    where = "run " + key.rsplit("/", 1)[-1]  # run lease, run report
-    try:
-        if first is not None:
-            # A client session's one peer is the session at the endpoint it connects to: the
-            # first coordinator, which may have restarted (a new id) since the join.
-            peers = [str(zid) for zid in session.info.peers_zid()]
-            first = peers[0] if len(peers) == 1 else first
-        if first is None:
-            replies, others = list(session.get(key, payload=payload, timeout=REPLY_TIMEOUT)), 0
-        else:
-            replies, others = replies_from(session, first, key, payload=payload,
-                                           timeout=REPLY_TIMEOUT, stop_at_first=True)
-        if others:
-            _refusals.record("another session's reply", UNKNOWN, where,
-                             f"{others} reply(ies) not from the first coordinator, ignored")
-        for reply in replies:
-            if reply.ok is None:
-                # the first coordinator's refusal, or Zenoh's own error (a timeout)
-                text = reply.err.payload.to_bytes()[:300] if reply.err else b""
-                said = text.decode(errors="replace")
-                _refusals.record("error reply", UNKNOWN, where, said)
-                if NOT_NAMED in said:
-                    raise NotNamedError(said)
-                return None
-            return protocol.unpack(reply.ok.payload.to_bytes(), experiment)
-    except ProtocolError as error:
-        _refusals.record(kind_of(error), UNKNOWN, where, f"a bad reply: {error}")
-    except zenoh.ZError as error:
-        log.warning("no usable answer from the first coordinator: %s", error)
-    return None
 
 
 def label() -> str:
@@ -102,15 +52,17 @@ def label() -> str:
     return f"{host}-{os.getpid()}"
 
 
-def join(session: zenoh.Session, experiment: str, first: str | None = None,
-         timeout: float = 3600.0, on_wait=None, name: str | None = None) -> tuple[str, str]:
-    """(member id, secret) from the first coordinator, asking until it answers; ``name``:
-    the id to ask for (default: :func:`label`)."""
+def join(session, experiment: str, first: str | None = None, timeout: float = 3600.0,
+         on_wait=None, name: str | None = None) -> tuple[str, str]:
+    """(member id, secret) from the first coordinator, asking until it answers; ``session``:
+    the client session (member_zenoh_edge.member_session); ``name``: the id to ask for
+    (default: :func:`label`)."""
     pause, until, said = 0.2, time.monotonic() + timeout, False
     request = rp.encode_join(experiment, name or label())
+    ask = FirstCoordinatorLink(session, experiment, first).asker(rp.key_run_join(experiment))
     while True:
         try:
-            body = _ask(session, rp.key_run_join(experiment), request, experiment, first)
+            body = ask(request)
         except NotNamedError:
             body = None
         if body is not None:
@@ -131,10 +83,13 @@ def join(session: zenoh.Session, experiment: str, first: str | None = None,
 class MemberSource:
     """Runs leased from the first coordinator, at most what the caller asks for."""
 
-    def __init__(self, session: zenoh.Session, experiment: str, member_id: str,
+    def __init__(self, session, experiment: str, member_id: str,
                  on_variant=None, secret: str = "0" * rp.SECRET_LENGTH,
                  first: str | None = None) -> None:
+        """``session``: the client session (member_zenoh_edge.member_session)."""
         self.session = session
+        self._ask_lease = FirstCoordinatorLink(session, experiment, first).asker(
+            rp.key_run_lease(experiment))
         self.first = first  #: the first coordinator's Zenoh id: only its replies count
         self.experiment = experiment
         self.member_id = member_id
@@ -153,9 +108,8 @@ class MemberSource:
         if count <= 0 or self._finished or now < self._next_ask:
             return []
         try:
-            body = _ask(self.session, rp.key_run_lease(self.experiment),
-                        rp.encode_lease_request(self.experiment, self.member_id, self.secret,
-                                                count), self.experiment, self.first)
+            body = self._ask_lease(rp.encode_lease_request(
+                self.experiment, self.member_id, self.secret, count))
         except NotNamedError:
             self.join_again()
             body = None

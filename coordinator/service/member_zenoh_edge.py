@@ -1,5 +1,10 @@
-"""Zenoh session set-up for the coordinator, and answers taken from the first coordinator
-alone (DESIGN 2).
+"""The Zenoh edge of a client of the first coordinator (a joined process, ``status``, the
+discovery of an experiment): its session, and answers taken from the first coordinator alone
+(DESIGN 2).
+
+A joined process asks through a :class:`FirstCoordinatorLink`: ``link.asker(key)`` is a plain
+``ask(payload) -> dict | None`` callable (the reply's envelope, or None when no good reply
+came), so what asks (member.py) needs no Zenoh.
 
 Any peer that reaches the first coordinator's port can declare a queryable on its keys or a
 coordinator liveliness token of its own. A client session connected to the first coordinator
@@ -19,41 +24,36 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import zenoh
 
 from bfc.common import protocol, zenoh_sessions
 from bfc.common.errors import ConfigurationError, ProtocolError
+from bfc.coordinator.service.event_queue import UNKNOWN, Rejections, kind_of
 
 log = logging.getLogger(__name__)
+
+REPLY_TIMEOUT = 10.0  #: seconds a lease or run rows query waits for the first coordinator
+
+#: Bad replies and refusals, logged per interval rather than one line each (event_queue.py).
+#: Only logged: a joined process's events reach the database in the run rows that may be what
+#: fails.
+refusals = Rejections()
+
+#: what the first coordinator says of a member it did not name: it restarted (``resume``),
+#: so this process joins it again (keeping its id when it can)
+NOT_NAMED = "is not a member this coordinator named"
+
+
+class NotNamedError(Exception):
+    """The first coordinator does not know this member (it restarted)."""
 
 #: seconds a new client session waits for its link to the first coordinator to show
 CONNECTION_WAIT = 2.0
 #: every experiment's status key: what discovery and ``status`` ask
 STATUS_KEYS = protocol.key_status("*")
-
-
-def coordinator_config(listen: str, config_file: Path | None = None) -> zenoh.Config:
-    """A peer listening on ``listen`` (after the optional file's settings), multicast off;
-    ConfigurationError if a certificate or credentials file the file names is missing."""
-    config = zenoh_sessions.session_config("peer", listen, config_file)
-    zenoh_sessions.check_named_files(config, config_file)
-    return config
-
-
-def open_session(config: zenoh.Config, listen: str) -> zenoh.Session:
-    zenoh.try_init_log_from_env()  # RUST_LOG=zenoh=warn logs the workers that TLS refused
-    try:
-        return zenoh_sessions.open_session(config, f"cannot listen on {listen}")
-    except ConfigurationError as error:
-        if "already in use" not in getattr(error, "detail", ""):
-            raise  # e.g. a TLS listener without its certificate, or a protocol not allowed
-        clash = ConfigurationError(f"{error} (is another coordinator using that port? "
-                                   "choose another with --listen)")
-        clash.detail = error.detail
-        raise clash from None
 
 
 def member_session(connect: str, config_file: Path | None = None) -> zenoh.Session:
@@ -199,3 +199,60 @@ def find_experiment(session: zenoh.Session, connect: str, timeout: float = 10.0)
             f"several experiments at {connect} ({', '.join(sorted(found))}); choose one "
             "with --experiment")
     return found.pop()
+
+
+def ask_first(session: zenoh.Session, key: str, payload: bytes, experiment: str,
+              first: str | None = None) -> dict | None:
+    """The first coordinator's reply to one query, or None if none came (or it was bad);
+    NotNamedError if it does not know the asker. With ``first`` (its Zenoh id,
+    :func:`first_coordinator_id`), only that session's reply counts; other sessions' replies
+    are counted and logged, never believed."""
+    where = "run " + key.rsplit("/", 1)[-1]  # run lease, run report
+    try:
+        if first is not None:
+            # A client session's one peer is the session at the endpoint it connects to: the
+            # first coordinator, which may have restarted (a new id) since the join.
+            peers = [str(zid) for zid in session.info.peers_zid()]
+            first = peers[0] if len(peers) == 1 else first
+        if first is None:
+            replies, others = list(session.get(key, payload=payload, timeout=REPLY_TIMEOUT)), 0
+        else:
+            replies, others = replies_from(session, first, key, payload=payload,
+                                           timeout=REPLY_TIMEOUT, stop_at_first=True)
+        if others:
+            refusals.record("another session's reply", UNKNOWN, where,
+                            f"{others} reply(ies) not from the first coordinator, ignored")
+        for reply in replies:
+            if reply.ok is None:
+                # the first coordinator's refusal, or Zenoh's own error (a timeout)
+                text = reply.err.payload.to_bytes()[:300] if reply.err else b""
+                said = text.decode(errors="replace")
+                refusals.record("error reply", UNKNOWN, where, said)
+                if NOT_NAMED in said:
+                    raise NotNamedError(said)
+                return None
+            return protocol.unpack(reply.ok.payload.to_bytes(), experiment)
+    except ProtocolError as error:
+        refusals.record(kind_of(error), UNKNOWN, where, f"a bad reply: {error}")
+    except zenoh.ZError as error:
+        log.warning("no usable answer from the first coordinator: %s", error)
+    return None
+
+
+class FirstCoordinatorLink:
+    """A joined process's way to ask the first coordinator: plain callables over a client
+    session (``first``: the first coordinator's Zenoh id, or None to believe any reply)."""
+
+    def __init__(self, session: zenoh.Session, experiment: str, first: str | None) -> None:
+        self.session = session
+        self.experiment = experiment
+        self.first = first
+
+    def ask(self, key: str, payload: bytes) -> dict | None:
+        """:func:`ask_first` on ``key``: the reply's envelope or None; NotNamedError."""
+        return ask_first(self.session, key, payload, self.experiment, self.first)
+
+    def asker(self, key: str) -> Callable[[bytes], dict | None]:
+        """``ask(payload) -> dict | None`` on ``key`` (e.g. the run rows key, for the store
+        that sends them)."""
+        return lambda payload: self.ask(key, payload)

@@ -17,10 +17,10 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
+from typing import Protocol
 
 from bfc.coordinator.run import Run
-from bfc.coordinator.service.dispatch import Accepted
-from bfc.coordinator.service.events import ApplyOutcome
+from bfc.coordinator.service.events import Accepted, ApplyOutcome
 from bfc.coordinator.service.scheduler import Scheduler
 from bfc.coordinator.service.verification import RunHistory, WorkerTrust
 from bfc.coordinator.store import checkpoint
@@ -28,12 +28,24 @@ from bfc.coordinator.store import checkpoint
 log = logging.getLogger("bfc.coordinator")
 
 
+class RunsHeld(Protocol):
+    """What a rewind may see and change of the loop's runs (the loop implements it)."""
+
+    def run_of(self, run_id: int) -> Run | None:
+        """The run in memory under ``run_id``, if any."""
+
+    def is_applying(self, run_id: int) -> bool:
+        """Whether the run is being applied on a pool thread now."""
+
+    def replace_run(self, run: Run) -> None:
+        """Hold ``run`` in place of the run in memory with its id."""
+
+
 class Rewinds:
-    def __init__(self, runs: dict[int, Run], busy: set[int], scheduler: Scheduler, store,
-                 source, trust: WorkerTrust, submit: Callable[[Run], None]) -> None:
-        """``runs`` and ``busy`` are the loop's own (runs in memory; runs mid-apply)."""
+    def __init__(self, runs: RunsHeld, scheduler: Scheduler, store, source,
+                 trust: WorkerTrust, submit: Callable[[Run], None]) -> None:
+        """``runs``: the loop's runs in memory, through a narrow interface."""
         self.runs = runs
-        self.busy = busy
         self.scheduler = scheduler
         self.store = store
         self.source = source
@@ -59,9 +71,9 @@ class Rewinds:
             else:
                 self.quarantine(outcome.worker_id, f"run {run.run_id} step {run.step - 1}")
         worker = self._after_apply.get(run.run_id)
-        if worker is not None and run.run_id not in self.busy:  # (not chained on again)
+        if worker is not None and not self.runs.is_applying(run.run_id):  # (not chained on)
             del self._after_apply[run.run_id]
-            if self.runs.get(run.run_id) is run and not run.failed:
+            if self.runs.run_of(run.run_id) is run and not run.failed:
                 self._rewind(run, worker)
 
     def finished(self, run_id: int) -> None:
@@ -87,10 +99,10 @@ class Rewinds:
             f"wrong trajectories at {where}; re-queued {len(requeued)} batch(es); rewinding "
             f"run(s) {sorted(affected) + finished}", worker_id=worker_id)
         for run_id in affected:
-            if run_id in self.busy:
+            if self.runs.is_applying(run_id):
                 self._after_apply[run_id] = worker_id
             else:
-                self._rewind(self.runs[run_id], worker_id)
+                self._rewind(self.runs.run_of(run_id), worker_id)
         for run_id in finished:
             self.history.forget(run_id)
             self.store.rewind(run_id, 0, None)
@@ -108,7 +120,7 @@ class Rewinds:
         batch_id = run.batch_id()
         if self.scheduler.is_outstanding(batch_id):
             self.scheduler.complete(batch_id)  # a result still on its way is ignored
-        self.runs[run.run_id] = restored
+        self.runs.replace_run(restored)
         self.history.rewound(run.run_id, step)
         self.store.rewind(run.run_id, restored.generations_done, blob and (step, blob))
         self.source.note(run.run_id, restored.generations_done)

@@ -21,7 +21,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
-from bfc.common.domain import rollout
+from bfc.common import batch_rollout
 from bfc.common.protocol import Batch
 from bfc.common.trajectories import Trajectories
 from bfc.coordinator.science.pieces import Split, run_pieces
@@ -48,16 +48,8 @@ def roll_out(batch: Batch, split: Split | None = None) -> Trajectories:
 
 
 def _roll_out_range(batch: Batch, first: int, stop: int) -> Trajectories:
-    return rollout(
-        batch.move_populations,
-        batch.target_populations,
-        batch.move_members[first:stop],
-        batch.target_members[first:stop],
-        batch.seeds[first:stop],
-        batch.sensing,
-        check_values=False,  # made by this process's CEM: Dirichlet draws, finite, >= 0
-        domain=batch.domain,
-    )
+    # made by this process's CEM: Dirichlet draws, finite, >= 0
+    return batch_rollout.roll_out(batch, first, stop, check_values=False)
 
 
 class LocalRollouts:

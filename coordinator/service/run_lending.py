@@ -18,16 +18,14 @@ from __future__ import annotations
 import logging
 import time
 
-import zenoh
-
 from bfc.common import protocol
 from bfc.common import run_protocol as rp
 from bfc.common.errors import ProtocolError, RunStateError
 from bfc.coordinator.run import Run
-from bfc.coordinator.service.dispatch import payload_of
 from bfc.coordinator.service.member_trust import Member, Members
 from bfc.coordinator.service.owner_reports import LeasedRuns
 from bfc.coordinator.service.event_queue import Rejections, kind_of, sender_of
+from bfc.coordinator.service.events import Asked
 from bfc.coordinator.service.run_rows_checks import RunRowsRefused
 from bfc.coordinator.service.run_leases import FIRST_COORDINATOR, RunLeases
 from bfc.coordinator.service.span_checks import NOT_CHECKED, SpanPolicy, SpanVerifier
@@ -108,6 +106,8 @@ class RunLending:
         source.verifying = lambda: not self.verifier.idle()
         self.lease_seconds = lease_seconds
         self.member_max_runs = member_max_runs
+        #: where refused messages are counted; the Coordinator gives its own (event_queue.py)
+        self.rejections = Rejections()
 
     @classmethod
     def with_settings(cls, experiment: str, source: LendingSource, store: ResultsStore,
@@ -118,21 +118,10 @@ class RunLending:
         return cls(experiment, source, store, policy, options.run_lease_seconds,
                    options.member_max_runs)
 
-    def declare(self, session: zenoh.Session, on_join, on_lease, on_report, on_member) -> list:
-        exp = self.experiment
-        return [
-            session.declare_queryable(rp.key_run_join(exp), on_join),
-            session.declare_queryable(rp.key_run_lease(exp), on_lease),
-            session.declare_queryable(rp.key_run_rows(exp), on_report),
-            session.liveliness().declare_subscriber(rp.key_members(exp), on_member,
-                                                    history=True),
-        ]
-
-    def member_changed(self, key: str, kind: zenoh.SampleKind) -> None:
-        """A member's liveliness token came or went; a token of an id this process never
-        gave (or of a member gone already) changes nothing."""
-        member_id = key.rsplit("/", 1)[-1]
-        if kind == zenoh.SampleKind.PUT:
+    def member_changed(self, member_id: str, present: bool) -> None:
+        """A member's liveliness token came (``present``) or went; a token of an id this
+        process never gave (or of a member gone already) changes nothing."""
+        if present:
             if self.members.token_appeared(member_id) is not None:
                 log.info("coordinator process %s joined", member_id)
                 self.store.add_event("member_joined", worker_id=member_id)
@@ -146,48 +135,35 @@ class RunLending:
                     member_id, len(lost))
         self.store.add_event("member_lost", ",".join(map(str, lost)), worker_id=member_id)
 
-    def answer_join(self, query: zenoh.Query) -> None:
-        body = None
+    def answer_join(self, asked: Asked) -> None:
         try:
-            body = protocol.unpack(payload_of(query), self.experiment)
-            if body["type"] != "run_join":
-                raise ProtocolError(f"unexpected {body['type'][:64]!r} on the join key")
-            member = self.members.join(rp.decode_join(body))
+            member = self.members.join(rp.decode_join_query(asked.payload, self.experiment))
         except (ProtocolError, OverflowError) as error:
-            self._reject(query, "run join", error, body)
+            self._reject(asked, error)
             return
-        query.reply(rp.key_run_join(self.experiment),
-                    rp.encode_joined(self.experiment, member.member_id, member.secret))
-        query.drop()
+        asked.handle.reply(rp.encode_joined(self.experiment, member.member_id, member.secret))
 
-    def _member(self, body: dict) -> Member:
+    def _member(self, member_id: str, secret: str) -> Member:
         """The member a request claims to be, if its secret is right; ProtocolError if not."""
-        member_id = protocol.decode_worker_id({"worker_id": body.get("member_id")})
-        member = self.members.get(member_id, rp.decode_secret(body))
+        member = self.members.get(member_id, secret)
         if member is None:
             raise ProtocolError(f"{member_id[:64]!r} is not a member this coordinator named, "
                                 "or its secret is wrong")
         return member
 
-    def answer_lease(self, query: zenoh.Query, finishing: bool = False) -> None:
-        body = None
+    def answer_lease(self, asked: Asked, finishing: bool = False) -> None:
+        request = None
         try:
-            body = protocol.unpack(payload_of(query), self.experiment)
-            if body["type"] != "run_lease_request":
-                raise ProtocolError(f"unexpected {body['type'][:64]!r} on the lease key")
-            member = self._member(body)
-            count = body.get("count")
-            if (not isinstance(count, int) or isinstance(count, bool)
-                    or not 0 <= count <= rp.MAX_RUNS_PER_MESSAGE):
-                raise ProtocolError("field 'count' must be a small non-negative integer")
+            request = rp.decode_lease_query(asked.payload, self.experiment)
+            member = self._member(request.member_id, request.secret)
             if member.quarantined is not None:
                 raise ProtocolError(f"quarantined: {member.quarantined}")
         except ProtocolError as error:
-            self._reject(query, "run lease", error, body)
+            self._reject(asked, error, request and request.member_id)
             return
         leased = []
         if self.members.present(member) and not finishing:
-            for run_id, token in self.leases.lease(member.member_id, count,
+            for run_id, token in self.leases.lease(member.member_id, request.count,
                                                    self.member_max_runs):
                 config_text, blob = self.store.run_config_and_checkpoint(run_id)
                 self.runs.leased(member, run_id, token, config_text, blob)
@@ -195,21 +171,17 @@ class RunLending:
                 self.store.add_event("run_leased", f"run {run_id}", worker_id=member.member_id,
                                      run_id=run_id)
         finished = finishing or self.leases.all_finished()
-        query.reply(rp.key_run_lease(self.experiment),
-                    rp.encode_lease(self.experiment, leased, finished))
-        query.drop()
+        asked.handle.reply(rp.encode_lease(self.experiment, leased, finished))
 
-    def receive_run_rows(self, query: zenoh.Query) -> None:
-        body = None
+    def receive_run_rows(self, asked: Asked) -> None:
+        message = None
         try:
-            body = protocol.unpack(payload_of(query), self.experiment)
-            if body["type"] != "run_report":
-                raise ProtocolError(f"unexpected {body['type'][:64]!r} on the report key")
-            member = self._member(body)
-            _, rate, reports, events = rp.decode_run_rows(body)
+            message = rp.decode_run_rows_query(asked.payload, self.experiment)
+            member = self._member(message.member_id, message.secret)
         except ProtocolError as error:
-            self._reject(query, "run report", error, body)
+            self._reject(asked, error, message and message.member_id)
             return
+        rate, reports, events = message.rate, message.runs, message.events
         refused = []
         for report in reports:
             if member.quarantined is not None:
@@ -239,9 +211,7 @@ class RunLending:
         reply = {"refused": refused}
         if member.quarantined is not None:
             reply["quarantined"] = member.quarantined[:500]
-        query.reply(rp.key_run_rows(self.experiment),
-                    protocol.pack(self.experiment, "run_report_ack", **reply))
-        query.drop()
+        asked.handle.reply(protocol.pack(self.experiment, "run_report_ack", **reply))
 
     def _add_events(self, member: Member, events: list[list]) -> None:
         """A member's own events: about no run or one it holds, at most EVENTS_PER_MINUTE
@@ -294,20 +264,16 @@ class RunLending:
     def stop(self) -> None:
         self.verifier.stop()
 
-    #: where refused messages are counted; the Coordinator gives its own (rejections.py)
-    rejections: Rejections | None = None
-
     def _count(self, kind: str, sender: str, where: str, example: str) -> None:
-        if self.rejections is None:  # an RunLending used on its own
-            self.rejections = Rejections()
         self.rejections.record(kind, sender, where, example)
 
-    def _reject(self, query: zenoh.Query, where: str, error: Exception,
-                body: dict | None = None) -> None:
-        """Answer a bad message with an error and count it (per interval, rejections.py)."""
-        self._count(kind_of(error), sender_of(body, query.payload), where, str(error))
-        query.reply_err(protocol.pack(self.experiment, "error", reason=str(error)[:200]))
-        query.drop()
+    def _reject(self, asked: Asked, error: Exception, member_id: str | None = None) -> None:
+        """Answer a bad message with an error and count it (per interval, event_queue.py),
+        under ``member_id`` or whoever its payload names."""
+        sender = sender_of(None if member_id is None else {"member_id": member_id},
+                           asked.payload)
+        self._count(kind_of(error), sender, asked.kind, str(error))
+        asked.handle.refuse(str(error)[:200])
 
     def status(self) -> dict:
         held = self.leases.held_by()

@@ -64,7 +64,7 @@ def test_the_shipped_zenoh_configs_are_read_for_tls_and_passwords(
 @pytest.fixture()
 def no_session(monkeypatch: pytest.MonkeyPatch) -> None:
     """Opening the Zenoh session fails at once: nothing is bound, nothing computed."""
-    from bfc.coordinator.service import member_zenoh_edge as service_transport
+    from bfc.coordinator.service import zenoh_edge as service_transport
 
     def refuse(config, listen):
         raise ConfigurationError(f"cannot listen on {listen}: stopped by the test")

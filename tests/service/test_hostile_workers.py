@@ -290,7 +290,7 @@ def test_a_worker_pinned_to_a_coordinator_of_another_protocol_version_exits_sayi
     import msgpack
     import zenoh
 
-    from bfc.coordinator.service.member_zenoh_edge import coordinator_config
+    from bfc.coordinator.service.zenoh_edge import coordinator_config
 
     port = free_port()
     old = zenoh.open(coordinator_config(f"tcp/127.0.0.1:{port}"))

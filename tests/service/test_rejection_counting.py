@@ -1,5 +1,6 @@
 """Rejected messages are counted per interval and sender, and the loop's queue bounds what
-outside peers can pile up (coordinator/service/rejections.py), with a fake clock and queries."""
+outside peers can pile up (coordinator/service/event_queue.py), with a fake clock and plain
+queries (events.Asked with a fake reply handle)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,16 @@ import pytest
 from bfc.common import protocol
 from bfc.common.errors import ProtocolError
 from bfc.common.zenoh_sessions import MAX_REQUEST_BYTES
-from bfc.coordinator.service.events import Applied, LocalRolled, WorkAsked, WorkerTokenChanged
+from bfc.common import run_protocol as rp
+from bfc.coordinator.service import event_queue as module
+from bfc.coordinator.service.events import (
+    RUN_ROWS,
+    WORK,
+    Applied,
+    Asked,
+    LocalRolled,
+    WorkerTokenChanged,
+)
 from bfc.coordinator.service.event_queue import (
     EVENT_KIND,
     EXAMPLE_CHARS,
@@ -42,17 +52,26 @@ class Store:
         self.events.append((kind, json.loads(detail), worker_id))
 
 
-class Query:
-    def __init__(self, payload: bytes | None = b"x") -> None:
-        self.payload = payload
-        self.errors: list[bytes] = []
+class Handle:
+    """A reply handle that keeps what it was told."""
+
+    def __init__(self) -> None:
+        self.refused: list[str] = []
         self.dropped = False
 
-    def reply_err(self, body: bytes) -> None:
-        self.errors.append(body)
+    def reply(self, payload: bytes) -> None:
+        self.dropped = True
+
+    def refuse(self, reason: str) -> None:
+        self.refused.append(reason)
+        self.dropped = True
 
     def drop(self) -> None:
         self.dropped = True
+
+
+def query(payload: bytes | None = b"x", kind: str = WORK) -> Asked:
+    return Asked(kind, payload, Handle())
 
 
 def protocol_error(payload: bytes, experiment: str = "e1") -> ProtocolError:
@@ -169,52 +188,47 @@ def test_final_closes_the_open_interval() -> None:
 def test_the_queue_answers_busy_past_its_bound_and_never_refuses_internal_events() -> None:
     rejections = Rejections(Clock())
     events = EventQueue("e1", rejections, max_queries=3, max_bytes=10**9)
-    queries = [Query() for _ in range(5)]
-    accepted = [events.put_query(WorkAsked(query), "work") for query in queries]
+    queries = [query() for _ in range(5)]
+    accepted = [events.put_query(asked) for asked in queries]
     assert accepted == [True, True, True, False, False]
-    assert queries[4].dropped
-    assert protocol.unpack(queries[4].errors[0], "e1")["reason"] == "busy"
+    assert queries[4].handle.dropped and queries[4].handle.refused == ["busy"]
     for _ in range(100):  # applies, rollouts and liveliness changes always go in
         events.put(LocalRolled("1:0", None))
-        events.put(WorkerTokenChanged("bfc/e1/workers/w", None))
+        events.put(WorkerTokenChanged("w", False))
         events.put(Applied(None, None, False))
     assert events.qsize() == 303 and events.waiting == 3
     events.get_nowait()  # the loop takes a query: room for one more
-    assert events.put_query(WorkAsked(Query()), "work")
+    assert events.put_query(query())
     assert rejections.total == 2
 
 
 def test_the_queue_bounds_the_bytes_waiting_but_lets_one_big_query_in() -> None:
     rejections = Rejections(Clock())
     events = EventQueue("e1", rejections, max_queries=100, max_bytes=1000)
-    from bfc.coordinator.service.events import RunRowsSent
-
-    assert events.put_query(RunRowsSent(Query(b"x" * 5000)), "run report")  # alone: let in
-    assert not events.put_query(RunRowsSent(Query(b"x" * 10)), "run report")
+    assert events.put_query(query(b"x" * 5000, RUN_ROWS))  # alone: let in
+    assert not events.put_query(query(b"x" * 10, RUN_ROWS))
     events.get_nowait()
     assert events.waiting == 0 and events.waiting_bytes == 0
-    assert events.put_query(RunRowsSent(Query(b"x" * 600)), "run report")
-    assert not events.put_query(RunRowsSent(Query(b"x" * 600)), "run report")
+    assert events.put_query(query(b"x" * 600, RUN_ROWS))
+    assert not events.put_query(query(b"x" * 600, RUN_ROWS))
 
 
 def test_a_payload_over_its_keys_cap_is_refused_on_arrival() -> None:
     """Zenoh's low-pass filter refuses these on the key itself, not on a wildcard key."""
     rejections = Rejections(Clock())
     events = EventQueue("e1", rejections)
-    query = Query(b"x" * (MAX_REQUEST_BYTES + 1))
-    assert not events.put_query(WorkAsked(query), "work")
-    assert protocol.unpack(query.errors[0], "e1")["reason"] == "oversize"
+    asked = query(b"x" * (MAX_REQUEST_BYTES + 1))
+    assert not events.put_query(asked)
+    assert asked.handle.refused == ["oversize"]
     assert events.qsize() == 0
 
 
 def test_freed_memory_is_given_back_after_a_big_query_and_once_a_minute() -> None:
-    from bfc.coordinator.service import event_queue as module
-
     clock = Clock()
     events = EventQueue("e1", Rejections(clock), clock=clock)
     events.put(LocalRolled("1:0", None))
     assert events.get(timeout=0.1) is not None and events.trims == 0
-    events.put_query(WorkAsked(Query(b"x" * module.BIG_PAYLOAD_BYTES)), "work")  # oversize
+    events.put_query(query(b"x" * module.BIG_PAYLOAD_BYTES))  # oversize
     events.put(LocalRolled("1:1", None))
     events.get_nowait()  # not while the loop takes a batch of events
     assert events.trims == 0
@@ -224,15 +238,13 @@ def test_freed_memory_is_given_back_after_a_big_query_and_once_a_minute() -> Non
     events.put(LocalRolled("1:3", None))
     events.get(timeout=0.1)
     assert events.trims == 1
-    from bfc.coordinator.service.events import RunRowsSent
-
-    events.put_query(RunRowsSent(Query(b"x" * module.BIG_PAYLOAD_BYTES)), "run report")
+    events.put_query(query(b"x" * module.BIG_PAYLOAD_BYTES, RUN_ROWS))
     events.put(LocalRolled("1:3", None))
-    events.get(timeout=0.1)  # takes the big report (and the rollout): nothing handled yet
+    events.get(timeout=0.1)  # takes the big run rows (and the rollout): nothing handled yet
     events.get_nowait()
     assert events.trims == 1
     events.put(LocalRolled("1:3", None))
-    events.get(timeout=0.1)  # the report was handled
+    events.get(timeout=0.1)  # the run rows were handled
     assert events.trims == 2
     clock.now += module.TRIM_SECONDS
     events.put(LocalRolled("1:4", None))
@@ -241,16 +253,15 @@ def test_freed_memory_is_given_back_after_a_big_query_and_once_a_minute() -> Non
 
 
 def test_a_huge_refused_value_makes_no_huge_error_text() -> None:
-    from bfc.common import run_protocol as rp
-
     big = b"\x00" * 2**20
     texts = []
     for body in ({"v": big, "exp": "e1", "type": "run_report"},
                  {"v": 1, "exp": big, "type": "run_report"}):
         texts.append(str(protocol_error(msgpack.packb(body, use_bin_type=True))))
-    report = {"v": 1, "exp": "e1", "type": "run_report", "member_id": "m", "rate": 0.0,
-              "events": [], "runs": [{"status": big}]}
+    report = {"v": protocol.PROTOCOL_VERSION, "exp": "e1", "type": "run_report",
+              "member_id": "m", "secret": "0" * rp.SECRET_LENGTH, "rate": 0.0, "events": [],
+              "runs": [{"status": big}]}
     with pytest.raises(ProtocolError) as refused:
-        rp.decode_run_rows(report)
+        rp.decode_run_rows_query(msgpack.packb(report, use_bin_type=True), "e1")
     texts.append(str(refused.value))
     assert max(len(text) for text in texts) < 10_000

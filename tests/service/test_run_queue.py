@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import msgpack
 import pytest
 
 from bfc.common import protocol
@@ -55,10 +56,15 @@ def _report_body(**changes) -> dict:
     return protocol.unpack(payload, "e1")
 
 
-def test_a_report_round_trips() -> None:
-    member, rate, (report,), events = rp.decode_run_rows(_report_body())
-    assert (member, rate, report.run_id, report.checkpoint, events) == (
-        "m1", 10.0, 1, [1, b"state"], [])
+def _decoded(body: dict) -> rp.RunRowsMessage:
+    return rp.decode_run_rows_query(msgpack.packb(body, use_bin_type=True), "e1")
+
+
+def test_run_rows_round_trip() -> None:
+    message = _decoded(_report_body())
+    (report,) = message.runs
+    assert (message.member_id, message.rate, report.run_id, report.checkpoint,
+            message.events) == ("m1", 10.0, 1, [1, b"state"], [])
     assert report.rows[0][1] == 1.0
 
 
@@ -71,6 +77,6 @@ def test_a_report_round_trips() -> None:
     ({"checkpoint": [1, "text"]}, "checkpoint"),
     ({"run_id": -4}, "run_id"),
 ])
-def test_a_malformed_report_is_refused(changes: dict, message: str) -> None:
+def test_malformed_run_rows_are_refused(changes: dict, message: str) -> None:
     with pytest.raises(ProtocolError, match=message):
-        rp.decode_run_rows(_report_body(**changes))
+        _decoded(_report_body(**changes))

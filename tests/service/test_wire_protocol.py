@@ -12,7 +12,7 @@ from bfc.common import protocol
 from bfc.common.errors import ProtocolError
 from bfc.common.trajectories import Trajectories
 
-LEASE = "aaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaa"  # a lease token
+LEASE = "aaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaa"  # an assignment token (wire field ``lease``)
 
 EXP = "etest"
 
@@ -47,13 +47,42 @@ def test_batch_round_trip() -> None:
         np.testing.assert_array_equal(getattr(decoded, name), getattr(batch, name))
 
 
+def _decoded(body: dict, episodes: int) -> Trajectories:
+    """What the coordinator makes of a result body for a batch of ``episodes`` episodes."""
+    result = protocol.decode_result_query(msgpack.packb(body, use_bin_type=True), EXP)
+    assert isinstance(result, protocol.Result)
+    return result.trajectories_for(episodes)
+
+
 def test_result_round_trip() -> None:
     trajectories = small_trajectories()
     payload = protocol.encode_result(EXP, "w1", "7:3", LEASE, trajectories, 0.25)
-    result = protocol.decode_result(protocol.unpack(payload, EXP), 3)
-    assert (result.worker_id, result.batch_id, result.compute_seconds) == ("w1", "7:3", 0.25)
-    np.testing.assert_array_equal(result.trajectories.obs, trajectories.obs)
-    np.testing.assert_array_equal(result.trajectories.rewards, trajectories.rewards)
+    result = protocol.decode_result_query(payload, EXP)
+    assert (result.worker_id, result.batch_id, result.token, result.compute_seconds) \
+        == ("w1", "7:3", LEASE, 0.25)
+    decoded = result.trajectories_for(3)
+    np.testing.assert_array_equal(decoded.obs, trajectories.obs)
+    np.testing.assert_array_equal(decoded.rewards, trajectories.rewards)
+    assert decoded.obs.flags.writeable  # numba's kernels are compiled for writable buffers
+
+
+def test_a_failure_and_a_work_request_are_decoded_once() -> None:
+    failure = protocol.decode_result_query(
+        protocol.encode_failure(EXP, "w1", "7:3", LEASE, "x" * 3000), EXP)
+    assert failure == protocol.Failure("w1", "7:3", LEASE, "x" * 2000)
+    request = protocol.decode_work_query(protocol.encode_work_request(EXP, "w1", "k1"), EXP)
+    assert request == protocol.WorkRequest("w1", "k1")
+    with pytest.raises(ProtocolError, match="unexpected 'work_request' on the result key"):
+        protocol.decode_result_query(protocol.encode_work_request(EXP, "w1", "k1"), EXP)
+    with pytest.raises(ProtocolError, match="query has no payload"):
+        protocol.decode_work_query(None, EXP)
+
+
+def test_a_result_of_another_batch_size_is_refused_by_the_batch_check() -> None:
+    payload = protocol.encode_result(EXP, "w1", "7:3", LEASE, small_trajectories(), 0.25)
+    result = protocol.decode_result_query(payload, EXP)
+    with pytest.raises(ProtocolError, match="field 'obs' has shape"):
+        result.trajectories_for(4)
 
 
 def test_golden_result_message_is_stable() -> None:
@@ -105,19 +134,19 @@ def _result_body(**changes) -> dict:
 def test_out_of_range_or_misshapen_results_are_rejected(field, array, message) -> None:
     body = _result_body(**{field: protocol.encode_array(array)})
     with pytest.raises(ProtocolError, match=message):
-        protocol.decode_result(body, 3)
+        _decoded(body, 3)
 
 
 def test_truncated_array_data_is_rejected() -> None:
     body = _result_body()
     body["obs"]["data"] = body["obs"]["data"][:-1]
     with pytest.raises(ProtocolError, match="bytes"):
-        protocol.decode_result(body, 3)
+        _decoded(body, 3)
 
 
 def test_missing_ids_are_rejected() -> None:
     with pytest.raises(ProtocolError, match="worker_id"):
-        protocol.decode_result(_result_body(worker_id=""), 3)
+        _decoded(_result_body(worker_id=""), 3)
 
 
 def test_batch_with_out_of_range_members_is_rejected() -> None:
@@ -140,7 +169,7 @@ def test_a_batch_encoded_once_is_handed_out_under_each_lease_token() -> None:
     wire = protocol.BatchWire(EXP, batch)
     for token in ("0" * 32, "f" * 32, "0123456789abcdef" * 2):
         assert wire.under(token) == protocol.encode_batch(EXP, batch, token)
-        assert protocol.decode_lease_token(protocol.unpack(wire.under(token), EXP)) == token
+        assert protocol.decode_assignment_token(protocol.unpack(wire.under(token), EXP)) == token
 
 
 @pytest.mark.parametrize("lease", [None, 7, "short", "g" * 32, "A" * 32, "a" * 33])
@@ -149,4 +178,4 @@ def test_a_result_without_a_proper_lease_token_is_refused(lease) -> None:
                                                   0.1), EXP)
     body["lease"] = lease
     with pytest.raises(ProtocolError, match="lease"):
-        protocol.decode_result(body, 3)
+        _decoded(body, 3)

@@ -667,7 +667,7 @@ class MemberMutator:
         # Taken: where the lease stands now, as the first coordinator's own checks say.
         self.tally.fake_reports_taken += 1
         try:
-            _, _, reports, _ = rp.decode_run_rows(_body(message.payload))
+            reports = rp.decode_run_rows_query(message.payload, None).runs
         except ProtocolError:
             return
         for report in reports:
@@ -726,7 +726,7 @@ def reaches_checks(body: dict) -> bool:
     """Whether a report under a member's credentials would reach the report checks: it
     decodes, and says something of a run."""
     try:
-        return bool(rp.decode_run_rows(body)[2])
+        return bool(rp.decode_run_rows_query(_pack(body), None).runs)
     except ProtocolError:
         return False
 

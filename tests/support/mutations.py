@@ -262,17 +262,18 @@ def credentials_of(captured: dict[str, list[bytes]]) -> dict[str, str]:
 def member_of(body: dict, credentials: dict[str, str]) -> str:
     """The member id of a lease request or report if the first coordinator would take it as
     that member's (a well-formed id and secret, and the secret is the member's); else
-    ProtocolError, as owner.py says."""
-    member_id = protocol.decode_worker_id({"worker_id": body.get("member_id")})
+    ProtocolError, as run_lending.py says."""
+    member_id = protocol.text_field(body, "member_id")
     if credentials.get(member_id) != rp.decode_secret(body):
         raise ProtocolError(f"{member_id[:64]!r} is not a member, or its secret is wrong")
     return member_id
 
 
 def valid_count(body: dict) -> bool:
-    """Whether owner.py takes the lease request's count (it takes True and False too)."""
+    """Whether run_lending.py takes the lease request's count (never True or False)."""
     count = body.get("count")
-    return isinstance(count, int) and 0 <= count <= rp.MAX_RUNS_PER_MESSAGE
+    return (isinstance(count, int) and not isinstance(count, bool)
+            and 0 <= count <= rp.MAX_RUNS_PER_MESSAGE)
 
 
 def _at(node: Any, path: tuple) -> Any:
@@ -291,22 +292,24 @@ def accepted_on(role: str, payload: bytes, mutator: Mutator) -> bool:
         body = protocol.unpack(payload, mutator.experiment)
         if accepts is None or body["type"] not in accepts:
             return False
+        experiment = mutator.experiment
         match body["type"]:
             case "work_request":
-                protocol.decode_work_request(body)
+                protocol.decode_work_query(payload, experiment)
             case "run_join":
-                rp.decode_join(body)
+                rp.decode_join_query(payload, experiment)
             case "run_lease_request":
                 member_of(body, mutator.credentials)
                 if not valid_count(body):
                     return False
             case "run_report":
                 member_of(body, mutator.credentials)
-                rp.decode_run_rows(body)
+                rp.decode_run_rows_query(payload, experiment)
             case "result":
-                protocol.decode_result(body, mutator.episodes)
+                result = protocol.decode_result_query(payload, experiment)
+                result.trajectories_for(mutator.episodes)
             case "failure":
-                protocol.decode_failure(body)
+                protocol.decode_result_query(payload, experiment)
     except ProtocolError:
         return False
     except Exception:  # a decoder that raises anything else is a bug the fuzz should show
@@ -347,7 +350,7 @@ def legitimate_sizes(generations: int = 20) -> dict[str, int]:
     sizes["report of one run: 600 rows and the biggest checkpoint"] = len(rp.encode_run_rows(
         experiment, worker, 1.0, [rp.RunRows(1, "t" * 32, rows=[row] * 600,
                                                checkpoint=[600, biggest])], []))
-    lease = "0" * protocol.LEASE_TOKEN_LENGTH
+    lease = "0" * protocol.ASSIGNMENT_TOKEN_LENGTH
     sizes["batch, real"] = len(protocol.encode_batch(experiment, batch, lease))
     sizes["result, real"] = len(protocol.encode_result(experiment, worker, batch.batch_id,
                                                        lease, trajectories, 1.0))

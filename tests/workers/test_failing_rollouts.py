@@ -14,7 +14,7 @@ from bfc.coordinator.service import applying
 from bfc.coordinator.service import rollout_threads as local_rollout
 from bfc.coordinator.service.loop import Coordinator, ServiceSettings
 from bfc.coordinator.service.run_lending import RunLending, LendingSource
-from bfc.coordinator.service.member_zenoh_edge import coordinator_config
+from bfc.coordinator.service.zenoh_edge import coordinator_config
 from bfc.coordinator.store.results_store import ResultsStore, open_database
 from tests.support.processes import free_port, generation_rows
 
@@ -43,7 +43,7 @@ def _serve(db_path: Path, fail, local_threads: int = 2) -> bool:
         # No worker process to tell to stop at the end: no grace period for one.
         options = ServiceSettings(local_threads=local_threads, stop_grace_seconds=0.0)
         coordinator = Coordinator(session, "efailtest01", source, store, options,
-                                  owner=RunLending("efailtest01", source, store))
+                                  lending=RunLending("efailtest01", source, store))
         completed = coordinator.run_until_done()
         store.flush()
         return completed
