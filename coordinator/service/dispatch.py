@@ -219,7 +219,7 @@ class Dispatch:
         """The asking worker's id, or None (the query is answered: an error for a bad one, a
         refusal for a worker whose rollout code differs)."""
         try:
-            request = protocol.decode_work_query(asked.payload, self.experiment)
+            request = protocol.decode_work_query(asked.read(), self.experiment)
         except ProtocolError as error:
             self._reject(asked, error)
             return None
@@ -242,13 +242,13 @@ class Dispatch:
 
     # -- results ---------------------------------------------------------------------------------
 
-    def receive_result(self, asked: Asked,
-                       message: protocol.Result | protocol.Failure | ProtocolError
-                       ) -> Accepted | None:
-        """Acknowledge one result query, decoded on arrival (events.ResultArrived); return
-        what to apply, if anything."""
-        if isinstance(message, ProtocolError):
-            self._reject(asked, message)
+    def receive_result(self, asked: Asked) -> Accepted | None:
+        """Decode (once) and acknowledge one result query; return what to apply, if
+        anything."""
+        try:
+            message = protocol.decode_result_query(asked.read(), self.experiment)
+        except ProtocolError as error:
+            self._reject(asked, error)
             return None
         if isinstance(message, protocol.Failure):
             if self._from_holder(message.worker_id, message.batch_id, message.token):

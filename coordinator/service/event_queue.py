@@ -45,15 +45,7 @@ import msgpack
 from bfc.common import protocol
 from bfc.common.memory_return import give_back_memory
 from bfc.common.zenoh_sessions import MAX_MESSAGE_BYTES, MAX_REQUEST_BYTES, MAX_RESULT_BYTES
-from bfc.coordinator.service.events import (
-    RESULT,
-    RUN_LEASE,
-    RUN_ROWS,
-    STATUS,
-    WORK,
-    Asked,
-    ResultArrived,
-)
+from bfc.coordinator.service.events import RESULT, RUN_LEASE, RUN_ROWS, STATUS, WORK, Asked
 
 log = logging.getLogger("bfc.coordinator")
 
@@ -229,8 +221,8 @@ class Rejections:
 class EventQueue(queue.Queue):
     """The service loop's queue, with a bound on what peers outside can put in it.
 
-    A query from outside (an :class:`~bfc.coordinator.service.events.Asked`, or a
-    ``ResultArrived`` that holds one) is offered with :meth:`put_query`; every other event
+    A query from outside (an :class:`~bfc.coordinator.service.events.Asked`) is offered with
+    :meth:`put_query`; every other event
     (applies, local rollouts, liveliness changes) with ``put``, which never refuses."""
 
     def __init__(self, experiment: str, rejections: Rejections,
@@ -260,7 +252,7 @@ class EventQueue(queue.Queue):
             self.trims += 1
         return super().get(block, timeout)
 
-    def put_query(self, event: Asked | ResultArrived, where: str | None = None) -> bool:
+    def put_query(self, event: Asked, where: str | None = None) -> bool:
         """Queue ``event`` unless the bound is reached or its payload is over its key's cap;
         else answer the query now with an error (``busy``, ``oversize``), count it, and return
         False. ``where``: the key's role (default: the query's own kind)."""
@@ -305,13 +297,9 @@ class EventQueue(queue.Queue):
 
 
 def _asked(event: Any) -> Asked | None:
-    """The query an event holds, if it holds one."""
-    if isinstance(event, Asked):
-        return event
-    if isinstance(event, ResultArrived):
-        return event.asked
-    return None
+    """The event if it is a query."""
+    return event if isinstance(event, Asked) else None
 
 
 def _size(asked: Asked) -> int:
-    return 0 if asked.payload is None else len(asked.payload)
+    return asked.nbytes

@@ -3,8 +3,8 @@
 Zenoh callbacks (zenoh_edge.py), the apply pool and the rollout threads never touch a run,
 the scheduler or the store; they put one of these events on the loop's queue, and the loop
 handles each with ``match`` (loop.py). A query from outside arrives as :class:`Asked`: its
-role, its payload bytes and a :class:`ReplyHandle`; a result query arrives decoded already
-(:class:`ResultArrived`). No Zenoh object travels past the edge, so everything here, and
+role, its payload and a :class:`ReplyHandle`, and each handler decodes it once, with one
+function (protocol.py, run_protocol.py). No Zenoh object travels past the edge, so everything here, and
 everything that handles it, can be driven by tests with plain bytes and fake handles.
 
 The work records (:class:`Prepared`, :class:`Accepted`, :class:`Dropped`) are what the
@@ -13,12 +13,12 @@ dispatch (dispatch.py), the applies (applying.py) and the rewinds (rewinds.py) p
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol
 
 from bfc.common import protocol
-from bfc.common.errors import ProtocolError
 from bfc.common.trajectories import Trajectories
 
 if TYPE_CHECKING:  # annotations only (no cycle: neither imports the service), kept out of
@@ -53,20 +53,33 @@ class ReplyHandle(Protocol):
 @dataclass(frozen=True)
 class Asked:
     """A query from outside: the role of its key (WORK, STATUS, RUN_JOIN, ...), its payload
-    (None if it had none) and the handle that answers it."""
+    and the handle that answers it.
+
+    The edge gives the payload as ``reader`` (a callable that reads its bytes) and its
+    ``size``, so that it is read on the loop's thread, once, and only if the queue lets the
+    query in: a copy made on Zenoh's threads stays in their memory arenas (measured: 64 MB
+    more resident after the mutated-messages test). Tests give ``payload`` itself."""
 
     kind: str
-    payload: bytes | None
-    handle: ReplyHandle
+    payload: bytes | None = None
+    handle: ReplyHandle | None = None
+    size: int = -1  #: the payload's bytes (-1: the length of ``payload``)
+    reader: Callable[[], bytes | None] | None = None
 
+    @property
+    def nbytes(self) -> int:
+        """The payload's size in bytes, read or not."""
+        if self.size >= 0:
+            return self.size
+        return 0 if self.payload is None else len(self.payload)
 
-@dataclass(frozen=True)
-class ResultArrived:
-    """A query on a result key, decoded on arrival (protocol.decode_result_query): the result
-    or failure, or why it is not one."""
-
-    asked: Asked
-    message: protocol.Result | protocol.Failure | ProtocolError
+    def read(self) -> bytes | None:
+        """The payload's bytes (None if the query had none), read at the first call and
+        kept in ``payload``."""
+        if self.reader is not None:
+            object.__setattr__(self, "payload", self.reader())
+            object.__setattr__(self, "reader", None)
+        return self.payload
 
 
 @dataclass(frozen=True)
@@ -167,5 +180,4 @@ class Applied:
     chained: bool
 
 
-Event = (Asked | ResultArrived | WorkerTokenChanged | MemberTokenChanged | LocalRolled
-         | Applied)
+Event = Asked | WorkerTokenChanged | MemberTokenChanged | LocalRolled | Applied

@@ -1,19 +1,48 @@
-"""The coordinator's service loop over Zenoh (DESIGN 2 and 7): pull model, leases, liveliness.
+"""The coordinator's service loop (DESIGN 2 and 7): pull model, assignments, liveliness.
 
 The same loop serves the first coordinator of an experiment and every coordinator that joins
 it. Its runs come from a *run source* and go back to a *store*: for the first coordinator the
-queue of runs in the database (owner.py) and the ResultsStore, for a joined one leases over
-Zenoh and a store that streams reports back (member.py). Either way the loop holds at most
-``max_active_runs`` runs in memory, takes more as runs finish, and ends when its source has
-nothing more to give. Only the first coordinator serves bfc-worker processes and status.
+queue of runs in the database (run_lending.py) and the ResultsStore, for a joined one leases
+over Zenoh and a store that streams run rows back (member.py). Either way the loop holds at
+most ``max_active_runs`` runs in memory, takes more as runs finish, and ends when its source
+has nothing more to give. Only the first coordinator serves status and joined processes.
 
-Zenoh callbacks and the pool threads only post events (events.py); one thread (the caller of
-:meth:`Coordinator.run_until_done`) owns every run, the scheduler and the store, so the core needs no
-locks. Applies (critics, CEM, the next batch) run on the apply pool, since the kernels release
-the GIL; where each piece of work runs is decided in one place (compute.py). Handing batches
-out and taking results back is :class:`~bfc.coordinator.service.dispatch.Dispatch`. Result
-queries are validated and acknowledged before they are applied, so a worker can ask for its
-next batch while the coordinator trains critics.
+The Zenoh edge (zenoh_edge.py) and the pool threads only post events (events.py); one thread
+(the caller of :meth:`Coordinator.run_until_done`) owns every run, the scheduler and the store,
+so the core needs no locks. Applies (critics, CEM, the next batch) run on the apply pool,
+since the kernels release the GIL; where each piece of work runs is decided in one place
+(compute.py). Handing batches out and taking results back is
+:class:`~bfc.coordinator.service.dispatch.Dispatch`. Result queries are validated and
+acknowledged before they are applied, so a worker can ask for its next batch while the
+coordinator trains critics. After each turn the loop publishes a :class:`ProgressSnapshot`,
+which status answers and the display read.
+
+The route of a remote worker's result (3 thread hops, 3 queue trips, as before this layout;
+decoding on arrival, on Zenoh's threads, was tried and left ~64 MB more resident in their
+memory arenas under the mutated-messages test, so the bytes are read and decoded here):
+
+1. Zenoh's thread: the query reaches the edge (zenoh_edge.py), which makes it an ``Asked``
+   (its key's role, its size, a reader of its bytes, a reply handle) and offers it to the
+   event queue, which refuses it at once if it is over its key's cap or the queue is full.
+   Hop 1, trip 1 (the event queue).
+2. The loop's thread: ``Dispatch.receive_result`` decodes it once
+   (protocol.decode_result_query), checks the holder and token, checks the trajectories
+   against the batch (``Result.trajectories_for``), completes the assignment and
+   acknowledges; ``_start_apply`` submits the apply. Hop 2, trip 2 (the pool's work queue).
+3. A pool thread: ``applying.apply_result`` (the spot-check rollout when one is due, critic
+   training, CEM, the next batch, and with a free local thread the next batch's rollout
+   too); its done callback puts ``Applied`` on the event queue. Hop 3, trip 3.
+4. The loop's thread: ``_finish_apply`` stores the generation row (the store's buffer,
+   written at the next flush) and queues the next batch, or applies the chained rollout at
+   once (back to step 3, no queue trip for the batch).
+
+The route of one generation of a run computed here with local threads: the next batch comes
+out of the apply (step 3 above), and either the same pool thread rolls it out (chained: 2 hops
+and 2 trips a generation, loop -> pool -> loop) or the scheduler queues it and a local
+rollout thread takes it (rollout_threads.py: loop -> rollout thread -> loop through
+``LocalRolled`` -> pool -> loop, 4 hops and 4 trips). For a remote worker the batch is encoded
+once (``Prepared.wire``), handed out as the reply to its held work query, and its result
+comes back as above.
 """
 
 from __future__ import annotations
@@ -25,7 +54,6 @@ import time
 from collections.abc import Callable
 
 from bfc.common import protocol
-from bfc.common.errors import ProtocolError
 from bfc.coordinator.run import Run
 from bfc.coordinator.service.applying import ApplySettings, apply_result
 from bfc.coordinator.service.compute import ComputePolicy
@@ -45,7 +73,6 @@ from bfc.coordinator.service.events import (
     LocalRolled,
     MemberTokenChanged,
     Prepared,
-    ResultArrived,
     WorkerTokenChanged,
 )
 from bfc.coordinator.service.member import LEASE_PAUSE_MAX
@@ -147,18 +174,11 @@ class Coordinator:
 
     def _intake(self, event, kind: str | None) -> None:
         """Take an event from the edge: a liveliness change (``kind`` None) always; a query
-        within the queue's bounds (event_queue.py). A result query is decoded here, on
-        arrival, so the loop gets it ready (protocol.decode_result_query is pure)."""
+        within the queue's bounds (event_queue.py)."""
         if kind is None:
             self._events.put(event)
-            return
-        if kind == RESULT:
-            try:
-                message = protocol.decode_result_query(event.payload, self.experiment)
-            except ProtocolError as error:
-                message = error
-            event = ResultArrived(event, message)
-        self._events.put_query(event)
+        else:
+            self._events.put_query(event)
 
     # -- the loop --------------------------------------------------------------------------------
 
@@ -235,8 +255,8 @@ class Coordinator:
         to_apply: list[Accepted] = []
         for event in events:
             match event:
-                case ResultArrived(asked, message):
-                    accepted = self.dispatch.receive_result(asked, message)
+                case Asked(kind=kind) if kind == RESULT:
+                    accepted = self.dispatch.receive_result(event)
                     if accepted is not None:
                         to_apply.append(accepted)
                 case LocalRolled(batch_id, done):
@@ -514,7 +534,7 @@ class Coordinator:
             except queue.Empty:
                 return
             match event:
-                case ResultArrived(asked, _):
-                    self.dispatch.ack(asked, accepted=False, reason="coordinator stopping")
+                case Asked(kind=kind) if kind == RESULT:
+                    self.dispatch.ack(event, accepted=False, reason="coordinator stopping")
                 case Asked():
                     self._answer(event, stopping=True)

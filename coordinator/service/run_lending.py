@@ -137,7 +137,7 @@ class RunLending:
 
     def answer_join(self, asked: Asked) -> None:
         try:
-            member = self.members.join(rp.decode_join_query(asked.payload, self.experiment))
+            member = self.members.join(rp.decode_join_query(asked.read(), self.experiment))
         except (ProtocolError, OverflowError) as error:
             self._reject(asked, error)
             return
@@ -154,7 +154,7 @@ class RunLending:
     def answer_lease(self, asked: Asked, finishing: bool = False) -> None:
         request = None
         try:
-            request = rp.decode_lease_query(asked.payload, self.experiment)
+            request = rp.decode_lease_query(asked.read(), self.experiment)
             member = self._member(request.member_id, request.secret)
             if member.quarantined is not None:
                 raise ProtocolError(f"quarantined: {member.quarantined}")
@@ -176,7 +176,7 @@ class RunLending:
     def receive_run_rows(self, asked: Asked) -> None:
         message = None
         try:
-            message = rp.decode_run_rows_query(asked.payload, self.experiment)
+            message = rp.decode_run_rows_query(asked.read(), self.experiment)
             member = self._member(message.member_id, message.secret)
         except ProtocolError as error:
             self._reject(asked, error, message and message.member_id)

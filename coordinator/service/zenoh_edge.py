@@ -5,7 +5,7 @@ see a Zenoh object. This module declares the coordinator's keys and turns what a
 the plain events of events.py:
 
 - each query becomes an :class:`~bfc.coordinator.service.events.Asked`: the role of its key,
-  its payload bytes (read here, once) and a :class:`ZenohReply`, the handle that answers it;
+  its payload (read on the loop's thread, once) and a :class:`ZenohReply`, the handle that answers it;
 - each liveliness sample becomes a join or leave (``WorkerTokenChanged``,
   ``MemberTokenChanged``: the id at the end of the key, and whether the token is present).
 
@@ -90,10 +90,12 @@ class ZenohReply:
 
 
 def asked(query: zenoh.Query, kind: str, key: str, experiment: str) -> Asked:
-    """A Zenoh query as the loop takes it (its payload read once, here)."""
+    """A Zenoh query as the loop takes it: its size now, its bytes when the loop reads them
+    (events.Asked says why)."""
     payload = query.payload
-    return Asked(kind, None if payload is None else payload.to_bytes(),
-                 ZenohReply(query, key, experiment))
+    return Asked(kind, None, ZenohReply(query, key, experiment),
+                 0 if payload is None else len(payload),
+                 None if payload is None else payload.to_bytes)
 
 
 def token_id(sample: zenoh.Sample) -> tuple[str, bool]:
