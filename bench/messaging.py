@@ -4,7 +4,8 @@ A batch's life on the wire (DESIGN 2), all measured here with the project's own 
 
 - coordinator ``encode_batch`` (when the batch is submitted);
 - worker ``unpack`` + ``decode_batch`` (validation included);
-- worker ``encode_result``; coordinator ``decode_result_query`` + ``trajectories_for`` (validation included);
+- worker ``encode_result``; coordinator ``decode_result_query`` + ``trajectories_for``
+  (validation included);
 - the small envelopes: ``work_request`` packed by the worker and read by the coordinator, the
   ``ack`` packed by the coordinator;
 - Zenoh ``work``: a ``get`` with the work request whose reply carries the real batch bytes;
@@ -97,7 +98,8 @@ def codec(batch, trajectories, repeats: int) -> dict[str, object]:
             repeats,
         ),
         "decode_result": _median_ms(
-            lambda: protocol.decode_result_query(result_bytes, EXPERIMENT).trajectories_for(episodes),
+            lambda: protocol.decode_result_query(result_bytes, EXPERIMENT).trajectories_for(
+                episodes),
             repeats,
         ),
         "envelopes": _median_ms(envelopes, repeats),

@@ -79,10 +79,9 @@ def _report_payloads(runs: int, rows_per_report: int, reports: int) -> list[byte
 
 
 def absorb(runs: int = 20, rows_per_report: int = 100, reports: int = 400) -> dict[str, object]:
-    from bfc.common import protocol
     from bfc.common import run_protocol as rp
     from bfc.coordinator.records import RunConfig
-    from bfc.coordinator.service.run_lending import RunLending, LendingSource
+    from bfc.coordinator.service.run_lending import LendingSource, RunLending
     from bfc.coordinator.store.results_store import ResultsStore, open_database
 
     payloads = _report_payloads(runs, rows_per_report, reports)

@@ -252,7 +252,8 @@ def decode_run_rows_query(payload: bytes | None, experiment: str | None) -> RunR
                                  final_state, teams, rewind))
     events = _list(body, "events")
     if len(events) > MAX_EVENTS_PER_RUN_ROWS:
-        raise ProtocolError(f"a run rows message may carry at most {MAX_EVENTS_PER_RUN_ROWS} events")
+        raise ProtocolError(
+            f"a run rows message may carry at most {MAX_EVENTS_PER_RUN_ROWS} events")
     for event in events:
         if not (isinstance(event, list) and len(event) == 4 and isinstance(event[0], str)):
             raise ProtocolError("an event must be [kind, detail, worker_id, run_id]")

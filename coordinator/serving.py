@@ -226,8 +226,8 @@ def _keep_unsaved(settings: ServeSettings, store, run_ids: list[int],
 def _serve_runs(settings: ServeSettings, session, store, run_ids: list[int]) -> int:
     from bfc.coordinator.progress import ProgressDisplay, warm_up_with_status
     from bfc.coordinator.service.loop import Coordinator
+    from bfc.coordinator.service.run_lending import LendingSource, RunLending
     from bfc.coordinator.service.settings import ServiceSettings
-    from bfc.coordinator.service.run_lending import RunLending, LendingSource
     from bfc.coordinator.service.worker_processes import (
         LocalWorkers,
         MemberProcesses,
@@ -321,8 +321,8 @@ def serve_joined(settings: ServeSettings, connect: str, experiment: str | None) 
     from bfc.coordinator.run import warm_up
     from bfc.coordinator.service.loop import Coordinator
     from bfc.coordinator.service.member import MemberSource, RemoteStore, join
-    from bfc.coordinator.service.settings import ServiceSettings
     from bfc.coordinator.service.member_zenoh_edge import find_experiment, first_coordinator_id
+    from bfc.coordinator.service.settings import ServiceSettings
 
     session = _wait_for_first(connect, settings)
     try:

@@ -90,8 +90,8 @@ def _serve_one(
     zenoh_config: Path | None,
     parent_pid: int | None,
 ) -> None:
-    from bfc.workers.zenoh_edge import worker_config
     from bfc.workers.worker import Worker, WorkerSettings, warm_up
+    from bfc.workers.zenoh_edge import worker_config
 
     warm_up()
     options = WorkerSettings(

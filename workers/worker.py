@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import msgpack
 import numpy as np
+
 from bfc.common import protocol
 from bfc.common import run_protocol as rp
 from bfc.common.batch_rollout import roll_out

@@ -15,10 +15,10 @@ pieces bound that cost:
   and liveliness changes always go in; a query from outside goes in only while fewer than
   ``MAX_WAITING_QUERIES`` wait and their payloads hold less than ``MAX_WAITING_BYTES`` (one
   query is always let in when none waits, whatever its size). A query over the bound is
-  answered ``busy`` at once from the Zenoh callback's thread (its reply handle), and counted as a rejection; so is
-  one whose payload is over its key's cap (``oversize``: Zenoh's low-pass filter drops those
-  sent to the key itself, common/zenoh_sessions.py, but not those sent to a wildcard such as
-  ``bfc/**``, which reach every queryable).
+  answered ``busy`` at once from the Zenoh callback's thread (through its reply handle), and
+  counted as a rejection; so is one whose payload is over its key's cap (``oversize``: Zenoh's
+  low-pass filter drops those sent to the key itself, common/zenoh_sessions.py, but not those
+  sent to a wildcard such as ``bfc/**``, which reach every queryable). Neither is read.
 - Memory: glibc keeps what Zenoh's threads free in their own arenas, so each big message
   (even one to a key nobody serves) used to leave its buffers' worth resident (measured: six
   50 MB queries to an unserved key, +100 MB kept). When the loop comes back for events after
@@ -42,7 +42,6 @@ from typing import Any
 
 import msgpack
 
-from bfc.common import protocol
 from bfc.common.memory_return import give_back_memory
 from bfc.common.zenoh_sessions import MAX_MESSAGE_BYTES, MAX_REQUEST_BYTES, MAX_RESULT_BYTES
 from bfc.coordinator.service.events import RESULT, RUN_LEASE, RUN_ROWS, STATUS, WORK, Asked

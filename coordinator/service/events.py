@@ -4,8 +4,9 @@ Zenoh callbacks (zenoh_edge.py), the apply pool and the rollout threads never to
 the scheduler or the store; they put one of these events on the loop's queue, and the loop
 handles each with ``match`` (loop.py). A query from outside arrives as :class:`Asked`: its
 role, its payload and a :class:`ReplyHandle`, and each handler decodes it once, with one
-function (protocol.py, run_protocol.py). No Zenoh object travels past the edge, so everything here, and
-everything that handles it, can be driven by tests with plain bytes and fake handles.
+function (protocol.py, run_protocol.py). No Zenoh object travels past the edge, so
+everything here, and everything that handles it, can be driven by tests with plain bytes
+and fake handles.
 
 The work records (:class:`Prepared`, :class:`Accepted`, :class:`Dropped`) are what the
 dispatch (dispatch.py), the applies (applying.py) and the rewinds (rewinds.py) pass around.

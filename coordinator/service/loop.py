@@ -53,19 +53,14 @@ import threading
 import time
 from collections.abc import Callable
 
-from bfc.common import protocol
 from bfc.coordinator.run import Run
+from bfc.coordinator.service.answers import Answers
 from bfc.coordinator.service.applying import ApplySettings, apply_result
 from bfc.coordinator.service.compute import ComputePolicy
 from bfc.coordinator.service.dispatch import MAX_FAILURES_PER_BATCH, Dispatch
 from bfc.coordinator.service.event_queue import EventQueue, Rejections
 from bfc.coordinator.service.events import (
     RESULT,
-    RUN_JOIN,
-    RUN_LEASE,
-    RUN_ROWS,
-    STATUS,
-    WORK,
     Accepted,
     Applied,
     ApplyOutcome,
@@ -75,15 +70,14 @@ from bfc.coordinator.service.events import (
     Prepared,
     WorkerTokenChanged,
 )
-from bfc.coordinator.service.member import LEASE_PAUSE_MAX
+from bfc.coordinator.service.held_runs import HeldRuns
 from bfc.coordinator.service.rewinds import Rewinds
 from bfc.coordinator.service.rollout_threads import LOCAL_WORKER_ID
 from bfc.coordinator.service.run_lending import RunLending
 from bfc.coordinator.service.scheduler import Scheduler
 from bfc.coordinator.service.settings import ServiceSettings
-from bfc.coordinator.service.status import ProgressSnapshot, status_body
+from bfc.coordinator.service.status import ProgressSnapshot, snapshot_of
 from bfc.coordinator.service.zenoh_edge import CoordinatorEdge
-from bfc.coordinator.store import checkpoint
 from bfc.coordinator.store.final_state import dump_final
 from bfc.coordinator.store.results_store import DatabaseUnwritableError
 
@@ -111,12 +105,14 @@ class Coordinator:
         joined another."""
         self.experiment = experiment_id
         self.source = source
-        self.runs: dict[int, Run] = {}  # the runs in memory now
+        self.settings = settings or ServiceSettings()
+        #: the runs in memory now, which are mid-apply, their checkpoint clocks
+        self.held = HeldRuns(self.settings.checkpoint_seconds)
+        self.runs = self.held.runs  # (the same dict, read here often)
         self.store = store
         self.lending = lending
         self.member_id = member_id
         self._completed = 0  # runs completed here (see completed_runs)
-        self.settings = settings or ServiceSettings()
         self.on_progress = on_progress
         self.scheduler = Scheduler(self.settings.deadline_seconds)
         # Bad messages are counted per interval (event_queue.py); the queue bounds the queries
@@ -124,7 +120,7 @@ class Coordinator:
         self.rejections = Rejections()
         self._events: EventQueue = EventQueue(experiment_id, self.rejections)
         self.edge = CoordinatorEdge(session, experiment_id, self._intake)
-        self._busy: set[int] = set()  # runs being applied on a pool thread
+        self._busy = self.held.applying  # runs being applied on a pool thread
         #: runs of this process to compute again from generation 0: a quarantined member
         #: computed part of them (owner_reports.py); dropped once no apply is running
         self._revoked: set[int] = set()
@@ -139,7 +135,7 @@ class Coordinator:
             self._fail_run,
             member_id,
         )
-        self.rewinds = Rewinds(self, self.scheduler, store, source, self.dispatch.trust,
+        self.rewinds = Rewinds(self.held, self.scheduler, store, source, self.dispatch.trust,
                                self._submit)
         self._apply_settings = ApplySettings(experiment_id, self.settings.replay_every,
                                              self.settings.local_threads == 0)
@@ -148,27 +144,18 @@ class Coordinator:
             lending.rejections = self.rejections
             lending.runs.revoke_own = self._revoked.add
         self._last_score: dict[int, float] = {}
-        self._checkpointed: dict[int, float] = {}
         self._draining = False  # set on stop: applies in flight start no new ones
         self.stop_requested = threading.Event()
         #: the latest published progress (what status and the display read)
         self.snapshot: ProgressSnapshot = self._publish()
+        self.answers = Answers(experiment_id, self.dispatch, lending, store,
+                               lambda: self.snapshot, self.settings.stop_grace_seconds,
+                               joined=member_id is not None)
 
     @property
     def completed_runs(self) -> int:
         """Runs completed here, less those sent back to the queue by a rewind."""
         return self._completed - self.rewinds.reopened
-
-    # -- the runs held, as rewinds.py sees them (rewinds.RunsHeld) -----------------------------
-
-    def run_of(self, run_id: int) -> Run | None:
-        return self.runs.get(run_id)
-
-    def is_applying(self, run_id: int) -> bool:
-        return run_id in self._busy
-
-    def replace_run(self, run: Run) -> None:
-        self.runs[run.run_id] = run
 
     # -- the edge's callbacks (Zenoh's threads): post only ------------------------------------
 
@@ -264,7 +251,7 @@ class Coordinator:
                     if accepted is not None:
                         to_apply.append(accepted)
                 case Asked():
-                    self._answer(event, stopping=False)
+                    self.answers.answer(event, stopping=False)
         self.dispatch.answer_waiting(time.monotonic())
         for accepted in to_apply:
             self._start_apply(accepted)
@@ -272,27 +259,6 @@ class Coordinator:
             if isinstance(event, Applied):
                 self._finish_apply(event)
         self.dispatch.answer_waiting(time.monotonic())
-
-    def _answer(self, asked: Asked, stopping: bool) -> None:
-        """Answer a query other than a result; ``stopping``: in the stop's grace period."""
-        lending = self.lending
-        if asked.kind == WORK:
-            self.dispatch.hold(asked, 0.0 if stopping else time.monotonic())
-        elif asked.kind == STATUS:
-            asked.handle.reply(status_body(self.experiment, self.snapshot))
-        elif lending is None:
-            asked.handle.drop()  # a joined process declares no such key
-        elif asked.kind == RUN_JOIN:
-            lending.answer_join(asked)
-        elif asked.kind == RUN_LEASE:
-            lending.answer_lease(asked, finishing=stopping)
-        elif asked.kind == RUN_ROWS:
-            lending.receive_run_rows(asked)
-            if stopping:
-                try:
-                    self.store.flush()
-                except DatabaseUnwritableError:
-                    pass  # kept: the caller's last flush waits for the database
 
     # -- the runs in memory ------------------------------------------------------------------
 
@@ -304,10 +270,8 @@ class Coordinator:
         if room <= 0:
             return
         now = time.monotonic()
-        interval = self.settings.checkpoint_seconds
         for run in self.source.take(room):
-            self.runs[run.run_id] = run
-            self._checkpointed[run.run_id] = checkpoint.staggered_clock(run.run_id, interval, now)
+            self.held.add(run, now)
             if not run.finished:
                 self._submit(run)
 
@@ -347,8 +311,7 @@ class Coordinator:
         batch_id = run.batch_id()
         if self.scheduler.is_outstanding(batch_id):
             self.scheduler.complete(batch_id)  # a result still on its way is ignored
-        del self.runs[run.run_id]
-        self._checkpointed.pop(run.run_id, None)
+        self.held.remove(run)
 
     # -- applies -----------------------------------------------------------------------------
 
@@ -408,7 +371,7 @@ class Coordinator:
         elif outcome.rolled is not None and not self._draining:
             # A chained run is never idle at a flush, so its checkpoint is taken here, between
             # two applies, where its state is consistent.
-            self._checkpoint_run(run, time.monotonic())
+            self._queue_checkpoint(run, self.held.checkpoint_of(run, time.monotonic()))
             self._start_apply(Accepted(run, outcome.rolled))  # the batch never needed the queue
         else:
             self.scheduler.submit(prepared.batch.batch_id, prepared)
@@ -445,20 +408,14 @@ class Coordinator:
 
     def _checkpoint(self, everything: bool = False) -> None:
         """Queue checkpoints of the runs whose last one is older than checkpoint_seconds
-        (of every unfinished run when ``everything``); they land with the next flush."""
-        now = time.monotonic()
-        for run in self.runs.values():
-            if run.run_id not in self._busy:
-                # a run being applied on a pool thread is not in a consistent state
-                self._checkpoint_run(run, now, everything)
+        (of every unfinished run when ``everything``), except those mid-apply, whose state is
+        not consistent; they land with the next flush."""
+        for run, state in self.held.due_checkpoints(time.monotonic(), everything):
+            self._queue_checkpoint(run, state)
 
-    def _checkpoint_run(self, run: Run, now: float, everything: bool = False) -> None:
-        """Queue the run's checkpoint if it is due; the run must not be mid-apply."""
-        if run.finished or run.run_id not in self._checkpointed:
-            return
-        if everything or now - self._checkpointed[run.run_id] >= self.settings.checkpoint_seconds:
-            self.store.add_checkpoint(run.run_id, run.step, checkpoint.dump(run))
-            self._checkpointed[run.run_id] = now
+    def _queue_checkpoint(self, run: Run, state: bytes | None) -> None:
+        if state is not None:
+            self.store.add_checkpoint(run.run_id, run.step, state)
 
     def _flush(self, final: bool = False) -> None:
         """Write what the store holds. A locked or full database pauses the writes, not the
@@ -479,33 +436,13 @@ class Coordinator:
             self.on_progress(self.progress())
 
     def _publish(self) -> ProgressSnapshot:
-        """The progress now, as a frozen snapshot: every run of the experiment for the first
-        coordinator, its own for a joined one."""
-        if self.lending is not None:
-            done, total = dict(self.source.done), dict(self.source.total)
-            members = self.lending.status()["members"]
-            stored_labels = self.source.labels  # read once from the store, never changed
-        else:
-            done = {run_id: run.generations_done for run_id, run in self.runs.items()}
-            total = {run_id: run.config.generations for run_id, run in self.runs.items()}
-            members = []
-            stored_labels = {}
-        dropped = self.dispatch.dropped
-        return ProgressSnapshot(
-            done=done,
-            total=total,
-            last_score=dict(self._last_score),
-            workers=len(self.dispatch.workers),
-            batches_in_flight=self.scheduler.outstanding(),
-            local_threads=self.dispatch.local.threads,
-            members=members,
-            active_runs=len(self.runs),
-            labels={run_id: (run.config.variant, run.config.seed)
-                    for run_id, run in self.runs.items()},
-            stored_labels=stored_labels,
-            dropped=(dropped.not_assigned, dropped.quarantined),
-            quarantined=tuple(sorted(self.dispatch.trust.quarantined)[:100]),
-        )
+        """The progress now, as a frozen snapshot (status.snapshot_of)."""
+        dispatch = self.dispatch
+        return snapshot_of(self.held.runs, self._last_score,
+                           None if self.lending is None else self.source,
+                           [] if self.lending is None else self.lending.status()["members"],
+                           dispatch.workers, dispatch.local.threads, dispatch.dropped,
+                           dispatch.trust.quarantined, self.scheduler.outstanding())
 
     def progress(self) -> ProgressSnapshot:
         """The progress now (published afresh)."""
@@ -514,27 +451,6 @@ class Coordinator:
 
     def _answer_stop(self) -> None:
         """Tell asking workers to stop, for a short grace period; answer the other queries
-        that come meanwhile."""
+        that come meanwhile (answers.py)."""
         self.snapshot = self._publish()
-        # A joined process's end is not the experiment's: its workers go on with the others.
-        stop = protocol.pack(self.experiment, "stop" if self.member_id is None else "idle")
-        grace = self.settings.stop_grace_seconds
-        if self.lending is not None and self.lending.members.alive():
-            # a joined process with nothing to do asks for runs every LEASE_PAUSE_MAX s: it
-            # must ask once more in the grace period, to hear that the experiment is finished
-            grace = max(grace, LEASE_PAUSE_MAX + 1.0)
-        until = time.monotonic() + grace
-        while True:
-            self.dispatch.answer_held(stop)
-            remaining = until - time.monotonic()
-            if remaining <= 0:
-                return
-            try:
-                event = self._events.get(timeout=remaining)
-            except queue.Empty:
-                return
-            match event:
-                case Asked(kind=kind) if kind == RESULT:
-                    self.dispatch.ack(event, accepted=False, reason="coordinator stopping")
-                case Asked():
-                    self._answer(event, stopping=True)
+        self.answers.until_stopped(self._events)

@@ -34,6 +34,7 @@ from bfc.coordinator.run import Run
 from bfc.coordinator.service.event_queue import UNKNOWN, kind_of
 from bfc.coordinator.service.member_zenoh_edge import FirstCoordinatorLink, NotNamedError
 from bfc.coordinator.service.member_zenoh_edge import ask_first as _ask  # RemoteStore's, until
+
 # it takes an ask(payload) callable (FirstCoordinatorLink.asker)
 from bfc.coordinator.service.member_zenoh_edge import refusals as _refusals
 from bfc.coordinator.store import checkpoint

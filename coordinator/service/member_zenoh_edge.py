@@ -59,7 +59,8 @@ STATUS_KEYS = protocol.key_status("*")
 def member_session(connect: str, config_file: Path | None = None) -> zenoh.Session:
     """A joined coordinator's session: a client of the first coordinator at ``connect``."""
     return zenoh_sessions.open_session(
-        zenoh_sessions.session_config("client", connect, config_file), f"cannot connect to {connect}"
+        zenoh_sessions.session_config("client", connect, config_file),
+        f"cannot connect to {connect}"
     )
 
 

@@ -26,8 +26,8 @@ from bfc.common import run_protocol as rp
 from bfc.common.errors import BfcError
 from bfc.coordinator.records import EvaluationRecord
 from bfc.coordinator.service.member_trust import Member
-from bfc.coordinator.service.run_rows_checks import LeaseView, RunRowsRefused, check_run_rows
 from bfc.coordinator.service.run_leases import FIRST_COORDINATOR, RunLeases
+from bfc.coordinator.service.run_rows_checks import LeaseView, RunRowsRefused, check_run_rows
 from bfc.coordinator.service.span_checks import Span, SpanPolicy, SpanVerifier
 from bfc.coordinator.store import checkpoint
 from bfc.coordinator.store.final_state import check_final

@@ -73,7 +73,8 @@ class RunLeases:
         """(run id, member) of every member's lease without progress for ``seconds``."""
         now = self._clock()
         return [(run_id, lease.member) for run_id, lease in sorted(self._held.items())
-                if lease.member != FIRST_COORDINATOR and now - self._progress.get(run_id, now) > seconds]
+                if lease.member != FIRST_COORDINATOR
+                and now - self._progress.get(run_id, now) > seconds]
 
     def owner_only(self, run_id: int) -> None:
         """From now on, only the first coordinator itself computes this run."""

@@ -1,16 +1,19 @@
-"""The first coordinator's side of scale-out: the queue of runs and what members report.
+"""The lending side of the first coordinator: the queue of runs, and what joined processes send.
 
-:class:`LendingSource` is the run source of the first coordinator's own loop: it takes runs from
-the queue (:class:`~bfc.coordinator.service.run_leases.RunLeases`) as
-:data:`~bfc.coordinator.service.run_leases.FIRST_COORDINATOR`, restoring each from its latest checkpoint,
-so at most ``max_active_runs`` are in memory. A checkpoint that cannot be restored does not
-stop it: the run starts again from generation 0, with an error line and an event.
+:class:`LendingSource` is the run source of the first coordinator's own loop: it takes runs
+from the queue (:class:`~bfc.coordinator.service.run_leases.RunLeases`) as
+:data:`~bfc.coordinator.service.run_leases.FIRST_COORDINATOR`, restoring each from its latest
+checkpoint, so at most ``max_active_runs`` are in memory. A checkpoint that cannot be
+restored does not stop it: the run starts again from generation 0, with an error line and an
+event.
 
-:class:`RunLending` answers the joined coordinators on the loop's thread: joins, run leases, run
-reports and the members' liveliness (DESIGN 7.1). Only a member it named, with that member's
-secret, may lease or report; a report is accepted only under a lease the member holds, and
-only if it passes owner_reports.py's checks; a member that breaks a rule, or whose work does
-not verify (span_checks.py), is quarantined and its work undone. It alone writes the store.
+:class:`RunLending` answers the joined coordinators on the loop's thread: joins, run leases,
+run rows and the members' liveliness (DESIGN 7.1), each query a plain message with a reply
+handle (events.Asked), decoded once (run_protocol.py). Only a member it named, with that
+member's secret, may lease or send rows; rows are accepted only under a lease the member
+holds, and only if they pass owner_reports.py's checks; a member that breaks a rule, or whose
+work does not verify (span_checks.py), is quarantined and its work undone. It alone writes
+the store.
 """
 
 from __future__ import annotations
@@ -22,12 +25,12 @@ from bfc.common import protocol
 from bfc.common import run_protocol as rp
 from bfc.common.errors import ProtocolError, RunStateError
 from bfc.coordinator.run import Run
-from bfc.coordinator.service.member_trust import Member, Members
-from bfc.coordinator.service.owner_reports import LeasedRuns
 from bfc.coordinator.service.event_queue import Rejections, kind_of, sender_of
 from bfc.coordinator.service.events import Asked
-from bfc.coordinator.service.run_rows_checks import RunRowsRefused
+from bfc.coordinator.service.member_trust import Member, Members
+from bfc.coordinator.service.owner_reports import LeasedRuns
 from bfc.coordinator.service.run_leases import FIRST_COORDINATOR, RunLeases
+from bfc.coordinator.service.run_rows_checks import RunRowsRefused
 from bfc.coordinator.service.span_checks import NOT_CHECKED, SpanPolicy, SpanVerifier
 from bfc.coordinator.store.results_store import ResultsStore
 from bfc.coordinator.store.resume import restore_run

@@ -66,7 +66,8 @@ class Scheduler:
         return len(self._payloads)
 
     def assignments_of(self, worker_id: str) -> list[str]:
-        return [assignment.batch_id for assignment in self._assignments.values() if assignment.worker_id == worker_id]
+        return [assignment.batch_id for assignment in self._assignments.values()
+                if assignment.worker_id == worker_id]
 
     def assignments(self) -> list[tuple[str, Assignment]]:
         """(batch id, assignment) of every assigned batch, about in the order they were assigned (a
@@ -153,7 +154,8 @@ class Scheduler:
 
     def expire(self, now: float) -> list[str]:
         """Re-queue every assigned batch past its deadline; returns their ids."""
-        overdue = [assignment.batch_id for assignment in self._assignments.values() if assignment.deadline <= now]
+        overdue = [assignment.batch_id for assignment in self._assignments.values()
+                   if assignment.deadline <= now]
         for batch_id in overdue:
             del self._assignments[batch_id]
             self._requeue_front(batch_id)

@@ -39,6 +39,36 @@ class ProgressSnapshot:
     quarantined: tuple[str, ...] = ()  #: quarantined workers, sorted (at most 100)
 
 
+def snapshot_of(runs: dict, last_score: dict[int, float], lending_source, members: list,
+                workers: set[str], local_threads: int, dropped, quarantined: set[str],
+                batches_in_flight: int) -> ProgressSnapshot:
+    """A snapshot of the loop's progress, copied from what it holds: ``runs`` in memory,
+    ``last_score`` per run; ``lending_source`` (LendingSource: every run of the experiment)
+    and ``members`` for the first coordinator, None and [] for a joined one; the workers in
+    view, local threads, the dispatch's ``dropped`` counts, the quarantined workers."""
+    if lending_source is not None:
+        done, total = dict(lending_source.done), dict(lending_source.total)
+        stored_labels = lending_source.labels  # read once from the store, never changed
+    else:
+        done = {run_id: run.generations_done for run_id, run in runs.items()}
+        total = {run_id: run.config.generations for run_id, run in runs.items()}
+        stored_labels = {}
+    return ProgressSnapshot(
+        done=done,
+        total=total,
+        last_score=dict(last_score),
+        workers=len(workers),
+        batches_in_flight=batches_in_flight,
+        local_threads=local_threads,
+        members=members,
+        active_runs=len(runs),
+        labels={run_id: (run.config.variant, run.config.seed) for run_id, run in runs.items()},
+        stored_labels=stored_labels,
+        dropped=(dropped.not_assigned, dropped.quarantined),
+        quarantined=tuple(sorted(quarantined)[:100]),
+    )
+
+
 def status_body(experiment: str, snapshot: ProgressSnapshot) -> bytes:
     """The ``status`` message answering a status query, from ``snapshot`` alone."""
     not_assigned, quarantined = snapshot.dropped

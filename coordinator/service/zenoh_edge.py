@@ -5,7 +5,8 @@ see a Zenoh object. This module declares the coordinator's keys and turns what a
 the plain events of events.py:
 
 - each query becomes an :class:`~bfc.coordinator.service.events.Asked`: the role of its key,
-  its payload (read on the loop's thread, once) and a :class:`ZenohReply`, the handle that answers it;
+  its payload (its size now, its bytes read on the loop's thread, once) and a
+  :class:`ZenohReply`, the handle that answers it;
 - each liveliness sample becomes a join or leave (``WorkerTokenChanged``,
   ``MemberTokenChanged``: the id at the end of the key, and whether the token is present).
 

@@ -21,8 +21,8 @@ import pytest
 import zenoh
 
 from bfc.common.errors import ConfigurationError
-from bfc.coordinator.service.zenoh_edge import coordinator_config, open_session
 from bfc.coordinator.service.worker_processes import LocalWorkers
+from bfc.coordinator.service.zenoh_edge import coordinator_config, open_session
 from bfc.workers.zenoh_edge import worker_config
 from tests.support.processes import (
     count,

@@ -1,5 +1,5 @@
-"""Answers taken from the first coordinator alone (coordinator/service/member_zenoh_edge.py): replies
-sorted by the session that sent them, the first coordinator's id from a client session, and
+"""Answers taken from the first coordinator alone (coordinator/service/member_zenoh_edge.py):
+replies sorted by the session that sent them, the first coordinator's id from a client session, and
 discovery from the first coordinator's status answer, over fake sessions and replies (the
 real processes: tests/end_to_end/test_answers_from_the_coordinator.py)."""
 

@@ -36,8 +36,8 @@ from bfc.coordinator.records import RunConfig
 from bfc.coordinator.run import Run
 from bfc.coordinator.service.member import LEASE_PAUSE_MAX
 from bfc.coordinator.service.member_trust import ALL_EVENTS_PER_MINUTE, EVENTS_PER_MINUTE
+from bfc.coordinator.service.run_lending import LendingSource, RunLending
 from bfc.coordinator.service.settings import ServiceSettings
-from bfc.coordinator.service.run_lending import RunLending, LendingSource
 from bfc.coordinator.service.span_checks import SpanPolicy
 from bfc.coordinator.service.status import answer_until_stopped
 from bfc.coordinator.store import checkpoint

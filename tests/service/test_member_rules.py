@@ -11,13 +11,13 @@ import pytest
 from bfc.common import run_protocol as rp
 from bfc.coordinator.records import RunConfig
 from bfc.coordinator.service.member_trust import EVENTS_PER_MINUTE, Members
+from bfc.coordinator.service.run_leases import FIRST_COORDINATOR, RunLeases
 from bfc.coordinator.service.run_rows_checks import (
     LeaseView,
     RunRowsRefused,
     check_run_rows,
     score_bound,
 )
-from bfc.coordinator.service.run_leases import FIRST_COORDINATOR, RunLeases
 from bfc.coordinator.service.span_checks import SpanPolicy, same_row
 
 CONFIG = RunConfig("stepwise", 0, 0, 10, 3)

@@ -11,18 +11,10 @@ import msgpack
 import pytest
 
 from bfc.common import protocol
+from bfc.common import run_protocol as rp
 from bfc.common.errors import ProtocolError
 from bfc.common.zenoh_sessions import MAX_REQUEST_BYTES
-from bfc.common import run_protocol as rp
 from bfc.coordinator.service import event_queue as module
-from bfc.coordinator.service.events import (
-    RUN_ROWS,
-    WORK,
-    Applied,
-    Asked,
-    LocalRolled,
-    WorkerTokenChanged,
-)
 from bfc.coordinator.service.event_queue import (
     EVENT_KIND,
     EXAMPLE_CHARS,
@@ -32,6 +24,14 @@ from bfc.coordinator.service.event_queue import (
     Rejections,
     kind_of,
     sender_of,
+)
+from bfc.coordinator.service.events import (
+    RUN_ROWS,
+    WORK,
+    Applied,
+    Asked,
+    LocalRolled,
+    WorkerTokenChanged,
 )
 
 

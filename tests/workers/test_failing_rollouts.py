@@ -13,7 +13,7 @@ from bfc.coordinator.records import RunConfig
 from bfc.coordinator.service import applying
 from bfc.coordinator.service import rollout_threads as local_rollout
 from bfc.coordinator.service.loop import Coordinator, ServiceSettings
-from bfc.coordinator.service.run_lending import RunLending, LendingSource
+from bfc.coordinator.service.run_lending import LendingSource, RunLending
 from bfc.coordinator.service.zenoh_edge import coordinator_config
 from bfc.coordinator.store.results_store import ResultsStore, open_database
 from tests.support.processes import free_port, generation_rows

@@ -13,8 +13,8 @@ from bfc.common import protocol
 from bfc.coordinator.records import RunConfig
 from bfc.coordinator.run import Run
 from bfc.coordinator.service.zenoh_edge import coordinator_config
-from bfc.workers.zenoh_edge import worker_config
 from bfc.workers.worker import Worker, WorkerSettings
+from bfc.workers.zenoh_edge import worker_config
 from tests.support.processes import free_port
 
 LEASE = "aaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaa"  # a lease token
