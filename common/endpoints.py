@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import ipaddress
+
 from bfc.common.errors import ConfigurationError
 
 _PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
@@ -36,8 +38,6 @@ def endpoint_host(endpoint: str) -> str:
 
 def is_loopback(endpoint: str) -> bool:
     """Does ``endpoint`` listen on this machine only: 127.0.0.0/8, ::1 or localhost?"""
-    import ipaddress
-
     host = endpoint_host(endpoint)
     if host.lower() == "localhost":
         return True

@@ -25,17 +25,8 @@ import zenoh
 from bfc.common import protocol, zenoh_sessions
 from bfc.common import run_protocol as rp
 from bfc.common.errors import ConfigurationError
-from bfc.coordinator.service.events import (
-    RESULT,
-    RUN_JOIN,
-    RUN_LEASE,
-    RUN_ROWS,
-    STATUS,
-    WORK,
-    Asked,
-    MemberTokenChanged,
-    WorkerTokenChanged,
-)
+from bfc.coordinator.service import events
+from bfc.coordinator.service.events import Asked, MemberTokenChanged, WorkerTokenChanged
 
 log = logging.getLogger("bfc.coordinator")
 
@@ -131,22 +122,22 @@ class CoordinatorEdge:
         """The first coordinator's keys: work, results, status and the worker tokens; with
         ``lending``, the joined processes' join, lease and run rows keys and their tokens."""
         exp = self.experiment
-        self._queryable(protocol.key_work(exp), WORK)
-        self._queryable(protocol.key_result(exp), RESULT)
-        self._queryable(protocol.key_status(exp), STATUS)
+        self._queryable(protocol.key_work(exp), events.WORK)
+        self._queryable(protocol.key_result(exp), events.RESULT)
+        self._queryable(protocol.key_status(exp), events.STATUS)
         self._tokens(protocol.key_workers(exp), WorkerTokenChanged)
         if lending:
-            self._queryable(rp.key_run_join(exp), RUN_JOIN)
-            self._queryable(rp.key_run_lease(exp), RUN_LEASE)
-            self._queryable(rp.key_run_rows(exp), RUN_ROWS)
+            self._queryable(rp.key_run_join(exp), events.RUN_JOIN)
+            self._queryable(rp.key_run_lease(exp), events.RUN_LEASE)
+            self._queryable(rp.key_run_rows(exp), events.RUN_ROWS)
             self._tokens(rp.key_members(exp), MemberTokenChanged)
         self._token = self.session.liveliness().declare_token(protocol.key_coordinator(exp))
 
     def open_joined(self, member_id: str) -> None:
         """A joined process's keys: it serves bfc-worker processes too, on keys of its own."""
         exp = self.experiment
-        self._queryable(protocol.key_work(exp, member_id), WORK)
-        self._queryable(protocol.key_result(exp, member_id), RESULT)
+        self._queryable(protocol.key_work(exp, member_id), events.WORK)
+        self._queryable(protocol.key_result(exp, member_id), events.RESULT)
         self._tokens(protocol.key_workers(exp), WorkerTokenChanged)
         self._token = self.session.liveliness().declare_token(rp.key_member(exp, member_id))
 
