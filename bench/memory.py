@@ -45,7 +45,7 @@ def child(variants: list[str], seeds: int) -> dict[str, object]:
     from bfc.common import protocol
     from bfc.coordinator.run import Run
     from bfc.coordinator.run_records import RunConfig
-    from bfc.coordinator.service.transport import coordinator_config, open_session
+    from bfc.coordinator.service.zenoh_edge import coordinator_config, open_session
     from bfc.coordinator.warm_up import warm_up
 
     warm_up(variants)

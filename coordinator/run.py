@@ -70,12 +70,6 @@ class Run:
         """Whether the run cannot go on (a batch failed on every worker that tried it)."""
         return self._state.failed
 
-    @failed.setter
-    def failed(self, value: bool) -> None:
-        if not value:
-            raise ValueError("a failed run stays failed")
-        self.fail()
-
     def fail(self) -> None:
         """Mark the run failed: it is finished, and never steps again."""
         self._state = replace(self._state, failed=True)

@@ -16,7 +16,7 @@ import typer
 from bfc.common.endpoints import validate_endpoint
 from bfc.common.errors import BfcError, ConfigurationError
 from bfc.common.version import version_option
-from bfc.workers.transport import open_session, worker_config
+from bfc.workers.zenoh_edge import open_session, worker_config
 
 app = typer.Typer()
 log = logging.getLogger("bfc.worker")
@@ -83,10 +83,10 @@ def _roll_out_in_this_process(
 ) -> None:
     # Imported here, not for --help: the worker's rollout code costs about 60 ms of the
     # start-up (python -X importtime).
-    from bfc.workers.worker import Worker, WorkerOptions, warm_up
+    from bfc.workers.worker import Worker, WorkerSettings, warm_up
 
     warm_up()
-    options = WorkerOptions(
+    options = WorkerSettings(
         experiment=experiment,
         exit_on_stop=not stay,
         idle_exit_seconds=idle_exit,

@@ -36,7 +36,7 @@ from bfc.common.domain import SENSING_MODES, sensing_code
 from bfc.common.errors import BfcError
 from bfc.common.parameters import CemParameters, CriticParameters, DomainParameters, Parameters
 from bfc.common.protocol import MAX_EPISODES_PER_BATCH, MAX_MEMBERS
-from bfc.common.transport import MAX_RESULT_BYTES
+from bfc.common.zenoh_sessions import MAX_RESULT_BYTES
 from bfc.coordinator.app import limits
 from bfc.coordinator.critics.variant_lists import VariantListError, parse_variants
 from bfc.coordinator.run_records import RunConfig

@@ -21,25 +21,24 @@ import typer
 
 from bfc.common.errors import BfcError, ConfigurationError
 from bfc.coordinator.app import preflight
-from bfc.coordinator.app.launch_settings import LaunchSettings, service_options
+from bfc.coordinator.app.launch_settings import LaunchSettings, service_settings
 from bfc.coordinator.app.plan import NothingToDo
 from bfc.coordinator.app.progress import ProgressDisplay, warm_up_with_status
 from bfc.coordinator.app.provenance import provenance_record
 from bfc.coordinator.service.loop import Coordinator
 from bfc.coordinator.service.member import MemberSource, RemoteStore, join
-from bfc.coordinator.service.owner import Owner, OwnerSource
-from bfc.coordinator.service.transport import (
-    coordinator_config,
+from bfc.coordinator.service.member_zenoh_edge import (
     find_experiment,
     first_coordinator_id,
     member_session,
-    open_session,
 )
+from bfc.coordinator.service.run_lending import LendingSource, RunLending
 from bfc.coordinator.service.worker_processes import (
     LocalWorkers,
     MemberProcesses,
     connect_endpoint,
 )
+from bfc.coordinator.service.zenoh_edge import coordinator_config, open_session
 from bfc.coordinator.store import unsaved
 from bfc.coordinator.store.owner_lease import OwnerLease
 from bfc.coordinator.store.queries import recent_mean_score
@@ -192,7 +191,7 @@ def _compute_runs(settings: LaunchSettings, session, store, run_ids: list[int]) 
     workers = LocalWorkers(settings.worker_processes, connect, experiment_id,
                            settings.zenoh_config)
     members = MemberProcesses(settings.procs - 1, connect, experiment_id, settings)
-    source = OwnerSource(store, run_ids)
+    source = LendingSource(store, run_ids)
     try:
         # Local processes import and load their kernels while this one loads its own.
         workers.start()
@@ -205,21 +204,20 @@ def _compute_runs(settings: LaunchSettings, session, store, run_ids: list[int]) 
             recent_score=lambda: recent_mean_score(store.db, run_ids),
             paused=store.paused_text,
         )
-        options = service_options(settings)
+        service = service_settings(settings)
 
         def on_progress(progress) -> None:
             workers.watch()
             members.watch()
             display.update(progress)
 
-        coordinator = Coordinator(session, experiment_id, source, store, options,
-                                  on_progress=on_progress,
-                                  owner=Owner.with_options(experiment_id, source, store,
-                                                           options))
+        lending = RunLending.with_settings(experiment_id, source, store, service)
+        coordinator = Coordinator(session, experiment_id, source, store, service,
+                                  on_progress=on_progress, lending=lending)
         previous = install_stop_handlers(coordinator.stop_requested.set)
         try:
             with display:
-                completed = coordinator.serve()
+                completed = coordinator.run_until_done()
         except KeyboardInterrupt:  # a second Ctrl-C while stopping
             completed = False
         finally:
@@ -276,8 +274,7 @@ def launch_joined(settings: LaunchSettings, connect: str, experiment: str | None
                               on_variant=lambda variant: warm_up([variant]), secret=secret,
                               first=first)
         store = RemoteStore(session, experiment, member_id, source)
-        options = service_options(settings)
-        coordinator = Coordinator(session, experiment, source, store, options,
+        coordinator = Coordinator(session, experiment, source, store, service_settings(settings),
                                   member_id=member_id)
         if not settings.quiet:
             typer.echo(f"joined experiment {experiment} at {connect} as {member_id}",
@@ -285,7 +282,7 @@ def launch_joined(settings: LaunchSettings, connect: str, experiment: str | None
         store.on_quarantined = coordinator.stop_requested.set
         previous = install_stop_handlers(coordinator.stop_requested.set)
         try:
-            completed = coordinator.serve()
+            completed = coordinator.run_until_done()
         finally:
             restore_handlers(previous)
         if not settings.quiet:

@@ -14,7 +14,7 @@ import typer
 
 from bfc.common.endpoints import validate_endpoint
 from bfc.common.errors import ConfigurationError
-from bfc.coordinator.service.options import ServiceOptions
+from bfc.coordinator.service.settings import ServiceSettings
 from bfc.coordinator.store.write_retry import MAX_UNSAVED_ROWS, WAIT_SECONDS
 
 #: memory a run may need at most (a combined-ensemble run's tables are 16 MB, plus copies)
@@ -95,9 +95,9 @@ def resolve_launch_settings(options: Mapping[str, Any],
     )
 
 
-def service_options(settings: LaunchSettings) -> ServiceOptions:
+def service_settings(settings: LaunchSettings) -> ServiceSettings:
     """The service loop's settings for a process launched with ``settings``."""
-    return ServiceOptions(
+    return ServiceSettings(
         deadline_seconds=settings.deadline,
         checkpoint_seconds=settings.checkpoint_seconds,
         apply_threads=settings.apply_threads,

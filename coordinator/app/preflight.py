@@ -16,7 +16,7 @@ from pathlib import Path
 
 import typer
 
-from bfc.common import endpoints, transport
+from bfc.common import endpoints, zenoh_sessions
 from bfc.coordinator.store import health
 
 SECURITY_SECTION = "deploy/README.md, section 5"
@@ -47,10 +47,10 @@ def open_listener_warning(listen: str, encrypted: bool, mutual_tls: bool,
 
 def listener_warning(listen: str, config) -> str | None:
     """:func:`open_listener_warning` for ``--listen`` and the session's Zenoh config (the
-    ``--zenoh-config`` file's settings, coordinator/service/transport.coordinator_config)."""
+    ``--zenoh-config`` file's settings, coordinator/service/zenoh_edge.coordinator_config)."""
     return open_listener_warning(listen, endpoints.is_encrypted(listen),
-                                 transport.requires_client_certificates(config),
-                                 transport.checks_passwords(config))
+                                 zenoh_sessions.requires_client_certificates(config),
+                                 zenoh_sessions.checks_passwords(config))
 
 
 def warn_if_open(listen: str, config) -> None:

@@ -19,7 +19,7 @@ from rich.spinner import Spinner
 from rich.text import Text
 
 from bfc.common.constants import CONVERGED_WINDOW
-from bfc.coordinator.service.options import Progress as ServiceProgress
+from bfc.coordinator.service.status import ProgressSnapshot
 from bfc.coordinator.store.queries import RECENT_WINDOW, run_summaries
 from bfc.coordinator.store.results_store import open_database
 from bfc.coordinator.warm_up import warm_up
@@ -144,7 +144,7 @@ class ProgressDisplay:
         new = done - self.baseline
         return new / elapsed if new > 0 and elapsed > 0 else None
 
-    def update(self, progress: ServiceProgress) -> None:
+    def update(self, progress: ProgressSnapshot) -> None:
         if not self.enabled:
             return
         now = time.monotonic()

@@ -10,7 +10,7 @@ import typer
 
 from bfc.common.endpoints import DEFAULT_LISTEN, validate_endpoint
 from bfc.common.errors import ConfigurationError
-from bfc.coordinator.service.transport import query_status
+from bfc.coordinator.service.member_zenoh_edge import query_status
 
 
 def status(

@@ -1,19 +1,48 @@
-"""The coordinator's service loop over Zenoh (DESIGN 2 and 7): pull model, leases, liveliness.
+"""The coordinator's service loop (DESIGN 2 and 7): pull model, assignments, liveliness.
 
 The same loop serves the first coordinator of an experiment and every coordinator that joins
 it. Its runs come from a *run source* and go back to a *store*: for the first coordinator the
-queue of runs in the database (owner.py) and the ResultsStore, for a joined one leases over
-Zenoh and a store that streams reports back (member.py). Either way the loop holds at most
-``max_active_runs`` runs in memory, takes more as runs finish, and ends when its source has
-nothing more to give. Only the first coordinator serves bfc-worker processes and status.
+queue of runs in the database (run_lending.py) and the ResultsStore, for a joined one leases
+over Zenoh and a store that streams run rows back (member.py). Either way the loop holds at
+most ``max_active_runs`` runs in memory, takes more as runs finish, and ends when its source
+has nothing more to give. Only the first coordinator serves status and joined processes.
 
-Zenoh callbacks and the pool threads only post events (events.py); one thread (the caller of
-:meth:`Coordinator.serve`) owns every run, the scheduler and the store, so the core needs no
-locks. Applies (critics, CEM, the next batch) run on the apply pool, since the kernels release
-the GIL; where each piece of work runs is decided in one place (compute.py). Handing batches
-out and taking results back is :class:`~bfc.coordinator.service.dispatch.Dispatch`. Result
-queries are validated and acknowledged before they are applied, so a worker can ask for its
-next batch while the coordinator trains critics.
+The Zenoh edge (zenoh_edge.py) and the pool threads only post events (events.py); one thread
+(the caller of :meth:`Coordinator.run_until_done`) owns every run, the scheduler and the store,
+so the core needs no locks. Applies (critics, CEM, the next batch) run on the apply pool,
+since the kernels release the GIL; where each piece of work runs is decided in one place
+(compute.py). Handing batches out and taking results back is
+:class:`~bfc.coordinator.service.dispatch.Dispatch`. Result queries are validated and
+acknowledged before they are applied, so a worker can ask for its next batch while the
+coordinator trains critics. After each turn the loop publishes a :class:`ProgressSnapshot`,
+which status answers and the display read.
+
+The route of a remote worker's result (3 thread hops, 3 queue trips, as before this layout;
+decoding on arrival, on Zenoh's threads, was tried and left ~64 MB more resident in their
+memory arenas under the mutated-messages test, so the bytes are read and decoded here):
+
+1. Zenoh's thread: the query reaches the edge (zenoh_edge.py), which makes it an ``Asked``
+   (its key's role, its size, a reader of its bytes, a reply handle) and offers it to the
+   event queue, which refuses it at once if it is over its key's cap or the queue is full.
+   Hop 1, trip 1 (the event queue).
+2. The loop's thread: ``Dispatch.receive_result`` decodes it once
+   (protocol.decode_result_query), checks the holder and token, checks the trajectories
+   against the batch (``Result.trajectories_for``), completes the assignment and
+   acknowledges; ``_start_apply`` submits the apply. Hop 2, trip 2 (the pool's work queue).
+3. A pool thread: ``applying.apply_result`` (the spot-check rollout when one is due, critic
+   training, CEM, the next batch, and with a free local thread the next batch's rollout
+   too); its done callback puts ``Applied`` on the event queue. Hop 3, trip 3.
+4. The loop's thread: ``_finish_apply`` stores the generation row (the store's buffer,
+   written at the next flush) and queues the next batch, or applies the chained rollout at
+   once (back to step 3, no queue trip for the batch).
+
+The route of one generation of a run computed here with local threads: the next batch comes
+out of the apply (step 3 above), and either the same pool thread rolls it out (chained: 2 hops
+and 2 trips a generation, loop -> pool -> loop) or the scheduler queues it and a local
+rollout thread takes it (rollout_threads.py: loop -> rollout thread -> loop through
+``LocalRolled`` -> pool -> loop, 4 hops and 4 trips). For a remote worker the batch is encoded
+once (``Prepared.wire``), handed out as the reply to its held work query, and its result
+comes back as above.
 """
 
 from __future__ import annotations
@@ -24,162 +53,128 @@ import threading
 import time
 from collections.abc import Callable
 
-import zenoh
-
-from bfc.common import protocol
-from bfc.common import run_protocol as rp
-from bfc.coordinator import run_checkpoints as checkpoint
 from bfc.coordinator.run import Run
 from bfc.coordinator.run_checkpoints import dump_final
-from bfc.coordinator.service import status
+from bfc.coordinator.service.answers import Answers
 from bfc.coordinator.service.applying import ApplySettings, apply_result
 from bfc.coordinator.service.compute import ComputePolicy
-from bfc.coordinator.service.dispatch import MAX_FAILURES_PER_BATCH, Accepted, Dispatch, Prepared
+from bfc.coordinator.service.dispatch import MAX_FAILURES_PER_BATCH, Dispatch
+from bfc.coordinator.service.event_queue import EventQueue, Rejections
 from bfc.coordinator.service.events import (
+    RESULT,
+    Accepted,
     Applied,
     ApplyOutcome,
-    JoinAsked,
-    LeaseAsked,
+    Asked,
     LocalRolled,
     MemberTokenChanged,
-    ReportSent,
-    ResultSent,
-    StatusAsked,
-    WorkAsked,
+    Prepared,
     WorkerTokenChanged,
 )
-from bfc.coordinator.service.options import Progress, ServiceOptions
-from bfc.coordinator.service.owner import Owner
-from bfc.coordinator.service.rejections import EventQueue, Rejections
+from bfc.coordinator.service.held_runs import HeldRuns
 from bfc.coordinator.service.rewinds import Rewinds
 from bfc.coordinator.service.rollout_threads import LOCAL_WORKER_ID
+from bfc.coordinator.service.run_lending import RunLending
 from bfc.coordinator.service.scheduler import Scheduler
+from bfc.coordinator.service.settings import ServiceSettings
+from bfc.coordinator.service.status import ProgressSnapshot, snapshot_of
+from bfc.coordinator.service.zenoh_edge import CoordinatorEdge
 from bfc.coordinator.store.results_store import DatabaseUnwritableError
 
 log = logging.getLogger("bfc.coordinator")
 
-__all__ = ["MAX_FAILURES_PER_BATCH", "Coordinator", "Progress", "ServiceOptions"]
+__all__ = ["MAX_FAILURES_PER_BATCH", "Coordinator", "ProgressSnapshot", "ServiceSettings"]
 
 
 class Coordinator:
     def __init__(
         self,
-        session: zenoh.Session,
+        session,
         experiment_id: str,
         source,
         store,
-        options: ServiceOptions | None = None,
-        on_progress: Callable[[Progress], None] | None = None,
-        owner: Owner | None = None,
+        settings: ServiceSettings | None = None,
+        on_progress: Callable[[ProgressSnapshot], None] | None = None,
+        lending: RunLending | None = None,
         member_id: str | None = None,
     ) -> None:
-        """``source``: where runs come from (OwnerSource, MemberSource); ``store``: where what
-        they produce goes (ResultsStore, RemoteStore); ``owner``: the first coordinator's
-        answers to joined ones; ``member_id``: this process's id when it joined another."""
-        self.session = session
+        """``session``: the Zenoh session (zenoh_edge.open_session, or a joined process's
+        client session); ``source``: where runs come from (LendingSource, MemberSource);
+        ``store``: where what they produce goes (ResultsStore, RemoteStore); ``lending``: the
+        first coordinator's answers to joined ones; ``member_id``: this process's id when it
+        joined another."""
         self.experiment = experiment_id
         self.source = source
-        self.runs: dict[int, Run] = {}  # the runs in memory now
+        self.settings = settings or ServiceSettings()
+        #: the runs in memory now, which are mid-apply, their checkpoint clocks
+        self.held = HeldRuns(self.settings.checkpoint_seconds)
+        self.runs = self.held.runs  # (the same dict, read here often)
         self.store = store
-        self.owner = owner
+        self.lending = lending
         self.member_id = member_id
         self._completed = 0  # runs completed here (see completed_runs)
-        self.options = options or ServiceOptions()
         self.on_progress = on_progress
-        self.scheduler = Scheduler(self.options.deadline_seconds)
-        # Bad messages are counted per interval (rejections.py); the queue bounds the queries
+        self.scheduler = Scheduler(self.settings.deadline_seconds)
+        # Bad messages are counted per interval (event_queue.py); the queue bounds the queries
         # that outside peers can pile up, and never refuses an internal event.
         self.rejections = Rejections()
         self._events: EventQueue = EventQueue(experiment_id, self.rejections)
-        self._busy: set[int] = set()  # runs being applied on a pool thread
+        self.edge = CoordinatorEdge(session, experiment_id, self._intake)
+        self._busy = self.held.applying  # runs being applied on a pool thread
         #: runs of this process to compute again from generation 0: a quarantined member
         #: computed part of them (owner_reports.py); dropped once no apply is running
         self._revoked: set[int] = set()
-        self.compute = ComputePolicy(self.options.apply_threads)
+        self.compute = ComputePolicy(self.settings.apply_threads)
         self.dispatch = Dispatch(
             experiment_id,
-            self.options,
+            self.settings,
             self.scheduler,
             store,
             self._events.put,
             lambda: self.compute.split_for(len(self._busy)),
+            self._fail_run,
             member_id,
         )
-        self.rewinds = Rewinds(self.runs, self._busy, self.scheduler, store, source,
-                               self.dispatch.trust, self._submit)
-        self._apply_settings = ApplySettings(experiment_id, self.options.replay_every,
-                                             self.options.local_threads == 0)
+        self.rewinds = Rewinds(self.held, self.scheduler, store, source, self.dispatch.trust,
+                               self._submit)
+        self._apply_settings = ApplySettings(experiment_id, self.settings.replay_every,
+                                             self.settings.local_threads == 0)
         self.dispatch.rejections = self.rejections
-        if owner is not None:
-            owner.rejections = self.rejections
-            owner.runs.revoke_own = self._revoked.add
+        if lending is not None:
+            lending.rejections = self.rejections
+            lending.runs.revoke_own = self._revoked.add
         self._last_score: dict[int, float] = {}
-        self._checkpointed: dict[int, float] = {}
         self._draining = False  # set on stop: applies in flight start no new ones
         self.stop_requested = threading.Event()
+        #: the latest published progress (what status and the display read)
+        self.snapshot: ProgressSnapshot = self._publish()
+        self.answers = Answers(experiment_id, self.dispatch, lending, store,
+                               lambda: self.snapshot, self.settings.stop_grace_seconds,
+                               joined=member_id is not None)
 
     @property
     def completed_runs(self) -> int:
         """Runs completed here, less those sent back to the queue by a rewind."""
         return self._completed - self.rewinds.reopened
 
-    # -- zenoh callbacks (other threads): post only ----------------------------------------------
+    # -- the edge's callbacks (Zenoh's threads): post only ------------------------------------
 
-    def _on_work(self, query: zenoh.Query) -> None:
-        self._events.put_query(WorkAsked(query), "work")
-
-    def _on_result(self, query: zenoh.Query) -> None:
-        self._events.put_query(ResultSent(query), "result")
-
-    def _on_worker_token(self, sample: zenoh.Sample) -> None:
-        self._events.put(WorkerTokenChanged(str(sample.key_expr), sample.kind))
-
-    def _on_status(self, query: zenoh.Query) -> None:
-        self._events.put_query(StatusAsked(query), "status")
-
-    def _on_join(self, query: zenoh.Query) -> None:
-        self._events.put_query(JoinAsked(query), "run join")
-
-    def _on_lease(self, query: zenoh.Query) -> None:
-        self._events.put_query(LeaseAsked(query), "run lease")
-
-    def _on_report(self, query: zenoh.Query) -> None:
-        self._events.put_query(ReportSent(query), "run report")
-
-    def _on_member_token(self, sample: zenoh.Sample) -> None:
-        self._events.put(MemberTokenChanged(str(sample.key_expr), sample.kind))
+    def _intake(self, event, kind: str | None) -> None:
+        """Take an event from the edge: a liveliness change (``kind`` None) always; a query
+        within the queue's bounds (event_queue.py)."""
+        if kind is None:
+            self._events.put(event)
+        else:
+            self._events.put_query(event)
 
     # -- the loop --------------------------------------------------------------------------------
 
-    def serve(self) -> bool:
+    def run_until_done(self) -> bool:
         """Run until every run finished (True) or a stop was requested (False)."""
-        exp = self.experiment
-        declared = []
         if self.member_id is None:
-            declared = [
-                self.session.declare_queryable(protocol.key_work(exp), self._on_work),
-                self.session.declare_queryable(protocol.key_result(exp), self._on_result),
-                self.session.declare_queryable(protocol.key_status(exp), self._on_status),
-                self.session.liveliness().declare_subscriber(
-                    protocol.key_workers(exp), self._on_worker_token, history=True
-                ),
-            ]
-            if self.owner is not None:
-                declared += self.owner.declare(
-                    self.session, self._on_join, self._on_lease, self._on_report,
-                    self._on_member_token
-                )
-            token = self.session.liveliness().declare_token(protocol.key_coordinator(exp))
+            self.edge.open_first(lending=self.lending is not None)
         else:
-            # A joined process serves bfc-worker processes too, on keys of its own.
-            declared = [
-                self.session.declare_queryable(self.dispatch.work_key, self._on_work),
-                self.session.declare_queryable(self.dispatch.result_key, self._on_result),
-                self.session.liveliness().declare_subscriber(
-                    protocol.key_workers(exp), self._on_worker_token, history=True
-                ),
-            ]
-            token = self.session.liveliness().declare_token(rp.key_member(exp, self.member_id))
+            self.edge.open_joined(self.member_id)
         try:
             completed = self._loop()
             self._drain_applies()
@@ -187,21 +182,19 @@ class Coordinator:
                 for run in self.runs.values():
                     if not run.finished:
                         self.store.release(run)  # another process continues it
-            self.rejections.write(self.store, final=True)  # before the last report
+            self.rejections.write(self.store, final=True)  # before the last run rows
             self._flush(final=True)
             self._answer_stop()
             self.rejections.write(self.store, final=True)  # those of the stop's grace period
             return completed
         finally:
-            if self.owner is not None:
-                self.owner.stop()
-            token.undeclare()
-            for entity in declared:
-                entity.undeclare()
+            if self.lending is not None:
+                self.lending.stop()
+            self.edge.close()
             self.dispatch.drop_held()
 
     def _loop(self) -> bool:
-        next_flush = time.monotonic() + self.options.flush_seconds
+        next_flush = time.monotonic() + self.settings.flush_seconds
         while not self.stop_requested.is_set():
             self._retire_finished()
             self._refill()
@@ -217,13 +210,14 @@ class Coordinator:
             for batch_id in self.scheduler.expire(now):
                 log.warning("batch %s passed its deadline; handing it out again", batch_id)
                 self.store.add_event("requeue_deadline", batch_id)
-            self.dispatch.serve(now)
-            if self.owner is not None:
-                self.owner.tick()
+            self.dispatch.answer_waiting(now)
+            if self.lending is not None:
+                self.lending.tick()
             self.rejections.write(self.store)  # the intervals closed by now
             if now >= next_flush:
                 self._flush()
-                next_flush = now + self.options.flush_seconds
+                next_flush = now + self.settings.flush_seconds
+            self.snapshot = self._publish()
         return False
 
     def _handle_events(self, timeout: float) -> None:
@@ -240,38 +234,31 @@ class Coordinator:
             except queue.Empty:
                 break
         for event in events:
-            if isinstance(event, WorkerTokenChanged):
-                self.dispatch.token_changed(event.key, event.kind)
-            elif isinstance(event, MemberTokenChanged) and self.owner is not None:
-                self.owner.member_changed(event.key, event.kind)
+            match event:
+                case WorkerTokenChanged(worker_id, present):
+                    self.dispatch.token_changed(worker_id, present)
+                case MemberTokenChanged(member_id, present) if self.lending is not None:
+                    self.lending.member_changed(member_id, present)
         to_apply: list[Accepted] = []
         for event in events:
             match event:
-                case ResultSent(query):
-                    accepted = self.dispatch.receive_result(query)
+                case Asked(kind=kind) if kind == RESULT:
+                    accepted = self.dispatch.receive_result(event)
                     if accepted is not None:
                         to_apply.append(accepted)
                 case LocalRolled(batch_id, done):
                     accepted = self.dispatch.receive_local(batch_id, done)
                     if accepted is not None:
                         to_apply.append(accepted)
-                case WorkAsked(query):
-                    self.dispatch.hold(query, time.monotonic())
-                case StatusAsked(query):
-                    self._answer_status(query)
-                case JoinAsked(query) if self.owner is not None:
-                    self.owner.answer_join(query)
-                case LeaseAsked(query) if self.owner is not None:
-                    self.owner.answer_lease(query)
-                case ReportSent(query) if self.owner is not None:
-                    self.owner.receive_report(query)
-        self.dispatch.serve(time.monotonic())
+                case Asked():
+                    self.answers.answer(event, stopping=False)
+        self.dispatch.answer_waiting(time.monotonic())
         for accepted in to_apply:
             self._start_apply(accepted)
         for event in events:
             if isinstance(event, Applied):
                 self._finish_apply(event)
-        self.dispatch.serve(time.monotonic())
+        self.dispatch.answer_waiting(time.monotonic())
 
     # -- the runs in memory ------------------------------------------------------------------
 
@@ -279,14 +266,12 @@ class Coordinator:
         """Take runs from the source up to ``max_active_runs`` and queue their next batch."""
         if self._draining:
             return
-        room = self.options.max_active_runs - len(self.runs)
+        room = self.settings.max_active_runs - len(self.runs)
         if room <= 0:
             return
         now = time.monotonic()
-        interval = self.options.checkpoint_seconds
         for run in self.source.take(room):
-            self.runs[run.run_id] = run
-            self._checkpointed[run.run_id] = checkpoint.staggered_clock(run.run_id, interval, now)
+            self.held.add(run, now)
             if not run.finished:
                 self._submit(run)
 
@@ -326,8 +311,7 @@ class Coordinator:
         batch_id = run.batch_id()
         if self.scheduler.is_outstanding(batch_id):
             self.scheduler.complete(batch_id)  # a result still on its way is ignored
-        del self.runs[run.run_id]
-        self._checkpointed.pop(run.run_id, None)
+        self.held.remove(run)
 
     # -- applies -----------------------------------------------------------------------------
 
@@ -364,11 +348,7 @@ class Coordinator:
 
     def _record_apply(self, run: Run, outcome: ApplyOutcome) -> None:
         if outcome.error is not None:
-            run.failed = True
-            self.store.set_status(run.run_id, "failed")
-            self.store.add_event(
-                "run_failed", f"step {run.step}: {outcome.error!r}", run_id=run.run_id
-            )
+            self._fail_run(run, f"step {run.step}: {outcome.error!r}")
             return
         if outcome.record is not None:
             self.store.add_generation(run.run_id, outcome.record, run.generations_done)
@@ -391,10 +371,17 @@ class Coordinator:
         elif outcome.rolled is not None and not self._draining:
             # A chained run is never idle at a flush, so its checkpoint is taken here, between
             # two applies, where its state is consistent.
-            self._checkpoint_run(run, time.monotonic())
+            self._queue_checkpoint(run, self.held.checkpoint_of(run, time.monotonic()))
             self._start_apply(Accepted(run, outcome.rolled))  # the batch never needed the queue
         else:
             self.scheduler.submit(prepared.batch.batch_id, prepared)
+
+    def _fail_run(self, run: Run, detail: str) -> None:
+        """The one place a run is marked failed (an apply that raised, or a batch that failed
+        on too many workers): it is let go at the next turn, its status and why stored."""
+        run.fail()
+        self.store.set_status(run.run_id, "failed")
+        self.store.add_event("run_failed", detail, run_id=run.run_id)
 
     def _drain_applies(self) -> None:
         """Wait for the applies in flight and record their outcomes (on stop)."""
@@ -421,20 +408,14 @@ class Coordinator:
 
     def _checkpoint(self, everything: bool = False) -> None:
         """Queue checkpoints of the runs whose last one is older than checkpoint_seconds
-        (of every unfinished run when ``everything``); they land with the next flush."""
-        now = time.monotonic()
-        for run in self.runs.values():
-            if run.run_id not in self._busy:
-                # a run being applied on a pool thread is not in a consistent state
-                self._checkpoint_run(run, now, everything)
+        (of every unfinished run when ``everything``), except those mid-apply, whose state is
+        not consistent; they land with the next flush."""
+        for run, state in self.held.due_checkpoints(time.monotonic(), everything):
+            self._queue_checkpoint(run, state)
 
-    def _checkpoint_run(self, run: Run, now: float, everything: bool = False) -> None:
-        """Queue the run's checkpoint if it is due; the run must not be mid-apply."""
-        if run.finished or run.run_id not in self._checkpointed:
-            return
-        if everything or now - self._checkpointed[run.run_id] >= self.options.checkpoint_seconds:
-            self.store.add_checkpoint(run.run_id, run.step, checkpoint.dump(run))
-            self._checkpointed[run.run_id] = now
+    def _queue_checkpoint(self, run: Run, state: bytes | None) -> None:
+        if state is not None:
+            self.store.add_checkpoint(run.run_id, run.step, state)
 
     def _flush(self, final: bool = False) -> None:
         """Write what the store holds. A locked or full database pauses the writes, not the
@@ -454,12 +435,22 @@ class Coordinator:
         if self.on_progress is not None:
             self.on_progress(self.progress())
 
-    def progress(self) -> Progress:
-        """Every run of the experiment for the first coordinator; its own for a joined one."""
-        return status.progress_of(self)
+    def _publish(self) -> ProgressSnapshot:
+        """The progress now, as a frozen snapshot (status.snapshot_of)."""
+        dispatch = self.dispatch
+        return snapshot_of(self.held.runs, self._last_score,
+                           None if self.lending is None else self.source,
+                           [] if self.lending is None else self.lending.status()["members"],
+                           dispatch.workers, dispatch.local.threads, dispatch.dropped,
+                           dispatch.trust.quarantined, self.scheduler.outstanding())
 
-    def _answer_status(self, query: zenoh.Query) -> None:
-        status.answer(self, query)
+    def progress(self) -> ProgressSnapshot:
+        """The progress now (published afresh)."""
+        self.snapshot = self._publish()
+        return self.snapshot
 
     def _answer_stop(self) -> None:
-        status.answer_until_stopped(self)
+        """Tell asking workers to stop, for a short grace period; answer the other queries
+        that come meanwhile (answers.py)."""
+        self.snapshot = self._publish()
+        self.answers.until_stopped(self._events)

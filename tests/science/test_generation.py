@@ -67,9 +67,6 @@ def test_fail_marks_the_run_failed_and_finished() -> None:
     run = Run(1, config)
     run.fail()
     assert run.failed and run.finished and run.state().failed
-    other = Run(2, config)
-    other.failed = True  # the attribute form still works
-    assert other.failed and other.finished
 
 
 def test_the_store_round_trips_a_state_byte_for_byte() -> None:

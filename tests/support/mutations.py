@@ -32,7 +32,7 @@ import msgpack
 from bfc.common import protocol
 from bfc.common import run_protocol as rp
 from bfc.common.errors import ProtocolError
-from bfc.common.transport import MAX_REQUEST_BYTES, MAX_RESULT_BYTES
+from bfc.common.zenoh_sessions import MAX_REQUEST_BYTES, MAX_RESULT_BYTES
 
 #: the message types each key accepts (None: any payload, the status key ignores it)
 ACCEPTS: dict[str, set[str] | None] = {
@@ -56,7 +56,7 @@ def roles(experiment: str, member: str) -> dict[str, str]:
     return {
         "work": protocol.key_work(experiment), "result": protocol.key_result(experiment),
         "status": protocol.key_status(experiment), "run join": rp.key_run_join(experiment),
-        "run lease": rp.key_run_lease(experiment), "run report": rp.key_run_report(experiment),
+        "run lease": rp.key_run_lease(experiment), "run report": rp.key_run_rows(experiment),
         "member work": protocol.key_work(experiment, member),
         "member result": protocol.key_result(experiment, member),
         "wildcard": f"bfc/{experiment}/**",  # reaches every queryable of the experiment
@@ -262,17 +262,18 @@ def credentials_of(captured: dict[str, list[bytes]]) -> dict[str, str]:
 def member_of(body: dict, credentials: dict[str, str]) -> str:
     """The member id of a lease request or report if the first coordinator would take it as
     that member's (a well-formed id and secret, and the secret is the member's); else
-    ProtocolError, as owner.py says."""
-    member_id = protocol.decode_worker_id({"worker_id": body.get("member_id")})
+    ProtocolError, as run_lending.py says."""
+    member_id = protocol.text_field(body, "member_id")
     if credentials.get(member_id) != rp.decode_secret(body):
         raise ProtocolError(f"{member_id[:64]!r} is not a member, or its secret is wrong")
     return member_id
 
 
 def valid_count(body: dict) -> bool:
-    """Whether owner.py takes the lease request's count (it takes True and False too)."""
+    """Whether run_lending.py takes the lease request's count (never True or False)."""
     count = body.get("count")
-    return isinstance(count, int) and 0 <= count <= rp.MAX_RUNS_PER_MESSAGE
+    return (isinstance(count, int) and not isinstance(count, bool)
+            and 0 <= count <= rp.MAX_RUNS_PER_MESSAGE)
 
 
 def _at(node: Any, path: tuple) -> Any:
@@ -291,22 +292,24 @@ def accepted_on(role: str, payload: bytes, mutator: Mutator) -> bool:
         body = protocol.unpack(payload, mutator.experiment)
         if accepts is None or body["type"] not in accepts:
             return False
+        experiment = mutator.experiment
         match body["type"]:
             case "work_request":
-                protocol.decode_work_request(body)
+                protocol.decode_work_query(payload, experiment)
             case "run_join":
-                rp.decode_join(body)
+                rp.decode_join_query(payload, experiment)
             case "run_lease_request":
                 member_of(body, mutator.credentials)
                 if not valid_count(body):
                     return False
             case "run_report":
                 member_of(body, mutator.credentials)
-                rp.decode_report(body)
+                rp.decode_run_rows_query(payload, experiment)
             case "result":
-                protocol.decode_result(body, mutator.episodes)
+                result = protocol.decode_result_query(payload, experiment)
+                result.trajectories_for(mutator.episodes)
             case "failure":
-                protocol.decode_failure(body)
+                protocol.decode_result_query(payload, experiment)
     except ProtocolError:
         return False
     except Exception:  # a decoder that raises anything else is a bug the fuzz should show
@@ -315,7 +318,7 @@ def accepted_on(role: str, payload: bytes, mutator: Mutator) -> bool:
 
 
 def legitimate_sizes(generations: int = 20) -> dict[str, int]:
-    """The largest legitimate messages, in bytes (common/transport.py's caps rest on them),
+    """The largest legitimate messages, in bytes (common/zenoh_sessions.py's caps rest on them),
     with every variant's checkpoint ``generations`` in (its size does not change after)."""
     import numpy as np
 
@@ -344,10 +347,10 @@ def legitimate_sizes(generations: int = 20) -> dict[str, int]:
         sizes[f"lease of one run {variant}"] = len(rp.encode_lease(
             experiment, [rp.LeasedRun(1, "t" * 32, "{" + "x" * 400 + "}", state)], False))
     row = [1, 1.0, None, 1.0, 1.0, 1.0, 1.0, None, None, 0.01]
-    sizes["report of one run: 600 rows and the biggest checkpoint"] = len(rp.encode_report(
-        experiment, worker, 1.0, [rp.RunReport(1, "t" * 32, rows=[row] * 600,
+    sizes["report of one run: 600 rows and the biggest checkpoint"] = len(rp.encode_run_rows(
+        experiment, worker, 1.0, [rp.RunRows(1, "t" * 32, rows=[row] * 600,
                                                checkpoint=[600, biggest])], []))
-    lease = "0" * protocol.LEASE_TOKEN_LENGTH
+    lease = "0" * protocol.ASSIGNMENT_TOKEN_LENGTH
     sizes["batch, real"] = len(protocol.encode_batch(experiment, batch, lease))
     sizes["result, real"] = len(protocol.encode_result(experiment, worker, batch.batch_id,
                                                        lease, trajectories, 1.0))
