@@ -353,7 +353,7 @@ def test_the_owner_lease_refuses_a_live_holder_and_takes_a_stale_one_over(tmp_pa
 
 
 def test_the_progress_display_shows_a_paused_line(capsys: pytest.CaptureFixture) -> None:
-    from bfc.coordinator.progress import ProgressDisplay
+    from bfc.coordinator.app.progress import ProgressDisplay
     from bfc.coordinator.service.status import ProgressSnapshot as Progress
 
     state = {"paused": None}
