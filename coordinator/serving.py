@@ -320,8 +320,9 @@ def serve_joined(settings: ServeSettings, connect: str, experiment: str | None) 
     is finished (0) or on a stop (130; the runs held go back to the queue)."""
     from bfc.coordinator.run import warm_up
     from bfc.coordinator.service.loop import Coordinator
-    from bfc.coordinator.service.member import MemberSource, RemoteStore, join
+    from bfc.coordinator.service.member import MemberSource, join
     from bfc.coordinator.service.options import ServiceOptions
+    from bfc.coordinator.service.remote_sink import RemoteStore
     from bfc.coordinator.service.transport import find_experiment, first_coordinator_id
 
     session = _wait_for_first(connect, settings)

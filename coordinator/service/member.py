@@ -23,18 +23,16 @@ import logging
 import os
 import socket
 import time
-from typing import Any
 
 import zenoh
 
 from bfc.common import protocol
 from bfc.common import run_protocol as rp
 from bfc.common.errors import BfcError, ConfigurationError, ProtocolError
-from bfc.coordinator.records import EvaluationRecord, GenerationRecord
 from bfc.coordinator.run import Run
 from bfc.coordinator.service.rejections import UNKNOWN, Rejections, kind_of
+from bfc.coordinator.service.remote_sink import NotNamedError
 from bfc.coordinator.service.transport import replies_from
-from bfc.coordinator.store import checkpoint
 from bfc.coordinator.store.resume import restore_run
 
 log = logging.getLogger("bfc.coordinator")
@@ -52,10 +50,6 @@ _refusals = Rejections()
 #: what the first coordinator says of a member it did not name: it restarted (``resume``),
 #: so this process joins it again (keeping its id when it can)
 NOT_NAMED = "is not a member this coordinator named"
-
-
-class NotNamedError(Exception):
-    pass
 
 
 def _ask(session: zenoh.Session, key: str, payload: bytes, experiment: str,
@@ -206,128 +200,3 @@ class MemberSource:
     def reopen(self, run_id: int) -> None:
         """A run finished here goes back to the first coordinator's queue, from the start
         (RemoteStore.rewind reports it)."""
-
-
-class RemoteStore:
-    """The ResultsStore interface of the service loop, over run reports."""
-
-    def __init__(self, session: zenoh.Session, experiment: str, member_id: str,
-                 source: MemberSource) -> None:
-        self.session = session
-        self.experiment = experiment
-        self.member_id = member_id
-        self.source = source
-        self._reports: dict[int, rp.RunReport] = {}
-        self._events: list[list[Any]] = []
-        self.refused: set[int] = set()  #: runs the first coordinator refused; drop them
-        self._finished_runs: set[int] = set()  #: runs whose completion was reported
-        self._generations = 0
-        self._started = time.monotonic()
-        self._last_warning = 0.0
-        #: why the first coordinator refuses this process, once it does
-        self.quarantined: str | None = None
-        self.on_quarantined = None  #: called (no arguments) when that happens
-
-    def _report(self, run_id: int) -> rp.RunReport:
-        report = self._reports.get(run_id)
-        if report is None:
-            report = rp.RunReport(run_id, self.source.tokens.get(run_id, "-"))
-            self._reports[run_id] = report
-        return report
-
-    def add_generation(self, run_id: int, record: GenerationRecord, done: int) -> None:
-        report = self._report(run_id)
-        report.rows.append(rp.row_of(record))
-        report.generations_done = done
-        self._generations += 1
-
-    def set_status(self, run_id: int, status: str) -> None:
-        self._report(run_id).status = status
-
-    def add_evaluation(self, run_id: int, record: EvaluationRecord) -> None:
-        self._report(run_id).evaluation = [record.episodes, record.mean_return, record.sd_return]
-
-    def add_checkpoint(self, run_id: int, step: int, state: bytes) -> None:
-        self._report(run_id).checkpoint = [step, state]
-
-    def add_logging_team(self, run_id: int, generation: int, move: Any, target: Any,
-                         seed: int) -> None:
-        self._report(run_id).logging_teams.append(
-            [generation, str(seed), move.tobytes(), target.tobytes()])
-
-    def add_final_state(self, run_id: int, step: int, state: bytes) -> None:
-        self._report(run_id).final_state = [step, state]
-
-    def add_event(self, kind: str, detail: str = "", worker_id: str | None = None,
-                  run_id: int | None = None) -> None:
-        self._events.append([kind, detail, worker_id or self.member_id, run_id])
-
-    def rewind(self, run_id: int, generation: int,
-               checkpoint_state: tuple[int, bytes] | None) -> None:
-        """ResultsStore.rewind over the report: the rows buffered from ``generation`` on are
-        dropped, and the first coordinator deletes the stored ones. A finished run (its rows
-        all sent) goes back as ``released`` from generation 0, to be computed again."""
-        report = self._report(run_id)
-        report.rows = [row for row in report.rows if row[0] < generation]
-        report.logging_teams = [team for team in report.logging_teams if team[0] < generation]
-        report.evaluation = report.final_state = None
-        report.checkpoint = None if checkpoint_state is None else list(checkpoint_state)
-        report.rewind = generation if report.rewind is None else min(report.rewind, generation)
-        if report.status in ("completed", "failed") or run_id in self._finished_runs:
-            report.status, report.rewind = "released", 0
-        else:
-            report.status = "running"
-
-    def release(self, run: Run) -> None:
-        """Hand the run back with its state now, so another process continues it."""
-        report = self._report(run.run_id)
-        report.checkpoint = [run.step, checkpoint.dump(run)]
-        report.status = "released"
-
-    def pending(self) -> int:
-        return sum(len(report.rows) for report in self._reports.values()) + len(self._events)
-
-    def flush(self) -> bool:
-        """Send everything buffered as one report; keep it if no answer came (True: sent)."""
-        for run_id, lease in self.source.unusable.items():
-            self._reports[run_id] = rp.RunReport(run_id, lease, status="released")
-        self.source.unusable.clear()
-        if not self._reports and not self._events:
-            return True
-        rate = self._generations / max(1e-9, time.monotonic() - self._started)
-        payload = rp.encode_report(self.experiment, self.member_id, rate,
-                                   list(self._reports.values()),
-                                   self._events[:rp.MAX_EVENTS_PER_REPORT],
-                                   secret=self.source.secret)
-        try:
-            body = _ask(self.session, rp.key_run_report(self.experiment), payload,
-                        self.experiment, self.source.first)
-        except NotNamedError:
-            self.source.join_again()
-            self.member_id = self.source.member_id
-            return False
-        if body is None or body.get("type") != "run_report_ack":
-            now = time.monotonic()
-            if now - self._last_warning >= 30.0:
-                self._last_warning = now
-                log.warning("the first coordinator cannot be reached; keeping %d row(s) and "
-                            "trying again every flush", self.pending())
-            return False
-        if self._last_warning:
-            log.info("the first coordinator took the rows kept while it was away")
-            self._last_warning = 0.0
-        quarantined = body.get("quarantined")
-        if isinstance(quarantined, str) and self.quarantined is None:
-            self.quarantined = quarantined[:500]
-            log.error("the first coordinator refuses this process from now on: %s",
-                      self.quarantined)
-            if self.on_quarantined is not None:
-                self.on_quarantined()
-        refused = body.get("refused")
-        if isinstance(refused, list):
-            self.refused.update(run_id for run_id in refused if isinstance(run_id, int))
-        self._finished_runs.update(run_id for run_id, report in self._reports.items()
-                                   if report.status == "completed")
-        self._reports.clear()
-        del self._events[:rp.MAX_EVENTS_PER_REPORT]
-        return True

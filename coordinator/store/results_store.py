@@ -24,6 +24,7 @@ import logging
 import sqlite3
 from collections.abc import Callable, Iterable
 from dataclasses import asdict
+from operator import attrgetter
 from typing import Any
 
 import sqlite_utils
@@ -60,10 +61,13 @@ log = logging.getLogger("bfc.coordinator")
 _INSERT_GENERATION = (
     f"insert into generations (run_id, {', '.join(GENERATION_COLUMNS)}) "
     f"values ({', '.join('?' * (1 + len(GENERATION_COLUMNS)))})")
+#: a GenerationRecord's values in GENERATION_COLUMNS order (a tuple)
+_ROW_VALUES = attrgetter(*GENERATION_COLUMNS)
 
 
 class ResultsStore(RunReads):
-    """The coordinator's buffered writer (see the module contract)."""
+    """The coordinator's buffered writer (see the module contract); the local sink of the
+    sink contract (sink.py)."""
 
     def __init__(self, db: sqlite_utils.Database, experiment_id: str,
                  max_unsaved_rows: int = MAX_UNSAVED_ROWS,
@@ -161,12 +165,7 @@ class ResultsStore(RunReads):
     # -- buffered writes ------------------------------------------------------------------------
 
     def add_generation(self, run_id: int, record: GenerationRecord, generations_done: int) -> None:
-        self.add_generation_values(
-            run_id, [getattr(record, name) for name in GENERATION_COLUMNS], generations_done)
-
-    def add_generation_values(self, run_id: int, values: list, generations_done: int) -> None:
-        """A row given as its values in GENERATION_COLUMNS order (a joined process's report)."""
-        self.buffer.generation_rows.append((run_id, *values))
+        self.buffer.generation_rows.append((run_id, *_ROW_VALUES(record)))
         update = self.buffer.run_updates.setdefault(run_id, {})
         update["generations_done"] = generations_done
 
@@ -187,13 +186,6 @@ class ResultsStore(RunReads):
             "run_id": run_id, "generation": generation, "seed": str(seed),
             "move_policies": move.tobytes(), "target_policies": target.tobytes()}))
 
-    def add_logging_team_bytes(self, run_id: int, generation: int, seed: str, move: bytes,
-                               target: bytes) -> None:
-        """A logging team as a joined process reports it (add_logging_team's bytes)."""
-        self.buffer.replay_rows.append(("logging_teams", {
-            "run_id": run_id, "generation": generation, "seed": seed,
-            "move_policies": move, "target_policies": target}))
-
     def add_checkpoint(self, run_id: int, step: int, state: bytes) -> None:
         self.buffer.checkpoints[run_id] = {"run_id": run_id, "step": step, "state": state}
 
@@ -204,16 +196,16 @@ class ResultsStore(RunReads):
     def add_event(
         self, kind: str, detail: str = "", worker_id: str | None = None, run_id: int | None = None
     ) -> None:
-        self.buffer.events.append(
-            {
-                "experiment_id": self.experiment_id,
-                "time": now_text(),
-                "kind": kind,
-                "worker_id": worker_id,
-                "run_id": run_id,
-                "detail": detail[:2000],
-            }
-        )
+        self.buffer.events.append(self._event(kind, detail, worker_id, run_id))
+
+    def release(self, run_id: int, step: int, state: bytes) -> None:
+        """The run's state at ``step`` becomes its checkpoint; ``resume`` continues it."""
+        self.add_checkpoint(run_id, step, state)
+
+    def refused(self) -> set[int]:
+        """Nothing: the first coordinator's runs are its own (the sink contract's refusals
+        are a joined process's)."""
+        return set()
 
     def pending(self) -> int:
         return self.buffer.pending()
@@ -374,9 +366,11 @@ class ResultsStore(RunReads):
                 log.warning("database not compacted: %s", error)
         return before, self.db.execute("pragma page_count").fetchone()[0] * page
 
-    def _event(self, kind: str, detail: str, run_id: int | None = None) -> dict[str, Any]:
+    def _event(self, kind: str, detail: str, worker_id: str | None = None,
+               run_id: int | None = None) -> dict[str, Any]:
+        """One row of ``events``, stamped now (its detail cut to 2000 characters)."""
         return {"experiment_id": self.experiment_id, "time": now_text(), "kind": kind,
-                "worker_id": None, "run_id": run_id, "detail": detail[:2000]}
+                "worker_id": worker_id, "run_id": run_id, "detail": detail[:2000]}
 
     def _write(self, operation: Callable[[], Any]) -> Any:
         """``operation()`` in one BEGIN IMMEDIATE transaction, under the owner lease if any."""

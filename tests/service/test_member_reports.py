@@ -32,7 +32,7 @@ from bfc.common import protocol
 from bfc.common import run_protocol as rp
 from bfc.common.domain import rollout
 from bfc.common.errors import RunStateError
-from bfc.coordinator.records import RunConfig
+from bfc.coordinator.records import GenerationRecord, RunConfig
 from bfc.coordinator.run import Run
 from bfc.coordinator.service.member import LEASE_PAUSE_MAX
 from bfc.coordinator.service.member_trust import ALL_EVENTS_PER_MINUTE, EVENTS_PER_MINUTE
@@ -260,7 +260,7 @@ def test_a_quarantine_leaves_alone_a_run_its_member_never_wrote_to(owner: Owner)
     liar = Member(owner)
     leased = liar.lease()
     liar.report(rp.RunReport(leased.run_id, leased.lease, status="released"))
-    owner.store.add_generation_values(leased.run_id, plausible_rows(0, 1)[0], 1)
+    owner.store.add_generation(leased.run_id, GenerationRecord(*plausible_rows(0, 1)[0]), 1)
     assert stored_rows(owner) == 1
     again = liar.lease()
     answer = liar.report(rp.RunReport(again.run_id, again.lease, rewind=3))

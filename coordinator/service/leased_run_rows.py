@@ -1,11 +1,12 @@
-"""The runs the first coordinator has leased to members: what it accepts of them, and what it
-undoes when a member turns out wrong (DESIGN 7.1).
+"""The runs the first coordinator has leased to members: what it accepts of the run rows they
+send, and what it undoes when a member turns out wrong (DESIGN 7.1).
 
 :class:`LeasedRuns` keeps, for each run a member holds, the lease's start (the checkpoint it
 went out with), where its rows have reached, and the open :class:`~.span_checks.Span`. A
-report is checked first (report_checks.py; a checkpoint is decoded and validated as
-``resume`` would load it), then written to the store. Each checkpoint or final state a member
-reports closes a span; the span policy chooses which are computed again (span_checks.py).
+message of run rows is checked first (report_checks.py; a checkpoint is decoded and validated
+as ``resume`` would load it), then written to the store (the sink contract's ``add_*``, as the
+first coordinator writes its own runs). Each checkpoint or final state a member sends closes
+a span; the span policy chooses which are computed again (span_checks.py).
 
 :meth:`LeasedRuns.undo` is what a quarantine does to a member's work: every run it computed
 goes back to a point before its work. A run it holds now restarts from its lease's start;
@@ -21,10 +22,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import msgpack
+import numpy as np
 
 from bfc.common import run_protocol as rp
+from bfc.common.constants import N_MOVES, N_OBS, N_ROVERS, N_TARGET_TYPES
 from bfc.common.errors import BfcError
-from bfc.coordinator.records import EvaluationRecord
+from bfc.coordinator.records import EvaluationRecord, GenerationRecord
 from bfc.coordinator.service.member_trust import Member
 from bfc.coordinator.service.report_checks import LeaseView, ReportRefused, check_run_report
 from bfc.coordinator.service.run_leases import OWNER, RunLeases
@@ -41,6 +44,22 @@ def step_of(blob: bytes | None) -> int:
     if blob is None:
         return 0
     return int(msgpack.unpackb(blob, raw=False)["step"])
+
+
+#: bytes of a logging team's move and target policies (float32[4, 80, 5] and [4, 80, 4])
+_TEAM_BYTES = (4 * N_ROVERS * N_OBS * N_MOVES, 4 * N_ROVERS * N_OBS * N_TARGET_TYPES)
+
+
+def _check_logging_teams(run_rows: rp.RunReport) -> None:
+    """A logging team is stored as the first coordinator's own would be: policies of the
+    right size, and a seed written as ``str`` writes an unsigned 64-bit integer."""
+    for generation, seed, move, target in run_rows.logging_teams:
+        if (len(move), len(target)) != _TEAM_BYTES:
+            raise ReportRefused(f"logging team of generation {generation}: policies of "
+                                f"{len(move)} and {len(target)} bytes")
+        if not (seed.isascii() and seed.isdigit() and str(int(seed)) == seed
+                and int(seed) < 2**64):
+            raise ReportRefused(f"logging team of generation {generation}: seed {seed[:24]!r}")
 
 
 @dataclass
@@ -93,78 +112,82 @@ class LeasedRuns:
             self.store.rewind(run_id, generation, None if blob is None else (step, blob))
             self.source.note(run_id, generation)
 
-    # -- a report of a run the member holds ---------------------------------------------------
+    # -- run rows of a run the member holds ----------------------------------------------------
 
-    def accept(self, member: Member, report: rp.RunReport) -> None:
-        """Check ``report`` and write it; ReportRefused (nothing written) if it breaks a rule."""
-        held = self.held.get(report.run_id)
+    def accept(self, member: Member, run_rows: rp.RunReport) -> None:
+        """Check ``run_rows`` and write them; ReportRefused (nothing written) if they break a
+        rule."""
+        held = self.held.get(run_rows.run_id)
         if held is None or held.member_id != member.member_id:
-            raise ReportRefused(f"run {report.run_id} has no lease record")
+            raise ReportRefused(f"run {run_rows.run_id} has no lease record")
         config = held.view.config
-        expected = check_run_report(report, held.view)
-        if report.checkpoint is not None:
+        expected = check_run_report(run_rows, held.view)
+        _check_logging_teams(run_rows)
+        if run_rows.checkpoint is not None:
             try:
-                checkpoint.load(report.run_id, config, report.checkpoint[1])
+                checkpoint.load(run_rows.run_id, config, run_rows.checkpoint[1])
             except BfcError as error:
                 raise ReportRefused(f"checkpoint refused: {error}") from None
-        if report.final_state is not None:
+        if run_rows.final_state is not None:
             try:
-                check_final(report.run_id, config, report.final_state[1])
+                check_final(run_rows.run_id, config, run_rows.final_state[1])
             except BfcError as error:
                 raise ReportRefused(f"final state refused: {error}") from None
-        evaluated = held.evaluated or report.evaluation is not None
-        final = held.final or report.final_state is not None
-        if report.status == "completed" and not (
+        evaluated = held.evaluated or run_rows.evaluation is not None
+        final = held.final or run_rows.final_state is not None
+        if run_rows.status == "completed" and not (
                 final and (evaluated or config.evaluation_episodes == 0)):
             raise ReportRefused("completed without its final state and evaluation")
         held.view.next_generation = expected
         held.evaluated, held.final = evaluated, final
-        if report.rows or report.checkpoint or report.final_state or report.rewind is not None:
-            member.unverified.setdefault(report.run_id, held.start[0])  # it wrote to the run
-        self._write(member, report)
-        self._follow_span(member, held, report)
-        if report.rows:
-            self.leases.progressed(report.run_id)
-        if report.status in ("completed", "failed", "released"):
-            self._close_lease(member, held, report)
+        if (run_rows.rows or run_rows.checkpoint or run_rows.final_state
+                or run_rows.rewind is not None):
+            member.unverified.setdefault(run_rows.run_id, held.start[0])  # it wrote to the run
+        self._write(member, run_rows)
+        self._follow_span(member, held, run_rows)
+        if run_rows.rows:
+            self.leases.progressed(run_rows.run_id)
+        if run_rows.status in ("completed", "failed", "released"):
+            self._close_lease(member, held, run_rows)
 
-    def _write(self, member: Member, report: rp.RunReport) -> None:
-        run_id, store = report.run_id, self.store
-        if report.rewind is not None:
-            store.rewind(run_id, report.rewind, None)
-            self.source.note(run_id, report.rewind)
-        for row in report.rows:
-            store.add_generation_values(run_id, row, report.generations_done)
-        if report.rows:
-            self.source.note(run_id, report.generations_done)
-        if report.checkpoint is not None:
-            store.add_checkpoint(run_id, report.checkpoint[0], report.checkpoint[1])
-        for generation, seed, move, target in report.logging_teams:
-            store.add_logging_team_bytes(run_id, generation, seed, move, target)
-        if report.final_state is not None:
-            store.add_final_state(run_id, report.final_state[0], report.final_state[1])
-        if report.evaluation is not None:
-            episodes, mean, sd = report.evaluation
+    def _write(self, member: Member, run_rows: rp.RunReport) -> None:
+        run_id, store = run_rows.run_id, self.store
+        if run_rows.rewind is not None:
+            store.rewind(run_id, run_rows.rewind, None)
+            self.source.note(run_id, run_rows.rewind)
+        for row in run_rows.rows:
+            store.add_generation(run_id, GenerationRecord(*row), run_rows.generations_done)
+        if run_rows.rows:
+            self.source.note(run_id, run_rows.generations_done)
+        if run_rows.checkpoint is not None:
+            store.add_checkpoint(run_id, run_rows.checkpoint[0], run_rows.checkpoint[1])
+        for generation, seed, move, target in run_rows.logging_teams:
+            store.add_logging_team(run_id, generation, np.frombuffer(move, np.float32),
+                                   np.frombuffer(target, np.float32), int(seed))
+        if run_rows.final_state is not None:
+            store.add_final_state(run_id, run_rows.final_state[0], run_rows.final_state[1])
+        if run_rows.evaluation is not None:
+            episodes, mean, sd = run_rows.evaluation
             store.add_evaluation(run_id, EvaluationRecord(episodes, mean, sd))
-        if report.status == "completed":
+        if run_rows.status == "completed":
             store.set_status(run_id, "completed")
 
-    def _follow_span(self, member: Member, held: HeldRun, report: rp.RunReport) -> None:
+    def _follow_span(self, member: Member, held: HeldRun, run_rows: rp.RunReport) -> None:
         span = held.span
-        if report.rewind is not None:
+        if run_rows.rewind is not None:
             # Undone inside the member (a worker of its own lied): the open span restarts at
             # the member's next checkpoint; its work stays among what a quarantine undoes.
             held.span = span = None
         if span is not None:
-            span.rows.extend(report.rows)
-            if report.evaluation is not None:
-                span.evaluation = report.evaluation
-        if report.final_state is not None and span is not None:
-            span.end_step, span.final_state = report.final_state
+            span.rows.extend(run_rows.rows)
+            if run_rows.evaluation is not None:
+                span.evaluation = run_rows.evaluation
+        if run_rows.final_state is not None and span is not None:
+            span.end_step, span.final_state = run_rows.final_state
             self._close_span(member, span)
             held.span = None
-        elif report.checkpoint is not None:
-            step, blob = report.checkpoint
+        elif run_rows.checkpoint is not None:
+            step, blob = run_rows.checkpoint
             boundary = max(0, step - 1)
             if span is not None:
                 later = [row for row in span.rows if row[0] >= boundary]
@@ -172,8 +195,8 @@ class LeasedRuns:
                 span.end_step, span.end_state = step, blob
                 self._close_span(member, span)
             else:
-                later = [row for row in report.rows if row[0] >= boundary]
-            held.span = Span(member.member_id, report.run_id, span.lease if span else "",
+                later = [row for row in run_rows.rows if row[0] >= boundary]
+            held.span = Span(member.member_id, run_rows.run_id, span.lease if span else "",
                              held.config_text, step, blob, later)
 
     def _close_span(self, member: Member, span: Span) -> None:
@@ -182,14 +205,14 @@ class LeasedRuns:
         if self.policy.should_check(before):
             self.verifier.submit(span, must=before < self.policy.probation)
 
-    def _close_lease(self, member: Member, held: HeldRun, report: rp.RunReport) -> None:
-        run_id = report.run_id
+    def _close_lease(self, member: Member, held: HeldRun, run_rows: rp.RunReport) -> None:
+        run_id = run_rows.run_id
         self.held.pop(run_id, None)
-        if report.status != "completed":
+        if run_rows.status != "completed":
             self._drop_unchecked(run_id, held)
-        if report.status == "completed":
+        if run_rows.status == "completed":
             self.leases.finish(run_id)
-        elif report.status == "released":
+        elif run_rows.status == "released":
             self.leases.release(run_id)
             self.store.add_event("run_released", worker_id=member.member_id, run_id=run_id)
         else:  # failed: only a failure the first coordinator sees itself fails a run
