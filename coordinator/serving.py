@@ -118,8 +118,8 @@ def serve_first(settings: ServeSettings, prepare, code_version: str) -> int:
     unwritable (exit code 3), after keeping what it could not write beside it."""
     from bfc.coordinator.environment import environment_record
     from bfc.coordinator.service.transport import coordinator_config, open_session
-    from bfc.coordinator.store.owner_lease import OwnerLease
     from bfc.coordinator.store.results_store import ResultsStore, open_database
+    from bfc.coordinator.store.writer_claim import WriterClaim as OwnerLease
 
     preflight.check_database(settings.db, settings.quiet)  # a damaged file: refused untouched
     # A short busy timeout keeps a reader's lock from stalling the service loop; a locked

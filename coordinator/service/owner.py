@@ -25,8 +25,8 @@ from bfc.common import run_protocol as rp
 from bfc.common.errors import ProtocolError, RunStateError
 from bfc.coordinator.run import Run
 from bfc.coordinator.service.dispatch import payload_of
-from bfc.coordinator.service.member_trust import Member, Members
 from bfc.coordinator.service.leased_run_rows import LeasedRuns
+from bfc.coordinator.service.member_trust import Member, Members
 from bfc.coordinator.service.rejections import Rejections, kind_of, sender_of
 from bfc.coordinator.service.report_checks import ReportRefused
 from bfc.coordinator.service.run_leases import OWNER, RunLeases

@@ -6,7 +6,7 @@
   quick_check before a coordinator writes, and one line for a damaged file;
 - ``write_retry``: BEGIN IMMEDIATE transactions, retries with backoff, the pause while the
   database is locked or full; ``unsaved``: the rows kept beside a database that stayed so;
-- ``owner_lease``: one live coordinator per database;
+- ``writer_claim``: one live coordinator per database;
 - ``redone_rows``: generations computed again are checked against the stored rows;
 - ``checkpoint``: a run's state as bytes and back (Run.state / Run.from_state);
 - ``resume``: unfinished runs back from their checkpoints;

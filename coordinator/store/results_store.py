@@ -10,8 +10,8 @@ Contract:
   buffer and raises DatabaseUnwritableError, and the store's WritePause spaces out the next
   tries; ``flush_waiting`` tries with backoff for up to ``wait_seconds``. The buffer may grow
   to ``max_unsaved_rows`` rows meanwhile; then ``must_stop`` says the coordinator stops.
-- Under an owner lease (store/owner_lease.py), every transaction first checks that the lease
-  is still this process's.
+- Under a writer claim (store/writer_claim.py), every transaction first checks that the
+  claim is still this process's.
 - A file that is not SQLite, or an SQLite file of another application, is refused with
   StorageError and never modified.
 - The schema is versioned; ``open_database`` applies pending migrations in order (schema.py).
@@ -78,7 +78,8 @@ class ResultsStore(RunReads):
         self.max_unsaved_rows = max_unsaved_rows
         self.wait_seconds = wait_seconds
         self.pause = WritePause()
-        self.lease = None  #: the OwnerLease every write checks, when serving (owner_lease.py)
+        #: the WriterClaim every write checks, while start or resume runs (writer_claim.py)
+        self.writer_claim = None
         #: why the coordinator stops (the bound was reached), once it must
         self.stop_reason: str | None = None
         #: run id -> the highest generation stored (-1: none); rows at or below it are redone
@@ -373,11 +374,11 @@ class ResultsStore(RunReads):
                 "worker_id": worker_id, "run_id": run_id, "detail": detail[:2000]}
 
     def _write(self, operation: Callable[[], Any]) -> Any:
-        """``operation()`` in one BEGIN IMMEDIATE transaction, under the owner lease if any."""
+        """``operation()`` in one BEGIN IMMEDIATE transaction, under the writer claim if any."""
 
         def guarded() -> Any:
-            if self.lease is not None:
-                self.lease.check(self.db)
+            if self.writer_claim is not None:
+                self.writer_claim.check(self.db)
             return operation()
 
         return transaction(self.db, guarded)

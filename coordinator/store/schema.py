@@ -141,9 +141,10 @@ def _replay_tables(db: sqlite_utils.Database) -> None:
 
 
 @migration(4, "the owner lease: one live coordinator per database")
-def _owner_lease(db: sqlite_utils.Database) -> None:
-    # At most one row (id 1): the coordinator serving this database now, and its heartbeat
-    # (store/owner_lease.py). A second start or resume is refused while the lease is live.
+def _writer_claim(db: sqlite_utils.Database) -> None:
+    # At most one row (id 1): the coordinator writing this database now, and its heartbeat
+    # (store/writer_claim.py). A second start or resume is refused while the claim is live.
+    # (The migration's name is stored in each database, so it keeps its old words.)
     db["owner"].create(
         {"id": int, "token": str, "host": str, "pid": int, "experiment_id": str,
          "command": str, "started_at": str, "heartbeat_at": str},

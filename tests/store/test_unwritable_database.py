@@ -17,12 +17,6 @@ import pytest
 
 from bfc.coordinator.records import GenerationRecord, RunConfig
 from bfc.coordinator.store import unsaved
-from bfc.coordinator.store.owner_lease import (
-    OwnerLease,
-    OwnershipLostError,
-    OwnershipRefusedError,
-    current_holder,
-)
 from bfc.coordinator.store.results_store import ResultsStore, open_database
 from bfc.coordinator.store.write_retry import (
     Backoff,
@@ -30,6 +24,12 @@ from bfc.coordinator.store.write_retry import (
     DatabaseLockedError,
     WritePause,
     retrying,
+)
+from bfc.coordinator.store.writer_claim import (
+    WriterClaim,
+    WriterClaimLostError,
+    WriterClaimRefusedError,
+    current_holder,
 )
 
 
@@ -316,18 +316,18 @@ def test_a_rewind_waiting_in_memory_travels_with_the_unsaved_rows(tmp_path: Path
     assert fresh.mismatched_rows == 0
 
 
-def test_the_owner_lease_refuses_a_live_holder_and_takes_a_stale_one_over(tmp_path) -> None:
+def test_the_writer_claim_refuses_a_live_holder_and_takes_a_stale_one_over(tmp_path) -> None:
     path = tmp_path / "r.db"
     db = open_database(path, busy_timeout_seconds=0.5)
-    first = OwnerLease(path, "efirst", "test")
+    first = WriterClaim(path, "efirst", "test")
     assert first.acquire(db, 1.0) is None
     holder = current_holder(db)
     assert (holder.pid, holder.experiment_id, holder.token) == (os.getpid(), "efirst",
                                                                first.token)
     # Another host with a fresh heartbeat: live.
     db.execute("update owner set host = 'elsewhere.example'")
-    second = OwnerLease(path, "esecond", "test")
-    with pytest.raises(OwnershipRefusedError, match=r"host elsewhere\.example, pid \d+, "
+    second = WriterClaim(path, "esecond", "test")
+    with pytest.raises(WriterClaimRefusedError, match=r"host elsewhere\.example, pid \d+, "
                        r"experiment efirst, heartbeat \d+ s ago"):
         second.acquire(db, 1.0)
     assert current_holder(db).token == first.token  # nothing written
@@ -336,16 +336,16 @@ def test_the_owner_lease_refuses_a_live_holder_and_takes_a_stale_one_over(tmp_pa
     note = second.acquire(db, 1.0)
     assert "taking over" in note and "heartbeat" in note and "s old" in note
     assert current_holder(db).token == second.token
-    # The old holder's store can no longer write (every transaction checks the lease).
+    # The old holder's store can no longer write (every transaction checks the claim).
     store = ResultsStore(db, "efirst")
-    store.lease = first
+    store.writer_claim = first
     store.add_event("late", "after the takeover")
-    with pytest.raises(OwnershipLostError):
+    with pytest.raises(WriterClaimLostError):
         store.flush()
     assert stored(path, "select count(*) from events") == [(0,)]
     # The same host and a pid that is not running: stale.
     db.execute("update owner set host = ?, pid = ?", [second.host, 2**22 + 12345])
-    third = OwnerLease(path, "ethird", "test")
+    third = WriterClaim(path, "ethird", "test")
     assert "is not running" in third.acquire(db, 1.0)
     assert third.release(db) and current_holder(db) is None
     first.release(db)
@@ -369,16 +369,16 @@ def test_the_progress_display_shows_a_paused_line(capsys: pytest.CaptureFixture)
 def test_the_heartbeat_skips_a_beat_under_a_lock_and_notices_a_take_over(
         tmp_path, monkeypatch) -> None:
     """The holder's heartbeat thread: a beat that meets another connection's write lock is
-    skipped (the lease stays), the next one lands, and one that finds another token stops
-    the thread and marks the lease lost."""
-    from bfc.coordinator.store import owner_lease
+    skipped (the claim stays), the next one lands, and one that finds another token stops
+    the thread and marks the claim lost."""
+    from bfc.coordinator.store import writer_claim
 
-    monkeypatch.setattr(owner_lease, "HEARTBEAT_SECONDS", 0.05)
+    monkeypatch.setattr(writer_claim, "HEARTBEAT_SECONDS", 0.05)
     path = tmp_path / "r.db"
     db = open_database(path, busy_timeout_seconds=0.5)
     db.execute("pragma busy_timeout = 50")
-    lease = OwnerLease(path, "ebeat", "test")
-    assert lease.acquire(db, 1.0) is None
+    claim = WriterClaim(path, "ebeat", "test")
+    assert claim.acquire(db, 1.0) is None
     db.execute("update owner set heartbeat_at = 'before the lock'")
     other = hold_lock(path)
     skipped = threading.Event()
@@ -398,12 +398,12 @@ def test_the_heartbeat_skips_a_beat_under_a_lock_and_notices_a_take_over(
         other.execute("rollback")
         assert wait_until(lambda: stored(path, "select heartbeat_at from owner")
                           != [("before the lock",)])
-        assert not lease.lost
-        with sqlite3.connect(path) as connection:  # another process takes the lease over
+        assert not claim.lost
+        with sqlite3.connect(path) as connection:  # another process takes the claim over
             connection.execute("update owner set token = 'someone else'")
-        assert wait_until(lambda: lease.lost)
-        lease._thread.join(5)
-        assert not lease._thread.is_alive()
+        assert wait_until(lambda: claim.lost)
+        claim._thread.join(5)
+        assert not claim._thread.is_alive()
     finally:
         logger.removeHandler(watch)
         logger.setLevel(level)

@@ -1,21 +1,22 @@
-"""The owner lease: one live coordinator per results database.
+"""The writer claim: one live coordinator per results database.
 
-``bfc-coordinator start`` and ``resume`` hold the lease while they serve a database: the one
-row of table ``owner`` (schema migration 4) names the process (host, pid, experiment, command,
-start time) and carries a heartbeat, refreshed every HEARTBEAT_SECONDS by a small thread of its
-own on its own connection, so the service loop never waits for it. A second ``start`` or
-``resume`` of the same database is refused, before it writes anything, while the lease is live.
-It takes the lease over, and says so, when the holder is gone:
+``bfc-coordinator start`` and ``resume`` hold the claim while they write a database: the one
+row of table ``owner`` (schema migration 4; the table keeps its name) names the process
+(host, pid, experiment, command, start time) and carries a heartbeat, refreshed every
+HEARTBEAT_SECONDS by a small thread of its own on its own connection, so the service loop
+never waits for it. A second ``start`` or
+``resume`` of the same database is refused, before it writes anything, while the claim is live.
+It takes the claim over, and says so, when the holder is gone:
 
 - on the same host, when the holder's pid is not running (or is another program now). A
-  living coordinator keeps its lease there even with an old heartbeat: it may be paused on a
+  living coordinator keeps its claim there even with an old heartbeat: it may be paused on a
   locked database, which stops its heartbeat too;
 - on another host, when the heartbeat is older than STALE_SECONDS (the hosts' clocks are
   trusted to agree within seconds).
 
 Every write of the holder checks, inside its transaction, that the row is still its own
-(:meth:`OwnerLease.check`), so no two coordinators ever commit to one database, even after a
-takeover. ``join`` processes never open the database and hold no lease; ``bfc-results`` only
+(:meth:`WriterClaim.check`), so no two coordinators ever commit to one database, even after a
+takeover. ``join`` processes never open the database and hold no claim; ``bfc-results`` only
 reads. A clean exit deletes the row.
 """
 
@@ -40,16 +41,16 @@ from bfc.coordinator.store.write_retry import retrying, transaction
 log = logging.getLogger("bfc.coordinator")
 
 HEARTBEAT_SECONDS = 5.0  #: how often the holder refreshes its heartbeat
-STALE_SECONDS = 30.0  #: a heartbeat older than this frees the lease (holder on another host)
+STALE_SECONDS = 30.0  #: a heartbeat older than this frees the claim (holder on another host)
 _COLUMNS = "token, host, pid, experiment_id, command, started_at, heartbeat_at"
 
 
-class OwnershipRefusedError(StorageError):
+class WriterClaimRefusedError(StorageError):
     """Another live coordinator serves the database (exit code 2; nothing was written)."""
 
 
-class OwnershipLostError(StorageError):
-    """This coordinator's lease was taken over by another process: it must not write."""
+class WriterClaimLostError(StorageError):
+    """This coordinator's claim was taken over by another process: it must not write."""
 
 
 @dataclass(frozen=True)
@@ -97,7 +98,7 @@ def _is_coordinator(pid: int) -> bool:
 
 
 def stale_reason(holder: Holder, host: str, now: float) -> str | None:
-    """Why ``holder``'s lease may be taken over, or None while it is live."""
+    """Why ``holder``'s claim may be taken over, or None while it is live."""
     if holder.host == host:
         if holder.pid == os.getpid():
             return f"pid {holder.pid} is this process now"
@@ -117,8 +118,8 @@ def current_holder(db: Any) -> Holder | None:
     return None if row is None else Holder(*row)
 
 
-class OwnerLease:
-    """This process's lease on one database (see the module docstring)."""
+class WriterClaim:
+    """This process's claim on one database (see the module docstring)."""
 
     def __init__(self, path: Path, experiment_id: str, command: str, clock=time.time) -> None:
         self.path = Path(path)
@@ -133,9 +134,9 @@ class OwnerLease:
         self._thread: threading.Thread | None = None
 
     def acquire(self, db: Any, wait_seconds: float) -> str | None:
-        """Take the lease (waiting up to ``wait_seconds`` for a locked database) and start the
-        heartbeat; returns what to tell the user of a lease taken over, if one was. Raises
-        OwnershipRefusedError, having written nothing, while another coordinator holds it."""
+        """Take the claim (waiting up to ``wait_seconds`` for a locked database) and start the
+        heartbeat; returns what to tell the user of a claim taken over, if one was. Raises
+        WriterClaimRefusedError, having written nothing, while another coordinator holds it."""
 
         def take() -> str | None:
             holder = current_holder(db)
@@ -144,7 +145,7 @@ class OwnerLease:
                 now = self.clock()
                 why = stale_reason(holder, self.host, now)
                 if why is None:
-                    raise OwnershipRefusedError(
+                    raise WriterClaimRefusedError(
                         f"{self.path} is served by another coordinator ({holder.describe(now)}); "
                         "stop it first, or add processes to it with `bfc-coordinator join`")
                 note = (f"taking over {self.path} from the coordinator that held it "
@@ -156,21 +157,21 @@ class OwnerLease:
                  stamp])
             return note
 
-        note = retrying(lambda: transaction(db, take, "cannot take the owner lease"),
+        note = retrying(lambda: transaction(db, take, "cannot take the writer claim"),
                         wait_seconds)
-        self._thread = threading.Thread(target=self._beat, name="bfc-owner-heartbeat",
+        self._thread = threading.Thread(target=self._beat, name="bfc-writer-claim-heartbeat",
                                         daemon=True)
         self._thread.start()
         return note
 
     def check(self, db: Any) -> None:
-        """Inside a write transaction: raise OwnershipLostError unless the lease is ours."""
+        """Inside a write transaction: raise WriterClaimLostError unless the claim is ours."""
         holder = current_holder(db)
         if holder is None or holder.token != self.token:
             self.lost = True
             taken = "nobody" if holder is None else holder.describe(self.clock())
-            raise OwnershipLostError(
-                f"{self.path} is no longer served by this coordinator (its owner lease now "
+            raise WriterClaimLostError(
+                f"{self.path} is no longer served by this coordinator (its writer claim now "
                 f"names {taken}); stopping without writing")
 
     def set_experiment(self, db: Any, experiment_id: str, wait_seconds: float) -> None:
@@ -180,20 +181,20 @@ class OwnerLease:
         self.experiment_id = experiment_id
         retrying(lambda: transaction(db, lambda: db.execute(
             "update owner set experiment_id = ? where id = 1 and token = ?",
-            [experiment_id, self.token]), "cannot update the owner lease"), wait_seconds)
+            [experiment_id, self.token]), "cannot update the writer claim"), wait_seconds)
 
     def release(self, db: Any, wait_seconds: float = 2.0) -> bool:
-        """Stop the heartbeat and delete the lease (False if the database would not let us;
-        the lease then frees itself: this pid is gone, and its heartbeat goes stale)."""
+        """Stop the heartbeat and delete the claim (False if the database would not let us;
+        the claim then frees itself: this pid is gone, and its heartbeat goes stale)."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=HEARTBEAT_SECONDS + 2)
         try:
             retrying(lambda: transaction(db, lambda: db.execute(
                 "delete from owner where id = 1 and token = ?", [self.token]),
-                "cannot release the owner lease"), wait_seconds)
+                "cannot release the writer claim"), wait_seconds)
         except StorageError as error:
-            log.warning("owner lease not released (%s); it frees itself once this process "
+            log.warning("writer claim not released (%s); it frees itself once this process "
                         "has exited", error)
             return False
         return True
@@ -204,7 +205,7 @@ class OwnerLease:
         try:
             connection = sqlite3.connect(str(self.path), timeout=1.0, isolation_level=None)
         except sqlite3.Error as error:
-            log.warning("owner heartbeat cannot open %s: %s", self.path, error)
+            log.warning("writer claim heartbeat cannot open %s: %s", self.path, error)
             return
         try:
             while not self._stop.wait(HEARTBEAT_SECONDS):
@@ -220,11 +221,11 @@ class OwnerLease:
                             connection.execute("ROLLBACK")
                         except sqlite3.Error:
                             pass
-                    log.debug("owner heartbeat skipped: %s", error)
+                    log.debug("writer claim heartbeat skipped: %s", error)
                     continue
                 if changed == 0:
                     self.lost = True
-                    log.error("the owner lease of %s was taken over by another process",
+                    log.error("the writer claim of %s was taken over by another process",
                               self.path)
                     return
         finally:
