@@ -20,7 +20,7 @@ from rich.text import Text
 
 from bfc.common.constants import CONVERGED_WINDOW
 from bfc.coordinator.service.options import Progress as ServiceProgress
-from bfc.coordinator.store.queries import RECENT_WINDOW
+from bfc.coordinator.store.reads import RECENT_WINDOW
 
 MIN_BAR = 20
 SCORE_SECONDS = 2.0  #: how often the smoothed score is read back from the database
@@ -176,7 +176,7 @@ class ProgressDisplay:
         """Each run's converged score (method §5: mean of the last 250 logged scores)."""
         if not self.enabled:
             return
-        from bfc.coordinator.store.queries import run_summaries
+        from bfc.coordinator.store.reads import run_summaries
         from bfc.coordinator.store.results_store import open_database
 
         db = open_database(db_path)

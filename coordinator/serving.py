@@ -233,7 +233,7 @@ def _serve_runs(settings: ServeSettings, session, store, run_ids: list[int]) -> 
         MemberProcesses,
         connect_endpoint,
     )
-    from bfc.coordinator.store.queries import recent_mean_score
+    from bfc.coordinator.store.reads import recent_mean_score
 
     experiment_id = store.experiment_id
     connect = connect_endpoint(settings.listen)

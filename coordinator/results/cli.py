@@ -12,7 +12,7 @@ from rich.table import Table
 from bfc.common.errors import BfcError
 from bfc.coordinator.results.opening import ReadingCommands, open_reader
 from bfc.coordinator.results.values import json_text, left_out_note, number
-from bfc.coordinator.store.queries import ResultsReader
+from bfc.coordinator.store.reads import ResultsReader
 
 app = typer.Typer(help="Query the results database of bfc.", no_args_is_help=True,
                   cls=ReadingCommands)

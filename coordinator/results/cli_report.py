@@ -12,7 +12,7 @@ import typer
 
 from bfc.common.errors import BfcError
 from bfc.coordinator.results.opening import open_reader
-from bfc.coordinator.store.queries import ResultsReader
+from bfc.coordinator.store.reads import ResultsReader
 
 DbOption = Annotated[Path, typer.Option(help="Results database (SQLite).")]
 WindowOption = Annotated[int, typer.Option(min=1, help="Moving-average window (generations).")]

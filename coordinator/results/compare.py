@@ -29,7 +29,7 @@ from bfc.coordinator.results.grouping import (
 )
 from bfc.coordinator.results.stats import format_p, mean_and_se, paired_tests, t_interval
 from bfc.coordinator.results.table import format_interval
-from bfc.coordinator.store.queries import ResultsReader
+from bfc.coordinator.store.reads import ResultsReader
 
 
 class AmbiguousRunsError(BfcError):

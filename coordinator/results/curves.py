@@ -25,7 +25,7 @@ import numpy as np
 from bfc.coordinator.critics import VARIANTS
 from bfc.coordinator.results.grouping import group_runs, has_default_parameters, selected_runs
 from bfc.coordinator.results.stats import t_band
-from bfc.coordinator.store.queries import ResultsReader
+from bfc.coordinator.store.reads import ResultsReader
 
 FORMATS = {".png": "png", ".pdf": "pdf", ".svg": "svg"}
 #: tab10 and black: 11 distinguishable colours, one per Table 1 row

@@ -25,7 +25,7 @@ from typing import Any
 
 from bfc.common.parameters import DEFAULT_PARAMETERS
 from bfc.coordinator.critics import table_rank
-from bfc.coordinator.store.queries import ResultsReader
+from bfc.coordinator.store.reads import ResultsReader
 
 #: the sections and fields of the parameters, with their defaults
 DEFAULT_SECTIONS: dict[str, dict[str, Any]] = DEFAULT_PARAMETERS.to_dict()

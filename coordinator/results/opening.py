@@ -1,7 +1,7 @@
 """How the ``bfc-results`` commands open their databases, and what they say when one cannot be
 read: one ``error:`` line and exit code 2, never a traceback.
 
-:func:`open_reader` opens a database read-only (store/queries.py) and remembers it for the
+:func:`open_reader` opens a database read-only (store/reads/) and remembers it for the
 command being run (one at a time in a process). :class:`ReadingCommands`, the group of every
 ``bfc-results`` command, turns an SQLite error raised anywhere in a command (a damaged page
 that a query met halfway) into that line: it asks SQLite's quick_check which of the command's
@@ -18,7 +18,7 @@ from typer.core import TyperGroup
 
 from bfc.common.errors import BfcError
 from bfc.coordinator.store import health
-from bfc.coordinator.store.queries import ResultsReader, open_read_only
+from bfc.coordinator.store.reads import ResultsReader, open_read_only
 
 EXIT_ERROR = 2
 #: the databases the command being run has opened, in order: path, whether its -wal and -shm

@@ -27,8 +27,7 @@ from bfc.common.parameters import DEFAULT_DOMAIN
 from bfc.common.rng import stream_seeds
 from bfc.coordinator.results.episode import Episode, step_episode
 from bfc.coordinator.science.dirichlet_sampling import sample_into
-from bfc.coordinator.store import report_queries
-from bfc.coordinator.store.queries import ResultsReader
+from bfc.coordinator.store.reads import ResultsReader
 from bfc.coordinator.store.run_config import config_from_json
 
 #: purpose of the seeds of ``--final`` replays (outside common/rng.py's run purposes 0-6)
@@ -68,7 +67,7 @@ def team_episode(move: np.ndarray, target: np.ndarray, seed: int, sensing: str) 
 
 
 def _run(reader: ResultsReader, run_id: int) -> dict[str, Any]:
-    row = report_queries.run_row(reader, run_id)
+    row = reader.run_row(run_id)
     if row is None:
         raise ReplayError(f"there is no run {run_id} in {reader.path}")
     try:
@@ -86,13 +85,13 @@ def _run(reader: ResultsReader, run_id: int) -> dict[str, Any]:
 def replay_generation(reader: ResultsReader, run_id: int, generation: int | None) -> Replay:
     """The logging episode of ``generation`` (default: the last one stored), exactly."""
     row = _run(reader, run_id)
-    stored = report_queries.replay_generations(reader, run_id)
+    stored = reader.replay_generations(run_id)
     if not stored:
         raise ReplayError(f"run {run_id} stored no logging teams (a database older than "
                           "schema version 2, or rebuilt from CSVs)")
     if generation is None:
         generation = stored[-1]
-    team = report_queries.logging_team(reader, run_id, generation)
+    team = reader.logging_team(run_id, generation)
     if team is None:
         near = min(stored, key=lambda g: abs(g - generation))
         raise ReplayError(f"run {run_id} stored no logging team of generation {generation}; "
@@ -101,7 +100,7 @@ def replay_generation(reader: ResultsReader, run_id: int, generation: int | None
     move, target, seed = team
     episode = team_episode(move, target, seed, row["sensing"])
     return Replay(run_id, row["variant"], row["seed"], f"generation {generation}", episode,
-                  report_queries.generation_score(reader, run_id, generation), str(reader.path))
+                  reader.generation_score(run_id, generation), str(reader.path))
 
 
 def final_team(move_alpha: np.ndarray, target_alpha: np.ndarray, run_seed: int,
@@ -121,7 +120,7 @@ def final_team(move_alpha: np.ndarray, target_alpha: np.ndarray, run_seed: int,
 def replay_final(reader: ResultsReader, run_id: int, sample_seed: int = 0) -> Replay:
     """An episode of a team sampled from the run's final distributions."""
     row = _run(reader, run_id)
-    alphas = report_queries.final_distributions(reader, run_id)
+    alphas = reader.final_distributions(run_id)
     if alphas is None:
         raise ReplayError(f"run {run_id} has no final distributions stored (not completed, "
                           "or a database older than schema version 2)")

@@ -25,8 +25,7 @@ from bfc.coordinator.results import compare, svg, table
 from bfc.coordinator.results.curves import smooth
 from bfc.coordinator.results.grouping import SETTING_KEYS, group_runs, selected_runs
 from bfc.coordinator.results.replay import replay_generation
-from bfc.coordinator.store import report_queries
-from bfc.coordinator.store.queries import ResultsReader
+from bfc.coordinator.store.reads import ResultsReader
 
 
 def _band(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
@@ -63,7 +62,7 @@ def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = 
     summaries = selected_runs(reader, None,
                               lambda row: include_unfinished or row["status"] == "completed")
     evaluations = reader.evaluation_means()
-    replay_sizes = report_queries.replay_bytes(reader)
+    replay_sizes = reader.replay_bytes()
     # by variant, sensing and parameters (runs of other lengths share a curve, as before)
     keys = [key for key in SETTING_KEYS if key != "generations"]
     curves, variants = [], []
@@ -71,8 +70,7 @@ def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = 
         variant, sensing, key = group.variant, group.settings["sensing"], group.label
         colour = svg.PALETTE[index % len(svg.PALETTE)]
         runs = group.runs
-        columns = [report_queries.run_columns(reader, run["run_id"],
-                                              ("score", "critic_f", "critic_error"))
+        columns = [reader.run_columns(run["run_id"], ("score", "critic_f", "critic_error"))
                    for run in runs]
         scores = _smooth_rows(_stack([c[0] for c in columns]), window)
         critic_f = _smooth_rows(_stack([c[1] for c in columns]), window)
@@ -108,8 +106,8 @@ def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = 
             "runs": [{**run, "evaluation": evaluations.get(run["run_id"]),
                       "evaluated": run["run_id"] in evaluations,
                       "replay_bytes": replay_sizes.get(run["run_id"], 0),
-                      "replay_generations": len(report_queries.replay_generations(
-                          reader, run["run_id"]))} for run in runs],
+                      "replay_generations": len(reader.replay_generations(
+                          run["run_id"]))} for run in runs],
             "seeds": sorted(run["seed"] for run in runs),
             "runs_chart": svg.line_chart(run_series, f"{key}: each run's logged score "
                                          f"({window}-gen. average)", "generation",
@@ -127,10 +125,10 @@ def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = 
             "generation", "logged score G", width=1100, height=460, chart_id="curves"),
         "variants": variants,
         "comparisons": comparisons(reader, variants, include_unfinished),
-        "experiments": report_queries.experiments(reader),
+        "experiments": reader.experiments(),
         "configs": sorted({run_config for run_config in _configs(reader)}),
         "code_versions": sorted({str(row.get("code_version")) for row in
-                                 (report_queries.run_row(reader, r["run_id"]) or {}
+                                 (reader.run_row(r["run_id"]) or {}
                                   for r in summaries[:1000])}),
         "replays": [],
     }

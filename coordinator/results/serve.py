@@ -1,6 +1,6 @@
 """``bfc-results serve``: the report page, live, from the standard library's HTTP server.
 
-- The database is opened read-only (``mode=ro``, queries.open_read_only) on each rebuild, so a
+- The database is opened read-only (``mode=ro``, reads.open_read_only) on each rebuild, so a
   reader never takes a write lock and WAL lets the coordinator commit meanwhile.
 - The page is rebuilt on a background thread, only when the runs' progress changed and at most
   every ``rebuild_seconds`` (and every 10 x the last rebuild's time: at most 10 % of a core);
@@ -22,8 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from bfc.coordinator.results import report, report_html
-from bfc.coordinator.store import report_queries
-from bfc.coordinator.store.queries import open_read_only
+from bfc.coordinator.store.reads import open_read_only
 
 
 def _option(arguments: list[str], name: str) -> str | None:
@@ -114,7 +113,7 @@ class LivePage:
     def rebuild_if_due(self) -> None:
         reader = open_read_only(self.db)
         try:
-            version = report_queries.data_version(reader)
+            version = reader.data_version()
             # a rebuild that took b seconds waits 10 b at least: never more than 10 % of a core
             wait = max(self.rebuild_seconds, 10 * self.build_seconds)
             if version == self.version or time.monotonic() - self.built_at < wait:
@@ -132,9 +131,9 @@ class LivePage:
     def progress(self) -> dict[str, Any]:
         reader = open_read_only(self.db)
         try:
-            runs = report_queries.progress(reader)
-            events = report_queries.events(reader, 500)
-            experiment_ids = {e["id"] for e in report_queries.experiments(reader)}
+            runs = reader.progress()
+            events = reader.events(500)
+            experiment_ids = {e["id"] for e in reader.experiments()}
         finally:
             reader.close()
         now = time.monotonic()

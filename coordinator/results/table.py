@@ -32,7 +32,7 @@ from bfc.coordinator.results.grouping import (
 )
 from bfc.coordinator.results.stats import t_interval, z_interval
 from bfc.coordinator.results.values import NOT_AVAILABLE, is_number
-from bfc.coordinator.store.queries import ResultsReader
+from bfc.coordinator.store.reads import ResultsReader
 
 #: the paper's configuration, the only one its Table 1 figures can be compared with
 PAPER_GENERATIONS = DEFAULT_GENERATIONS

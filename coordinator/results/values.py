@@ -1,7 +1,7 @@
 """How ``bfc-results`` shows numbers a run should never store: NULL, NaN (stored by SQLite as
 NULL), +-inf, and text or blobs in a numeric column.
 
-The readers (store/queries.py) already leave such values out of every mean: a converged
+The readers (store/reads/) already leave such values out of every mean: a converged
 score, a final evaluation, a curve's point. What is left here is how to print them: ``n/a`` in
 a table cell (where a number cannot be given), ``null`` in JSON (which has no inf or NaN), and
 the note that says how many were left out.

@@ -31,13 +31,13 @@ import sqlite_utils
 
 from bfc.common.errors import StorageError
 from bfc.coordinator.records import EvaluationRecord, GenerationRecord, RunConfig
+from bfc.coordinator.store.reads.reader import Reads
 from bfc.coordinator.store.redone_rows import (  # noqa: F401  (the store's public names)
     DETERMINISTIC_FIELDS,
     GENERATION_COLUMNS,
     check_redone,
 )
 from bfc.coordinator.store.run_config import config_to_json
-from bfc.coordinator.store.run_reads import RunReads
 from bfc.coordinator.store.schema import (  # noqa: F401  (the store's public names)
     MIGRATIONS_TABLE,
     DatabaseFullError,
@@ -65,7 +65,7 @@ _INSERT_GENERATION = (
 _ROW_VALUES = attrgetter(*GENERATION_COLUMNS)
 
 
-class ResultsStore(RunReads):
+class ResultsStore(Reads):
     """The coordinator's buffered writer (see the module contract); the local sink of the
     sink contract (sink.py)."""
 
@@ -143,7 +143,7 @@ class ResultsStore(RunReads):
             "update runs set status = 'interrupted', updated_at = ? where experiment_id = ? "
             "and status = 'running'", [now_text(), self.experiment_id]).rowcount)
 
-    # -- the queue of runs (scale-out and resume; the reads are RunReads') -------------
+    # -- the queue of runs (scale-out and resume; the other reads are Reads') ----------
 
     def run_config_and_checkpoint(self, run_id: int) -> tuple[str, bytes | None]:
         """The run's stored config (JSON) and its latest checkpoint's bytes, or None. What

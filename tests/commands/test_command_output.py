@@ -169,7 +169,7 @@ def test_curves_write_real_pdf_and_svg_and_nothing_when_empty(tmp_path: Path) ->
 
 def test_curves_are_distinct_start_at_full_windows_and_stay_above_zero(tmp_path: Path) -> None:
     from bfc.coordinator.results.curves import curve_data
-    from bfc.coordinator.store.queries import open_read_only
+    from bfc.coordinator.store.reads import open_read_only
 
     path = tmp_path / "r.db"
     sweep_database(path, {(name, seed): 0.01 for name in ELEVEN for seed in (0, 1)})

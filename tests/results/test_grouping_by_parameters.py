@@ -16,7 +16,7 @@ from bfc.coordinator.results.compare import compare_rows
 from bfc.coordinator.results.curves import curve_data
 from bfc.coordinator.results.grouping import parse_where, short_name
 from bfc.coordinator.results.table import is_paper_configuration, table_rows
-from bfc.coordinator.store.queries import open_read_only
+from bfc.coordinator.store.reads import open_read_only
 from bfc.coordinator.store.results_store import ResultsStore, open_database
 
 runner = CliRunner()

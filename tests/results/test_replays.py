@@ -17,8 +17,8 @@ from bfc.coordinator.results import replay, replay_draw
 from bfc.coordinator.results.cli import app as results_app
 from bfc.coordinator.results.episode import step_episode
 from bfc.coordinator.run import Run
-from bfc.coordinator.store import report_queries
-from bfc.coordinator.store.queries import open_read_only
+from bfc.coordinator.store.reads import ResultsReader as report_queries
+from bfc.coordinator.store.reads import open_read_only
 from tests.support.processes import start_in_process
 
 

@@ -14,7 +14,7 @@ from bfc.coordinator.results import report, report_html, svg
 from bfc.coordinator.results.replay import ReplayError, replay_generation
 from bfc.coordinator.results.table import table_rows
 from bfc.coordinator.store.csv_import import rebuild
-from bfc.coordinator.store.queries import open_read_only
+from bfc.coordinator.store.reads import open_read_only
 from tests.results.test_table_and_curves import make_database
 
 

@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 from bfc.coordinator.records import EvaluationRecord, GenerationRecord, RunConfig
 from bfc.coordinator.results.cli import app as results_app
 from bfc.coordinator.results.table import mean_and_half_width, table_rows
-from bfc.coordinator.store.queries import open_read_only
+from bfc.coordinator.store.reads import open_read_only
 from bfc.coordinator.store.results_store import ResultsStore, open_database
 
 

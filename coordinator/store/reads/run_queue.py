@@ -1,6 +1,6 @@
 """What the coordinator reads of the runs table: the queue of runs, labels, progress.
 
-:class:`RunReads` is the read-only half of the results store (results_store.py): which runs
+:class:`RunQueue` is what the service and the commands read to choose runs: which runs
 of a configuration exist, which are unfinished or failed, their experiment, variants, labels,
 planned and stored generations. The queries of many runs read the table once, not once per
 run. Reads need no lock: they work while another process holds the write lock (WAL).
@@ -15,8 +15,8 @@ from bfc.coordinator.records import RunConfig
 from bfc.coordinator.store.run_config import config_from_json
 
 
-class RunReads:
-    """Reads of ``self.db`` (a sqlite_utils Database) for the service and the commands."""
+class RunQueue:
+    """Reads of ``self.db``'s runs for the service and the commands."""
 
     db: Any
 
