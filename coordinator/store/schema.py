@@ -180,6 +180,13 @@ def open_database(path: str | Path, busy_timeout_seconds: float = 5.0) -> sqlite
             f"{', '.join(sorted(tables)[:5])}); refusing to touch it"
         )
     try:
+        _refuse_newer(db)  # before WAL mode, which would change the file
+    except sqlite3.DatabaseError as error:
+        raise health.storage_error(error, path) from None
+    except StorageError:
+        db.close()
+        raise
+    try:
         db.enable_wal()
         db.execute("PRAGMA synchronous=NORMAL")
         db.execute("PRAGMA foreign_keys=ON")
@@ -198,7 +205,8 @@ def open_database(path: str | Path, busy_timeout_seconds: float = 5.0) -> sqlite
 MIGRATION_WAIT_SECONDS = 10.0
 
 
-def _migrate(db: sqlite_utils.Database) -> None:
+def _refuse_newer(db: sqlite_utils.Database) -> None:
+    """StorageError if the file has migrations this bfc does not know (a later bfc's)."""
     applied = _applied(db)
     known = {version for version, _, _ in _MIGRATIONS}
     if applied - known:
@@ -206,6 +214,12 @@ def _migrate(db: sqlite_utils.Database) -> None:
             f"database schema version {max(applied)} is newer than this bfc ({max(known)}); "
             "upgrade bfc"
         )
+
+
+def _migrate(db: sqlite_utils.Database) -> None:
+    """Apply the pending migrations (a newer file was refused before: _refuse_newer)."""
+    applied = _applied(db)
+    known = {version for version, _, _ in _MIGRATIONS}
     if known <= applied:
         return  # nothing to write: a file in use by another process is not touched
 
