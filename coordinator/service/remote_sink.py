@@ -41,7 +41,7 @@ class RemoteStore:
         self.member_id = member_id
         #: the MemberSource (member.py): lease tokens, runs it could not restore, the secret
         self.source = source
-        self._reports: dict[int, rp.RunReport] = {}
+        self._run_rows: dict[int, rp.RunReport] = {}
         self._events: list[list[Any]] = []
         self._refused: set[int] = set()  #: runs the first coordinator refused; drop them
         self._finished_runs: set[int] = set()  #: runs whose completion was reported
@@ -52,36 +52,37 @@ class RemoteStore:
         self.quarantined: str | None = None
         self.on_quarantined = None  #: called (no arguments) when that happens
 
-    def _report(self, run_id: int) -> rp.RunReport:
-        report = self._reports.get(run_id)
-        if report is None:
-            report = rp.RunReport(run_id, self.source.tokens.get(run_id, "-"))
-            self._reports[run_id] = report
-        return report
+    def _run_rows_of(self, run_id: int) -> rp.RunReport:
+        run_rows = self._run_rows.get(run_id)
+        if run_rows is None:
+            run_rows = rp.RunReport(run_id, self.source.tokens.get(run_id, "-"))
+            self._run_rows[run_id] = run_rows
+        return run_rows
 
     def add_generation(self, run_id: int, record: GenerationRecord,
                        generations_done: int) -> None:
-        report = self._report(run_id)
-        report.rows.append(rp.row_of(record))
-        report.generations_done = generations_done
+        run_rows = self._run_rows_of(run_id)
+        run_rows.rows.append(rp.row_of(record))
+        run_rows.generations_done = generations_done
         self._generations += 1
 
     def set_status(self, run_id: int, status: str) -> None:
-        self._report(run_id).status = status
+        self._run_rows_of(run_id).status = status
 
     def add_evaluation(self, run_id: int, record: EvaluationRecord) -> None:
-        self._report(run_id).evaluation = [record.episodes, record.mean_return, record.sd_return]
+        self._run_rows_of(run_id).evaluation = [record.episodes, record.mean_return,
+                                                record.sd_return]
 
     def add_checkpoint(self, run_id: int, step: int, state: bytes) -> None:
-        self._report(run_id).checkpoint = [step, state]
+        self._run_rows_of(run_id).checkpoint = [step, state]
 
     def add_logging_team(self, run_id: int, generation: int, move: Any, target: Any,
                          seed: int) -> None:
-        self._report(run_id).logging_teams.append(
+        self._run_rows_of(run_id).logging_teams.append(
             [generation, str(seed), move.tobytes(), target.tobytes()])
 
     def add_final_state(self, run_id: int, step: int, state: bytes) -> None:
-        self._report(run_id).final_state = [step, state]
+        self._run_rows_of(run_id).final_state = [step, state]
 
     def add_event(self, kind: str, detail: str = "", worker_id: str | None = None,
                   run_id: int | None = None) -> None:
@@ -92,25 +93,26 @@ class RemoteStore:
         """ResultsStore.rewind over the run rows: the rows buffered from ``generation`` on are
         dropped, and the first coordinator deletes the stored ones. A finished run (its rows
         all sent) goes back as ``released`` from generation 0, to be computed again."""
-        report = self._report(run_id)
-        report.rows = [row for row in report.rows if row[0] < generation]
-        report.logging_teams = [team for team in report.logging_teams if team[0] < generation]
-        report.evaluation = report.final_state = None
-        report.checkpoint = None if checkpoint is None else list(checkpoint)
-        report.rewind = generation if report.rewind is None else min(report.rewind, generation)
-        if report.status in ("completed", "failed") or run_id in self._finished_runs:
-            report.status, report.rewind = "released", 0
+        run_rows = self._run_rows_of(run_id)
+        run_rows.rows = [row for row in run_rows.rows if row[0] < generation]
+        run_rows.logging_teams = [team for team in run_rows.logging_teams if team[0] < generation]
+        run_rows.evaluation = run_rows.final_state = None
+        run_rows.checkpoint = None if checkpoint is None else list(checkpoint)
+        earlier = run_rows.rewind
+        run_rows.rewind = generation if earlier is None else min(earlier, generation)
+        if run_rows.status in ("completed", "failed") or run_id in self._finished_runs:
+            run_rows.status, run_rows.rewind = "released", 0
         else:
-            report.status = "running"
+            run_rows.status = "running"
 
     def release(self, run_id: int, step: int, state: bytes) -> None:
         """Hand the run back with its state now, so another process continues it."""
-        report = self._report(run_id)
-        report.checkpoint = [step, state]
-        report.status = "released"
+        run_rows = self._run_rows_of(run_id)
+        run_rows.checkpoint = [step, state]
+        run_rows.status = "released"
 
     def pending(self) -> int:
-        return sum(len(report.rows) for report in self._reports.values()) + len(self._events)
+        return sum(len(run_rows.rows) for run_rows in self._run_rows.values()) + len(self._events)
 
     def must_stop(self) -> bool:
         """False: the rows wait in memory for the first coordinator without a bound (a
@@ -128,13 +130,13 @@ class RemoteStore:
     def flush(self) -> None:
         """Send everything buffered as one message of run rows; keep it if no answer came."""
         for run_id, lease in self.source.unusable.items():
-            self._reports[run_id] = rp.RunReport(run_id, lease, status="released")
+            self._run_rows[run_id] = rp.RunReport(run_id, lease, status="released")
         self.source.unusable.clear()
-        if not self._reports and not self._events:
+        if not self._run_rows and not self._events:
             return
         rate = self._generations / max(1e-9, time.monotonic() - self._started)
         payload = rp.encode_report(self.experiment, self.member_id, rate,
-                                   list(self._reports.values()),
+                                   list(self._run_rows.values()),
                                    self._events[:rp.MAX_EVENTS_PER_REPORT],
                                    secret=self.source.secret)
         try:
@@ -168,7 +170,7 @@ class RemoteStore:
         refused = body.get("refused")
         if isinstance(refused, list):
             self._refused.update(run_id for run_id in refused if isinstance(run_id, int))
-        self._finished_runs.update(run_id for run_id, report in self._reports.items()
-                                   if report.status == "completed")
-        self._reports.clear()
+        self._finished_runs.update(run_id for run_id, run_rows in self._run_rows.items()
+                                   if run_rows.status == "completed")
+        self._run_rows.clear()
         del self._events[:rp.MAX_EVENTS_PER_REPORT]

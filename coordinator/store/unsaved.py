@@ -4,7 +4,7 @@ When the results database stays locked (or full) for longer than a stopping coor
 (``--db-wait-seconds``), the coordinator does not drop what it holds in memory: it writes the
 store's buffer (store/write_buffer.py: generations rows, run statuses, events, checkpoints,
 evaluations, final states, logging teams) to ``<database>.unsaved`` and exits with code 3. The
-next ``bfc-coordinator start`` or ``resume`` of that database, once it holds the owner lease,
+next ``bfc-coordinator start`` or ``resume`` of that database, once it holds the writer claim,
 writes the file's contents first (redone generations are checked as always,
 store/redone_rows.py) and deletes it; then it continues the unfinished runs.
 
