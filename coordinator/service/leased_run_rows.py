@@ -50,6 +50,19 @@ def step_of(blob: bytes | None) -> int:
 _TEAM_BYTES = (4 * N_ROVERS * N_OBS * N_MOVES, 4 * N_ROVERS * N_OBS * N_TARGET_TYPES)
 
 
+_new = object.__new__
+
+
+def record_of(row: list) -> GenerationRecord:
+    """The GenerationRecord of a wire row (rp.ROW_FIELDS, its fields in order), equal to
+    ``GenerationRecord(*row)`` but made in half the time: the frozen dataclass's __init__
+    sets each field through object.__setattr__, a tenth of what the first coordinator spends
+    on a member's row (bench/scale.py absorb)."""
+    record = _new(GenerationRecord)
+    record.__dict__.update(zip(rp.ROW_FIELDS, row, strict=True))
+    return record
+
+
 def _check_logging_teams(run_rows: rp.RunReport) -> None:
     """A logging team is stored as the first coordinator's own would be: policies of the
     right size, and a seed written as ``str`` writes an unsigned 64-bit integer."""
@@ -156,7 +169,7 @@ class LeasedRuns:
             store.rewind(run_id, run_rows.rewind, None)
             self.source.note(run_id, run_rows.rewind)
         for row in run_rows.rows:
-            store.add_generation(run_id, GenerationRecord(*row), run_rows.generations_done)
+            store.add_generation(run_id, record_of(row), run_rows.generations_done)
         if run_rows.rows:
             self.source.note(run_id, run_rows.generations_done)
         if run_rows.checkpoint is not None:

@@ -277,3 +277,14 @@ def test_the_owner_is_not_finished_while_a_members_span_waits_for_its_check(
     assert not owner.source.finished()
     owner.runs.verifier._outstanding = 0
     assert owner.source.finished()
+
+
+def test_a_member_row_becomes_the_generation_record_the_first_coordinator_would_make() -> None:
+    from dataclasses import astuple
+
+    from bfc.coordinator.service.leased_run_rows import record_of
+
+    for row in plausible_rows(0, 2) + [[7, 1.5, 0.25, 2.0, 3.0, 1.0, 4.0, 0.5, 0.125, 0.01]]:
+        record = record_of(row)
+        assert record == GenerationRecord(*row) and astuple(record) == tuple(row)
+        assert repr(record) == repr(GenerationRecord(*row))
