@@ -27,3 +27,7 @@ class StorageError(BfcError):
 
 class RunStateError(BfcError):
     """A run cannot proceed (for example its checkpoint does not match its config)."""
+
+
+class NotNamedError(BfcError):
+    """The first coordinator does not know this joined process (it restarted): join again."""

@@ -19,6 +19,7 @@ from collections.abc import Callable
 
 import typer
 
+from bfc.common import run_protocol as rp
 from bfc.common.errors import BfcError, ConfigurationError
 from bfc.coordinator.app import preflight
 from bfc.coordinator.app.launch_settings import LaunchSettings, service_settings
@@ -26,12 +27,14 @@ from bfc.coordinator.app.plan import NothingToDo
 from bfc.coordinator.app.progress import ProgressDisplay, warm_up_with_status
 from bfc.coordinator.app.provenance import provenance_record
 from bfc.coordinator.service.loop import Coordinator
-from bfc.coordinator.service.member import MemberSource, RemoteStore, join
+from bfc.coordinator.service.member import MemberSource, join
 from bfc.coordinator.service.member_zenoh_edge import (
+    FirstCoordinatorLink,
     find_experiment,
     first_coordinator_id,
     member_session,
 )
+from bfc.coordinator.service.remote_sink import RemoteStore
 from bfc.coordinator.service.run_lending import LendingSource, RunLending
 from bfc.coordinator.service.worker_processes import (
     LocalWorkers,
@@ -40,10 +43,10 @@ from bfc.coordinator.service.worker_processes import (
 )
 from bfc.coordinator.service.zenoh_edge import coordinator_config, open_session
 from bfc.coordinator.store import unsaved
-from bfc.coordinator.store.owner_lease import OwnerLease
-from bfc.coordinator.store.queries import recent_mean_score
+from bfc.coordinator.store.reads import recent_mean_score
 from bfc.coordinator.store.results_store import ResultsStore, open_database
 from bfc.coordinator.store.write_retry import DatabaseLockedError, DatabaseUnwritableError
+from bfc.coordinator.store.writer_claim import WriterClaim
 from bfc.coordinator.warm_up import warm_up
 
 log = logging.getLogger("bfc.coordinator")
@@ -91,13 +94,13 @@ def launch_first(settings: LaunchSettings, prepare, code_version: str) -> int:
     db = open_database(settings.db, busy_timeout_seconds=1.0)
     store = ResultsStore(db, new_experiment_id(), settings.max_unsaved_rows,
                          settings.db_wait_seconds)
-    lease = OwnerLease(settings.db, store.experiment_id, command_line())
+    lease = WriterClaim(settings.db, store.experiment_id, command_line())
     try:
         taken_over = lease.acquire(db, settings.db_wait_seconds)
     except BaseException:
         db.close()
         raise
-    store.lease = lease
+    store.writer_claim = lease
     try:
         if taken_over:
             typer.echo(taken_over, err=True)
@@ -273,7 +276,9 @@ def launch_joined(settings: LaunchSettings, connect: str, experiment: str | None
         source = MemberSource(session, experiment, member_id,
                               on_variant=lambda variant: warm_up([variant]), secret=secret,
                               first=first)
-        store = RemoteStore(session, experiment, member_id, source)
+        run_rows_key = rp.key_run_rows(experiment)
+        store = RemoteStore(FirstCoordinatorLink(session, experiment, first).asker(run_rows_key),
+                            experiment, member_id, source)
         coordinator = Coordinator(session, experiment, source, store, service_settings(settings),
                                   member_id=member_id)
         if not settings.quiet:

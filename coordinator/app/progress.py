@@ -20,7 +20,7 @@ from rich.text import Text
 
 from bfc.common.constants import CONVERGED_WINDOW
 from bfc.coordinator.service.status import ProgressSnapshot
-from bfc.coordinator.store.queries import RECENT_WINDOW, run_summaries
+from bfc.coordinator.store.reads import RECENT_WINDOW, run_summaries
 from bfc.coordinator.store.results_store import open_database
 from bfc.coordinator.warm_up import warm_up
 

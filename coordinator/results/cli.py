@@ -13,7 +13,7 @@ from bfc.common.errors import BfcError
 from bfc.common.version import version_option
 from bfc.coordinator.results.opening import ReadingCommands, open_reader
 from bfc.coordinator.results.values import json_text, left_out_note, number
-from bfc.coordinator.store.queries import ResultsReader
+from bfc.coordinator.store.reads import ResultsReader
 
 app = typer.Typer(help="Query the results database of bfc.", no_args_is_help=True,
                   cls=ReadingCommands)

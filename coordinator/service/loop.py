@@ -54,7 +54,7 @@ import time
 from collections.abc import Callable
 
 from bfc.coordinator.run import Run
-from bfc.coordinator.run_checkpoints import dump_final
+from bfc.coordinator.run_checkpoints import dump, dump_final
 from bfc.coordinator.service.answers import Answers
 from bfc.coordinator.service.applying import ApplySettings, apply_result
 from bfc.coordinator.service.compute import ComputePolicy
@@ -122,7 +122,7 @@ class Coordinator:
         self.edge = CoordinatorEdge(session, experiment_id, self._intake)
         self._busy = self.held.applying  # runs being applied on a pool thread
         #: runs of this process to compute again from generation 0: a quarantined member
-        #: computed part of them (owner_reports.py); dropped once no apply is running
+        #: computed part of them (leased_run_rows.py); dropped once no apply is running
         self._revoked: set[int] = set()
         self.compute = ComputePolicy(self.settings.apply_threads)
         self.dispatch = Dispatch(
@@ -181,7 +181,7 @@ class Coordinator:
             if not completed and self.member_id is not None:
                 for run in self.runs.values():
                     if not run.finished:
-                        self.store.release(run)  # another process continues it
+                        self.store.release(run.run_id, run.step, dump(run))  # another process continues it
             self.rejections.write(self.store, final=True)  # before the last run rows
             self._flush(final=True)
             self._answer_stop()
@@ -278,7 +278,7 @@ class Coordinator:
     def _retire_finished(self) -> None:
         """Let go of finished runs (their last rows are in the store's buffer), and of runs
         the first coordinator refused (leased again elsewhere)."""
-        refused = getattr(self.store, "refused", None)
+        refused = self.store.refused()
         for run in list(self.runs.values()):
             if run.run_id in self._busy:
                 continue
@@ -425,7 +425,7 @@ class Coordinator:
         DatabaseUnwritableError if it stays unwritable; the rows are still in the store."""
         self._checkpoint(everything=final)
         if final:
-            getattr(self.store, "flush_waiting", self.store.flush)()
+            self.store.flush_waiting()
         else:
             try:
                 self.store.flush()

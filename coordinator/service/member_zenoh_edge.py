@@ -30,7 +30,7 @@ from pathlib import Path
 import zenoh
 
 from bfc.common import protocol, zenoh_sessions
-from bfc.common.errors import ConfigurationError, ProtocolError
+from bfc.common.errors import ConfigurationError, NotNamedError, ProtocolError
 from bfc.coordinator.service.event_queue import UNKNOWN, Rejections, kind_of
 
 log = logging.getLogger(__name__)
@@ -47,8 +47,6 @@ refusals = Rejections()
 NOT_NAMED = "is not a member this coordinator named"
 
 
-class NotNamedError(Exception):
-    """The first coordinator does not know this member (it restarted)."""
 
 #: seconds a new client session waits for its link to the first coordinator to show
 CONNECTION_WAIT = 2.0

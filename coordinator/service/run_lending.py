@@ -11,7 +11,7 @@ event.
 run rows and the members' liveliness (DESIGN 7.1), each query a plain message with a reply
 handle (events.Asked), decoded once (run_protocol.py). Only a member it named, with that
 member's secret, may lease or send rows; rows are accepted only under a lease the member
-holds, and only if they pass owner_reports.py's checks; a member that breaks a rule, or whose
+holds, and only if they pass leased_run_rows.py's checks; a member that breaks a rule, or whose
 work does not verify (span_checks.py), is quarantined and its work undone. It alone writes
 the store.
 """
@@ -28,8 +28,8 @@ from bfc.coordinator.run import Run
 from bfc.coordinator.run_checkpoints import restore_run
 from bfc.coordinator.service.event_queue import Rejections, kind_of, sender_of
 from bfc.coordinator.service.events import Asked
+from bfc.coordinator.service.leased_run_rows import LeasedRuns
 from bfc.coordinator.service.member_trust import Member, Members
-from bfc.coordinator.service.owner_reports import LeasedRuns
 from bfc.coordinator.service.run_leases import FIRST_COORDINATOR, RunLeases
 from bfc.coordinator.service.run_rows_checks import RunRowsRefused
 from bfc.coordinator.service.span_checks import NOT_CHECKED, SpanPolicy, SpanVerifier
@@ -256,7 +256,7 @@ class RunLending:
                                  run_id=run_id)
 
     def quarantine(self, member: Member, reason: str) -> None:
-        """Refuse ``member`` from now on and undo its work (owner_reports.LeasedRuns.undo)."""
+        """Refuse ``member`` from now on and undo its work (leased_run_rows.LeasedRuns.undo)."""
         member.quarantined = reason
         rewound = self.runs.undo(member)
         log.error("coordinator process %s is quarantined: %s; its %d run(s) are computed "

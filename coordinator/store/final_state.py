@@ -54,7 +54,7 @@ def load_final(blob: bytes) -> dict[str, Any]:
 def check_final(run_id: int, config: RunConfig, blob: bytes) -> None:
     """RunStateError (one line) unless ``blob`` is a final state of this run's config, at its
     last step, with alphas of the run's shapes and dtypes, finite and positive (a joined
-    process's report, coordinator/service/owner_reports.py)."""
+    process's report, coordinator/service/leased_run_rows.py)."""
     try:
         body = load_final(blob)
         shapes = state_shapes(config.parameters.domain, config.parameters.cem)

@@ -10,8 +10,8 @@ Contract:
   buffer and raises DatabaseUnwritableError, and the store's WritePause spaces out the next
   tries; ``flush_waiting`` tries with backoff for up to ``wait_seconds``. The buffer may grow
   to ``max_unsaved_rows`` rows meanwhile; then ``must_stop`` says the coordinator stops.
-- Under an owner lease (store/owner_lease.py), every transaction first checks that the lease
-  is still this process's.
+- Under a writer claim (store/writer_claim.py), every transaction first checks that the
+  claim is still this process's.
 - A file that is not SQLite, or an SQLite file of another application, is refused with
   StorageError and never modified.
 - The schema is versioned; ``open_database`` applies pending migrations in order (schema.py).
@@ -24,19 +24,20 @@ import logging
 import sqlite3
 from collections.abc import Callable, Iterable
 from dataclasses import asdict
+from operator import attrgetter
 from typing import Any
 
 import sqlite_utils
 
 from bfc.common.errors import StorageError
 from bfc.coordinator.run_records import EvaluationRecord, GenerationRecord, RunConfig
+from bfc.coordinator.store.reads.reader import Reads
 from bfc.coordinator.store.redone_rows import (  # noqa: F401  (the store's public names)
     DETERMINISTIC_FIELDS,
     GENERATION_COLUMNS,
     check_redone,
 )
 from bfc.coordinator.store.run_config import config_to_json
-from bfc.coordinator.store.run_reads import RunReads
 from bfc.coordinator.store.schema import (  # noqa: F401  (the store's public names)
     MIGRATIONS_TABLE,
     DatabaseFullError,
@@ -60,10 +61,13 @@ log = logging.getLogger("bfc.coordinator")
 _INSERT_GENERATION = (
     f"insert into generations (run_id, {', '.join(GENERATION_COLUMNS)}) "
     f"values ({', '.join('?' * (1 + len(GENERATION_COLUMNS)))})")
+#: a GenerationRecord's values in GENERATION_COLUMNS order (a tuple)
+_ROW_VALUES = attrgetter(*GENERATION_COLUMNS)
 
 
-class ResultsStore(RunReads):
-    """The coordinator's buffered writer (see the module contract)."""
+class ResultsStore(Reads):
+    """The coordinator's buffered writer (see the module contract); the local sink of the
+    sink contract (sink.py)."""
 
     def __init__(self, db: sqlite_utils.Database, experiment_id: str,
                  max_unsaved_rows: int = MAX_UNSAVED_ROWS,
@@ -74,7 +78,8 @@ class ResultsStore(RunReads):
         self.max_unsaved_rows = max_unsaved_rows
         self.wait_seconds = wait_seconds
         self.pause = WritePause()
-        self.lease = None  #: the OwnerLease every write checks, when serving (owner_lease.py)
+        #: the WriterClaim every write checks, while start or resume runs (writer_claim.py)
+        self.writer_claim = None
         #: why the coordinator stops (the bound was reached), once it must
         self.stop_reason: str | None = None
         #: run id -> the highest generation stored (-1: none); rows at or below it are redone
@@ -138,7 +143,7 @@ class ResultsStore(RunReads):
             "update runs set status = 'interrupted', updated_at = ? where experiment_id = ? "
             "and status = 'running'", [now_text(), self.experiment_id]).rowcount)
 
-    # -- the queue of runs (scale-out and resume; the reads are RunReads') -------------
+    # -- the queue of runs (scale-out and resume; the other reads are Reads') ----------
 
     def run_config_and_checkpoint(self, run_id: int) -> tuple[str, bytes | None]:
         """The run's stored config (JSON) and its latest checkpoint's bytes, or None. What
@@ -161,12 +166,7 @@ class ResultsStore(RunReads):
     # -- buffered writes ------------------------------------------------------------------------
 
     def add_generation(self, run_id: int, record: GenerationRecord, generations_done: int) -> None:
-        self.add_generation_values(
-            run_id, [getattr(record, name) for name in GENERATION_COLUMNS], generations_done)
-
-    def add_generation_values(self, run_id: int, values: list, generations_done: int) -> None:
-        """A row given as its values in GENERATION_COLUMNS order (a joined process's report)."""
-        self.buffer.generation_rows.append((run_id, *values))
+        self.buffer.generation_rows.append((run_id, *_ROW_VALUES(record)))
         update = self.buffer.run_updates.setdefault(run_id, {})
         update["generations_done"] = generations_done
 
@@ -187,13 +187,6 @@ class ResultsStore(RunReads):
             "run_id": run_id, "generation": generation, "seed": str(seed),
             "move_policies": move.tobytes(), "target_policies": target.tobytes()}))
 
-    def add_logging_team_bytes(self, run_id: int, generation: int, seed: str, move: bytes,
-                               target: bytes) -> None:
-        """A logging team as a joined process reports it (add_logging_team's bytes)."""
-        self.buffer.replay_rows.append(("logging_teams", {
-            "run_id": run_id, "generation": generation, "seed": seed,
-            "move_policies": move, "target_policies": target}))
-
     def add_checkpoint(self, run_id: int, step: int, state: bytes) -> None:
         self.buffer.checkpoints[run_id] = {"run_id": run_id, "step": step, "state": state}
 
@@ -204,16 +197,16 @@ class ResultsStore(RunReads):
     def add_event(
         self, kind: str, detail: str = "", worker_id: str | None = None, run_id: int | None = None
     ) -> None:
-        self.buffer.events.append(
-            {
-                "experiment_id": self.experiment_id,
-                "time": now_text(),
-                "kind": kind,
-                "worker_id": worker_id,
-                "run_id": run_id,
-                "detail": detail[:2000],
-            }
-        )
+        self.buffer.events.append(self._event(kind, detail, worker_id, run_id))
+
+    def release(self, run_id: int, step: int, state: bytes) -> None:
+        """The run's state at ``step`` becomes its checkpoint; ``resume`` continues it."""
+        self.add_checkpoint(run_id, step, state)
+
+    def refused(self) -> set[int]:
+        """Nothing: the first coordinator's runs are its own (the sink contract's refusals
+        are a joined process's)."""
+        return set()
 
     def pending(self) -> int:
         return self.buffer.pending()
@@ -374,16 +367,18 @@ class ResultsStore(RunReads):
                 log.warning("database not compacted: %s", error)
         return before, self.db.execute("pragma page_count").fetchone()[0] * page
 
-    def _event(self, kind: str, detail: str, run_id: int | None = None) -> dict[str, Any]:
+    def _event(self, kind: str, detail: str, worker_id: str | None = None,
+               run_id: int | None = None) -> dict[str, Any]:
+        """One row of ``events``, stamped now (its detail cut to 2000 characters)."""
         return {"experiment_id": self.experiment_id, "time": now_text(), "kind": kind,
-                "worker_id": None, "run_id": run_id, "detail": detail[:2000]}
+                "worker_id": worker_id, "run_id": run_id, "detail": detail[:2000]}
 
     def _write(self, operation: Callable[[], Any]) -> Any:
-        """``operation()`` in one BEGIN IMMEDIATE transaction, under the owner lease if any."""
+        """``operation()`` in one BEGIN IMMEDIATE transaction, under the writer claim if any."""
 
         def guarded() -> Any:
-            if self.lease is not None:
-                self.lease.check(self.db)
+            if self.writer_claim is not None:
+                self.writer_claim.check(self.db)
             return operation()
 
         return transaction(self.db, guarded)

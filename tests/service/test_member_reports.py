@@ -33,7 +33,7 @@ from bfc.common.domain import rollout
 from bfc.common.errors import RunStateError
 from bfc.coordinator import run_checkpoints as checkpoint
 from bfc.coordinator.run import Run
-from bfc.coordinator.run_records import RunConfig
+from bfc.coordinator.run_records import GenerationRecord, RunConfig
 from bfc.coordinator.service.answers import Answers
 from bfc.coordinator.service.events import RUN_JOIN, RUN_LEASE, RUN_ROWS, Asked
 from bfc.coordinator.service.member import LEASE_PAUSE_MAX
@@ -252,7 +252,7 @@ def test_a_quarantine_leaves_alone_a_run_its_member_never_wrote_to(owner: RunLen
     liar = Member(owner)
     leased = liar.lease()
     liar.report(rp.RunRows(leased.run_id, leased.lease, status="released"))
-    owner.store.add_generation_values(leased.run_id, plausible_rows(0, 1)[0], 1)
+    owner.store.add_generation(leased.run_id, GenerationRecord(*plausible_rows(0, 1)[0]), 1)
     assert stored_rows(owner) == 1
     again = liar.lease()
     answer = liar.report(rp.RunRows(again.run_id, again.lease, rewind=3))
@@ -269,3 +269,14 @@ def test_the_owner_is_not_finished_while_a_members_span_waits_for_its_check(
     assert not owner.source.finished()
     owner.runs.verifier._outstanding = 0
     assert owner.source.finished()
+
+
+def test_a_member_row_becomes_the_generation_record_the_first_coordinator_would_make() -> None:
+    from dataclasses import astuple
+
+    from bfc.coordinator.service.leased_run_rows import record_of
+
+    for row in plausible_rows(0, 2) + [[7, 1.5, 0.25, 2.0, 3.0, 1.0, 4.0, 0.5, 0.125, 0.01]]:
+        record = record_of(row)
+        assert record == GenerationRecord(*row) and astuple(record) == tuple(row)
+        assert repr(record) == repr(GenerationRecord(*row))

@@ -4,7 +4,7 @@ well-formed and lying (tests/support/member_fuzzing.py sends them).
 mutations.py leaves out what the first coordinator's decoders accept; this module is about
 those messages: requests that carry a real member's id *and secret*, so that they pass the
 secret check and reach the checks of what a member may say (report_checks.py,
-owner_reports.py, the events' bounds in owner.py). :class:`MemberMutator` speaks as
+leased_run_rows.py, the events' bounds in run_lending.py). :class:`MemberMutator` speaks as
 
 - ``honest``: the joined process the spy listened to (its id and secret, taken from its
   captured lease requests and reports), with its captured reports mutated and replayed. The
