@@ -181,7 +181,8 @@ class Coordinator:
             if not completed and self.member_id is not None:
                 for run in self.runs.values():
                     if not run.finished:
-                        self.store.release(run.run_id, run.step, dump(run))  # another process continues it
+                        # another process continues it
+                        self.store.release(run.run_id, run.step, dump(run))
             self.rejections.write(self.store, final=True)  # before the last run rows
             self._flush(final=True)
             self._answer_stop()

@@ -17,18 +17,17 @@ from typing import Any
 
 import pytest
 
-from bfc.common import protocol
 from bfc.common import run_protocol as rp
 from bfc.common.domain import rollout
 from bfc.coordinator import run_checkpoints as checkpoint
 from bfc.coordinator.run import Run
+from bfc.coordinator.run_checkpoints import dump_final
 from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.service.leased_run_rows import LeasedRuns
 from bfc.coordinator.service.member_trust import Members
 from bfc.coordinator.service.remote_sink import RemoteStore
 from bfc.coordinator.service.run_leases import RunLeases
 from bfc.coordinator.service.span_checks import SpanPolicy, SpanVerifier
-from bfc.coordinator.store.final_state import dump_final
 from bfc.coordinator.store.results_store import ResultsStore, open_database
 from bfc.coordinator.store.sink import ResultsSink
 
@@ -100,11 +99,10 @@ def remote_sink(store: ResultsStore, run_id: int) -> tuple[RemoteStore, list]:
     def ask(payload: bytes) -> dict | None:
         if answers:
             return answers.pop(0)
-        body = protocol.unpack(payload, EXPERIMENT)
-        _, _, sent, events = rp.decode_report(body)
-        for run_rows in sent:
+        message = rp.decode_run_rows_query(payload, EXPERIMENT)
+        for run_rows in message.runs:
             runs.accept(member, run_rows)
-        for kind, detail, worker_id, about in events:
+        for kind, detail, worker_id, about in message.events:
             store.add_event(kind, detail[:500], worker_id=worker_id, run_id=about)
         return {"type": "run_report_ack", "refused": []}
 

@@ -84,7 +84,10 @@ def build(path: Path) -> int:
 
 
 def _build(path: Path) -> int:
-    from bfc.coordinator import records
+    try:
+        from bfc.coordinator import run_records as records
+    except ImportError:  # the code of schema versions 1-4 named the module records.py
+        from bfc.coordinator import records
     from bfc.coordinator.store import results_store
 
     db = results_store.open_database(path)
