@@ -1,8 +1,9 @@
 """The shape of the installed packages: no import cycle, and the science stays pure.
 
 The imports are read from the installed ``bfc`` packages' source with ``ast``: module-level
-imports (outside ``if TYPE_CHECKING:``) for cycles, since those run at import time; every
-import, wherever it stands, for what a package may depend on.
+imports, ``if TYPE_CHECKING:`` ones included, for cycles; every import, wherever it stands,
+for what a package may depend on. ``python -m tests.test_structure`` prints the import arrows
+between packages, counted.
 """
 
 from __future__ import annotations
@@ -55,8 +56,7 @@ def _imports(module: str, path: Path, top_level_only: bool) -> set[str]:
                 names.add(target)
                 names.update(f"{target}.{alias.name}" for alias in node.names)
             elif isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
-                if not top_level_only:
-                    visit(node.body, top)
+                visit(node.body, top)  # a circle through a type is still a circle
             elif isinstance(node, (ast.If, ast.Try, ast.With)):
                 for field in ("body", "orelse", "finalbody", "handlers"):
                     for child in getattr(node, field, []):
@@ -131,3 +131,65 @@ def test_the_walk_sees_every_source_file() -> None:
     on_disk = {path.resolve() for top in ("common", "coordinator", "workers")
                for path in (ROOT / top).rglob("*.py")}
     assert {path.resolve() for path in _modules().values()} == on_disk
+
+
+#: The modules that may import Zenoh: one edge per process kind, and the session opener.
+ZENOH_EDGES = ("bfc.common.zenoh_sessions", "bfc.coordinator.service.zenoh_edge",
+               "bfc.coordinator.service.member_zenoh_edge", "bfc.workers.zenoh_edge")
+
+#: The run engine: what computes a generation. The store serialises its state, never runs it.
+RUN_ENGINE = ("bfc.coordinator.run", "bfc.coordinator.generation", "bfc.coordinator.warm_up",
+              "bfc.coordinator.run_checks", "bfc.coordinator.critics", "bfc.coordinator.science")
+
+
+def _offending(inside: tuple[str, ...], forbidden: tuple[str, ...],
+               allowed: tuple[str, ...] = ()) -> list[str]:
+    """Every import, wherever it stands, from a module ``inside`` of a name ``forbidden``."""
+    found = []
+    for name, path in _modules().items():
+        if not name.startswith(inside) or name in allowed:
+            continue
+        for target in _imports(name, path, top_level_only=False):
+            if any(target == f or target.startswith(f + ".") for f in forbidden):
+                found.append(f"{name} imports {target}")
+    return sorted(set(found))
+
+
+def test_only_the_edges_import_zenoh() -> None:
+    assert not _offending(PACKAGES, ("zenoh",), allowed=ZENOH_EDGES)
+
+
+def test_the_store_imports_no_run_engine_service_or_application() -> None:
+    assert not _offending(("bfc.coordinator.store",),
+                          RUN_ENGINE + ("bfc.coordinator.service", "bfc.coordinator.app"))
+
+
+def test_workers_and_the_results_reader_import_no_command_line_code() -> None:
+    assert not _offending(("bfc.workers",), ("bfc.coordinator",))
+    assert not _offending(("bfc.coordinator.results",),
+                          ("bfc.coordinator.app", "bfc.coordinator.service"))
+
+
+def test_only_the_application_imports_the_application() -> None:
+    assert not _offending(("bfc.common", "bfc.coordinator.service", "bfc.coordinator.store",
+                           "bfc.coordinator.critics", "bfc.coordinator.science",
+                           "bfc.coordinator.results", "bfc.workers"), ("bfc.coordinator.app",))
+
+
+def layer_arrows() -> dict[tuple[str, str], int]:
+    """Import arrows between packages (bfc.X.Y), counted, every import included."""
+    def package(module: str) -> str:
+        return ".".join(module.split(".")[:3])
+
+    arrows: dict[tuple[str, str], int] = {}
+    for name, targets in _graph(top_level_only=False).items():
+        for target in targets:
+            pair = (package(name), package(target))
+            if pair[0] != pair[1]:
+                arrows[pair] = arrows.get(pair, 0) + 1
+    return arrows
+
+
+if __name__ == "__main__":  # python -m tests.test_structure: the package graph, in words
+    for (source, target), count in sorted(layer_arrows().items()):
+        print(f"{source} -> {target} ({count})")
