@@ -12,7 +12,7 @@ A batch's life on the wire (DESIGN 2), all measured here with the project's own 
 - Zenoh ``result``: a ``get`` whose payload is the real result bytes, answered with an ack.
 
 The two Zenoh round trips use a peer listening on a free loopback port
-(coordinator/transport.py's config) and a client connected to it (workers/transport.py's),
+(coordinator/service/zenoh_edge.py's config) and a client connected to it (workers/zenoh_edge.py's),
 both in this process, with the queryables answering at once from the Zenoh callback (the real
 coordinator hands queries to its service loop first, which adds a queue hop and a wake-up).
 Each figure is the median of ``repeats`` timings after 20 untimed ones.

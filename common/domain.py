@@ -25,7 +25,7 @@ Categorical sampling (:func:`sample_categorical`) renormalises over the allowed 
 scaling the uniform by their float64 total instead of dividing every probability.
 
 Caveat of ``cache=True``: numba keys a cached kernel on this file only, so after editing
-common/sensing.py, common/branchless.py, common/rng.py or common/constants.py (whose code and
+common/sensing.py, common/portable_math.py, common/rng.py or common/constants.py (whose code and
 values are compiled into the kernel) the stale kernel is still loaded until
 common/__pycache__/domain.*.nbi is deleted.
 """
@@ -146,7 +146,7 @@ def sample_categorical(
     n_actions is N_MOVES or N_TARGET_TYPES at the kernel's call sites, a constant there, so
     the loops unroll into straight-line code. The running sums are the same float64 additions
     in the same order as a plain loop; which of them passes the threshold is collected as a
-    bitmask, and the chosen action is its lowest set bit (common/branchless.py: coin-flip
+    bitmask, and the chosen action is its lowest set bit (common/portable_math.py: coin-flip
     comparisons as data, not as branches).
     """
     total = 0.0

@@ -12,7 +12,7 @@ ranking[0]/[1]/[2].
 The comparisons here are close to coin flips for the branch predictor, and a mispredicted branch
 costs more than all the arithmetic of a step, so the functions are written branch-free: sorts
 compare packed keys ``distance * 4 + tie_breaker`` with min/max, and updates use selects
-(common/branchless.py: numba would lower ``a if c else b`` to a jump).
+(common/portable_math.py: numba would lower ``a if c else b`` to a jump).
 """
 
 from __future__ import annotations

@@ -44,7 +44,7 @@ MAX_MESSAGE_BYTES = 2**30
 #: 3 KB. Experiment files may ask for more rovers and steps: a result is about episodes x
 #: rovers x steps x 3 bytes, so 16 MiB leaves room (e.g. 201 episodes of 12 rovers for 2000
 #: steps), and an experiment whose largest result would not fit is refused before it starts
-#: (coordinator/experiment_file.py).
+#: (coordinator/app/experiment_file.py).
 MAX_RESULT_BYTES = 16 * 2**20
 #: A query on the work, status and run lease keys: a work request is 104 bytes, a run lease
 #: request 118, a status query has no payload.

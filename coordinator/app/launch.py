@@ -83,7 +83,7 @@ def launch_first(settings: LaunchSettings, prepare, code_version: str) -> int:
 
     The order matters to what a failure leaves behind: an existing file is checked (SQLite's
     quick_check: a damaged one is refused untouched), the database is opened, the owner
-    lease taken (a database served by another live coordinator is refused here, untouched),
+    claim taken (a database served by another live coordinator is refused here, untouched),
     the Zenoh port bound, and only then are runs written, so a port clash leaves no phantom
     run. From the moment runs exist, Ctrl-C (also while the kernels compile) marks every
     unfinished run ``interrupted`` and says how to continue; so does a database that stays
@@ -94,13 +94,13 @@ def launch_first(settings: LaunchSettings, prepare, code_version: str) -> int:
     db = open_database(settings.db, busy_timeout_seconds=1.0)
     store = ResultsStore(db, new_experiment_id(), settings.max_unsaved_rows,
                          settings.db_wait_seconds)
-    lease = WriterClaim(settings.db, store.experiment_id, command_line())
+    claim = WriterClaim(settings.db, store.experiment_id, command_line())
     try:
-        taken_over = lease.acquire(db, settings.db_wait_seconds)
+        taken_over = claim.acquire(db, settings.db_wait_seconds)
     except BaseException:
         db.close()
         raise
-    store.writer_claim = lease
+    store.writer_claim = claim
     try:
         if taken_over:
             typer.echo(taken_over, err=True)
@@ -110,7 +110,7 @@ def launch_first(settings: LaunchSettings, prepare, code_version: str) -> int:
         preflight.warn_if_open(settings.listen, config)
         session = open_session(config, settings.listen)
     except BaseException:
-        lease.release(db)
+        claim.release(db)
         db.close()
         raise
 
@@ -121,7 +121,7 @@ def launch_first(settings: LaunchSettings, prepare, code_version: str) -> int:
     run_ids: list[int] = []
     try:
         run_ids = prepare(store, begin)
-        lease.set_experiment(db, store.experiment_id, settings.db_wait_seconds)
+        claim.set_experiment(db, store.experiment_id, settings.db_wait_seconds)
         store.flush_waiting()
         return _compute_runs(settings, session, store, run_ids)
     except KeyboardInterrupt:  # before the stop handlers are installed (start-up, warm-up)
@@ -134,7 +134,7 @@ def launch_first(settings: LaunchSettings, prepare, code_version: str) -> int:
         return _keep_unsaved(settings, store, run_ids, error)
     finally:
         session.close()
-        lease.release(db)
+        claim.release(db)
         db.close()
 
 

@@ -13,7 +13,7 @@ Inputs shared by both kernels:
   first_rover..stop_rover-1 only)
 - first_rover, stop_rover: the critics (rovers) to train. Rovers' critics never read each
   other's tables, so disjoint rover ranges may run on different threads at once and give the
-  same numbers as one call over all rovers (coordinator/parallel.py).
+  same numbers as one call over all rovers (coordinator/science/pieces.py).
 - tables: the (aggregate, subs) arrays of an EnsembleTables; moving tables have K = 400 keys
   (obs * 5 + move), targeting tables K = 320 (obs * 4 + target), obs-keyed tables K = 80.
   Critic index = rover.

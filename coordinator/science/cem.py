@@ -11,7 +11,7 @@ generation's :func:`update`, per population:
    m_k = mean over the elites of ln(p_ok + TINY), TINY = 5e-324, the smallest positive
    (subnormal) double, so that an exact 0 gives ln(TINY) = -744.44 instead of -inf;
 3. alpha_new solves psi(alpha_k) - psi(sum alpha) = [m_k + s (psi(alpha_old_k) -
-   psi(sum alpha_old))] / (1 + s), s = 10 (coordinator/dirichlet.py);
+   psi(sum alpha_old))] / (1 + s), s = 10 (coordinator/science/dirichlet_fit.py);
 4. the new population: positions 0..12 are the members of the best 13 teams (best first,
    tables copied unchanged), positions 13..49 are 37 fresh draws from Dir(alpha_new) (draw index
    0..36 in order) from the population's own sampling stream.

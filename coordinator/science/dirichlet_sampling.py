@@ -1,4 +1,4 @@
-"""The Dirichlet sampler of coordinator/dirichlet.py (whose docstring specifies its draws
+"""The Dirichlet sampler of coordinator/science/dirichlet_fit.py (whose docstring specifies its draws
 exactly): Marsaglia-Tsang Gamma variates on ziggurat normals, in vectorised batches.
 
 Ziggurat (Marsaglia and Tsang, "The ziggurat method for generating random variables", 2000):
@@ -311,7 +311,7 @@ def gamma_batch(
 def sample_into(alpha: np.ndarray, seed: np.uint64, out: np.ndarray) -> None:
     """Fill out (float64[count, O, K]) with count draws from Dir(alpha) (alpha float64[O, K] > 0).
 
-    Uses stream ``seed`` as coordinator/dirichlet.py's module docstring lays out.
+    Uses stream ``seed`` as coordinator/science/dirichlet_fit.py's module docstring lays out.
     """
     n_obs, n_actions = alpha.shape
     size = n_obs * n_actions

@@ -139,7 +139,7 @@ class MemberSource:
                     "" if member_id == self.member_id else f", now as {member_id}")
         if member_id != self.member_id:
             self.member_id = member_id  # its token keeps the old id: it is thought alive
-            # only while it reports (owner.py's lease expiry)
+            # only while it reports (run_lending.py's lease expiry)
 
     def finished(self) -> bool:
         return self._finished

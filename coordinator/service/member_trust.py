@@ -12,7 +12,7 @@ thread like the run queue:
   :data:`~bfc.coordinator.service.run_leases.FIRST_COORDINATOR`, a name no member is ever given.
 - **Liveliness.** A member counts as present from its join until its liveliness token goes.
   A token of an id that was never given (or of a member already gone) changes nothing.
-- **Quarantine.** A member whose report breaks a rule (report_checks.py) or whose work does
+- **Quarantine.** A member whose report breaks a rule (run_rows_checks.py) or whose work does
   not verify (span_checks.py) is refused from then on, for the life of this process.
 - **Events.** What a member may add to the events table is bounded per minute, and so is
   what all of them together may add (a join makes a member, so a bound per member alone

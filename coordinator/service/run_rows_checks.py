@@ -15,7 +15,7 @@ a run early, or undo work that is not its own:
 - a checkpoint's step is one the report's rows passed (or the first one of them).
 
 :func:`check_run_rows` raises :class:`RunRowsRefused` with a one-line reason, which
-quarantines the member (owner.py). It is pure: no Zenoh, no store.
+quarantines the member (run_lending.py). It is pure: no Zenoh, no store.
 """
 
 from __future__ import annotations

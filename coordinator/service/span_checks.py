@@ -10,7 +10,7 @@ and the evaluation.
 ``probation`` spans, then a random ``fraction`` of them, drawn from the operating system's
 random source, so a member cannot tell which of its spans will be checked. (A seed makes the
 draws repeatable, for tests.) :class:`SpanVerifier` computes the chosen spans on one thread of
-the first coordinator, at the pace its cores allow, and hands back each verdict; owner.py
+the first coordinator, at the pace its cores allow, and hands back each verdict; run_lending.py
 quarantines a member whose span does not verify. What this costs is in bench/README.md
 ("member verification").
 """

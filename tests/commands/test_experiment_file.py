@@ -1,4 +1,4 @@
-"""Experiment files, --set and grids (coordinator/experiment_file.py; issue 14): every key
+"""Experiment files, --set and grids (coordinator/app/experiment_file.py; issue 14): every key
 checked before anything runs, one line per error, grids expanded as the product.
 
 ``bfc-coordinator start`` runs in this process (typer's CliRunner on its app, what the console

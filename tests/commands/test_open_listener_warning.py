@@ -1,5 +1,5 @@
 """``start`` and ``resume`` listening beyond this machine with neither TLS nor a password say
-so in one warning line (coordinator/preflight.py): any host that reaches the port can join as
+so in one warning line (coordinator/app/preflight.py): any host that reaches the port can join as
 a worker or a member. The decision is tested in-process; the commands' wiring with the
 session's opening stubbed, so that no public address is bound."""
 

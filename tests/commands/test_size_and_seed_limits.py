@@ -1,5 +1,5 @@
 """An experiment's size and seeds are checked before anything is built or created
-(coordinator/limits.py): too many runs, or a seed outside [0, 2^63), is one ``error:`` line,
+(coordinator/app/limits.py): too many runs, or a seed outside [0, 2^63), is one ``error:`` line,
 exit code 2 and no database file; ``--print-config`` counts the runs of a huge grid without
 making them. In-process (typer's CliRunner): a refused start opens nothing."""
 

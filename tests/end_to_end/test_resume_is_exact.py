@@ -110,7 +110,7 @@ def test_a_sweep_stopped_by_ctrl_c_then_killed_and_resumed_equals_an_uninterrupt
         tmp_path: Path, uninterrupted: Path) -> None:
     """One sweep stopped both ways, each mid-run and after checkpoints: ``start`` stopped by
     SIGINT (exit code 130, its runs interrupted), then its ``resume`` killed by SIGKILL (the
-    coordinator and its rollout threads, runs left running, the owner lease stale); a last
+    coordinator and its rollout threads, runs left running, the writer claim stale); a last
     ``resume`` completes it with every row and evaluation of a sweep never stopped."""
     db = tmp_path / "stopped.db"
     logs = [tmp_path / "started.log", tmp_path / "resumed.log"]

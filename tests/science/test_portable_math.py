@@ -1,4 +1,4 @@
-"""common/branchless.py: select is exactly a ternary, trailing_zeros is the lowest set bit."""
+"""common/portable_math.py: select is exactly a ternary, trailing_zeros is the lowest set bit."""
 
 from __future__ import annotations
 

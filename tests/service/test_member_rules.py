@@ -1,4 +1,4 @@
-"""The pure rules of joined coordinators: what a report may say (service/report_checks.py),
+"""The pure rules of joined coordinators: what a report may say (service/run_rows_checks.py),
 who a member is (service/member_trust.py), how run leases are capped and expire
 (service/run_leases.py), and which spans are checked (service/span_checks.py). No Zenoh."""
 

@@ -73,7 +73,7 @@ def coordinator(db: Path, port: int, generations: int | None, *extra: str,
                 ) -> subprocess.Popen:
     """``bfc-coordinator start`` of ``run`` (``--generations`` unless None); ``own_group``:
     in a process group of its own (with its joined processes), for a Ctrl-C to all of it;
-    ``env``: more environment variables (options.py's settings)."""
+    ``env``: more environment variables (service/settings.py)."""
     command = [sys.executable, "-m", "bfc.coordinator.app", "start", "--db", str(db),
                "--listen", f"tcp/127.0.0.1:{port}", "--quiet",
                *(() if generations is None else ("--generations", str(generations))),

@@ -3,7 +3,7 @@ well-formed and lying (tests/support/member_fuzzing.py sends them).
 
 mutations.py leaves out what the first coordinator's decoders accept; this module is about
 those messages: requests that carry a real member's id *and secret*, so that they pass the
-secret check and reach the checks of what a member may say (report_checks.py,
+secret check and reach the checks of what a member may say (run_rows_checks.py,
 leased_run_rows.py, the events' bounds in run_lending.py). :class:`MemberMutator` speaks as
 
 - ``honest``: the joined process the spy listened to (its id and secret, taken from its
@@ -35,7 +35,7 @@ leased_run_rows.py, the events' bounds in run_lending.py). :class:`MemberMutator
 
 Every message comes as a :class:`Message`; :meth:`MemberMutator.answered` reads its reply
 (a fake's id and secret, its leases, whether a report was refused or quarantined it, and where
-a taken report left its lease, as report_checks.py computes it), so the fakes follow what the
+a taken report left its lease, as run_rows_checks.py computes it), so the fakes follow what the
 first coordinator made of them. Reproducible from ``seed`` up to the replies' timing.
 """
 

@@ -103,7 +103,7 @@ def coordinator_in_process(command: str, db: Path, *arguments: str, timeout: flo
                            ) -> tuple[int, str]:
     """``bfc-coordinator COMMAND --db DB ARGUMENTS`` (``start`` or ``resume``) run in this
     process by typer's CliRunner: the command's own code path (option parsing, planning, the
-    owner lease, the store, the service loop and its local rollout threads over a real Zenoh
+    writer claim, the store, the service loop and its local rollout threads over a real Zenoh
     session) without a process start, for a run whose process is not what a test is about (a
     reference, a command refused before it serves). The kernels are loaded already (the
     session's warm-up), so it costs the computing only. ``--listen`` (a free port),

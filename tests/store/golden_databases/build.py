@@ -86,7 +86,7 @@ def build(path: Path) -> int:
 def _build(path: Path) -> int:
     try:
         from bfc.coordinator import run_records as records
-    except ImportError:  # the code of schema versions 1-4 named the module records.py
+    except ImportError:  # the code of schema versions 1-4 named the module `records`
         from bfc.coordinator import records
     from bfc.coordinator.store import results_store
 
