@@ -49,7 +49,8 @@ _clock = time.perf_counter
 
 
 def roll(batch) -> object:
-    """The coordinator's own rollout of a batch (coordinator/service/rollout_threads.py), on one thread."""
+    """The coordinator's own rollout of a batch (coordinator/service/rollout_threads.py), on
+    one thread."""
     return roll_out(batch)
 
 

@@ -11,13 +11,13 @@ z_i = mix64(seed + (i + 1) GOLDEN_GAMMA) (mod 2^64), and the uniform of a raw dr
   i = 0, 1, 2, ..., and takes them in that order ("next" below; each attempt of G succeeds with
   probability above 0.9, so it never needs 2^32). Components are thus independent, the order of
   computing them changes nothing, and a call's first samples do not depend on count.
-- normal(), a 256-layer ziggurat (tables and their construction in coordinator/science/dirichlet_sampling.py):
+- normal(), a 256-layer ziggurat (tables and their construction in science/dirichlet_sampling.py):
   repeat { z = next raw draw; i = z & 255; j = z >> 12; x = j WIDTH[i], negated if bit 8 of z
   is set; if j < INNER[i]: return x; if i = 0 (the tail beyond R): repeat { a = -ln(1 - next
   uniform) / R; b = -ln(1 - next uniform) } until b + b > a a, return R + a (negated if bit 8
   is set); if HEIGHT[i] + next uniform (HEIGHT[i + 1] - HEIGHT[i]) < exp(-0.5 (x x)): return x }.
 - G(b), b >= 1: a Gamma(b) variate and w (Marsaglia and Tsang 2000, with a squeeze without
-  logarithms, proved in coordinator/science/dirichlet_sampling.py). d = b - 1/3, c = 1 / sqrt(9 d); repeat { repeat
+  logarithms, proved in dirichlet_sampling.py). d = b - 1/3, c = 1 / sqrt(9 d); repeat { repeat
   { x = normal(); t = c x; v = 1 + t } until v > 0; s = 1 + (3 d) [((t t) (t t)) (-0.25 + t (0.2
   - t kappa))], kappa = 1/6 for t >= 0, 1/3 for -0.5 <= t < 0, 2/3 for -0.75 <= t < -0.5, and
   s = -inf for t < -0.75; v = v v v; u = next uniform; if u < s: return d v, w = (s - u) / s;
@@ -30,7 +30,7 @@ z_i = mix64(seed + (i + 1) GOLDEN_GAMMA) (mod 2^64), and the uniform of a raw dr
   g_k = g'_k exp(e_k - M). The component with e_k = M keeps g_k = g'_k > 0: no 0/0.
 - p_k = g_k (1 / total), total = 0 + g_0 + g_1 + ... in k order.
 
-Doubles throughout, in the order written, 1/3 = 1.0 / 3.0; ln and exp are coordinator/science/special.py's
+Doubles throughout, in the order written, 1/3 = 1.0 / 3.0; ln and exp are common/portable_math.py's
 portable log and exp (fdlibm's), not libm: a draw is the same double on every machine.
 tests/references/cem.py replays it. Every entry is finite and >= 0, every row has an entry > 0
 and sums to 1 within a few ulp (well inside 1e-12).

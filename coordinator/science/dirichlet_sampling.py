@@ -1,4 +1,4 @@
-"""The Dirichlet sampler of coordinator/science/dirichlet_fit.py (whose docstring specifies its draws
+"""The Dirichlet sampler of science/dirichlet_fit.py (whose docstring specifies its draws
 exactly): Marsaglia-Tsang Gamma variates on ziggurat normals, in vectorised batches.
 
 Ziggurat (Marsaglia and Tsang, "The ziggurat method for generating random variables", 2000):

@@ -2,9 +2,10 @@
 exists: a file moved or renamed leaves no stale pointer behind.
 
 A path is a word ending in ``.py``, ``.md``, ``.js``, ``.toml`` or ``.sql``. With a folder in
-it (``service/loop.py``) it must exist from the repository's root, from ``coordinator/``, from the
-folder of the file that names it, or below one of the top-level folders; a bare file name (``loop.py``) must be the name of some
-file of the repository. bench/HISTORY.md is a record of the past and is not read.
+it (``service/loop.py``) it must exist from the repository's root, from ``coordinator/``,
+from the folder of the file that names it, or below one of the top-level folders; a bare
+file name (``loop.py``) must be the name of some file of the repository. bench/HISTORY.md
+is a record of the past and is not read.
 """
 
 from __future__ import annotations

@@ -1,8 +1,9 @@
-"""Slow reference of the CEM (method §2), transcribed from the docs/method.md and the docstrings of
-coordinator/science/cem.py, coordinator/science/dirichlet_fit.py and coordinator/science/dirichlet_sampling.py.
+"""Slow reference of the CEM (method §2), transcribed from docs/method.md and the docstrings
+of coordinator/science/cem.py, science/dirichlet_fit.py and science/dirichlet_sampling.py.
 
 Plain Python for the sampler, draw for draw: SplitMix64 on Python ints, the ziggurat tables
-rebuilt from their documented construction (decimal arithmetic, as coordinator/science/dirichlet_sampling.py), and
+rebuilt from their documented construction (decimal arithmetic, as
+science/dirichlet_sampling.py), and
 fdlibm's log and exp on Python floats with struct for the bit operations, so that it gives the
 same doubles as the kernels. numpy and scipy.special for the rest: the elite mean by
 np.log(...).mean, the objective of method §2.2 written out with gammaln, and a row-by-row Newton
@@ -38,7 +39,7 @@ ZIGGURAT_V = Decimal("0.004928673233974655347361775402336028069135384706")
 
 
 def ziggurat_tables() -> tuple[list[float], list[int], list[float]]:
-    """(width, inner, height) by the recursion of coordinator/science/dirichlet_sampling.py's docstring."""
+    """(width, inner, height) by the recursion of science/dirichlet_sampling.py's docstring."""
     with localcontext(Context(prec=40)):
         r, v = ZIGGURAT_R, ZIGGURAT_V
         x = {1: r}
@@ -81,7 +82,7 @@ def _float(bits: int) -> float:
 
 
 def log(x: float) -> float:
-    """fdlibm's ln for x = 0 or a positive normal double, as coordinator/science/dirichlet_sampling.py writes it."""
+    """fdlibm's ln for x = 0 or a positive normal double, as common/portable_math.py writes it."""
     if x == 0.0:
         return -math.inf
     bits = _bits(x)
@@ -100,7 +101,7 @@ def log(x: float) -> float:
 
 
 def exp(t: float) -> float:
-    """fdlibm's e^t for t <= 0 (below -800 as -800), as coordinator/science/dirichlet_sampling.py writes it."""
+    """fdlibm's e^t for t <= 0 (below -800 as -800), as common/portable_math.py writes it."""
     t = max(t, -800.0)
     kf = (t * INVERSE_LN2 + 6755399441055744.0) - 6755399441055744.0
     hi = t - kf * LN2_HI

@@ -151,7 +151,7 @@ def test_portable_log_and_exp_equal_their_plain_python_transcription() -> None:
 
 @pytest.mark.parametrize("d", [2.0 / 3.0, 1.0, 7.0 / 6.0, 5.0, 1e4])
 def test_the_gamma_squeeze_lies_below_the_acceptance_probability(d: float) -> None:
-    # Accept iff ln u < 3 d psi(t), psi(t) = ln(1 + t) - t + t^2/2 - t^3/3 (coordinator/science/dirichlet_sampling.py):
+    # Accept iff ln u < 3 d psi(t), psi(t) = ln(1 + t) - t + t^2/2 - t^3/3 (dirichlet_sampling.py):
     # the squeeze s = 1 + 3 d L(t) must not exceed exp(3 d psi(t)), here at 40 digits.
     small = np.geomspace(1e-6, 0.1, 200)
     with localcontext(Context(prec=40)):

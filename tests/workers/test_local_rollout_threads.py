@@ -1,4 +1,4 @@
-"""Local rollout threads (coordinator/service/rollout_threads.py): same trajectories, split or not."""
+"""Local rollout threads (service/rollout_threads.py): same trajectories, split or not."""
 
 from __future__ import annotations
 
