@@ -7,8 +7,8 @@ commands use: ``resume``, ``start`` continuing an unfinished run of the same con
 lease of a run (coordinator/service/run_lending.py) and the checks of a joined process's spans.
 Rows stored after a checkpoint are not deleted when a run resumes from it: the run is
 deterministic, so the generations computed again must equal them, and the store checks that
-they do instead of writing them twice (store/redone_rows.py; tests/end_to_end/test_resume_is_exact.py,
-tests/store/test_unwritable_database.py).
+they do instead of writing them twice (store/redone_rows.py;
+tests/end_to_end/test_resume_is_exact.py, tests/store/test_unwritable_database.py).
 """
 
 from __future__ import annotations
