@@ -49,6 +49,13 @@ import numba
 import numpy as np
 
 from bfc.common.constants import N_MOVES, N_OBS, N_ROVERS, N_TARGET_TYPES
+from bfc.coordinator.critics.registry import (  # noqa: F401  (every code, as train_generation takes it)
+    BIDIRECTIONAL,
+    SARSA,
+    STEPWISE,
+    TRAJWISE,
+    TRAJWISE_KALMAN,
+)
 from bfc.coordinator.critics.returns import (
     forward_lambda_returns_columns,
     reverse_lambda_returns_columns,
@@ -66,12 +73,7 @@ LAST = 2
 COUNT = 3
 N_FIELDS = 4
 
-# Variant codes of train_generation.
-STEPWISE = 0
-SARSA = 1
-BIDIRECTIONAL = 2
-TRAJWISE_KALMAN = 3
-TRAJWISE = 4
+# Variant codes of train_generation: the registry's (kept there, without these kernels).
 
 
 # --- passes over the C trajectories of one team ----------------------------------------------

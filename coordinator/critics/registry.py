@@ -21,13 +21,6 @@ from dataclasses import dataclass
 
 from bfc.common.errors import UnknownVariantError
 from bfc.common.parameters import DEFAULT_PARAMETERS, Parameters
-from bfc.coordinator.critics.plain_kernels import (
-    BIDIRECTIONAL,
-    SARSA,
-    STEPWISE,
-    TRAJWISE,
-    TRAJWISE_KALMAN,
-)
 from bfc.coordinator.critics.schedules import lambda_td0, lambda_td1, lambda_td_lambda
 
 #: A lambda schedule: (generation, lambda constant c) -> the trace factor (critics/schedules.py).
@@ -37,6 +30,14 @@ PLAIN = "plain"
 SINGLE_ENSEMBLE = "single_ensemble"
 COMBINED_ENSEMBLE = "combined_ensemble"
 NO_CRITIC = "none"
+
+# The plain family's variant codes, as its kernels (critics/plain_kernels.py) take them: kept
+# here, without the kernels, so that reading the registry compiles and loads no numba code.
+STEPWISE = 0
+SARSA = 1
+BIDIRECTIONAL = 2
+TRAJWISE_KALMAN = 3
+TRAJWISE = 4
 
 
 @dataclass(frozen=True)
