@@ -17,7 +17,8 @@ from bfc.common.parameters import DomainParameters, Parameters
 from bfc.common.protocol import Batch
 from bfc.common.trajectories import Trajectories
 from bfc.coordinator import generation
-from bfc.coordinator.critics import CriticTables, VariantSpec, variant
+from bfc.coordinator.critics import VariantSpec, variant
+from bfc.coordinator.critics.critic_tables import CriticTables
 from bfc.coordinator.run_records import EvaluationRecord, GenerationRecord, RunConfig
 from bfc.coordinator.run_state import RunState, initial_state
 from bfc.coordinator.science import cem

@@ -11,7 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from bfc.common.rng import PURPOSE_INITIAL_POPULATION, stream_seeds
-from bfc.coordinator.critics import CriticTables, initial_tables, variant
+from bfc.coordinator.critics import variant
+from bfc.coordinator.critics.critic_tables import CriticTables, initial_tables
 from bfc.coordinator.run_records import EvaluationRecord, RunConfig
 from bfc.coordinator.science import cem
 

@@ -10,8 +10,10 @@ sizes and the critics' q, measurement variance and lambda constant).
 
 :func:`train_and_score` updates the tables it is given in place (the kernels do, for speed): it
 takes ownership of them, and a caller that needs the tables as they were keeps a copy
-(:func:`copy_tables`) first. :func:`named_tables` is the checkpoint's form of the tables (names
-and bytes that do not change), :func:`tables_from_named` reads it back.
+(:func:`copy_tables`) first. The tables' layout is critics/table_layouts.py's, which this module
+names again: :func:`initial_tables` (its ``fresh_tables``), :func:`named_tables`, the checkpoint's
+form of the tables (names and bytes that do not change), and :func:`tables_from_named`, which
+reads it back.
 """
 
 from __future__ import annotations
@@ -30,19 +32,20 @@ from bfc.coordinator.critics.registry import (
     SINGLE_ENSEMBLE,
     VariantSpec,
 )
+from bfc.coordinator.critics.table_layouts import (
+    CriticTables,
+    fresh_tables,
+    named_tables,
+    tables_from_named,
+)
 from bfc.coordinator.science.pieces import Split
 
-#: A run's critic tables, in its variant's working layout (see the module docstring).
-CriticTables = dict[str, np.ndarray]
+#: Fresh tables of the variant, every entry at its initial value (the layout's).
+initial_tables = fresh_tables
 
 _FAMILIES: dict[str, ModuleType] = {
     PLAIN: plain, SINGLE_ENSEMBLE: ensemble, COMBINED_ENSEMBLE: ensemble, NO_CRITIC: no_critic,
 }
-
-
-def initial_tables(spec: VariantSpec, parameters: Parameters) -> CriticTables:
-    """Fresh tables of the variant, every entry at its initial value."""
-    return _FAMILIES[spec.kernel].fresh_tables(spec, parameters)
 
 
 def train_and_score(
@@ -69,19 +72,6 @@ def evaluate(spec: VariantSpec, parameters: Parameters, tables: CriticTables,
     """F of each rover's trajectories under ``tables``, training nothing (same shapes as
     :func:`train_and_score`)."""
     return _FAMILIES[spec.kernel].evaluate(spec, parameters, tables, trajectories)
-
-
-def named_tables(spec: VariantSpec, parameters: Parameters,
-                 tables: CriticTables) -> dict[str, np.ndarray]:
-    """Copies of every table as the checkpoint names them: enough to resume exactly."""
-    return _FAMILIES[spec.kernel].named_tables(spec, parameters, tables)
-
-
-def tables_from_named(spec: VariantSpec, parameters: Parameters,
-                      named: dict[str, np.ndarray]) -> CriticTables:
-    """New tables holding what :func:`named_tables` returned. ValueError, and nothing made,
-    if the names, shapes or dtypes do not fit the variant."""
-    return _FAMILIES[spec.kernel].tables_from_named(spec, parameters, named)
 
 
 def copy_tables(spec: VariantSpec, parameters: Parameters, tables: CriticTables) -> CriticTables:

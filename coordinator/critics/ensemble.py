@@ -32,20 +32,21 @@ from bfc.coordinator.critics.ensemble_generation_kernels import (
     train_combined_generation,
     train_single_generation,
 )
-from bfc.coordinator.critics.ensemble_storage import EnsembleTables
 from bfc.coordinator.critics.ensemble_update_kernels import evaluate_kernel
 from bfc.coordinator.critics.registry import SINGLE_ENSEMBLE, VariantSpec
+from bfc.coordinator.critics.table_layouts import (
+    ensemble_tables_from_named,
+    fresh_ensemble_tables,
+    named_ensemble_tables,
+    table_keys,
+    tables_of,
+)
 from bfc.coordinator.science.pieces import Split, rover_ranges, run_pieces
 
-_SINGLE_TABLES = {"move": "move", "target": "target"}
-_BIDI_TABLES = {
-    "move_q": "move",
-    "target_q": "target",
-    "u": "obs",
-    "move_combined": "move",
-    "target_combined": "target",
-}
-_ADVANTAGE_TABLES = {("v" if name == "u" else name): keys for name, keys in _BIDI_TABLES.items()}
+#: The layout's functions (critics/table_layouts.py), under this family's names.
+fresh_tables = fresh_ensemble_tables
+named_tables = named_ensemble_tables
+tables_from_named = ensemble_tables_from_named
 
 
 def _checked_arrays(trajectories: Trajectories, domain: DomainParameters) -> tuple[np.ndarray, ...]:
@@ -55,48 +56,11 @@ def _checked_arrays(trajectories: Trajectories, domain: DomainParameters) -> tup
     return checked.obs, checked.moves, checked.targets, checked.rewards
 
 
-def table_keys(spec: VariantSpec) -> dict[str, str]:
-    """Table names -> kind of keys: "move" (obs, move), "target" (obs, target type) or "obs";
-    "move*" / "target*" tables are the policy critics'."""
-    if spec.kernel == SINGLE_ENSEMBLE:
-        return _SINGLE_TABLES
-    return _ADVANTAGE_TABLES if spec.advantage else _BIDI_TABLES
-
-
 def outputs_of(spec: VariantSpec) -> tuple[str, str]:
     """The moving and the targeting table whose V is C(o, a)."""
     if spec.kernel == SINGLE_ENSEMBLE:
         return "move", "target"
     return "move_combined", "target_combined"
-
-
-def _keys(domain: DomainParameters, kind: str) -> int:
-    return {"move": domain.move_keys, "target": domain.target_keys,
-            "obs": domain.observations}[kind]
-
-
-def tables_of(tables: dict[str, np.ndarray], name: str) -> EnsembleTables:
-    """The ensemble ``name`` of a run's tables (views: writing them changes the tables)."""
-    return EnsembleTables(tables[f"{name}.aggregate"], tables[f"{name}.subs"])
-
-
-def fresh_tables(spec: VariantSpec, parameters: Parameters) -> dict[str, np.ndarray]:
-    """Every ensemble of the variant at 0 (method §4), the combined ones interleaved with the
-    Q ensembles they are fed from (the second update finds its cache lines loaded)."""
-    domain = parameters.domain
-    ensembles: dict[str, EnsembleTables] = {}
-    if spec.kernel != SINGLE_ENSEMBLE:
-        for policy in ("move", "target"):
-            q, combined = EnsembleTables.zeros_interleaved(
-                2, domain.rovers, _keys(domain, policy), domain.steps
-            )
-            ensembles[f"{policy}_q"], ensembles[f"{policy}_combined"] = q, combined
-    tables: dict[str, np.ndarray] = {}
-    for name, kind in table_keys(spec).items():
-        ensemble = ensembles.get(name) or EnsembleTables.zeros(
-            domain.rovers, _keys(domain, kind), domain.steps)
-        tables[f"{name}.aggregate"], tables[f"{name}.subs"] = ensemble.arrays()
-    return tables
 
 
 def _start_generation(tables: dict[str, np.ndarray], spec: VariantSpec, generation: int) -> None:
@@ -161,27 +125,3 @@ def evaluate(spec: VariantSpec, parameters: Parameters, tables: dict[str, np.nda
     evaluate_kernel(obs, targets, domain.target_types, tables[f"{target_output}.aggregate"],
                     target_fitness)
     return move_fitness, target_fitness
-
-
-def named_tables(spec: VariantSpec, parameters: Parameters,
-                 tables: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Copies of every ensemble as named arrays "table.field" (ensemble_storage.to_state)."""
-    named: dict[str, np.ndarray] = {}
-    for name in table_keys(spec):
-        named.update(tables_of(tables, name).to_state(name))
-    return named
-
-
-def tables_from_named(spec: VariantSpec, parameters: Parameters,
-                      named: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Fresh tables holding what :func:`named_tables` returned (copied in; ValueError if the
-    names, shapes or dtypes do not fit the variant)."""
-    tables = fresh_tables(spec, parameters)
-    expected = set(named_tables(spec, parameters, tables))
-    if set(named) != expected:
-        missing = sorted(expected - set(named))
-        extra = sorted(set(named) - expected)
-        raise ValueError(f"{spec.name} state: missing {missing}, unexpected {extra}")
-    for name in table_keys(spec):
-        tables_of(tables, name).load_state(name, named)
-    return tables

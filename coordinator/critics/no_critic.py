@@ -9,10 +9,12 @@ import numpy as np
 from bfc.common.parameters import Parameters
 from bfc.common.trajectories import Trajectories
 from bfc.coordinator.critics.registry import VariantSpec
+from bfc.coordinator.critics.table_layouts import no_tables, no_tables_from_named
 
-
-def fresh_tables(spec: VariantSpec, parameters: Parameters) -> dict[str, np.ndarray]:
-    return {}
+#: The layout's functions (critics/table_layouts.py), under this family's names.
+fresh_tables = no_tables
+named_tables = no_tables
+tables_from_named = no_tables_from_named
 
 
 def evaluate(spec: VariantSpec, parameters: Parameters, tables: dict[str, np.ndarray],
@@ -20,15 +22,3 @@ def evaluate(spec: VariantSpec, parameters: Parameters, tables: dict[str, np.nda
     returns = trajectories.returns()
     fitness = np.repeat(returns[:, None], parameters.domain.rovers, axis=1)
     return fitness, fitness.copy()
-
-
-def named_tables(spec: VariantSpec, parameters: Parameters,
-                 tables: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    return {}
-
-
-def tables_from_named(spec: VariantSpec, parameters: Parameters,
-                      named: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    if named:
-        raise ValueError("no_critic has no state to load")
-    return {}

@@ -33,20 +33,20 @@ import numpy as np
 
 from bfc.common.parameters import DomainParameters, Parameters
 from bfc.common.trajectories import Trajectories
-from bfc.coordinator.critics.plain_kernels import (
-    LAST,
-    N_FIELDS,
-    VALUE,
-    VARIANCE,
-    evaluate_generation,
-    train_generation,
-)
+from bfc.coordinator.critics.plain_kernels import evaluate_generation, train_generation
 from bfc.coordinator.critics.registry import VariantSpec
+from bfc.coordinator.critics.table_layouts import (
+    LAST,
+    RECORDS,
+    fresh_plain_tables,
+    named_plain_tables,
+    plain_tables_from_named,
+)
 
-#: Named tables of named_tables() -> record field.
-_FIELDS = {"value": VALUE, "variance": VARIANCE, "last_generation": LAST}
-#: The key of the one array of a plain critic's tables.
-RECORDS = "records"
+#: The layout's functions (critics/table_layouts.py), under this family's names.
+fresh_tables = fresh_plain_tables
+named_tables = named_plain_tables
+tables_from_named = plain_tables_from_named
 
 
 def trajectory_arrays(
@@ -63,36 +63,6 @@ def process_noise(spec: VariantSpec, parameters: Parameters) -> float:
     """q per generation passed to the kernel (q / T for the Trajectory-Wise variants)."""
     noise = parameters.critic.process_noise
     return noise / parameters.domain.steps if spec.noise_per_step else noise
-
-
-def _u_offset(parameters: Parameters) -> int:
-    domain = parameters.domain
-    return domain.populations * domain.move_keys
-
-
-def fresh_tables(spec: VariantSpec, parameters: Parameters) -> dict[str, np.ndarray]:
-    """Records float64[N, 4] at their initial values (value 0, variance, last 0)."""
-    domain = parameters.domain
-    n_keys = _u_offset(parameters) + (domain.rovers * domain.observations if spec.with_u else 0)
-    records = np.zeros((n_keys, N_FIELDS), np.float64)
-    records[:, VARIANCE] = spec.initial_variance
-    return {RECORDS: records}
-
-
-def _named_parts(spec: VariantSpec, parameters: Parameters,
-                 records: np.ndarray) -> dict[str, np.ndarray]:
-    """The [4, K] parts of the records named by :func:`named_tables` (float64 views)."""
-    domain = parameters.domain
-    rovers, u_offset = domain.rovers, _u_offset(parameters)
-    q_tables = records[:u_offset].reshape(domain.populations, domain.move_keys, N_FIELDS)
-    u_tables = records[u_offset:].reshape(rovers, -1, N_FIELDS)
-    parts = {}
-    for field, code in _FIELDS.items():
-        parts[f"move_{field}"] = q_tables[:rovers, :, code]
-        parts[f"target_{field}"] = q_tables[rovers:, : domain.target_keys, code]
-        if spec.with_u:
-            parts[f"u_{field}"] = u_tables[:, :, code]
-    return parts
 
 
 def train_and_score(
@@ -141,33 +111,3 @@ def evaluate(spec: VariantSpec, parameters: Parameters, tables: dict[str, np.nda
         domain.target_types, move_fitness, target_fitness,
     )
     return move_fitness, target_fitness
-
-
-def named_tables(spec: VariantSpec, parameters: Parameters,
-                 tables: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Copies of every table as named arrays (the module docstring's names)."""
-    return {
-        name: np.array(part, np.int64 if name.endswith("_generation") else np.float64, order="C")
-        for name, part in _named_parts(spec, parameters, tables[RECORDS]).items()
-    }
-
-
-def tables_from_named(spec: VariantSpec, parameters: Parameters,
-                      named: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Fresh tables holding what :func:`named_tables` returned (copied in; ValueError if the
-    names, shapes or dtypes do not fit the variant)."""
-    tables = fresh_tables(spec, parameters)
-    parts = _named_parts(spec, parameters, tables[RECORDS])
-    if set(named) != set(parts):
-        raise ValueError(f"{spec.name} state needs tables {sorted(parts)}, got {sorted(named)}")
-    for name, part in parts.items():
-        array = np.asarray(named[name])
-        dtype = np.dtype(np.int64 if name.endswith("_generation") else np.float64)
-        if array.shape != part.shape or array.dtype != dtype:
-            raise ValueError(
-                f"{spec.name} table {name} must be {dtype}{list(part.shape)}, "
-                f"got {array.dtype}{list(array.shape)}"
-            )
-    for name, part in parts.items():
-        part[...] = named[name]  # int64 generations < 2**53 are exact in float64
-    return tables

@@ -60,18 +60,15 @@ from bfc.coordinator.critics.returns import (
     forward_lambda_returns_columns,
     reverse_lambda_returns_columns,
 )
+from bfc.coordinator.critics.table_layouts import COUNT, LAST, VALUE, VARIANCE
 
 #: Critics per run and the row width of the Q-type tables, of the default domain.
 N_CRITICS = 2 * N_ROVERS
 Q_KEYS = N_OBS * N_MOVES
 #: Where the U tables start in ``records``.
 U_OFFSET = N_CRITICS * Q_KEYS
-#: Fields of a key's record.
-VALUE = 0
-VARIANCE = 1
-LAST = 2
-COUNT = 3
-N_FIELDS = 4
+#: Fields of a key's record: the layout's (critics/table_layouts.py, kept there without these
+#: kernels): VALUE, VARIANCE, LAST, COUNT; N_FIELDS of them.
 
 # Variant codes of train_generation: the registry's (kept there, without these kernels).
 
