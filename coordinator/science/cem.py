@@ -16,91 +16,32 @@ generation's :func:`update`, per population:
    tables copied unchanged), positions 13..49 are 37 fresh draws from Dir(alpha_new) (draw index
    0..36 in order) from the population's own sampling stream.
 
-State is data: :class:`CemState` is a frozen dataclass of read-only arrays, and every function
-returns new arrays (never writes its inputs).
+State is data: :class:`CemState` is a frozen dataclass of read-only arrays (science/cem_state.py,
+with its shapes, :func:`state_shapes`), and every function returns new arrays (never writes its
+inputs).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numba
 import numpy as np
 
-from bfc.common.constants import N_MOVES
 from bfc.common.parameters import (
     DEFAULT_CEM,
     DEFAULT_DOMAIN,
     CemParameters,
     DomainParameters,
 )
+from bfc.coordinator.science.cem_state import CemState, state_shapes
 from bfc.coordinator.science.dirichlet_fit import sample_into, solve_rows
 from bfc.coordinator.science.pieces import Split, run_pieces
 
 #: The smallest positive double (subnormal), added before taking logs of policy entries.
 TINY = 5e-324
-
-
-
-def state_shapes(
-    domain: DomainParameters = DEFAULT_DOMAIN, cem: CemParameters = DEFAULT_CEM
-) -> dict[str, tuple[int, ...]]:
-    """The CemState array shapes of a configuration (method §2's: [4, 80, 5], [4, 80, 4],
-    [4, 50, 80, 5], [4, 50, 80, 4])."""
-    rovers, obs, population = domain.rovers, domain.observations, cem.population
-    return {
-        "move_alpha": (rovers, obs, N_MOVES),
-        "target_alpha": (rovers, obs, domain.target_types),
-        "move_policies": (rovers, population, obs, N_MOVES),
-        "target_policies": (rovers, population, obs, domain.target_types),
-    }
-
-
+#: The CemState shapes of the default configuration.
 _SHAPES = state_shapes()
-
-
-@dataclass(frozen=True)
-class CemState:
-    """One run's 8 populations (all float64, read-only).
-
-    move_alpha:      float64[4, 80, 5]      Dirichlet parameters of rover i's moving population
-    target_alpha:    float64[4, 80, 4]      same for its targeting population
-    move_policies:   float64[4, 50, 80, 5]  the 50 members of each moving population
-    target_policies: float64[4, 50, 80, 4]  the 50 members of each targeting population
-    """
-
-    move_alpha: np.ndarray
-    target_alpha: np.ndarray
-    move_policies: np.ndarray
-    target_policies: np.ndarray
-
-    def __post_init__(self) -> None:
-        # Read-only and C-contiguous, so that no caller can change a state in place and every
-        # kernel sees one memory layout. Arrays that already qualify are kept, not copied.
-        # The sizes (rovers, observations, target types, population) follow the arrays; they
-        # must agree with one another.
-        move = np.asarray(self.move_policies)
-        target = np.asarray(self.target_alpha)
-        rovers, population, obs = move.shape[:3] if move.ndim == 4 else (-1, -1, -1)
-        kinds = target.shape[2] if target.ndim == 3 else -1
-        shapes = {
-            "move_alpha": (rovers, obs, N_MOVES),
-            "target_alpha": (rovers, obs, kinds),
-            "move_policies": (rovers, population, obs, N_MOVES),
-            "target_policies": (rovers, population, obs, kinds),
-        }
-        for name, shape in shapes.items():
-            array = np.asarray(getattr(self, name))
-            if array.shape != shape or array.dtype != np.float64:
-                raise ValueError(
-                    f"CemState.{name} must be float64{list(shape)}, "
-                    f"got {array.dtype}{list(array.shape)}"
-                )
-            if array.flags.writeable or not array.flags.c_contiguous:
-                array = np.array(array, order="C")
-                array.flags.writeable = False
-            object.__setattr__(self, name, array)
 
 
 def _frozen(*arrays: np.ndarray) -> list[np.ndarray]:

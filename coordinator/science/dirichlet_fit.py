@@ -67,6 +67,7 @@ import math
 import numba
 import numpy as np
 
+from bfc.coordinator.science.cem_state import ALPHA_FLOOR
 from bfc.coordinator.science.dirichlet_sampling import (
     sample_into as sample_into,  # the sampler, re-exported
 )
@@ -78,10 +79,7 @@ TOLERANCE = 1e-12
 MAX_ITERATIONS = 50
 #: A Newton run that has not converged after this many steps hands over to the safeguard.
 NEWTON_PATIENCE = 10
-#: Lower bound kept on every alpha. In the CEM, t_k >= ln(tiny) ~ -744.4 keeps every alpha above
-#: about 1e-3, so this never binds there; it keeps arbitrary inputs finite: 1/alpha and
-#: digamma(alpha) ~ -1/alpha below 1e300, ln(w) / alpha (|ln w| <= 36.8) in the sampler.
-ALPHA_FLOOR = 1e-300
+#: ALPHA_FLOOR, the lower bound kept on every alpha, is science/cem_state.py's (the state's rule).
 
 _EPSILON = 2.220446049250313e-16
 
