@@ -1,7 +1,9 @@
 """Fixed constants of the tightly coupled multi-rover domain and the experiment (method §1, §2, §6:
-docs/method.md)."""
+docs/method.md), and the codes of the sensing modes (method §1.3)."""
 
 from typing import Final
+
+from bfc.common.errors import UnknownSensingError
 
 GRID_ROWS: Final = 10
 GRID_COLS: Final = 10
@@ -48,3 +50,17 @@ CONVERGED_WINDOW: Final = 250
 # respawn draw per POI slot. See common/domain.py.
 DRAWS_PER_ROVER_STEP: Final = 4
 DRAWS_PER_STEP: Final = N_ROVERS * DRAWS_PER_ROVER_STEP + N_POIS  # 20
+
+# Sensing modes by name (method §1.3); the codes are part of the wire protocol, never renumber.
+SENSING_MODES: dict[str, int] = {"published": 0, "corrected": 1}
+SENSING_PUBLISHED: Final = SENSING_MODES["published"]
+SENSING_CORRECTED: Final = SENSING_MODES["corrected"]
+
+
+def sensing_code(name: str) -> int:
+    """The integer code of a sensing mode name; raises UnknownSensingError listing valid names."""
+    try:
+        return SENSING_MODES[name]
+    except KeyError:
+        valid = ", ".join(sorted(SENSING_MODES))
+        raise UnknownSensingError(f"unknown sensing mode {name!r}; valid modes: {valid}") from None

@@ -37,7 +37,7 @@ import functools
 import numba
 import numpy as np
 
-from bfc.common.constants import (
+from bfc.common.constants import (  # noqa: F401  (the sensing modes' old home)
     DRAWS_PER_ROVER_STEP,
     DRAWS_PER_STEP,
     GRID_COLS,
@@ -48,8 +48,11 @@ from bfc.common.constants import (
     N_ROVERS,
     N_TARGET_TYPES,
     ROVERS_PER_CAPTURE,
+    SENSING_CORRECTED,
+    SENSING_MODES,
+    SENSING_PUBLISHED,
+    sensing_code,
 )
-from bfc.common.errors import UnknownSensingError
 from bfc.common.parameters import DEFAULT_DOMAIN, DomainParameters
 from bfc.common.portable_math import select, trailing_zeros
 from bfc.common.rng import uniform
@@ -69,10 +72,8 @@ from bfc.common.sensing import (
 )
 from bfc.common.trajectories import Trajectories
 
-# Sensing modes by name (method §1.3); the codes are part of the wire protocol, never renumber.
-SENSING_MODES: dict[str, int] = {"published": 0, "corrected": 1}
-SENSING_PUBLISHED = SENSING_MODES["published"]
-SENSING_CORRECTED = SENSING_MODES["corrected"]
+# Sensing modes by name (method §1.3): SENSING_MODES, SENSING_PUBLISHED, SENSING_CORRECTED and
+# sensing_code are common/constants.py's (kept there, without these kernels).
 
 # Cell change of each move LEFT, RIGHT, UP, DOWN, STAY (method §1.1); numba freezes these globals.
 MOVE_ROW_DELTA = np.array([0, 0, -1, 1, 0], dtype=np.int64)
@@ -86,15 +87,6 @@ _DRAW_COIN_LEFT = 1
 _DRAW_MOVE = 2
 _DRAW_TARGET = 3
 _DRAW_RESPAWN = N_ROVERS * DRAWS_PER_ROVER_STEP
-
-
-def sensing_code(name: str) -> int:
-    """The integer code of a sensing mode name; raises UnknownSensingError listing valid names."""
-    try:
-        return SENSING_MODES[name]
-    except KeyError:
-        valid = ", ".join(sorted(SENSING_MODES))
-        raise UnknownSensingError(f"unknown sensing mode {name!r}; valid modes: {valid}") from None
 
 
 @numba.njit(cache=True, inline="always")

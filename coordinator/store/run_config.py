@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict
 
-from bfc.common.domain import SENSING_MODES, sensing_code
+from bfc.common.constants import SENSING_MODES, sensing_code
 from bfc.coordinator.run_records import RunConfig
 
 _NAMES = {code: name for name, code in SENSING_MODES.items()}
