@@ -36,9 +36,10 @@ from bfc.common.constants import N_ROVERS, N_STEPS
 from bfc.coordinator import generation
 from bfc.coordinator import run_checkpoints as checkpoint
 from bfc.coordinator.critics import critic_tables
+from bfc.coordinator.generation import initial_state
 from bfc.coordinator.run import Run
 from bfc.coordinator.run_records import GenerationRecord, RunConfig
-from bfc.coordinator.run_state import RunState, initial_state
+from bfc.coordinator.run_state import RunState
 from bfc.coordinator.science.pieces import Split
 from bfc.coordinator.service.compute import ThreadSplit
 from bfc.coordinator.service.rollout_threads import roll_out

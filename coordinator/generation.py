@@ -11,9 +11,10 @@ score, evolve). Step s of a run rolls out, in one batch:
 So a run of G generations takes G + 1 batches. Everything random is derived from the run's root
 seed and the generation (common/rng.py), so the results do not depend on who rolled out what.
 
-:func:`advance` is made of the public pieces below (:func:`evaluation_record`,
-:func:`generation_record`, :func:`train_critic`, :func:`evolve`, :func:`pending_statistics`),
-so that a caller may time them one by one (bench/inprocess.py) and still compute the same step.
+:func:`initial_state` is a run's state before its first step. :func:`advance` is made of the
+public pieces below (:func:`evaluation_record`, :func:`generation_record`, :func:`train_critic`,
+:func:`evolve`, :func:`pending_statistics`), so that a caller may time them one by one
+(bench/inprocess.py) and still compute the same step.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from bfc.common.rng import (
     PURPOSE_EPISODES,
     PURPOSE_EVALUATION,
     PURPOSE_EVALUATION_POLICIES,
+    PURPOSE_INITIAL_POPULATION,
     PURPOSE_LOGGING_TEAM,
     PURPOSE_SHUFFLE,
     generator,
@@ -53,6 +55,19 @@ class Advanced:
     state: RunState
     generation: GenerationRecord | None  #: generation step - 1's row, from step 1 on
     evaluation: EvaluationRecord | None  #: the final evaluation, at step G only
+
+
+def initial_state(config: RunConfig) -> RunState:
+    """The state of ``config``'s run before its first step: initial populations (drawn from
+    the run's seed), fresh critic tables, step 0."""
+    domain = config.parameters.domain
+    rovers = domain.rovers
+    initial = stream_seeds(config.seed, PURPOSE_INITIAL_POPULATION, -1, 2 * rovers)
+    populations = cem.initial_state(initial[:rovers], initial[rovers:], domain,
+                                    config.parameters.cem)
+    tables = critic_tables.initial_tables(variant(config.variant), config.parameters)
+    return RunState(step=0, failed=False, cem=populations, critic=tables, pending=None,
+                    evaluation=None)
 
 
 # -- what a step holds ---------------------------------------------------------------------------

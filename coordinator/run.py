@@ -20,7 +20,7 @@ from bfc.coordinator import generation
 from bfc.coordinator.critics import VariantSpec, variant
 from bfc.coordinator.critics.critic_tables import CriticTables
 from bfc.coordinator.run_records import EvaluationRecord, GenerationRecord, RunConfig
-from bfc.coordinator.run_state import RunState, initial_state
+from bfc.coordinator.run_state import RunState
 from bfc.coordinator.science import cem
 from bfc.coordinator.science.pieces import Split
 
@@ -33,7 +33,7 @@ class Run:
         self.config = config
         #: the variant's row of the registry (critics/registry.py)
         self.variant: VariantSpec = variant(config.variant)
-        self._state = initial_state(config) if state is None else state
+        self._state = generation.initial_state(config) if state is None else state
 
     # -- state ------------------------------------------------------------------------------
 

@@ -3,18 +3,18 @@
 Everything random derives from (root seed, purpose, generation) (common/rng.py), so no RNG
 state is kept: the state below, with the run's :class:`~bfc.coordinator.run_records.RunConfig`,
 is enough to continue a run exactly (a checkpoint, store/checkpoint.py). The functions of one
-generation are coordinator/generation.py; coordinator/run.py is a handle on the current state.
+generation, and :func:`~bfc.coordinator.generation.initial_state`, are coordinator/generation.py;
+coordinator/run.py is a handle on the current state. This module is data only: it loads no
+numba kernel, so the store can read and write states without the run engine.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from bfc.common.rng import PURPOSE_INITIAL_POPULATION, stream_seeds
-from bfc.coordinator.critics import variant
-from bfc.coordinator.critics.critic_tables import CriticTables, initial_tables
-from bfc.coordinator.run_records import EvaluationRecord, RunConfig
-from bfc.coordinator.science import cem
+from bfc.coordinator.critics.table_layouts import CriticTables
+from bfc.coordinator.run_records import EvaluationRecord
+from bfc.coordinator.science.cem_state import CemState
 
 
 @dataclass(frozen=True)
@@ -39,20 +39,7 @@ class RunState:
 
     step: int
     failed: bool
-    cem: cem.CemState
+    cem: CemState
     critic: CriticTables
     pending: PendingStatistics | None
     evaluation: EvaluationRecord | None
-
-
-def initial_state(config: RunConfig) -> RunState:
-    """The state of ``config``'s run before its first step: initial populations (drawn from
-    the run's seed), fresh critic tables, step 0."""
-    domain = config.parameters.domain
-    rovers = domain.rovers
-    initial = stream_seeds(config.seed, PURPOSE_INITIAL_POPULATION, -1, 2 * rovers)
-    populations = cem.initial_state(initial[:rovers], initial[rovers:], domain,
-                                    config.parameters.cem)
-    tables = initial_tables(variant(config.variant), config.parameters)
-    return RunState(step=0, failed=False, cem=populations, critic=tables, pending=None,
-                    evaluation=None)

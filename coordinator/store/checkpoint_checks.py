@@ -8,13 +8,14 @@ service/member.py), so its bytes are checked in full before they become a run:
 - ``step`` is an int in [0, G + 1], ``failed`` a bool, ``pending`` and ``evaluation`` None or
   maps of exactly their record's fields, of the right types;
 - the CEM arrays and the critic's tables have the names, dtypes and shapes of a fresh run's
-  (:func:`~bfc.coordinator.run_state.initial_state`), and values a run can hold
-  (:func:`_value_problem`);
+  (science/cem_state.py's shapes, critics/table_layouts.py's fresh tables), and values a run
+  can hold (:func:`_value_problem`);
 - the parts that follow from the step agree with it (:func:`_step_problem`).
 
 Anything wrong raises RunStateError with one line naming the run and the fault; no byte string
 raises anything else (:func:`checked_state`). The store knows a run's state, not the run
-engine: what becomes a Run is coordinator/run_checkpoints.py's.
+engine: it reads the layouts of the state alone, which load no numba kernel, and what becomes a
+Run is coordinator/run_checkpoints.py's.
 
 :func:`state_digest` is a sha256 of the state alone, without its wall-clock timing, so that two
 honest computations of the same span of a run give the same digest.
@@ -34,11 +35,11 @@ import numpy as np
 from bfc.common.errors import ProtocolError, RunStateError
 from bfc.common.parameters import Parameters
 from bfc.common.protocol import decode_array
-from bfc.coordinator.critics import critic_tables, variant
+from bfc.coordinator.critics import table_layouts
+from bfc.coordinator.critics.registry import variant as variant_spec
 from bfc.coordinator.run_records import EvaluationRecord, RunConfig
-from bfc.coordinator.run_state import PendingStatistics, RunState, initial_state
-from bfc.coordinator.science.cem import CemState
-from bfc.coordinator.science.dirichlet_fit import ALPHA_FLOOR
+from bfc.coordinator.run_state import PendingStatistics, RunState
+from bfc.coordinator.science.cem_state import ALPHA_FLOOR, CemState, state_shapes
 
 CHECKPOINT_FORMAT = 1
 CEM_FIELDS = ("move_alpha", "target_alpha", "move_policies", "target_policies")
@@ -73,7 +74,8 @@ def checked_state(run_id: int, config: RunConfig, blob: bytes) -> RunState:
         if state.pending is not None and not state.failed:
             # The statistics' lambda is the schedule's of the generation they are of (NaN for
             # the variants without traces, as generation.generation_record expects).
-            expected = variant(config.variant).lambda_for(state.step - 1, config.parameters)
+            expected = variant_spec(config.variant).lambda_for(state.step - 1,
+                                                               config.parameters)
             if not _same_float(state.pending.trace_lambda, expected):
                 raise _Bad(f"pending trace_lambda is {state.pending.trace_lambda!r}, "
                            f"expected {expected!r} at step {state.step}")
@@ -220,11 +222,14 @@ class _Table:
 def _layout(variant: str, parameters: Parameters) -> dict[str, dict[str, _Table]]:
     """{"cem": ..., "critic": ...} name -> _Table of a fresh run of the variant and parameters
     (the seed, sensing mode and generations change no array's dtype or shape)."""
-    config = RunConfig(variant, seed=0, sensing=0, generations=1, evaluation_episodes=0,
-                       parameters=parameters)
-    state = initial_state(config)
-    arrays = {"cem": {name: getattr(state.cem, name) for name in CEM_FIELDS},
-              "critic": named_critic_tables(config, state)}
+    spec = variant_spec(variant)
+    shapes = state_shapes(parameters.domain, parameters.cem)
+    # The alphas start at initial_alpha; the members are draws, finite (only their dtypes and
+    # shapes matter here, zeros stand for them).
+    cem = {name: np.full(shapes[name], float(parameters.cem.initial_alpha))
+           if name.endswith("_alpha") else np.zeros(shapes[name]) for name in CEM_FIELDS}
+    fresh = table_layouts.fresh_tables(spec, parameters)
+    arrays = {"cem": cem, "critic": table_layouts.named_tables(spec, parameters, fresh)}
     return {section: {name: _Table(array.dtype, array.shape, bool(np.isposinf(array).any()))
                       for name, array in named.items()}
             for section, named in arrays.items()}
@@ -273,7 +278,7 @@ def _state(body: dict[str, Any], config: RunConfig) -> RunState:
             raise _Bad(problem)
     cem = {name: _read_only_copy(array) for name, array in arrays["cem"].items()}
     # The critic's tables are copied into fresh ones of the variant's layout.
-    tables = critic_tables.tables_from_named(variant(config.variant), config.parameters,
+    tables = table_layouts.tables_from_named(variant_spec(config.variant), config.parameters,
                                              arrays["critic"])
     return RunState(step=step, failed=failed, cem=CemState(**cem), critic=tables,
                     pending=pending, evaluation=evaluation)
@@ -281,7 +286,8 @@ def _state(body: dict[str, Any], config: RunConfig) -> RunState:
 
 def named_critic_tables(config: RunConfig, state: RunState) -> dict[str, np.ndarray]:
     """The state's critic tables as a checkpoint names them (copies)."""
-    return critic_tables.named_tables(variant(config.variant), config.parameters, state.critic)
+    return table_layouts.named_tables(variant_spec(config.variant), config.parameters,
+                                      state.critic)
 
 
 def _value_problem(name: str, array: np.ndarray, table: _Table, latest: int,

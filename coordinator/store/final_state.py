@@ -18,7 +18,7 @@ import numpy as np
 from bfc.common.errors import RunStateError
 from bfc.coordinator.run_records import RunConfig
 from bfc.coordinator.run_state import RunState
-from bfc.coordinator.science.cem import state_shapes
+from bfc.coordinator.science.cem_state import state_shapes
 from bfc.coordinator.store.checkpoint import _array, _decode
 from bfc.coordinator.store.checkpoint_checks import config_of
 

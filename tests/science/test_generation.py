@@ -12,9 +12,9 @@ import numpy as np
 from bfc.coordinator import generation
 from bfc.coordinator import run_checkpoints as checkpoint
 from bfc.coordinator.critics.critic_tables import named_tables
+from bfc.coordinator.generation import initial_state
 from bfc.coordinator.run import Run
 from bfc.coordinator.run_records import RunConfig
-from bfc.coordinator.run_state import initial_state
 from bfc.coordinator.service.rollout_threads import roll_out
 from bfc.coordinator.store.checkpoint import decode_state, encode_state
 
