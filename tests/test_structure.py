@@ -137,9 +137,20 @@ def test_the_walk_sees_every_source_file() -> None:
 ZENOH_EDGES = ("bfc.common.zenoh_sessions", "bfc.coordinator.service.zenoh_edge",
                "bfc.coordinator.service.member_zenoh_edge", "bfc.workers.zenoh_edge")
 
-#: The run engine: what computes a generation. The store serialises its state, never runs it.
-RUN_ENGINE = ("bfc.coordinator.run", "bfc.coordinator.generation", "bfc.coordinator.warm_up",
-              "bfc.coordinator.run_checks", "bfc.coordinator.critics", "bfc.coordinator.science")
+#: The run engine: what computes a generation, and every module holding numba kernels. The store
+#: serialises a run's state through the kernel-free layouts (critics.registry,
+#: critics.table_layouts, critics.ensemble_storage, science.cem_state), never runs it.
+RUN_ENGINE = (
+    "bfc.coordinator.run", "bfc.coordinator.generation", "bfc.coordinator.warm_up",
+    "bfc.coordinator.run_checkpoints",
+    "bfc.coordinator.critics.critic_tables", "bfc.coordinator.critics.plain",
+    "bfc.coordinator.critics.ensemble", "bfc.coordinator.critics.no_critic",
+    "bfc.coordinator.critics.plain_kernels", "bfc.coordinator.critics.ensemble_update_kernels",
+    "bfc.coordinator.critics.ensemble_generation_kernels", "bfc.coordinator.critics.returns",
+    "bfc.coordinator.science.cem", "bfc.coordinator.science.dirichlet_fit",
+    "bfc.coordinator.science.dirichlet_sampling", "bfc.coordinator.science.special",
+    "bfc.common.domain",
+)
 
 
 def _offending(inside: tuple[str, ...], forbidden: tuple[str, ...],
@@ -159,9 +170,36 @@ def test_only_the_edges_import_zenoh() -> None:
     assert not _offending(PACKAGES, ("zenoh",), allowed=ZENOH_EDGES)
 
 
+def _loaded_by(module: str, graph: dict[str, set[str]]) -> dict[str, str]:
+    """Every bfc module that importing ``module`` loads, each with the module that imports it:
+    every import followed, wherever it stands, and a module's packages (whose ``__init__`` runs
+    first) counted as loaded by it."""
+    found: dict[str, str] = {}
+    waiting = [module]
+    while waiting:
+        name = waiting.pop()
+        parts = name.split(".")
+        parents = {".".join(parts[:size]) for size in range(1, len(parts))}
+        for target in sorted((graph.get(name, set()) | parents) & graph.keys()):
+            if target != module and target not in found:
+                found[target] = name
+                waiting.append(target)
+    return found
+
+
 def test_the_store_imports_no_run_engine_service_or_application() -> None:
-    assert not _offending(("bfc.coordinator.store",),
-                          RUN_ENGINE + ("bfc.coordinator.service", "bfc.coordinator.app"))
+    """Not directly nor through any module it loads: a store module importing a layout module
+    that imports a kernel fails here."""
+    forbidden = RUN_ENGINE + ("bfc.coordinator.service", "bfc.coordinator.app")
+    graph = _graph(top_level_only=False)
+    offending = []
+    for name in sorted(graph):
+        if not name.startswith("bfc.coordinator.store"):
+            continue
+        for target, importer in sorted(_loaded_by(name, graph).items()):
+            if any(target == f or target.startswith(f + ".") for f in forbidden):
+                offending.append(f"{name} loads {target} (imported by {importer})")
+    assert not offending, offending
 
 
 def test_workers_and_the_results_reader_import_no_command_line_code() -> None:
