@@ -18,7 +18,7 @@ class RunConfig:
 
     variant: str  #: critic variant CLI name (method §4.4)
     seed: int  #: root seed; every random draw of the run derives from it
-    sensing: int  #: sensing mode code (bfc.common.domain.SENSING_MODES)
+    sensing: int  #: sensing mode code (bfc.common.constants.SENSING_MODES)
     generations: int  #: number of generations G (method §5: 6000)
     #: episodes of the final evaluation: teams of fresh samples of the final distributions
     evaluation_episodes: int = 100

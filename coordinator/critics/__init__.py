@@ -9,7 +9,7 @@ package loads the registry alone, no numba kernel (the store reads it, and
   schedule, the switches of its kernels);
 - ``critic_tables``: a run's critics as functions over a dict of arrays, for every family;
 - ``table_layouts``: the tables' layout per family (fresh, named, read back), without kernels;
-- ``plain`` (functions), ``plain_kernels`` (numba kernels and the record-table layout): the
+- ``plain`` (functions), ``plain_kernels`` (numba kernels over the record table): the
   one-table critics of method §4.1, 4.2 and 4.5;
 - ``ensemble`` (functions), ``ensemble_storage`` (the tables), ``ensemble_update_kernels``
   (one update of one ensemble) and ``ensemble_generation_kernels`` (a whole generation):

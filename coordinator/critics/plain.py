@@ -3,7 +3,7 @@ Trajectory-Wise as the authors ran it and Trajectory-Wise Kalman, the same criti
 (not a paper row) (method §4.2, 4.4, 4.5, 4.6; training order of method §3).
 
 The tables of a run's 8 critics are one array of records, ``tables["records"]`` float64[N, 4]
-(its layout is coordinator/critics/plain_kernels.py's); the functions below take the variant's
+(its layout is coordinator/critics/table_layouts.py's); the functions below take the variant's
 row of the registry (critics/registry.py) and those tables, and train them in place.
 :func:`named_tables` names their parts as a checkpoint stores them:
 
