@@ -49,29 +49,28 @@ import numba
 import numpy as np
 
 from bfc.common.constants import N_MOVES, N_OBS, N_ROVERS, N_TARGET_TYPES
+from bfc.coordinator.critics.registry import (  # noqa: F401  (every code, as train_generation takes it)
+    BIDIRECTIONAL,
+    SARSA,
+    STEPWISE,
+    TRAJWISE,
+    TRAJWISE_KALMAN,
+)
 from bfc.coordinator.critics.returns import (
     forward_lambda_returns_columns,
     reverse_lambda_returns_columns,
 )
+from bfc.coordinator.critics.table_layouts import COUNT, LAST, VALUE, VARIANCE
 
 #: Critics per run and the row width of the Q-type tables, of the default domain.
 N_CRITICS = 2 * N_ROVERS
 Q_KEYS = N_OBS * N_MOVES
 #: Where the U tables start in ``records``.
 U_OFFSET = N_CRITICS * Q_KEYS
-#: Fields of a key's record.
-VALUE = 0
-VARIANCE = 1
-LAST = 2
-COUNT = 3
-N_FIELDS = 4
+#: Fields of a key's record: the layout's (critics/table_layouts.py, kept there without these
+#: kernels): VALUE, VARIANCE, LAST, COUNT; N_FIELDS of them.
 
-# Variant codes of train_generation.
-STEPWISE = 0
-SARSA = 1
-BIDIRECTIONAL = 2
-TRAJWISE_KALMAN = 3
-TRAJWISE = 4
+# Variant codes of train_generation: the registry's (kept there, without these kernels).
 
 
 # --- passes over the C trajectories of one team ----------------------------------------------
