@@ -19,7 +19,7 @@ PATH = re.compile(r"(?<![\w./-])((?:[\w.-]+/)*[\w-]+\.(?:py|md|js|toml|sql))(?![
 #: names that are not files of this repository (other projects', examples of a user's own)
 NOT_OURS = {"conftest.py", "setup.py", "__main__.py", "my_study.toml", "study.toml",
             "experiment.toml", "seeds.toml", "huge.toml", "recovered.sql", "OUT.sql",
-            "SPEC.md", "DESIGN.md", "STYLE.md", "CHANGELOG.md"}
+            "CHANGELOG.md"}
 
 
 def _sources() -> list[Path]:
