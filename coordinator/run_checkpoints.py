@@ -59,8 +59,9 @@ def restore_run(run_id: int, config_text: str, blob: bytes | None) -> Run:
     except (TypeError, ValueError, BfcError) as error:
         raise RunStateError(f"run {run_id}: stored config is unreadable ({error})") from None
     if blob is None:
-        log.info("run %d has no checkpoint; it starts at generation 0", run_id)
+        log.debug("run %d has no checkpoint; it starts at generation 0", run_id)
         return Run(run_id, config)
     run = load(run_id, config, blob)
-    log.info("run %d continues from step %d", run_id, run.step)
+    log.info("run %d continues from its checkpoint, %d of %d generations done", run_id,
+             run.generations_done, config.generations)
     return run

@@ -211,7 +211,7 @@ class _WarmUpView:
         elapsed = time.monotonic() - self.started
         self.spinner.text = Text(
             f"preparing kernels: {self.what}, {elapsed:.0f} s (compiled on the first start, "
-            "about 30 s; later starts load them from numba's cache in seconds)"
+            "about a minute on 2 cores; later starts load them from numba's cache in seconds)"
         )
         yield self.spinner
 
