@@ -18,7 +18,7 @@ from bfc.common.errors import BfcError, ConfigurationError
 from bfc.common.version import version_option
 from bfc.workers.zenoh_edge import open_session, worker_config
 
-app = typer.Typer()
+app = typer.Typer(rich_markup_mode=None)
 log = logging.getLogger("bfc.worker")
 VersionOption = version_option("bfc-worker")
 

@@ -38,6 +38,7 @@ from bfc.coordinator.critics import paper_variant_names, variant_names
 app = typer.Typer(
     help="Run the bootstrapped fitness critics experiment: coordinator with local workers.",
     no_args_is_help=True,
+    rich_markup_mode=None,
 )
 log = logging.getLogger("bfc.coordinator")
 VersionOption = version_option("bfc-coordinator")

@@ -16,7 +16,7 @@ from bfc.coordinator.results.values import json_text, left_out_note, number
 from bfc.coordinator.store.reads import ResultsReader
 
 app = typer.Typer(help="Query the results database of bfc.", no_args_is_help=True,
-                  cls=ReadingCommands)
+                  cls=ReadingCommands, rich_markup_mode=None)
 VersionOption = version_option("bfc-results")
 
 
