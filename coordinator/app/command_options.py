@@ -27,6 +27,9 @@ Listen = Annotated[str, typer.Option(help="Zenoh endpoint to listen on.")]
 Db = Annotated[Path, typer.Option(help="Results database (SQLite).")]
 ZenohConfig = Annotated[Path | None, typer.Option(
     exists=True, dir_okay=False, help="Zenoh config file (JSON5); --listen is applied on top.")]
+#: join's --zenoh-config: join has no --listen; its --connect is applied on top
+JoinZenohConfig = Annotated[Path | None, typer.Option(
+    exists=True, dir_okay=False, help="Zenoh config file (JSON5); --connect is applied on top.")]
 Deadline = Annotated[float, typer.Option(
     min=0.1, help="Seconds before an unanswered batch is handed out again.")]
 CheckpointSeconds = Annotated[float, typer.Option(
@@ -76,14 +79,15 @@ ALL = tuple(item.name for item in fields(LaunchOptions))
 SHARED = LaunchOptions()
 
 
-def with_launch_options(*names: str):
+def with_launch_options(*names: str, **own_types):
     """Decorate a command whose parameter ``options`` stands for the shared options ``names``
     (in LaunchOptions' order): typer sees each as an option of its own at that place, and
-    the command gets them, the others at their defaults, as one LaunchOptions."""
-    unknown = set(names) - set(ALL)
+    the command gets them, the others at their defaults, as one LaunchOptions.
+    ``own_types`` gives one of them this command's own type (its own help)."""
+    unknown = (set(names) | set(own_types)) - set(ALL)
     assert not unknown, f"not shared options: {sorted(unknown)}"
     offered = [name for name in ALL if name in names]
-    types = get_type_hints(LaunchOptions, include_extras=True)
+    types = get_type_hints(LaunchOptions, include_extras=True) | own_types
     defaults = {item.name: item.default for item in fields(LaunchOptions)}
 
     def decorate(command):

@@ -20,6 +20,7 @@ from bfc.common.version import code_version, version_option
 from bfc.coordinator.app.command_options import (
     ALL,
     SHARED,
+    JoinZenohConfig,
     LaunchOptions,
     with_launch_options,
 )
@@ -104,7 +105,7 @@ def start(
     options: LaunchOptions = SHARED,
     again: Annotated[
         bool,
-        typer.Option(help="Run every asked-for run anew, even those already in the database."),
+        typer.Option(help="Run every asked-for run anew, even those in the database."),
     ] = False,
     max_runs: Annotated[int, typer.Option(min=1, help="Refuse more runs than this (grid "
                         "points x variants x runs); or [service] max_runs.")] = DEFAULT_MAX_RUNS,
@@ -159,7 +160,7 @@ def _explicit_options(ctx: typer.Context) -> dict:
 def resume(
     options: LaunchOptions = SHARED,
     retry_failed: Annotated[bool, typer.Option(help=(
-        "Also continue the failed runs, from their latest checkpoint."))] = False,
+        "Continue failed runs too (from their last checkpoint)."))] = False,
 ) -> None:
     """Continue every unfinished run in the database from its last checkpoint; the results are
     identical to those of an uninterrupted run."""
@@ -176,7 +177,7 @@ def resume(
 
 @app.command()
 @with_launch_options("workers", "apply_threads", "max_active_runs", "zenoh_config", "deadline",
-                     "checkpoint_seconds", "quiet")
+                     "checkpoint_seconds", "quiet", zenoh_config=JoinZenohConfig)
 def join(
     connect: Annotated[str, typer.Option(help="The first coordinator's endpoint.")],
     experiment: Annotated[
