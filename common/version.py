@@ -1,5 +1,6 @@
 """The code's version, stored with every experiment and run, and the ``--version`` option that
-``bfc-coordinator``, ``bfc-worker`` and ``bfc-results`` share."""
+``bfc-coordinator``, ``bfc-worker`` and ``bfc-results`` share; and :func:`examples`, the
+example lines that end each command's ``--help``."""
 
 from __future__ import annotations
 
@@ -54,3 +55,10 @@ def version_option(program: str):
         typer.Option("--version", is_eager=True, callback=show_version(program),
                      help="Print the version (release and git commit) and exit."),
     ]
+
+
+def examples(*lines: str) -> str:
+    """A command's help epilog: its example command lines, shown as written (click does not
+    rewrap a paragraph that starts with ``\\b``)."""
+    heading = "Example:" if len(lines) == 1 else "Examples:"
+    return "\b\n" + heading + "\n" + "\n".join(f"  {line}" for line in lines)

@@ -15,7 +15,7 @@ import typer
 
 from bfc.common.endpoints import validate_endpoint
 from bfc.common.errors import BfcError, ConfigurationError
-from bfc.common.version import version_option
+from bfc.common.version import examples, version_option
 from bfc.workers.zenoh_edge import open_session, worker_config
 
 app = typer.Typer(rich_markup_mode=None)
@@ -23,7 +23,7 @@ log = logging.getLogger("bfc.worker")
 VersionOption = version_option("bfc-worker")
 
 
-@app.command()
+@app.command(epilog=examples("bfc-worker --connect tcp/COORDINATOR_HOST:7447 --procs 8"))
 def roll_out(
     connect: Annotated[
         str, typer.Option(help="Coordinator endpoint, e.g. tcp/HOST:7447.")

@@ -16,7 +16,7 @@ from bfc.common.constants import DEFAULT_GENERATIONS
 from bfc.common.domain import SENSING_MODES
 from bfc.common.endpoints import validate_endpoint
 from bfc.common.errors import ConfigurationError
-from bfc.common.version import code_version, version_option
+from bfc.common.version import code_version, examples, version_option
 from bfc.coordinator.app.command_options import (
     ALL,
     SHARED,
@@ -59,7 +59,8 @@ def _launch(launching):
     launch.exit_with(lambda: launching(launch))
 
 
-@app.command()
+@app.command(epilog=examples("bfc-coordinator start --variant all --runs 10 --db table1.db",
+                             "bfc-coordinator start --config deploy/examples/coupling-study.toml"))
 @with_launch_options(*ALL)
 def start(
     ctx: typer.Context,
@@ -110,10 +111,11 @@ def start(
     max_runs: Annotated[int, typer.Option(min=1, help="Refuse more runs than this (grid "
                         "points x variants x runs); or [service] max_runs.")] = DEFAULT_MAX_RUNS,
 ) -> None:
-    """Start runs and serve them until they complete (Ctrl-C stops cleanly, keeping results;
-    `bfc-coordinator resume` continues). A run already completed in the database with the
-    same configuration and seed is skipped (results are deterministic), an unfinished one is
-    continued; --again runs them anew."""
+    """Start runs and serve them until they complete.
+
+    Ctrl-C stops cleanly, keeping results; `bfc-coordinator resume` continues. A run already
+    completed in the database with the same configuration and seed is skipped (results are
+    deterministic), an unfinished one is continued; --again runs them anew."""
     try:
         experiment, grid = resolved(config, assignments or [], _explicit_options(ctx),
                                     refuse_too_many=not print_config)
@@ -155,15 +157,17 @@ def _explicit_options(ctx: typer.Context) -> dict:
     return given
 
 
-@app.command()
+@app.command(epilog=examples("bfc-coordinator resume --db results.db"))
 @with_launch_options(*ALL)
 def resume(
     options: LaunchOptions = SHARED,
     retry_failed: Annotated[bool, typer.Option(help=(
         "Continue failed runs too (from their last checkpoint)."))] = False,
 ) -> None:
-    """Continue every unfinished run in the database from its last checkpoint; the results are
-    identical to those of an uninterrupted run."""
+    """Continue every unfinished run in the database.
+
+    Each continues from its last checkpoint; the results are identical to those of an
+    uninterrupted run."""
     if not options.db.exists():
         raise typer.BadParameter(f"{options.db} does not exist", param_hint="--db")
     settings = resolve_launch_settings(asdict(options))
@@ -175,7 +179,7 @@ def resume(
     _launch(lambda launch: launch.launch_first(settings, load, code_version()))
 
 
-@app.command()
+@app.command(epilog=examples("bfc-coordinator join --connect tcp/COORDINATOR_HOST:7447"))
 @with_launch_options("workers", "apply_threads", "max_active_runs", "zenoh_config", "deadline",
                      "checkpoint_seconds", "quiet", zenoh_config=JoinZenohConfig)
 def join(
@@ -185,8 +189,10 @@ def join(
     ] = None,
     options: LaunchOptions = SHARED,
 ) -> None:
-    """Join a running experiment from any machine: lease runs from its first coordinator,
-    compute them here, and send every result back to its database."""
+    """Join a running experiment from any machine.
+
+    Lease runs from the experiment's first coordinator, compute them here, and send every
+    result back to its database."""
     try:
         validate_endpoint(connect)
     except ConfigurationError as error:
@@ -205,7 +211,8 @@ def _setup_logging(quiet: bool) -> None:
     )
 
 
-app.command()(status)
+app.command(epilog=examples("bfc-coordinator status --connect tcp/127.0.0.1:7447",
+                            "bfc-coordinator status --json"))(status)
 
 
 def main() -> None:

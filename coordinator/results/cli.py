@@ -10,7 +10,7 @@ from rich.console import Console
 from rich.table import Table
 
 from bfc.common.errors import BfcError
-from bfc.common.version import version_option
+from bfc.common.version import examples, version_option
 from bfc.coordinator.results.opening import ReadingCommands, open_reader
 from bfc.coordinator.results.values import json_text, left_out_note, number
 from bfc.coordinator.store.reads import ResultsReader
@@ -66,9 +66,11 @@ def _console() -> Console:
     return console if console.is_terminal else Console(width=200)
 
 
-@app.command()
+@app.command(epilog=examples("bfc-results runs --db results.db", "bfc-results runs --json"))
 def runs(db: DbOption = Path("results.db"), as_json: JsonOption = False) -> None:
-    """List the runs: variant, seed, status, generations done, converged score (the mean of
+    """List the runs with their status and converged score.
+
+    Each row: variant, seed, sensing, status, generations done, converged score (the mean of
     the finite scores of the last 250 generations: NULL, NaN and +-inf ones are left out, and
     n/a means none is finite)."""
     database = _open(db)
@@ -97,7 +99,8 @@ def runs(db: DbOption = Path("results.db"), as_json: JsonOption = False) -> None
     _note(left_out_note(rows))
 
 
-@app.command()
+@app.command(epilog=examples("bfc-results generations 1 --every 100",
+                             "bfc-results generations 1 --last 10 --csv"))
 def generations(
     run_id: Annotated[int, typer.Argument(help="Run id (see `bfc-results runs`).")],
     db: DbOption = Path("results.db"),
@@ -108,9 +111,10 @@ def generations(
     as_json: JsonOption = False,
     as_csv: Annotated[bool, typer.Option("--csv", help="Print CSV instead of a table.")] = False,
 ) -> None:
-    """Per-generation rows of one run, every column (--every, --last to thin them), as
-    stored: '-' for NULL (and NaN, which SQLite stores as NULL), inf for infinities; --json
-    writes both as null."""
+    """Print one run's rows, one per generation.
+
+    Every column (--every, --last to thin them), as stored: '-' for NULL (and NaN, which
+    SQLite stores as NULL), inf for infinities; --json writes both as null."""
     from bfc.coordinator.results.generations import print_rows, select_rows
 
     if as_json and as_csv:
@@ -125,7 +129,8 @@ def generations(
     print_rows(rows, run_id, "json" if as_json else "csv" if as_csv else "table", _console())
 
 
-@app.command()
+@app.command(epilog=examples("bfc-results table --db results.db",
+                             "bfc-results table --markdown --where sensing=corrected"))
 def table(
     db: DbOption = Path("results.db"),
     as_json: JsonOption = False,
@@ -136,8 +141,10 @@ def table(
     ] = False,
     where: WhereOption = None,
 ) -> None:
-    """The paper's Table 1: converged score (mean ± 95 % t interval over distinct seeds), and,
-    for runs of the paper's configuration, the paper's score and overlap (both ± 1.96 SE).
+    """Print the converged scores as the paper's Table 1 does.
+
+    Converged score (mean ± 95 % t interval over distinct seeds), and, for runs of the
+    paper's configuration, the paper's score and overlap (both ± 1.96 SE).
     NULL, NaN and +-inf scores and evaluations are left out of every mean (n/a: none left)."""
     from bfc.coordinator.results import table as results_table
 
@@ -198,7 +205,8 @@ def table(
         _console().print(view)
 
 
-@app.command()
+@app.command(epilog=examples("bfc-results compare --db b.db --baseline-db a.db",
+                             "bfc-results compare --variant stepwise --baseline-variant no_critic"))
 def compare(
     db: DbOption = Path("results.db"),
     baseline_db: Annotated[
@@ -218,8 +226,10 @@ def compare(
     ] = False,
     where: WhereOption = None,
 ) -> None:
-    """Paired differences of converged scores, seed by seed: one variant against another, or
-    every variant against the same variant in --baseline-db (mean ± 95 % t interval of the
+    """Compare converged scores, paired seed by seed.
+
+    Paired differences: one variant against another, or every variant against the same
+    variant in --baseline-db (mean ± 95 % t interval of the
     pairs, with the p-values of a paired t test and a Wilcoxon signed-rank test). A run with
     no finite converged score (NULL, NaN, +-inf scores) is in no pair."""
     from bfc.coordinator.results import compare as results_compare
@@ -273,7 +283,7 @@ def compare(
     _console().print(view)
 
 
-@app.command()
+@app.command(epilog=examples("bfc-results curves --out curves.png --paper"))
 def curves(
     out: Annotated[Path, typer.Option(help="Figure to write: .png, .pdf or .svg.")],
     db: DbOption = Path("results.db"),
@@ -288,8 +298,10 @@ def curves(
     ] = False,
     where: WhereOption = None,
 ) -> None:
-    """Learning curves of the completed runs: mean over runs, smoothed, 95 % t band; NULL,
-    NaN and +-inf scores are left out of the averages (a gap where none is left)."""
+    """Draw the learning curves of the completed runs.
+
+    Mean over runs, smoothed, with a 95 % t band; NULL, NaN and +-inf scores are left out of
+    the averages (a gap where none is left)."""
     from bfc.coordinator.results.curves import figure_format, plot_curves
 
     try:

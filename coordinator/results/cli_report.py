@@ -11,6 +11,7 @@ from typing import Annotated
 import typer
 
 from bfc.common.errors import BfcError
+from bfc.common.version import examples
 from bfc.coordinator.results.opening import open_reader
 from bfc.coordinator.store.reads import ResultsReader
 
@@ -32,10 +33,12 @@ def report(
         help="Also show this replay (a JSON file of `bfc-results replay --out X.json`); "
         "repeatable.")] = None,
 ) -> None:
-    """One self-contained HTML page (inline CSS, SVG and script; no network): the table, the
-    curves with a toggle per variant, each variant's runs, critic F against G and critic
-    error, paired comparisons, replays, and the commands, code versions and machines. NULL,
-    NaN and +-inf values are left out of every mean and curve (n/a where none is left)."""
+    """Write the results as one self-contained HTML page.
+
+    Inline CSS, SVG and script, no network: the table, the curves with a toggle per variant,
+    each variant's runs, critic F against G and critic error, paired comparisons, replays, and
+    the commands, code versions and machines. NULL, NaN and +-inf values are left out of every
+    mean and curve (n/a where none is left)."""
     from bfc.coordinator.results import report as results_report
     from bfc.coordinator.results import report_html
     from bfc.coordinator.results.replay import read_json
@@ -61,8 +64,10 @@ def serve(
     refresh_seconds: Annotated[float, typer.Option(
         min=0.5, help="How often the page polls the progress.")] = 5.0,
 ) -> None:
-    """The report page, served live (standard library HTTP server, read-only database), with
-    each run's progress and this machine's coordinator and worker processes."""
+    """Serve the report page live, with each run's progress.
+
+    A standard library HTTP server on a read-only database; the page shows this machine's
+    coordinator and worker processes too."""
     from bfc.coordinator.results.serve import serve as run_server
 
     _open(db).close()
@@ -88,7 +93,9 @@ def replay(
     sample_seed: Annotated[int, typer.Option(
         min=0, help="With --final: which sample (recorded on the picture).")] = 0,
 ) -> None:
-    """Draw one episode of a run: the grid, POIs, rovers and trails, captures, targets."""
+    """Draw one episode of a run.
+
+    The grid, POIs, rovers and trails, captures and targets."""
     from bfc.coordinator.results import replay as replays
     from bfc.coordinator.results import replay_draw
 
@@ -121,8 +128,9 @@ def rebuild_db(
     code_version: Annotated[str, typer.Option(help="The sweep's code version.")] = "",
     host: Annotated[str, typer.Option(help="The sweep's machine.")] = "",
 ) -> None:
-    """A results database rebuilt from a sweep's committed CSVs (scores only: no critic
-    columns, checkpoints or replays)."""
+    """Rebuild a results database from a sweep's committed CSVs.
+
+    Scores only: no critic columns, checkpoints or replays."""
     from bfc.coordinator.store.csv_import import rebuild
 
     try:
@@ -134,7 +142,10 @@ def rebuild_db(
 
 
 def register(app: typer.Typer) -> None:
-    app.command()(report)
-    app.command()(serve)
-    app.command()(replay)
-    app.command("rebuild-db")(rebuild_db)
+    app.command(epilog=examples("bfc-results report --out report.html"))(report)
+    app.command(epilog=examples("bfc-results serve --port 8765"))(serve)
+    app.command(epilog=examples("bfc-results replay 1 --out episode.gif",
+                                "bfc-results replay 1 --final --out final.svg"))(replay)
+    app.command("rebuild-db", epilog=examples(
+        "bfc-results rebuild-db --out sweep.db --runs runs.csv --scores scores.csv"
+    ))(rebuild_db)

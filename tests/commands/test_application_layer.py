@@ -41,7 +41,10 @@ def test_start_resume_and_join_share_each_option_they_have() -> None:
     for command in ("start", "resume", "join"):
         for parameter in commands[command].params:
             if parameter.name in ALL:
-                seen = (parameter.opts, parameter.help, parameter.default)
+                help_text = parameter.help
+                if command == "join" and parameter.name == "zenoh_config":  # join has no --listen
+                    help_text = help_text.replace("--connect", "--listen")
+                seen = (parameter.opts, help_text, parameter.default)
                 assert declared.setdefault(parameter.name, seen) == seen, parameter.name
     assert set(declared) == set(ALL)
     join = {parameter.name for parameter in commands["join"].params}

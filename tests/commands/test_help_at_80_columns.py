@@ -103,12 +103,13 @@ RUNNABLE = [(c, i) for c, i in zip(COMMANDS, IDS, strict=True) if c[1] or c[0] =
 @pytest.mark.parametrize("program, words, command", [c for c, _ in RUNNABLE],
                          ids=[i for _, i in RUNNABLE])
 def test_each_command_ends_with_an_example(program, words, command) -> None:
-    text = _help(program, tuple(words))
-    before_options = text.split("\nOptions:")[0].rstrip().splitlines()
-    examples = before_options[before_options.index("  Example:") + 1:]
-    assert 1 <= len(examples) <= 2
+    lines = _help(program, tuple(words)).rstrip().splitlines()
+    heading = max(i for i, line in enumerate(lines) if line in ("  Example:", "  Examples:"))
+    examples = lines[heading + 1:]
+    assert len(examples) == (1 if lines[heading] == "  Example:" else 2)
     for example in examples:
-        assert example.startswith(f"    {' '.join([program, *words])}"), example
+        assert example.startswith(f"    {' '.join([program, *words])} "), example
+        assert len(example) <= WIDTH - 2
 
 
 def test_join_names_only_options_it_has() -> None:
