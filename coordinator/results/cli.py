@@ -67,35 +67,48 @@ def _console() -> Console:
 
 
 @app.command(epilog=examples("bfc-results runs --db results.db", "bfc-results runs --json"))
-def runs(db: DbOption = Path("results.db"), as_json: JsonOption = False) -> None:
+def runs(
+    db: DbOption = Path("results.db"),
+    as_json: JsonOption = False,
+    markdown: Annotated[bool, typer.Option("--markdown", help="Print GitHub Markdown.")] = False,
+    where: WhereOption = None,
+) -> None:
     """List the runs with their status and converged score.
 
     Each row: variant, seed, sensing, status, generations done, converged score (the mean of
     the finite scores of the last 250 generations: NULL, NaN and +-inf ones are left out, and
     n/a means none is finite)."""
+    from bfc.coordinator.results.grouping import selected_runs
+
+    _one_format(as_json, markdown)
+    filters = _where(where)
     database = _open(db)
     rows = database.run_summaries()
+    if filters:
+        kept = {run["run_id"] for run in selected_runs(database, filters)}
+        rows = [row for row in rows if row["run_id"] in kept]
     if as_json:
         provenance = database.experiment_provenance()
         for row in rows:
             row.update(provenance.get(row["experiment_id"], {}))
         typer.echo(json_text(rows))
         return
-    table = Table(title=f"runs in {db}")
-    for column in ("run", "variant", "seed", "sensing", "status", "generations", "converged"):
-        table.add_column(column, justify="right" if column in ("run", "seed") else "left")
-    for row in rows:
-        score = row["converged_score"]
-        table.add_row(
-            str(row["run_id"]),
-            row["variant"],
-            str(row["seed"]),
-            row["sensing"],
-            row["status"],
-            f"{row['generations']}/{row['generations_planned']}",
-            number(score, 3) if row["generations"] else "-",
-        )
-    _console().print(table)
+    columns = ("run", "variant", "seed", "sensing", "status", "generations", "converged")
+    cells = [(str(row["run_id"]), row["variant"], str(row["seed"]), row["sensing"], row["status"],
+              f"{row['generations']}/{row['generations_planned']}",
+              number(row["converged_score"], 3) if row["generations"] else "-")
+             for row in rows]
+    if markdown:
+        lines = ["| " + " | ".join(columns) + " |", "|---:|---|---:|---|---|---:|---:|"]
+        lines += ["| " + " | ".join(row) + " |" for row in cells]
+        typer.echo("\n".join(lines))
+    else:
+        table = Table(title=f"runs in {db}")
+        for column in columns:
+            table.add_column(column, justify="right" if column in ("run", "seed") else "left")
+        for row in cells:
+            table.add_row(*row)
+        _console().print(table)
     _note(left_out_note(rows))
 
 
@@ -285,7 +298,8 @@ def compare(
 
 @app.command(epilog=examples("bfc-results curves --out curves.png --paper"))
 def curves(
-    out: Annotated[Path, typer.Option(help="Figure to write: .png, .pdf or .svg.")],
+    out: Annotated[Path, typer.Option(help="Figure to write: .png, .pdf or .svg.")
+                   ] = Path("curves.png"),
     db: DbOption = Path("results.db"),
     window: Annotated[int, typer.Option(min=1, help="Moving-average window (generations).")] = 100,
     title: Annotated[str | None, typer.Option(help="Figure title.")] = None,
