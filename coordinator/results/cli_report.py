@@ -32,6 +32,9 @@ def report(
     replay: Annotated[list[Path] | None, typer.Option(
         help="Also show this replay (a JSON file of `bfc-results replay --out X.json`); "
         "repeatable.")] = None,
+    where: Annotated[list[str] | None, typer.Option(
+        "--where", metavar="KEY=VALUE", help="Only runs with this setting, e.g. "
+        "domain.coupling=3 or sensing=corrected (repeatable; all must hold).")] = None,
 ) -> None:
     """Write the results as one self-contained HTML page.
 
@@ -41,10 +44,15 @@ def report(
     mean and curve (n/a where none is left)."""
     from bfc.coordinator.results import report as results_report
     from bfc.coordinator.results import report_html
+    from bfc.coordinator.results.grouping import parse_where
     from bfc.coordinator.results.replay import read_json
 
+    try:
+        filters = parse_where(where)
+    except ValueError as error:
+        raise typer.BadParameter(str(error), param_hint="--where") from None
     database = _open(db)
-    page = results_report.gather(database, window, include_unfinished)
+    page = results_report.gather(database, window, include_unfinished, where=filters)
     for path in replay or []:
         page["replays"].append(read_json(path))
     out.write_text(report_html.render(page))

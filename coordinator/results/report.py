@@ -57,9 +57,10 @@ def _smooth_rows(matrix: np.ndarray, window: int) -> np.ndarray:
 
 
 def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = False,
-           replays: bool = True) -> dict[str, Any]:
-    """Everything the page shows, for one database."""
-    summaries = selected_runs(reader, None,
+           replays: bool = True, where: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Everything the page shows, for one database (``where``: only runs of these settings,
+    see grouping.parse_where)."""
+    summaries = selected_runs(reader, where,
                               lambda row: include_unfinished or row["status"] == "completed")
     evaluations = reader.evaluation_means()
     replay_sizes = reader.replay_bytes()
@@ -119,14 +120,15 @@ def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = 
     page: dict[str, Any] = {
         "database": str(reader.path),
         "window": window,
-        "table": table.table_rows(reader, include_unfinished=include_unfinished),
+        "table": table.table_rows(reader, include_unfinished=include_unfinished, where=where),
         "curves_chart": svg.line_chart(
             curves, f"Learning curves: mean over runs, {window}-generation average, 95 % band",
             "generation", "logged score G", width=1100, height=460, chart_id="curves"),
         "variants": variants,
-        "comparisons": comparisons(reader, variants, include_unfinished),
+        "comparisons": comparisons(reader, variants, include_unfinished, where),
         "experiments": reader.experiments(),
-        "configs": sorted({run_config for run_config in _configs(reader)}),
+        "configs": sorted({run_config for run_config in _configs(
+            reader, None if where is None else {run["run_id"] for run in summaries})}),
         "code_versions": sorted({str(row.get("code_version")) for row in
                                  (reader.run_row(r["run_id"]) or {}
                                   for r in summaries[:1000])}),
@@ -142,10 +144,14 @@ def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = 
     return page
 
 
-def _configs(reader: ResultsReader) -> list[str]:
-    """The distinct run configs, without the seed and the variant (shown everywhere else)."""
+def _configs(reader: ResultsReader, run_ids: set[int] | None = None) -> list[str]:
+    """The distinct run configs, without the seed and the variant (shown everywhere else), of
+    ``run_ids`` (None: of every run)."""
     found = []
-    for row in reader.db.query("select distinct config from runs"):
+    rows = (reader.db.query("select distinct config from runs") if run_ids is None else
+            (row for row in reader.db.query("select id, config from runs")
+             if row["id"] in run_ids))
+    for row in rows:
         config = json.loads(row["config"])
         config.pop("seed", None)
         config.pop("variant", None)
@@ -154,7 +160,8 @@ def _configs(reader: ResultsReader) -> list[str]:
 
 
 def comparisons(reader: ResultsReader, variants: list[dict[str, Any]],
-                include_unfinished: bool) -> list[dict[str, Any]]:
+                include_unfinished: bool, where: dict[str, Any] | None = None
+                ) -> list[dict[str, Any]]:
     """Every variant against the one with the best converged score, paired by seed."""
     names = list(dict.fromkeys(entry["variant"] for entry in variants))
     if len(names) < 2:
@@ -167,7 +174,7 @@ def comparisons(reader: ResultsReader, variants: list[dict[str, Any]],
         if name == best:
             continue
         try:
-            rows += compare.compare_rows(reader, None, name, best, include_unfinished)
+            rows += compare.compare_rows(reader, None, name, best, include_unfinished, where)
         except (BfcError, ValueError):
             continue
     return rows

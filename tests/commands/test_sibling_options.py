@@ -1,6 +1,6 @@
 """Sibling ``bfc-results`` commands offer the same options where they can honour them
-(issue 22): ``runs`` takes ``--where`` and ``--markdown`` as ``table`` does, and ``curves``
-writes to a default ``--out`` as ``report`` does."""
+(issue 22): ``runs`` takes ``--where`` and ``--markdown`` as ``table`` does, ``report`` takes
+``--where``, and ``curves`` writes to a default ``--out`` as ``report`` does."""
 
 from __future__ import annotations
 
@@ -44,3 +44,18 @@ def test_curves_writes_curves_png_by_default(tmp_path: Path, monkeypatch) -> Non
     done = runner.invoke(app, ["curves", "--window", "2"])
     assert done.exit_code == 0, done.output
     assert (tmp_path / "curves.png").stat().st_size > 0
+
+
+def test_report_takes_where(tmp_path: Path) -> None:
+    path = tmp_path / "grid.db"
+    make_database(path, grid_runs(generations=20))
+    done = runner.invoke(app, ["report", "--db", str(path), "--out", str(tmp_path / "all.html")])
+    assert done.exit_code == 0 and "6 variants" in done.stdout
+    done = runner.invoke(app, ["report", "--db", str(path), "--out", str(tmp_path / "c2.html"),
+                               "--where", "coupling=2"])
+    assert done.exit_code == 0 and "2 variants" in done.stdout
+    page = (tmp_path / "c2.html").read_text()
+    assert "coupling=3" not in page and "coupling=1" not in page
+    assert '&quot;coupling&quot;: 3' not in page and '&quot;coupling&quot;: 2' in page
+    done = runner.invoke(app, ["report", "--db", str(path), "--where", "coupl=2"])
+    assert done.exit_code == 2
