@@ -67,6 +67,7 @@ def start(
     variant: Annotated[
         list[str] | None,
         typer.Option(
+            metavar="NAME",
             help="Critic variant(s): a name, a comma-separated list, 'all' (the paper's 11 "
             "Table 1 rows) or 'extended' (those and the variants not in the paper: "
             + ", ".join(n for n in variant_names() if n not in paper_variant_names())
@@ -96,8 +97,8 @@ def start(
     ] = None,
     assignments: Annotated[
         list[str] | None,
-        typer.Option("--set", help="KEY=VALUE, e.g. cem.elites=10 or domain.coupling=3, on "
-                     "top of --config and the defaults. Repeatable."),
+        typer.Option("--set", metavar="KEY=VALUE", help="KEY=VALUE, e.g. cem.elites=10 or "
+                     "domain.coupling=3, on top of --config and the defaults. Repeatable."),
     ] = None,
     print_config: Annotated[
         bool, typer.Option("--print-config", help="Print the full resolved configuration as "

@@ -305,7 +305,8 @@ def curves(
     title: Annotated[str | None, typer.Option(help="Figure title.")] = None,
     variant: Annotated[
         list[str] | None,
-        typer.Option(help="Only these variants (names or comma-separated lists; repeatable)."),
+        typer.Option(metavar="NAME",
+                     help="Only these variants (names or comma-separated lists; repeatable)."),
     ] = None,
     paper: Annotated[
         bool, typer.Option(help="Mark the paper's converged scores at the final generation.")

@@ -30,11 +30,14 @@ def report(
     include_unfinished: Annotated[
         bool, typer.Option(help="Count runs that are not completed too.")] = False,
     replay: Annotated[list[Path] | None, typer.Option(
-        help="Also show this replay (a JSON file of `bfc-results replay --out X.json`); "
-        "repeatable.")] = None,
+        metavar="FILE", help="Also show this replay (a JSON file of `bfc-results replay --out "
+        "X.json`); repeatable.")] = None,
     where: Annotated[list[str] | None, typer.Option(
         "--where", metavar="KEY=VALUE", help="Only runs with this setting, e.g. "
         "domain.coupling=3 or sensing=corrected (repeatable; all must hold).")] = None,
+    variant: Annotated[list[str] | None, typer.Option(
+        metavar="NAME",
+        help="Only these variants (names or comma-separated lists; repeatable).")] = None,
 ) -> None:
     """Write the results as one self-contained HTML page.
 
@@ -51,8 +54,17 @@ def report(
         filters = parse_where(where)
     except ValueError as error:
         raise typer.BadParameter(str(error), param_hint="--where") from None
+    chosen = None
+    if variant:
+        from bfc.coordinator.critics.variant_lists import VariantListError, parse_variants
+
+        try:
+            chosen = parse_variants(variant)
+        except VariantListError as error:
+            raise typer.BadParameter(str(error), param_hint="--variant") from None
     database = _open(db)
-    page = results_report.gather(database, window, include_unfinished, where=filters)
+    page = results_report.gather(database, window, include_unfinished, where=filters,
+                                 only_variants=chosen)
     for path in replay or []:
         page["replays"].append(read_json(path))
     out.write_text(report_html.render(page))

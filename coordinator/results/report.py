@@ -57,11 +57,13 @@ def _smooth_rows(matrix: np.ndarray, window: int) -> np.ndarray:
 
 
 def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = False,
-           replays: bool = True, where: dict[str, Any] | None = None) -> dict[str, Any]:
+           replays: bool = True, where: dict[str, Any] | None = None,
+           only_variants: list[str] | None = None) -> dict[str, Any]:
     """Everything the page shows, for one database (``where``: only runs of these settings,
-    see grouping.parse_where)."""
+    see grouping.parse_where; ``only_variants``: only these variants)."""
     summaries = selected_runs(reader, where,
-                              lambda row: include_unfinished or row["status"] == "completed")
+                              lambda row: (include_unfinished or row["status"] == "completed")
+                              and (only_variants is None or row["variant"] in only_variants))
     evaluations = reader.evaluation_means()
     replay_sizes = reader.replay_bytes()
     # by variant, sensing and parameters (runs of other lengths share a curve, as before)
@@ -120,7 +122,8 @@ def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = 
     page: dict[str, Any] = {
         "database": str(reader.path),
         "window": window,
-        "table": table.table_rows(reader, include_unfinished=include_unfinished, where=where),
+        "table": table.table_rows(reader, include_unfinished=include_unfinished, where=where,
+                                  variants=only_variants),
         "curves_chart": svg.line_chart(
             curves, f"Learning curves: mean over runs, {window}-generation average, 95 % band",
             "generation", "logged score G", width=1100, height=460, chart_id="curves"),
@@ -128,7 +131,8 @@ def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = 
         "comparisons": comparisons(reader, variants, include_unfinished, where),
         "experiments": reader.experiments(),
         "configs": sorted({run_config for run_config in _configs(
-            reader, None if where is None else {run["run_id"] for run in summaries})}),
+            reader, None if where is None and only_variants is None
+            else {run["run_id"] for run in summaries})}),
         "code_versions": sorted({str(row.get("code_version")) for row in
                                  (reader.run_row(r["run_id"]) or {}
                                   for r in summaries[:1000])}),

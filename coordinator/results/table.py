@@ -66,14 +66,16 @@ def is_paper_configuration(
 
 def table_rows(
     db: ResultsReader, sensing: str | None = None, include_unfinished: bool = False,
-    where: dict[str, Any] | None = None,
+    where: dict[str, Any] | None = None, variants: list[str] | None = None,
 ) -> list[dict[str, Any]]:
     """One dict per group of runs (variant and the settings that differ, see grouping.py) that
-    has runs: Table 1 order, then the extras. ``where``: only runs of these settings."""
+    has runs: Table 1 order, then the extras. ``where``: only runs of these settings;
+    ``variants``: only these variants."""
     summaries = selected_runs(
         db, where,
         lambda row: (include_unfinished or row["status"] == "completed")
-        and (sensing is None or row["sensing"] == sensing),
+        and (sensing is None or row["sensing"] == sensing)
+        and (variants is None or row["variant"] in variants),
     )
     evaluations = db.evaluation_means()
     common = common_non_default(summaries)

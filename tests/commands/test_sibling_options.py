@@ -1,6 +1,7 @@
 """Sibling ``bfc-results`` commands offer the same options where they can honour them
 (issue 22): ``runs`` takes ``--where`` and ``--markdown`` as ``table`` does, ``report`` takes
-``--where``, and ``curves`` writes to a default ``--out`` as ``report`` does."""
+``--where`` and ``--variant`` as ``curves`` does, and ``curves`` writes to a default ``--out``
+as ``report`` does."""
 
 from __future__ import annotations
 
@@ -58,4 +59,16 @@ def test_report_takes_where(tmp_path: Path) -> None:
     assert "coupling=3" not in page and "coupling=1" not in page
     assert '&quot;coupling&quot;: 3' not in page and '&quot;coupling&quot;: 2' in page
     done = runner.invoke(app, ["report", "--db", str(path), "--where", "coupl=2"])
+    assert done.exit_code == 2
+
+
+def test_report_takes_variant(tmp_path: Path) -> None:
+    path = tmp_path / "grid.db"
+    make_database(path, grid_runs(generations=20))
+    out = tmp_path / "one.html"
+    done = runner.invoke(app, ["report", "--db", str(path), "--out", str(out),
+                               "--variant", "no_critic", "--where", "coupling=1"])
+    assert done.exit_code == 0 and "1 variants" in done.stdout
+    assert "bidi_ens_td_lambda" not in out.read_text()
+    done = runner.invoke(app, ["report", "--db", str(path), "--variant", "bogus"])
     assert done.exit_code == 2
