@@ -16,10 +16,11 @@ from bfc.common.constants import DEFAULT_GENERATIONS
 from bfc.common.domain import SENSING_MODES
 from bfc.common.endpoints import validate_endpoint
 from bfc.common.errors import ConfigurationError
-from bfc.common.version import code_version, version_option
+from bfc.common.version import code_version, examples, version_option
 from bfc.coordinator.app.command_options import (
     ALL,
     SHARED,
+    JoinZenohConfig,
     LaunchOptions,
     with_launch_options,
 )
@@ -38,6 +39,7 @@ from bfc.coordinator.critics import paper_variant_names, variant_names
 app = typer.Typer(
     help="Run the bootstrapped fitness critics experiment: coordinator with local workers.",
     no_args_is_help=True,
+    rich_markup_mode=None,
 )
 log = logging.getLogger("bfc.coordinator")
 VersionOption = version_option("bfc-coordinator")
@@ -57,13 +59,15 @@ def _launch(launching):
     launch.exit_with(lambda: launching(launch))
 
 
-@app.command()
+@app.command(epilog=examples("bfc-coordinator start --variant all --runs 10 --db table1.db",
+                             "bfc-coordinator start --config deploy/examples/coupling-study.toml"))
 @with_launch_options(*ALL)
 def start(
     ctx: typer.Context,
     variant: Annotated[
         list[str] | None,
         typer.Option(
+            metavar="NAME",
             help="Critic variant(s): a name, a comma-separated list, 'all' (the paper's 11 "
             "Table 1 rows) or 'extended' (those and the variants not in the paper: "
             + ", ".join(n for n in variant_names() if n not in paper_variant_names())
@@ -93,8 +97,8 @@ def start(
     ] = None,
     assignments: Annotated[
         list[str] | None,
-        typer.Option("--set", help="KEY=VALUE, e.g. cem.elites=10 or domain.coupling=3, on "
-                     "top of --config and the defaults. Repeatable."),
+        typer.Option("--set", metavar="KEY=VALUE", help="KEY=VALUE, e.g. cem.elites=10 or "
+                     "domain.coupling=3, on top of --config and the defaults. Repeatable."),
     ] = None,
     print_config: Annotated[
         bool, typer.Option("--print-config", help="Print the full resolved configuration as "
@@ -103,15 +107,16 @@ def start(
     options: LaunchOptions = SHARED,
     again: Annotated[
         bool,
-        typer.Option(help="Run every asked-for run anew, even those already in the database."),
+        typer.Option(help="Run every asked-for run anew, even those in the database."),
     ] = False,
     max_runs: Annotated[int, typer.Option(min=1, help="Refuse more runs than this (grid "
                         "points x variants x runs); or [service] max_runs.")] = DEFAULT_MAX_RUNS,
 ) -> None:
-    """Start runs and serve them until they complete (Ctrl-C stops cleanly, keeping results;
-    `bfc-coordinator resume` continues). A run already completed in the database with the
-    same configuration and seed is skipped (results are deterministic), an unfinished one is
-    continued; --again runs them anew."""
+    """Start runs and serve them until they complete.
+
+    Ctrl-C stops cleanly, keeping results; `bfc-coordinator resume` continues. A run already
+    completed in the database with the same configuration and seed is skipped (results are
+    deterministic), an unfinished one is continued; --again runs them anew."""
     try:
         experiment, grid = resolved(config, assignments or [], _explicit_options(ctx),
                                     refuse_too_many=not print_config)
@@ -153,15 +158,17 @@ def _explicit_options(ctx: typer.Context) -> dict:
     return given
 
 
-@app.command()
+@app.command(epilog=examples("bfc-coordinator resume --db results.db"))
 @with_launch_options(*ALL)
 def resume(
     options: LaunchOptions = SHARED,
     retry_failed: Annotated[bool, typer.Option(help=(
-        "Also continue the failed runs, from their latest checkpoint."))] = False,
+        "Continue failed runs too (from their last checkpoint)."))] = False,
 ) -> None:
-    """Continue every unfinished run in the database from its last checkpoint; the results are
-    identical to those of an uninterrupted run."""
+    """Continue every unfinished run in the database.
+
+    Each continues from its last checkpoint; the results are identical to those of an
+    uninterrupted run."""
     if not options.db.exists():
         raise typer.BadParameter(f"{options.db} does not exist", param_hint="--db")
     settings = resolve_launch_settings(asdict(options))
@@ -173,9 +180,9 @@ def resume(
     _launch(lambda launch: launch.launch_first(settings, load, code_version()))
 
 
-@app.command()
+@app.command(epilog=examples("bfc-coordinator join --connect tcp/COORDINATOR_HOST:7447"))
 @with_launch_options("workers", "apply_threads", "max_active_runs", "zenoh_config", "deadline",
-                     "checkpoint_seconds", "quiet")
+                     "checkpoint_seconds", "quiet", zenoh_config=JoinZenohConfig)
 def join(
     connect: Annotated[str, typer.Option(help="The first coordinator's endpoint.")],
     experiment: Annotated[
@@ -183,8 +190,10 @@ def join(
     ] = None,
     options: LaunchOptions = SHARED,
 ) -> None:
-    """Join a running experiment from any machine: lease runs from its first coordinator,
-    compute them here, and send every result back to its database."""
+    """Join a running experiment from any machine.
+
+    Lease runs from the experiment's first coordinator, compute them here, and send every
+    result back to its database."""
     try:
         validate_endpoint(connect)
     except ConfigurationError as error:
@@ -203,7 +212,8 @@ def _setup_logging(quiet: bool) -> None:
     )
 
 
-app.command()(status)
+app.command(epilog=examples("bfc-coordinator status --connect tcp/127.0.0.1:7447",
+                            "bfc-coordinator status --json"))(status)
 
 
 def main() -> None:

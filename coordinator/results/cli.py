@@ -10,13 +10,13 @@ from rich.console import Console
 from rich.table import Table
 
 from bfc.common.errors import BfcError
-from bfc.common.version import version_option
+from bfc.common.version import examples, version_option
 from bfc.coordinator.results.opening import ReadingCommands, open_reader
 from bfc.coordinator.results.values import json_text, left_out_note, number
 from bfc.coordinator.store.reads import ResultsReader
 
 app = typer.Typer(help="Query the results database of bfc.", no_args_is_help=True,
-                  cls=ReadingCommands)
+                  cls=ReadingCommands, rich_markup_mode=None)
 VersionOption = version_option("bfc-results")
 
 
@@ -66,38 +66,54 @@ def _console() -> Console:
     return console if console.is_terminal else Console(width=200)
 
 
-@app.command()
-def runs(db: DbOption = Path("results.db"), as_json: JsonOption = False) -> None:
-    """List the runs: variant, seed, status, generations done, converged score (the mean of
+@app.command(epilog=examples("bfc-results runs --db results.db", "bfc-results runs --json"))
+def runs(
+    db: DbOption = Path("results.db"),
+    as_json: JsonOption = False,
+    markdown: Annotated[bool, typer.Option("--markdown", help="Print GitHub Markdown.")] = False,
+    where: WhereOption = None,
+) -> None:
+    """List the runs with their status and converged score.
+
+    Each row: variant, seed, sensing, status, generations done, converged score (the mean of
     the finite scores of the last 250 generations: NULL, NaN and +-inf ones are left out, and
     n/a means none is finite)."""
+    from bfc.coordinator.results.grouping import selected_runs
+
+    _one_format(as_json, markdown)
+    filters = _where(where)
     database = _open(db)
     rows = database.run_summaries()
+    if filters:
+        kept = {run["run_id"] for run in selected_runs(database, filters)}
+        rows = [row for row in rows if row["run_id"] in kept]
     if as_json:
         provenance = database.experiment_provenance()
         for row in rows:
             row.update(provenance.get(row["experiment_id"], {}))
         typer.echo(json_text(rows))
         return
-    table = Table(title=f"runs in {db}")
-    for column in ("run", "variant", "seed", "sensing", "status", "generations", "converged"):
-        table.add_column(column, justify="right" if column in ("run", "seed") else "left")
-    for row in rows:
-        score = row["converged_score"]
-        table.add_row(
-            str(row["run_id"]),
-            row["variant"],
-            str(row["seed"]),
-            row["sensing"],
-            row["status"],
-            f"{row['generations']}/{row['generations_planned']}",
-            number(score, 3) if row["generations"] else "-",
-        )
-    _console().print(table)
+    columns = ("run", "variant", "seed", "sensing", "status", "generations", "converged")
+    cells = [(str(row["run_id"]), row["variant"], str(row["seed"]), row["sensing"], row["status"],
+              f"{row['generations']}/{row['generations_planned']}",
+              number(row["converged_score"], 3) if row["generations"] else "-")
+             for row in rows]
+    if markdown:
+        lines = ["| " + " | ".join(columns) + " |", "|---:|---|---:|---|---|---:|---:|"]
+        lines += ["| " + " | ".join(row) + " |" for row in cells]
+        typer.echo("\n".join(lines))
+    else:
+        table = Table(title=f"runs in {db}")
+        for column in columns:
+            table.add_column(column, justify="right" if column in ("run", "seed") else "left")
+        for row in cells:
+            table.add_row(*row)
+        _console().print(table)
     _note(left_out_note(rows))
 
 
-@app.command()
+@app.command(epilog=examples("bfc-results generations 1 --every 100",
+                             "bfc-results generations 1 --last 10 --csv"))
 def generations(
     run_id: Annotated[int, typer.Argument(help="Run id (see `bfc-results runs`).")],
     db: DbOption = Path("results.db"),
@@ -108,9 +124,10 @@ def generations(
     as_json: JsonOption = False,
     as_csv: Annotated[bool, typer.Option("--csv", help="Print CSV instead of a table.")] = False,
 ) -> None:
-    """Per-generation rows of one run, every column (--every, --last to thin them), as
-    stored: '-' for NULL (and NaN, which SQLite stores as NULL), inf for infinities; --json
-    writes both as null."""
+    """Print one run's rows, one per generation.
+
+    Every column (--every, --last to thin them), as stored: '-' for NULL (and NaN, which
+    SQLite stores as NULL), inf for infinities; --json writes both as null."""
     from bfc.coordinator.results.generations import print_rows, select_rows
 
     if as_json and as_csv:
@@ -125,7 +142,8 @@ def generations(
     print_rows(rows, run_id, "json" if as_json else "csv" if as_csv else "table", _console())
 
 
-@app.command()
+@app.command(epilog=examples("bfc-results table --db results.db",
+                             "bfc-results table --markdown --where sensing=corrected"))
 def table(
     db: DbOption = Path("results.db"),
     as_json: JsonOption = False,
@@ -136,8 +154,10 @@ def table(
     ] = False,
     where: WhereOption = None,
 ) -> None:
-    """The paper's Table 1: converged score (mean ± 95 % t interval over distinct seeds), and,
-    for runs of the paper's configuration, the paper's score and overlap (both ± 1.96 SE).
+    """Print the converged scores as the paper's Table 1 does.
+
+    Converged score (mean ± 95 % t interval over distinct seeds), and, for runs of the
+    paper's configuration, the paper's score and overlap (both ± 1.96 SE).
     NULL, NaN and +-inf scores and evaluations are left out of every mean (n/a: none left)."""
     from bfc.coordinator.results import table as results_table
 
@@ -198,7 +218,8 @@ def table(
         _console().print(view)
 
 
-@app.command()
+@app.command(epilog=examples("bfc-results compare --db b.db --baseline-db a.db",
+                             "bfc-results compare --variant stepwise --baseline-variant no_critic"))
 def compare(
     db: DbOption = Path("results.db"),
     baseline_db: Annotated[
@@ -218,8 +239,10 @@ def compare(
     ] = False,
     where: WhereOption = None,
 ) -> None:
-    """Paired differences of converged scores, seed by seed: one variant against another, or
-    every variant against the same variant in --baseline-db (mean ± 95 % t interval of the
+    """Compare converged scores, paired seed by seed.
+
+    Paired differences: one variant against another, or every variant against the same
+    variant in --baseline-db (mean ± 95 % t interval of the
     pairs, with the p-values of a paired t test and a Wilcoxon signed-rank test). A run with
     no finite converged score (NULL, NaN, +-inf scores) is in no pair."""
     from bfc.coordinator.results import compare as results_compare
@@ -273,23 +296,27 @@ def compare(
     _console().print(view)
 
 
-@app.command()
+@app.command(epilog=examples("bfc-results curves --out curves.png --paper"))
 def curves(
-    out: Annotated[Path, typer.Option(help="Figure to write: .png, .pdf or .svg.")],
+    out: Annotated[Path, typer.Option(help="Figure to write: .png, .pdf or .svg.")
+                   ] = Path("curves.png"),
     db: DbOption = Path("results.db"),
     window: Annotated[int, typer.Option(min=1, help="Moving-average window (generations).")] = 100,
     title: Annotated[str | None, typer.Option(help="Figure title.")] = None,
     variant: Annotated[
         list[str] | None,
-        typer.Option(help="Only these variants (names or comma-separated lists; repeatable)."),
+        typer.Option(metavar="NAME",
+                     help="Only these variants (names or comma-separated lists; repeatable)."),
     ] = None,
     paper: Annotated[
         bool, typer.Option(help="Mark the paper's converged scores at the final generation.")
     ] = False,
     where: WhereOption = None,
 ) -> None:
-    """Learning curves of the completed runs: mean over runs, smoothed, 95 % t band; NULL,
-    NaN and +-inf scores are left out of the averages (a gap where none is left)."""
+    """Draw the learning curves of the completed runs.
+
+    Mean over runs, smoothed, with a 95 % t band; NULL, NaN and +-inf scores are left out of
+    the averages (a gap where none is left)."""
     from bfc.coordinator.results.curves import figure_format, plot_curves
 
     try:
