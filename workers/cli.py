@@ -13,6 +13,7 @@ from typing import Annotated
 
 import typer
 
+from bfc.common.cli_errors import OneLineCommand
 from bfc.common.endpoints import validate_endpoint
 from bfc.common.errors import BfcError, ConfigurationError
 from bfc.common.version import version_option
@@ -23,7 +24,7 @@ log = logging.getLogger("bfc.worker")
 VersionOption = version_option("bfc-worker")
 
 
-@app.command()
+@app.command(cls=OneLineCommand)
 def roll_out(
     connect: Annotated[
         str, typer.Option(help="Coordinator endpoint, e.g. tcp/HOST:7447.")

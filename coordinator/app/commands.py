@@ -12,6 +12,7 @@ from typing import Annotated
 
 import typer
 
+from bfc.common.cli_errors import OneLineGroup
 from bfc.common.constants import DEFAULT_GENERATIONS
 from bfc.common.domain import SENSING_MODES
 from bfc.common.endpoints import validate_endpoint
@@ -38,6 +39,7 @@ from bfc.coordinator.critics import paper_variant_names, variant_names
 app = typer.Typer(
     help="Run the bootstrapped fitness critics experiment: coordinator with local workers.",
     no_args_is_help=True,
+    cls=OneLineGroup,
 )
 log = logging.getLogger("bfc.coordinator")
 VersionOption = version_option("bfc-coordinator")

@@ -14,8 +14,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
-from typer.core import TyperGroup
 
+from bfc.common.cli_errors import OneLineGroup
 from bfc.common.errors import BfcError
 from bfc.coordinator.store import health
 from bfc.coordinator.store.reads import ResultsReader, open_read_only
@@ -67,8 +67,9 @@ def explain(error: BaseException, opened: list[Path]) -> str | None:
     return str(problem)
 
 
-class ReadingCommands(TyperGroup):
-    """The commands' group: an SQLite error in any command becomes one line, exit 2."""
+class ReadingCommands(OneLineGroup):
+    """The commands' group: an SQLite error in any command becomes one line, exit 2 (and a
+    usage error one line too, common/cli_errors.py)."""
 
     def invoke(self, ctx: typer.Context):
         _opened.clear()

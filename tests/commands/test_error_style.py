@@ -1,0 +1,58 @@
+"""Issue 22, "Errors": one error style (one ``error:`` line), one exit-code rule (README "Exit
+codes"), a missing --out folder, plain words for an unreachable coordinator, the Ctrl-C hint
+repeating --listen, no temporary file left by a failed unsaved-rows write.
+
+The command lines run as CliRunner does at 80 columns (``terminal_width=80``, COLUMNS=80):
+what a user's terminal of that width shows."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from bfc.coordinator.app.commands import app as coordinator_app
+from bfc.coordinator.results.cli import app as results_app
+from bfc.workers.cli import app as worker_app
+
+
+def run(app, *arguments: str, cwd: Path | None = None):
+    runner = CliRunner(env={"COLUMNS": "80"})
+    done = runner.invoke(app, list(arguments), terminal_width=80)
+    if done.exception is not None and not isinstance(done.exception, SystemExit):
+        raise done.exception  # a crash, not an exit code
+    return done
+
+
+def one_error_line(done) -> str:
+    """The one line a failed command printed; fails if it printed more (a box, a traceback)."""
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, done.stderr
+    assert lines[0].startswith("error: "), done.stderr
+    assert not set("╭│╰") & set(done.stderr), done.stderr
+    return lines[0]
+
+
+@pytest.mark.parametrize("app, arguments, words", [
+    (coordinator_app, ["start", "--config", "missing.toml"], "missing.toml"),
+    (coordinator_app, ["resume", "--db", "missing.db"], "missing.db"),
+    (coordinator_app, ["start", "--no-such-option"], "--no-such-option"),
+    (results_app, ["table", "--where", "domian.coupling=3"], "did you mean 'domain.coupling'"),
+    (results_app, ["tabel"], "table"),
+    (results_app, ["curves"], "--out"),
+    (worker_app, ["--connect", "nowhere"], "tcp/HOST:PORT"),
+])
+def test_usage_errors_are_one_line_exit_2(app, arguments, words, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    done = run(app, *arguments)
+    assert done.exit_code == 2
+    assert words in one_error_line(done)
+
+
+def test_help_is_still_drawn():
+    done = run(results_app, "table", "--help")
+    assert done.exit_code == 0
+    assert "table [OPTIONS]" in done.stdout
+    bare = run(results_app)
+    assert "Usage:" in bare.stdout
