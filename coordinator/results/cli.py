@@ -11,7 +11,7 @@ from rich.table import Table
 
 from bfc.common.errors import BfcError
 from bfc.common.version import version_option
-from bfc.coordinator.results.opening import ReadingCommands, open_reader
+from bfc.coordinator.results.opening import ReadingCommands, check_out, open_reader
 from bfc.coordinator.results.values import json_text, left_out_note, number
 from bfc.coordinator.store.reads import ResultsReader
 
@@ -296,6 +296,7 @@ def curves(
         figure_format(out)
     except ValueError as error:
         raise typer.BadParameter(str(error), param_hint="--out") from None
+    check_out(out)
     filters = _where(where)
     chosen = None
     if variant:

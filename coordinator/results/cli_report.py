@@ -11,7 +11,7 @@ from typing import Annotated
 import typer
 
 from bfc.common.errors import BfcError
-from bfc.coordinator.results.opening import open_reader
+from bfc.coordinator.results.opening import check_out, open_reader
 from bfc.coordinator.store.reads import ResultsReader
 
 DbOption = Annotated[Path, typer.Option(help="Results database (SQLite).")]
@@ -40,6 +40,7 @@ def report(
     from bfc.coordinator.results import report_html
     from bfc.coordinator.results.replay import read_json
 
+    check_out(out)
     database = _open(db)
     page = results_report.gather(database, window, include_unfinished)
     for path in replay or []:
@@ -94,6 +95,7 @@ def replay(
 
     if final and generation is not None:
         raise typer.BadParameter("give --generation or --final, not both")
+    check_out(out)
     database = _open(db)
     try:
         shown = (replays.replay_final(database, run_id, sample_seed) if final

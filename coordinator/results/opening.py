@@ -31,6 +31,20 @@ def fail(message: str) -> None:
     raise typer.Exit(EXIT_ERROR)
 
 
+def check_out(out: Path) -> None:
+    """Refuse an ``--out`` that cannot be written, before any work: one error line, exit 2.
+
+    A folder that does not exist is not created: a typo in its name would scatter the output
+    into a new folder unnoticed; the line says how to create it."""
+    folder = out.parent
+    if out.is_dir():
+        fail(f"--out {out} is a folder; give a file name in it")
+    if not folder.is_dir():
+        what = "is not a folder" if folder.exists() else "does not exist"
+        fail(f"--out {out}: the folder {folder} {what}; create it first "
+             f"(mkdir -p {folder}) or choose another --out")
+
+
 def open_reader(db: Path) -> ResultsReader:
     """The database, read-only; one error line and exit 2 if it cannot be read."""
     existed = health.files_beside(db)

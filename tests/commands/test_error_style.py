@@ -56,3 +56,22 @@ def test_help_is_still_drawn():
     assert "table [OPTIONS]" in done.stdout
     bare = run(results_app)
     assert "Usage:" in bare.stdout
+
+
+@pytest.mark.parametrize("arguments", [
+    ["curves", "--out", "{missing}/curves.png"],
+    ["report", "--out", "{missing}/report.html"],
+    ["replay", "1", "--out", "{missing}/episode.gif"],
+])
+def test_out_in_a_missing_folder_is_one_line_exit_2(arguments, tmp_path):
+    """Item 1: not a 107-line traceback; the folder is not created (a typo in its name)."""
+    from tests.commands.test_command_output import sweep_database
+
+    db = tmp_path / "results.db"
+    sweep_database(db, {("stepwise", 0): 1.0}, generations=5)
+    missing = tmp_path / "no-such-folder"
+    done = run(results_app, *[a.format(missing=missing) for a in arguments], "--db", str(db))
+    assert done.exit_code == 2
+    line = one_error_line(done)
+    assert f"the folder {missing} does not exist" in line and "mkdir -p" in line
+    assert not missing.exists()
