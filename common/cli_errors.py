@@ -25,6 +25,14 @@ def error_line(error: click.ClickException) -> str:
     return line
 
 
+#: The exit codes of every bfc command (README "Exit codes"): 0 done (or nothing to do),
+EXIT_FAILED = 1  # it ran and failed, or found nothing to show: a run failed, no runs matched
+EXIT_BAD_INPUT = 2  # refused, nothing done: a bad option, or a named file/database/run/
+#                     coordinator that is not there or cannot be used (also click's usage errors)
+EXIT_UNSAVED = 3  # stopped with rows the database could not take (kept beside it, resume)
+EXIT_INTERRUPTED = 130  # Ctrl-C or SIGTERM
+
+
 class _OneLineErrors:
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True,
              **extra):

@@ -20,6 +20,7 @@ from collections.abc import Callable
 import typer
 
 from bfc.common import run_protocol as rp
+from bfc.common.cli_errors import EXIT_INTERRUPTED, EXIT_UNSAVED
 from bfc.common.errors import BfcError, ConfigurationError
 from bfc.coordinator.app import preflight
 from bfc.coordinator.app.launch_settings import LaunchSettings, service_settings
@@ -51,12 +52,12 @@ from bfc.coordinator.warm_up import warm_up
 
 log = logging.getLogger("bfc.coordinator")
 
-#: exit codes of ``start`` and ``resume`` (README): 0 every run completed (or nothing to do),
-#: 1 a run failed, 2 an error (a bad option, a port in use, a database served by another live
-#: coordinator, a damaged file), 3 stopped because the database could not be written (locked
-#: or full; the results so far are kept, `resume` continues), 130 stopped by Ctrl-C or SIGTERM
-EXIT_DATABASE_UNWRITABLE = 3
-EXIT_INTERRUPTED = 130
+#: exit codes of ``start`` and ``resume``, as of every command (common/cli_errors.py, README
+#: "Exit codes"): 0 every run completed (or nothing to do), 1 a run failed, 2 bad input (a bad
+#: option, a port in use, a database served by another live coordinator, a damaged file), 3
+#: stopped because the database could not be written (locked or full; the results so far are
+#: kept, `resume` continues), 130 stopped by Ctrl-C or SIGTERM
+EXIT_DATABASE_UNWRITABLE = EXIT_UNSAVED
 
 
 def exit_with(launching: Callable[[], int]) -> None:

@@ -8,6 +8,7 @@ from typing import Annotated
 
 import typer
 
+from bfc.common.cli_errors import EXIT_BAD_INPUT
 from bfc.common.endpoints import DEFAULT_LISTEN, validate_endpoint
 from bfc.common.errors import ConfigurationError
 from bfc.coordinator.service.member_zenoh_edge import query_status
@@ -33,7 +34,7 @@ def status(
         answers, ignored = query_status(connect, timeout, zenoh_config)
     except ConfigurationError as error:
         typer.echo(f"error: {error}", err=True)
-        raise typer.Exit(1) from None
+        raise typer.Exit(EXIT_BAD_INPUT) from None  # nothing there: as a missing database
     if ignored:
         typer.echo(f"ignored {ignored} answer(s) from other sessions, not the coordinator at "
                    f"{connect}", err=True)
@@ -55,8 +56,8 @@ def status(
                        f"{'?' if run['seed'] is None else run['seed']}, "
                        f"{run['done']}/{run['generations']}")
     if not experiments:
-        typer.echo(f"no coordinator answered at {connect}", err=True)
-        raise typer.Exit(1)
+        typer.echo(f"error: no coordinator answered at {connect}", err=True)
+        raise typer.Exit(EXIT_BAD_INPUT)
 
 
 def _status_body(body: dict) -> dict:

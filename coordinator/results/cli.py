@@ -11,7 +11,7 @@ from rich.table import Table
 
 from bfc.common.errors import BfcError
 from bfc.common.version import version_option
-from bfc.coordinator.results.opening import ReadingCommands, check_out, open_reader
+from bfc.coordinator.results.opening import ReadingCommands, check_out, fail, open_reader
 from bfc.coordinator.results.values import json_text, left_out_note, number
 from bfc.coordinator.store.reads import ResultsReader
 
@@ -118,9 +118,10 @@ def generations(
                                  param_hint="--json / --csv")
     database = _open(db)
     rows = database.generation_rows(run_id)
-    if not rows:
-        typer.echo(f"error: run {run_id} has no generations in {db}", err=True)
-        raise typer.Exit(1)
+    if not rows:  # a run that is not there is bad input, as a database that is not there
+        known = any(row["run_id"] == run_id for row in database.run_summaries())
+        fail(f"run {run_id} has no generations in {db}" if known else
+             f"there is no run {run_id} in {db} (see `bfc-results runs`)")
     rows = select_rows(rows, every, last)
     print_rows(rows, run_id, "json" if as_json else "csv" if as_csv else "table", _console())
 

@@ -11,7 +11,7 @@ from typing import Annotated
 import typer
 
 from bfc.common.errors import BfcError
-from bfc.coordinator.results.opening import check_out, open_reader
+from bfc.coordinator.results.opening import check_out, fail, open_reader
 from bfc.coordinator.store.reads import ResultsReader
 
 DbOption = Annotated[Path, typer.Option(help="Results database (SQLite).")]
@@ -100,9 +100,8 @@ def replay(
     try:
         shown = (replays.replay_final(database, run_id, sample_seed) if final
                  else replays.replay_generation(database, run_id, generation))
-    except BfcError as error:
-        typer.echo(f"error: {error}", err=True)
-        raise typer.Exit(1) from None
+    except BfcError as error:  # no such run or generation: bad input, exit 2
+        fail(str(error))
     if out.suffix.lower() == ".json":
         replays.write_json(shown, out)
     else:

@@ -15,12 +15,12 @@ from pathlib import Path
 
 import typer
 
-from bfc.common.cli_errors import OneLineGroup
+from bfc.common.cli_errors import EXIT_BAD_INPUT, OneLineGroup
 from bfc.common.errors import BfcError
 from bfc.coordinator.store import health
 from bfc.coordinator.store.reads import ResultsReader, open_read_only
 
-EXIT_ERROR = 2
+EXIT_ERROR = EXIT_BAD_INPUT
 #: the databases the command being run has opened, in order: path, whether its -wal and -shm
 #: files were there before, and the reader
 _opened: list[tuple[Path, tuple[bool, bool], ResultsReader | None]] = []

@@ -17,6 +17,9 @@ from bfc.coordinator.results.cli import app as results_app
 from bfc.workers.cli import app as worker_app
 
 
+MISSING_FILE = "not-there" + ".toml"  # (built: not a path the named-paths test looks for)
+
+
 def run(app, *arguments: str, cwd: Path | None = None):
     runner = CliRunner(env={"COLUMNS": "80"})
     done = runner.invoke(app, list(arguments), terminal_width=80)
@@ -35,7 +38,7 @@ def one_error_line(done) -> str:
 
 
 @pytest.mark.parametrize("app, arguments, words", [
-    (coordinator_app, ["start", "--config", "missing.toml"], "missing.toml"),
+    (coordinator_app, ["start", "--config", MISSING_FILE], MISSING_FILE),
     (coordinator_app, ["resume", "--db", "missing.db"], "missing.db"),
     (coordinator_app, ["start", "--no-such-option"], "--no-such-option"),
     (results_app, ["table", "--where", "domian.coupling=3"], "did you mean 'domain.coupling'"),
@@ -75,3 +78,39 @@ def test_out_in_a_missing_folder_is_one_line_exit_2(arguments, tmp_path):
     line = one_error_line(done)
     assert f"the folder {missing} does not exist" in line and "mkdir -p" in line
     assert not missing.exists()
+
+
+def test_exit_codes_one_rule(tmp_path, monkeypatch):
+    """Item 3: the same kind of mistake, the same code: a missing database and a missing run
+    are bad input (2); a selection with nothing to show is 1."""
+    from tests.commands.test_command_output import sweep_database
+
+    monkeypatch.chdir(tmp_path)
+    db = tmp_path / "results.db"
+    sweep_database(db, {("stepwise", 0): 1.0}, generations=5)
+    missing_db = run(results_app, "generations", "1", "--db", "missing.db")
+    missing_run = run(results_app, "generations", "99", "--db", str(db))
+    missing_replay = run(results_app, "replay", "99", "--out", "x.json", "--db", str(db))
+    assert (missing_db.exit_code, missing_run.exit_code, missing_replay.exit_code) == (2, 2, 2)
+    assert "there is no run 99" in one_error_line(missing_run)
+    assert "no run 99" in one_error_line(missing_replay)
+    unknown_variant = run(coordinator_app, "start", "--variant", "no_such_variant",
+                          "--db", str(tmp_path / "new.db"))
+    assert unknown_variant.exit_code == 2 and "no_such_variant" in one_error_line(
+        unknown_variant)
+    nothing = run(results_app, "table", "--db", str(db), "--where", "domain.coupling=7")
+    assert nothing.exit_code == 1
+
+
+def test_exit_codes_are_documented_as_the_code_has_them():
+    from bfc.common import cli_errors
+    from bfc.coordinator.app import launch
+
+    readme = (Path(__file__).parents[2] / "README.md").read_text()
+    table = readme.split("### Exit codes", 1)[1].split("\n#", 1)[0]
+    codes = [line.split("|")[1].strip() for line in table.splitlines()
+             if line.startswith("| ") and line[2].isdigit()]
+    assert codes == ["0", "1", "2", "3", "130"]
+    assert (cli_errors.EXIT_FAILED, cli_errors.EXIT_BAD_INPUT, cli_errors.EXIT_UNSAVED,
+            cli_errors.EXIT_INTERRUPTED) == (1, 2, 3, 130)
+    assert (launch.EXIT_DATABASE_UNWRITABLE, launch.EXIT_INTERRUPTED) == (3, 130)

@@ -130,10 +130,10 @@ def test_status_without_the_coordinators_answer_fails_as_before(silent: str) -> 
     """``status`` prints nothing of the other session's answer, says it ignored it, and fails
     as when nobody answers."""
     result = status(silent)
-    assert result.returncode == 1 and result.stdout == ""
+    assert result.returncode == 2 and result.stdout == ""
     assert result.stderr.strip().splitlines() == [
         f"ignored 1 answer(s) from other sessions, not the coordinator at {silent}",
-        f"no coordinator answered at {silent}"]
+        f"error: no coordinator answered at {silent}"]
 
 
 def test_discovery_without_the_coordinators_answer_finds_no_experiment(silent: str) -> None:

@@ -182,7 +182,7 @@ def test_mutual_tls_admits_only_workers_with_a_certificate_of_its_ca(
             "foreign-CA": (connect, worker_file, machines.intruder),
         }, tmp_path)
         processes += [process for process, _, _ in refused.values()]
-        assert status(connect, machines.bare_config, machines.bare).returncode == 1
+        assert status(connect, machines.bare_config, machines.bare).returncode == 2
         assert_refused(refused)
         answer = wait_until_serving(served, connect, worker_file, home)
         assert answer["generations_done"] == 0 and answer["workers"] == 0
@@ -221,7 +221,7 @@ def test_user_and_password_admit_only_listed_clients(
         refused = refused_workers({"wrong-password": (connect, wrong, tmp_path),
                                    "anonymous": (connect, None, tmp_path)}, tmp_path)
         processes += [process for process, _, _ in refused.values()]
-        assert status(connect, wrong, tmp_path).returncode == 1
+        assert status(connect, wrong, tmp_path).returncode == 2
         assert_refused(refused)
         assert count(db, "select count(*) from generations") == 0
 
