@@ -18,6 +18,7 @@ Every session, whatever its configuration file says, caps what a peer can make i
 from __future__ import annotations
 
 import json
+import logging
 import os
 import re
 from pathlib import Path
@@ -28,6 +29,8 @@ from bfc.common import protocol
 from bfc.common import run_protocol as rp
 from bfc.common.endpoints import validate_endpoint
 from bfc.common.errors import ConfigurationError
+
+log = logging.getLogger("bfc.zenoh")
 
 #: The largest message any session accepts. The largest legitimate ones are a joined
 #: process's run reports and leases: each run in one carries its checkpoint, 15,963,987 bytes
@@ -90,9 +93,21 @@ def open_session(config: zenoh.Config, failure: str) -> zenoh.Session:
     try:
         return zenoh.open(config)
     except zenoh.ZError as error:
-        problem = ConfigurationError(f"{failure}: {plain_error(str(error))}")
+        problem = ConfigurationError(f"{failure}: {user_words(str(error))}")
         problem.detail = str(error)  # zenoh's full text, with its source locations (--verbose)
+        log.debug("%s: zenoh says: %s", failure, error)
         raise problem from None
+
+
+def user_words(text: str) -> str:
+    """Zenoh's error in the user's words: what failed and what to check. A client that reached
+    nothing gets a checklist instead of ``Unable to connect to any of [Single(tcp/...)]``;
+    other texts lose their Rust source locations (:func:`plain_error`)."""
+    if "Unable to connect to any of" in text:
+        return ("nothing answered there; check that a coordinator is running on that machine "
+                "with this address as its --listen (host and port), and that no firewall "
+                "blocks the port")
+    return plain_error(text)
 
 
 def plain_error(text: str) -> str:

@@ -114,3 +114,20 @@ def test_exit_codes_are_documented_as_the_code_has_them():
     assert (cli_errors.EXIT_FAILED, cli_errors.EXIT_BAD_INPUT, cli_errors.EXIT_UNSAVED,
             cli_errors.EXIT_INTERRUPTED) == (1, 2, 3, 130)
     assert (launch.EXIT_DATABASE_UNWRITABLE, launch.EXIT_INTERRUPTED) == (3, 130)
+
+
+def test_an_unreachable_coordinator_is_said_in_plain_words():
+    """Item 4: what was tried and what to check, not ``Unable to connect to any of
+    [Single(tcp/127.0.0.1:PORT)]``."""
+    import socket
+
+    with socket.socket() as probe:  # a port nobody listens on
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    connect = f"tcp/127.0.0.1:{port}"
+    done = run(coordinator_app, "status", "--connect", connect)
+    assert done.exit_code == 2
+    line = one_error_line(done)
+    assert f"no coordinator reachable at {connect}" in line
+    assert "--listen" in line and "firewall" in line
+    assert "Single(" not in line and "Unable to connect" not in line
