@@ -10,6 +10,7 @@ runs the service loop until every run is finished or a stop is asked for.
 from __future__ import annotations
 
 import logging
+import shlex
 import signal
 import socket
 import sys
@@ -21,6 +22,7 @@ import typer
 
 from bfc.common import run_protocol as rp
 from bfc.common.cli_errors import EXIT_INTERRUPTED, EXIT_UNSAVED
+from bfc.common.endpoints import DEFAULT_LISTEN
 from bfc.common.errors import BfcError, ConfigurationError
 from bfc.coordinator.app import preflight
 from bfc.coordinator.app.launch_settings import LaunchSettings, service_settings
@@ -156,17 +158,28 @@ def _interrupted(settings: LaunchSettings, store, run_ids: list[int]) -> int:
     if store.stop_reason is not None:
         typer.echo(
             f"stopped: {store.stop_reason}. Every result is now in {settings.db}; unfinished "
-            f"runs are checkpointed and interrupted; continue with "
-            f"`bfc-coordinator resume --db {settings.db}`",
+            f"runs are checkpointed and interrupted; continue with `{resume_command(settings)}`",
             err=True,
         )
         return EXIT_DATABASE_UNWRITABLE
     typer.echo(
         f"stopped; results so far are in {settings.db}; continue with "
-        f"`bfc-coordinator resume --db {settings.db}`",
+        f"`{resume_command(settings)}`",
         err=True,
     )
     return EXIT_INTERRUPTED
+
+
+def resume_command(settings: LaunchSettings) -> str:
+    """The command that continues these runs the same way: ``resume --db`` with the options
+    that chose how this coordinator was reached (--listen when not the default, --zenoh-config);
+    the others are stored with the experiment or are the user's to choose again."""
+    words = ["bfc-coordinator", "resume", "--db", str(settings.db)]
+    if settings.listen != DEFAULT_LISTEN:
+        words += ["--listen", settings.listen]
+    if settings.zenoh_config is not None:
+        words += ["--zenoh-config", str(settings.zenoh_config)]
+    return shlex.join(words)
 
 
 def _flush_waiting(store) -> None:
@@ -183,7 +196,8 @@ def _keep_unsaved(settings: LaunchSettings, store, run_ids: list[int],
     """The database stayed unwritable for the whole wait: keep what the store holds beside it
     (store/unsaved.py) for the next start or resume to write; exit code 3."""
     store.interrupt_unfinished(run_ids)
-    typer.echo(unsaved.keep(store, settings.db, error, settings.db_wait_seconds), err=True)
+    typer.echo(unsaved.keep(store, settings.db, error, settings.db_wait_seconds,
+                            resume_command(settings)), err=True)
     return EXIT_DATABASE_UNWRITABLE
 
 

@@ -81,9 +81,11 @@ def discard(db_path: Path) -> None:
     unsaved_path(db_path).unlink(missing_ok=True)
 
 
-def keep(store: Any, db_path: Path, error: Any, waited: float) -> str:
+def keep(store: Any, db_path: Path, error: Any, waited: float, resume: str | None = None) -> str:
     """Keep everything ``store`` holds beside ``db_path`` after waiting ``waited`` seconds in
-    vain for it (``error``: the last DatabaseUnwritableError); returns what to tell the user."""
+    vain for it (``error``: the last DatabaseUnwritableError); returns what to tell the user
+    (``resume``: the command that continues, default ``bfc-coordinator resume --db DB``)."""
+    resume = resume or f"bfc-coordinator resume --db {db_path}"
     held = store.unsaved_rows()
     path = unsaved_path(db_path)
     cause = f"{db_path} stayed {error.reason} (waited {waited:.0f} s)"
@@ -95,10 +97,10 @@ def keep(store: Any, db_path: Path, error: Any, waited: float) -> str:
     except OSError as problem:
         log.error("cannot write %s: %s", path, problem)
         return (f"error: {cause}, and the {held} row(s) held could not be kept beside it "
-                f"either ({problem}); `bfc-coordinator resume --db {db_path}` computes them "
+                f"either ({problem}); `{resume}` computes them "
                 "again from the last stored checkpoints")
     return (f"stopped: {cause}; the {held} row(s) not written are kept in {path}. Once the "
-            f"database can be written, `bfc-coordinator resume --db {db_path}` writes them "
+            f"database can be written, `{resume}` writes them "
             "and continues every unfinished run")
 
 

@@ -16,7 +16,6 @@ from bfc.coordinator.app.commands import app as coordinator_app
 from bfc.coordinator.results.cli import app as results_app
 from bfc.workers.cli import app as worker_app
 
-
 MISSING_FILE = "not-there" + ".toml"  # (built: not a path the named-paths test looks for)
 
 
@@ -131,3 +130,42 @@ def test_an_unreachable_coordinator_is_said_in_plain_words():
     assert f"no coordinator reachable at {connect}" in line
     assert "--listen" in line and "firewall" in line
     assert "Single(" not in line and "Unable to connect" not in line
+
+
+def _settings(**changes):
+    from dataclasses import fields, replace
+
+    from bfc.coordinator.app.launch_settings import LaunchSettings
+
+    defaults = {field.name: None for field in fields(LaunchSettings)}
+    return replace(LaunchSettings(**defaults), **changes)
+
+
+class _StoppedStore:
+    stop_reason = None
+
+    def interrupt_unfinished(self, run_ids):
+        pass
+
+    def add_event(self, *arguments):
+        pass
+
+    def flush_waiting(self):
+        pass
+
+
+def test_the_ctrl_c_hint_repeats_a_custom_listen(capsys, tmp_path):
+    """Item 5: ``resume --db`` alone would listen on the default port, not where the joined
+    processes and workers reach this experiment."""
+    from bfc.common.endpoints import DEFAULT_LISTEN
+    from bfc.coordinator.app import launch
+
+    db = tmp_path / "r.db"
+    custom = launch._interrupted(_settings(db=db, listen="tcp/0.0.0.0:7663",
+                                           zenoh_config=None), _StoppedStore(), [1])
+    said = capsys.readouterr().err
+    assert custom == 130
+    assert f"`bfc-coordinator resume --db {db} --listen tcp/0.0.0.0:7663`" in said
+    launch._interrupted(_settings(db=db, listen=DEFAULT_LISTEN, zenoh_config=None),
+                        _StoppedStore(), [1])
+    assert f"`bfc-coordinator resume --db {db}`" in capsys.readouterr().err
