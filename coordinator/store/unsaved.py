@@ -55,11 +55,15 @@ def save(store: Any, db_path: Path, reason: str) -> Path:
     body = {"format": UNSAVED_FORMAT, "experiment_id": store.experiment_id,
             "saved_at": now_text(), "reason": reason, "held": store.buffer.held()}
     temporary = path.with_name(path.name + ".tmp")
-    with open(temporary, "wb") as handle:
-        handle.write(msgpack.packb(body, use_bin_type=True))
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(temporary, path)
+    try:
+        with open(temporary, "wb") as handle:
+            handle.write(msgpack.packb(body, use_bin_type=True))
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(temporary, path)
+    except BaseException:  # a full disk: leave no partial (often 0-byte) file behind
+        temporary.unlink(missing_ok=True)
+        raise
     return path
 
 

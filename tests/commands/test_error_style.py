@@ -169,3 +169,21 @@ def test_the_ctrl_c_hint_repeats_a_custom_listen(capsys, tmp_path):
     launch._interrupted(_settings(db=db, listen=DEFAULT_LISTEN, zenoh_config=None),
                         _StoppedStore(), [1])
     assert f"`bfc-coordinator resume --db {db}`" in capsys.readouterr().err
+
+
+def test_a_failed_unsaved_rows_write_leaves_no_temporary_file(tmp_path, monkeypatch):
+    """Item 6: a disk-full stop left a 0-byte ``DB.unsaved.tmp`` behind."""
+    import errno
+    from types import SimpleNamespace
+
+    from bfc.coordinator.store import unsaved
+
+    def full(descriptor):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(unsaved.os, "fsync", full)
+    store = SimpleNamespace(experiment_id="e1", buffer=SimpleNamespace(held=lambda: {}))
+    db = tmp_path / "r.db"
+    with pytest.raises(OSError):
+        unsaved.save(store, db, "full")
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
