@@ -13,6 +13,7 @@ from typing import Annotated
 
 import typer
 
+from bfc.common.cli_errors import OneLineCommand
 from bfc.common.endpoints import validate_endpoint
 from bfc.common.errors import BfcError, ConfigurationError
 from bfc.common.version import examples, version_option
@@ -23,7 +24,8 @@ log = logging.getLogger("bfc.worker")
 VersionOption = version_option("bfc-worker")
 
 
-@app.command(epilog=examples("bfc-worker --connect tcp/COORDINATOR_HOST:7447 --procs 8"))
+@app.command(cls=OneLineCommand,
+             epilog=examples("bfc-worker --connect tcp/COORDINATOR_HOST:7447 --procs 8"))
 def roll_out(
     connect: Annotated[
         str, typer.Option(help="Coordinator endpoint, e.g. tcp/HOST:7447.")

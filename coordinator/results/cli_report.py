@@ -12,7 +12,7 @@ import typer
 
 from bfc.common.errors import BfcError
 from bfc.common.version import examples
-from bfc.coordinator.results.opening import open_reader
+from bfc.coordinator.results.opening import check_out, fail, open_reader
 from bfc.coordinator.store.reads import ResultsReader
 
 DbOption = Annotated[Path, typer.Option(help="Results database (SQLite).")]
@@ -50,6 +50,7 @@ def report(
     from bfc.coordinator.results.grouping import parse_where
     from bfc.coordinator.results.replay import read_json
 
+    check_out(out)
     try:
         filters = parse_where(where)
     except ValueError as error:
@@ -121,13 +122,13 @@ def replay(
 
     if final and generation is not None:
         raise typer.BadParameter("give --generation or --final, not both")
+    check_out(out)
     database = _open(db)
     try:
         shown = (replays.replay_final(database, run_id, sample_seed) if final
                  else replays.replay_generation(database, run_id, generation))
-    except BfcError as error:
-        typer.echo(f"error: {error}", err=True)
-        raise typer.Exit(1) from None
+    except BfcError as error:  # no such run or generation: bad input, exit 2
+        fail(str(error))
     if out.suffix.lower() == ".json":
         replays.write_json(shown, out)
     else:

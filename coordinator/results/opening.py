@@ -14,13 +14,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
-from typer.core import TyperGroup
 
+from bfc.common.cli_errors import EXIT_BAD_INPUT, OneLineGroup
 from bfc.common.errors import BfcError
 from bfc.coordinator.store import health
 from bfc.coordinator.store.reads import ResultsReader, open_read_only
 
-EXIT_ERROR = 2
+EXIT_ERROR = EXIT_BAD_INPUT
 #: the databases the command being run has opened, in order: path, whether its -wal and -shm
 #: files were there before, and the reader
 _opened: list[tuple[Path, tuple[bool, bool], ResultsReader | None]] = []
@@ -29,6 +29,20 @@ _opened: list[tuple[Path, tuple[bool, bool], ResultsReader | None]] = []
 def fail(message: str) -> None:
     typer.echo(f"error: {message}", err=True)
     raise typer.Exit(EXIT_ERROR)
+
+
+def check_out(out: Path) -> None:
+    """Refuse an ``--out`` that cannot be written, before any work: one error line, exit 2.
+
+    A folder that does not exist is not created: a typo in its name would scatter the output
+    into a new folder unnoticed; the line says how to create it."""
+    folder = out.parent
+    if out.is_dir():
+        fail(f"--out {out} is a folder; give a file name in it")
+    if not folder.is_dir():
+        what = "is not a folder" if folder.exists() else "does not exist"
+        fail(f"--out {out}: the folder {folder} {what}; create it first "
+             f"(mkdir -p {folder}) or choose another --out")
 
 
 def open_reader(db: Path) -> ResultsReader:
@@ -67,8 +81,9 @@ def explain(error: BaseException, opened: list[Path]) -> str | None:
     return str(problem)
 
 
-class ReadingCommands(TyperGroup):
-    """The commands' group: an SQLite error in any command becomes one line, exit 2."""
+class ReadingCommands(OneLineGroup):
+    """The commands' group: an SQLite error in any command becomes one line, exit 2 (and a
+    usage error one line too, common/cli_errors.py)."""
 
     def invoke(self, ctx: typer.Context):
         _opened.clear()

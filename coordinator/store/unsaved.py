@@ -55,11 +55,15 @@ def save(store: Any, db_path: Path, reason: str) -> Path:
     body = {"format": UNSAVED_FORMAT, "experiment_id": store.experiment_id,
             "saved_at": now_text(), "reason": reason, "held": store.buffer.held()}
     temporary = path.with_name(path.name + ".tmp")
-    with open(temporary, "wb") as handle:
-        handle.write(msgpack.packb(body, use_bin_type=True))
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(temporary, path)
+    try:
+        with open(temporary, "wb") as handle:
+            handle.write(msgpack.packb(body, use_bin_type=True))
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(temporary, path)
+    except BaseException:  # a full disk: leave no partial (often 0-byte) file behind
+        temporary.unlink(missing_ok=True)
+        raise
     return path
 
 
@@ -81,9 +85,11 @@ def discard(db_path: Path) -> None:
     unsaved_path(db_path).unlink(missing_ok=True)
 
 
-def keep(store: Any, db_path: Path, error: Any, waited: float) -> str:
+def keep(store: Any, db_path: Path, error: Any, waited: float, resume: str | None = None) -> str:
     """Keep everything ``store`` holds beside ``db_path`` after waiting ``waited`` seconds in
-    vain for it (``error``: the last DatabaseUnwritableError); returns what to tell the user."""
+    vain for it (``error``: the last DatabaseUnwritableError); returns what to tell the user
+    (``resume``: the command that continues, default ``bfc-coordinator resume --db DB``)."""
+    resume = resume or f"bfc-coordinator resume --db {db_path}"
     held = store.unsaved_rows()
     path = unsaved_path(db_path)
     cause = f"{db_path} stayed {error.reason} (waited {waited:.0f} s)"
@@ -95,10 +101,10 @@ def keep(store: Any, db_path: Path, error: Any, waited: float) -> str:
     except OSError as problem:
         log.error("cannot write %s: %s", path, problem)
         return (f"error: {cause}, and the {held} row(s) held could not be kept beside it "
-                f"either ({problem}); `bfc-coordinator resume --db {db_path}` computes them "
+                f"either ({problem}); `{resume}` computes them "
                 "again from the last stored checkpoints")
     return (f"stopped: {cause}; the {held} row(s) not written are kept in {path}. Once the "
-            f"database can be written, `bfc-coordinator resume --db {db_path}` writes them "
+            f"database can be written, `{resume}` writes them "
             "and continues every unfinished run")
 
 
