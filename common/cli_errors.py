@@ -43,7 +43,8 @@ class _OneLineErrors:
             code = super().main(args=args, prog_name=prog_name, complete_var=complete_var,
                                 standalone_mode=False, **extra)
         except click.exceptions.ClickException as error:
-            if type(error).__name__ == "NoArgsIsHelpError":  # typer has printed the help
+            if type(error).__name__ == "NoArgsIsHelpError":  # a bare command: its help
+                click.echo(error.ctx.get_help())  # (click's plain layout: nobody printed it)
                 sys.exit(error.exit_code)
             click.echo(error_line(error), err=True)
             sys.exit(error.exit_code)

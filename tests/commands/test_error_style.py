@@ -42,7 +42,7 @@ def one_error_line(done) -> str:
     (coordinator_app, ["start", "--no-such-option"], "--no-such-option"),
     (results_app, ["table", "--where", "domian.coupling=3"], "did you mean 'domain.coupling'"),
     (results_app, ["tabel"], "table"),
-    (results_app, ["curves"], "--out"),
+    (results_app, ["curves"], "results.db does not exist"),
     (worker_app, ["--connect", "nowhere"], "tcp/HOST:PORT"),
 ])
 def test_usage_errors_are_one_line_exit_2(app, arguments, words, tmp_path, monkeypatch):
