@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
 from rich.console import Console
@@ -11,7 +11,14 @@ from rich.table import Table
 
 from bfc.common.errors import BfcError
 from bfc.common.version import examples, version_option
-from bfc.coordinator.results.opening import ReadingCommands, check_out, fail, open_reader
+from bfc.coordinator.results.opening import (
+    ReadingCommands,
+    check_out,
+    chosen_variants,
+    fail,
+    open_reader,
+    where_filters,
+)
 from bfc.coordinator.results.values import json_text, left_out_note, number
 from bfc.coordinator.store.reads import ResultsReader
 
@@ -39,14 +46,6 @@ WhereOption = Annotated[
 ]
 
 
-def _where(items: list[str] | None) -> dict[str, Any]:
-    """The --where filters, or a usage error (exit 2) naming the nearest valid key."""
-    from bfc.coordinator.results.grouping import parse_where
-
-    try:
-        return parse_where(items)
-    except ValueError as error:
-        raise typer.BadParameter(str(error), param_hint="--where") from None
 JsonOption = Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")]
 
 
@@ -81,7 +80,7 @@ def runs(
     from bfc.coordinator.results.grouping import selected_runs
 
     _one_format(as_json, markdown)
-    filters = _where(where)
+    filters = where_filters(where)
     database = _open(db)
     rows = database.run_summaries()
     if filters:
@@ -163,7 +162,7 @@ def table(
     from bfc.coordinator.results import table as results_table
 
     _one_format(as_json, markdown)
-    filters = _where(where)
+    filters = where_filters(where)
     database = _open(db)
     rows = results_table.table_rows(database, sensing, include_unfinished, filters)
     _note(results_table.left_out_note(rows))
@@ -257,7 +256,7 @@ def compare(
         )
     if baseline_variant is not None and variant is None:
         raise typer.BadParameter("--baseline-variant needs --variant", param_hint="--variant")
-    filters = _where(where)
+    filters = where_filters(where)
     database = _open(db)
     baseline = _open(baseline_db) if baseline_db is not None else None
     try:
@@ -325,15 +324,8 @@ def curves(
     except ValueError as error:
         raise typer.BadParameter(str(error), param_hint="--out") from None
     check_out(out)
-    filters = _where(where)
-    chosen = None
-    if variant:
-        from bfc.coordinator.critics.variant_lists import VariantListError, parse_variants
-
-        try:
-            chosen = parse_variants(variant)
-        except VariantListError as error:
-            raise typer.BadParameter(str(error), param_hint="--variant") from None
+    filters = where_filters(where)
+    chosen = chosen_variants(variant)
     database = _open(db)
     labels = plot_curves(database, out, window, title, chosen, paper, filters)
     if not labels:

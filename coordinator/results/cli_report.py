@@ -12,7 +12,13 @@ import typer
 
 from bfc.common.errors import BfcError
 from bfc.common.version import examples
-from bfc.coordinator.results.opening import check_out, fail, open_reader
+from bfc.coordinator.results.opening import (
+    check_out,
+    chosen_variants,
+    fail,
+    open_reader,
+    where_filters,
+)
 from bfc.coordinator.store.reads import ResultsReader
 
 DbOption = Annotated[Path, typer.Option(help="Results database (SQLite).")]
@@ -47,22 +53,11 @@ def report(
     mean and curve (n/a where none is left)."""
     from bfc.coordinator.results import report as results_report
     from bfc.coordinator.results import report_html
-    from bfc.coordinator.results.grouping import parse_where
     from bfc.coordinator.results.replay import read_json
 
     check_out(out)
-    try:
-        filters = parse_where(where)
-    except ValueError as error:
-        raise typer.BadParameter(str(error), param_hint="--where") from None
-    chosen = None
-    if variant:
-        from bfc.coordinator.critics.variant_lists import VariantListError, parse_variants
-
-        try:
-            chosen = parse_variants(variant)
-        except VariantListError as error:
-            raise typer.BadParameter(str(error), param_hint="--variant") from None
+    filters = where_filters(where)
+    chosen = chosen_variants(variant)
     database = _open(db)
     page = results_report.gather(database, window, include_unfinished, where=filters,
                                  only_variants=chosen)

@@ -12,6 +12,7 @@ databases is damaged (``compare`` may read two) and names it with how to recover
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -43,6 +44,28 @@ def check_out(out: Path) -> None:
         what = "is not a folder" if folder.exists() else "does not exist"
         fail(f"--out {out}: the folder {folder} {what}; create it first "
              f"(mkdir -p {folder}) or choose another --out")
+
+
+def where_filters(items: list[str] | None) -> dict[str, Any]:
+    """The --where filters, or a usage error (exit 2) naming the nearest valid key."""
+    from bfc.coordinator.results.grouping import parse_where
+
+    try:
+        return parse_where(items)
+    except ValueError as error:
+        raise typer.BadParameter(str(error), param_hint="--where") from None
+
+
+def chosen_variants(items: list[str] | None) -> list[str] | None:
+    """The --variant names (None: every variant), or a usage error (exit 2)."""
+    if not items:
+        return None
+    from bfc.coordinator.critics.variant_lists import VariantListError, parse_variants
+
+    try:
+        return parse_variants(items)
+    except VariantListError as error:
+        raise typer.BadParameter(str(error), param_hint="--variant") from None
 
 
 def open_reader(db: Path) -> ResultsReader:
