@@ -219,7 +219,9 @@ def _compute_runs(settings: LaunchSettings, session, store, run_ids: list[int]) 
         display = ProgressDisplay(
             run_ids, sum(source.total.values()), source.baseline, enabled=not settings.quiet,
             experiment_id=experiment_id, listen=settings.listen, db_path=settings.db,
-            recent_score=lambda: recent_mean_score(store.db, run_ids),
+            # a mean over several arms (variants, grid settings) would mean nothing
+            recent_score=((lambda: recent_mean_score(store.db, run_ids))
+                          if store.arm_count(run_ids) <= 1 else None),
             paused=store.paused_text,
         )
         service = service_settings(settings)

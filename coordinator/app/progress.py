@@ -3,7 +3,9 @@
 The line is laid out for the terminal's width (:func:`layout`): the bar shrinks first, and
 what does not fit beside it (workers, score) goes on a second line, so the count, the rate,
 the elapsed time and the ETA are always shown. The score is smoothed: each run's mean logged
-score over its last 100 generations, averaged over the runs (one episode is too noisy).
+score over its last 100 generations, averaged over the runs (one episode is too noisy). It
+is shown only when the runs form one arm (one variant at one setting of every parameter): a
+mean over several arms would mean nothing, so the line then points to ``bfc-results table``.
 """
 
 from __future__ import annotations
@@ -156,7 +158,9 @@ class ProgressDisplay:
         workers = f"workers {progress.local_threads} local + {progress.workers} remote"
         if progress.members:
             workers += f", {len(progress.members) + 1} coordinator processes"
-        score_text = f"score {score} (mean of last {RECENT_WINDOW} gen, over runs)"
+        score_text = (f"score {score} (mean of last {RECENT_WINDOW} gen, over runs)"
+                      if self._recent_score is not None
+                      else "scores per variant: bfc-results table")
         rate = self.rate(done, now)
         paused = self._paused() if self._paused is not None else None
 

@@ -8,6 +8,7 @@ run. Reads need no lock: they work while another process holds the write lock (W
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 from bfc.common.errors import BfcError
@@ -67,6 +68,22 @@ class RunQueue:
                 except (TypeError, ValueError, BfcError):
                     continue  # such a run fails, with its reason, when it is restored
         return list(domains)
+
+    def arm_count(self, run_ids: list[int]) -> int:
+        """How many arms the runs form: distinct configurations once the seed is set aside
+        (one variant at one setting of every parameter is one arm)."""
+        wanted = set(run_ids)
+        arms = set()
+        for row in self.db.query("select id, config from runs order by id"):
+            if row["id"] in wanted:
+                try:
+                    config = json.loads(row["config"])
+                except (TypeError, ValueError):
+                    config = row["config"]
+                if isinstance(config, dict):
+                    config.pop("seed", None)
+                arms.add(json.dumps(config, sort_keys=True))
+        return len(arms)
 
     def failed_run_ids(self) -> list[int]:
         """Every run whose status is failed, by id (``resume --retry-failed`` revives them)."""
