@@ -215,7 +215,9 @@ def test_work_requests_that_are_never_answered_do_not_freeze_the_runs(
         answer = peer.ask("other-code", kernel="0" * 16)
         reasons.append(answer["reason"] if answer else "")
         answer = peer.ask("no-token")
-        reasons.append(answer["reason"] if answer and answer["type"] == "refused" else repr(answer))
+        if answer is None or answer["type"] != "stop":  # held 1 s: the runs may end first
+            reasons.append(answer["reason"] if answer and answer["type"] == "refused"
+                           else repr(answer))
         fresh = 0
         while not peer.stop.is_set():
             fresh += 1
@@ -235,7 +237,7 @@ def test_work_requests_that_are_never_answered_do_not_freeze_the_runs(
 
     db = attack_while_serving(tmp_path, (asker, hoarder), "--workers", "1")
     assert "kernel" in reasons[0]
-    assert "liveliness" in reasons[1], reasons
+    assert len(reasons) >= 2, reasons  # at least one tokenless id was refused
     assert all("liveliness" in reason for reason in reasons[1:]), reasons
     assert hoarded
     assert events(db, "requeue_deadline") == 0  # each hoarded batch was taken over
