@@ -38,10 +38,9 @@ from bfc.coordinator.service.answers import Answers
 from bfc.coordinator.service.events import RUN_JOIN, RUN_LEASE, RUN_ROWS, Asked
 from bfc.coordinator.service.member import LEASE_PAUSE_MAX
 from bfc.coordinator.service.member_trust import ALL_EVENTS_PER_MINUTE, EVENTS_PER_MINUTE
-from bfc.coordinator.service.run_lending import LendingSource, RunLending
+from bfc.coordinator.service.run_lending import RunLending
 from bfc.coordinator.service.settings import ServiceSettings
-from bfc.coordinator.service.span_checks import SpanPolicy
-from bfc.coordinator.store.results_store import ResultsStore, open_database
+from tests.support.lending import lending_over_one_run
 
 EXPERIMENT = "etest"
 CONFIG = RunConfig("stepwise", 11, 0, 20, 3)
@@ -116,12 +115,7 @@ def plausible_rows(start: int, count: int) -> list[list]:
 
 @pytest.fixture
 def owner(tmp_path: Path) -> RunLending:
-    store = ResultsStore(open_database(tmp_path / "results.db"), EXPERIMENT)
-    store.create_experiment("test", "0", "host")
-    run_ids = store.create_runs([(CONFIG, "published")], "0")
-    store.flush()
-    # no span is checked: what is undone here is undone without a verdict
-    return RunLending(EXPERIMENT, LendingSource(store, run_ids), store, SpanPolicy(0, 0.0))
+    return lending_over_one_run(tmp_path, EXPERIMENT, CONFIG)
 
 
 def stored_rows(owner: RunLending) -> int:

@@ -24,11 +24,10 @@ from bfc.coordinator.service.events import (
     Asked,
     Prepared,
 )
-from bfc.coordinator.service.run_lending import LendingSource, RunLending
+from bfc.coordinator.service.run_lending import RunLending
 from bfc.coordinator.service.scheduler import Scheduler
 from bfc.coordinator.service.settings import ServiceSettings
-from bfc.coordinator.service.span_checks import SpanPolicy
-from bfc.coordinator.store.results_store import ResultsStore, open_database
+from tests.support.lending import lending_over_one_run
 
 EXPERIMENT = "eplain"
 CONFIG = RunConfig("stepwise", 11, 0, 20, 3)
@@ -179,11 +178,7 @@ def test_a_lost_worker_token_hands_its_batch_out_again() -> None:
 
 @pytest.fixture
 def lending(tmp_path: Path) -> RunLending:
-    store = ResultsStore(open_database(tmp_path / "results.db"), EXPERIMENT)
-    store.create_experiment("test", "0", "host")
-    run_ids = store.create_runs([(CONFIG, "published")], "0")
-    store.flush()
-    return RunLending(EXPERIMENT, LendingSource(store, run_ids), store, SpanPolicy(0, 0.0))
+    return lending_over_one_run(tmp_path, EXPERIMENT, CONFIG)
 
 
 def test_a_member_joins_leases_and_is_refused_with_a_wrong_secret(lending: RunLending) -> None:
