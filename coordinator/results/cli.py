@@ -177,45 +177,9 @@ def table(
         typer.echo(f"no completed runs{selection} in {db} (try --include-unfinished)",
                    err=True)
         raise typer.Exit(1)
-    paper_rows, extras = results_table.split_rows(rows)
-    common = rows[0]["common_parameters"]
-    shared = f", every run {common}" if common else ""
-    if paper_rows:
-        view = Table(title=f"converged scores in {db}{shared} (mean over distinct seeds ± 95 % "
-                           "t interval; paper columns ± 1.96 SE, as the paper's)")
-        for column in ("variant", "paper row", "sensing", "generations", "runs", "converged",
-                       "evaluation", "paper (1.96 SE)", "overlap (ours ± 1.96 SE)"):
-            view.add_column(column, justify="right" if column in ("runs", "generations")
-                            else "left")
-        for row in paper_rows:
-            paper, overlap = results_table.paper_cells(row)
-            view.add_row(
-                row["label"],
-                row["paper_row"] or "-",
-                row["sensing"],
-                str(row["generations"]),
-                str(row["runs"]),
-                results_table.format_interval(row["converged_mean"], row["converged_ci95"]),
-                results_table.format_interval(row["evaluation_mean"], row["evaluation_ci95"]),
-                paper,
-                overlap,
-            )
-        _console().print(view)
-    if extras:
-        view = Table(title=f"not in the paper{shared} (± 95 % t interval)")
-        for column in ("variant", "sensing", "generations", "runs", "converged", "evaluation"):
-            view.add_column(column, justify="right" if column in ("runs", "generations")
-                            else "left")
-        for row in extras:
-            view.add_row(
-                row["label"],
-                row["sensing"],
-                str(row["generations"]),
-                str(row["runs"]),
-                results_table.format_interval(row["converged_mean"], row["converged_ci95"]),
-                results_table.format_interval(row["evaluation_mean"], row["evaluation_ci95"]),
-            )
-        _console().print(view)
+    from bfc.coordinator.results.table_terminal import print_table
+
+    print_table(rows, str(db), _console())
 
 
 @app.command(epilog=examples("bfc-results compare --db b.db --baseline-db a.db",

@@ -198,8 +198,9 @@ def test_table_shows_generations_and_the_paper_only_for_its_configuration(tmp_pa
     sweep_database(paper, seeds, generations=6000)
     [row] = json.loads(results("table", "--db", str(short), "--json").stdout)
     assert row["generations"] == 300 and row["paper_mean"] is None
-    text = results("table", "--db", str(short)).stdout
-    assert "300" in text and "not the paper's config" in text and "95 % t" in text
+    text = " ".join(results("table", "--db", str(short)).stdout.split())
+    assert "300 generations" in text and "no row has the paper's configuration" in text
+    assert "95 % t" in text
     [row] = json.loads(results("table", "--db", str(paper), "--json").stdout)
     assert row["paper_mean"] == 3.5 and row["agrees_with_paper"] is not None
     # n = 3: t(0.975, 2) = 4.303 x SE, while the paper comparison keeps 1.96 x SE
