@@ -16,6 +16,7 @@ import typer
 from bfc.common.cli_errors import OneLineCommand
 from bfc.common.endpoints import validate_endpoint
 from bfc.common.errors import BfcError, ConfigurationError
+from bfc.common.log_lines import WORKER_FILE_FORMAT, setup_logging
 from bfc.common.version import examples, version_option
 from bfc.workers.zenoh_edge import open_session, worker_config
 
@@ -58,11 +59,8 @@ def roll_out(
         validate_endpoint(connect)
     except ConfigurationError as error:
         raise typer.BadParameter(str(error), param_hint="--connect") from None
-    logging.basicConfig(
-        level=logging.DEBUG if verbose else logging.WARNING if quiet else logging.INFO,
-        format="%(asctime)s %(levelname)s %(name)s[%(process)d]: %(message)s",
-        stream=sys.stderr,
-    )
+    setup_logging(logging.DEBUG if verbose else logging.WARNING if quiet else logging.INFO,
+                  WORKER_FILE_FORMAT)
     if procs > 1:
         raise typer.Exit(_supervise(procs))
     try:

@@ -5,7 +5,6 @@ app/command_options.py; the launch itself is app/launch.py."""
 from __future__ import annotations
 
 import logging
-import sys
 from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Annotated
@@ -17,6 +16,7 @@ from bfc.common.constants import DEFAULT_GENERATIONS
 from bfc.common.domain import SENSING_MODES
 from bfc.common.endpoints import validate_endpoint
 from bfc.common.errors import ConfigurationError
+from bfc.common.log_lines import setup_logging
 from bfc.common.version import code_version, examples, version_option
 from bfc.coordinator.app.command_options import (
     ALL,
@@ -207,11 +207,7 @@ def join(
 
 
 def _setup_logging(quiet: bool) -> None:
-    logging.basicConfig(
-        level=logging.WARNING if quiet else logging.INFO,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-        stream=sys.stderr,
-    )
+    setup_logging(logging.WARNING if quiet else logging.INFO)
 
 
 app.command(epilog=examples("bfc-coordinator status --connect tcp/127.0.0.1:7447",
