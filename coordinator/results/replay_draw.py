@@ -1,9 +1,14 @@
 """Pictures of a replay: a GIF (one frame per step), a PNG strip of frames, or an SVG.
 
 Frame t (0..100) shows the state at the start of step t: the 10 x 10 grid, the POIs (green
-squares, numbered by slot), the four rovers (coloured discs) with their last 8 cells as a trail,
-a line from each rover to the cell its current target type points at (P = the POI it senses,
-R1-R3 = its 1st-3rd ranked rover), and a star where a POI was captured at the end of step t-1.
+squares, numbered by slot), the four rovers (coloured discs, numbered 0-3) with their last 8
+cells as a trail, and a thin line from each rover to the cell its current target type points
+at, labelled ``>P`` (the POI it senses) or ``>R1``-``>R3`` (its 1st-3rd ranked rover): the
+labels name targets, the numbers in the discs name rovers. A capture is a star on the captured
+cell for :data:`STAR_FRAMES` frames, with a dashed line to the cell where that POI slot
+respawned (method §1.4: a captured POI reappears at a fresh random cell). The caption counts
+the captures so far; the episode's G appears only on its last frame. Every frame carries the
+legend at its foot, so a GIF explains itself outside the page.
 The GIF and PNG are drawn with Pillow (matplotlib's own dependency); the SVG is plain text.
 """
 
@@ -16,11 +21,17 @@ from bfc.coordinator.results.episode import N_STEPS, Episode
 CELL = 40
 MARGIN = 10
 HEADER = 44
+FOOTER = 50
 SIZE = 10 * CELL + 2 * MARGIN
 COLOURS = ["#d62728", "#1f77b4", "#ff7f0e", "#9467bd"]
 POI_COLOUR = "#2ca02c"
 TRAIL = 8
-TARGET_NAMES = ["P", "R1", "R2", "R3"]
+#: frames a capture's star stays visible (at 120 ms a frame, about 0.7 s)
+STAR_FRAMES = 6
+TARGET_NAMES = [">P", ">R1", ">R2", ">R3"]
+LEGEND = ("squares: POIs, by slot; discs: rovers 0-3, with their trails",
+          "star: a capture; dashed line: where the captured POI respawned",
+          ">P, >R1-R3: a rover's target: the POI it senses, its 1st-3rd ranked rover")
 _OFFSETS = [(-7, -7), (7, -7), (-7, 7), (7, 7)]  # rovers sharing a cell stay visible
 
 
@@ -33,8 +44,20 @@ def _centre(cell, rover: int | None = None) -> tuple[float, float]:
 
 
 def frame_caption(episode: Episode, t: int) -> str:
+    """``step t/100   captured so far n``, and the episode's G on the last frame only."""
     so_far = sum(episode.rewards[:t])
-    return f"step {t}/{N_STEPS}   captured so far {so_far}   G = {episode.score}"
+    caption = f"step {t}/{N_STEPS}   captured so far {so_far}"
+    return caption + (f"   G = {episode.score}" if t >= N_STEPS else "")
+
+
+def recent_captures(episode: Episode, t: int) -> list[tuple[int, tuple, tuple, int]]:
+    """(slot, captured cell, the cell the slot respawned at, age in frames) of the captures
+    at the end of steps t - STAR_FRAMES .. t - 1, newest last."""
+    found = []
+    for step in range(max(0, t - STAR_FRAMES), t):
+        for slot, cell in episode.captures[step]:
+            found.append((slot, cell, episode.pois[step + 1][slot], t - 1 - step))
+    return found
 
 
 def _star(x: float, y: float, r: float) -> list[tuple[float, float]]:
@@ -57,12 +80,22 @@ def _fonts():
         return ImageFont.load_default(), ImageFont.load_default()
 
 
+def _dashed(draw, start: tuple[float, float], end: tuple[float, float], colour: str) -> None:
+    length = max(abs(end[0] - start[0]), abs(end[1] - start[1]), 1.0)
+    pieces = max(1, int(length // 6))
+    for k in range(0, pieces, 2):
+        a, b = k / pieces, min(k + 1, pieces) / pieces
+        draw.line([(start[0] + a * (end[0] - start[0]), start[1] + a * (end[1] - start[1])),
+                   (start[0] + b * (end[0] - start[0]), start[1] + b * (end[1] - start[1]))],
+                  fill=colour, width=1)
+
+
 def draw_frame(episode: Episode, t: int, title: str = ""):
     """Frame t as a Pillow image."""
     from PIL import Image, ImageDraw
 
     big, small = _fonts()
-    image = Image.new("RGB", (SIZE, SIZE + HEADER), "white")
+    image = Image.new("RGB", (SIZE, SIZE + HEADER + FOOTER), "white")
     draw = ImageDraw.Draw(image)
     draw.text((MARGIN, 4), title[:60], fill="black", font=big)
     draw.text((MARGIN, 23), frame_caption(episode, t), fill="#333333", font=big)
@@ -72,15 +105,16 @@ def draw_frame(episode: Episode, t: int, title: str = ""):
                   fill="#cccccc")
         draw.line([(MARGIN, HEADER + offset), (MARGIN + 10 * CELL, HEADER + offset)],
                   fill="#cccccc")
+    for _slot, captured, respawned, age in recent_captures(episode, t):
+        x, y = _centre(captured)
+        _dashed(draw, (x, y), _centre(respawned), POI_COLOUR)
+        radius = 19 - 2 * age
+        draw.polygon(_star(x, y, radius), fill="#ffd700", outline="#b8860b")
     for slot, poi in enumerate(episode.pois[t]):
         x, y = _centre(poi)
         draw.rectangle([x - 13, y - 13, x + 13, y + 13], fill="#c7e9c0", outline=POI_COLOUR,
                        width=2)
         draw.text((x - 4, y - 8), str(slot), fill=POI_COLOUR, font=small)
-    if t >= 1:
-        for _, cell in episode.captures[t - 1]:
-            x, y = _centre(cell)
-            draw.polygon(_star(x, y, 19), fill="#ffd700", outline="#b8860b")
     for rover in range(4):
         trail = [_centre(episode.rovers[s][rover], rover) for s in range(max(0, t - TRAIL), t + 1)]
         if len(trail) > 1:
@@ -93,6 +127,9 @@ def draw_frame(episode: Episode, t: int, title: str = ""):
                       fill=COLOURS[rover], font=small)
         x, y = trail[-1]
         draw.ellipse([x - 7, y - 7, x + 7, y + 7], fill=COLOURS[rover], outline="black")
+        draw.text((x - 3, y - 7), str(rover), fill="white", font=small)
+    for line, text in enumerate(LEGEND):
+        draw.text((MARGIN, SIZE + HEADER + 2 + 15 * line), text, fill="#555555", font=small)
     return image
 
 
@@ -110,10 +147,11 @@ def write_png_strip(episode: Episode, path: Path, title: str = "", count: int = 
     steps = [round(k * N_STEPS / (count - 1)) for k in range(count)]
     columns = min(count, 3)
     rows = -(-count // columns)
-    strip = Image.new("RGB", (SIZE * columns, (SIZE + HEADER) * rows), "white")
+    height = SIZE + HEADER + FOOTER
+    strip = Image.new("RGB", (SIZE * columns, height * rows), "white")
     for index, t in enumerate(steps):
         frame = draw_frame(episode, t, title if index == 0 else "")
-        strip.paste(frame, ((index % columns) * SIZE, (index // columns) * (SIZE + HEADER)))
+        strip.paste(frame, ((index % columns) * SIZE, (index // columns) * height))
     strip.save(path, format="PNG")
 
 

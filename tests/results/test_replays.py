@@ -106,5 +106,27 @@ def test_frames_are_drawn(tmp_path: Path) -> None:
     move, target = _random_team(np.random.default_rng(1), sharp=True)
     episode = step_episode(move.tolist(), target.tolist(), 7, "corrected")
     image = replay_draw.draw_frame(episode, 50, "title")
-    assert image.size == (replay_draw.SIZE, replay_draw.SIZE + replay_draw.HEADER)
+    assert image.size == (replay_draw.SIZE,
+                          replay_draw.SIZE + replay_draw.HEADER + replay_draw.FOOTER)
     assert "<svg" in replay_draw.svg_text(episode) and "polyline" in replay_draw.svg_text(episode)
+
+
+def test_frames_say_what_happens_and_when() -> None:
+    """Issue 22: G only on the last frame, a capture's star for several frames, with the
+    cell its POI respawned at."""
+    from bfc.coordinator.results.episode import Episode
+
+    cells = [[(0, 0), (1, 1), (2, 2), (3, 3)] for _ in range(101)]
+    for t in range(11, 101):  # slot 1, captured at the end of step 10, respawns at (9, 9)
+        cells[t][1] = (9, 9)
+    captures = [[] for _ in range(100)]
+    captures[10] = [(1, (1, 1))]
+    episode = Episode("published", 0, pois=cells, captures=captures,
+                      rewards=[int(t == 10) for t in range(100)])
+    assert replay_draw.frame_caption(episode, 0) == "step 0/100   captured so far 0"
+    assert replay_draw.frame_caption(episode, 11) == "step 11/100   captured so far 1"
+    assert replay_draw.frame_caption(episode, 100).endswith("G = 1")
+    assert replay_draw.recent_captures(episode, 10) == []
+    for t in range(11, 11 + replay_draw.STAR_FRAMES):
+        assert replay_draw.recent_captures(episode, t) == [(1, (1, 1), (9, 9), t - 11)]
+    assert replay_draw.recent_captures(episode, 11 + replay_draw.STAR_FRAMES) == []
