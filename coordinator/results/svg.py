@@ -2,6 +2,9 @@
 
 A chart is a list of :class:`Series` (x, y, an optional band, a colour and a key); each series
 is one ``<g class="series" data-key=...>`` so the page can show and hide it by variant.
+A chart scales down with its container (it is as wide as the page allows, at most its own
+width), has 5 to 10 ticks on each axis, and, without a legend, names each line at its end
+(labels pushed apart so they never overlap).
 """
 
 from __future__ import annotations
@@ -12,8 +15,9 @@ from html import escape
 
 import numpy as np
 
-PALETTE = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
-           "#7f7f7f", "#bcbd22", "#17becf", "#393b79", "#637939", "#8c6d31", "#843c39"]
+from bfc.coordinator.results import colours
+
+PALETTE = list(colours.PALETTE)
 
 
 @dataclass
@@ -55,9 +59,14 @@ def _label(value: float) -> str:
 
 def line_chart(series: list[Series], title: str, xlabel: str, ylabel: str, width: int = 860,
                height: int = 380, chart_id: str = "", log_y: bool = False,
-               legend: bool = False) -> str:
-    """The chart as an ``<svg>`` element's text; ``legend``: the series' labels on the right."""
-    left, right, top, bottom = 62, 16 + (170 if legend else 0), 30, 46
+               legend: bool = False, end_labels: bool | None = None) -> str:
+    """The chart as an ``<svg>`` element's text; ``legend``: the series' labels on the right;
+    ``end_labels`` (by default when there is no legend and 2 to 14 series): each series'
+    label beside its last point."""
+    if end_labels is None:
+        end_labels = not legend and 2 <= len(series) <= 14
+    label_room = 200 if end_labels else 0
+    left, right, top, bottom = 62, 16 + (170 if legend else 0) + label_room, 30, 46
     plot_w, plot_h = width - left - right, height - top - bottom
 
     def values(s: Series) -> np.ndarray:
@@ -89,10 +98,10 @@ def line_chart(series: list[Series], title: str, xlabel: str, ylabel: str, width
         return top + plot_h - (y - y_low) / (y_high - y_low) * plot_h
 
     out = [f'<svg xmlns="http://www.w3.org/2000/svg" class="chart" id="{escape(chart_id)}" '
-           f'width="{width}" height="{height}" viewBox="0 0 {width} {height}" '
+           f'viewBox="0 0 {width} {height}" style="width:100%;max-width:{width}px;height:auto" '
            'font-family="sans-serif" font-size="11">',
            f'<text x="{left}" y="18" font-size="13" font-weight="bold">{escape(title)}</text>']
-    for tick in _ticks(x_low, x_high):
+    for tick in _ticks(x_low, x_high, 8):
         x = float(px(np.array(tick)))
         out.append(f'<line x1="{x:.1f}" y1="{top}" x2="{x:.1f}" y2="{top + plot_h}" '
                    f'stroke="#eee"/><text x="{x:.1f}" y="{top + plot_h + 14}" '
@@ -128,6 +137,8 @@ def line_chart(series: list[Series], title: str, xlabel: str, ylabel: str, width
         dash = ' stroke-dasharray="5 3"' if s.dashed else ""
         out.append(f'<polyline points="{points}" fill="none" stroke="{s.colour}" '
                    f'stroke-width="{s.width}"{dash}/></g>')
+    if end_labels:
+        out += _end_labels(series, px, py, left + plot_w + 6)
     if legend:
         for index, s in enumerate(series):
             y = top + 10 + 16 * index
@@ -138,3 +149,19 @@ def line_chart(series: list[Series], title: str, xlabel: str, ylabel: str, width
                        f'{escape(s.label[:26])}</text></g>')
     out.append("</svg>")
     return "\n".join(out)
+
+
+def _end_labels(series: list[Series], px, py, x: float, gap: float = 12.0) -> list[str]:
+    """Each series' label at the height of its last finite point, right of the plot, pushed
+    apart (in end-height order) so that no two are closer than ``gap``."""
+    ends = []
+    for s in series:
+        finite = np.flatnonzero(np.isfinite(s.y))
+        if finite.size:
+            ends.append([float(py(s.y[finite[-1:]])[0]), s])
+    ends.sort(key=lambda end: end[0])
+    for index in range(1, len(ends)):
+        ends[index][0] = max(ends[index][0], ends[index - 1][0] + gap)
+    return [f'<g class="series end-label" data-key="{escape(s.key)}"><text x="{x:.1f}" '
+            f'y="{y + 4:.1f}" fill="{s.colour}">{escape(s.key[:34])}</text></g>'
+            for y, s in ends]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import gzip
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -106,3 +107,22 @@ def test_the_live_page_follows_new_rows(tmp_path: Path) -> None:
     progress = live.progress()
     assert [run["generations_done"] for run in progress["runs"]][2] == 11
     assert json.dumps(progress)  # what progress.json serves
+
+
+def test_charts_scale_have_ticks_and_name_their_lines() -> None:
+    """Issue 22: a chart fits a 390-px screen, has more than 3 ticks on x, and names each line
+    at its end, labels never overlapping; the twelve arm colours are distinct."""
+    from bfc.coordinator.results.colours import PALETTE, style_of
+
+    x = np.arange(6000.0)
+    series = [svg.Series(f"arm{k}", f"arm{k}", x, np.full(6000, 1.0 + 0.001 * k), PALETTE[k])
+              for k in range(12)]
+    chart = svg.line_chart(series, "t", "generation", "G", width=1100, height=460)
+    assert "max-width:1100px" in chart and 'width="1100"' not in chart
+    assert len(re.findall(r'text-anchor="middle">\d+</text>', chart)) >= 5  # 0, 1000, ... 5000
+    heights = sorted(float(y) for y in re.findall(r'class="series end-label".*?y="([\d.]+)"',
+                                                  chart))
+    assert len(heights) == 12 and min(np.diff(heights)) >= 12.0 - 1e-9
+    assert len(set(PALETTE)) == 12
+    assert [style_of(k)[1] for k in (0, 7, 8, 11, 12, 20)] == [False, False, True, True,
+                                                               True, False]
