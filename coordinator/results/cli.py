@@ -246,7 +246,7 @@ def compare(
     pairs, with the p-values of a paired t test and a Wilcoxon signed-rank test). A run with
     no finite converged score (NULL, NaN, +-inf scores) is in no pair."""
     from bfc.coordinator.results import compare as results_compare
-    from bfc.coordinator.results.stats import format_p
+    from bfc.coordinator.results.statistics import format_p
 
     _one_format(as_json, markdown)
     if baseline_db is None and baseline_variant is None:

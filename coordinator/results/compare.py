@@ -4,7 +4,7 @@ Two sets of runs are paired by seed: run (variant V, seed s) of the first agains
 W, seed s) of the baseline, from the same database or from another one (the same sweep with
 another sensing mode, for example). A pair's difference is first minus baseline, of converged
 scores (the mean logged score over a run's last 250 generations, method §5). The comparison reports
-the mean difference with a 95 % t interval over the pairs (stats.py), how many pairs went each
+the mean difference with a 95 % t interval over the pairs (statistics.py), how many pairs went each
 way, and two-sided p-values of a paired t test and a Wilcoxon signed-rank test. Seeds present
 on one side only are left out and counted.
 
@@ -27,7 +27,7 @@ from bfc.coordinator.results.grouping import (
     make_label,
     selected_runs,
 )
-from bfc.coordinator.results.stats import format_p, mean_and_se, paired_tests, t_interval
+from bfc.coordinator.results.statistics import format_p, mean_and_se, paired_tests, t_interval
 from bfc.coordinator.results.table import format_interval
 from bfc.coordinator.store.reads import ResultsReader
 

@@ -1,12 +1,10 @@
-"""Learning curves for ``bfc-results curves``: per group of runs (the variant and the settings
-that differ among the runs drawn: sensing, generations, parameters; grouping.py, which also
-labels them, ``bidi_ens_td_lambda coupling=3``), the mean over runs of the logged score,
-smoothed by a trailing moving average, with a 95 % t band over runs.
+"""Learning curves for ``bfc-results curves``, and the data the report's charts draw: per arm
+(the variant and the settings that differ among the runs drawn: sensing, generations,
+parameters; grouping.py, which also labels them, ``bidi_ens_td_lambda coupling=3``), the mean
+over runs of the logged score, smoothed, with a 95 % t band over runs. The window, the first
+drawn generation, the band, its clipping and partial data follow docs/method.md §5.2
+(statistics.py computes them); :func:`arm_curves` is the one computation both use.
 
-- A point is drawn only where its trailing window is full: the first generations' averages of
-  1, 2, 3 ... episodes are noise (a spike at generation 0). A run shorter than 4 windows gets
-  a window of a quarter of its length, and the axis label says which window was used.
-- The band is clipped at 0: the team score G cannot be negative.
 - Every line has its own colour and line style (11 colours, 4 styles), so neighbours in
   Table 1 order (stepwise_ens, stepwise) stay apart; the legend sits outside the axes.
 - Optional paper marks: the paper's converged score ± its 1.96 SE at the final generation,
@@ -16,15 +14,32 @@ smoothed by a trailing moving average, with a 95 % t band over runs.
 
 from __future__ import annotations
 
-import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from bfc.coordinator.critics import VARIANTS
-from bfc.coordinator.results.grouping import group_runs, has_default_parameters, selected_runs
-from bfc.coordinator.results.stats import t_band
+from bfc.coordinator.results.grouping import (
+    RunGroup,
+    group_runs,
+    has_default_parameters,
+    selected_runs,
+)
+from bfc.coordinator.results.statistics import (
+    BAND_TEXT,
+    OVERLAP_NAME,
+    SQUARED_ERROR_RANGE,
+    UNBOUNDED,
+    CurvePoints,
+    curve_over_runs,
+    effective_window,
+    finished_note,
+    is_finished,
+    run_curve,
+    score_range,
+    smoothing_text,
+)
 from bfc.coordinator.store.reads import ResultsReader
 
 FORMATS = {".png": "png", ".pdf": "pdf", ".svg": "svg"}
@@ -40,13 +55,23 @@ class Curve:
     sensing: str
     label: str
     runs: int
-    generations: np.ndarray  #: x of the points drawn (full windows only)
+    generations: np.ndarray  #: x of the points drawn (docs/method.md §5.2)
     mean: np.ndarray
-    low: np.ndarray | None  #: band, clipped at 0; None for one run
+    low: np.ndarray | None  #: band, clipped to G's range; None for one run
     high: np.ndarray | None
     colour: str = ""
     style: str = "-"
     default_parameters: bool = True  #: the paper's parameters (paper marks only then)
+    key: str = ""  #: the arm's label (grouping.py), without the run count
+    runs_finished: int = 0
+    runs_per_point: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+
+    def as_json(self) -> dict:
+        """The curve as the report's ``"curves"`` entries: JSON-ready lists."""
+        points = CurvePoints(self.generations, self.mean, self.low, self.high,
+                             self.runs_per_point)
+        return {"key": self.key, "label": self.label, "variant": self.variant,
+                "runs": self.runs, "runs_finished": self.runs_finished, **points.as_json()}
 
 
 def figure_format(out: Path) -> str:
@@ -59,71 +84,86 @@ def figure_format(out: Path) -> str:
         ) from None
 
 
-def _trailing_sums(values: np.ndarray, window: int) -> np.ndarray:
-    cumulative = np.cumsum(values, axis=-1)
-    shifted = np.zeros_like(cumulative)
-    shifted[..., window:] = cumulative[..., :-window]
-    return cumulative - shifted
+@dataclass
+class ArmCurves:
+    """One arm's curves, as every output draws them (docs/method.md §5.2)."""
+
+    group: RunGroup
+    finished: int  #: runs of the arm that are completed
+    score: CurvePoints  #: the mean over runs of the logged score G, band clipped to G's range
+    run_scores: list[CurvePoints]  #: each run's own smoothed G, to its own last generation
+    logged: bool  #: some run of the arm has a logged generation
+    critic_f: CurvePoints | None = None  #: the critic's F (no bound), with ``critics``
+    critic_error: CurvePoints | None = None  #: (F - G)^2, band clipped at 0
+    has_critic: bool = False  #: some run has a finite critic F
+
+    @property
+    def runs(self) -> int:
+        return len(self.group.runs)
 
 
-def smooth(values: np.ndarray, window: int) -> np.ndarray:
-    """Trailing moving average along the last axis (shorter windows at the start) of the
-    finite values: NaN and +-inf (missing or unusable scores) are left out of each window's
-    mean, and a window without a finite value is NaN (a gap in the curve)."""
-    if values.shape[-1] == 0:
-        return values
-    finite = np.isfinite(values)
-    if window <= 1:
-        return np.where(finite, values, np.nan)
-    sums = _trailing_sums(np.where(finite, values, 0.0), window)
-    if finite.all():
-        return sums / np.minimum(np.arange(1, values.shape[-1] + 1), window)
-    counts = _trailing_sums(finite.astype(float), window)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
+def _planned_length(group: RunGroup, rows: list[np.ndarray]) -> int:
+    """The arm's planned generations (its longest logged run where none is stored)."""
+    return group.settings.get("generations") or max((len(row) for row in rows), default=0)
 
 
-def effective_window(window: int, length: int) -> int:
-    """``window``, or a quarter of the run for runs shorter than 4 windows (at least 1)."""
-    return window if length >= 4 * window else max(1, min(window, length // 4))
+def arm_curves(db: ResultsReader, runs: list[dict], window: int, critics: bool = False
+               ) -> tuple[list[ArmCurves], int]:
+    """The curves of ``runs`` (run summaries with settings, grouping.selected_runs), one
+    :class:`ArmCurves` per arm (grouping.group_runs), and the window used: ``window``, shrunk
+    for the shortest arm drawn (statistics.effective_window). ``critics``: also F and
+    (F - G)^2. The one computation behind ``bfc-results curves`` and the report's charts."""
+    columns = ("score", "critic_f", "critic_error") if critics else ("score",)
+    read = [(group, [db.run_columns(run["run_id"], columns) for run in group.runs])
+            for group in group_runs(runs)]
+    lengths = [_planned_length(group, [values[0] for values in per_run])
+               for group, per_run in read if any(values.shape[1] for values in per_run)]
+    used = effective_window(window, min(lengths)) if lengths else window
+    arms = []
+    for group, per_run in read:
+        scores = [values[0] for values in per_run]
+        arm = ArmCurves(group, sum(is_finished(run) for run in group.runs),
+                        curve_over_runs(scores, used, score_range(group.settings)),
+                        [run_curve(row, used) for row in scores],
+                        any(len(row) for row in scores))
+        if critics:
+            arm.critic_f = curve_over_runs([values[1] for values in per_run], used, UNBOUNDED)
+            arm.critic_error = curve_over_runs([values[2] for values in per_run], used,
+                                               SQUARED_ERROR_RANGE)
+            arm.has_critic = any(bool(np.isfinite(values[1]).any()) for values in per_run)
+        arms.append(arm)
+    return arms, used
+
+
+def legend_label(arm: ArmCurves) -> str:
+    """``stepwise, n=2`` (``, 1 of 2 finished`` while some run is not)."""
+    note = finished_note(arm.runs, arm.finished)
+    return f"{arm.group.label}, n={arm.runs}" + (f", {note}" if note else "")
+
+
+def curves_of(arms: list[ArmCurves]) -> list[Curve]:
+    """The learning curves of the arms with a logged generation, styled, Table 1 order."""
+    curves = []
+    for index, arm in enumerate(arm for arm in arms if arm.logged):
+        group = arm.group
+        curves.append(Curve(
+            group.variant, group.settings["sensing"], legend_label(arm), arm.runs,
+            arm.score.generations, arm.score.mean, arm.score.low, arm.score.high,
+            COLOURS[index % len(COLOURS)], LINE_STYLES[index % len(LINE_STYLES)],
+            has_default_parameters(group.settings), group.label, arm.finished,
+            arm.score.runs_per_point,
+        ))
+    return curves
 
 
 def curve_data(db: ResultsReader, window: int = 100, variants: list[str] | None = None,
                where: dict | None = None) -> tuple[list[Curve], int]:
-    """The curves to draw (Table 1 order, styled) and the window used; ``where``: only runs
-    of these settings (grouping.parse_where)."""
+    """The curves of the completed runs to draw (Table 1 order, styled) and the window used;
+    ``where``: only runs of these settings (grouping.parse_where)."""
     runs = selected_runs(db, where, lambda run: run["status"] == "completed"
                          and (variants is None or run["variant"] in variants))
-    groups = group_runs(runs)
-    matrices = [(group, db.runs_score_matrix([run["run_id"] for run in group.runs]))
-                for group in groups]
-    matrices = [(group, matrix) for group, matrix in matrices if matrix.size]
-    if not matrices:
-        return [], window
-    used = effective_window(window, min(matrix.shape[1] for _, matrix in matrices))
-    curves = []
-    for index, (group, matrix) in enumerate(matrices):
-        smoothed = smooth(matrix, used)[:, used - 1:]
-        mean = _mean_over_runs(smoothed)
-        half = t_band(smoothed)
-        curves.append(Curve(
-            group.variant, group.settings["sensing"], f"{group.label}, n={matrix.shape[0]}",
-            matrix.shape[0], np.arange(used - 1, matrix.shape[1]), mean,
-            None if half is None else np.maximum(mean - half, 0.0),
-            None if half is None else mean + half,
-            COLOURS[index % len(COLOURS)], LINE_STYLES[index % len(LINE_STYLES)],
-            has_default_parameters(group.settings),
-        ))
-    return curves, used
-
-
-def _mean_over_runs(smoothed: np.ndarray) -> np.ndarray:
-    """The mean over runs (rows) of the finite values of each point; NaN where none is."""
-    if np.isfinite(smoothed).all():
-        return smoothed.mean(axis=0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # points where no run has a value
-        return np.nanmean(smoothed, axis=0)
+    arms, used = arm_curves(db, runs, window)
+    return curves_of(arms), used
 
 
 def plot_curves(
@@ -150,15 +190,15 @@ def plot_curves(
                               alpha=0.12, linewidth=0)
         spec = VARIANTS.get(curve.variant)
         if (paper_marks and curve.default_parameters and spec is not None
-                and spec.paper_score is not None):
+                and spec.paper_score is not None and len(curve.generations)):
             mean, half = spec.paper_score
             axes.errorbar([curve.generations[-1]], [mean], yerr=[half], color=curve.colour,
                           marker="D", markersize=4, capsize=3, linewidth=1)
     axes.set_xlabel("generation")
-    axes.set_ylabel(f"logged score G\n(moving average of {used} generations)", fontsize=9)
-    subtitle = "mean over runs, 95 % t band"
+    axes.set_ylabel(f"logged score G\n({smoothing_text(used)})", fontsize=9)
+    subtitle = BAND_TEXT
     if paper_marks:
-        subtitle += "; ◆ paper's score ± 1.96 SE (6000 generations)"
+        subtitle += f"; ◆ paper's score {OVERLAP_NAME} (6000 generations)"
     axes.set_title(title or f"Learning curves: {subtitle}", fontsize=10)
     axes.set_ylim(bottom=0)
     axes.grid(alpha=0.3)

@@ -1,10 +1,10 @@
 """What the HTML report shows, gathered from a results database (``bfc-results report`` and
 ``serve``): plain dicts and SVG text, turned into a page by report_html.py.
 
-- the Table 1 rows (table.py) and the learning curves: mean over a group's runs of the logged
-  score, smoothed over ``window`` generations, with a 95 % band (curves.py's arithmetic); a
-  group is a variant with its sensing mode and parameters, labelled as in grouping.py;
-- per group: its runs and seeds, each run's own curve, the critic's F of the logging episode
+- the Table 1 rows (table.py) and the learning curves of each arm (a variant with its
+  settings, labelled as in grouping.py): curves.arm_curves, the same numbers as ``bfc-results
+  curves`` (smoothing, band and partial data: docs/method.md §5.2), also as JSON (``"curves"``);
+- per arm: its runs and seeds, each run's own curve, the critic's F of the logging episode
   against its G, and the squared critic error (F - G)^2, both means over runs, smoothed;
 - paired comparisons by seed of every variant against the best one (compare.py);
 - the experiments' commands, code versions and machines, the runs' configs;
@@ -15,105 +15,81 @@ from __future__ import annotations
 
 import json
 import math
-import warnings
 from typing import Any
-
-import numpy as np
 
 from bfc.common.errors import BfcError
 from bfc.coordinator.results import compare, svg, table
-from bfc.coordinator.results.curves import smooth
-from bfc.coordinator.results.grouping import SETTING_KEYS, group_runs, selected_runs
+from bfc.coordinator.results.curves import arm_curves, curves_of, legend_label
+from bfc.coordinator.results.grouping import selected_runs
 from bfc.coordinator.results.replay import replay_generation
+from bfc.coordinator.results.statistics import (
+    BAND_TEXT,
+    converged_score,
+    finished_note,
+    has_converged_window,
+    smoothing_text,
+)
 from bfc.coordinator.store.reads import ResultsReader
-
-
-def _band(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-    """Mean over rows (ignoring NaN) and the 1.96 SE half-width (None for one row)."""
-    with np.errstate(all="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns give NaN, as meant
-        counts = np.sum(np.isfinite(matrix), axis=0)
-        mean = np.nanmean(matrix, axis=0) if matrix.shape[0] else np.zeros(0)
-        if matrix.shape[0] < 2:
-            return mean, None
-        half = 1.96 * np.nanstd(matrix, axis=0, ddof=1) / np.sqrt(np.maximum(counts, 1))
-    return mean, np.where(counts > 1, half, np.nan)
-
-
-def _stack(rows: list[np.ndarray]) -> np.ndarray:
-    length = max((len(row) for row in rows), default=0)
-    matrix = np.full((len(rows), length), np.nan)
-    for index, row in enumerate(rows):
-        matrix[index, :len(row)] = row
-    return matrix
-
-
-def _smooth_rows(matrix: np.ndarray, window: int) -> np.ndarray:
-    """curves.smooth, NaN kept where a run has no row (unfinished runs are shorter)."""
-    missing = ~np.isfinite(matrix)
-    smoothed = smooth(matrix, window)
-    smoothed[missing] = np.nan
-    return smoothed
 
 
 def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = False,
            replays: bool = True, where: dict[str, Any] | None = None,
            only_variants: list[str] | None = None) -> dict[str, Any]:
     """Everything the page shows, for one database (``where``: only runs of these settings,
-    see grouping.parse_where; ``only_variants``: only these variants)."""
+    see grouping.parse_where; ``only_variants``: only these variants). Its ``"curves"`` are
+    curves.curve_data's for the same runs and window, as JSON-ready lists."""
     summaries = selected_runs(reader, where,
                               lambda row: (include_unfinished or row["status"] == "completed")
                               and (only_variants is None or row["variant"] in only_variants))
     evaluations = reader.evaluation_means()
     replay_sizes = reader.replay_bytes()
-    # by variant, sensing and parameters (runs of other lengths share a curve, as before)
-    keys = [key for key in SETTING_KEYS if key != "generations"]
-    curves, variants = [], []
-    for index, group in enumerate(group_runs(summaries, keys)):
+    arms, used = arm_curves(reader, summaries, window, critics=True)
+    smoothed = smoothing_text(used)
+    series, variants = [], []
+    for index, arm in enumerate(arms):
+        group, runs = arm.group, arm.group.runs
         variant, sensing, key = group.variant, group.settings["sensing"], group.label
         colour = svg.PALETTE[index % len(svg.PALETTE)]
-        runs = group.runs
-        columns = [reader.run_columns(run["run_id"], ("score", "critic_f", "critic_error"))
-                   for run in runs]
-        scores = _smooth_rows(_stack([c[0] for c in columns]), window)
-        critic_f = _smooth_rows(_stack([c[1] for c in columns]), window)
-        critic_error = _smooth_rows(_stack([c[2] for c in columns]), window)
-        mean, half = _band(scores)
-        x = np.arange(scores.shape[1])
-        low, high = (None, None) if half is None else (mean - half, mean + half)
-        curves.append(svg.Series(key, f"{key}, n={len(runs)}", x, mean, colour, low, high))
-        run_series = [svg.Series(key, f"run {run['run_id']} (seed {run['seed']})", x,
-                                 scores[i], svg.PALETTE[i % len(svg.PALETTE)], width=1.0)
-                      for i, run in enumerate(runs)]
-        has_critic = bool(np.isfinite(critic_f).any())
+        score = arm.score
+        series.append(svg.Series(key, legend_label(arm), score.generations, score.mean, colour,
+                                 score.low, score.high))
+        run_series = [svg.Series(key, f"run {run['run_id']} (seed {run['seed']})",
+                                 points.generations, points.mean,
+                                 svg.PALETTE[i % len(svg.PALETTE)], width=1.0)
+                      for i, (run, points) in enumerate(zip(runs, arm.run_scores, strict=True))]
         critic_chart = error_chart = None
-        if has_critic:
-            f_mean, _ = _band(critic_f)
+        if arm.has_critic and arm.critic_f is not None and arm.critic_error is not None:
+            critic, error = arm.critic_f, arm.critic_error
             critic_chart = svg.line_chart(
-                [svg.Series(key, "G (logged score)", x, mean, "#333333", low, high),
-                 svg.Series(key, "critic F (rover 0)", x, f_mean, colour, dashed=True)],
-                f"{key}: critic F against G (mean over runs, {window}-gen. average)",
+                [svg.Series(key, "G (logged score)", score.generations, score.mean, "#333333",
+                            score.low, score.high),
+                 svg.Series(key, "critic F (rover 0)", critic.generations, critic.mean, colour,
+                            dashed=True)],
+                f"{key}: critic F against G, {smoothed}",
                 "generation", "F and G", width=640, height=300, legend=True)
-            e_mean, e_half = _band(critic_error)
-            e_low, e_high = (None, None) if e_half is None else (e_mean - e_half,
-                                                                 e_mean + e_half)
             error_chart = svg.line_chart(
-                [svg.Series(key, "(F - G)^2", x, e_mean, colour, e_low, e_high)],
-                f"{key}: squared critic error (F - G)^2, {window}-gen. average", "generation",
-                "(F - G)^2", width=640, height=300)
-        best = max(runs, key=lambda run: -math.inf if run["converged_score"] is None
+                [svg.Series(key, "(F - G)^2", error.generations, error.mean, colour, error.low,
+                            error.high)],
+                f"{key}: squared critic error (F - G)^2, {smoothed}",
+                "generation", "(F - G)^2", width=640, height=300)
+        shown_runs = [{**run, "converged_score": converged_score(run),
+                       "converged_ready": has_converged_window(run)}
+                      for run in runs]
+        best = max(shown_runs, key=lambda run: -math.inf if run["converged_score"] is None
                    else run["converged_score"])
         variants.append({
             "key": key, "variant": variant, "sensing": sensing, "colour": colour,
             "parameters": group.parameters,
+            "runs_finished": arm.finished,
+            "finished_note": finished_note(arm.runs, arm.finished),
             "runs": [{**run, "evaluation": evaluations.get(run["run_id"]),
                       "evaluated": run["run_id"] in evaluations,
                       "replay_bytes": replay_sizes.get(run["run_id"], 0),
                       "replay_generations": len(reader.replay_generations(
-                          run["run_id"]))} for run in runs],
+                          run["run_id"]))} for run in shown_runs],
             "seeds": sorted(run["seed"] for run in runs),
             "runs_chart": svg.line_chart(run_series, f"{key}: each run's logged score "
-                                         f"({window}-gen. average)", "generation",
+                                         f"({smoothed})", "generation",
                                          "G", width=640, height=300,
                                          legend=len(run_series) <= 12),
             "critic_chart": critic_chart, "error_chart": error_chart,
@@ -122,10 +98,12 @@ def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = 
     page: dict[str, Any] = {
         "database": str(reader.path),
         "window": window,
+        "window_used": used,
+        "curves": [curve.as_json() for curve in curves_of(arms)],
         "table": table.table_rows(reader, include_unfinished=include_unfinished, where=where,
                                   variants=only_variants),
         "curves_chart": svg.line_chart(
-            curves, f"Learning curves: mean over runs, {window}-generation average, 95 % band",
+            series, f"Learning curves: {BAND_TEXT}, {smoothed}",
             "generation", "logged score G", width=1100, height=460, chart_id="curves"),
         "variants": variants,
         "comparisons": comparisons(reader, variants, include_unfinished, where),

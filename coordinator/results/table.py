@@ -2,9 +2,11 @@
 
 A run's converged score is the mean logged score over its last 250 generations; a variant's is
 the mean over its completed runs of *distinct* seeds (a seed run twice is the same
-deterministic result, counted once: the latest run), with a 95 % t interval (stats.py). The
-second score is the final evaluation: each run's mean G over teams sampled from its final
-distributions, summarised over runs the same way.
+deterministic result, counted once: the latest run), with a 95 % t interval. The second score
+is the final evaluation: each run's mean G over teams sampled from its final distributions,
+summarised over runs the same way. Intervals, and the rule for rows that include unfinished
+runs (``--include-unfinished``: the label says ``1 of 2 finished``, and a running run has no
+converged score before 250 generations), are statistics.py's, stated in docs/method.md §5.2.
 
 Rows are grouped by variant and by every setting that differs among the selected runs
 (sensing, generations, experiment parameters; grouping.py), and labelled by the parameters that
@@ -14,7 +16,7 @@ The paper's rows come first, in Table 1 order; the variants that are not paper r
 their own, with no paper figures. The paper's figure, and whether our interval overlaps it, are
 shown only for rows whose configuration is the paper's (default parameters, 6000 generations,
 published sensing); that comparison uses 1.96 SE on our side too, as the paper's intervals were
-made.
+made (statistics.OVERLAP_NAME).
 """
 
 from __future__ import annotations
@@ -30,7 +32,15 @@ from bfc.coordinator.results.grouping import (
     group_runs,
     selected_runs,
 )
-from bfc.coordinator.results.stats import t_interval, z_interval
+from bfc.coordinator.results.statistics import (
+    INTERVAL_NAME,
+    converged_score,
+    finished_note,
+    has_converged_window,
+    is_finished,
+    t_interval,
+    z_interval,
+)
 from bfc.coordinator.results.values import NOT_AVAILABLE, is_number
 from bfc.coordinator.store.reads import ResultsReader
 
@@ -84,7 +94,9 @@ def table_rows(
         variant, all_runs = group.variant, group.runs
         sensing_name, planned = group.settings["sensing"], group.settings["generations"]
         runs = distinct_seeds(all_runs)
-        scores = [run["converged_score"] for run in runs if run["converged_score"] is not None]
+        finished = sum(is_finished(run) for run in runs)
+        scores = [converged_score(run) for run in runs if converged_score(run) is not None]
+        note = finished_note(len(runs), finished)
         evaluated = [evaluations[run["run_id"]] for run in runs
                      if evaluations.get(run["run_id"]) is not None]
         converged_mean, converged_t = t_interval(scores)
@@ -99,17 +111,22 @@ def table_rows(
         rows.append(
             {
                 "variant": variant,
-                "label": group.label,
+                "label": f"{group.label} ({note})" if note else group.label,
+                "arm": group.label,
                 "in_paper": paper_row is not None,
                 "paper_row": paper_row,
                 "sensing": sensing_name,
                 "generations": planned,
                 "runs": len(runs),
+                "runs_finished": finished,
+                "runs_not_converged_yet": sum(not has_converged_window(run) for run in runs),
                 "seeds": [run["seed"] for run in runs],
                 "duplicate_runs_ignored": len(all_runs) - len(runs),
                 "converged_runs": len(scores),
-                "scores_left_out": sum(run["converged_left_out"] or 0 for run in runs),
+                "scores_left_out": sum(run["converged_left_out"] or 0 for run in runs
+                                       if has_converged_window(run)),
                 "runs_without_finite_score": sum(1 for run in runs if run["generations"]
+                                                 and has_converged_window(run)
                                                  and run["converged_score"] is None),
                 "evaluations_left_out": sum(1 for run in runs if run["run_id"] in evaluations
                                             and evaluations[run["run_id"]] is None),
@@ -156,8 +173,12 @@ def left_out_note(rows: list[dict[str, Any]]) -> str | None:
     scores = sum(row["scores_left_out"] for row in rows)
     evaluations = sum(row["evaluations_left_out"] for row in rows)
     without = sum(row["runs_without_finite_score"] for row in rows)
-    if not (scores or evaluations or without):
+    early = sum(row.get("runs_not_converged_yet", 0) for row in rows)
+    if not (scores or evaluations or without or early):
         return None
+    if not (scores or evaluations or without):
+        return (f"note: {early} unfinished run(s) below 250 generations have no converged "
+                "score yet")
     parts = [f"{scores} score(s) of the runs' last 250 generations"] if scores else []
     parts += [f"{evaluations} final evaluation(s)"] if evaluations else []
     parts += [f"{without} run(s) without a finite converged score"] if without else []
@@ -186,8 +207,9 @@ def markdown(rows: list[dict[str, Any]]) -> str:
     variants that are not in the paper, without the paper's columns."""
     papers, extras = split_rows(rows)
     lines = [
-        "| variant | paper row | sensing | generations | runs | converged (± 95 % t) "
-        "| final evaluation (± 95 % t) | paper (± 1.96 SE) | overlap (ours ± 1.96 SE) |",
+        f"| variant | paper row | sensing | generations | runs | converged (± {INTERVAL_NAME}) "
+        f"| final evaluation (± {INTERVAL_NAME}) | paper (± 1.96 SE) "
+        "| overlap (ours ± 1.96 SE) |",
         "|---|---|---|---:|---:|---:|---:|---:|:---:|",
     ]
     for row in papers:
@@ -204,8 +226,8 @@ def markdown(rows: list[dict[str, Any]]) -> str:
             "",
             "Not in the paper:",
             "",
-            "| variant | sensing | generations | runs | converged (± 95 % t) "
-            "| final evaluation (± 95 % t) |",
+            f"| variant | sensing | generations | runs | converged (± {INTERVAL_NAME}) "
+            f"| final evaluation (± {INTERVAL_NAME}) |",
             "|---|---|---:|---:|---:|---:|",
         ]
         for row in extras:

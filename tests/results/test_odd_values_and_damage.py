@@ -14,8 +14,7 @@ import pytest
 from typer.testing import CliRunner
 
 from bfc.coordinator.results.cli import app
-from bfc.coordinator.results.curves import smooth
-from bfc.coordinator.results.stats import mean_and_se, t_band
+from bfc.coordinator.results.statistics import mean_and_se, smooth, t_band
 from bfc.coordinator.run_records import EvaluationRecord, GenerationRecord, RunConfig
 from bfc.coordinator.store.results_store import ResultsStore, open_database
 

@@ -54,7 +54,7 @@ FAULTS = (
           "members[rover, rank] = order[rover, ranking[rank]]",
           "members[rover, rank] = order[rover, ranking[rank + 1]]",
           "the CEM fits the teams ranked 2nd to 26th instead of the best 25"),
-    Fault("interval_degrees_of_freedom", "coordinator/results/stats.py",
+    Fault("interval_degrees_of_freedom", "coordinator/results/statistics.py",
           "return float(stats.t.ppf(0.975, n - 1))", "return float(stats.t.ppf(0.975, n))",
           "the 95 % t interval uses n instead of n - 1 degrees of freedom"),
 )
