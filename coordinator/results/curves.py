@@ -5,8 +5,8 @@ over runs of the logged score, smoothed, with a 95 % t band over runs. The windo
 drawn generation, the band, its clipping and partial data follow docs/method.md §5.2
 (statistics.py computes them); :func:`arm_curves` is the one computation both use.
 
-- Every line has its own colour and line style (11 colours, 4 styles), so neighbours in
-  Table 1 order (stepwise_ens, stepwise) stay apart; the legend sits outside the axes.
+- Every arm has the colour and dashing of colours.py (twelve distinct colours, the same on
+  the report page); the legend sits outside the axes.
 - Optional paper marks: the paper's converged score ± its 1.96 SE at the final generation,
   for groups of the default parameters only.
 - The file format follows the extension: .png, .pdf or .svg (vector).
@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from bfc.coordinator.critics import VARIANTS
+from bfc.coordinator.results.colours import style_of
 from bfc.coordinator.results.grouping import (
     RunGroup,
     group_runs,
@@ -43,10 +44,6 @@ from bfc.coordinator.results.statistics import (
 from bfc.coordinator.store.reads import ResultsReader
 
 FORMATS = {".png": "png", ".pdf": "pdf", ".svg": "svg"}
-#: tab10 and black: 11 distinguishable colours, one per Table 1 row
-COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
-           "#7f7f7f", "#bcbd22", "#17becf", "#000000"]
-LINE_STYLES = ["-", "--", "-.", ":"]
 
 
 @dataclass
@@ -142,14 +139,18 @@ def legend_label(arm: ArmCurves) -> str:
 
 
 def curves_of(arms: list[ArmCurves]) -> list[Curve]:
-    """The learning curves of the arms with a logged generation, styled, Table 1 order."""
+    """The learning curves of the arms with a logged generation, Table 1 order, each in the
+    colour and dashing of its arm's place among ``arms`` (colours.py: the page's too)."""
     curves = []
-    for index, arm in enumerate(arm for arm in arms if arm.logged):
+    for index, arm in enumerate(arms):
+        if not arm.logged:
+            continue
         group = arm.group
+        colour, dashed = style_of(index)
         curves.append(Curve(
             group.variant, group.settings["sensing"], legend_label(arm), arm.runs,
             arm.score.generations, arm.score.mean, arm.score.low, arm.score.high,
-            COLOURS[index % len(COLOURS)], LINE_STYLES[index % len(LINE_STYLES)],
+            colour, "--" if dashed else "-",
             has_default_parameters(group.settings), group.label, arm.finished,
             arm.score.runs_per_point,
         ))

@@ -19,6 +19,7 @@ from typing import Any
 
 from bfc.common.errors import BfcError
 from bfc.coordinator.results import compare, svg, table
+from bfc.coordinator.results.colours import style_of
 from bfc.coordinator.results.curves import arm_curves, curves_of, legend_label
 from bfc.coordinator.results.grouping import selected_runs
 from bfc.coordinator.results.replay import replay_generation
@@ -49,10 +50,10 @@ def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = 
     for index, arm in enumerate(arms):
         group, runs = arm.group, arm.group.runs
         variant, sensing, key = group.variant, group.settings["sensing"], group.label
-        colour = svg.PALETTE[index % len(svg.PALETTE)]
+        colour, dashed = style_of(index)  # as in the curves figure (curves.curves_of)
         score = arm.score
         series.append(svg.Series(key, legend_label(arm), score.generations, score.mean, colour,
-                                 score.low, score.high))
+                                 score.low, score.high, dashed=dashed))
         run_series = [svg.Series(key, f"run {run['run_id']} (seed {run['seed']})",
                                  points.generations, points.mean,
                                  svg.PALETTE[i % len(svg.PALETTE)], width=1.0)

@@ -88,9 +88,12 @@ def lengths(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 # -- the table's cells in each output -------------------------------------------------------------
 def _terminal_cells(text: str) -> list[list[str]]:
-    """The body rows of rich's tables: cells between the vertical bars."""
-    return [[cell.strip() for cell in line.strip().strip("│").split("│")]
-            for line in text.splitlines() if line.strip().startswith("│")]
+    """The body rows of the terminal table (table_terminal.py: columns apart by 2 or more
+    spaces, no rules), below its header line (the one starting with "variant")."""
+    lines = text.splitlines()
+    start = next(index for index, line in enumerate(lines) if line.startswith("variant"))
+    return [re.split(r"\s{2,}", line.strip()) for line in lines[start + 2:]
+            if line.strip() and not line.startswith(("─", "not in the paper", "variant"))]
 
 
 def _markdown_cells(text: str) -> list[list[str]]:
@@ -111,9 +114,14 @@ def _every_output(path: Path, *options: str) -> list[dict]:
                  format_interval(row["converged_mean"], row["converged_ci95"]),
                  format_interval(row["evaluation_mean"], row["evaluation_ci95"]))
                 for row in rows]
-    terminal = _terminal_cells(results("table", "--db", str(path), *options, check=True).stdout)
-    # variant, paper row, sensing, generations, runs, converged, evaluation, ...
-    assert [(c[0], c[3], c[4], c[5], c[6]) for c in terminal] == expected
+    shown = results("table", "--db", str(path), *options, check=True).stdout
+    terminal = _terminal_cells(shown)
+    # variant, paper row, [sensing, generations where they differ], runs, converged, evaluation
+    assert [(c[0], c[-3], c[-2], c[-1]) for c in terminal] == [
+        (label, runs, converged, evaluation) for label, _, runs, converged, evaluation in expected]
+    for generations in {row[1] for row in expected}:  # a column, or the title when constant
+        assert (len({row[1] for row in expected}) > 1
+                or f"{generations} generations" in " ".join(shown.split()))
     markdown = _markdown_cells(results("table", "--db", str(path), "--markdown", *options,
                                        check=True).stdout)
     assert [(c[0], c[3], c[4], c[5], c[6]) for c in markdown] == expected
