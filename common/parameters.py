@@ -8,6 +8,9 @@ experiment file: ``[domain] rovers = 4`` sets :attr:`DomainParameters.rovers`, a
 ``validate()``, which raises ValueError naming the field, what was expected and what it got.
 Sizes that follow from the fields (observation count, draws per step, survivors, ...) are
 properties, never fields, so they cannot disagree with them.
+A field the method defines from another (the reinserted count from the population, §2.4) is
+a field with the default's value, listed in :data:`DERIVED`: an experiment file that does not
+set it gets it computed from its own population (coordinator/app/experiment_file.py).
 
 The sensing mode stays a field of the run's config (coordinator/run_records.py): the wire protocol
 carries it per batch already, and it picks a code path, not a size.
@@ -16,6 +19,7 @@ carries it per batch already, and it picks a code path, not a size.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
@@ -142,7 +146,9 @@ class CemParameters:
     population: int = 50  #: policies per population, and so teams (episodes) per generation
     elites: int = 25  #: best members whose policies the new distribution is fitted to
     kl_weight: float = 10.0  #: s, weight of KL(old || new) against the elites' cross-entropy
-    reinserted: int = 37  #: worst members replaced by fresh samples (3 * 50 // 4)
+    #: worst members replaced by fresh samples: :func:`reinserted_for` of the population
+    #: (3 * 50 // 4); an experiment file derives it from its population (:data:`DERIVED`)
+    reinserted: int = 37
     initial_alpha: float = 1.0  #: every Dirichlet parameter at generation 0
 
     def validate(self) -> CemParameters:
@@ -188,6 +194,37 @@ class CriticParameters:
         _check_float("critic", "lambda_constant", self.lambda_constant, positive=True)
         return self
 
+
+def reinserted_for(population: int) -> int:
+    """The members the method replaces by fresh draws (method §2.4): the worst three quarters,
+    3 * population // 4 (37 of 50, 22 of 30)."""
+    return 3 * population // 4
+
+
+@dataclass(frozen=True)
+class DerivedField:
+    """A field the method defines from another field of its section (docs/method.md §7): an
+    experiment that does not set it gets ``rule(source)``; one that sets it keeps its value."""
+
+    section: str
+    name: str  #: the derived field
+    source: str  #: the field it is computed from
+    rule: Callable[[int], int]
+    formula: str  #: the rule in words, as the method writes it
+    method_section: str  #: where docs/method.md defines it
+
+    @property
+    def key(self) -> str:
+        return f"{self.section}.{self.name}"
+
+    @property
+    def source_key(self) -> str:
+        return f"{self.section}.{self.source}"
+
+
+#: The fields derived from another (the elites are not: the method fixes them at 25, §2.2).
+DERIVED = (DerivedField("cem", "reinserted", "population", reinserted_for,
+                        "3 * cem.population // 4", "§2.4"),)
 
 _SECTIONS = {"domain": DomainParameters, "cem": CemParameters, "critic": CriticParameters}
 

@@ -12,83 +12,66 @@ experiments").
     [service]                      # how it is served: db, workers, listen, ...
     db = "study.db"
 
-    [grid]                         # the product of these lists, times the seeds
+    [grid]                         # the product of these factors, times the seeds
     "domain.coupling" = [1, 2, 3]
+    "cem.population,cem.reinserted" = [[30, 22], [50, 37]]   # linked: one factor
 
 A value comes from, lowest first: the defaults (docs/method.md §7), the file, ``--set key=value``,
-and the options given on the command line. :func:`resolve` checks every key, type and value before
-anything runs; an error names the key, what was expected and the nearest valid key.
+and the options given on the command line; a value set on the command line replaces its sweep
+(coordinator/app/experiment_grid.py has the grid's forms: lists, links, ``[[grid.zip]]``). A
+value the method defines from another (``cem.reinserted``, 3 * cem.population // 4, §2.4) is
+derived, at each grid point, unless it is given anywhere. :func:`resolve` checks every key, type
+and value before anything runs; an error names the key, what was expected and the fix.
 """
 
 from __future__ import annotations
 
-import difflib
-import itertools
 import json
 import tomllib
-from collections.abc import Iterator
 from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
-from bfc.common.constants import DEFAULT_GENERATIONS
 from bfc.common.domain import SENSING_MODES, sensing_code
 from bfc.common.errors import BfcError
-from bfc.common.parameters import CemParameters, CriticParameters, DomainParameters, Parameters
+from bfc.common.parameters import DERIVED, DerivedField, Parameters
 from bfc.common.protocol import MAX_EPISODES_PER_BATCH, MAX_MEMBERS
 from bfc.common.zenoh_sessions import MAX_RESULT_BYTES
-from bfc.coordinator.app import limits
+from bfc.coordinator.app import combinations, experiment_grid, limits
+from bfc.coordinator.app.experiment_keys import (  # re-exported: the file's keys
+    DEFAULTS,
+    EXPERIMENT,
+    GRID_EXPERIMENT_KEYS,
+    SECTIONS,
+    SERVICE,
+    ExperimentFileError,
+    all_keys,
+    check_type,
+    defaults,
+    stored,
+    unknown,
+)
 from bfc.coordinator.critics.variant_lists import VariantListError, parse_variants
 from bfc.coordinator.run_records import RunConfig
 
-#: the experiment's own keys (top level of the file) and their defaults
-EXPERIMENT = {"variant": None, "runs": 1, "seed": 0, "generations": DEFAULT_GENERATIONS,
-              "sensing": "published", "evaluation_episodes": 100}
-#: the [service] table: start's launch options (None: chosen at start, e.g. per core)
-SERVICE = {"db": "results.db", "listen": "tcp/127.0.0.1:7447", "workers": None,
-           "worker_processes": 0, "zenoh_config": None, "deadline": 30.0,
-           "checkpoint_seconds": 300.0, "procs": None, "apply_threads": None,
-           "max_active_runs": None, "quiet": False, "again": False,
-           "max_runs": limits.DEFAULT_MAX_RUNS}
-SECTIONS = {"domain": DomainParameters, "cem": CemParameters, "critic": CriticParameters}
-#: keys a [grid] may sweep besides the parameters
-GRID_EXPERIMENT_KEYS = ("variant", "seed", "generations", "sensing", "evaluation_episodes")
+__all__ = ["EXPERIMENT", "GRID_EXPERIMENT_KEYS", "SERVICE", "SECTIONS", "ExperimentFileError",
+           "Settings", "all_keys", "configs_of", "defaults", "grid_points", "parse_set",
+           "printed", "read_file", "resolve", "resolved", "run_configs", "to_toml"]
 
 
-class ExperimentFileError(BfcError):
-    """A bad experiment file, ``--set`` or grid: one line naming the key."""
+class Settings(dict):
+    """Every key's value, in the flat form (``"domain.coupling": 2``), and :attr:`derived`:
+    the keys whose value the method's rule gave (key -> its rule, common/parameters.py
+    ``DERIVED``), which ``--print-config`` marks."""
 
-
-def all_keys() -> list[str]:
-    return list(_DEFAULTS)
-
-
-def _unknown(key: str, where: str) -> ExperimentFileError:
-    candidates = all_keys() + [*SECTIONS, "service", "grid"]
-    nearest = difflib.get_close_matches(key, candidates, n=1, cutoff=0.5)
-    hint = f"; did you mean {nearest[0]!r}?" if nearest else ""
-    return ExperimentFileError(f"unknown key {key!r} {where}{hint}")
-
-
-def _flat_defaults() -> dict[str, Any]:
-    flat: dict[str, Any] = dict(EXPERIMENT)
-    flat.update({f"service.{name}": value for name, value in SERVICE.items()})
-    for section, values in Parameters().to_dict().items():
-        flat.update({f"{section}.{name}": value for name, value in values.items()})
-    return flat
-
-
-#: every key, in the file's order, with its default (built once; defaults() hands out copies)
-_DEFAULTS = _flat_defaults()
-
-
-def defaults() -> dict[str, Any]:
-    """Every key with its default: the flat form (``"domain.coupling": 2``)."""
-    return dict(_DEFAULTS)
+    def __init__(self, values: dict[str, Any],
+                 derived: dict[str, DerivedField] | None = None) -> None:
+        super().__init__(values)
+        self.derived = dict(derived or {})
 
 
 def read_file(path: Path) -> tuple[dict[str, Any], dict[str, list]]:
-    """(flat settings, grid) of an experiment file."""
+    """(flat settings, checked grid) of an experiment file."""
     try:
         body = tomllib.loads(path.read_text())
     except OSError as error:
@@ -98,23 +81,20 @@ def read_file(path: Path) -> tuple[dict[str, Any], dict[str, list]]:
     where = f"in {path}"
     flat: dict[str, Any] = {}
     grid: dict[str, list] = {}
-    known = _DEFAULTS
     for key, value in body.items():
         if key == "grid":
-            if not isinstance(value, dict):
-                raise ExperimentFileError(f"[grid] in {path} must be a table of lists")
-            grid.update(value)
+            grid = experiment_grid.normalized(value, str(path))
         elif key in ("service", *SECTIONS):
             if not isinstance(value, dict):
                 raise ExperimentFileError(f"{key!r} in {path} must be a table ([{key}])")
             for name, item in value.items():
-                if f"{key}.{name}" not in known:
-                    raise _unknown(f"{key}.{name}", where)
+                if f"{key}.{name}" not in DEFAULTS:
+                    raise unknown(f"{key}.{name}", where)
                 flat[f"{key}.{name}"] = item
         elif key in EXPERIMENT:
             flat[key] = value
         else:
-            raise _unknown(key, where)
+            raise unknown(key, where)
     return flat, grid
 
 
@@ -125,8 +105,8 @@ def parse_set(assignment: str) -> tuple[str, Any]:
     if not equals or not key:
         raise ExperimentFileError(f"--set {assignment!r}: expected KEY=VALUE, e.g. "
                                   "--set cem.elites=10")
-    if key not in _DEFAULTS:
-        raise _unknown(key, "in --set")
+    if key not in DEFAULTS:
+        raise unknown(key, "in --set")
     try:
         value = tomllib.loads(f"value = {text.strip()}")["value"]
     except tomllib.TOMLDecodeError:
@@ -134,78 +114,54 @@ def parse_set(assignment: str) -> tuple[str, Any]:
     return key, value
 
 
-def _check_type(key: str, value: Any) -> None:
-    default = _DEFAULTS[key]
-    if key == "variant":
-        ok = isinstance(value, str) or (isinstance(value, list) and value
-                                        and all(isinstance(v, str) for v in value))
-        expected = "a variant name or a list of them"
-    elif default is None or key in ("service.db", "service.listen"):
-        ok = value is None or isinstance(value, (str, int)) and not isinstance(value, bool)
-        expected = "a number or a text"
-    elif isinstance(default, bool):
-        ok, expected = isinstance(value, bool), "true or false"
-    elif isinstance(default, int):
-        ok, expected = isinstance(value, int) and not isinstance(value, bool), "an integer"
-    elif isinstance(default, float):
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-        expected = "a number"
-    else:
-        ok, expected = isinstance(value, str), "a text"
-    if not ok:
-        raise ExperimentFileError(f"{key} must be {expected}, got {value!r}")
-
-
 def resolve(flat: dict[str, Any], grid: dict[str, list], refuse_too_many: bool = True
-            ) -> tuple[dict[str, Any], dict]:
-    """Every key's value (defaults filled in) and the grid, checked; ExperimentFileError.
-    An experiment of more runs than ``service.max_runs`` is refused (limits.py) before any
-    point is built; with ``refuse_too_many`` False (--print-config) it is returned, its grid
-    points not checked one by one."""
+            ) -> tuple[Settings, dict[str, list]]:
+    """Every key's value (defaults filled in, derived values derived) and the grid, checked;
+    ExperimentFileError. A derived key (common/parameters.py ``DERIVED``) that is given
+    nowhere, neither set nor swept, is computed from its source, and follows it at each grid
+    point (it joins the source's factor). An experiment of more runs than
+    ``service.max_runs`` is refused (limits.py) before any point is built; with
+    ``refuse_too_many`` False (--print-config) it is returned, its grid points not checked one
+    by one."""
     settings = defaults()
     for key, value in flat.items():
-        _check_type(key, value)
+        check_type(key, value)
         settings[key] = value
-    checked_grid: dict[str, list] = {}
-    for key, values in grid.items():
-        if key not in _DEFAULTS or key.startswith("service.") or key == "runs":
-            if key in _DEFAULTS:
-                raise ExperimentFileError(f"[grid] cannot sweep {key!r}; it sweeps the "
-                                          "experiment's keys and the parameters")
-            raise _unknown(key, "in [grid]")
-        if not isinstance(values, list) or not values:
-            raise ExperimentFileError(f"[grid] {key!r} must be a non-empty list, got {values!r}")
-        for value in values:
-            _check_type(key, value if key != "variant" else str(value))
-        checked_grid[key] = values
-    for key, default in _DEFAULTS.items():  # 10 and 10.0 are one value: store it as 10.0
-        if isinstance(default, float) and isinstance(settings[key], int):
-            settings[key] = float(settings[key])
-    for key, values in checked_grid.items():
-        if isinstance(_DEFAULTS[key], float):
-            checked_grid[key] = [float(value) for value in values]
-    for problem in (limits.max_runs_problem(settings),
-                    limits.seed_problem(settings, checked_grid)):
+    grid = experiment_grid.normalized(grid)
+    given = set(flat) | set(experiment_grid.swept(grid))
+    derived: dict[str, DerivedField] = {}
+    for field in DERIVED:
+        if field.key not in given:
+            settings[field.key] = field.rule(settings[field.source_key])
+            derived[field.key] = field
+            grid = experiment_grid.with_derived(grid, field.key, field.source_key, field.rule)
+    settings = Settings({key: stored(key, value) for key, value in settings.items()}, derived)
+    for problem in (limits.max_runs_problem(settings), limits.seed_problem(settings, grid)):
         if problem is not None:
             raise ExperimentFileError(problem)
-    too_many = limits.too_many_runs(limits.size(settings, checked_grid),
-                                    settings["service.max_runs"])
+    too_many = limits.too_many_runs(limits.size(settings, grid), settings["service.max_runs"])
     if too_many is not None:
         if refuse_too_many:
             raise ExperimentFileError(too_many)
-        return settings, checked_grid
+        return settings, grid
     one_seed = {"runs": min(settings["runs"], 1)}  # a point's runs differ by their seed only
-    for point in grid_points(checked_grid):
-        run_configs(settings | point | one_seed)  # every point must make valid runs
-    return settings, checked_grid
+    for point in experiment_grid.points(grid):
+        try:  # every point must make valid runs
+            at_point = settings | point | one_seed
+            combinations.check(at_point, grid, derived)
+            run_configs(at_point)
+        except ExperimentFileError as error:
+            if not grid:
+                raise
+            shown = {key: value for key, value in point.items() if key not in derived}
+            raise ExperimentFileError(
+                f"grid point {experiment_grid.describe(shown)}: {error}") from None
+    return settings, grid
 
 
-def grid_points(grid: dict[str, list]) -> Iterator[dict[str, Any]]:
-    """The product of the grid's lists, in the file's order (one empty point if no grid),
-    one at a time."""
-    keys = list(grid)
-    return (dict(zip(keys, values, strict=True))
-            for values in itertools.product(*(grid[key] for key in keys)))
+def grid_points(grid: dict[str, list]):
+    """The grid's points, one at a time (coordinator/app/experiment_grid.py ``points``)."""
+    return experiment_grid.points(grid)
 
 
 def parameters_of(settings: dict[str, Any]) -> Parameters:
@@ -252,24 +208,26 @@ def run_configs(settings: dict[str, Any], check_variants: bool = False) -> list[
 
 
 def resolved(path: Path | None, assignments: list[str], explicit: dict[str, Any],
-             refuse_too_many: bool = True) -> tuple[dict[str, Any], dict[str, list]]:
+             refuse_too_many: bool = True) -> tuple[Settings, dict[str, list]]:
     """The settings and grid of ``start``: the defaults, the file at ``path``, the ``--set``
     assignments and the ``explicit`` command-line options, in that order (see
-    :func:`resolve` for ``refuse_too_many``)."""
+    :func:`resolve` for ``refuse_too_many``). A key given on the command line replaces its
+    sweep; a key of a linked sweep is refused unless every key of the link is given."""
     flat, grid = read_file(path) if path is not None else ({}, {})
+    given: dict[str, str] = {}
     for assignment in assignments:
         key, value = parse_set(assignment)
         flat[key] = value
-        grid.pop(key, None)  # a value set on the command line replaces its sweep
+        given[key] = f"--set {key}"
     flat.update(explicit)
-    for key in explicit:
-        grid.pop(key, None)
-    return resolve(flat, grid, refuse_too_many)
+    given.update({key: "--" + key.removeprefix("service.").replace("_", "-")
+                  for key in explicit})
+    return resolve(flat, experiment_grid.replaced(grid, given), refuse_too_many)
 
 
 def configs_of(settings: dict[str, Any], grid: dict[str, list]) -> list[RunConfig]:
     """Every run of the experiment, in grid order, each once."""
-    configs = [config for point in grid_points(grid)
+    configs = [config for point in experiment_grid.points(grid)
                for config in run_configs(settings | point, check_variants=True)]
     return list(dict.fromkeys(configs))
 
@@ -303,7 +261,7 @@ def _check_message_sizes(parameters: Parameters, evaluation_episodes: int) -> No
 def printed(settings: dict[str, Any], grid: dict[str, list]) -> str:
     """``start --print-config``: the configuration, with how many runs it makes (counted, not
     made), once its variants' names are checked."""
-    for value in grid.get("variant", [settings["variant"]]):
+    for value in limits.column(grid, "variant") or [settings["variant"]]:
         if value is not None:
             _variant_names([value] if isinstance(value, str) else list(value))
     found = limits.size(settings, grid)
@@ -313,7 +271,9 @@ def printed(settings: dict[str, Any], grid: dict[str, list]) -> str:
 def to_toml(settings: dict[str, Any], grid: dict[str, list], comment: str | None = None
             ) -> str:
     """The resolved configuration as an experiment file (``start --print-config``), with an
-    optional comment line under the first."""
+    optional comment line under the first. A derived value (:attr:`Settings.derived`) is
+    written out, and a comment says from what it was derived."""
+    derived = getattr(settings, "derived", {})
     lines = ["# bfc experiment: the full resolved configuration (bfc-coordinator start "
              "--config FILE runs it)"] + ([comment] if comment else [])
     for key in EXPERIMENT:
@@ -321,11 +281,20 @@ def to_toml(settings: dict[str, Any], grid: dict[str, list], comment: str | None
     for section in (*SECTIONS, "service"):
         lines += ["", f"[{section}]"]
         prefix = f"{section}."
-        lines += [_line(key[len(prefix):], value) for key, value in settings.items()
-                  if key.startswith(prefix)]
+        lines += [_line(key[len(prefix):], value) + _derived_note([key], derived)
+                  for key, value in settings.items() if key.startswith(prefix)]
     if grid:
-        lines += ["", "[grid]"] + [_line(json.dumps(key), values) for key, values in grid.items()]
+        lines += ["", "[grid]"] + [
+            _line(json.dumps(name), values) + _derived_note(limits.factor_keys(name), derived)
+            for name, values in grid.items()]
     return "\n".join(lines) + "\n"
+
+
+def _derived_note(keys: list[str], derived: dict[str, DerivedField]) -> str:
+    """``  # derived: ...``: which of ``keys`` were derived, and by which rule."""
+    notes = [f"{key} = {field.formula} (docs/method.md {field.method_section})"
+             for key in keys if (field := derived.get(key)) is not None]
+    return f"  # derived, as it is set nowhere: {'; '.join(notes)}" if notes else ""
 
 
 def _line(key: str, value: Any) -> str:

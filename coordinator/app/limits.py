@@ -1,12 +1,13 @@
 """How big an experiment may be, and which seeds it may use, checked before anything is built
 or created (``bfc-coordinator start``, coordinator/app/experiment_file.py).
 
-- **Runs.** An experiment makes (the product of its grid's lists) x (its variants) x (``runs``
-  seeds) runs. That count is computed from the lists' lengths, never by listing the runs, and
-  must be at most ``max_runs`` (``--max-runs``, or ``max_runs`` in the experiment file's
-  ``[service]`` table; :data:`DEFAULT_MAX_RUNS` by default): a typo such as ``--runs
-  1000000000`` or a grid of millions of points is one line naming the count, not a process
-  that grows until the machine swaps. ``--print-config`` prints the count instead of refusing.
+- **Runs.** An experiment makes (the product of its grid's factors: lists and links) x (its
+  variants) x (``runs`` seeds) runs. That count is computed from the factors' lengths, never
+  by listing the runs, and must be at most ``max_runs`` (``--max-runs``, or ``max_runs`` in
+  the experiment file's ``[service]`` table; :data:`DEFAULT_MAX_RUNS` by default): a typo
+  such as ``--runs 1000000000`` or a grid of millions of points is one line naming the count,
+  not a process that grows until the machine swaps. ``--print-config`` prints the count
+  instead of refusing.
 - **Seeds.** A run's seed is stored as an SQLite integer (signed, 64 bits), so every seed of
   the experiment, ``seed`` .. ``seed + runs - 1`` for each ``seed`` (or each of a [grid]'s),
   must lie in [0, 2^63).
@@ -64,11 +65,30 @@ def _variant_count(value: Any) -> int:
     return max(1, len(names))
 
 
+def factor_keys(name: str) -> list[str]:
+    """The keys of a [grid] factor: ``"cem.population,cem.reinserted"`` names two, linked
+    (coordinator/app/experiment_grid.py)."""
+    return [key.strip() for key in name.split(",")]
+
+
+def column(grid: dict[str, list], key: str) -> list | None:
+    """The values ``key`` takes over the grid's points (None if the grid does not sweep it)."""
+    for name, values in grid.items():
+        keys = factor_keys(name)
+        if key in keys:
+            index = keys.index(key)
+            return list(values) if len(keys) == 1 else [point[index] for point in values]
+    return None
+
+
 def size(settings: dict[str, Any], grid: dict[str, list]) -> Size:
-    """The experiment's :class:`Size`, from the lengths of the grid's lists."""
-    points = math.prod(len(values) for key, values in grid.items() if key != "variant")
-    if "variant" in grid:
-        variants = sum(_variant_count(value) for value in grid["variant"])
+    """The experiment's :class:`Size`, from the lengths of the grid's factors (a list or a
+    link each; the factor that sweeps ``variant`` counts the variants of its points)."""
+    variant_column = column(grid, "variant")
+    points = math.prod(len(values) for name, values in grid.items()
+                       if "variant" not in factor_keys(name))
+    if variant_column is not None:
+        variants = sum(_variant_count(value) for value in variant_column)
     else:
         variants = _variant_count(settings["variant"])
     return Size(points, variants, max(0, settings["runs"]))
@@ -101,8 +121,9 @@ def seed_problem(settings: dict[str, Any], grid: dict[str, list]) -> str | None:
     """The one-line error of a seed outside [0, 2^63) (``seed + runs - 1`` included), or
     None. Seeds below 0 are left to the usual check (``seed must be at least 0``)."""
     runs = max(1, settings["runs"])
-    swept = "seed" in grid
-    seeds = [value for value in grid["seed"] if isinstance(value, int)] if swept else [
+    swept_seeds = column(grid, "seed")
+    swept = swept_seeds is not None
+    seeds = [value for value in swept_seeds if isinstance(value, int)] if swept else [
         settings["seed"]]
     highest = max(seeds, default=0)
     if highest + runs - 1 < SEED_LIMIT:
