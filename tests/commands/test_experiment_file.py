@@ -1,5 +1,6 @@
 """Experiment files, --set and grids (coordinator/app/experiment_file.py; issue 14): every key
-checked before anything runs, one line per error, grids expanded as the product.
+checked before anything runs, one line per error, grids expanded as the product. Linked grid
+values and derived values are tests/commands/test_linked_grids.py's.
 
 ``bfc-coordinator start`` runs in this process (typer's CliRunner on its app, what the console
 script calls): what it prints, exits with and stores is the command's."""
@@ -79,8 +80,8 @@ def test_an_integer_for_a_float_parameter_is_the_same_run() -> None:
     ('variant = "stepwise"\n[cem]\nelite = 10\n', (), "unknown key 'cem.elite'.*'cem.elites'"),
     ('variant = "stepwise"\n[domian]\nrovers = 3\n', (), "unknown key 'domian'.*'domain'"),
     ('variant = "stepwise"\ngenerashuns = 5\n', (), "did you mean 'generations'"),
-    ('variant = "stepwise"\n', ("cem.elites=60",), r"cem.elites must be at most cem.population"),
-    ('variant = "stepwise"\n', ("domain.coupling=5",), "coupling must be at most domain.rovers"),
+    ('variant = "stepwise"\n', ("cem.elites=60",), r"cem.elites \(60\) must be at most cem.pop"),
+    ('variant = "stepwise"\n', ("domain.coupling=5",), r"coupling \(5\) must be at most domain.r"),
     ('variant = "stepwise"\n', ("domain.grid_rows=1", "domain.grid_cols=1"), "1 x 1"),
     ('variant = "stepwise"\n', ("domain.rovers=three",), "rovers must be an integer"),
     ('variant = "stepwise"\n', ("runs=0",), "runs must be at least 1"),
@@ -123,8 +124,8 @@ def start(tmp_path: Path, *arguments: str):
 def test_a_bad_value_creates_nothing_and_says_one_line(tmp_path: Path) -> None:
     done = start(tmp_path, "--variant", "stepwise", "--set", "cem.elites=60")
     assert done.exit_code == 2
-    assert done.stderr.strip() == ("error: cem.elites must be at most cem.population (50), "
-                                   "got 60")
+    assert done.stderr.strip() == ("error: cem.elites (60) must be at most cem.population "
+                                   "(50); set cem.elites to at most 50")
     assert not (tmp_path / "r.db").exists()
 
 
