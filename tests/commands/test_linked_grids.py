@@ -42,8 +42,9 @@ ZIPPED = TWO + ('[[grid.zip]]\n"cem.population" = 30\n"cem.reinserted" = 22\n'
                 '[[grid.zip]]\n"cem.population" = 50\n"cem.reinserted" = 37\n')
 
 
-def write(tmp_path: Path, text: str, name: str = "study.toml") -> Path:
-    path = tmp_path / name
+def write(tmp_path: Path, text: str, name: str = "study") -> Path:
+    """The experiment file ``name`` (with .toml added) in ``tmp_path``, holding ``text``."""
+    path = tmp_path / f"{name}.toml"
     path.write_text(text)
     return path
 
@@ -66,7 +67,7 @@ EXPECTED = [(population, reinserted, variant, seed)
 
 def test_a_linked_key_and_zip_tables_make_the_same_points_and_runs(tmp_path: Path) -> None:
     _, linked_grid, linked = runs_of(write(tmp_path, LINKED))
-    _, zipped_grid, zipped = runs_of(write(tmp_path, ZIPPED, "zipped.toml"))
+    _, zipped_grid, zipped = runs_of(write(tmp_path, ZIPPED, "zipped"))
     assert linked_grid == zipped_grid == {"cem.population,cem.reinserted": [[30, 22], [50, 37]]}
     assert keys_of(linked) == keys_of(zipped) == EXPECTED
     assert linked == zipped
@@ -114,9 +115,9 @@ def test_a_swept_population_derives_the_count_at_each_point(tmp_path: Path) -> N
     path = write(tmp_path, TWO + '[grid]\n"cem.population" = [30, 50]\n')
     _, grid, configs = runs_of(path)
     assert grid == {"cem.population,cem.reinserted": [[30, 22], [50, 37]]}
-    assert configs == runs_of(write(tmp_path, LINKED, "linked.toml"))[2]  # the same runs
+    assert configs == runs_of(write(tmp_path, LINKED, "linked"))[2]  # the same runs
     _, _, zipped = runs_of(write(tmp_path, TWO + '[[grid.zip]]\n"cem.population" = 40\n'
-                                 '[[grid.zip]]\n"cem.population" = 61\n', "zip.toml"))
+                                 '[[grid.zip]]\n"cem.population" = 61\n', "zip"))
     assert [(c.parameters.cem.population, c.parameters.cem.reinserted)
             for c in zipped[::4]] == [(40, 30), (61, 45)]
 
@@ -182,7 +183,7 @@ def test_print_config_shows_the_derived_values_and_reads_back(tmp_path: Path) ->
     assert lines[1] == "# 8 runs: 2 grid points x 2 variants x 2 seeds"
     assert "reinserted = 37" + note in lines
     assert lines[-1] == '"cem.population,cem.reinserted" = [[30, 22], [50, 37]]' + note
-    printed = write(tmp_path, done.stdout, "printed.toml")
+    printed = write(tmp_path, done.stdout, "printed")
     assert tomllib.loads(done.stdout)["grid"] == read_file(printed)[1]
     assert runs_of(printed)[2] == runs_of(path)[2]
     again = start(tmp_path, "--config", str(printed), "--print-config")
