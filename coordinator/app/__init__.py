@@ -4,7 +4,9 @@
 - ``commands``: the commands (start, resume, join, status); ``command_options``: the options
   ``start``, ``resume`` and ``join`` share, declared once;
 - ``experiment_file`` and ``limits``: experiment files, ``--set`` and grids, and how many
-  runs and which seeds an experiment may have;
+  runs and which seeds an experiment may have; ``experiment_keys``: the file's keys and their
+  types; ``experiment_grid``: the ``[grid]``'s lists and links; ``combinations``: values that
+  must agree (an impossible one refused with its fix);
 - ``launch_settings``: the options and the experiment file resolved into one
   ``LaunchSettings``; ``launch``: the first or a joined coordinator process, launched;
 - ``preflight``: the checks before a launch (a damaged database, a port open to anyone);
