@@ -83,10 +83,15 @@ def serve(
     """Serve the report page live, with each run's progress.
 
     A standard library HTTP server on a read-only database; the page shows this machine's
-    coordinator and worker processes too."""
+    coordinator and worker processes too, and updates its table, curves and comparisons in
+    place. A database that does not exist yet is waited for: start the sweep after."""
     from bfc.coordinator.results.serve import serve as run_server
 
-    _open(db).close()
+    if not db.exists() and not db.parent.is_dir():
+        fail(f"--db {db}: the folder {db.parent} does not exist, so the database cannot "
+             f"appear there; create it first (mkdir -p {db.parent}) or choose another --db")
+    if db.exists():
+        _open(db).close()  # not a bfc database: one line, exit 2
     if host not in ("127.0.0.1", "localhost", "::1"):
         typer.echo(f"warning: listening on {host}: anyone who can reach this machine can read "
                    "the results page (there is no authentication)", err=True)

@@ -1,4 +1,5 @@
-// The report's behaviour: variant toggles, replay animations, and (when served live) polling.
+// The report's behaviour: arm toggles, replay animations, and (when served live) polling
+// progress.json and replacing the page's fragments from data.json (never a reload).
 // Inlined into the page by report_html.py; no library, no network beyond the serving host.
 (function () {
   "use strict";
@@ -8,23 +9,30 @@
   var OFFSETS = [[-7, -7], [7, -7], [-7, 7], [7, 7]];
   var CELL = 32, MARGIN = 8;
 
-  // -- toggles: one checkbox per variant shows or hides its curves and its section ----------
+  // -- toggles: one checkbox per arm shows or hides its curves and its section -------------
+  // (listened to on the document: the live page replaces the checkboxes with its fragments)
   function setShown(key, shown) {
     document.querySelectorAll('.series[data-key="' + CSS.escape(key) + '"]').forEach(
       function (g) { g.style.display = shown ? "" : "none"; });
     document.querySelectorAll('details.variant[data-key="' + CSS.escape(key) + '"]').forEach(
       function (d) { d.classList.toggle("hidden", !shown); });
   }
-  var boxes = document.querySelectorAll("#toggles input[type=checkbox]");
-  boxes.forEach(function (box) {
-    box.addEventListener("change", function () { setShown(box.dataset.key, box.checked); });
-  });
-  function setAll(shown) {
-    boxes.forEach(function (box) { box.checked = shown; setShown(box.dataset.key, shown); });
+  function boxes() { return document.querySelectorAll("#toggles input[type=checkbox]"); }
+  function applyToggles() {
+    boxes().forEach(function (box) { setShown(box.dataset.key, box.checked); });
   }
-  var on = document.getElementById("all-on"), off = document.getElementById("all-off");
-  if (on) { on.addEventListener("click", function () { setAll(true); }); }
-  if (off) { off.addEventListener("click", function () { setAll(false); }); }
+  document.addEventListener("change", function (event) {
+    var box = event.target;
+    if (box.matches && box.matches("#toggles input[type=checkbox]")) {
+      setShown(box.dataset.key, box.checked);
+    }
+  });
+  document.addEventListener("click", function (event) {
+    var id = event.target && event.target.id;
+    if (id !== "all-on" && id !== "all-off") { return; }
+    boxes().forEach(function (box) { box.checked = id === "all-on"; });
+    applyToggles();
+  });
 
   // -- replays --------------------------------------------------------------------------------
   function el(name, attributes, parent) {
@@ -111,41 +119,111 @@
     container.appendChild(box);
     show(50);  // a frame mid-episode: rovers, trails and targets all visible
   }
-  var replays = JSON.parse(document.getElementById("replay-data").textContent);
-  var container = document.getElementById("replays");
-  replays.forEach(function (replay) { addReplay(container, replay); });
+  function drawReplays(list) {
+    var container = document.getElementById("replays");
+    list.forEach(function (replay) { addReplay(container, replay); });
+    var note = document.getElementById("replay-note");
+    if (note && list.length) { note.parentNode.removeChild(note); }
+  }
+  drawReplays(JSON.parse(document.getElementById("replay-data").textContent));
 
-  // -- live: progress polling -----------------------------------------------------------------
+  // -- live: progress polling; when the data changed, the fragments are replaced in place ----
   var config = JSON.parse(document.getElementById("page-config").textContent);
   if (!config.live) { return; }
-  var version = null;
+  // the data the table, curves, sections and comparisons show now (page_data.py)
+  var shown = JSON.parse(document.getElementById("page-data").textContent);
+  var latest = null, fetching = false;
   function cell(text, left) {
     return "<td" + (left ? " class=l" : "") + ">" + String(text).replace(/</g, "&lt;") + "</td>";
   }
+  function clock(seconds) {
+    var moment = new Date(1000 * seconds);
+    return [moment.getHours(), moment.getMinutes(), moment.getSeconds()].map(function (n) {
+      return (n < 10 ? "0" : "") + n;
+    }).join(":");
+  }
+  // the table and curves come from one read of the database; say when, and whether the
+  // progress above (read at every poll) is newer
+  function showAge() {
+    var age = document.getElementById("data-age");
+    if (!shown.as_of) { age.textContent = ""; return; }
+    var same = latest && latest.current && latest.data_version === shown.version;
+    age.textContent = "table and curves as of " + clock(shown.as_of) + (same ?
+      ": the same data as the progress above" :
+      ": the progress above is newer (they are rebuilt at most every " +
+      (latest ? latest.rebuild_seconds : "?") + " s while the database changes)");
+  }
+  function replaceFragments(data) {
+    var x = window.scrollX, y = window.scrollY;
+    var checked = {}, opened = {};
+    boxes().forEach(function (box) { checked[box.dataset.key] = box.checked; });
+    document.querySelectorAll(".fragment details[data-key]").forEach(function (d) {
+      opened[d.dataset.key] = d.open;
+    });
+    Object.keys(data.fragments).forEach(function (name) {
+      var holder = document.getElementById("fragment-" + name);
+      if (holder) { holder.innerHTML = data.fragments[name]; }
+    });
+    boxes().forEach(function (box) {
+      if (Object.prototype.hasOwnProperty.call(checked, box.dataset.key)) {
+        box.checked = checked[box.dataset.key];
+      }
+    });
+    document.querySelectorAll(".fragment details[data-key]").forEach(function (d) {
+      if (Object.prototype.hasOwnProperty.call(opened, d.dataset.key)) {
+        d.open = opened[d.dataset.key];
+      }
+    });
+    applyToggles();
+    window.scrollTo(x, y);
+    if (!document.querySelector("#replays .replay") && data.replays) {
+      drawReplays(data.replays);
+    }
+    var kept = {};
+    Object.keys(data).forEach(function (k) {
+      if (k !== "fragments" && k !== "replays") { kept[k] = data[k]; }
+    });
+    document.getElementById("page-data").textContent = JSON.stringify(kept);
+    shown = kept;
+  }
+  function fetchData() {
+    if (fetching) { return; }
+    fetching = true;
+    fetch("data.json", {cache: "no-store"}).then(function (r) { return r.json(); })
+      .then(function (data) {
+        fetching = false;
+        if (data.version && data.version !== shown.version) { replaceFragments(data); }
+        showAge();
+      })
+      .catch(function (error) {
+        fetching = false;
+        document.getElementById("data-age").textContent = "data.json unreachable: " + error;
+      });
+  }
   function show(data) {
-        var now = JSON.stringify(data.version);
-        if (version !== null && now !== version && data.page_ready) {
-          location.reload();
-          return;
-        }
-        if (data.page_ready) { version = now; }
-        document.getElementById("live-status").textContent = data.summary;
-        var procs = "<table><tr><th class=l>process</th><th>pid</th><th>CPU s</th>" +
-          "<th>RSS MB</th><th class=l>command</th></tr>" + data.processes.map(function (p) {
-            return "<tr>" + cell(p.kind, true) + cell(p.pid) + cell(p.cpu_seconds.toFixed(1)) +
-              cell(p.rss_mb.toFixed(0)) + cell(p.command, true) + "</tr>";
-          }).join("") + "</table><p>" + data.workers.replace(/</g, "&lt;") + "</p>";
-        document.getElementById("live-processes").innerHTML = procs;
-        var runs = "<table id=live-runs-table><tr><th>run</th><th class=l>variant</th>" +
-          "<th>seed</th><th class=l>status</th><th>done</th><th>progress</th>" +
-          "<th>generations/s</th></tr>" + data.runs.map(function (r) {
-            var share = r.generations ? r.generations_done / r.generations : 0;
-            return "<tr>" + cell(r.run_id) + cell(r.variant, true) + cell(r.seed) +
-              cell(r.status, true) + cell(r.generations_done + "/" + r.generations) +
-              "<td class=l><progress max=1 value=" + share.toFixed(4) + "></progress> " +
-              (100 * share).toFixed(1) + " %</td>" + cell(r.rate.toFixed(1)) + "</tr>";
-          }).join("") + "</table>";
-        document.getElementById("live-runs").innerHTML = runs;
+    latest = data;
+    var waiting = document.getElementById("waiting");
+    waiting.textContent = data.waiting || "";
+    waiting.style.display = data.waiting ? "" : "none";
+    document.getElementById("live-status").textContent = data.summary;
+    var procs = "<table><tr><th class=l>process</th><th>pid</th><th>CPU s</th>" +
+      "<th>RSS MB</th><th class=l>command</th></tr>" + data.processes.map(function (p) {
+        return "<tr>" + cell(p.kind, true) + cell(p.pid) + cell(p.cpu_seconds.toFixed(1)) +
+          cell(p.rss_mb.toFixed(0)) + cell(p.command, true) + "</tr>";
+      }).join("") + "</table><p>" + data.workers.replace(/</g, "&lt;") + "</p>";
+    document.getElementById("live-processes").innerHTML = procs;
+    var runs = "<div class=scroll><table id=live-runs-table><tr><th>run</th>" +
+      "<th class=l>variant</th><th>seed</th><th class=l>status</th><th>done</th>" +
+      "<th>progress</th><th>generations/s</th></tr>" + data.runs.map(function (r) {
+        var share = r.generations ? r.generations_done / r.generations : 0;
+        return "<tr>" + cell(r.run_id) + cell(r.label || r.variant, true) + cell(r.seed) +
+          cell(r.status, true) + cell(r.generations_done + "/" + r.generations) +
+          "<td class=l><progress max=1 value=" + share.toFixed(4) + "></progress> " +
+          (100 * share).toFixed(1) + " %</td>" + cell(r.rate.toFixed(1)) + "</tr>";
+      }).join("") + "</table></div>";
+    document.getElementById("live-runs").innerHTML = runs;
+    if (data.data_version && data.data_version !== shown.version) { fetchData(); }
+    showAge();
   }
   function poll() {
     fetch("progress.json", {cache: "no-store"}).then(function (r) { return r.json(); })
