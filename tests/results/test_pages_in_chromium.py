@@ -2,6 +2,11 @@
 .ci/run installs it) loads each, runs its script, and we check that the table, the curves and a
 replay rendered, that the console logged no error, and keep a screenshot.
 
+The live page's update in place is driven over the DevTools protocol (:class:`DevTools`, on
+Chromium's --remote-debugging-pipe): a variant toggled off, a section opened and the page
+scrolled, then new rows in the database; the toggle, the section and the scroll position must
+survive the update, and the table must show the new numbers, with no reload.
+
 Screenshots go to the test's tmp_path, and also to $BFC_SCREENSHOTS when that is set.
 
 The sweep is computed by ``bfc-coordinator start`` and the report written by ``bfc-results
@@ -11,18 +16,27 @@ Chromium and served, for the live page, by a real ``bfc-results serve``.
 
 from __future__ import annotations
 
+import base64
+import fcntl
+import json
 import os
 import re
+import select
 import shutil
 import subprocess
 import sys
+import time
 import urllib.request
 from pathlib import Path
+from typing import Any
 
 import pytest
 from typer.testing import CliRunner
 
 from bfc.coordinator.results.cli import app as results_app
+from bfc.coordinator.results.table import format_interval
+from bfc.coordinator.run_records import GenerationRecord
+from bfc.coordinator.store.results_store import ResultsStore, open_database
 from tests.support.processes import environment, free_port, start_in_process, wait_for
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -135,3 +149,239 @@ def _answers(url: str) -> bool:
     except OSError:
         return False
     return True
+
+
+def _keep(screenshot: Path) -> None:
+    keep = os.environ.get("BFC_SCREENSHOTS")
+    if keep:
+        Path(keep).mkdir(parents=True, exist_ok=True)
+        shutil.copy(screenshot, Path(keep) / screenshot.name)
+
+
+class DevTools:
+    """One headless Chromium page driven over the DevTools protocol on a pipe
+    (--remote-debugging-pipe: Chromium reads requests on fd 3 and writes answers on fd 4, each
+    a JSON message ended by a NUL byte). Events met while waiting for an answer are kept in
+    ``events`` (the page's uncaught exceptions and console errors among them)."""
+
+    def __init__(self, width: int = 1400, height: int = 2000) -> None:
+        requests_read, self._requests = os.pipe()
+        self._answers, answers_write = os.pipe()
+
+        def wire() -> None:  # in the child, before exec: the pipe ends become fds 3 and 4
+            high = [fcntl.fcntl(fd, fcntl.F_DUPFD, 10) for fd in (requests_read, answers_write)]
+            os.dup2(high[0], 3)
+            os.dup2(high[1], 4)
+
+        self.process = subprocess.Popen(
+            [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+             "--remote-debugging-pipe", f"--window-size={width},{height}", "about:blank"],
+            preexec_fn=wire, close_fds=False, stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        os.close(requests_read)
+        os.close(answers_write)
+        self._buffer, self._count, self.events = b"", 0, []
+        target = self.send("Target.createTarget", url="about:blank")["targetId"]
+        self.session = self.send("Target.attachToTarget", targetId=target,
+                                 flatten=True)["sessionId"]
+        self.send("Emulation.setDeviceMetricsOverride", page=True, width=width, height=height,
+                  deviceScaleFactor=1, mobile=False)
+        self.send("Runtime.enable", page=True)
+        self.send("Page.enable", page=True)
+
+    def send(self, method: str, page: bool = False, timeout: float = 60, **params: Any) -> Any:
+        """The result of one request (``page``: to the page's session, else to the browser)."""
+        self._count += 1
+        message: dict[str, Any] = {"id": self._count, "method": method, "params": params}
+        if page:
+            message["sessionId"] = self.session
+        os.write(self._requests, json.dumps(message).encode() + b"\0")
+        until = time.monotonic() + timeout
+        while True:
+            while b"\0" not in self._buffer:
+                left = until - time.monotonic()
+                ready, _, _ = select.select([self._answers], [], [], max(left, 0))
+                assert ready, f"Chromium did not answer {method} in {timeout} s"
+                chunk = os.read(self._answers, 1 << 20)
+                assert chunk, "Chromium closed its DevTools pipe"
+                self._buffer += chunk
+            text, self._buffer = self._buffer.split(b"\0", 1)
+            answer = json.loads(text)
+            if answer.get("id") == self._count:
+                assert "error" not in answer, (method, answer["error"])
+                return answer["result"]
+            self.events.append(answer)
+
+    def evaluate(self, expression: str) -> Any:
+        """The value of a JavaScript expression in the page (promises awaited)."""
+        result = self.send("Runtime.evaluate", page=True, expression=expression,
+                           returnByValue=True, awaitPromise=True)
+        assert "exceptionDetails" not in result, result["exceptionDetails"]
+        return result["result"].get("value")
+
+    def wait_until(self, expression: str, timeout: float) -> bool:
+        """Whether ``expression`` became true within ``timeout`` seconds (an expression that
+        throws, as on the page before the one navigated to, counts as false)."""
+        guarded = f"(function () {{ try {{ return !!({expression}); }} catch (e) {{ " \
+                  "return false; } })()"
+        until = time.monotonic() + timeout
+        while time.monotonic() < until:
+            if self.evaluate(guarded):
+                return True
+            time.sleep(0.2)
+        return False
+
+    def screenshot(self, path: Path) -> None:
+        data = self.send("Page.captureScreenshot", page=True, format="png")["data"]
+        path.write_bytes(base64.b64decode(data))
+        assert path.stat().st_size > 20_000
+        _keep(path)
+
+    def errors(self) -> list[str]:
+        found = []
+        for event in self.events:
+            params = event.get("params", {})
+            if event.get("method") == "Runtime.exceptionThrown":
+                found.append(json.dumps(params["exceptionDetails"])[:500])
+            elif (event.get("method") == "Runtime.consoleAPICalled"
+                  and params.get("type") == "error"):
+                found.append(json.dumps(params.get("args"))[:500])
+        return found
+
+    def close(self) -> None:
+        os.close(self._requests)  # Chromium quits when its pipe closes
+        try:
+            self.process.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait(timeout=10)
+        os.close(self._answers)
+
+
+#: the table's (label, converged cell) pairs, as the page shows them
+TABLE_CELLS = ("Array.from(document.querySelectorAll('#results-table tr[data-label]'))"
+               ".map(function (tr) { return [tr.dataset.label, "
+               "tr.querySelector('td.converged').textContent]; })")
+STATE = """(function () {
+  var box = document.querySelector('#toggles input[data-key="stepwise"]');
+  var series = document.querySelectorAll('#curves .series[data-key="stepwise"]');
+  return {checked: box.checked,
+          series_hidden: Array.from(series).every(function (g) {
+            return g.style.display === "none"; }) && series.length > 0,
+          section_hidden: document.querySelector('details.variant[data-key="stepwise"]')
+            .classList.contains("hidden"),
+          other_open: document.querySelector('details.variant[data-key="no_critic"]').open,
+          scroll: window.scrollY, marker: window.notReloaded === true,
+          version: JSON.parse(document.getElementById("page-data").textContent).version,
+          age: document.getElementById("data-age").textContent};
+})()"""
+
+
+def _expected_cells(db: Path) -> list[list[str]]:
+    done = subprocess.run([*RESULTS, "table", "--db", str(db), "--json", "--include-unfinished"],
+                          capture_output=True, text=True, timeout=120, env=environment())
+    assert done.returncode == 0, done.stderr
+    return [[row["label"], format_interval(row["converged_mean"], row["converged_ci95"])]
+            for row in json.loads(done.stdout)]
+
+
+def test_the_live_page_updates_in_place_and_keeps_what_the_user_did(
+        database: Path, tmp_path: Path) -> None:
+    db = tmp_path / "live.db"
+    for suffix in ("", "-wal"):  # a copy: the module's sweep stays as the other tests expect
+        if Path(f"{database}{suffix}").exists():
+            shutil.copy(f"{database}{suffix}", f"{db}{suffix}")
+    port = free_port()
+    server = subprocess.Popen([*RESULTS, "serve", "--db", str(db), "--port", str(port),
+                               "--refresh-seconds", "0.5", "--rebuild-seconds", "1"],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                              env=environment(), text=True)
+    browser = None
+    try:
+        url = f"http://127.0.0.1:{port}/"
+        assert wait_for(lambda: _answers(url), 120, interval=0.1), "the server never answered"
+        browser = DevTools()
+        browser.send("Page.navigate", page=True, url=url)
+        assert browser.wait_until("document.readyState === 'complete' && "
+                                  "!!document.querySelector('#toggles input')", 60)
+        before_cells = browser.evaluate(TABLE_CELLS)
+        assert before_cells == _expected_cells(db)
+        # what a user does: stepwise off, no_critic's section opened, the page scrolled
+        browser.evaluate("""(function () {
+          document.querySelector('#toggles input[data-key="stepwise"]').click();
+          document.querySelector('details.variant[data-key="no_critic"] summary').click();
+          window.notReloaded = true; })()""")
+        assert browser.wait_until("document.getElementById('data-age').textContent"
+                                  ".indexOf('same data') >= 0", 20)
+        browser.screenshot(tmp_path / "livepage-before.png")
+        browser.evaluate("window.scrollTo(0, 150)")
+        before = browser.evaluate(STATE)
+        assert before["checked"] is False and before["series_hidden"] and before["other_open"]
+        assert before["section_hidden"] and before["scroll"] == 150
+        assert str(tmp_path) not in browser.evaluate("document.documentElement.outerHTML")
+
+        # the data change: every stepwise run gains a generation of score 50
+        writer = open_database(db)
+        store = ResultsStore(writer, "etest")
+        for run in (1, 2):
+            store.add_generation(run, GenerationRecord(120, 50.0, None, 0.0, 0.0, 0.0, 0.0,
+                                                       None, None, 0.0), 121)
+        store.flush()
+        writer.close()
+        expected = _expected_cells(db)
+        assert expected != before_cells
+        # (a rebuild waits 10 x the last one's time: the first, with its replays, is slow)
+        assert wait_for(lambda: browser.evaluate(TABLE_CELLS) == expected, 120,
+                        interval=0.5), (browser.evaluate(TABLE_CELLS), expected)
+        after = browser.evaluate(STATE)
+        assert after["version"] != before["version"]
+        assert after["marker"], "the page was reloaded"
+        assert after["checked"] is False and after["series_hidden"] and after["section_hidden"]
+        assert after["other_open"] and after["scroll"] == 150
+        assert "table and curves as of" in after["age"]
+        browser.evaluate("window.scrollTo(0, 0)")
+        browser.screenshot(tmp_path / "livepage-after.png")
+        assert str(tmp_path) not in browser.evaluate("document.documentElement.outerHTML")
+        assert not browser.errors(), browser.errors()
+    finally:
+        if browser is not None:
+            browser.close()
+        server.terminate()
+        server.wait(timeout=10)
+
+
+def test_the_waiting_page_turns_into_the_report(database: Path, tmp_path: Path) -> None:
+    db = tmp_path / "later.db"
+    port = free_port()
+    server = subprocess.Popen([*RESULTS, "serve", "--db", str(db), "--port", str(port),
+                               "--refresh-seconds", "0.5", "--rebuild-seconds", "1"],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                              env=environment(), text=True)
+    browser = None
+    try:
+        url = f"http://127.0.0.1:{port}/"
+        assert wait_for(lambda: _answers(url), 120, interval=0.1), "the server never answered"
+        browser = DevTools()
+        browser.send("Page.navigate", page=True, url=url)
+        waiting = ("waiting for later.db: start the sweep with bfc-coordinator start --db "
+                   "later.db")
+        assert browser.wait_until(f"document.getElementById('waiting').textContent === "
+                                  f"{json.dumps(waiting)}", 60)
+        assert browser.evaluate("document.querySelectorAll('#results-table').length") == 0
+        browser.evaluate("window.notReloaded = true")
+        copy = tmp_path / "copying.db"
+        shutil.copy(database, copy)
+        os.replace(copy, db)  # the database appears, with its runs
+        assert browser.wait_until("document.querySelectorAll('#results-table tr[data-label]')"
+                                  ".length === 2", 60)
+        assert browser.evaluate("document.getElementById('waiting').style.display") == "none"
+        assert browser.evaluate("window.notReloaded === true"), "the page was reloaded"
+        assert browser.evaluate(TABLE_CELLS) == _expected_cells(db)
+        assert browser.wait_until("document.querySelectorAll('#replays .rover').length === 8",
+                                  10)  # the replays too, drawn from data.json
+        assert not browser.errors(), browser.errors()
+    finally:
+        if browser is not None:
+            browser.close()
+        server.terminate()
+        server.wait(timeout=10)
