@@ -34,6 +34,9 @@ def test_the_page_of_a_known_database(tmp_path: Path) -> None:
     html = report_html.render(page)
     assert html.count("<tr data-variant=") == 2 and 'id="curves"' in html
     assert "No critic columns" in html and "live-progress" not in html
+    assert '<script id=page-data type="application/json">' in html
+    assert all(f"id=fragment-{name} " in html for name in report_html.FRAGMENTS)
+    assert "location.reload" not in html and str(tmp_path) not in html
     live = report_html.render(page, live=True)
     assert report_html.LIVE_PLACEHOLDER in live and "id=live" in live
     with pytest.raises(ReplayError, match="stored no logging teams"):
@@ -103,6 +106,7 @@ def test_the_live_page_follows_new_rows(tmp_path: Path) -> None:
     live.built_at -= 3600.0
     live.rebuild_if_due()
     assert live.version != first_version and live.html != first
+    assert live.data is not None and "fragments" in live.data
     progress = live.progress()
     assert [run["generations_done"] for run in progress["runs"]][2] == 11
     assert json.dumps(progress)  # what progress.json serves
