@@ -57,7 +57,7 @@ def test_report_takes_where(tmp_path: Path) -> None:
     assert done.exit_code == 0 and "2 variants" in done.stdout
     page = (tmp_path / "c2.html").read_text()
     assert "coupling=3" not in page and "coupling=1" not in page
-    assert '&quot;coupling&quot;: 3' not in page and '&quot;coupling&quot;: 2' in page
+    assert "domain.coupling = 3" not in page and "domain.coupling = 2" in page  # configs
     done = runner.invoke(app, ["report", "--db", str(path), "--where", "coupl=2"])
     assert done.exit_code == 2
 
