@@ -21,6 +21,12 @@ from importlib import resources
 from typing import Any
 
 from bfc.coordinator.results import page_data
+from bfc.coordinator.results.statistics import (
+    INTERVAL_NAME,
+    INTERVAL_TEXT,
+    OVERLAP_NAME,
+    format_p,
+)
 from bfc.coordinator.results.table import format_interval, paper_cells
 from bfc.coordinator.results.values import number
 
@@ -47,8 +53,8 @@ LIVE_PLACEHOLDER = "/*live-progress*/null"
 #: the parts of the page that change with the data, in page order
 FRAGMENTS = ("table", "curves", "variants", "comparisons", "provenance")
 #: how the page words its intervals (the statistics module's names replace these at merge)
-TABLE_INTERVAL = "mean over runs ± 95 % t interval"
-OVERLAP_INTERVAL = "our mean ± 1.96 SE (the paper's interval), used only for the overlap check"
+TABLE_INTERVAL = INTERVAL_TEXT
+OVERLAP_INTERVAL = f"our mean {OVERLAP_NAME}, used only for the overlap check"
 
 
 def _script() -> str:
@@ -62,8 +68,8 @@ def _runs(count: int) -> str:
 def table_fragment(page: dict[str, Any]) -> str:
     """The converged-score table: the columns of ``bfc-results table``."""
     head = ("<tr><th class=l>variant</th><th class=l>paper row</th><th class=l>sensing</th>"
-            "<th>generations</th><th>runs</th><th>converged (± 95 % t)</th>"
-            "<th>final evaluation (± 95 % t)</th><th>paper (± 1.96 SE)</th>"
+            f"<th>generations</th><th>runs</th><th>converged (± {INTERVAL_NAME})</th>"
+            f"<th>final evaluation (± {INTERVAL_NAME})</th><th>paper (± 1.96 SE)</th>"
             "<th>overlap (ours ± 1.96 SE)</th></tr>")
     body = []
     for row in page["table"]:
@@ -148,11 +154,11 @@ def comparisons_fragment(page: dict[str, Any]) -> str:
         f"{escape(r['baseline_label'])}</code></td><td>{r['pairs']}</td>"
         f"<td>{number(r['mean'])}</td><td>{number(r['baseline_mean'])}</td>"
         f"<td>{format_interval(r['difference_mean'], r['difference_ci95'])}</td>"
-        f"<td>{number(r.get('paired_t_p'), 3)}</td><td>{number(r.get('wilcoxon_p'), 3)}</td>"
+        f"<td>{format_p(r.get('paired_t_p'))}</td><td>{format_p(r.get('wilcoxon_p'))}</td>"
         f"<td>{r['higher']} / {r['lower']}</td></tr>" for r in page["comparisons"])
     return ("<div class=scroll><table id=comparisons><tr><th class=l>variant</th>"
             "<th class=l>baseline</th><th>pairs</th><th>mean</th><th>baseline mean</th>"
-            "<th>difference (± 95 % t)</th><th>paired t p</th><th>Wilcoxon p</th>"
+            f"<th>difference (± {INTERVAL_NAME})</th><th>paired t p</th><th>Wilcoxon p</th>"
             "<th>higher / lower</th></tr>" + rows + "</table></div>")
 
 

@@ -127,9 +127,9 @@ def _every_output(path: Path, *options: str) -> list[dict]:
     assert [(c[0], c[3], c[4], c[5], c[6]) for c in markdown] == expected
     page = report.gather(open_read_only(path), include_unfinished="--include-unfinished"
                          in options, replays=False)
-    cells = _page_cells(report_html.render(page))  # variant, paper row, sensing, runs, ...
-    assert [(c[0], c[3], c[4], c[5]) for c in cells] == [
-        (label, runs, converged, evaluation) for label, _, runs, converged, evaluation in expected]
+    # the page's table has the Markdown's columns
+    cells = _page_cells(report_html.render(page))
+    assert [(c[0], c[3], c[4], c[5], c[6]) for c in cells] == expected
     assert json.loads(json.dumps(page["table"])) == rows  # the page's rows are the JSON's
     return rows
 
