@@ -1,15 +1,14 @@
 """Runs grouped and labelled by what differs: the variant, and every setting that is not the
-same across the selected runs (``bfc-results table``, ``curves``, ``compare`` and the report).
+same across the selected runs (``bfc-results table``, ``curves``, ``compare``, ``runs`` and the
+report).
 
-A run's *settings* are its sensing mode, its planned generations and its experiment
-parameters (common/parameters.py), flattened to keys such as ``domain.coupling``. A run stored
-before the parameters were part of the config (its JSON has no ``"parameters"``) has the
-default parameters. Runs are grouped by variant and settings; a group's label is the variant
-followed by ``key=value`` for each setting that differs within the selection, with the short
-field name (``coupling=3``) when no other setting has that name, else the full one. Settings
+A run's *settings* and an arm's *label* are common/arms.py's, the one naming of arms that the
+coordinator's own lines share: the sensing mode, the planned generations and the experiment
+parameters, flattened to keys such as ``domain.coupling``; a label is the variant followed by
+``key=value`` for each setting that differs within the selection (``coupling=3``). Settings
 equal across every selected run are left out, so a database of the paper's experiment is
-labelled by variant alone, as before. Groups sort by variant (Table 1 order), then by their
-settings in :data:`SETTING_KEYS` order.
+labelled by variant alone, as before. Runs are grouped by variant and settings; groups sort by
+variant (Table 1 order), then by their settings in :data:`SETTING_KEYS` order.
 
 ``--where KEY=VALUE`` selects runs by a setting; :func:`parse_where` reads it and names the
 nearest valid key for a typo.
@@ -18,57 +17,33 @@ nearest valid key for a typo.
 from __future__ import annotations
 
 import difflib
-import json
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from bfc.common.parameters import DEFAULT_PARAMETERS
+from bfc.common.arms import (
+    DEFAULT_SECTIONS,
+    KEY_NAMES,
+    PARAMETER_KEYS,
+    RUN_KEYS,
+    SETTING_KEYS,
+    differing_keys,
+    format_value,
+    make_label,
+    parameters_of,
+    settings_of,
+    short_name,
+)
+from bfc.common.arms import default_of as _default_of
 from bfc.coordinator.critics import table_rank
 from bfc.coordinator.store.reads import ResultsReader
 
-#: the sections and fields of the parameters, with their defaults
-DEFAULT_SECTIONS: dict[str, dict[str, Any]] = DEFAULT_PARAMETERS.to_dict()
-#: the settings a run is grouped by, in sorting (and labelling) order
-PARAMETER_KEYS: tuple[str, ...] = tuple(
-    f"{section}.{name}" for section, values in DEFAULT_SECTIONS.items() for name in values
-)
-RUN_KEYS: tuple[str, ...] = ("sensing", "generations")
-SETTING_KEYS: tuple[str, ...] = (*RUN_KEYS, *PARAMETER_KEYS)
-
-
-def short_name(key: str) -> str:
-    """``coupling`` for ``domain.coupling`` when no other setting ends in that name."""
-    name = key.rsplit(".", 1)[-1]
-    clashes = [other for other in SETTING_KEYS if other.rsplit(".", 1)[-1] == name]
-    return name if len(clashes) == 1 else key
-
-
-#: short (unambiguous) and full names -> full key
-KEY_NAMES: dict[str, str] = {
-    **{key: key for key in SETTING_KEYS},
-    **{short_name(key): key for key in SETTING_KEYS},
-}
-
-
-def parameters_of(config_json: str | None) -> dict[str, dict[str, Any]]:
-    """The full parameters of a stored run config: the defaults, overridden by what it holds
-    (nothing, for a config stored before the parameters were part of it)."""
-    body = json.loads(config_json) if config_json else {}
-    stored = (body.get("parameters") or {}) if isinstance(body, dict) else {}
-    return {section: {**defaults, **(stored.get(section) or {})}
-            for section, defaults in DEFAULT_SECTIONS.items()}
-
-
-def settings_of(run: dict[str, Any], config_json: str | None) -> dict[str, Any]:
-    """The flat settings of a run summary (variant, sensing, generations_planned) and its
-    stored config."""
-    settings: dict[str, Any] = {"sensing": run["sensing"],
-                                "generations": run["generations_planned"]}
-    for section, values in parameters_of(config_json).items():
-        for name, value in values.items():
-            settings[f"{section}.{name}"] = value
-    return settings
+__all__ = [  # the naming of arms (common/arms.py), offered here with the grouping
+    "DEFAULT_SECTIONS", "KEY_NAMES", "PARAMETER_KEYS", "RUN_KEYS", "SETTING_KEYS",
+    "differing_keys", "format_value", "make_label", "parameters_of", "settings_of",
+    "short_name", "RunGroup", "group_runs", "selected_runs", "parse_where", "matches",
+    "with_settings", "nested_parameters", "has_default_parameters", "common_non_default",
+]
 
 
 def nested_parameters(settings: dict[str, Any]) -> dict[str, dict[str, Any]]:
@@ -92,13 +67,6 @@ def with_settings(summaries: list[dict[str, Any]], configs: dict[int, str | None
             for run in summaries]
 
 
-def _default_of(key: str) -> Any:
-    if key == "sensing":
-        return "published"
-    if key == "generations":
-        return 0
-    section, name = key.split(".", 1)
-    return DEFAULT_SECTIONS[section][name]
 
 
 def parse_where(items: Iterable[str] | None) -> dict[str, Any]:
@@ -130,22 +98,6 @@ def parse_where(items: Iterable[str] | None) -> dict[str, Any]:
 
 def matches(settings: dict[str, Any], where: dict[str, Any]) -> bool:
     return all(settings[key] == value for key, value in where.items())
-
-
-def differing_keys(settings: Sequence[dict[str, Any]], keys: Sequence[str] = SETTING_KEYS
-                   ) -> list[str]:
-    """The keys whose value is not the same in every one of ``settings``, in ``keys`` order."""
-    return [key for key in keys if len({entry[key] for entry in settings}) > 1]
-
-
-def format_value(value: Any) -> str:
-    return str(value)
-
-
-def make_label(variant: str, settings: dict[str, Any], shown: Sequence[str]) -> str:
-    """``bidi_ens_td_lambda coupling=3``: the variant and the shown settings' values."""
-    parts = [f"{short_name(key)}={format_value(settings[key])}" for key in shown]
-    return " ".join([variant, *parts])
 
 
 @dataclass
