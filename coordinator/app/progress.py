@@ -6,10 +6,14 @@ the elapsed time and the ETA are always shown. The score is smoothed: each run's
 score over its last 100 generations, averaged over the runs (one episode is too noisy). It
 is shown only when the runs form one arm (one variant at one setting of every parameter): a
 mean over several arms would mean nothing, so the line then points to ``bfc-results table``.
+At the end, :func:`summary_lines` names each run by its arm (common/arms.py) and seed, gives
+each arm's mean converged score with its 95 % t interval, and the next command to run.
 """
 
 from __future__ import annotations
 
+import shlex
+import textwrap
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -20,6 +24,7 @@ from rich.live import Live
 from rich.spinner import Spinner
 from rich.text import Text
 
+from bfc.common.arms import arm_labels, readable_settings_of, run_name
 from bfc.common.constants import CONVERGED_WINDOW
 from bfc.coordinator.service.status import ProgressSnapshot
 from bfc.coordinator.store.reads import RECENT_WINDOW, run_summaries
@@ -179,22 +184,62 @@ class ProgressDisplay:
             self.console.print(paused)
 
     def summary(self, db_path: Path) -> None:
-        """Each run's converged score (method §5: mean of the last 250 logged scores)."""
+        """Each run's converged score (method §5.2: mean of the last 250 logged scores), then
+        each arm's (:func:`summary_lines`), laid out for the console's width."""
         if not self.enabled:
             return
-        db = open_database(db_path)
-        try:
-            ids = set(self.run_ids)
-            for row in run_summaries(db):
-                if row["run_id"] in ids:
-                    score = row["converged_score"]
-                    self.console.print(
-                        f"run {row['run_id']}: {row['variant']} seed {row['seed']} "
-                        f"{row['status']}, {row['generations']} generations, converged score "
-                        f"(last {CONVERGED_WINDOW}) {'n/a' if score is None else f'{score:.3f}'}"
-                    )
-        finally:
-            db.close()
+        for line in summary_lines(db_path, self.run_ids, self.console.width):
+            self.console.print(line, markup=False, highlight=False)
+
+
+def summary_lines(db_path: Path, run_ids: list[int], width: int = 80) -> list[str]:
+    """The end of a sweep, wrapped at words to ``width`` columns: one line per run, named by
+    its arm (common/arms.py: the variant and the settings that differ among ``run_ids``) and
+    seed; one line per arm, with its completed runs and the mean of their converged scores
+    ± the 95 % t interval over runs (method §5.2, as ``bfc-results table`` computes it); and
+    the command that shows the table."""
+    from bfc.coordinator.results.stats import t_interval  # the results' one statistics
+
+    db = open_database(db_path)
+    try:
+        configs = {row["id"]: row["config"] for row in db.query("select id, config from runs")}
+        wanted = set(run_ids)
+        runs = [{**row, "settings": readable_settings_of(row, configs.get(row["run_id"]))}
+                for row in run_summaries(db) if row["run_id"] in wanted]
+    finally:
+        db.close()
+    labels = arm_labels(runs)
+    lines = []
+    for row in runs:
+        score = row["converged_score"]
+        lines.append(
+            f"run {row['run_id']}: {run_name(labels[row['run_id']], row['seed'])} "
+            f"{row['status']}, {row['generations']} generations, converged score "
+            f"(last {CONVERGED_WINDOW}) {'n/a' if score is None else f'{score:.3f}'}")
+    arms: dict[str, list[dict]] = {}
+    for row in runs:
+        arms.setdefault(labels[row["run_id"]], []).append(row)
+    if arms:
+        lines.append("per arm, converged score: mean over completed runs ± 95 % t interval")
+    for label, members in arms.items():
+        scores = [row["converged_score"] for row in members
+                  if row["status"] == "completed" and row["converged_score"] is not None]
+        completed = sum(row["status"] == "completed" for row in members)
+        mean, half = t_interval(scores)
+        shown = ("no converged score" if mean is None
+                 else f"{mean:.2f}" + (" (1 run: no interval)" if half is None
+                                       else f" ± {half:.2f}"))
+        lines.append(f"  {label}: {completed}/{len(members)} runs completed, {shown}")
+    lines.append(f"next: bfc-results table --db {shlex.quote(str(db_path))}")
+    return [part for line in lines for part in _wrapped(line, width)]
+
+
+def _wrapped(line: str, width: int) -> list[str]:
+    """``line`` broken at spaces to ``width`` columns (a word longer than that stays whole),
+    the continuation indented under the line's own indent."""
+    indent = " " * (len(line) - len(line.lstrip(" ")) + 4)
+    return textwrap.wrap(line, max(width, 20), subsequent_indent=indent,
+                         break_long_words=False, break_on_hyphens=False) or [""]
 
 
 def _plain(done: int, total: int, rate: float | None, elapsed: float, workers: str,

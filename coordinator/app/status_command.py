@@ -8,6 +8,7 @@ from typing import Annotated
 
 import typer
 
+from bfc.common.arms import run_name
 from bfc.common.cli_errors import EXIT_BAD_INPUT
 from bfc.common.endpoints import DEFAULT_LISTEN, validate_endpoint
 from bfc.common.errors import ConfigurationError
@@ -52,22 +53,25 @@ def status(
                        f"{', '.join(map(str, member.get('runs', []))) or '-'}, "
                        f"{member.get('rate', 0.0):.0f} gen/s")
         for run in body["runs"]:
-            typer.echo(f"  run {run['run_id']}: {run['variant'] or '?'} seed "
-                       f"{'?' if run['seed'] is None else run['seed']}, "
-                       f"{run['done']}/{run['generations']}")
+            name = run_name(run["arm"] or run["variant"] or "?",
+                            "?" if run["seed"] is None else run["seed"])
+            typer.echo(f"  run {run['run_id']}: {name}, {run['done']}/{run['generations']}")
     if not experiments:
         typer.echo(f"error: no coordinator answered at {connect}", err=True)
         raise typer.Exit(EXIT_BAD_INPUT)
 
 
 def _status_body(body: dict) -> dict:
-    """A status answer as plain JSON; runs are [id, done, total(, variant, seed)]."""
+    """A status answer as plain JSON; runs are [id, done, total(, variant, seed(, arm))]: the
+    arm is the variant and the settings that differ among the experiment's runs
+    (common/arms.py), the variant alone from a coordinator that does not send it."""
     runs = []
     for entry in body.get("runs", []):
         run_id, done, total = entry[:3]
         variant_name, seed = (entry[3], entry[4]) if len(entry) >= 5 else (None, None)
-        runs.append({"run_id": run_id, "variant": variant_name, "seed": seed, "done": done,
-                     "generations": total})
+        arm = entry[5] if len(entry) >= 6 and isinstance(entry[5], str) else variant_name
+        runs.append({"run_id": run_id, "variant": variant_name, "seed": seed, "arm": arm,
+                     "done": done, "generations": total})
     return {
         "experiment": body.get("exp"),
         "workers": body.get("workers", 0),

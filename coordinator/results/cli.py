@@ -74,27 +74,27 @@ def runs(
 ) -> None:
     """List the runs with their status and converged score.
 
-    Each row: variant, seed, sensing, status, generations done, converged score (the mean of
-    the finite scores of the last 250 generations: NULL, NaN and +-inf ones are left out, and
-    n/a means none is finite)."""
-    from bfc.coordinator.results.grouping import selected_runs
+    Each row: variant (with the parameters that differ among the runs listed, as in
+    `table`), seed, sensing, status, generations done, converged score (the mean of the
+    finite scores of the last 250 generations: NULL, NaN and +-inf ones are left out, and
+    n/a means none is finite). --json adds each run's arm (its variant and every setting
+    that differs) and its stored config."""
+    from bfc.coordinator.results.grouping import run_listing
 
     _one_format(as_json, markdown)
     filters = where_filters(where)
     database = _open(db)
-    rows = database.run_summaries()
-    if filters:
-        kept = {run["run_id"] for run in selected_runs(database, filters)}
-        rows = [row for row in rows if row["run_id"] in kept]
+    rows = run_listing(database, filters)
     if as_json:
         provenance = database.experiment_provenance()
         for row in rows:
             row.update(provenance.get(row["experiment_id"], {}))
+            del row["settings"], row["label"]
         typer.echo(json_text(rows))
         return
     columns = ("run", "variant", "seed", "sensing", "status", "generations", "converged")
-    cells = [(str(row["run_id"]), row["variant"], str(row["seed"]), row["sensing"], row["status"],
-              f"{row['generations']}/{row['generations_planned']}",
+    cells = [(str(row["run_id"]), row["label"], str(row["seed"]), row["sensing"],
+              row["status"], f"{row['generations']}/{row['generations_planned']}",
               number(row["converged_score"], 3) if row["generations"] else "-")
              for row in rows]
     if markdown:
@@ -218,8 +218,20 @@ def table(
         _console().print(view)
 
 
-@app.command(epilog=examples("bfc-results compare --db b.db --baseline-db a.db",
-                             "bfc-results compare --variant stepwise --baseline-variant no_critic"))
+def _baseline_filters(items: list[str] | None) -> dict:
+    """The --baseline-where settings, or a usage error (exit 2) naming the nearest key."""
+    from bfc.coordinator.results.grouping import parse_where
+
+    try:
+        return parse_where(items, "--baseline-where")
+    except ValueError as error:
+        raise typer.BadParameter(str(error), param_hint="--baseline-where") from None
+
+
+@app.command(epilog=examples(
+    "bfc-results compare --db b.db --baseline-db a.db",
+    "bfc-results compare --variant stepwise --baseline-variant no_critic",
+    "bfc-results compare --where cem.population=30 --baseline-where cem.population=50"))
 def compare(
     db: DbOption = Path("results.db"),
     baseline_db: Annotated[
@@ -238,30 +250,42 @@ def compare(
         bool, typer.Option(help="Count runs that are not completed too.")
     ] = False,
     where: WhereOption = None,
+    baseline_where: Annotated[
+        list[str] | None,
+        typer.Option("--baseline-where", metavar="KEY=VALUE",
+                     help="The baseline's runs have this setting instead, e.g. "
+                          "cem.population=50 against --where cem.population=30 "
+                          "(repeatable); the other settings must match."),
+    ] = None,
 ) -> None:
     """Compare converged scores, paired seed by seed.
 
-    Paired differences: one variant against another, or every variant against the same
-    variant in --baseline-db (mean ± 95 % t interval of the
-    pairs, with the p-values of a paired t test and a Wilcoxon signed-rank test). A run with
-    no finite converged score (NULL, NaN, +-inf scores) is in no pair."""
+    Paired differences: one variant against another (--baseline-variant), every variant
+    against the same variant in --baseline-db, or against the same variant at other settings
+    (--baseline-where); mean ± 95 % t interval of the pairs, with the p-values of a paired t
+    test and a Wilcoxon signed-rank test. --where selects both sides' runs. A run with no
+    finite converged score (NULL, NaN, +-inf scores) is in no pair. Two sides that select
+    the same runs are refused."""
     from bfc.coordinator.results import compare as results_compare
     from bfc.coordinator.results.stats import format_p
 
     _one_format(as_json, markdown)
-    if baseline_db is None and baseline_variant is None:
+    if baseline_db is None and baseline_variant is None and not baseline_where:
         raise typer.BadParameter(
-            "give --baseline-db (the same variants in another database) or --baseline-variant",
+            "give --baseline-db (the same variants in another database), --baseline-variant "
+            "or --baseline-where KEY=VALUE",
             param_hint="--baseline-db",
         )
     if baseline_variant is not None and variant is None:
         raise typer.BadParameter("--baseline-variant needs --variant", param_hint="--variant")
     filters = where_filters(where)
+    baseline_filters = _baseline_filters(baseline_where)
     database = _open(db)
     baseline = _open(baseline_db) if baseline_db is not None else None
     try:
         rows = results_compare.compare_rows(
-            database, baseline, variant, baseline_variant, include_unfinished, filters
+            database, baseline, variant, baseline_variant, include_unfinished, filters,
+            baseline_filters,
         )
     except BfcError as error:
         typer.echo(f"error: {error}", err=True)

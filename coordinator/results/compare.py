@@ -16,11 +16,14 @@ the runs of both sides (``bidi_ens_td_lambda coupling=3``). ``where`` selects ru
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from bfc.common.errors import BfcError
 from bfc.coordinator.results.grouping import (
     PARAMETER_KEYS,
+    RUN_KEYS,
     RunGroup,
     differing_keys,
     group_runs,
@@ -36,6 +39,10 @@ class AmbiguousRunsError(BfcError):
     """A (variant, seed) has several runs on one side, so pairing by seed is not defined."""
 
 
+class SelfComparisonError(BfcError):
+    """The two sides select the same runs: every difference would be 0 by construction."""
+
+
 def _runs(db: ResultsReader, include_unfinished: bool, where: dict[str, Any] | None
           ) -> list[dict[str, Any]]:
     """The runs that have a score (and are completed, unless ``include_unfinished``)."""
@@ -43,25 +50,31 @@ def _runs(db: ResultsReader, include_unfinished: bool, where: dict[str, Any] | N
                          and (include_unfinished or row["status"] == "completed"))
 
 
-def _scores_by_group(groups: list[RunGroup], side: str
-                     ) -> dict[tuple[str, tuple[Any, ...]], dict[int, tuple[float, str]]]:
-    """(variant, parameter values) -> seed -> (converged score, sensing)."""
-    found: dict[tuple[str, tuple[Any, ...]], dict[int, tuple[float, str]]] = {}
-    for group in groups:
-        seeds = found.setdefault(_identity(group.variant, group), {})
-        for row in group.runs:
-            if row["seed"] in seeds:
-                raise AmbiguousRunsError(
-                    f"the {side} has more than one run of {group.label} with seed "
-                    f"{row['seed']}; pairing by seed needs one run per (variant, parameters, "
-                    "seed): compare separate databases, or select with --where"
-                )
-            seeds[row["seed"]] = (row["converged_score"], row["sensing"])
-    return found
+def _seeds(group: RunGroup, side: str) -> dict[int, dict[str, Any]]:
+    """seed -> the group's run of that seed; AmbiguousRunsError if a seed has two."""
+    seeds: dict[int, dict[str, Any]] = {}
+    for row in group.runs:
+        if row["seed"] in seeds:
+            raise AmbiguousRunsError(
+                f"the {side} has more than one run of {group.label} with seed "
+                f"{row['seed']}; pairing by seed needs one run per (variant, parameters, "
+                "seed): compare separate databases, or select with --where"
+            )
+        seeds[row["seed"]] = row
+    return seeds
 
 
-def _identity(variant: str, group: RunGroup) -> tuple[str, tuple[Any, ...]]:
-    return variant, tuple(group.settings[key] for key in PARAMETER_KEYS)
+def _identity(variant: str, settings: dict[str, Any], keys: Sequence[str]
+              ) -> tuple[str, tuple[Any, ...]]:
+    return variant, tuple(settings[key] for key in keys)
+
+
+def same_selection(same_database: bool, variant: str | None, baseline_variant: str | None,
+                   where: dict[str, Any], baseline_where: dict[str, Any]) -> bool:
+    """Whether the two sides are one selection: the same database, the same variant (none
+    given for the baseline means the first side's) and the same settings selected."""
+    return (same_database and baseline_variant in (None, variant)
+            and {**where, **baseline_where} == where)
 
 
 def compare_rows(
@@ -71,60 +84,105 @@ def compare_rows(
     baseline_variant: str | None = None,
     include_unfinished: bool = False,
     where: dict[str, Any] | None = None,
+    baseline_where: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
     """One dict per compared pair of groups, in Table 1 order.
 
     Without ``baseline_variant`` every variant is compared with the same variant of the
-    baseline (``baseline_db``, else ``db`` itself, which then compares a variant with itself);
-    with it, ``variant`` (required then) is compared with ``baseline_variant``; either way,
-    runs of the same parameters only.
+    baseline (``baseline_db``, else ``db`` itself); with it, ``variant`` (required then) is
+    compared with ``baseline_variant``. ``where`` selects the runs of both sides;
+    ``baseline_where`` overrides it for the baseline (``cem.population=50`` against the first
+    side's ``cem.population=30``). A group is paired with the baseline's group of the same
+    parameters, but those ``baseline_where`` names. Where the baseline is ``db`` itself, a
+    group whose pairs would each be a run with itself is left out; SelfComparisonError if no
+    other group is left, or if the two sides are one selection (:func:`same_selection`).
     """
     if baseline_variant is not None and variant is None:
         raise ValueError("a baseline variant needs a variant to compare with it")
+    where, baseline_where = where or {}, baseline_where or {}
+    same_database = baseline_db is None or _same_file(db, baseline_db)
+    if same_selection(same_database, variant, baseline_variant, where, baseline_where):
+        raise SelfComparisonError(_SELF_COMPARISON)
     first_runs = _runs(db, include_unfinished, where)
-    baseline_runs = (_runs(baseline_db, include_unfinished, where)
-                     if baseline_db is not None else first_runs)
+    baseline_runs = _runs(baseline_db if baseline_db is not None else db, include_unfinished,
+                          {**where, **baseline_where})
     differing = differing_keys([run["settings"] for run in first_runs + baseline_runs],
                                PARAMETER_KEYS)
+    # a run-level setting the baseline is chosen by is named in both sides' labels
+    crossed = [key for key in RUN_KEYS if key in baseline_where and key != "sensing"]
+    shown = [*crossed, *differing]
+    matched = [key for key in PARAMETER_KEYS if key not in baseline_where]
     first_groups = group_runs(first_runs, PARAMETER_KEYS, differing)
-    first = _scores_by_group(first_groups, "database")
-    baseline = (_scores_by_group(group_runs(baseline_runs, PARAMETER_KEYS, differing),
-                                 "baseline database")
-                if baseline_db is not None else first)
-    pairs_of = [(group, group.variant, baseline_variant or group.variant)
-                for group in first_groups if variant is None or group.variant == variant]
-    rows = []
-    for group, name, baseline_name in pairs_of:
-        ours = first.get(_identity(name, group), {})
-        theirs = baseline.get(_identity(baseline_name, group), {})
+    first = [(group, _seeds(group, "database")) for group in first_groups]
+    baseline = {_identity(group.variant, group.settings, matched): (group, _seeds(
+        group, "baseline database" if baseline_db is not None else "baseline"))
+        for group in group_runs(baseline_runs, PARAMETER_KEYS, differing)}
+    rows, left_out = [], 0
+    for group, ours in first:
+        if variant is not None and group.variant != variant:
+            continue
+        baseline_name = baseline_variant or group.variant
+        found = baseline.get(_identity(baseline_name, group.settings, matched))
+        if found is None:
+            continue
+        their_group, theirs = found
         seeds = sorted(set(ours) & set(theirs))
         if not seeds:
             continue
-        differences = [ours[seed][0] - theirs[seed][0] for seed in seeds]
-        mean, half = t_interval(differences)
-        tests = paired_tests(differences)
-        rows.append({
-            "variant": name,
-            "baseline_variant": baseline_name,
-            "label": group.label,
-            "baseline_label": make_label(baseline_name, group.settings, differing),
-            "parameters": group.parameters,
-            "sensing": sorted({ours[seed][1] for seed in seeds}),
-            "baseline_sensing": sorted({theirs[seed][1] for seed in seeds}),
-            "pairs": len(seeds),
-            "seeds": seeds,
-            "unpaired": len(set(ours) ^ set(theirs)),
-            "mean": mean_and_se([ours[seed][0] for seed in seeds])[0],
-            "baseline_mean": mean_and_se([theirs[seed][0] for seed in seeds])[0],
-            "difference_mean": mean,
-            "difference_ci95": half,
-            "difference_ci95_method": "t",
-            "paired_t_p": tests["t_p"],
-            "wilcoxon_p": tests["wilcoxon_p"],
-            "higher": sum(difference > 0 for difference in differences),
-            "lower": sum(difference < 0 for difference in differences),
-        })
+        if same_database and all(ours[seed]["run_id"] == theirs[seed]["run_id"]
+                                 for seed in seeds):
+            left_out += 1  # each pair a run with itself
+            continue
+        rows.append(_row(group, their_group, ours, theirs, seeds, shown))
+    if left_out and not rows:
+        raise SelfComparisonError(_SELF_COMPARISON)
     return rows
+
+
+_SELF_COMPARISON = ("the two sides select the same runs, so every difference is 0; compare "
+                    "with another variant (--baseline-variant), other settings "
+                    "(--baseline-where KEY=VALUE) or another database (--baseline-db)")
+
+
+def _same_file(db: ResultsReader, other: ResultsReader) -> bool:
+    try:
+        return Path(db.path).samefile(other.path)
+    except OSError:
+        return False
+
+
+def _row(group: RunGroup, their_group: RunGroup, ours: dict[int, dict[str, Any]],
+         theirs: dict[int, dict[str, Any]], seeds: list[int], shown: Sequence[str]
+         ) -> dict[str, Any]:
+    """The comparison of two paired groups, over their common ``seeds``."""
+    differences = [ours[seed]["converged_score"] - theirs[seed]["converged_score"]
+                   for seed in seeds]
+    mean, half = t_interval(differences)
+    tests = paired_tests(differences)
+    return {
+        "variant": group.variant,
+        "baseline_variant": their_group.variant,
+        "label": make_label(group.variant, group.settings, shown),
+        "baseline_label": make_label(their_group.variant, their_group.settings, shown),
+        "parameters": group.parameters,
+        "baseline_parameters": their_group.parameters,
+        "sensing": sorted({ours[seed]["sensing"] for seed in seeds}),
+        "baseline_sensing": sorted({theirs[seed]["sensing"] for seed in seeds}),
+        "pairs": len(seeds),
+        "seeds": seeds,
+        "run_ids": [ours[seed]["run_id"] for seed in seeds],
+        "baseline_run_ids": [theirs[seed]["run_id"] for seed in seeds],
+        "unpaired": len(set(ours) ^ set(theirs)),
+        "mean": mean_and_se([ours[seed]["converged_score"] for seed in seeds])[0],
+        "baseline_mean": mean_and_se([theirs[seed]["converged_score"] for seed in seeds])[0],
+        "difference_mean": mean,
+        "difference_ci95": half,
+        "difference_ci95_method": "t",
+        "paired_t_p": tests["t_p"],
+        "wilcoxon_p": tests["wilcoxon_p"],
+        "higher": sum(difference > 0 for difference in differences),
+        "lower": sum(difference < 0 for difference in differences),
+    }
 
 
 def markdown(rows: list[dict[str, Any]]) -> str:

@@ -17,6 +17,7 @@ nearest valid key for a typo.
 from __future__ import annotations
 
 import difflib
+import json
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -27,10 +28,12 @@ from bfc.common.arms import (
     PARAMETER_KEYS,
     RUN_KEYS,
     SETTING_KEYS,
+    arm_labels,
     differing_keys,
     format_value,
     make_label,
     parameters_of,
+    readable_settings_of,
     settings_of,
     short_name,
 )
@@ -43,6 +46,7 @@ __all__ = [  # the naming of arms (common/arms.py), offered here with the groupi
     "differing_keys", "format_value", "make_label", "parameters_of", "settings_of",
     "short_name", "RunGroup", "group_runs", "selected_runs", "parse_where", "matches",
     "with_settings", "nested_parameters", "has_default_parameters", "common_non_default",
+    "run_listing",
 ]
 
 
@@ -67,30 +71,28 @@ def with_settings(summaries: list[dict[str, Any]], configs: dict[int, str | None
             for run in summaries]
 
 
-
-
-def parse_where(items: Iterable[str] | None) -> dict[str, Any]:
+def parse_where(items: Iterable[str] | None, option: str = "--where") -> dict[str, Any]:
     """``["domain.coupling=3", "sensing=corrected"]`` -> {full key: value of the setting's
     type}. ValueError for a malformed item, an unknown key (naming the nearest valid one) or a
-    value of the wrong type."""
+    value of the wrong type; the message names ``option``."""
     where: dict[str, Any] = {}
     for item in items or []:
         key, equals, text = item.partition("=")
         key, text = key.strip(), text.strip()
         if not equals or not key or not text:
-            raise ValueError(f"--where takes KEY=VALUE (e.g. domain.coupling=3), got {item!r}")
+            raise ValueError(f"{option} takes KEY=VALUE (e.g. domain.coupling=3), got {item!r}")
         if key not in KEY_NAMES:
             nearest = difflib.get_close_matches(key, list(KEY_NAMES), n=1, cutoff=0.5)
             hint = (f"did you mean {nearest[0]!r}?" if nearest
                     else f"valid keys: {', '.join(SETTING_KEYS)}")
-            raise ValueError(f"unknown key {key!r} in --where {item!r}; {hint}")
+            raise ValueError(f"unknown key {key!r} in {option} {item!r}; {hint}")
         full = KEY_NAMES[key]
         kind = type(_default_of(full))
         try:
             value = kind(text)
         except ValueError:
             expected = {int: "an integer", float: "a number"}.get(kind, "a name")
-            raise ValueError(f"--where {item!r}: {full} takes {expected}, got {text!r}"
+            raise ValueError(f"{option} {item!r}: {full} takes {expected}, got {text!r}"
                              ) from None
         where[full] = value
     return where
@@ -155,3 +157,28 @@ def common_non_default(runs: list[dict[str, Any]]) -> str:
               if key not in differing_keys([run["settings"] for run in runs], [key])
               and first[key] != _default_of(key)]
     return " ".join(f"{short_name(key)}={format_value(first[key])}" for key in shared)
+
+
+def _parsed(config_json: str | None) -> Any:
+    """A stored config as JSON data (its text, if it is not JSON)."""
+    try:
+        return json.loads(config_json) if config_json is not None else None
+    except ValueError:
+        return config_json
+
+
+def run_listing(db: ResultsReader, where: dict[str, Any] | None = None
+                ) -> list[dict[str, Any]]:
+    """The run summaries matching ``where`` (``bfc-results runs``), each with its
+    ``settings``, its ``label`` (the variant and the parameters that differ among the runs
+    listed: their sensing and generations have columns, as in ``table``), its ``arm`` (the
+    variant and every setting that differs, as the coordinator's lines name it) and its
+    stored ``config`` as JSON data. An unreadable config counts as the default parameters."""
+    configs = db.run_configs()
+    runs = [{**run, "settings": readable_settings_of(run, configs.get(run["run_id"]))}
+            for run in db.run_summaries()]
+    runs = [run for run in runs if matches(run["settings"], where or {})]
+    labels = arm_labels(runs, unlabelled=RUN_KEYS)
+    arms = arm_labels(runs)
+    return [{**run, "label": labels[run["run_id"]], "arm": arms[run["run_id"]],
+             "config": _parsed(configs.get(run["run_id"]))} for run in runs]

@@ -11,6 +11,9 @@ What is stored (schema version 2, written by the coordinator's loop):
   sample seed), and draws the episode seed from the same stream: the sample seed is printed
   on the replay, so the picture can be made again.
 At 6000 generations a run stores 61 logging teams: 61 x 11,547 + 23,048 = about 727 KB.
+
+A replay's title names its run by its arm (common/arms.py: the variant and the settings that
+differ among the database's runs) and seed, as every other output names a run.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from bfc.common.arms import arm_labels, readable_settings_of
 from bfc.common.constants import N_MOVES, N_OBS, N_ROVERS, N_TARGET_TYPES
 from bfc.common.errors import BfcError
 from bfc.common.parameters import DEFAULT_DOMAIN
@@ -49,15 +53,25 @@ class Replay:
     episode: Episode
     stored_score: float | None  #: the generation's logged score (None for --final)
     database: str = ""  #: where the team was stored
+    #: the run's arm: its variant and the settings that differ among the database's runs
+    arm: str = ""
 
     def title(self) -> str:
-        return f"run {self.run_id} ({self.variant}, seed {self.run_seed}), {self.label}"
+        return f"run {self.run_id} ({self.arm or self.variant}, seed {self.run_seed}), {self.label}"
 
     def as_json(self) -> dict[str, Any]:
         return {"run_id": self.run_id, "variant": self.variant, "run_seed": self.run_seed,
                 "label": self.label, "title": self.title(), "stored_score": self.stored_score,
                 "database": self.database,
                 "episode": self.episode.as_json()}
+
+
+def arm_of(reader: ResultsReader, run_id: int) -> str:
+    """The run's arm label (common/arms.py), among every run of the database."""
+    configs = reader.run_configs()
+    runs = [{**run, "settings": readable_settings_of(run, configs.get(run["run_id"]))}
+            for run in reader.run_summaries()]
+    return arm_labels(runs).get(run_id, "")
 
 
 def team_episode(move: np.ndarray, target: np.ndarray, seed: int, sensing: str) -> Episode:
@@ -100,7 +114,8 @@ def replay_generation(reader: ResultsReader, run_id: int, generation: int | None
     move, target, seed = team
     episode = team_episode(move, target, seed, row["sensing"])
     return Replay(run_id, row["variant"], row["seed"], f"generation {generation}", episode,
-                  reader.generation_score(run_id, generation), str(reader.path))
+                  reader.generation_score(run_id, generation), str(reader.path),
+                  arm_of(reader, run_id))
 
 
 def final_team(move_alpha: np.ndarray, target_alpha: np.ndarray, run_seed: int,
@@ -128,7 +143,7 @@ def replay_final(reader: ResultsReader, run_id: int, sample_seed: int = 0) -> Re
     episode = team_episode(move, target, seed, row["sensing"])
     return Replay(run_id, row["variant"], row["seed"],
                   f"final distributions, sample seed {sample_seed}", episode, None,
-                  str(reader.path))
+                  str(reader.path), arm_of(reader, run_id))
 
 
 def write_json(replay: Replay, path) -> None:

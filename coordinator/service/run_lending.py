@@ -33,6 +33,7 @@ from bfc.coordinator.service.member_trust import Member, Members
 from bfc.coordinator.service.run_leases import FIRST_COORDINATOR, RunLeases
 from bfc.coordinator.service.run_rows_checks import RunRowsRefused
 from bfc.coordinator.service.span_checks import NOT_CHECKED, SpanPolicy, SpanVerifier
+from bfc.coordinator.service.status import stored_arms
 from bfc.coordinator.store.results_store import ResultsStore
 
 #: a member's lease on a run without a new row for this long expires (seconds)
@@ -53,6 +54,7 @@ class LendingSource:
         self.done: dict[int, int] = store.generations_done(run_ids)
         self.baseline = sum(self.done.values())  #: generations stored before this process
         self.labels: dict[int, tuple[str, int]] = store.run_labels(run_ids)
+        self.arms: dict[int, str] = stored_arms(store, run_ids)  #: run id -> arm label
         unfinished = store.unfinished_ids(run_ids)
         self.leases = RunLeases(unfinished)
 

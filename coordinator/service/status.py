@@ -5,8 +5,10 @@ The service loop publishes a frozen :class:`ProgressSnapshot` after each turn
 (``Coordinator.snapshot``); the display and the status answer read that snapshot only, never
 the loop's own fields. The first coordinator knows every run of the experiment (its run source
 tracks them, and what the joined processes send); a joined one knows only the runs it holds.
-The answer also says how many results and failures were dropped as not from an assignment's
-holder, and which workers are quarantined (verification.py).
+Each run is named by its arm (common/arms.py), which the first coordinator reads from the
+store once (:func:`stored_arms`). The answer also says how many results and failures were
+dropped as not from an assignment's holder, and which workers are quarantined
+(verification.py).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from bfc.common import protocol
+from bfc.common.arms import arm_labels, readable_settings_of
 
 
 @dataclass(frozen=True)
@@ -33,6 +36,8 @@ class ProgressSnapshot:
     labels: dict[int, tuple[str, int]] = field(default_factory=dict)
     #: (variant, seed) of every run of the experiment, as stored (first coordinator only)
     stored_labels: dict[int, tuple[str, int]] = field(default_factory=dict)
+    #: the arm label of every run of the experiment (first coordinator only; common/arms.py)
+    arms: dict[int, str] = field(default_factory=dict)
     #: results and failures dropped: (not from the assignment's holder, from a quarantined
     #: worker)
     dropped: tuple[int, int] = (0, 0)
@@ -49,10 +54,11 @@ def snapshot_of(runs: dict, last_score: dict[int, float], lending_source, member
     if lending_source is not None:
         done, total = dict(lending_source.done), dict(lending_source.total)
         stored_labels = lending_source.labels  # read once from the store, never changed
+        arms = lending_source.arms
     else:
         done = {run_id: run.generations_done for run_id, run in runs.items()}
         total = {run_id: run.config.generations for run_id, run in runs.items()}
-        stored_labels = {}
+        stored_labels, arms = {}, {}
     return ProgressSnapshot(
         done=done,
         total=total,
@@ -64,6 +70,7 @@ def snapshot_of(runs: dict, last_score: dict[int, float], lending_source, member
         active_runs=len(runs),
         labels={run_id: (run.config.variant, run.config.seed) for run_id, run in runs.items()},
         stored_labels=stored_labels,
+        arms=arms,
         dropped=(dropped.not_assigned, dropped.quarantined),
         quarantined=tuple(sorted(quarantined)[:100]),
     )
@@ -77,10 +84,10 @@ def status_body(experiment: str, snapshot: ProgressSnapshot) -> bytes:
         "status",
         workers=snapshot.workers,
         local_threads=snapshot.local_threads,
-        # [id, done, total, variant, seed]: readers of the first three ignore the rest
+        # [id, done, total, variant, seed, arm]: readers of the first three ignore the rest
         runs=[
             [run_id, snapshot.done.get(run_id, 0), snapshot.total[run_id],
-             *_label(snapshot, run_id)]
+             *_label(snapshot, run_id), _arm(snapshot, run_id)]
             for run_id in sorted(snapshot.total)
         ],
         members=snapshot.members,
@@ -95,3 +102,21 @@ def _label(snapshot: ProgressSnapshot, run_id: int) -> tuple[str, int]:
     """(variant, seed) of a run, whichever process holds it."""
     label = snapshot.labels.get(run_id)
     return label if label is not None else snapshot.stored_labels.get(run_id, ("?", -1))
+
+
+def _arm(snapshot: ProgressSnapshot, run_id: int) -> str:
+    """The run's arm label; its variant where the arms are not known (a joined process)."""
+    return snapshot.arms.get(run_id) or _label(snapshot, run_id)[0]
+
+
+def stored_arms(store, run_ids: list[int]) -> dict[int, str]:
+    """run id -> the arm label of each of ``run_ids``, from the store (read once, by the
+    lending side): the variant and the settings that differ among these runs."""
+    wanted = set(run_ids)
+    configs = store.run_configs()
+    runs = [{"run_id": row["run_id"], "variant": row["variant"],
+             "settings": readable_settings_of(
+                 {"sensing": row["sensing"], "generations_planned": row["generations"]},
+                 configs.get(row["run_id"]))}
+            for row in store.progress() if row["run_id"] in wanted]
+    return arm_labels(runs)

@@ -310,7 +310,7 @@ def test_status_json_names_each_runs_variant_and_seed() -> None:
     body = _status_body({"exp": "e1", "workers": 1, "local_threads": 2,
                          "runs": [[1, 10, 300, "stepwise", 4], [2, 5, 300]]})
     assert body["runs"][0] == {"run_id": 1, "variant": "stepwise", "seed": 4, "done": 10,
-                               "generations": 300}
+                               "generations": 300, "arm": "stepwise"}
     assert body["runs"][1]["variant"] is None and body["generations_done"] == 15
 
 
