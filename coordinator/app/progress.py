@@ -24,8 +24,9 @@ from rich.live import Live
 from rich.spinner import Spinner
 from rich.text import Text
 
-from bfc.common.arms import arm_labels, readable_settings_of, run_name
+from bfc.common.arms import SETTING_KEYS, arm_labels, readable_settings_of, run_name
 from bfc.common.constants import CONVERGED_WINDOW
+from bfc.coordinator.critics import table_rank
 from bfc.coordinator.service.status import ProgressSnapshot
 from bfc.coordinator.store.reads import RECENT_WINDOW, run_summaries
 from bfc.coordinator.store.results_store import open_database
@@ -209,18 +210,21 @@ def summary_lines(db_path: Path, run_ids: list[int], width: int = 80) -> list[st
     finally:
         db.close()
     labels = arm_labels(runs)
-    lines = []
+    lines = [f"per run: status generations/planned: converged score (mean of the last "
+             f"{CONVERGED_WINDOW})"] if runs else []
     for row in runs:
         score = row["converged_score"]
         lines.append(
-            f"run {row['run_id']}: {run_name(labels[row['run_id']], row['seed'])} "
-            f"{row['status']}, {row['generations']} generations, converged score "
-            f"(last {CONVERGED_WINDOW}) {'n/a' if score is None else f'{score:.3f}'}")
+            f"run {row['run_id']}: {run_name(labels[row['run_id']], row['seed'])}, "
+            f"{row['status']} {row['generations']}/{row['generations_planned']}: "
+            f"{'n/a' if score is None else f'{score:.3f}'}")
     arms: dict[str, list[dict]] = {}
-    for row in runs:
+    # in bfc-results table's order: Table 1's variants, then the settings
+    for row in sorted(runs, key=lambda row: (table_rank(row["variant"]), row["variant"], [
+            row["settings"][key] for key in SETTING_KEYS])):
         arms.setdefault(labels[row["run_id"]], []).append(row)
     if arms:
-        lines.append("per arm, converged score: mean over completed runs ± 95 % t interval")
+        lines.append("per arm: runs completed, mean converged score ± 95 % t interval over runs")
     for label, members in arms.items():
         scores = [row["converged_score"] for row in members
                   if row["status"] == "completed" and row["converged_score"] is not None]
@@ -229,9 +233,12 @@ def summary_lines(db_path: Path, run_ids: list[int], width: int = 80) -> list[st
         shown = ("no converged score" if mean is None
                  else f"{mean:.2f}" + (" (1 run: no interval)" if half is None
                                        else f" ± {half:.2f}"))
-        lines.append(f"  {label}: {completed}/{len(members)} runs completed, {shown}")
-    lines.append(f"next: bfc-results table --db {shlex.quote(str(db_path))}")
-    return [part for line in lines for part in _wrapped(line, width)]
+        lines.append(f"  {label}: {completed}/{len(members)} completed, {shown}")
+    wrapped = [part for line in lines for part in _wrapped(line, width)]
+    command = f"bfc-results table --db {shlex.quote(str(db_path))}"
+    # the command whole, to be copied: on its own line if it does not fit beside "next:"
+    return wrapped + ([f"next: {command}"] if len(command) + 6 <= width
+                      else ["next:", command])
 
 
 def _wrapped(line: str, width: int) -> list[str]:

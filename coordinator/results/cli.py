@@ -230,8 +230,7 @@ def _baseline_filters(items: list[str] | None) -> dict:
 
 @app.command(epilog=examples(
     "bfc-results compare --db b.db --baseline-db a.db",
-    "bfc-results compare --variant stepwise --baseline-variant no_critic",
-    "bfc-results compare --where cem.population=30 --baseline-where cem.population=50"))
+    "bfc-results compare --where population=30 --baseline-where population=50"))
 def compare(
     db: DbOption = Path("results.db"),
     baseline_db: Annotated[

@@ -12,6 +12,17 @@ With runs of several experiment parameters, a run is paired only with a run of t
 parameters (and seed): each group of the first side (variant and the parameters, grouping.py)
 with the baseline's group of the same parameters, labelled by the parameters that differ among
 the runs of both sides (``bidi_ens_td_lambda coupling=3``). ``where`` selects runs on both sides.
+
+``baseline_where`` (``--baseline-where``) pairs arms across parameter values instead: the
+baseline's runs have those settings (``cem.population=50``, against the first side's
+``--where cem.population=30``), and a group is paired with the baseline's group that matches
+it in every other parameter that varies, seed by seed; a parameter that the crossed ones
+determine on each side (a reinserted count linked to the population) goes with them. The
+labels name both sides' settings (``bidi_ens_td_lambda population=30 reinserted=22`` against
+``bidi_ens_td_lambda population=50 reinserted=37``).
+
+Two sides that select the same runs (the same database, variant and settings) are refused
+(SelfComparisonError), rather than reported as differences of 0.
 """
 
 from __future__ import annotations
@@ -93,7 +104,8 @@ def compare_rows(
     compared with ``baseline_variant``. ``where`` selects the runs of both sides;
     ``baseline_where`` overrides it for the baseline (``cem.population=50`` against the first
     side's ``cem.population=30``). A group is paired with the baseline's group of the same
-    parameters, but those ``baseline_where`` names. Where the baseline is ``db`` itself, a
+    parameters, but those ``baseline_where`` names and those they determine (:func:`_linked`).
+    Where the baseline is ``db`` itself, a
     group whose pairs would each be a run with itself is left out; SelfComparisonError if no
     other group is left, or if the two sides are one selection (:func:`same_selection`).
     """
@@ -111,7 +123,8 @@ def compare_rows(
     # a run-level setting the baseline is chosen by is named in both sides' labels
     crossed = [key for key in RUN_KEYS if key in baseline_where and key != "sensing"]
     shown = [*crossed, *differing]
-    matched = [key for key in PARAMETER_KEYS if key not in baseline_where]
+    linked = _linked([first_runs, baseline_runs], list(baseline_where))
+    matched = [key for key in PARAMETER_KEYS if key not in baseline_where and key not in linked]
     first_groups = group_runs(first_runs, PARAMETER_KEYS, differing)
     first = [(group, _seeds(group, "database")) for group in first_groups]
     baseline = {_identity(group.variant, group.settings, matched): (group, _seeds(
@@ -137,6 +150,24 @@ def compare_rows(
     if left_out and not rows:
         raise SelfComparisonError(_SELF_COMPARISON)
     return rows
+
+
+def _linked(sides: list[list[dict[str, Any]]], crossed: list[str]) -> set[str]:
+    """The parameters that ``crossed`` (the --baseline-where keys) determine: those with one
+    value among the runs of each side that share the crossed keys' values (a reinserted count
+    linked to the population, cem.reinserted 22 at population 30 and 37 at 50). They go with
+    the crossed keys and are not matched; none without crossed keys."""
+    if not crossed:
+        return set()
+    values: dict[tuple[int, tuple[Any, ...]], dict[str, set[Any]]] = {}
+    for index, runs in enumerate(sides):
+        for run in runs:
+            settings = run["settings"]
+            found = values.setdefault((index, tuple(settings[key] for key in crossed)), {})
+            for key in PARAMETER_KEYS:
+                found.setdefault(key, set()).add(settings[key])
+    return {key for key in PARAMETER_KEYS
+            if all(len(found[key]) == 1 for found in values.values())}
 
 
 _SELF_COMPARISON = ("the two sides select the same runs, so every difference is 0; compare "

@@ -251,3 +251,30 @@ def test_a_replay_of_another_domain_is_refused_in_one_line(tmp_path: Path) -> No
     make_database(path, [(RunConfig("stepwise", 0, 0, 10, parameters=coupling(3)), 1.0)])
     with pytest.raises(ReplayError, match="another domain.*coupling 3"):
         replay_generation(open_read_only(path), 1, None)
+
+
+def test_runs_of_the_default_parameters_are_listed_by_variant_alone(tmp_path: Path) -> None:
+    """Nothing differs but the variant and the generations (a column of its own): the listing
+    is as before the arms, and each run's arm is its variant, stored or legacy config."""
+    for name, legacy in (("stored", False), ("legacy", True)):
+        path = tmp_path / name / "results.db"
+        path.parent.mkdir()
+        make_database(path, default_runs(), legacy)
+        code, markdown, _ = invoke("runs", "--db", str(path), "--markdown")
+        assert code == 0
+        assert markdown.splitlines()[2:] == [
+            "| 1 | bidi_ens_td_lambda | 0 | published | completed | 5/6000 | 5.000 |",
+            "| 2 | bidi_ens_td_lambda | 1 | published | completed | 5/6000 | 5.500 |",
+            "| 3 | no_critic | 0 | published | completed | 5/300 | 1.000 |",
+            "| 4 | trajwise_kalman | 0 | published | completed | 5/6000 | 2.000 |"]
+        code, listing, _ = invoke("runs", "--db", str(path), "--json")
+        rows = json.loads(listing)
+        # the generations differ (6000 and 300): the arm, which has no column, says so
+        assert [row["arm"] for row in rows] == [
+            "bidi_ens_td_lambda generations=6000", "bidi_ens_td_lambda generations=6000",
+            "no_critic generations=300", "trajwise_kalman generations=6000"]
+        assert ("parameters" in rows[0]["config"]) == (not legacy)
+        code, listing, _ = invoke("runs", "--db", str(path), "--json", "--where",
+                                  "generations=6000")
+        assert [row["arm"] for row in json.loads(listing)] == [
+            "bidi_ens_td_lambda", "bidi_ens_td_lambda", "trajwise_kalman"]
