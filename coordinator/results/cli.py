@@ -78,7 +78,7 @@ def runs(
     `table`), seed, sensing, status, generations done, converged score (the mean of the
     finite scores of the last 250 generations: NULL, NaN and +-inf ones are left out, and
     n/a means none is finite). --json adds each run's arm (its variant and every setting
-    that differs) and its stored config."""
+    that differs among the database's runs) and its stored config."""
     from bfc.coordinator.results.grouping import run_listing
 
     _one_format(as_json, markdown)

@@ -172,13 +172,14 @@ def run_listing(db: ResultsReader, where: dict[str, Any] | None = None
     """The run summaries matching ``where`` (``bfc-results runs``), each with its
     ``settings``, its ``label`` (the variant and the parameters that differ among the runs
     listed: their sensing and generations have columns, as in ``table``), its ``arm`` (the
-    variant and every setting that differs, as the coordinator's lines name it) and its
-    stored ``config`` as JSON data. An unreadable config counts as the default parameters."""
+    variant and every setting that differs among the database's runs, as a replay's title
+    names it: the same whatever ``where`` lists) and its stored ``config`` as JSON data. An
+    unreadable config counts as the default parameters."""
     configs = db.run_configs()
-    runs = [{**run, "settings": readable_settings_of(run, configs.get(run["run_id"]))}
-            for run in db.run_summaries()]
-    runs = [run for run in runs if matches(run["settings"], where or {})]
+    every = [{**run, "settings": readable_settings_of(run, configs.get(run["run_id"]))}
+             for run in db.run_summaries()]
+    arms = arm_labels(every)
+    runs = [run for run in every if matches(run["settings"], where or {})]
     labels = arm_labels(runs, unlabelled=RUN_KEYS)
-    arms = arm_labels(runs)
     return [{**run, "label": labels[run["run_id"]], "arm": arms[run["run_id"]],
              "config": _parsed(configs.get(run["run_id"]))} for run in runs]

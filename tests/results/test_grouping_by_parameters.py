@@ -276,5 +276,7 @@ def test_runs_of_the_default_parameters_are_listed_by_variant_alone(tmp_path: Pa
         assert ("parameters" in rows[0]["config"]) == (not legacy)
         code, listing, _ = invoke("runs", "--db", str(path), "--json", "--where",
                                   "generations=6000")
+        # the arm names a run among the database's runs, whatever --where lists
         assert [row["arm"] for row in json.loads(listing)] == [
-            "bidi_ens_td_lambda", "bidi_ens_td_lambda", "trajwise_kalman"]
+            "bidi_ens_td_lambda generations=6000", "bidi_ens_td_lambda generations=6000",
+            "trajwise_kalman generations=6000"]
