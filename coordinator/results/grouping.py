@@ -1,15 +1,14 @@
 """Runs grouped and labelled by what differs: the variant, and every setting that is not the
-same across the selected runs (``bfc-results table``, ``curves``, ``compare`` and the report).
+same across the selected runs (``bfc-results table``, ``curves``, ``compare``, ``runs`` and the
+report).
 
-A run's *settings* are its sensing mode, its planned generations and its experiment
-parameters (common/parameters.py), flattened to keys such as ``domain.coupling``. A run stored
-before the parameters were part of the config (its JSON has no ``"parameters"``) has the
-default parameters. Runs are grouped by variant and settings; a group's label is the variant
-followed by ``key=value`` for each setting that differs within the selection, with the short
-field name (``coupling=3``) when no other setting has that name, else the full one. Settings
+A run's *settings* and an arm's *label* are common/arms.py's, the one naming of arms that the
+coordinator's own lines share: the sensing mode, the planned generations and the experiment
+parameters, flattened to keys such as ``domain.coupling``; a label is the variant followed by
+``key=value`` for each setting that differs within the selection (``coupling=3``). Settings
 equal across every selected run are left out, so a database of the paper's experiment is
-labelled by variant alone, as before. Groups sort by variant (Table 1 order), then by their
-settings in :data:`SETTING_KEYS` order.
+labelled by variant alone, as before. Runs are grouped by variant and settings; groups sort by
+variant (Table 1 order), then by their settings in :data:`SETTING_KEYS` order.
 
 ``--where KEY=VALUE`` selects runs by a setting; :func:`parse_where` reads it and names the
 nearest valid key for a typo.
@@ -23,52 +22,32 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from bfc.common.parameters import DEFAULT_PARAMETERS
+from bfc.common.arms import (
+    DEFAULT_SECTIONS,
+    KEY_NAMES,
+    PARAMETER_KEYS,
+    RUN_KEYS,
+    SETTING_KEYS,
+    arm_labels,
+    differing_keys,
+    format_value,
+    make_label,
+    parameters_of,
+    readable_settings_of,
+    settings_of,
+    short_name,
+)
+from bfc.common.arms import default_of as _default_of
 from bfc.coordinator.critics import table_rank
 from bfc.coordinator.store.reads import ResultsReader
 
-#: the sections and fields of the parameters, with their defaults
-DEFAULT_SECTIONS: dict[str, dict[str, Any]] = DEFAULT_PARAMETERS.to_dict()
-#: the settings a run is grouped by, in sorting (and labelling) order
-PARAMETER_KEYS: tuple[str, ...] = tuple(
-    f"{section}.{name}" for section, values in DEFAULT_SECTIONS.items() for name in values
-)
-RUN_KEYS: tuple[str, ...] = ("sensing", "generations")
-SETTING_KEYS: tuple[str, ...] = (*RUN_KEYS, *PARAMETER_KEYS)
-
-
-def short_name(key: str) -> str:
-    """``coupling`` for ``domain.coupling`` when no other setting ends in that name."""
-    name = key.rsplit(".", 1)[-1]
-    clashes = [other for other in SETTING_KEYS if other.rsplit(".", 1)[-1] == name]
-    return name if len(clashes) == 1 else key
-
-
-#: short (unambiguous) and full names -> full key
-KEY_NAMES: dict[str, str] = {
-    **{key: key for key in SETTING_KEYS},
-    **{short_name(key): key for key in SETTING_KEYS},
-}
-
-
-def parameters_of(config_json: str | None) -> dict[str, dict[str, Any]]:
-    """The full parameters of a stored run config: the defaults, overridden by what it holds
-    (nothing, for a config stored before the parameters were part of it)."""
-    body = json.loads(config_json) if config_json else {}
-    stored = (body.get("parameters") or {}) if isinstance(body, dict) else {}
-    return {section: {**defaults, **(stored.get(section) or {})}
-            for section, defaults in DEFAULT_SECTIONS.items()}
-
-
-def settings_of(run: dict[str, Any], config_json: str | None) -> dict[str, Any]:
-    """The flat settings of a run summary (variant, sensing, generations_planned) and its
-    stored config."""
-    settings: dict[str, Any] = {"sensing": run["sensing"],
-                                "generations": run["generations_planned"]}
-    for section, values in parameters_of(config_json).items():
-        for name, value in values.items():
-            settings[f"{section}.{name}"] = value
-    return settings
+__all__ = [  # the naming of arms (common/arms.py), offered here with the grouping
+    "DEFAULT_SECTIONS", "KEY_NAMES", "PARAMETER_KEYS", "RUN_KEYS", "SETTING_KEYS",
+    "differing_keys", "format_value", "make_label", "parameters_of", "settings_of",
+    "short_name", "RunGroup", "group_runs", "selected_runs", "parse_where", "matches",
+    "with_settings", "nested_parameters", "has_default_parameters", "common_non_default",
+    "run_listing",
+]
 
 
 def nested_parameters(settings: dict[str, Any]) -> dict[str, dict[str, Any]]:
@@ -92,37 +71,28 @@ def with_settings(summaries: list[dict[str, Any]], configs: dict[int, str | None
             for run in summaries]
 
 
-def _default_of(key: str) -> Any:
-    if key == "sensing":
-        return "published"
-    if key == "generations":
-        return 0
-    section, name = key.split(".", 1)
-    return DEFAULT_SECTIONS[section][name]
-
-
-def parse_where(items: Iterable[str] | None) -> dict[str, Any]:
+def parse_where(items: Iterable[str] | None, option: str = "--where") -> dict[str, Any]:
     """``["domain.coupling=3", "sensing=corrected"]`` -> {full key: value of the setting's
     type}. ValueError for a malformed item, an unknown key (naming the nearest valid one) or a
-    value of the wrong type."""
+    value of the wrong type; the message names ``option``."""
     where: dict[str, Any] = {}
     for item in items or []:
         key, equals, text = item.partition("=")
         key, text = key.strip(), text.strip()
         if not equals or not key or not text:
-            raise ValueError(f"--where takes KEY=VALUE (e.g. domain.coupling=3), got {item!r}")
+            raise ValueError(f"{option} takes KEY=VALUE (e.g. domain.coupling=3), got {item!r}")
         if key not in KEY_NAMES:
             nearest = difflib.get_close_matches(key, list(KEY_NAMES), n=1, cutoff=0.5)
             hint = (f"did you mean {nearest[0]!r}?" if nearest
                     else f"valid keys: {', '.join(SETTING_KEYS)}")
-            raise ValueError(f"unknown key {key!r} in --where {item!r}; {hint}")
+            raise ValueError(f"unknown key {key!r} in {option} {item!r}; {hint}")
         full = KEY_NAMES[key]
         kind = type(_default_of(full))
         try:
             value = kind(text)
         except ValueError:
             expected = {int: "an integer", float: "a number"}.get(kind, "a name")
-            raise ValueError(f"--where {item!r}: {full} takes {expected}, got {text!r}"
+            raise ValueError(f"{option} {item!r}: {full} takes {expected}, got {text!r}"
                              ) from None
         where[full] = value
     return where
@@ -130,22 +100,6 @@ def parse_where(items: Iterable[str] | None) -> dict[str, Any]:
 
 def matches(settings: dict[str, Any], where: dict[str, Any]) -> bool:
     return all(settings[key] == value for key, value in where.items())
-
-
-def differing_keys(settings: Sequence[dict[str, Any]], keys: Sequence[str] = SETTING_KEYS
-                   ) -> list[str]:
-    """The keys whose value is not the same in every one of ``settings``, in ``keys`` order."""
-    return [key for key in keys if len({entry[key] for entry in settings}) > 1]
-
-
-def format_value(value: Any) -> str:
-    return str(value)
-
-
-def make_label(variant: str, settings: dict[str, Any], shown: Sequence[str]) -> str:
-    """``bidi_ens_td_lambda coupling=3``: the variant and the shown settings' values."""
-    parts = [f"{short_name(key)}={format_value(settings[key])}" for key in shown]
-    return " ".join([variant, *parts])
 
 
 @dataclass
@@ -203,3 +157,29 @@ def common_non_default(runs: list[dict[str, Any]]) -> str:
               if key not in differing_keys([run["settings"] for run in runs], [key])
               and first[key] != _default_of(key)]
     return " ".join(f"{short_name(key)}={format_value(first[key])}" for key in shared)
+
+
+def _parsed(config_json: str | None) -> Any:
+    """A stored config as JSON data (its text, if it is not JSON)."""
+    try:
+        return json.loads(config_json) if config_json is not None else None
+    except ValueError:
+        return config_json
+
+
+def run_listing(db: ResultsReader, where: dict[str, Any] | None = None
+                ) -> list[dict[str, Any]]:
+    """The run summaries matching ``where`` (``bfc-results runs``), each with its
+    ``settings``, its ``label`` (the variant and the parameters that differ among the runs
+    listed: their sensing and generations have columns, as in ``table``), its ``arm`` (the
+    variant and every setting that differs among the database's runs, as a replay's title
+    names it: the same whatever ``where`` lists) and its stored ``config`` as JSON data. An
+    unreadable config counts as the default parameters."""
+    configs = db.run_configs()
+    every = [{**run, "settings": readable_settings_of(run, configs.get(run["run_id"]))}
+             for run in db.run_summaries()]
+    arms = arm_labels(every)
+    runs = [run for run in every if matches(run["settings"], where or {})]
+    labels = arm_labels(runs, unlabelled=RUN_KEYS)
+    return [{**run, "label": labels[run["run_id"]], "arm": arms[run["run_id"]],
+             "config": _parsed(configs.get(run["run_id"]))} for run in runs]
