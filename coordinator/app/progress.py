@@ -111,7 +111,7 @@ class ProgressDisplay:
         self.run_ids = run_ids
         runs = run_ids
         self.enabled = enabled
-        self.console = Console(stderr=True, soft_wrap=True)
+        self.console = Console(stderr=True)
         self.total = total
         self.baseline = baseline
         self._recent_score = recent_score
@@ -199,7 +199,7 @@ def summary_lines(db_path: Path, run_ids: list[int], width: int = 80) -> list[st
     seed; one line per arm, with its completed runs and the mean of their converged scores
     ± the 95 % t interval over runs (method §5.2, as ``bfc-results table`` computes it); and
     the command that shows the table."""
-    from bfc.coordinator.results.stats import t_interval  # the results' one statistics
+    from bfc.coordinator.results.statistics import t_interval  # the results' one statistics
 
     db = open_database(db_path)
     try:
