@@ -143,14 +143,19 @@ def rebuild_db(
     command: Annotated[str, typer.Option(help="The sweep's command, for the record.")] = "",
     code_version: Annotated[str, typer.Option(help="The sweep's code version.")] = "",
     host: Annotated[str, typer.Option(help="The sweep's machine.")] = "",
+    replays: Annotated[Path | None, typer.Option(
+        help="Stored logging teams to load (JSON, docs/results/published-replays.json).")
+    ] = None,
 ) -> None:
     """Rebuild a results database from a sweep's committed CSVs.
 
-    Scores only: no critic columns, checkpoints or replays."""
+    The scores (and the other generations columns the scores CSV has), the evaluations and,
+    with --replays, stored logging teams; no checkpoints."""
     from bfc.coordinator.store.csv_import import rebuild
 
     try:
-        counts = rebuild(out, runs, scores, evaluations, command, code_version, host)
+        counts = rebuild(out, runs, scores, evaluations, command, code_version, host,
+                         replays=replays)
     except BfcError as error:
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(2) from None
