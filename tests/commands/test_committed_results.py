@@ -143,13 +143,14 @@ def test_everything_rebuilds_to_the_committed_files(everything):
 
 @pytest.mark.slow
 def test_rebuilt_pages_name_no_scratch_path_and_no_dirty_build(everything):
-    made, _ = everything
-    pages = [path for key, path in made.items() if key.endswith(".html")]
-    assert len(pages) == 2
-    for page in pages:
-        assert compare_outputs.leaks(page) == []
-        assert "from published.db" in page.read_text() or (
-            "from bidi_ens_td_lambda-seed0.db" in page.read_text())
+    made, scratch = everything
+    for page, database in (("report.html", "published.db"),
+                           ("report-bidi_ens_td_lambda-seed0.html",
+                            "bidi_ens_td_lambda-seed0.db")):
+        rebuilt = made[f"docs/results/{page}"]
+        assert compare_outputs.leaks(rebuilt) == []
+        text = rebuilt.read_text()
+        assert database in text and str(scratch) not in text
 
 
 @pytest.mark.slow
