@@ -15,8 +15,8 @@ PALETTE = (
     "#0072b2",  # blue
     "#e69f00",  # orange
     "#009e73",  # bluish green
+    "#cc79a7",  # reddish purple (before vermilion: a study of 4 arms gets 4 distinct hues)
     "#d55e00",  # vermilion
-    "#cc79a7",  # reddish purple
     "#56b4e9",  # sky blue
     "#b8a000",  # dark yellow (Okabe-Ito's yellow darkened to show on white)
     "#7f7f7f",  # grey

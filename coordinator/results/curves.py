@@ -6,7 +6,8 @@ drawn generation, the band, its clipping and partial data follow docs/method.md 
 (statistics.py computes them); :func:`arm_curves` is the one computation both use.
 
 - Every arm has the colour and dashing of colours.py (twelve distinct colours, the same on
-  the report page); the legend sits outside the axes.
+  the report page); the legend sits outside the axes, beside them, or below them when an
+  arm label is long (a grid study's `bidi_ens_td_lambda population=30 reinserted=22`).
 - Optional paper marks: the paper's converged score ± its 1.96 SE at the final generation,
   for groups of the default parameters only.
 - The file format follows the extension: .png, .pdf or .svg (vector).
@@ -44,6 +45,8 @@ from bfc.coordinator.results.statistics import (
 from bfc.coordinator.store.reads import ResultsReader
 
 FORMATS = {".png": "png", ".pdf": "pdf", ".svg": "svg"}
+#: labels longer than this go in a legend below the axes, which keep the figure's width
+LEGEND_BESIDE = 32
 
 
 @dataclass
@@ -203,8 +206,12 @@ def plot_curves(
     axes.set_title(title or f"Learning curves: {subtitle}", fontsize=10)
     axes.set_ylim(bottom=0)
     axes.grid(alpha=0.3)
-    axes.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False,
-                handlelength=3.0)
+    if max(len(curve.label) for curve in curves) > LEGEND_BESIDE:  # long arm labels: below
+        axes.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), fontsize=8,
+                    frameon=False, handlelength=3.0, ncol=1 if len(curves) <= 4 else 2)
+    else:
+        axes.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False,
+                    handlelength=3.0)
     figure.tight_layout()
     figure.savefig(out, format=file_format, bbox_inches="tight")
     plt.close(figure)

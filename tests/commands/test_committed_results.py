@@ -135,9 +135,9 @@ def test_generated_blocks_are_rewritten_between_their_markers_only():
 @pytest.mark.slow
 def test_everything_rebuilds_to_the_committed_files(everything):
     made, scratch = everything
-    assert {"docs/results/published-curves.json", "docs/results/report.html",
+    assert {"docs/results/published-curves.json.gz", "docs/results/report.html",
             "docs/results/replay-bidi_ens_td_lambda-seed0-g5900.gif",
-            "deploy/examples/coupling-study-curves.json"} <= set(made)
+            "deploy/examples/coupling-study-curves.json.gz"} <= set(made)
     assert rebuild.check(made, scratch) == []
 
 
@@ -158,15 +158,15 @@ def test_a_changed_figure_point_or_page_cell_fails_the_check(everything, tmp_pat
     made, scratch = everything
     committed = _committed_copy(made, tmp_path)
     assert rebuild.check(made, scratch, committed) == []
-    figure = committed / "docs/results/published-curves.json"
-    lines = figure.read_text().splitlines()
+    figure = committed / "docs/results/published-curves.json.gz"
+    lines = compare_outputs.read_data(figure).decode().splitlines()
     curve = json.loads(lines[1].rstrip(","))
     curve["mean"][-1] = round(curve["mean"][-1] + 0.0001, 4)
     lines[1] = json.dumps(curve) + ","
-    figure.write_text("\n".join(lines) + "\n")
+    compare_outputs.write_data(figure, "\n".join(lines) + "\n")
     found = rebuild.check(made, scratch, committed)
-    assert len(found) == 1 and "published-curves.json: line 2 differs" in found[0]
-    shutil.copyfile(made["docs/results/published-curves.json"], figure)
+    assert len(found) == 1 and "published-curves.json.gz: line 2 differs" in found[0]
+    shutil.copyfile(made["docs/results/published-curves.json.gz"], figure)
     page = committed / "docs/results/report-bidi_ens_td_lambda-seed0.html"
     _change(page, "<td>4.496</td>", "<td>4.497</td>")  # run 1's converged score
     found = rebuild.check(made, scratch, committed)

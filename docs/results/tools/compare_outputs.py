@@ -15,6 +15,7 @@ Each function returns a list of differences (empty: the same), one line each.
 
 from __future__ import annotations
 
+import gzip
 import html
 import json
 import re
@@ -78,10 +79,23 @@ def _first_difference(old, new, where: str = "") -> str:
     return f"{where}: {text if len(text) < 300 else text[:300] + '...'}"
 
 
+def read_data(path: Path) -> bytes:
+    """A file's bytes; a .gz file's content (gzip headers differ in nothing that matters)."""
+    data = path.read_bytes()
+    return gzip.decompress(data) if path.suffix == ".gz" else data
+
+
+def write_data(path: Path, text: str) -> None:
+    """``text`` to ``path``, gzip-compressed for a .gz path (no timestamp: same text, same
+    bytes)."""
+    data = text.encode()
+    path.write_bytes(gzip.compress(data, mtime=0) if path.suffix == ".gz" else data)
+
+
 def compare_exact(committed: Path, rebuilt: Path) -> list[str]:
     if not committed.exists():
         return [f"{committed}: not committed"]
-    old, new = committed.read_bytes(), rebuilt.read_bytes()
+    old, new = read_data(committed), read_data(rebuilt)
     if old == new:
         return []
     old_lines = old.decode(errors="replace").splitlines()
@@ -94,8 +108,11 @@ def compare_exact(committed: Path, rebuilt: Path) -> list[str]:
 
 
 def data_path(image: Path) -> Path:
-    """The JSON of what a figure or replay image draws, beside it."""
-    return image.with_suffix(".json")
+    """The JSON of what a figure or replay image draws, beside it: a replay's is the JSON that
+    ``bfc-results replay`` writes; a figure's is gzip-compressed (every point of every curve,
+    about 2 MB as text for Table 1)."""
+    return image.with_suffix(".json") if image.suffix == ".gif" else image.with_suffix(
+        ".json.gz")
 
 
 def compare_drawn(committed: Path, rebuilt: Path) -> list[str]:

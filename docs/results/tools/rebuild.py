@@ -82,6 +82,10 @@ DATABASES = [
              f"{EXAMPLES}/coupling-study-scores.csv.gz",
              f"{EXAMPLES}/coupling-study-evaluations.csv",
              "bfc-coordinator start --config deploy/examples/coupling-study.toml", "", "vm"),
+    Database("population-study.db", f"{EXAMPLES}/population-study-runs.csv",
+             f"{EXAMPLES}/population-study-scores.csv.gz",
+             f"{EXAMPLES}/population-study-evaluations.csv",
+             "bfc-coordinator start --config deploy/examples/population-study.toml", "", "vm"),
 ]
 
 
@@ -133,6 +137,9 @@ OUTPUTS = [
            ["report", "--db", "bidi_ens_td_lambda-seed0.db", "--out",
             "report-bidi_ens_td_lambda-seed0.html"]),
     _curves(f"{EXAMPLES}/coupling-study-curves.png", "coupling-study.db"),
+    _curves(f"{EXAMPLES}/population-study-curves.png", "population-study.db"),
+    Output(f"{EXAMPLES}/population-study.html", "page",
+           ["report", "--db", "population-study.db", "--out", "population-study.html"]),
 ]
 
 
@@ -161,6 +168,15 @@ DOCUMENTS = [
         "coupling study table": ["table", "--db", "coupling-study.db", "--markdown"],
         "coupling study: bidi_ens_td_lambda against sarsa_td_lambda":
             ["compare", "--db", "coupling-study.db", "--variant", "bidi_ens_td_lambda",
+             "--baseline-variant", "sarsa_td_lambda", "--markdown"],
+    }),
+    Document(f"{EXAMPLES}/population-study.md", {
+        "population study table": ["table", "--db", "population-study.db", "--markdown"],
+        "population study: population 30 against 50":
+            ["compare", "--db", "population-study.db", "--where", "cem.population=30",
+             "--baseline-where", "cem.population=50", "--markdown"],
+        "population study: bidi_ens_td_lambda against sarsa_td_lambda":
+            ["compare", "--db", "population-study.db", "--variant", "bidi_ens_td_lambda",
              "--baseline-variant", "sarsa_td_lambda", "--markdown"],
     }),
     # README.md's results section is prose only: its numbers are checked (--check), not made
@@ -246,8 +262,9 @@ def make_output(output: Output, scratch: Path) -> list[Path]:
     written = [made]
     if output.figure is not None:
         data = compare_outputs.data_path(made)
-        data.write_text(curves_json(scratch / output.figure["db"], output.figure["window"],
-                                    output.figure["variants"], output.figure["where"]))
+        compare_outputs.write_data(data, curves_json(
+            scratch / output.figure["db"], output.figure["window"], output.figure["variants"],
+            output.figure["where"]))
         written.append(data)
     return written
 
