@@ -36,7 +36,6 @@ from bfc.coordinator.results.statistics import (
     CurvePoints,
     curve_over_runs,
     effective_window,
-    finished_note,
     is_finished,
     run_curve,
     score_range,
@@ -96,6 +95,7 @@ class ArmCurves:
     critic_f: CurvePoints | None = None  #: the critic's F (no bound), with ``critics``
     critic_error: CurvePoints | None = None  #: (F - G)^2, band clipped at 0
     has_critic: bool = False  #: some run has a finite critic F
+    drawn: int = 0  #: the runs the mean curves are over (:func:`drawn_runs`)
 
     @property
     def runs(self) -> int:
@@ -122,23 +122,39 @@ def arm_curves(db: ResultsReader, runs: list[dict], window: int, critics: bool =
     arms = []
     for group, per_run in read:
         scores = [values[0] for values in per_run]
+        drawn = drawn_runs(group.runs, scores)
         arm = ArmCurves(group, sum(is_finished(run) for run in group.runs),
-                        curve_over_runs(scores, used, score_range(group.settings)),
+                        curve_over_runs([scores[i] for i in drawn], used,
+                                        score_range(group.settings)),
                         [run_curve(row, used) for row in scores],
-                        any(len(row) for row in scores))
+                        any(len(row) for row in scores), drawn=len(drawn))
         if critics:
-            arm.critic_f = curve_over_runs([values[1] for values in per_run], used, UNBOUNDED)
-            arm.critic_error = curve_over_runs([values[2] for values in per_run], used,
+            arm.critic_f = curve_over_runs([per_run[i][1] for i in drawn], used, UNBOUNDED)
+            arm.critic_error = curve_over_runs([per_run[i][2] for i in drawn], used,
                                                SQUARED_ERROR_RANGE)
             arm.has_critic = any(bool(np.isfinite(values[1]).any()) for values in per_run)
         arms.append(arm)
     return arms, used
 
 
+def drawn_runs(runs: list[dict], scores: list[np.ndarray]) -> list[int]:
+    """The indices of the runs an arm's mean curve is drawn over (docs/method.md §5.2): its
+    finished runs if it has any, else its running runs with a logged generation. So a curve
+    never mixes a finished run with a running one."""
+    finished = [index for index, run in enumerate(runs) if is_finished(run)]
+    return finished or [index for index, row in enumerate(scores) if len(row)]
+
+
 def legend_label(arm: ArmCurves) -> str:
-    """``stepwise, n=2`` (``, 1 of 2 finished`` while some run is not)."""
-    note = finished_note(arm.runs, arm.finished)
-    return f"{arm.group.label}, n={arm.runs}" + (f", {note}" if note else "")
+    """``stepwise, n=2``; while some run is not finished, which runs the curve is over:
+    ``stepwise, n=1 finished (1 running, not drawn)`` or ``stepwise, n=2 running``."""
+    label = arm.group.label
+    if arm.finished == arm.runs:
+        return f"{label}, n={arm.runs}"
+    if arm.finished:
+        return (f"{label}, n={arm.finished} finished ({arm.runs - arm.finished} running, "
+                "not drawn)")
+    return f"{label}, n={arm.drawn} running"
 
 
 def curves_of(arms: list[ArmCurves]) -> list[Curve]:

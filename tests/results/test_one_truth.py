@@ -21,7 +21,12 @@ import pytest
 from bfc.coordinator.results import report, report_html
 from bfc.coordinator.results.curves import arm_curves, curve_data
 from bfc.coordinator.results.grouping import selected_runs
-from bfc.coordinator.results.statistics import curve_over_runs, effective_window, t_multiplier
+from bfc.coordinator.results.statistics import (
+    curve_over_runs,
+    effective_window,
+    score_range,
+    t_multiplier,
+)
 from bfc.coordinator.results.table import format_interval
 from bfc.coordinator.run_records import EvaluationRecord, GenerationRecord, RunConfig
 from bfc.coordinator.store.reads import open_read_only
@@ -193,22 +198,26 @@ def test_the_window_and_the_first_point_are_the_same_for_every_curve(lengths: Pa
     assert long["runs_per_point"] == [2] * 526
 
 
-def test_a_curve_stops_where_the_running_run_is_and_its_band_stays_above_zero(
+def test_a_curve_is_over_the_finished_runs_while_others_run_and_bands_stay_above_zero(
     partial: Path,
 ) -> None:
     page = report.gather(open_read_only(partial), 100, include_unfinished=True, replays=False)
     stepwise, no_critic = page["curves"]
-    assert stepwise["label"] == "stepwise, n=2, 1 of 2 finished"
+    assert stepwise["label"] == "stepwise, n=1 finished (1 running, not drawn)"
     assert (stepwise["runs"], stepwise["runs_finished"]) == (2, 1)
-    # window 75 (300 planned), drawn from 74 to 259, the last generation both runs reached
-    assert stepwise["generations"] == list(range(74, 260))
-    assert stepwise["runs_per_point"] == [2] * 186
-    # g = 259: the runs' averages are 2 and 4; mean 3, t half-width 12.706 x SD / sqrt 2 =
-    # 12.706; the unclipped low would be -9.7: G cannot be negative, so 0
-    assert math.isclose(stepwise["mean"][-1], 3.0, rel_tol=1e-12)
-    assert stepwise["low"][-1] == 0.0
-    assert math.isclose(stepwise["high"][-1], 3.0 + T2, rel_tol=1e-9)
-    assert min(stepwise["low"]) == 0.0
+    # window 75 (300 planned), drawn from 74 to 299 over the finished run alone (its last
+    # 250 scores are 2, so its last point is 2), and one run has no band
+    assert stepwise["generations"] == list(range(74, 300))
+    assert stepwise["runs_per_point"] == [1] * 226
+    assert stepwise["mean"][-1] == 2.0 and stepwise["low"] == [None] * 226
+    # the two runs together (as when both are running): their averages at g = 259 are 2 and
+    # 4; mean 3, t half-width 12.706 x SD / sqrt 2 = 12.706; the unclipped low would be
+    # -9.7: G cannot be negative, so 0
+    both = curve_over_runs([np.full(300, 2.0), np.full(260, 4.0)], 75, score_range())
+    assert list(both.generations) == list(range(74, 260))
+    assert math.isclose(both.mean[-1], 3.0, rel_tol=1e-12)
+    assert both.low[-1] == 0.0 and min(both.low) == 0.0
+    assert math.isclose(both.high[-1], 3.0 + T2, rel_tol=1e-9)
     # no_critic's one run has logged 1 generation: no full window yet, nothing drawn
     assert no_critic["generations"] == [] and no_critic["runs_per_point"] == []
     [variant] = [v for v in page["variants"] if v["key"] == "no_critic"]
