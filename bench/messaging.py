@@ -1,6 +1,6 @@
 """What one batch costs in messaging: msgpack encode/decode and a Zenoh round trip each way.
 
-A batch's life on the wire (DESIGN 2), all measured here with the project's own code:
+A batch's life on the wire (docs/design.md §2.4), all measured here with the project's own code:
 
 - coordinator ``encode_batch`` (when the batch is submitted);
 - worker ``unpack`` + ``decode_batch`` (validation included);

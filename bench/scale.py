@@ -1,4 +1,5 @@
-"""Scale-out figures (DESIGN 7): more coordinator processes, and what the first one absorbs.
+"""Scale-out figures (docs/design.md §6): more coordinator processes, and what the first one
+absorbs.
 
 - :func:`procs_pair`: the same sweep served by ``--procs 1`` and by ``--procs 2``, in turn,
   each as a real ``bfc-coordinator start`` (bench/processes.py): generations/s over the

@@ -1,4 +1,5 @@
-"""The wire protocol between coordinator and workers (DESIGN 2): msgpack maps, never pickle.
+"""The wire protocol between coordinator and workers (docs/design.md §2): msgpack maps, never
+pickle.
 
 Every message is a map with ``"v"`` (PROTOCOL_VERSION), ``"exp"`` (the experiment id) and
 ``"type"``. numpy arrays travel as ``{"dtype", "shape", "data"}`` with a dtype from a short

@@ -4,7 +4,7 @@ A stream is SplitMix64: draw n (0-based) of a stream with 64-bit seed s is
 ``mix64(s + (n + 1) * GOLDEN_GAMMA)`` (all arithmetic modulo 2**64), and a uniform double in
 [0, 1) is its top 53 bits times 2**-53. Because draw n is a pure function of (s, n), a slow
 reference in tests/ reproduces any kernel's numbers exactly, and a batch can carry a seed
-instead of random state (DESIGN 3).
+instead of random state (docs/design.md §3.2).
 
 Seeds for streams come from ``numpy.random.SeedSequence`` keyed by (root seed, purpose,
 generation): see :func:`stream_seeds`. Nothing here reads a global RNG.

@@ -2,8 +2,9 @@
 
 The first coordinator (``bfc-coordinator start``) owns the results database and the queue of
 runs. A joined coordinator (``bfc-coordinator join``) leases runs, computes them, and streams
-what they produce back; only the first one writes SQLite (DESIGN 7). Messages are envelopes of
-common/protocol.py (version and experiment checked), each a Zenoh ``get`` whose reply answers:
+what they produce back; only the first one writes SQLite (docs/design.md §6). Messages are
+envelopes of common/protocol.py (version and experiment checked), each a Zenoh ``get`` whose
+reply answers:
 
 - ``run_join`` {label}  ->  ``run_joined`` {member_id, secret}: the first coordinator names the
   new member (its label, a readable host-pid text, plus random characters) and gives it a

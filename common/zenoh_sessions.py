@@ -1,4 +1,5 @@
-"""Zenoh session set-up shared by the coordinator, its status query and the workers (DESIGN 2).
+"""Zenoh session set-up shared by the coordinator, its status query and the workers
+(docs/design.md §2.1).
 
 The one module of common/ that imports zenoh: the rover domain, the random streams and the
 protocol never do, so a pure-core test needs no Zenoh.

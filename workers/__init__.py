@@ -1,1 +1,2 @@
-"""Stateless rollout workers: batch in, trajectories out (DESIGN 1). Never touch the database."""
+"""Stateless rollout workers: batch in, trajectories out (docs/design.md §1.3). Never touch the
+database."""

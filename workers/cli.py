@@ -1,4 +1,4 @@
-"""``bfc-worker``: join a running coordinator from any machine (DESIGN 5)."""
+"""``bfc-worker``: join a running coordinator from any machine (docs/design.md §5.2)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The worker loop: pull a batch, roll it out, return the trajectories (DESIGN 2).
+"""The worker loop: pull a batch, roll it out, return the trajectories (docs/design.md §2.4).
 
 A worker keeps no state that matters: the batch carries the policies and the seeds. It finds
 its coordinator through the coordinator's liveliness token (``bfc/*/coordinator``), among

@@ -1,4 +1,4 @@
-"""The worker's Zenoh edge (DESIGN 2): its session, a client of the coordinator, and
+"""The worker's Zenoh edge (docs/design.md §2.1): its session, a client of the coordinator, and
 :class:`WorkerEdge`, the plain calls the worker loop (worker.py) makes over it."""
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """``bfc-coordinator``: start, resume and join experiments, and ask one for its status
-(DESIGN 5). The options ``start``, ``resume`` and ``join`` share are declared once, in
+(docs/design.md §5.1). The options ``start``, ``resume`` and ``join`` share are declared once, in
 app/command_options.py; the launch itself is app/launch.py."""
 
 from __future__ import annotations

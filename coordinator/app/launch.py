@@ -1,6 +1,6 @@
 """Launching an experiment's coordinator processes: the first coordinator (``start``,
 ``resume``) and a joined one (``join``), with their local worker and coordinator processes
-(DESIGN 2 and 7).
+(docs/design.md §1 and §6).
 
 The command line (app/commands.py) resolves its options into :class:`LaunchSettings`; this
 module opens the database or the Zenoh session, spawns processes, warms the kernels up and

@@ -1,4 +1,4 @@
-"""``bfc-coordinator status``: ask a running coordinator for its progress (DESIGN 6)."""
+"""``bfc-coordinator status``: ask a running coordinator for its progress (docs/design.md §5.1)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``bfc-results``: query what was run (DESIGN 5). Read-only."""
+"""``bfc-results``: query what was run (docs/design.md §5.3). Read-only."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Paired comparisons of converged scores for ``bfc-results compare`` (DESIGN 5).
+"""Paired comparisons of converged scores for ``bfc-results compare`` (docs/design.md §5.3).
 
 Two sets of runs are paired by seed: run (variant V, seed s) of the first against run (variant
 W, seed s) of the baseline, from the same database or from another one (the same sweep with

@@ -1,4 +1,4 @@
-"""The coordinator's service: the loop that serves runs to workers over Zenoh (DESIGN 2).
+"""The coordinator's service: the loop that serves runs to workers over Zenoh (docs/design.md §1.5).
 
 - ``loop``: :class:`Coordinator`, the one thread that owns runs, scheduler and store;
 - ``events``: what other threads post to it, one frozen dataclass per kind;
@@ -13,5 +13,5 @@
 - ``settings``: ServiceSettings; ``status``: ProgressSnapshot and the ``status`` answer;
 - ``zenoh_edge``, ``member_zenoh_edge``: the only modules here that import Zenoh;
 - ``run_leases``, ``run_lending``, ``member``: runs shared among coordinator processes
-  (DESIGN 7).
+  (docs/design.md §6).
 """

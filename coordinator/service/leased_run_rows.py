@@ -1,5 +1,5 @@
 """The runs the first coordinator has leased to members: what it accepts of the run rows they
-send, and what it undoes when a member turns out wrong (DESIGN 7.1).
+send, and what it undoes when a member turns out wrong (docs/design.md §7.3 and §7.5).
 
 :class:`LeasedRuns` keeps, for each run a member holds, the lease's start (the checkpoint it
 went out with), where its rows have reached, and the open :class:`~.span_checks.Span`. A

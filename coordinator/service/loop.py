@@ -1,4 +1,4 @@
-"""The coordinator's service loop (DESIGN 2 and 7): pull model, assignments, liveliness.
+"""The coordinator's service loop (docs/design.md §1.5 and §6): pull model, assignments, liveliness.
 
 The same loop serves the first coordinator of an experiment and every coordinator that joins
 it. Its runs come from a *run source* and go back to a *store*: for the first coordinator the

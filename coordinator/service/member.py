@@ -1,5 +1,5 @@
 """A joined coordinator's side of scale-out: runs leased from the first coordinator, and a
-store that streams what they produce back to it (DESIGN 7).
+store that streams what they produce back to it (docs/design.md §6.2).
 
 A joined process runs the same service loop as the first one (loop.py), with these two in
 place of the database: :class:`MemberSource` leases runs over Zenoh and restores each from the
@@ -9,7 +9,7 @@ first coordinator writes them, or refuses the runs whose lease this process no l
 (it was thought lost, and the run was leased again); the loop then drops those runs.
 
 A process joins by asking the first coordinator for a name (:func:`join`): it gets its
-member id and a secret, which every lease request and report carries (DESIGN 7.1). A leased
+member id and a secret, which every lease request and report carries (docs/design.md §7.2). A leased
 run that cannot be restored is handed back at once, with one error line. A report answered
 ``quarantined`` stops the process: the first coordinator found its work wrong.
 

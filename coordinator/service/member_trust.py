@@ -1,4 +1,5 @@
-"""Who the joined coordinators are, and how far the first coordinator trusts each (DESIGN 7.1).
+"""Who the joined coordinators are, and how far the first coordinator trusts each
+(docs/design.md §7.2).
 
 :class:`Members` is the first coordinator's register of members, driven by the service loop's
 thread like the run queue:

@@ -1,6 +1,6 @@
 """The Zenoh edge of a client of the first coordinator (a joined process, ``status``, the
 discovery of an experiment): its session, and answers taken from the first coordinator alone
-(DESIGN 2).
+(docs/design.md §2.1 and §7.6).
 
 A joined process asks through a :class:`FirstCoordinatorLink`: ``link.asker(key)`` is a plain
 ``ask(payload) -> dict | None`` callable (the reply's envelope, or None when no good reply

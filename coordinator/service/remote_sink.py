@@ -1,4 +1,5 @@
-"""A joined process's sink: the rows its runs produce, sent to the first coordinator (DESIGN 7).
+"""A joined process's sink: the rows its runs produce, sent to the first coordinator
+(docs/design.md §6.2).
 
 :class:`RemoteStore` implements the sink contract (store/sink.py) over messages of run rows:
 it buffers rows, logging teams, evaluations, checkpoints, statuses and events per run, and

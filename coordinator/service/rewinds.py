@@ -7,9 +7,9 @@ When a checked result differs from this process's own rollout, :meth:`Rewinds.af
 quarantines the worker (WorkerTrust), hands its batches out again, and puts every run that
 applied one of its unchecked results back to a snapshot before the first of them, or to
 generation 0. The rows from there on are deleted from the store (buffered or stored) and
-computed again; determinism makes them exact (DESIGN 3). A run being applied at that moment
-is rewound when its apply ends; a run that finished here goes back to the queue from
-generation 0.
+computed again; determinism makes them exact (docs/design.md §3.3). A run being applied at
+that moment is rewound when its apply ends; a run that finished here goes back to the queue
+from generation 0.
 """
 
 from __future__ import annotations

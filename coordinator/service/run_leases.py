@@ -1,4 +1,4 @@
-"""The first coordinator's queue of runs: which process computes which run (DESIGN 7).
+"""The first coordinator's queue of runs: which process computes which run (docs/design.md §6.1).
 
 Pure bookkeeping, driven by the service loop's thread, like the batch scheduler:
 - every unfinished run of the experiment waits in the queue, in id order;

@@ -8,12 +8,12 @@ restored does not stop it: the run starts again from generation 0, with an error
 event.
 
 :class:`RunLending` answers the joined coordinators on the loop's thread: joins, run leases,
-run rows and the members' liveliness (DESIGN 7.1), each query a plain message with a reply
-handle (events.Asked), decoded once (run_protocol.py). Only a member it named, with that
-member's secret, may lease or send rows; rows are accepted only under a lease the member
-holds, and only if they pass leased_run_rows.py's checks; a member that breaks a rule, or whose
-work does not verify (span_checks.py), is quarantined and its work undone. It alone writes
-the store.
+run rows and the members' liveliness (docs/design.md §6.1 and §7.2), each query a plain
+message with a reply handle (events.Asked), decoded once (run_protocol.py). Only a member it
+named, with that member's secret, may lease or send rows; rows are accepted only under a lease
+the member holds, and only if they pass leased_run_rows.py's checks; a member that breaks a
+rule, or whose work does not verify (span_checks.py), is quarantined and its work undone. It
+alone writes the store.
 """
 
 from __future__ import annotations

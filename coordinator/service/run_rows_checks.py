@@ -1,4 +1,4 @@
-"""What a joined coordinator's report may say of a run it leased (DESIGN 7.1).
+"""What a joined coordinator's report may say of a run it leased (docs/design.md §7.3).
 
 common/run_protocol.py checks a report's shape and types. This module checks its values
 against the lease it claims, as strictly as dispatch.py checks a worker's trajectories, so

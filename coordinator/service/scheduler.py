@@ -5,12 +5,12 @@ Pure bookkeeping, no I/O, driven by the service loop with an explicit clock:
   generation g + 1 depends on generation g);
 - ``assign`` hands the oldest queued batch to an asking worker, with a deadline and a random
   token; ``holds`` says whether a worker and token are a batch's current assignment (a result or
-  failure from anyone else is not the holder's, DESIGN 2);
+  failure from anyone else is not the holder's, docs/design.md §7.1);
 - ``complete`` accepts the first result of an assigned batch; duplicates and late results of a
   batch already completed (or never known) are reported as such and must be ignored;
 - ``worker_lost`` and ``expire`` put a lost worker's or an overdue batch back at the front.
 Because a batch carries seeds, a re-queued batch rolled out again gives the same trajectories:
-re-queuing never changes results (DESIGN 3).
+re-queuing never changes results (docs/design.md §3.3).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Members' work verified, not trusted: spans of generations computed again (DESIGN 7.1).
+"""Members' work verified, not trusted: spans of generations computed again (docs/design.md §7.4).
 
 A run is a pure function of its config and seed, so the generations a member computed from one
 checkpoint to the next (a *span*) can be computed again from the checkpoint at its start: the

@@ -1,5 +1,5 @@
 """What a coordinator says of itself: the progress its display shows, and the ``status``
-answer to ``bfc-coordinator status`` and to any peer that asks (DESIGN 6).
+answer to ``bfc-coordinator status`` and to any peer that asks (docs/design.md §2.6).
 
 The service loop publishes a frozen :class:`ProgressSnapshot` after each turn
 (``Coordinator.snapshot``); the display and the status answer read that snapshot only, never

@@ -14,7 +14,7 @@ per run, which workers' unchecked results it applied and at which step, and keep
 snapshots (serialised run states) taken just before such applies. When a worker is
 quarantined, each run that applied one of its unchecked results is rewound to the latest
 snapshot before the first of them (or to generation 0 when none is that old) and computed
-again; determinism makes the recomputed rows exact (DESIGN 3).
+again; determinism makes the recomputed rows exact (docs/design.md §3.3).
 
 What this costs is measured in bench/README.md ("spot checks"): one rollout on the
 coordinator per checked batch.

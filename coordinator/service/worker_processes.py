@@ -1,4 +1,5 @@
-"""Local worker processes started by ``bfc-coordinator start`` (DESIGN 2: spawn, never fork).
+"""Local worker processes started by ``bfc-coordinator start`` (docs/design.md §1.3: new
+processes, never forks).
 
 Each worker is a separate ``python -m bfc.workers.cli`` process with its own Zenoh session. A
 local worker that dies unexpectedly is started again (a bounded number of times), so a crash costs

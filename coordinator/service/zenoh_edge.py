@@ -1,4 +1,5 @@
-"""The coordinator's Zenoh edge: its session, queryables, liveliness and replies (DESIGN 2).
+"""The coordinator's Zenoh edge: its session, queryables, liveliness and replies
+(docs/design.md §2).
 
 The service loop (loop.py) and what it drives (dispatch.py, run_lending.py, status.py) never
 see a Zenoh object. This module declares the coordinator's keys and turns what arrives into

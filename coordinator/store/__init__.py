@@ -1,4 +1,4 @@
-"""Storage: every line of SQL in bfc is in this package (DESIGN 4).
+"""Storage: every line of SQL in bfc is in this package (docs/design.md §4).
 
 - ``results_store``: :class:`ResultsStore`, the coordinator's one writer (buffered rows, one
   transaction per flush), the local sink; ``write_buffer``: what it holds between flushes;

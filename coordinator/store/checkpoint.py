@@ -1,4 +1,4 @@
-"""Checkpoints: a run's whole state as bytes, and back (for resume; DESIGN 4).
+"""Checkpoints: a run's whole state as bytes, and back (for resume; docs/design.md §4.3).
 
 A run is (step, CEM state, critic tables, the pending statistics of the last trained
 generation, failed flag); every random draw derives from (root seed, purpose, generation), so no

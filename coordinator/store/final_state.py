@@ -1,4 +1,5 @@
-"""What a completed run keeps: its final distributions, not its training state (DESIGN 4).
+"""What a completed run keeps: its final distributions, not its training state
+(docs/design.md §4.3).
 
 A checkpoint holds everything needed to continue a run: the CEM populations and every critic
 table, up to 16 MB for an ensemble variant. Once a run is completed nothing continues it; what a

@@ -1,5 +1,5 @@
 """Is a results database file sound? SQLite's ``PRAGMA quick_check`` before a coordinator
-writes to it, and one plain line for any SQLite error a reader meets (DESIGN 4).
+writes to it, and one plain line for any SQLite error a reader meets (docs/design.md §4.5).
 
 ``bfc-coordinator start`` (on an existing file) and ``resume`` call :func:`check_file` first:
 a damaged file is refused before anything is opened for writing, with how to get its data

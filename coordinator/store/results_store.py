@@ -1,4 +1,4 @@
-"""The results database: SQLite in WAL mode through sqlite-utils (DESIGN 4).
+"""The results database: SQLite in WAL mode through sqlite-utils (docs/design.md §4.2).
 
 Contract:
 - The coordinator is the only writer, from one thread (its service loop). Readers

@@ -1,4 +1,4 @@
-"""The results database's schema and how a file is opened (DESIGN 4).
+"""The results database's schema and how a file is opened (docs/design.md §4.1).
 
 Migrations are numbered and applied in order to a file that has fewer (``bfc_migrations``
 records which); a file of another application, or a damaged one, is refused untouched.

@@ -1,4 +1,5 @@
-"""The sink contract: where the service loop writes what its runs produce (DESIGN 4, 7).
+"""The sink contract: where the service loop writes what its runs produce (docs/design.md §1.5
+and §6.2).
 
 Two sinks implement :class:`ResultsSink`: :class:`~.results_store.ResultsStore`, the first
 coordinator's buffered writer of the results database, and

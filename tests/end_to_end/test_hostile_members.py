@@ -1,5 +1,5 @@
 """Hostile and faulty joined coordinators against a live first coordinator: nothing a member
-sends rewrites, stalls or breaks the experiment (DESIGN 7.1).
+sends rewrites, stalls or breaks the experiment (docs/design.md §7).
 
 Each test is a real first coordinator process and a real Zenoh client that plays one or more
 joined coordinators (tests/support/hostile_member.py). The first coordinator computes one run

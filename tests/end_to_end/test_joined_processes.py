@@ -1,6 +1,6 @@
 """Scale-out with real processes over real Zenoh: one experiment computed by its first
 coordinator and joined coordinator processes, every row in one database, bit-identical to a
-single process whatever joins, dies, freezes or loses its link (DESIGN 7).
+single process whatever joins, dies, freezes or loses its link (docs/design.md §6).
 
 A joined process that is to be thought lost announces a Zenoh session lease of 2 s
 (:data:`SHORT_LEASE`, the knob of deploy/worker.json5) instead of the default 10 s, so the

@@ -1,4 +1,4 @@
-"""Every read of a results database, in one reader (DESIGN 4).
+"""Every read of a results database, in one reader (docs/design.md §4.6).
 
 :class:`~.reader.Reads` holds every query over the tables, by purpose: the queue of runs
 (run_queue.py), runs and experiments (runs_and_events.py), scores and rows (scores.py) and the
