@@ -1,6 +1,6 @@
 """The repository documents itself: code, help and docs cite its own method document
-(docs/method.md, as "method §N"), never a specification outside the repository, and every
-section they cite exists."""
+(docs/method.md, as "method §N"), and every section they cite exists. That nothing cites a
+document outside the repository is test_no_outside_references.py's to check."""
 
 from __future__ import annotations
 
@@ -9,8 +9,6 @@ import subprocess
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-#: the record of earlier measurements, which quotes the specification of its time
-HISTORY = {"bench/HISTORY.md"}
 
 
 def tracked_texts() -> dict[str, str]:
@@ -20,15 +18,10 @@ def tracked_texts() -> dict[str, str]:
             if name.endswith((".py", ".md", ".toml", ".js", ".json5")) and (ROOT / name).exists()}
 
 
-def sections() -> set[str]:
-    text = (ROOT / "docs/method.md").read_text()
+def sections(document: Path = ROOT / "docs/method.md") -> set[str]:
+    """The numbers of a document's sections ("4.3"), from its anchors."""
+    text = document.read_text()
     return {match.replace("-", ".") for match in re.findall(r'<a id="(\d+(?:-\d+)*)-', text)}
-
-
-def test_nothing_cites_a_specification_outside_the_repository() -> None:
-    citing = sorted(name for name, text in tracked_texts().items()
-                    if name not in HISTORY and re.search(r"\bSPEC\b", text))
-    assert citing == []
 
 
 def test_every_cited_section_of_the_method_exists() -> None:
