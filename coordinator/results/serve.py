@@ -28,6 +28,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
 
+from bfc.common.arms import arm_labels, settings_of
 from bfc.common.errors import StorageError
 from bfc.coordinator.results import page_data, report, report_html
 from bfc.coordinator.store import health
@@ -41,6 +42,19 @@ def _option(arguments: list[str], name: str) -> str | None:
         if argument.startswith(name + "="):
             return argument.split("=", 1)[1]
     return None
+
+
+def with_arm_labels(runs: list[dict[str, Any]], configs: dict[int, str]) -> None:
+    """Each progress row gains ``label``: its arm (the variant and the settings that differ
+    among the database's runs, common/arms.py), so two runs of one seed in a grid are told
+    apart on the page as in ``bfc-results runs``."""
+    entries = [{"run_id": run["run_id"], "variant": run["variant"],
+                "settings": settings_of({"sensing": run["sensing"],
+                                         "generations_planned": run["generations"]},
+                                        configs.get(run["run_id"]))} for run in runs]
+    labels = arm_labels(entries)
+    for run in runs:
+        run["label"] = labels[run["run_id"]]
 
 
 def sweep_processes(db: Path, experiment_ids: set[str]) -> list[dict[str, Any]]:
@@ -204,6 +218,7 @@ class LivePage:
             try:
                 reader.db.execute("begin")  # the runs and their version of one moment
                 runs = reader.progress()
+                with_arm_labels(runs, reader.run_configs())
                 version = reader.data_version()
                 events = reader.events(500)
                 experiment_ids = {e["id"] for e in reader.experiments()}

@@ -189,3 +189,22 @@ def test_the_page_data_is_json_of_the_page(tmp_path: Path) -> None:
     changed = page_data.page_data({**page, "comparisons": []}, report_html.fragments(page))
     assert changed["version"] != data["version"]
     assert page_data.page_data(page, report_html.fragments(page))["version"] == data["version"]
+
+
+def test_progress_rows_name_their_arm() -> None:
+    """The live page's run table tells apart two runs of one seed in a grid (issue 21)."""
+    from bfc.coordinator.results.serve import with_arm_labels
+
+    def config(population: int) -> str:
+        return json.dumps({"parameters": {"cem": {"population": population,
+                                                  "reinserted": 3 * population // 4}}})
+
+    runs = [{"run_id": run_id, "variant": "bidi_ens_td_lambda", "seed": 0,
+             "sensing": "published", "generations": 800} for run_id in (1, 11)]
+    with_arm_labels(runs, {1: config(30), 11: config(50)})
+    assert [run["label"] for run in runs] == [
+        "bidi_ens_td_lambda population=30 reinserted=22",
+        "bidi_ens_td_lambda population=50 reinserted=37"]
+    same = [{**run, "label": None} for run in runs]
+    with_arm_labels(same, {1: config(50), 11: config(50)})
+    assert [run["label"] for run in same] == ["bidi_ens_td_lambda"] * 2
