@@ -65,6 +65,13 @@ def _runs(count: int) -> str:
     return f"{count} run" if count == 1 else f"{count} runs"
 
 
+def table_heading(page: dict[str, Any]) -> str:
+    """"Table 1: converged scores" only when a row is the paper's configuration."""
+    if any(row.get("paper_configuration") for row in page["table"]):
+        return "Table 1: converged scores"
+    return "Converged scores"
+
+
 def table_fragment(page: dict[str, Any]) -> str:
     """The converged-score table: the columns of ``bfc-results table``."""
     head = ("<tr><th class=l>variant</th><th class=l>paper row</th><th class=l>sensing</th>"
@@ -112,11 +119,13 @@ def _variant(entry: dict[str, Any], expanded: bool = False) -> str:
     for run in entry["runs"]:
         score = run["converged_score"]
         evaluation = run["evaluation"]
+        # "-" before a running run has 250 generations (statistics.has_converged_window)
+        shown = run.get("converged_ready", True) and run["generations"]
         rows.append(
             f"<tr><td>{run['run_id']}</td><td>{run['seed']}</td><td class=l>"
             f"{escape(run['status'])}</td><td>{run['generations']}/"
             f"{run['generations_planned']}</td>"
-            f"<td>{number(score, 3) if run['generations'] else '-'}</td>"
+            f"<td>{number(score, 3) if shown else '-'}</td>"
             f"<td>{number(evaluation) if run.get('evaluated') else '-'}</td>"
             f"<td>{run['replay_generations']}</td><td>{run['replay_bytes']:,}</td></tr>")
     table = ("<div class=scroll><table><tr><th>run</th><th>seed</th><th class=l>status</th>"
@@ -245,7 +254,7 @@ def render(page: dict[str, Any], live: bool = False, refresh_seconds: float = 5.
 <body>
 <h1>Bootstrapped fitness critics: results of <code>{name}</code></h1>
 {live_panel}
-<h2>Table 1: converged scores</h2>
+<h2>{table_heading(page)}</h2>
 <p>Converged score: each run's mean logged score over its last 250 generations, then the
 {TABLE_INTERVAL}. Final evaluation: each run's mean G over its final evaluation episodes,
 summarised over runs the same way. "Paper" and "overlap": only for runs of the paper's

@@ -65,7 +65,8 @@ def line_chart(series: list[Series], title: str, xlabel: str, ylabel: str, width
     label beside its last point."""
     if end_labels is None:
         end_labels = not legend and 2 <= len(series) <= 14
-    label_room = 200 if end_labels else 0
+    longest = max((len(s.key) for s in series), default=0)
+    label_room = min(320, 20 + int(6.2 * longest)) if end_labels else 0
     left, right, top, bottom = 62, 16 + (170 if legend else 0) + label_room, 30, 46
     plot_w, plot_h = width - left - right, height - top - bottom
 
@@ -163,5 +164,5 @@ def _end_labels(series: list[Series], px, py, x: float, gap: float = 12.0) -> li
     for index in range(1, len(ends)):
         ends[index][0] = max(ends[index][0], ends[index - 1][0] + gap)
     return [f'<g class="series end-label" data-key="{escape(s.key)}"><text x="{x:.1f}" '
-            f'y="{y + 4:.1f}" fill="{s.colour}">{escape(s.key[:34])}</text></g>'
+            f'y="{y + 4:.1f}" fill="{s.colour}">{escape(s.key[:48])}</text></g>'
             for y, s in ends]
