@@ -240,7 +240,8 @@ class LivePage:
                         now - before[0])
                 if before is None or now - before[0] >= 2.0:
                     self._previous[run["run_id"]] = (now, run["generations_done"])
-                run["rate"] = self._rates.get(run["run_id"], 0.0)
+                run["rate"] = (self._rates.get(run["run_id"], 0.0) if run["status"] == "running"
+                               else 0.0)  # a finished run makes no progress any more
             waiting = self.waiting
         if waiting is not None and runs and self.data is None:
             waiting += "; the first page is being built"
