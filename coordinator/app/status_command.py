@@ -12,7 +12,9 @@ from bfc.common.arms import run_name
 from bfc.common.cli_errors import EXIT_BAD_INPUT
 from bfc.common.endpoints import DEFAULT_LISTEN, validate_endpoint
 from bfc.common.errors import ConfigurationError
+from bfc.coordinator.app.progress import clock
 from bfc.coordinator.service.member_zenoh_edge import query_status
+from bfc.coordinator.service.status import RATE_SECONDS
 
 
 def status(
@@ -48,6 +50,9 @@ def status(
             f"{body['generations_done']}/{body['generations']} generations, "
             f"{body['local_threads']} local and {body['workers']} remote worker(s)"
         )
+        if body["rate"] is not None:
+            typer.echo(f"  {body['rate']:.1f} generations/s over the last "
+                       f"{RATE_SECONDS:.0f} s, {_eta(body)}")
         for member in body["members"]:
             typer.echo(f"  coordinator process {member.get('id')}: runs "
                        f"{', '.join(map(str, member.get('runs', []))) or '-'}, "
@@ -55,7 +60,9 @@ def status(
         for run in body["runs"]:
             name = run_name(run["arm"] or run["variant"] or "?",
                             "?" if run["seed"] is None else run["seed"])
-            typer.echo(f"  run {run['run_id']}: {name}, {run['done']}/{run['generations']}")
+            score = run["last_score"]
+            typer.echo(f"  run {run['run_id']}: {name}, {run['done']}/{run['generations']}"
+                       + ("" if score is None else f", last logged score {score:g}"))
     if not experiments:
         typer.echo(f"error: no coordinator answered at {connect}", err=True)
         raise typer.Exit(EXIT_BAD_INPUT)
@@ -70,8 +77,9 @@ def _status_body(body: dict) -> dict:
         run_id, done, total = entry[:3]
         variant_name, seed = (entry[3], entry[4]) if len(entry) >= 5 else (None, None)
         arm = entry[5] if len(entry) >= 6 and isinstance(entry[5], str) else variant_name
+        score = entry[6] if len(entry) >= 7 and isinstance(entry[6], (int, float)) else None
         runs.append({"run_id": run_id, "variant": variant_name, "seed": seed, "arm": arm,
-                     "done": done, "generations": total})
+                     "done": done, "generations": total, "last_score": score})
     return {
         "experiment": body.get("exp"),
         "workers": body.get("workers", 0),
@@ -80,4 +88,16 @@ def _status_body(body: dict) -> dict:
         "generations": sum(run["generations"] for run in runs),
         "runs": runs,
         "members": body.get("members", []),
+        # generations/s over the last RATE_SECONDS (None from a coordinator that sends none)
+        "rate": rate if isinstance(rate := body.get("rate"), (int, float)) else None,
     }
+
+
+def _eta(body: dict) -> str:
+    """``ETA 0:04:10`` at the answer's rate, or why there is none."""
+    left = body["generations"] - body["generations_done"]
+    if left <= 0:
+        return "all generations done"
+    if not body["rate"]:
+        return "no ETA yet (no generation in the last seconds)"
+    return f"ETA {clock(left / body['rate'])}"

@@ -77,7 +77,7 @@ from bfc.coordinator.service.rollout_threads import LOCAL_WORKER_ID
 from bfc.coordinator.service.run_lending import RunLending
 from bfc.coordinator.service.scheduler import Scheduler
 from bfc.coordinator.service.settings import ServiceSettings
-from bfc.coordinator.service.status import ProgressSnapshot, snapshot_of
+from bfc.coordinator.service.status import ProgressSnapshot, RecentRate, snapshot_of
 from bfc.coordinator.service.zenoh_edge import CoordinatorEdge
 from bfc.coordinator.store.results_store import DatabaseUnwritableError
 
@@ -144,6 +144,7 @@ class Coordinator:
             lending.rejections = self.rejections
             lending.runs.revoke_own = self._revoked.add
         self._last_score: dict[int, float] = {}
+        self._rate = RecentRate()  # the experiment's generations/s, for status answers
         self._draining = False  # set on stop: applies in flight start no new ones
         self.stop_requested = threading.Event()
         #: the latest published progress (what status and the display read)
@@ -443,7 +444,8 @@ class Coordinator:
                            None if self.lending is None else self.source,
                            [] if self.lending is None else self.lending.status()["members"],
                            dispatch.workers, dispatch.local.threads, dispatch.dropped,
-                           dispatch.trust.quarantined, self.scheduler.outstanding())
+                           dispatch.trust.quarantined, self.scheduler.outstanding(),
+                           self._rate)
 
     def progress(self) -> ProgressSnapshot:
         """The progress now (published afresh)."""

@@ -13,6 +13,8 @@ dropped as not from an assignment's holder, and which workers are quarantined
 
 from __future__ import annotations
 
+import time
+from collections import deque
 from dataclasses import dataclass, field
 
 from bfc.common import protocol
@@ -42,11 +44,36 @@ class ProgressSnapshot:
     #: worker)
     dropped: tuple[int, int] = (0, 0)
     quarantined: tuple[str, ...] = ()  #: quarantined workers, sorted (at most 100)
+    #: generations per second of the whole experiment (this process's view) over the last
+    #: :data:`RATE_SECONDS`; 0 until two snapshots lie apart
+    rate: float = 0.0
+
+
+#: the window of the rate a status answer gives
+RATE_SECONDS = 30.0
+
+
+class RecentRate:
+    """Generations per second over the last ``seconds``, from (time, generations done)
+    samples, one per snapshot: the rate ``status`` reports and its ETA is made from."""
+
+    def __init__(self, seconds: float = RATE_SECONDS) -> None:
+        self.seconds = seconds
+        self._samples: deque[tuple[float, int]] = deque()
+
+    def add(self, done: int, now: float | None = None) -> float:
+        now = time.monotonic() if now is None else now
+        samples = self._samples
+        samples.append((now, done))
+        while len(samples) > 2 and samples[1][0] <= now - self.seconds:
+            samples.popleft()  # keep one sample at least as old as the window
+        first_time, first_done = samples[0]
+        return (done - first_done) / (now - first_time) if now > first_time else 0.0
 
 
 def snapshot_of(runs: dict, last_score: dict[int, float], lending_source, members: list,
                 workers: set[str], local_threads: int, dropped, quarantined: set[str],
-                batches_in_flight: int) -> ProgressSnapshot:
+                batches_in_flight: int, rate: RecentRate | None = None) -> ProgressSnapshot:
     """A snapshot of the loop's progress, copied from what it holds: ``runs`` in memory,
     ``last_score`` per run; ``lending_source`` (LendingSource: every run of the experiment)
     and ``members`` for the first coordinator, None and [] for a joined one; the workers in
@@ -73,6 +100,7 @@ def snapshot_of(runs: dict, last_score: dict[int, float], lending_source, member
         arms=arms,
         dropped=(dropped.not_assigned, dropped.quarantined),
         quarantined=tuple(sorted(quarantined)[:100]),
+        rate=0.0 if rate is None else rate.add(sum(done.values())),
     )
 
 
@@ -84,12 +112,15 @@ def status_body(experiment: str, snapshot: ProgressSnapshot) -> bytes:
         "status",
         workers=snapshot.workers,
         local_threads=snapshot.local_threads,
-        # [id, done, total, variant, seed, arm]: readers of the first three ignore the rest
+        # [id, done, total, variant, seed, arm, last logged score or None]: readers of the
+        # first three ignore the rest
         runs=[
             [run_id, snapshot.done.get(run_id, 0), snapshot.total[run_id],
-             *_label(snapshot, run_id), _arm(snapshot, run_id)]
+             *_label(snapshot, run_id), _arm(snapshot, run_id),
+             snapshot.last_score.get(run_id)]
             for run_id in sorted(snapshot.total)
         ],
+        rate=snapshot.rate,
         members=snapshot.members,
         active_runs=snapshot.active_runs,
         # the wire keeps the field's first name

@@ -311,8 +311,30 @@ def test_status_json_names_each_runs_variant_and_seed() -> None:
     body = _status_body({"exp": "e1", "workers": 1, "local_threads": 2,
                          "runs": [[1, 10, 300, "stepwise", 4], [2, 5, 300]]})
     assert body["runs"][0] == {"run_id": 1, "variant": "stepwise", "seed": 4, "done": 10,
-                               "generations": 300, "arm": "stepwise"}
+                               "generations": 300, "arm": "stepwise", "last_score": None}
     assert body["runs"][1]["variant"] is None and body["generations_done"] == 15
+    assert body["rate"] is None  # an older coordinator sends no rate
+
+
+def test_status_gives_rate_eta_and_scores_on_one_machine() -> None:
+    """Issue 22: a single coordinator's status has a rate, an ETA and each run's last logged
+    score, not only joined processes."""
+    from bfc.coordinator.app.status_command import _eta, _status_body
+    from bfc.coordinator.service.status import RecentRate
+
+    rate = RecentRate(seconds=30.0)
+    assert rate.add(0, now=100.0) == 0.0
+    assert rate.add(50, now=110.0) == 5.0
+    assert rate.add(150, now=130.0) == 5.0  # (150 - 0) / 30
+    # 115 is the window's start: the sample at 110 is the oldest one kept
+    assert rate.add(200, now=145.0) == 150 / 35
+    body = _status_body({"exp": "e1", "runs": [[1, 100, 300, "stepwise", 4, "stepwise", 2.0],
+                                               [2, 0, 300, "stepwise", 5, "stepwise", None]],
+                         "rate": 4.0})
+    assert body["rate"] == 4.0 and body["runs"][0]["last_score"] == 2.0
+    assert body["runs"][1]["last_score"] is None
+    assert _eta(body) == "ETA 0:02:05"  # 500 generations left at 4 per second
+    assert _eta({**body, "rate": 0.0}).startswith("no ETA yet")
 
 
 # -- 18. the environment of each experiment -----------------------------------------------------
