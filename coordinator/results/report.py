@@ -7,7 +7,8 @@
 - per arm: its runs and seeds, each run's own curve, the critic's F of the logging episode
   against its G, and the squared critic error (F - G)^2, both means over runs, smoothed;
 - paired comparisons by seed of every variant against the best one (compare.py);
-- the experiments' commands, code versions and machines, the runs' configs;
+- the experiments' commands, code versions and machines, each arm's runs' stored configs
+  (run_configs.py shows them);
 - replays: the last stored logging episode of each variant's best run, as animation data.
 """
 
@@ -18,13 +19,12 @@ import math
 from typing import Any
 
 from bfc.common.errors import BfcError
-from bfc.coordinator.results import compare, svg, table
+from bfc.coordinator.results import compare, page_words, svg, table
 from bfc.coordinator.results.colours import style_of
 from bfc.coordinator.results.curves import arm_curves, curves_of, legend_label
 from bfc.coordinator.results.grouping import selected_runs
 from bfc.coordinator.results.replay import replay_generation
 from bfc.coordinator.results.statistics import (
-    BAND_TEXT,
     converged_score,
     finished_note,
     has_converged_window,
@@ -43,6 +43,7 @@ def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = 
                               lambda row: (include_unfinished or row["status"] == "completed")
                               and (only_variants is None or row["variant"] in only_variants))
     evaluations = reader.evaluation_means()
+    stored_configs = _stored_configs(reader)
     replay_sizes = reader.replay_bytes()
     arms, used = arm_curves(reader, summaries, window, critics=True)
     smoothed = smoothing_text(used)
@@ -66,12 +67,12 @@ def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = 
                             score.low, score.high),
                  svg.Series(key, "critic F (rover 0)", critic.generations, critic.mean, colour,
                             dashed=True)],
-                f"{key}: critic F against G, {smoothed}",
+                f"critic F against G, {smoothed}",
                 "generation", "F and G", width=640, height=300, legend=True)
             error_chart = svg.line_chart(
                 [svg.Series(key, "(F - G)^2", error.generations, error.mean, colour, error.low,
                             error.high)],
-                f"{key}: squared critic error (F - G)^2, {smoothed}",
+                f"squared critic error (F - G)^2, {smoothed}",
                 "generation", "(F - G)^2", width=640, height=300)
         shown_runs = [{**run, "converged_score": converged_score(run),
                        "converged_ready": has_converged_window(run)}
@@ -89,10 +90,12 @@ def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = 
                       "replay_generations": len(reader.replay_generations(
                           run["run_id"]))} for run in shown_runs],
             "seeds": sorted(run["seed"] for run in runs),
-            "runs_chart": svg.line_chart(run_series, f"{key}: each run's logged score "
-                                         f"({smoothed})", "generation",
-                                         "G", width=640, height=300,
+            "runs_chart": svg.line_chart(run_series,
+                                         page_words.runs_chart_title(len(runs), smoothed),
+                                         "generation", "G", width=640, height=300,
                                          legend=len(run_series) <= 12),
+            "runs_drawn": arm.drawn,
+            "configs": [stored_configs.get(run["run_id"], "{}") for run in runs],
             "critic_chart": critic_chart, "error_chart": error_chart,
             "best_run": best["run_id"],
         })
@@ -104,7 +107,7 @@ def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = 
         "table": table.table_rows(reader, include_unfinished=include_unfinished, where=where,
                                   variants=only_variants),
         "curves_chart": svg.line_chart(
-            series, f"Learning curves: {BAND_TEXT}, {smoothed}",
+            series, page_words.curves_title([arm.drawn for arm in arms], smoothed),
             "generation", "logged score G", width=1100, height=460, chart_id="curves"),
         "variants": variants,
         "comparisons": comparisons(reader, variants, include_unfinished, where),
@@ -125,6 +128,11 @@ def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = 
             except BfcError:
                 continue
     return page
+
+
+def _stored_configs(reader: ResultsReader) -> dict[int, str]:
+    """run id -> its stored config (JSON), for every run."""
+    return {row["id"]: row["config"] for row in reader.db.query("select id, config from runs")}
 
 
 def _configs(reader: ResultsReader, run_ids: set[int] | None = None) -> list[str]:

@@ -20,13 +20,8 @@ from html import escape
 from importlib import resources
 from typing import Any
 
-from bfc.coordinator.results import page_data
-from bfc.coordinator.results.statistics import (
-    INTERVAL_NAME,
-    INTERVAL_TEXT,
-    OVERLAP_NAME,
-    format_p,
-)
+from bfc.coordinator.results import page_data, page_words, run_configs
+from bfc.coordinator.results.statistics import INTERVAL_NAME, format_p
 from bfc.coordinator.results.table import format_interval, paper_cells
 from bfc.coordinator.results.values import number
 
@@ -37,14 +32,24 @@ h3{font-size:15px}table{border-collapse:collapse;font-size:13px;margin:8px 0}
 td,th{border:1px solid #ddd;padding:3px 8px;text-align:right}th{background:#f4f4f4}
 td.l,th.l{text-align:left}.no{color:#b00;font-weight:bold}.muted{color:#777}
 code,pre{font-size:12px;background:#f6f6f6}pre{padding:8px;white-space:pre-wrap}
-.toggles label{margin-right:14px;font-size:13px;white-space:nowrap}
+.toggles label{display:inline-block;max-width:100%;margin-right:14px;font-size:13px;
+overflow-wrap:anywhere}
 .swatch{display:inline-block;width:12px;height:12px;margin-right:4px;vertical-align:middle}
 .charts{display:flex;flex-wrap:wrap;gap:8px}.hidden{display:none}
+.charts>.chart-box{flex:1 1 560px;max-width:640px}.charts>p{flex:1 1 100%}
 svg.chart{max-width:100%;height:auto}.scroll{overflow-x:auto}
 details{margin:10px 0}summary{cursor:pointer;font-weight:bold}
 .replay{display:inline-block;width:350px;margin:8px 18px 8px 0;vertical-align:top;font-size:13px}
 .replay button{margin-right:6px}#live{background:#fffbe6;padding:6px 12px;border:1px solid #eed}
 #waiting{font-size:16px;font-weight:bold}#data-age{font-style:italic}
+.configs{display:flex;flex-wrap:wrap;gap:4px 24px}.arm-config{min-width:0;max-width:100%}
+.arm-config p{margin:8px 0 2px}.arm-config pre{margin:2px 0;overflow-x:auto}
+mark.differs{background:#ffe98a}.among{font-weight:bold}mark.among{font-weight:bold}
+.chart-box{max-width:100%;overflow-x:auto}
+#results-table td:first-child{position:sticky;left:0;background:#fff}
+#results-table th:first-child{position:sticky;left:0}
+@media (max-width:760px){#fragment-curves svg.chart{min-width:700px}
+.charts svg.chart{min-width:460px}}
 """
 
 _SCRIPT_NAME = "report.js"
@@ -52,32 +57,28 @@ _SCRIPT_NAME = "report.js"
 LIVE_PLACEHOLDER = "/*live-progress*/null"
 #: the parts of the page that change with the data, in page order
 FRAGMENTS = ("table", "curves", "variants", "comparisons", "provenance")
-#: how the page words its intervals (the statistics module's names replace these at merge)
-TABLE_INTERVAL = INTERVAL_TEXT
-OVERLAP_INTERVAL = f"our mean {OVERLAP_NAME}, used only for the overlap check"
 
 
 def _script() -> str:
     return resources.files("bfc.coordinator.results").joinpath(_SCRIPT_NAME).read_text()
 
 
-def _runs(count: int) -> str:
-    return f"{count} run" if count == 1 else f"{count} runs"
-
-
-def table_heading(page: dict[str, Any]) -> str:
-    """"Table 1: converged scores" only when a row is the paper's configuration."""
-    if any(row.get("paper_configuration") for row in page["table"]):
-        return "Table 1: converged scores"
-    return "Converged scores"
+def _runs_drawn(page: dict[str, Any]) -> list[int]:
+    """The runs each arm's mean curve is drawn over (page_words' counts for the curves)."""
+    return [entry.get("runs_drawn", len(entry["runs"])) for entry in page["variants"]]
 
 
 def table_fragment(page: dict[str, Any]) -> str:
-    """The converged-score table: the columns of ``bfc-results table``."""
+    """The converged-score table, the columns of ``bfc-results table``, with its heading and
+    the paragraph saying what its numbers are (worded for the runs shown: page_words.py)."""
+    rows = page["table"]
+    intro = (f"<h2 id=table-heading>{escape(page_words.table_heading(rows))}</h2>"
+             f"<p id=table-text>{escape(page_words.table_paragraph(rows))}</p>")
     head = ("<tr><th class=l>variant</th><th class=l>paper row</th><th class=l>sensing</th>"
-            f"<th>generations</th><th>runs</th><th>converged (± {INTERVAL_NAME})</th>"
-            f"<th>final evaluation (± {INTERVAL_NAME})</th><th>paper (± 1.96 SE)</th>"
-            "<th>overlap (ours ± 1.96 SE)</th></tr>")
+            f"<th>generations</th><th>runs</th>"
+            f"<th>{escape(page_words.table_header('converged', rows))}</th>"
+            f"<th>{escape(page_words.table_header('final evaluation', rows))}</th>"
+            "<th>paper (± 1.96 SE)</th><th>overlap (ours ± 1.96 SE)</th></tr>")
     body = []
     for row in page["table"]:
         paper, overlap = paper_cells(row)
@@ -95,8 +96,9 @@ def table_fragment(page: dict[str, Any]) -> str:
             f"<td>{format_interval(row['evaluation_mean'], row['evaluation_ci95'])}</td>"
             f"<td>{escape(paper)}</td><td>{overlap}</td></tr>")
     if not body:
-        return "<p class=muted id=results-table-empty>No runs to show yet.</p>"
-    return f"<div class=scroll><table id=results-table>{head}{''.join(body)}</table></div>"
+        return f"{intro}<p class=muted id=results-table-empty>No runs to show yet.</p>"
+    return (f"{intro}<div class=scroll><table id=results-table>{head}{''.join(body)}</table>"
+            "</div>")
 
 
 def _toggles(page: dict[str, Any]) -> str:
@@ -108,10 +110,15 @@ def _toggles(page: dict[str, Any]) -> str:
 
 
 def curves_fragment(page: dict[str, Any]) -> str:
-    """The toggles (one checkbox per arm) and the learning-curves chart."""
+    """The heading and paragraph of the learning curves (worded for the runs drawn), the
+    toggles (one checkbox per arm) and the chart."""
+    counts = _runs_drawn(page)
+    window = page.get("window_used") or page["window"]
+    intro = (f"<h2 id=curves-heading>{escape(page_words.curves_heading(counts))}</h2>"
+             f"<p id=curves-text>{escape(page_words.curves_paragraph(counts, window))}</p>")
     if not page["variants"]:
-        return "<p class=muted>No curves yet.</p>"
-    return f"{_toggles(page)}\n{page['curves_chart']}"
+        return f"{intro}<p class=muted>No curves yet.</p>"
+    return f"{intro}{_toggles(page)}\n<div class=chart-box>{page['curves_chart']}</div>"
 
 
 def _variant(entry: dict[str, Any], expanded: bool = False) -> str:
@@ -132,32 +139,36 @@ def _variant(entry: dict[str, Any], expanded: bool = False) -> str:
              "<th>generations</th><th>converged</th><th>final evaluation</th>"
              "<th>stored replays</th><th>replay bytes</th></tr>" + "".join(rows) +
              "</table></div>")
-    charts = [entry["runs_chart"]]
-    if entry["critic_chart"]:
-        charts += [entry["critic_chart"], entry["error_chart"]]
-    else:
+    # each chart scrolls in its own box where the screen is too narrow for its words
+    charts = [f"<div class=chart-box>{chart}</div>" for chart in
+              (entry["runs_chart"], entry["critic_chart"], entry["error_chart"]) if chart]
+    if not entry["critic_chart"]:
         charts.append("<p class=muted>No critic columns (critic_f, critic_error) in this "
                       "database for this variant: it has no critic, or its rows were rebuilt "
                       "from CSVs that carry only the score.</p>")
     return (f'<details class=variant data-key="{escape(entry["key"])}"'
             f'{" open" if expanded else ""}><summary>'
             f'<span class=swatch style="background:{entry["colour"]}"></span>'
-            f'{escape(entry["key"])}: {_runs(len(entry["runs"]))}, seeds '
-            f'{", ".join(map(str, entry["seeds"]))}</summary>{table}'
+            f'{escape(entry["key"])}: {page_words.runs_text(len(entry["runs"]))}, '
+            f'{escape(page_words.seeds_text(entry["seeds"]))}</summary>{table}'
             f'<div class=charts>{"".join(charts)}</div></details>')
 
 
 def variants_fragment(page: dict[str, Any]) -> str:
-    """One folding section per arm (the first one open)."""
+    """The heading and one folding section per arm (the first one open)."""
+    heading = page_words.variants_heading([len(entry["runs"]) for entry in page["variants"]])
+    intro = f"<h2 id=variants-heading>{escape(heading)}</h2>"
     if not page["variants"]:
-        return "<p class=muted>No runs yet.</p>"
-    return "".join(_variant(entry, index == 0) for index, entry in enumerate(page["variants"]))
+        return f"{intro}<p class=muted>No runs yet.</p>"
+    return intro + "".join(_variant(entry, index == 0)
+                           for index, entry in enumerate(page["variants"]))
 
 
 def comparisons_fragment(page: dict[str, Any]) -> str:
     """The paired comparisons by seed, with the CLI's p-values."""
     if not page["comparisons"]:
-        return "<p class=muted>No pairs: fewer than two variants with common seeds.</p>"
+        text = page_words.no_pairs_text([entry["variant"] for entry in page["variants"]])
+        return f"<p class=muted id=no-pairs>{escape(text)}</p>"
     rows = "".join(
         f"<tr><td class=l><code>{escape(r['label'])}</code></td><td class=l><code>"
         f"{escape(r['baseline_label'])}</code></td><td>{r['pairs']}</td>"
@@ -171,23 +182,48 @@ def comparisons_fragment(page: dict[str, Any]) -> str:
             "<th>higher / lower</th></tr>" + rows + "</table></div>")
 
 
-def _config_lines(config: str) -> str:
-    """A stored run config (JSON) as ``key = value`` lines, nested keys joined by dots."""
-    try:
-        value = json.loads(config)
-    except ValueError:
-        return config
-    lines: list[str] = []
+def _config_line(arm: run_configs.ArmConfig, key: str, marked: bool) -> str:
+    """One ``key = value`` line; ``marked``: highlighted when it differs from the default,
+    with the default beside it."""
+    line = escape(arm.line(key))
+    if not marked:
+        return line
+    note = escape(arm.default_note(key))
+    among = " among" if key in arm.among_arms else ""
+    if arm.differs_from_default(key):
+        line = f"<mark class=\"differs{among}\">{line}</mark>"
+    elif among:
+        line = f"<span class=among>{line}</span>"
+    return f"{line} <span class=muted>{note}</span>" if note else line
 
-    def walk(prefix: str, item: Any) -> None:
-        if isinstance(item, dict) and item:
-            for key in sorted(item):
-                walk(f"{prefix}.{key}" if prefix else str(key), item[key])
+
+def configs_fragment(page: dict[str, Any]) -> str:
+    """Per arm: the settings that differ from docs/method.md §7's defaults, highlighted, those
+    that differ among the arms first (run_configs.arm_configs), and the full configuration
+    folded below."""
+    arms = run_configs.arm_configs([(entry["key"], entry.get("configs") or [])
+                                    for entry in page["variants"]])
+    colours = {entry["key"]: entry["colour"] for entry in page["variants"]}
+    blocks = []
+    for arm in arms:
+        if arm.shown:
+            short = "<pre class=config-short>" + "\n".join(
+                _config_line(arm, key, True) for key in arm.shown) + "</pre>"
         else:
-            lines.append(f"{prefix} = {json.dumps(item)}")
-
-    walk("", value)
-    return "\n".join(lines)
+            short = "<p class=config-short>the defaults of docs/method.md §7 throughout</p>"
+        full = "\n".join(_config_line(arm, key, arm.differs_from_default(key))
+                         for key in arm.values)
+        blocks.append(
+            f'<div class=arm-config data-key="{escape(arm.key)}"><p><span class=swatch '
+            f'style="background:{colours.get(arm.key, "#777")}"></span><code>'
+            f'{escape(arm.key)}</code></p>{short}<details data-key="config {escape(arm.key)}">'
+            f"<summary>full configuration</summary><pre>{full}</pre></details></div>")
+    if not blocks:
+        return ""
+    return ("<h3>run configurations (seed and variant aside)</h3><p>Per arm, what differs "
+            "from the defaults of docs/method.md §7 (highlighted, the default beside it), the "
+            "settings that differ among the arms first; its full configuration is folded "
+            f"below.</p><div class=configs id=configs>{''.join(blocks)}</div>")
 
 
 def provenance_fragment(page: dict[str, Any]) -> str:
@@ -203,12 +239,13 @@ def provenance_fragment(page: dict[str, Any]) -> str:
                      f"experiment)</p>")
     if not parts:
         parts.append("<p class=muted>No experiments recorded in this database.</p>")
-    configs = "".join(f"<pre>{escape(_config_lines(config))}</pre>"
-                      for config in page["configs"])
+    configs = configs_fragment(page)
     versions = ", ".join(f"<code>{escape(v)}</code>" for v in page["code_versions"])
     name = page_data.page_data(page)["database"]
-    return (f"{''.join(parts)}<h3>run configurations (seed and variant aside)</h3>{configs}"
-            f"<p>runs' code versions (stored with the runs): {versions or '-'}</p>"
+    one_run = sum(len(entry["runs"]) for entry in page["variants"]) == 1
+    whose = "the run's code version (stored with it)" if one_run else \
+        "runs' code versions (stored with the runs)"
+    return (f"{''.join(parts)}{configs}<p>{whose}: {versions or '-'}</p>"
             f"<p class=muted>Page made by bfc-results from <code>{escape(name)}</code>.</p>")
 
 
@@ -254,17 +291,8 @@ def render(page: dict[str, Any], live: bool = False, refresh_seconds: float = 5.
 <body>
 <h1>Bootstrapped fitness critics: results of <code>{name}</code></h1>
 {live_panel}
-<h2>{table_heading(page)}</h2>
-<p>Converged score: each run's mean logged score over its last 250 generations, then the
-{TABLE_INTERVAL}. Final evaluation: each run's mean G over its final evaluation episodes,
-summarised over runs the same way. "Paper" and "overlap": only for runs of the paper's
-configuration; the overlap check compares {OVERLAP_INTERVAL}, with the paper's interval.</p>
 {part("table")}
-<h2>Learning curves</h2>
-<p>Mean over runs of the logged score, moving average over {page['window']} generations; the
-band is the {TABLE_INTERVAL} at each generation.</p>
 {part("curves")}
-<h2>Variants: runs, seeds, per-run curves, critic F against G, critic error</h2>
 {part("variants")}
 <h2>Paired comparisons (by seed, against the best variant)</h2>
 {part("comparisons")}
