@@ -2,8 +2,14 @@
 
 Nothing is fetched from the network. The page is made of fragments (:func:`fragments`: the
 table, the learning curves with their toggles, the variant sections, the comparisons, the
-provenance), each in a ``<div id=fragment-NAME>``, and carries its data as JSON
-(page_data.py) in ``<script id=page-data type=application/json>``.
+provenance with each arm's settings), each in a ``<div id=fragment-NAME>``, and carries its
+data as JSON (page_data.py) in ``<script id=page-data type=application/json>``. A fragment
+holds its own heading and paragraph, worded for the runs it shows (page_words.py: one run has
+no band and no interval), so they change with the data on the live page too.
+
+On a narrow screen (a 390-px phone) the page never scrolls sideways: the tables and each chart
+scroll in their own boxes, the table keeps its arm labels in view, and a chart keeps a width at
+which its words are 7 px or more (tests/results/test_pages_in_chromium.py measures it).
 
 The same page is served live by serve.py (``live=True``): a progress panel whose script polls
 ``progress.json`` and, when the data changed, fetches ``data.json`` and replaces the fragments
@@ -36,10 +42,11 @@ code,pre{font-size:12px;background:#f6f6f6}pre{padding:8px;white-space:pre-wrap}
 overflow-wrap:anywhere}
 .swatch{display:inline-block;width:12px;height:12px;margin-right:4px;vertical-align:middle}
 .charts{display:flex;flex-wrap:wrap;gap:8px}.hidden{display:none}
-.charts>.chart-box{flex:1 1 560px;max-width:640px}.charts>p{flex:1 1 100%}
+.charts>.chart-box{flex:0 1 600px;max-width:640px}.charts>p{flex:1 1 100%}
 svg.chart{max-width:100%;height:auto}.scroll{overflow-x:auto}
 details{margin:10px 0}summary{cursor:pointer;font-weight:bold}
-.replay{display:inline-block;width:350px;margin:8px 18px 8px 0;vertical-align:top;font-size:13px}
+.replay{display:inline-block;width:350px;max-width:100%;margin:8px 18px 8px 0;vertical-align:top;
+font-size:13px}
 .replay button{margin-right:6px}#live{background:#fffbe6;padding:6px 12px;border:1px solid #eed}
 #waiting{font-size:16px;font-weight:bold}#data-age{font-style:italic}
 .configs{display:flex;flex-wrap:wrap;gap:4px 24px}.arm-config{min-width:0;max-width:100%}

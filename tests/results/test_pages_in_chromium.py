@@ -164,7 +164,7 @@ class DevTools:
     a JSON message ended by a NUL byte). Events met while waiting for an answer are kept in
     ``events`` (the page's uncaught exceptions and console errors among them)."""
 
-    def __init__(self, width: int = 1400, height: int = 2000) -> None:
+    def __init__(self, width: int = 1400, height: int = 2000, mobile: bool = False) -> None:
         requests_read, self._requests = os.pipe()
         self._answers, answers_write = os.pipe()
 
@@ -184,8 +184,9 @@ class DevTools:
         target = self.send("Target.createTarget", url="about:blank")["targetId"]
         self.session = self.send("Target.attachToTarget", targetId=target,
                                  flatten=True)["sessionId"]
+        self.width, self.mobile = width, mobile
         self.send("Emulation.setDeviceMetricsOverride", page=True, width=width, height=height,
-                  deviceScaleFactor=1, mobile=False)
+                  deviceScaleFactor=1, mobile=mobile)
         self.send("Runtime.enable", page=True)
         self.send("Page.enable", page=True)
 
@@ -236,6 +237,17 @@ class DevTools:
         path.write_bytes(base64.b64decode(data))
         assert path.stat().st_size > 20_000
         _keep(path)
+
+    def full_page_screenshot(self, path: Path) -> None:
+        """The whole page, top to bottom, at the page's width (the view is made as tall as
+        the page for the shot, then put back)."""
+        height = self.evaluate("document.documentElement.scrollHeight")
+        view = self.evaluate("window.innerHeight")
+        self.send("Emulation.setDeviceMetricsOverride", page=True, width=self.width,
+                  height=height, deviceScaleFactor=1, mobile=self.mobile)
+        self.screenshot(path)
+        self.send("Emulation.setDeviceMetricsOverride", page=True, width=self.width,
+                  height=view, deviceScaleFactor=1, mobile=self.mobile)
 
     def errors(self) -> list[str]:
         found = []
@@ -385,3 +397,133 @@ def test_the_waiting_page_turns_into_the_report(database: Path, tmp_path: Path) 
             browser.close()
         server.terminate()
         server.wait(timeout=10)
+
+
+#: the boxes of the page's parts that issue 22 is about, as the browser lays them out
+#: (getBoundingClientRect, CSS pixels; each converged cell scrolled beside its arm's label,
+#: each chart scrolled to its far right, every section opened)
+BOXES = """(function () {
+  function box(element) {
+    var r = element.getBoundingClientRect();
+    return {left: r.left, right: r.right, top: r.top, bottom: r.bottom, width: r.width,
+            height: r.height};
+  }
+  function scroller(element) {  // the nearest box that scrolls it sideways, or null
+    for (var up = element.parentElement; up; up = up.parentElement) {
+      if (up.scrollWidth > up.clientWidth && getComputedStyle(up).overflowX === "auto") {
+        return up;
+      }
+    }
+    return null;
+  }
+  function scrolledRight(element) {  // its scrolling box, if any, at its far right
+    var up = scroller(element);
+    if (up) { up.scrollLeft = up.scrollWidth; }
+    return !!up;
+  }
+  function scrolledBeside(element, fixed) {  // its box scrolled to put it just right of fixed
+    var up = scroller(element);
+    if (up) {
+      up.scrollLeft += element.getBoundingClientRect().left - fixed.getBoundingClientRect().right;
+    }
+  }
+  var out = {view: window.innerWidth, page_width: document.documentElement.scrollWidth,
+             converged: [], labels_beside: [], charts: [], end_labels: [], configs: []};
+  var curves = document.getElementById("curves");
+  out.curves = curves ? box(curves) : null;
+  out.curves_scrolls = curves ? scrolledRight(curves) : false;
+  document.querySelectorAll("#curves .end-label text").forEach(function (t) {
+    out.end_labels.push(Object.assign(box(t), {text: t.textContent}));
+  });
+  document.querySelectorAll("#results-table td.converged").forEach(function (td) {
+    var label = td.parentElement.firstElementChild;  // the arm's label: it stays in view
+    scrolledBeside(td, label);
+    out.converged.push(box(td));
+    out.labels_beside.push(box(label));
+  });
+  document.querySelectorAll("details").forEach(function (d) { d.open = true; });
+  document.querySelectorAll("svg.chart").forEach(function (svg) {
+    var up = scroller(svg);
+    if (up) { up.scrollLeft = 0; }
+    var left = svg.getBoundingClientRect().left;  // its box scrolled to its far left
+    scrolledRight(svg);
+    // the words' size on screen: their font size times the chart's scale
+    var scale = svg.getBoundingClientRect().width / svg.viewBox.baseVal.width;
+    var sizes = Array.from(svg.querySelectorAll("text")).map(function (t) {
+      return parseFloat(getComputedStyle(t).fontSize) * scale; });
+    out.charts.push(Object.assign(box(svg), {smallest_text: Math.min.apply(null, sizes),
+                                            left_before: left,
+                                            holder: box(svg.parentElement)}));
+  });
+  document.querySelectorAll(".arm-config").forEach(function (c) { out.configs.push(box(c)); });
+  out.page_width_after = document.documentElement.scrollWidth;
+  return out;
+})()"""
+
+
+def _pages(database: Path, folder: Path) -> dict[str, Path]:
+    """The report of the module's sweep, of arms with long labels and settings off the
+    defaults, and of one run (test_report_page.py's hand-made databases)."""
+    from tests.results.test_report_page import make_arms_database
+
+    pages = {}
+    for name, make in (("sweep", None), ("arms", make_arms_database),
+                       ("one-run", lambda path: make_arms_database(path, single=True))):
+        db = database if make is None else folder / f"{name}.db"
+        if make is not None:
+            make(db)
+        pages[name] = folder / f"page-{name}.html"
+        done = CliRunner().invoke(results_app, ["report", "--db", str(db), "--out",
+                                                str(pages[name])])
+        assert done.exit_code == 0, done.output
+    return pages
+
+
+def _within(inner: dict[str, float], left: float, right: float) -> bool:
+    return inner["left"] >= left - 0.5 and inner["right"] <= right + 0.5
+
+
+def test_the_page_at_390_and_1400_pixels(database: Path, tmp_path: Path) -> None:
+    """Issue 22, measured on the laid-out page (element boxes, not pixels): at 390 px (a phone,
+    the viewport tag obeyed) the page itself never scrolls sideways, the table's converged
+    column and every chart are reachable in their own scrolling boxes, with the arm's label
+    kept beside the converged score and the charts' words at 7 px or more; at 1400 px nothing
+    scrolls and the main chart shows its end labels whole. Screenshots: page-390.png and
+    page-1400.png (the sweep), page-arms-*.png and page-one-run-*.png."""
+    pages = _pages(database, tmp_path)
+    for width in (390, 1400):
+        browser = DevTools(width=width, height=900, mobile=width < 800)
+        try:
+            for name, page in pages.items():
+                browser.send("Page.navigate", page=True, url=page.as_uri())
+                assert browser.wait_until("document.readyState === 'complete'", 60)
+                shot = f"page-{width}.png" if name == "sweep" else f"page-{name}-{width}.png"
+                browser.full_page_screenshot(tmp_path / shot)
+                boxes = browser.evaluate(BOXES)
+                view, where = boxes["view"], f"{name} at {width} px"
+                assert view == width, where
+                assert boxes["page_width"] <= view and boxes["page_width_after"] <= view, where
+                assert boxes["converged"] and boxes["charts"], where
+                # a line is named at its end when there are several (svg.line_chart)
+                assert bool(boxes["end_labels"]) == (name != "one-run"), where
+                for cell, label in zip(boxes["converged"], boxes["labels_beside"], strict=True):
+                    assert _within(cell, 0, view), (where, cell)
+                    assert _within(label, 0, cell["left"] + 1.0), (where, label, cell)
+                for chart in boxes["charts"]:
+                    assert _within(chart["holder"], 0, view), (where, chart)
+                    holder = chart["holder"]  # its left edge, then its right edge in view:
+                    assert chart["left_before"] >= holder["left"] - 0.5, (where, chart)
+                    assert chart["right"] <= holder["right"] + 0.5, (where, chart)
+                    assert chart["smallest_text"] >= 7.0, (where, chart)
+                for block in boxes["configs"]:
+                    assert _within(block, 0, view), (where, block)
+                if width == 1400:
+                    assert not boxes["curves_scrolls"], where
+                    for label in boxes["end_labels"]:
+                        assert _within(label, boxes["curves"]["left"],
+                                       boxes["curves"]["right"]), (where, label)
+                        assert label["right"] <= view, (where, label)
+                    assert all(cell["right"] <= view for cell in boxes["converged"]), where
+            assert not browser.errors(), browser.errors()
+        finally:
+            browser.close()
