@@ -64,8 +64,10 @@ def report(
     for path in replay or []:
         page["replays"].append(read_json(path))
     out.write_text(report_html.render(page))
-    typer.echo(f"wrote {out} ({out.stat().st_size:,} bytes, {len(page['variants'])} variants, "
-               f"{len(page['replays'])} replays)")
+    arms, replays = len(page["variants"]), len(page["replays"])
+    typer.echo(f"wrote {out} ({out.stat().st_size:,} bytes, {arms} "
+               f"{'arm' if arms == 1 else 'arms'}, {replays} "
+               f"{'replay' if replays == 1 else 'replays'})")
 
 
 def serve(

@@ -216,7 +216,10 @@ def plot_curves(
                           marker="D", markersize=4, capsize=3, linewidth=1)
     axes.set_xlabel("generation")
     axes.set_ylabel(f"logged score G\n({smoothing_text(used)})", fontsize=9)
-    subtitle = BAND_TEXT
+    # one run per curve: no mean over runs and no band to name
+    subtitle = BAND_TEXT if any(curve.low is not None for curve in curves) else (
+        "each curve one run's logged score" if all(curve.runs == 1 for curve in curves)
+        else "mean over runs")
     if paper_marks:
         subtitle += f"; ◆ paper's score {OVERLAP_NAME} (6000 generations)"
     axes.set_title(title or f"Learning curves: {subtitle}", fontsize=10)

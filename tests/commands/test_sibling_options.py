@@ -51,10 +51,10 @@ def test_report_takes_where(tmp_path: Path) -> None:
     path = tmp_path / "grid.db"
     make_database(path, grid_runs(generations=20))
     done = runner.invoke(app, ["report", "--db", str(path), "--out", str(tmp_path / "all.html")])
-    assert done.exit_code == 0 and "6 variants" in done.stdout
+    assert done.exit_code == 0 and "6 arms" in done.stdout
     done = runner.invoke(app, ["report", "--db", str(path), "--out", str(tmp_path / "c2.html"),
                                "--where", "coupling=2"])
-    assert done.exit_code == 0 and "2 variants" in done.stdout
+    assert done.exit_code == 0 and "2 arms" in done.stdout
     page = (tmp_path / "c2.html").read_text()
     assert "coupling=3" not in page and "coupling=1" not in page
     assert "domain.coupling = 3" not in page and "domain.coupling = 2" in page  # configs
@@ -68,7 +68,7 @@ def test_report_takes_variant(tmp_path: Path) -> None:
     out = tmp_path / "one.html"
     done = runner.invoke(app, ["report", "--db", str(path), "--out", str(out),
                                "--variant", "no_critic", "--where", "coupling=1"])
-    assert done.exit_code == 0 and "1 variants" in done.stdout
+    assert done.exit_code == 0 and "1 arm" in done.stdout
     assert "bidi_ens_td_lambda" not in out.read_text()
     done = runner.invoke(app, ["report", "--db", str(path), "--variant", "bogus"])
     assert done.exit_code == 2
