@@ -107,7 +107,9 @@ def replay(
         help="episode.gif (one frame per step), .png (a strip of frames), .svg or .json.")],
     db: DbOption = Path("results.db"),
     generation: Annotated[int | None, typer.Option(
-        help="Replay this generation's logging episode exactly (default: the last stored).")
+        help="Replay exactly this generation's logging episode (default: of the last 5 "
+        "stored, the one with the highest logged score, ties to the latest; docs/method.md "
+        "§5.2).")
     ] = None,
     final: Annotated[bool, typer.Option(
         "--final", help="Sample a team from the run's final distributions instead.")] = False,
@@ -116,7 +118,9 @@ def replay(
 ) -> None:
     """Draw one episode of a run.
 
-    The grid, POIs, rovers and trails, captures and targets."""
+    The grid, POIs, rovers and trails, captures and targets. Without --generation or
+    --final: of the run's last 5 stored logging episodes, the one with the highest logged
+    score, and its title says so."""
     from bfc.coordinator.results import replay as replays
     from bfc.coordinator.results import replay_draw
 

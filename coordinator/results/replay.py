@@ -12,13 +12,23 @@ What is stored (schema version 2, written by the coordinator's loop):
   on the replay, so the picture can be made again.
 At 6000 generations a run stores 61 logging teams: 61 x 11,547 + 23,048 = about 727 KB.
 
+Which logging episode is shown when no ``--generation`` is given (:func:`default_generation`):
+of the run's last :data:`DEFAULT_CANDIDATES` stored logging teams, the one whose generation
+logged the highest score (docs/method.md §5.2: the logged score is that episode's G); ties go to
+the latest. The last team alone is one noisy episode, often G = 0 even in a converged run; the
+last few stay near the run's end and show what the converged team does. The replay's label says
+so: "generation 5900, the best of the last 5 stored".
+
 A replay's title names its run by its arm (common/arms.py: the variant and the settings that
-differ among the database's runs) and seed, as every other output names a run.
+differ among the database's runs) and seed, as every other output names a run. Its JSON
+carries what the page needs to draw it as the GIF does (:func:`drawing`: the legend, the
+target names, how long a capture's star stays), from replay_draw.py, their one source.
 """
 
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,6 +39,7 @@ from bfc.common.constants import N_MOVES, N_OBS, N_ROVERS, N_TARGET_TYPES
 from bfc.common.errors import BfcError
 from bfc.common.parameters import DEFAULT_DOMAIN
 from bfc.common.rng import stream_seeds
+from bfc.coordinator.results import replay_draw
 from bfc.coordinator.results.episode import Episode, step_episode
 from bfc.coordinator.science.dirichlet_sampling import sample_into
 from bfc.coordinator.store.reads import ResultsReader
@@ -36,6 +47,8 @@ from bfc.coordinator.store.run_config import config_from_json
 
 #: purpose of the seeds of ``--final`` replays (outside common/rng.py's run purposes 0-6)
 PURPOSE_REPLAY_FINAL = 100
+#: the default replay is the best of this many last stored logging teams
+DEFAULT_CANDIDATES = 5
 
 
 class ReplayError(BfcError):
@@ -49,7 +62,9 @@ class Replay:
     run_id: int
     variant: str
     run_seed: int
-    label: str  #: "generation 5999" or "final distributions, sample seed 0"
+    #: "generation 5900" (asked for), "generation 5900, the best of the last 5 stored" (the
+    #: default) or "final distributions, sample seed 0"
+    label: str
     episode: Episode
     stored_score: float | None  #: the generation's logged score (None for --final)
     database: str = ""  #: where the team was stored
@@ -62,8 +77,14 @@ class Replay:
     def as_json(self) -> dict[str, Any]:
         return {"run_id": self.run_id, "variant": self.variant, "run_seed": self.run_seed,
                 "label": self.label, "title": self.title(), "stored_score": self.stored_score,
-                "database": self.database,
+                "database": self.database, "drawing": drawing(),
                 "episode": self.episode.as_json()}
+
+
+def drawing() -> dict[str, Any]:
+    """What the page draws a replay with, as the GIF does (replay_draw.py)."""
+    return {"legend": list(replay_draw.LEGEND), "target_names": list(replay_draw.TARGET_NAMES),
+            "star_frames": replay_draw.STAR_FRAMES}
 
 
 def arm_of(reader: ResultsReader, run_id: int) -> str:
@@ -96,15 +117,41 @@ def _run(reader: ResultsReader, run_id: int) -> dict[str, Any]:
     return row
 
 
+def default_generation(reader: ResultsReader, run_id: int, stored: list[int]) -> tuple[int, str]:
+    """(generation, why) of the default replay among the ``stored`` generations (ascending):
+    the highest logged score of the last DEFAULT_CANDIDATES, ties to the latest; a generation
+    with no finite logged score ranks below every score."""
+    candidates = stored[-DEFAULT_CANDIDATES:]
+    scores = {g: reader.generation_score(run_id, g) for g in candidates}
+
+    def rank(generation: int) -> tuple[float, int]:
+        score = scores[generation]
+        return (-math.inf if score is None else score, generation)
+
+    chosen = max(candidates, key=rank)
+    among = (f"the last {len(candidates)} stored" if len(candidates) < len(stored)
+             else f"the {len(candidates)} stored")
+    if len(candidates) == 1:
+        return chosen, "the only one stored"
+    if scores[chosen] is None:
+        return chosen, f"the latest of {among}, none of which has a logged score"
+    tied = sum(rank(g)[0] == rank(chosen)[0] for g in candidates)
+    why = f"the best of {among}"
+    return chosen, why + (f" (the latest of {tied} tied)" if tied > 1 else "")
+
+
 def replay_generation(reader: ResultsReader, run_id: int, generation: int | None) -> Replay:
-    """The logging episode of ``generation`` (default: the last one stored), exactly."""
+    """The logging episode of ``generation``, exactly; None: the default one
+    (:func:`default_generation`), its label saying why it was chosen."""
     row = _run(reader, run_id)
     stored = reader.replay_generations(run_id)
     if not stored:
         raise ReplayError(f"run {run_id} stored no logging teams (a database older than "
                           "schema version 2, or rebuilt from CSVs)")
+    label = f"generation {generation}"
     if generation is None:
-        generation = stored[-1]
+        generation, why = default_generation(reader, run_id, stored)
+        label = f"generation {generation}, {why}"
     team = reader.logging_team(run_id, generation)
     if team is None:
         near = min(stored, key=lambda g: abs(g - generation))
@@ -113,7 +160,7 @@ def replay_generation(reader: ResultsReader, run_id: int, generation: int | None
                           f"{near})")
     move, target, seed = team
     episode = team_episode(move, target, seed, row["sensing"])
-    return Replay(run_id, row["variant"], row["seed"], f"generation {generation}", episode,
+    return Replay(run_id, row["variant"], row["seed"], label, episode,
                   reader.generation_score(run_id, generation), str(reader.path),
                   arm_of(reader, run_id))
 
@@ -152,5 +199,9 @@ def write_json(replay: Replay, path) -> None:
 
 
 def read_json(path) -> dict[str, Any]:
+    """A replay written by :func:`write_json`; one written before its JSON carried
+    ``"drawing"`` gets today's."""
     with open(path) as handle:
-        return json.load(handle)
+        replay = json.load(handle)
+    replay.setdefault("drawing", drawing())
+    return replay

@@ -97,7 +97,12 @@ def draw_frame(episode: Episode, t: int, title: str = ""):
     big, small = _fonts()
     image = Image.new("RGB", (SIZE, SIZE + HEADER + FOOTER), "white")
     draw = ImageDraw.Draw(image)
-    draw.text((MARGIN, 4), title[:60], fill="black", font=big)
+    width = SIZE - 2 * MARGIN  # a long title (a default replay's says why): smaller, then cut
+    font = big if draw.textlength(title, font=big) <= width else small
+    words = title.split(" ")
+    while len(words) > 1 and draw.textlength(" ".join(words), font=font) > width:
+        words = words[:-2] + ["..."] if words[-1] == "..." else words[:-1] + ["..."]
+    draw.text((MARGIN, 4), " ".join(words)[:90], fill="black", font=font)
     draw.text((MARGIN, 23), frame_caption(episode, t), fill="#333333", font=big)
     for k in range(11):
         offset = MARGIN + k * CELL

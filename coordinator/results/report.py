@@ -8,7 +8,8 @@
   against its G, and the squared critic error (F - G)^2, both means over runs, smoothed;
 - paired comparisons by seed of every variant against the best one (compare.py);
 - the experiments' commands, code versions and machines, the runs' configs;
-- replays: the last stored logging episode of each variant's best run, as animation data.
+- replays: a stored logging episode of each variant's best run (replay.py's default: the
+  best logged of its last 5 stored), as animation data.
 """
 
 from __future__ import annotations

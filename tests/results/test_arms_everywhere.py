@@ -171,7 +171,8 @@ def test_a_replay_title_names_the_arm(sweep, tmp_path: Path) -> None:
     out = tmp_path / "replay.json"
     code, stdout, stderr = invoke("replay", str(run_id), "--db", str(db), "--out", str(out))
     assert code == 0, stderr
-    title = f"run {run_id} (bidi_ens_td_lambda coupling=2, seed 0), generation 3"
+    title = (f"run {run_id} (bidi_ens_td_lambda coupling=2, seed 0), generation 3, the best "
+             "of the 2 stored (the latest of 2 tied)")  # generations 0 and 3 both logged 0
     assert stdout.startswith(f"wrote {out}: {title}, G = ")
     assert json.loads(out.read_text())["title"] == title
     code, stdout, _ = invoke("replay", str(run_id), "--db", str(db), "--out", str(out),

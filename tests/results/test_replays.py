@@ -1,10 +1,13 @@
 """Replays: the drawing stepper is the rollout kernel, and a stored logging team replays to the
 generation's stored score (in-process and through a real coordinator's database: that of
 ``bfc-coordinator start``, read by ``bfc-results replay``, both run in this process by typer's
-CliRunner)."""
+CliRunner). Which episode is shown by default (issue 22): the best logged of the last 5 stored,
+on a real database of a real run's rows and logging teams (:func:`write_database`)."""
 
 from __future__ import annotations
 
+import functools
+import json
 from pathlib import Path
 
 import numpy as np
@@ -16,9 +19,10 @@ from bfc.coordinator.results import replay, replay_draw
 from bfc.coordinator.results.cli import app as results_app
 from bfc.coordinator.results.episode import step_episode
 from bfc.coordinator.run import Run
-from bfc.coordinator.run_records import RunConfig
+from bfc.coordinator.run_records import GenerationRecord, RunConfig
 from bfc.coordinator.store.reads import ResultsReader as report_queries
 from bfc.coordinator.store.reads import open_read_only
+from bfc.coordinator.store.results_store import ResultsStore, open_database
 from tests.support.processes import start_in_process
 
 
@@ -109,6 +113,10 @@ def test_frames_are_drawn(tmp_path: Path) -> None:
     assert image.size == (replay_draw.SIZE,
                           replay_draw.SIZE + replay_draw.HEADER + replay_draw.FOOTER)
     assert "<svg" in replay_draw.svg_text(episode) and "polyline" in replay_draw.svg_text(episode)
+    # titles too long for the frame are drawn smaller, then cut at a word (and end)
+    for title in ("run 1 (bidi_ens_td_lambda, seed 0), generation 5900, the best of the last 5 "
+                  "stored (the latest of 2 tied)", "x" * 200, "a " * 100):
+        assert replay_draw.draw_frame(episode, 0, title).size == image.size
 
 
 def test_frames_say_what_happens_and_when() -> None:
@@ -130,3 +138,123 @@ def test_frames_say_what_happens_and_when() -> None:
     for t in range(11, 11 + replay_draw.STAR_FRAMES):
         assert replay_draw.recent_captures(episode, t) == [(1, (1, 1), (9, 9), t - 11)]
     assert replay_draw.recent_captures(episode, 11 + replay_draw.STAR_FRAMES) == []
+
+
+# -- the default episode ------------------------------------------------------------------------
+
+#: the run whose rows and logging teams the default-episode tests store: stepwise, seed 5,
+#: published sensing, 40 generations; these generations logged G = 1, every other one G = 0
+LOGGED_RUN = RunConfig("stepwise", seed=5, sensing=0, generations=40, evaluation_episodes=2)
+SCORED = [4, 7, 8, 13, 16, 27, 33, 37, 38]
+
+
+@functools.cache
+def logged_run() -> tuple[list[GenerationRecord], dict[int, tuple]]:
+    """LOGGED_RUN's generation rows and every generation's logging team, run in process as
+    the coordinator runs it (coordinator/service/applying.py stores the team of generation
+    step - 1 before applying the step)."""
+    run = Run(1, LOGGED_RUN)
+    records, teams = [], {}
+    while not run.finished:
+        batch = run.next_batch()
+        if run.step >= 1:
+            teams[run.step - 1] = run.logging_team()
+        record = run.apply(rollout(batch.move_populations, batch.target_populations,
+                                   batch.move_members, batch.target_members, batch.seeds,
+                                   batch.sensing))
+        if record is not None:
+            records.append(record)
+    assert [r.generation for r in records] == list(range(40))
+    assert [r.generation for r in records if r.score > 0] == SCORED
+    assert {r.score for r in records} == {0.0, 1.0}
+    return records, teams
+
+
+def write_database(path: Path, stored: list[list[int]]) -> Path:
+    """A results database of one completed copy of LOGGED_RUN for each entry of ``stored``
+    (run ids 1, 2, ...): all 40 generation rows, and the logging teams of those generations
+    only (the coordinator stores every 100th and the last)."""
+    records, teams = logged_run()
+    db = open_database(path)
+    store = ResultsStore(db, "ereplays")
+    store.create_experiment("bfc-coordinator start --variant stepwise --seed 5", "0", "host")
+    ids = store.create_runs([(LOGGED_RUN, "published")] * len(stored), "0")
+    for run_id, generations in zip(ids, stored, strict=True):
+        for record in records:
+            store.add_generation(run_id, record, record.generation + 1)
+        for generation in generations:
+            store.add_logging_team(run_id, generation, *teams[generation])
+        store.set_status(run_id, "completed")
+    store.flush()
+    db.close()
+    return path
+
+
+#: per run (ids 1-5): the stored generations, the default one and its label's reason
+DEFAULTS = [
+    # the last 5 stored: 20 30 33 35 39 logged 0 0 1 0 0; 4 (G = 1) is not among them
+    ([4, 20, 30, 33, 35, 39], 33, "the best of the last 5 stored"),
+    # 20 30 33 37 39 logged 0 0 1 1 0: a tie, to the latest
+    ([4, 20, 30, 33, 37, 39], 37, "the best of the last 5 stored (the latest of 2 tied)"),
+    # fewer than 5 stored: all of them count (4: G = 1, 9: G = 0)
+    ([4, 9], 4, "the best of the 2 stored"),
+    ([39], 39, "the only one stored"),
+    # all five logged 0: the latest of a five-way tie
+    ([0, 1, 2, 3, 5, 6], 6, "the best of the last 5 stored (the latest of 5 tied)"),
+]
+
+
+@pytest.fixture(scope="module")
+def stored_teams(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_database(tmp_path_factory.mktemp("defaults") / "teams.db",
+                          [stored for stored, _, _ in DEFAULTS])
+
+
+def test_the_default_replay_is_the_best_logged_of_the_last_five_stored(stored_teams) -> None:
+    reader = open_read_only(stored_teams)
+    try:
+        for run_id, (stored, generation, why) in enumerate(DEFAULTS, start=1):
+            assert report_queries.replay_generations(reader, run_id) == stored
+            shown = replay.replay_generation(reader, run_id, None)
+            assert shown.label == f"generation {generation}, {why}", run_id
+            expected = 1 if generation in SCORED else 0
+            assert shown.stored_score == expected and shown.episode.score == expected
+            assert shown.title() == f"run {run_id} (stepwise, seed 5), {shown.label}"
+        # --generation picks exactly that one, and says nothing more
+        shown = replay.replay_generation(reader, 2, 39)
+        assert (shown.label, shown.stored_score, shown.episode.score) == ("generation 39", 0, 0)
+        shown = replay.replay_generation(reader, 2, 4)  # outside the last 5: still exactly it
+        assert (shown.label, shown.episode.score) == ("generation 4", 1)
+    finally:
+        reader.close()
+
+
+def test_the_replay_command_names_its_choice(stored_teams, tmp_path: Path) -> None:
+    out = tmp_path / "default.json"
+    done = CliRunner().invoke(results_app, ["replay", "2", "--db", str(stored_teams),
+                                            "--out", str(out)])
+    assert done.exit_code == 0, done.output
+    assert done.output == (f"wrote {out}: run 2 (stepwise, seed 5), generation 37, the best of "
+                           "the last 5 stored (the latest of 2 tied), G = 1, stored score 1\n")
+    written = replay.read_json(out)
+    assert written["label"] == "generation 37, the best of the last 5 stored (the latest of 2 tied)"
+    # what the page draws it with, from replay_draw (their one source)
+    assert written["drawing"] == {"legend": list(replay_draw.LEGEND),
+                                  "target_names": [">P", ">R1", ">R2", ">R3"],
+                                  "star_frames": 6}
+    out = tmp_path / "asked.json"
+    done = CliRunner().invoke(results_app, ["replay", "2", "--db", str(stored_teams),
+                                            "--generation", "39", "--out", str(out)])
+    assert done.exit_code == 0, done.output
+    assert json.loads(out.read_text())["label"] == "generation 39"
+    done = CliRunner().invoke(results_app, ["replay", "2", "--db", str(stored_teams),
+                                            "--generation", "34", "--out", str(out)])
+    assert done.exit_code == 2 and "nearest 33" in done.output
+    help_text = CliRunner().invoke(results_app, ["replay", "--help"], terminal_width=200).output
+    assert f"of the last {replay.DEFAULT_CANDIDATES} stored" in " ".join(help_text.split())
+
+
+def test_an_older_replay_file_gets_the_drawing(tmp_path: Path) -> None:
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps({"label": "generation 5900", "episode": {}}))
+    assert replay.read_json(path)["drawing"] == replay.drawing()

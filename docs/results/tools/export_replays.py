@@ -30,7 +30,7 @@ from bfc.coordinator.store.reads.reader import open_read_only
 
 FOLDER = Path(__file__).resolve().parent.parent
 #: the committed run, and the generations whose teams the committed outputs show: 5900 (the
-#: GIF and report.html's replay) and 5999 (the last stored, report-...-seed0.html's replay)
+#: GIF and report.html's replay) and 5999 (the last; the default replay, of the two, is 5900's)
 RUN_ID = 1
 GENERATIONS = (5900, 5999)
 COLUMNS = ("score", "critic_f", "critic_error")
