@@ -5,7 +5,7 @@
   "use strict";
   var NS = "http://www.w3.org/2000/svg";
   var COLOURS = ["#d62728", "#1f77b4", "#ff7f0e", "#9467bd"];
-  var TARGETS = ["P", "R1", "R2", "R3"];
+  var POI_COLOUR = "#2ca02c";
   var OFFSETS = [[-7, -7], [7, -7], [-7, 7], [7, 7]];
   var CELL = 32, MARGIN = 8;
 
@@ -34,7 +34,8 @@
     applyToggles();
   });
 
-  // -- replays --------------------------------------------------------------------------------
+  // -- replays: drawn by replay_draw.py's rules (its GIF), with the names, the legend and the
+  // star's frames it passes in each replay's "drawing" (replay.py) --------------------------
   function el(name, attributes, parent) {
     var node = document.createElementNS(NS, name);
     Object.keys(attributes).forEach(function (k) { node.setAttribute(k, attributes[k]); });
@@ -46,78 +47,121 @@
     if (rover !== undefined) { x += OFFSETS[rover][0] * 0.8; y += OFFSETS[rover][1] * 0.8; }
     return [x, y];
   }
-  function drawFrame(svg, episode, t, caption) {
+  function star(x, y, r) {  // a five-pointed star, as replay_draw._star
+    var points = [];
+    for (var k = 0; k < 10; k++) {
+      var radius = k % 2 === 0 ? r : r * 0.45, angle = -Math.PI / 2 + k * Math.PI / 5;
+      points.push((x + radius * Math.cos(angle)).toFixed(1) + "," +
+                  (y + radius * Math.sin(angle)).toFixed(1));
+    }
+    return points.join(" ");
+  }
+  // [slot, captured cell, the cell the slot respawned at, age in frames] of the captures at
+  // the end of steps t - frames .. t - 1, newest last (replay_draw.recent_captures)
+  function recentCaptures(episode, t, frames) {
+    var found = [];
+    for (var step = Math.max(0, t - frames); step < t; step++) {
+      episode.captures[step].forEach(function (capture) {
+        found.push([capture[0], capture[1], episode.pois[step + 1][capture[0]], t - 1 - step]);
+      });
+    }
+    return found;
+  }
+  // "step t/100, captured so far n", and the episode's G on the last frame only
+  // (replay_draw.frame_caption)
+  function frameCaption(episode, t) {
+    var steps = episode.rewards.length, sum = 0;
+    for (var r = 0; r < t; r++) { sum += episode.rewards[r]; }
+    return "step " + t + "/" + steps + ", captured so far " + sum +
+      (t >= steps ? ", G = " + episode.score : "");
+  }
+  function drawFrame(svg, episode, drawing, t, caption) {
     while (svg.firstChild) { svg.removeChild(svg.firstChild); }
-    var size = 10 * CELL + 2 * MARGIN;
+    var size = 10 * CELL + 2 * MARGIN, names = drawing.target_names || [];
     el("rect", {width: size, height: size, fill: "white"}, svg);
     for (var k = 0; k <= 10; k++) {
       var o = MARGIN + k * CELL;
       el("line", {x1: o, y1: MARGIN, x2: o, y2: MARGIN + 10 * CELL, stroke: "#ccc"}, svg);
       el("line", {x1: MARGIN, y1: o, x2: MARGIN + 10 * CELL, y2: o, stroke: "#ccc"}, svg);
     }
+    // a capture: a star on the captured cell, shrinking with its age, and a dashed line to
+    // where that POI slot respawned
+    recentCaptures(episode, t, drawing.star_frames || 1).forEach(function (capture) {
+      var c = centre(capture[1]), to = centre(capture[2]);
+      el("line", {x1: c[0], y1: c[1], x2: to[0], y2: to[1], stroke: POI_COLOUR,
+                  "stroke-dasharray": "5 4", "class": "respawn"}, svg);
+      el("polygon", {points: star(c[0], c[1], (19 - 2 * capture[3]) * CELL / 40),
+                     fill: "#ffd700", stroke: "#b8860b", "class": "capture"}, svg);
+    });
     episode.pois[t].forEach(function (poi, slot) {
       var c = centre(poi);
       el("rect", {x: c[0] - 11, y: c[1] - 11, width: 22, height: 22, fill: "#c7e9c0",
-                  stroke: "#2ca02c", "stroke-width": 2, "class": "poi"}, svg);
-      el("text", {x: c[0] - 3, y: c[1] + 4, fill: "#2ca02c", "font-size": 10}, svg)
-        .textContent = slot;
+                  stroke: POI_COLOUR, "stroke-width": 2, "class": "poi"}, svg);
+      el("text", {x: c[0], y: c[1] + 4, fill: POI_COLOUR, "font-size": 10,
+                  "text-anchor": "middle"}, svg).textContent = slot;
     });
-    if (t >= 1) {
-      episode.captures[t - 1].forEach(function (capture) {
-        var c = centre(capture[1]);
-        el("circle", {cx: c[0], cy: c[1], r: 15, fill: "#ffd700", "fill-opacity": 0.8,
-                      stroke: "#b8860b", "class": "capture"}, svg);
-      });
-    }
     for (var i = 0; i < 4; i++) {
       var trail = [];
       for (var s = Math.max(0, t - 8); s <= t; s++) { trail.push(centre(episode.rovers[s][i], i)); }
       el("polyline", {points: trail.map(function (p) { return p.join(","); }).join(" "),
                       fill: "none", stroke: COLOURS[i], "stroke-width": 2}, svg);
       var here = trail[trail.length - 1];
-      if (t < episode.aims.length) {
+      if (t < episode.aims.length) {  // its target: a thin line, labelled >P or >R1-R3
         var aim = centre(episode.aims[t][i]);
         el("line", {x1: here[0], y1: here[1], x2: aim[0], y2: aim[1], stroke: COLOURS[i],
-                    "stroke-dasharray": "3 2"}, svg);
-        el("text", {x: here[0] + 6, y: here[1] - 8, fill: COLOURS[i], "font-size": 10},
-           svg).textContent = TARGETS[episode.targets[t][i]];
+                    "stroke-width": 1, "class": "aim"}, svg);
+        el("text", {x: here[0] + 6, y: here[1] - 8, fill: COLOURS[i], "font-size": 10,
+                    "class": "target"}, svg).textContent = names[episode.targets[t][i]] || "";
       }
-      el("circle", {cx: here[0], cy: here[1], r: 6, fill: COLOURS[i], stroke: "black",
+      el("circle", {cx: here[0], cy: here[1], r: 6.5, fill: COLOURS[i], stroke: "black",
                     "class": "rover"}, svg);
+      el("text", {x: here[0], y: here[1] + 3.5, fill: "white", "font-size": 9,
+                  "font-weight": "bold", "text-anchor": "middle", "class": "rover-number"},
+         svg).textContent = i;
     }
-    var sum = 0;
-    for (var r = 0; r < t; r++) { sum += episode.rewards[r]; }
-    caption.textContent = "step " + t + "/100, captured so far " + sum + ", G = " +
-      episode.score;
+    caption.textContent = frameCaption(episode, t);
   }
   function addReplay(container, replay) {
+    var drawing = replay.drawing || {};
     var box = document.createElement("div");
     box.className = "replay";
     var heading = document.createElement("div");
     heading.textContent = replay.title + (replay.stored_score === null ? "" :
       " (stored score " + replay.stored_score + ")") +
       (replay.database ? ", from " + replay.database : "");
-    var size = 10 * CELL + 2 * MARGIN;
+    var size = 10 * CELL + 2 * MARGIN, steps = replay.episode.rewards.length;
     var svg = el("svg", {width: size, height: size, viewBox: "0 0 " + size + " " + size,
                          "class": "replay-svg", "font-family": "sans-serif"});
     var caption = document.createElement("div");
+    caption.className = "replay-caption";
     var play = document.createElement("button");
     var slider = document.createElement("input");
-    slider.type = "range"; slider.min = 0; slider.max = 100; slider.value = 0;
+    slider.type = "range"; slider.min = 0; slider.max = steps; slider.value = 0;
+    var legend = document.createElement("div");
+    legend.className = "replay-legend";
+    legend.style.cssText = "font-size:12px;color:#555;margin-top:4px";
+    (drawing.legend || []).forEach(function (line) {
+      var row = document.createElement("div");
+      row.textContent = line;
+      legend.appendChild(row);
+    });
     var t = 0, timer = null;
-    function show(step) { t = step; slider.value = step; drawFrame(svg, replay.episode, t, caption); }
+    function show(step) {
+      t = step; slider.value = step; drawFrame(svg, replay.episode, drawing, t, caption);
+    }
     function stop() { clearInterval(timer); timer = null; play.textContent = "play"; }
     play.textContent = "play";
     play.addEventListener("click", function () {
       if (timer) { stop(); return; }
-      if (t >= 100) { show(0); }
+      if (t >= steps) { show(0); }
       play.textContent = "pause";
-      timer = setInterval(function () { if (t >= 100) { stop(); } else { show(t + 1); } }, 120);
+      timer = setInterval(function () { if (t >= steps) { stop(); } else { show(t + 1); } },
+                          120);
     });
     slider.addEventListener("input", function () { stop(); show(parseInt(slider.value, 10)); });
-    [heading, svg, caption, play, slider].forEach(function (n) { box.appendChild(n); });
+    [heading, svg, caption, play, slider, legend].forEach(function (n) { box.appendChild(n); });
     container.appendChild(box);
-    show(50);  // a frame mid-episode: rovers, trails and targets all visible
+    show(Math.round(steps / 2));  // a frame mid-episode: rovers, trails and targets all visible
   }
   function drawReplays(list) {
     var container = document.getElementById("replays");

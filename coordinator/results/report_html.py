@@ -269,10 +269,12 @@ band is the {TABLE_INTERVAL} at each generation.</p>
 <h2>Paired comparisons (by seed, against the best variant)</h2>
 {part("comparisons")}
 <h2>Replays</h2>
-<p>The last stored logging episode of each variant's best run, stepped again from its stored
-team and seed, and those given with <code>--replay</code> (their titles say where from).
-Green squares: POIs; discs: rovers with their trails; thin lines: each rover's
-current target (P = POI, R1-R3 = ranked rovers); stars: captures.</p>
+<p>For each variant's best run, of its last 5 stored logging episodes the one with the
+highest logged score (ties: the latest), stepped again from its stored team and seed, and
+those given with <code>--replay</code>; each title says which episode it is and why. Frame t
+shows the state at the start of step t; the caption counts the captures so far and gives the
+episode's G at the last step only. The legend under each replay says what is drawn, in the
+words of the <code>bfc-results replay</code> GIF.</p>
 {replay_note}<div id=replays></div>
 <h2>Command, configuration, code version, machine</h2>
 {part("provenance")}
