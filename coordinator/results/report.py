@@ -9,7 +9,8 @@
 - paired comparisons by seed of every variant against the best one (compare.py);
 - the experiments' commands, code versions and machines, each arm's runs' stored configs
   (run_configs.py shows them);
-- replays: the last stored logging episode of each variant's best run, as animation data.
+- replays: a stored logging episode of each variant's best run (replay.py's default: the
+  best logged of its last 5 stored), as animation data.
 """
 
 from __future__ import annotations
