@@ -172,7 +172,8 @@ def test_a_changed_figure_point_or_page_cell_fails_the_check(everything, tmp_pat
     found = rebuild.check(made, scratch, committed)
     assert len(found) == 1 and "report-bidi_ens_td_lambda-seed0.html: .tables[1]" in found[0]
     shutil.copyfile(made["docs/results/report-bidi_ens_td_lambda-seed0.html"], page)
-    _change(page, '"label": "generation 5999"', '"label": "generation 5998"')
+    _change(page, '"label": "generation 5900, the best of the 2 stored"',
+            '"label": "generation 5901, the best of the 2 stored"')
     found = rebuild.check(made, scratch, committed)
     assert len(found) == 1 and ".replays[0].label" in found[0], found
 
