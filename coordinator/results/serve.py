@@ -44,15 +44,20 @@ def _option(arguments: list[str], name: str) -> str | None:
     return None
 
 
-def with_arm_labels(runs: list[dict[str, Any]], configs: dict[int, str]) -> None:
-    """Each progress row gains ``label``: its arm (the variant and the settings that differ
+def arm_labels_of(runs: list[dict[str, Any]], configs: dict[int, str]) -> dict[int, str]:
+    """run id -> the arm of each progress row (the variant and the settings that differ
     among the database's runs, common/arms.py), so two runs of one seed in a grid are told
     apart on the page as in ``bfc-results runs``."""
     entries = [{"run_id": run["run_id"], "variant": run["variant"],
                 "settings": settings_of({"sensing": run["sensing"],
                                          "generations_planned": run["generations"]},
                                         configs.get(run["run_id"]))} for run in runs]
-    labels = arm_labels(entries)
+    return arm_labels(entries)
+
+
+def with_arm_labels(runs: list[dict[str, Any]], configs: dict[int, str]) -> None:
+    """Each progress row gains ``label``, its arm (:func:`arm_labels_of`)."""
+    labels = arm_labels_of(runs, configs)
     for run in runs:
         run["label"] = labels[run["run_id"]]
 
@@ -158,6 +163,7 @@ class LivePage:
         self.build_seconds = 0.0
         self._previous: dict[int, tuple[float, int]] = {}
         self._rates: dict[int, float] = {}
+        self._arm_labels: dict[int, str] = {}  # run id -> its arm, for the progress rows
         self._wait("missing" if not db.exists() else "no_runs")
 
     def _wait(self, reason: str) -> None:
@@ -218,7 +224,11 @@ class LivePage:
             try:
                 reader.db.execute("begin")  # the runs and their version of one moment
                 runs = reader.progress()
-                with_arm_labels(runs, reader.run_configs())
+                # a run's config never changes: read the configs only when runs are added
+                if set(self._arm_labels) != {run["run_id"] for run in runs}:
+                    self._arm_labels = arm_labels_of(runs, reader.run_configs())
+                for run in runs:
+                    run["label"] = self._arm_labels[run["run_id"]]
                 version = reader.data_version()
                 events = reader.events(500)
                 experiment_ids = {e["id"] for e in reader.experiments()}

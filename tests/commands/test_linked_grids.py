@@ -24,15 +24,14 @@ import uuid
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
 
 from bfc.common.parameters import DEFAULT_CEM, DERIVED, Parameters, reinserted_for
 from bfc.coordinator.app import limits
-from bfc.coordinator.app.commands import app as coordinator_app
 from bfc.coordinator.app.experiment_file import configs_of, read_file, resolved, to_toml
 from bfc.coordinator.app.plan import plan_runs
 from bfc.coordinator.store.results_store import ResultsStore, open_database
-from tests.support.processes import free_port, run_coordinator
+from tests.commands.test_experiment_file import start
+from tests.support.processes import run_coordinator
 
 ROOT = Path(__file__).resolve().parents[2]
 STUDY = ROOT / "deploy" / "examples" / "population-study.toml"
@@ -160,16 +159,6 @@ def test_every_run_stores_the_derived_count(tmp_path: Path) -> None:
             "select config from runs order by id")]
     assert [(cem["population"], cem["reinserted"], cem["elites"]) for cem in stored] == [
         (30, 22, 25)] * 4 + [(50, 37, 25)] * 4
-
-
-def start(tmp_path: Path, *arguments: str):
-    """``bfc-coordinator start`` on ``tmp_path/r.db``, refused or printing before it serves."""
-    done = CliRunner().invoke(coordinator_app, [
-        "start", "--db", str(tmp_path / "r.db"), "--listen", f"tcp/127.0.0.1:{free_port()}",
-        "--quiet", *arguments])
-    if done.exception is not None and not isinstance(done.exception, SystemExit):
-        raise done.exception  # a crash, not an exit code
-    return done
 
 
 def test_print_config_shows_the_derived_values_and_reads_back(tmp_path: Path) -> None:

@@ -14,10 +14,14 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from bfc.common.parameters import Parameters
 from bfc.coordinator.app import experiment_file
 
 DOCUMENT = Path(__file__).resolve().parents[2] / "docs" / "method.md"
+#: the documents whose contents and numbered anchors are checked alike: the method, the design
+NUMBERED_DOCUMENTS = [DOCUMENT, DOCUMENT.with_name("design.md")]
 
 #: ``<a id="4-3-ensembles"></a>``: the document's stable anchors, one line each
 ANCHOR = re.compile(r'^<a id="([^"]+)"></a>$')
@@ -139,8 +143,9 @@ def anchors(text: str) -> dict[str, int]:
     return found
 
 
-def test_contents_links_reach_anchors_that_exist() -> None:
-    text = DOCUMENT.read_text()
+@pytest.mark.parametrize("document", NUMBERED_DOCUMENTS, ids=lambda path: path.name)
+def test_contents_links_reach_anchors_that_exist(document: Path) -> None:
+    text = document.read_text()
     defined = anchors(text)
     contents = section_lines(text, "contents")
     linked = [anchor for line in contents for anchor in LINK.findall(line)]
@@ -153,9 +158,10 @@ def test_contents_links_reach_anchors_that_exist() -> None:
     assert everywhere <= set(defined), f"links to missing anchors: {everywhere - set(defined)}"
 
 
-def test_each_anchor_sits_on_the_heading_of_its_number() -> None:
+@pytest.mark.parametrize("document", NUMBERED_DOCUMENTS, ids=lambda path: path.name)
+def test_each_anchor_sits_on_the_heading_of_its_number(document: Path) -> None:
     # So that a reference "method.md#4-3-..." and the text "section 4.3" name one section.
-    lines = DOCUMENT.read_text().splitlines()
+    lines = document.read_text().splitlines()
     for anchor, index in anchors("\n".join(lines)).items():
         if anchor_number(anchor) is None:
             continue

@@ -3,9 +3,8 @@ design or a specification that lives elsewhere, or a shared folder beside the re
 every section of docs/design.md that the code, the help or the documents cite exists, as the
 sections of docs/method.md they cite do.
 
-docs/design.md is checked as docs/method.md is (test_method_document.py): unique anchors, a
-table of contents that reaches every numbered section, each anchor on the heading of its
-number.
+docs/design.md's contents and anchors are checked by the same tests as docs/method.md's
+(test_method_document.py, parametrized over both documents).
 """
 
 from __future__ import annotations
@@ -14,13 +13,7 @@ import re
 import subprocess
 from pathlib import Path
 
-from tests.commands.test_method_document import (
-    LINK,
-    NUMBERED_HEADING,
-    anchor_number,
-    anchors,
-    section_lines,
-)
+from tests.commands.test_method_document import anchors
 from tests.commands.test_method_references import sections
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -111,25 +104,3 @@ def test_links_to_the_design_reach_its_anchors() -> None:
     broken = sorted({(name, anchor) for name, text in tracked_files().items()
                      for anchor in DESIGN_LINK.findall(text) if anchor not in defined})
     assert broken == []
-
-
-def test_the_design_contents_reach_every_section() -> None:
-    text = DESIGN_DOCUMENT.read_text()
-    defined = anchors(text)
-    linked = [anchor for line in section_lines(text, "contents") for anchor in LINK.findall(line)]
-    assert linked, "the table of contents links to nothing"
-    assert set(linked) <= set(defined), f"links to missing anchors: {set(linked) - set(defined)}"
-    numbered = {anchor for anchor in defined if anchor_number(anchor)}
-    assert numbered <= set(linked), f"sections missing from the contents: {numbered - set(linked)}"
-    everywhere = set(LINK.findall(text))
-    assert everywhere <= set(defined), f"links to missing anchors: {everywhere - set(defined)}"
-
-
-def test_each_design_anchor_sits_on_the_heading_of_its_number() -> None:
-    lines = DESIGN_DOCUMENT.read_text().splitlines()
-    for anchor, index in anchors("\n".join(lines)).items():
-        if anchor_number(anchor) is None:
-            continue
-        heading = NUMBERED_HEADING.match(lines[index + 1])
-        assert heading, f"anchor {anchor!r} is not followed by a numbered heading"
-        assert heading.group(1) == anchor_number(anchor), f"{anchor!r} sits on {lines[index + 1]!r}"

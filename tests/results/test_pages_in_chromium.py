@@ -297,6 +297,14 @@ def _expected_cells(db: Path) -> list[list[str]]:
             for row in json.loads(done.stdout)]
 
 
+def _serve(db: Path, port: int) -> subprocess.Popen:
+    """A real ``bfc-results serve`` of ``db``, polled every 0.5 s, rebuilt at most every 1 s."""
+    return subprocess.Popen([*RESULTS, "serve", "--db", str(db), "--port", str(port),
+                             "--refresh-seconds", "0.5", "--rebuild-seconds", "1"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            env=environment(), text=True)
+
+
 def test_the_live_page_updates_in_place_and_keeps_what_the_user_did(
         database: Path, tmp_path: Path) -> None:
     db = tmp_path / "live.db"
@@ -304,10 +312,7 @@ def test_the_live_page_updates_in_place_and_keeps_what_the_user_did(
         if Path(f"{database}{suffix}").exists():
             shutil.copy(f"{database}{suffix}", f"{db}{suffix}")
     port = free_port()
-    server = subprocess.Popen([*RESULTS, "serve", "--db", str(db), "--port", str(port),
-                               "--refresh-seconds", "0.5", "--rebuild-seconds", "1"],
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                              env=environment(), text=True)
+    server = _serve(db, port)
     browser = None
     try:
         url = f"http://127.0.0.1:{port}/"
@@ -365,10 +370,7 @@ def test_the_live_page_updates_in_place_and_keeps_what_the_user_did(
 def test_the_waiting_page_turns_into_the_report(database: Path, tmp_path: Path) -> None:
     db = tmp_path / "later.db"
     port = free_port()
-    server = subprocess.Popen([*RESULTS, "serve", "--db", str(db), "--port", str(port),
-                               "--refresh-seconds", "0.5", "--rebuild-seconds", "1"],
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                              env=environment(), text=True)
+    server = _serve(db, port)
     browser = None
     try:
         url = f"http://127.0.0.1:{port}/"
