@@ -18,6 +18,7 @@ from bfc.common.endpoints import validate_endpoint
 from bfc.common.errors import ConfigurationError
 from bfc.common.log_lines import setup_logging
 from bfc.common.version import code_version, examples, version_option
+from bfc.coordinator.app import decide_settings
 from bfc.coordinator.app.command_options import (
     ALL,
     SHARED,
@@ -34,8 +35,10 @@ from bfc.coordinator.app.experiment_file import (
 from bfc.coordinator.app.launch_settings import LaunchSettings, resolve_launch_settings
 from bfc.coordinator.app.limits import DEFAULT_MAX_RUNS
 from bfc.coordinator.app.plan import plan_resume, plan_runs
+from bfc.coordinator.app.seed_decider import check_design, plan_study
 from bfc.coordinator.app.status_command import status
 from bfc.coordinator.critics import paper_variant_names, variant_names
+from bfc.coordinator.results.decisions import StudyDesignError
 
 app = typer.Typer(
     help="Run the bootstrapped fitness critics experiment: coordinator with local workers.",
@@ -126,7 +129,11 @@ def start(
             typer.echo(printed(experiment, grid), nl=False)
             raise typer.Exit(0)
         configs = configs_of(experiment, grid)
-    except ExperimentFileError as error:
+        design = decide_settings.design_of(experiment) if decide_settings.enabled(
+            experiment) else None
+        if design is not None:
+            check_design(configs, design)
+    except (ExperimentFileError, StudyDesignError) as error:
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(2) from None
     service = {key[len("service."):]: value for key, value in experiment.items()
@@ -134,7 +141,10 @@ def start(
     settings = resolve_launch_settings(asdict(options), service)
     _setup_logging(settings.quiet)
 
-    def create(store, begin) -> list[int]:
+    def create(store, begin) -> list[int] | tuple:
+        if design is not None:  # a study that decides its seeds: (run ids, its decider)
+            return plan_study(store, begin, configs, design, service["again"],
+                              code_version(), settings.quiet)
         return plan_runs(store, begin, configs, service["again"], code_version(),
                          settings.quiet)
 

@@ -37,7 +37,7 @@ from bfc.common.errors import BfcError
 from bfc.common.parameters import DERIVED, DerivedField, Parameters
 from bfc.common.protocol import MAX_EPISODES_PER_BATCH, MAX_MEMBERS
 from bfc.common.zenoh_sessions import MAX_RESULT_BYTES
-from bfc.coordinator.app import combinations, experiment_grid, limits
+from bfc.coordinator.app import combinations, decide_settings, experiment_grid, limits
 from bfc.coordinator.app.experiment_keys import (  # re-exported: the file's keys
     DEFAULTS,
     EXPERIMENT,
@@ -84,9 +84,11 @@ def read_file(path: Path) -> tuple[dict[str, Any], dict[str, list]]:
     for key, value in body.items():
         if key == "grid":
             grid = experiment_grid.normalized(value, str(path))
-        elif key in ("service", *SECTIONS):
+        elif key in ("service", "decide", *SECTIONS):
             if not isinstance(value, dict):
                 raise ExperimentFileError(f"{key!r} in {path} must be a table ([{key}])")
+            if key == "decide":  # the table's presence makes the experiment a study
+                flat["decide.enabled"] = True
             for name, item in value.items():
                 if f"{key}.{name}" not in DEFAULTS:
                     raise unknown(f"{key}.{name}", where)
@@ -136,10 +138,17 @@ def resolve(flat: dict[str, Any], grid: dict[str, list], refuse_too_many: bool =
             derived[field.key] = field
             grid = experiment_grid.with_derived(grid, field.key, field.source_key, field.rule)
     settings = Settings({key: stored(key, value) for key, value in settings.items()}, derived)
-    for problem in (limits.max_runs_problem(settings), limits.seed_problem(settings, grid)):
+    study = decide_settings.problem(settings, set(flat))
+    if study is not None:
+        raise ExperimentFileError(study)
+    sized = settings  # a study is sized by its most seeds, and starts with start_seeds
+    if decide_settings.enabled(settings):
+        sized = settings | {"runs": settings["decide.max_seeds"]}
+        settings["runs"] = settings["decide.start_seeds"]
+    for problem in (limits.max_runs_problem(sized), limits.seed_problem(sized, grid)):
         if problem is not None:
             raise ExperimentFileError(problem)
-    too_many = limits.too_many_runs(limits.size(settings, grid), settings["service.max_runs"])
+    too_many = limits.too_many_runs(limits.size(sized, grid), settings["service.max_runs"])
     if too_many is not None:
         if refuse_too_many:
             raise ExperimentFileError(too_many)
@@ -276,13 +285,16 @@ def to_toml(settings: dict[str, Any], grid: dict[str, list], comment: str | None
     derived = getattr(settings, "derived", {})
     lines = ["# bfc experiment: the full resolved configuration (bfc-coordinator start "
              "--config FILE runs it)"] + ([comment] if comment else [])
+    study = decide_settings.enabled(settings)
     for key in EXPERIMENT:
-        lines.append(_line(key, settings[key]))
-    for section in (*SECTIONS, "service"):
+        lines.append("# runs: the study's [decide] table decides them" if study and
+                     key == "runs" else _line(key, settings[key]))
+    for section in (*SECTIONS, "service", *(["decide"] if study else [])):
         lines += ["", f"[{section}]"]
         prefix = f"{section}."
         lines += [_line(key[len(prefix):], value) + _derived_note([key], derived)
-                  for key, value in settings.items() if key.startswith(prefix)]
+                  for key, value in settings.items() if key.startswith(prefix)
+                  and key != "decide.enabled"]
     if grid:
         lines += ["", "[grid]"] + [
             _line(json.dumps(name), values) + _derived_note(limits.factor_keys(name), derived)

@@ -26,6 +26,9 @@ SERVICE = {"db": "results.db", "listen": "tcp/127.0.0.1:7447", "workers": None,
            "checkpoint_seconds": 300.0, "procs": None, "apply_threads": None,
            "max_active_runs": None, "quiet": False, "again": False,
            "max_runs": limits.DEFAULT_MAX_RUNS}
+#: the [decide] table: a study that decides its seeds (decide_settings.py)
+DECIDE = {"enabled": False, "baseline": None, "alpha": 0.05, "min_effect": 0.0,
+          "effect_size": 1.0, "start_seeds": 3, "add_seeds": 2, "max_seeds": 10}
 SECTIONS = {"domain": DomainParameters, "cem": CemParameters, "critic": CriticParameters}
 #: keys a [grid] may sweep besides the parameters
 GRID_EXPERIMENT_KEYS = ("variant", "seed", "generations", "sensing", "evaluation_episodes")
@@ -38,6 +41,7 @@ class ExperimentFileError(BfcError):
 def _flat_defaults() -> dict[str, Any]:
     flat: dict[str, Any] = dict(EXPERIMENT)
     flat.update({f"service.{name}": value for name, value in SERVICE.items()})
+    flat.update({f"decide.{name}": value for name, value in DECIDE.items()})
     for section, values in Parameters().to_dict().items():
         flat.update({f"{section}.{name}": value for name, value in values.items()})
     return flat
@@ -58,12 +62,13 @@ def all_keys() -> list[str]:
 
 def sweepable(key: str) -> bool:
     """A key a [grid] may sweep: the experiment's keys but ``runs``, and the parameters."""
-    return key in DEFAULTS and not key.startswith("service.") and key != "runs"
+    return (key in DEFAULTS and not key.startswith(("service.", "decide."))
+            and key != "runs")
 
 
 def unknown(key: str, where: str) -> ExperimentFileError:
     """``unknown key 'cem.elite' in --set; did you mean 'cem.elites'?``"""
-    candidates = all_keys() + [*SECTIONS, "service", "grid"]
+    candidates = all_keys() + [*SECTIONS, "service", "decide", "grid"]
     nearest = difflib.get_close_matches(key, candidates, n=1, cutoff=0.5)
     hint = f"; did you mean {nearest[0]!r}?" if nearest else ""
     return ExperimentFileError(f"unknown key {key!r} {where}{hint}")
@@ -77,6 +82,8 @@ def check_type(key: str, value: Any) -> None:
         ok = isinstance(value, str) or (isinstance(value, list) and value
                                         and all(isinstance(v, str) for v in value))
         expected = "a variant name or a list of them"
+    elif key == "decide.baseline":
+        ok, expected = value is None or isinstance(value, str), "a text"
     elif default is None or key in ("service.db", "service.listen"):
         ok = value is None or isinstance(value, (str, int)) and not isinstance(value, bool)
         expected = "a number or a text"

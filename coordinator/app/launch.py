@@ -123,10 +123,12 @@ def launch_first(settings: LaunchSettings, prepare, code_version: str) -> int:
 
     run_ids: list[int] = []
     try:
-        run_ids = prepare(store, begin)
+        planned = prepare(store, begin)
+        # a study that decides its seeds plans (run ids, its seed decider)
+        run_ids, grower = planned if isinstance(planned, tuple) else (planned, None)
         claim.set_experiment(db, store.experiment_id, settings.db_wait_seconds)
         store.flush_waiting()
-        return _compute_runs(settings, session, store, run_ids)
+        return _compute_runs(settings, session, store, run_ids, grower)
     except KeyboardInterrupt:  # before the stop handlers are installed (start-up, warm-up)
         if not run_ids:  # stopped while the runs were being set up
             if not store.interrupt_new_runs():
@@ -201,15 +203,18 @@ def _keep_unsaved(settings: LaunchSettings, store, run_ids: list[int],
     return EXIT_DATABASE_UNWRITABLE
 
 
-def _compute_runs(settings: LaunchSettings, session, store, run_ids: list[int]) -> int:
+def _compute_runs(settings: LaunchSettings, session, store, run_ids: list[int],
+                  grower=None) -> int:
     """Compute the runs ``run_ids`` with this process's threads, its local workers and
-    joined processes, showing progress; the exit code."""
+    joined processes, showing progress; the exit code. ``grower``: a study's seed decider
+    (seed_decider.py), which adds runs as comparisons need them."""
     experiment_id = store.experiment_id
     connect = connect_endpoint(settings.listen)
     workers = LocalWorkers(settings.worker_processes, connect, experiment_id,
                            settings.zenoh_config)
     members = MemberProcesses(settings.procs - 1, connect, experiment_id, settings)
     source = LendingSource(store, run_ids)
+    source.grower = grower
     try:
         # Local processes import and load their kernels while this one loads its own.
         workers.start()
@@ -242,11 +247,15 @@ def _compute_runs(settings: LaunchSettings, session, store, run_ids: list[int]) 
             completed = False
         finally:
             restore_handlers(previous)
+        run_ids = sorted(source.total)  # with the runs a study added
         if not completed:
             return _interrupted(settings, store, run_ids)
         _flush_waiting(store)
         _compact(store, settings.quiet)
+        display.run_ids = sorted(set(run_ids) | getattr(grower, "study_ids", set()))
         display.summary(settings.db)
+        if grower is not None and not settings.quiet:
+            grower.summary(settings.db)
         failed = store.failed_ids(run_ids)
         if failed:
             typer.echo(

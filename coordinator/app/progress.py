@@ -157,6 +157,7 @@ class ProgressDisplay:
             return
         now = time.monotonic()
         done = sum(progress.done.values())
+        self.total = max(self.total, sum(progress.total.values()))  # a study adds runs
         if self._recent_score is not None and now - self._score_read >= SCORE_SECONDS:
             self._score_read = now
             self._score = self._recent_score()

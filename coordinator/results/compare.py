@@ -104,7 +104,7 @@ def compare_rows(
     compared with ``baseline_variant``. ``where`` selects the runs of both sides;
     ``baseline_where`` overrides it for the baseline (``cem.population=50`` against the first
     side's ``cem.population=30``). A group is paired with the baseline's group of the same
-    parameters, but those ``baseline_where`` names and those they determine (:func:`_linked`).
+    parameters, but those ``baseline_where`` names and those they determine (:func:`linked_keys`).
     Where the baseline is ``db`` itself, a
     group whose pairs would each be a run with itself is left out; SelfComparisonError if no
     other group is left, or if the two sides are one selection (:func:`same_selection`).
@@ -123,7 +123,7 @@ def compare_rows(
     # a run-level setting the baseline is chosen by is named in both sides' labels
     crossed = [key for key in RUN_KEYS if key in baseline_where and key != "sensing"]
     shown = [*crossed, *differing]
-    linked = _linked([first_runs, baseline_runs], list(baseline_where))
+    linked = linked_keys([first_runs, baseline_runs], list(baseline_where))
     matched = [key for key in PARAMETER_KEYS if key not in baseline_where and key not in linked]
     first_groups = group_runs(first_runs, PARAMETER_KEYS, differing)
     first = [(group, _seeds(group, "database")) for group in first_groups]
@@ -152,7 +152,7 @@ def compare_rows(
     return rows
 
 
-def _linked(sides: list[list[dict[str, Any]]], crossed: list[str]) -> set[str]:
+def linked_keys(sides: list[list[dict[str, Any]]], crossed: list[str]) -> set[str]:
     """The parameters that ``crossed`` (the --baseline-where keys) determine: those with one
     value among the runs of each side that share the crossed keys' values (a reinserted count
     linked to the population, cem.reinserted 22 at population 30 and 37 at 50). They go with

@@ -201,7 +201,9 @@ class Coordinator:
             self._retire_finished()
             self._refill()
             if not self._busy and not self.runs and self.source.finished():
-                return True
+                if not self._grow(final=True):
+                    return True
+                continue
             now = time.monotonic()
             wake = min(next_flush, now + 0.25)
             for due in (self.dispatch.next_hold_expiry(), self.scheduler.next_deadline()):
@@ -431,11 +433,22 @@ class Coordinator:
         else:
             try:
                 self.store.flush()
+                self._grow()
             except DatabaseUnwritableError:
                 if self.store.must_stop():
                     self.stop_requested.set()
         if self.on_progress is not None:
             self.on_progress(self.progress())
+
+    def _grow(self, final: bool = False) -> bool:
+        """A study that decides its seeds may add runs once finished ones are stored (the
+        first coordinator's source only, run_lending.py); ``final``: flush first, as every
+        run has finished. Whether it added any."""
+        if self.lending is None or self.source.grower is None:
+            return False
+        if final:
+            self.store.flush_waiting()
+        return self.source.grow()
 
     def _publish(self) -> ProgressSnapshot:
         """The progress now, as a frozen snapshot (status.snapshot_of)."""

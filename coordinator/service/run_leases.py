@@ -61,6 +61,12 @@ class RunLeases:
         self._waiting.extendleft(reversed(skipped))
         return leased
 
+    def add(self, run_ids: list[int]) -> None:
+        """New runs join the end of the queue (a study that adds seeds, seed_decider.py)."""
+        for run_id in sorted(run_ids):
+            if run_id not in self._waiting and run_id not in self._held:
+                self._waiting.append(run_id)
+
     def lease_of(self, run_id: int) -> RunLease | None:
         return self._held.get(run_id)
 

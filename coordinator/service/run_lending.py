@@ -58,6 +58,25 @@ class LendingSource:
         unfinished = store.unfinished_ids(run_ids)
         self.leases = RunLeases(unfinished)
 
+    #: a study's seed decider (coordinator/app/seed_decider.py): called with no argument,
+    #: it returns the ids of the runs it adds to the experiment; None for a plain sweep
+    grower = None
+
+    def grow(self) -> bool:
+        """Ask the study's decider, if any, for more runs (after a flush, so that it reads
+        every finished run); queue those it adds. Whether it added any."""
+        if self.grower is None:
+            return False
+        run_ids = self.grower()
+        if not run_ids:
+            return False
+        self.total.update(self.store.planned_generations(run_ids))
+        self.done.update(self.store.generations_done(run_ids))
+        self.labels.update(self.store.run_labels(run_ids))
+        self.arms = stored_arms(self.store, list(self.total))
+        self.leases.add(self.store.unfinished_ids(run_ids))
+        return True
+
     def take(self, count: int) -> list[Run]:
         runs = []
         for run_id, _ in self.leases.lease(FIRST_COORDINATOR, count):

@@ -392,6 +392,10 @@ class ResultsStore(Reads):
         finally:
             self.db.execute(f"pragma busy_timeout = {int(timeout)}")
 
+    def write_waiting(self, operation: Callable[[], Any]) -> Any:
+        """A rare write of its own (store/study_records.py), as :meth:`_write_waiting`."""
+        return self._write_waiting(operation)
+
     def _write_waiting(self, operation: Callable[[], Any]) -> Any:
         """``_write``, trying again with backoff for up to ``wait_seconds`` (rare writes of
         start-up and stop, which the service loop does not wait for)."""

@@ -152,6 +152,21 @@ def _writer_claim(db: sqlite_utils.Database) -> None:
     )
 
 
+@migration(5, "studies that decide their seeds, and their decisions")
+def _study_tables(db: sqlite_utils.Database) -> None:
+    # An experiment with a [decide] table: its design as JSON (coordinator/results/decisions.py
+    # StudyDesign), so that resume and the results commands know its rule and rounds.
+    db["studies"].create({"experiment_id": str, "design": str, "created_at": str},
+                         pk="experiment_id")
+    # Every round a comparison was evaluated at: its interval and state, and when.
+    db["decisions"].create(
+        {"id": int, "experiment_id": str, "arm": str, "baseline": str, "seeds": int,
+         "mean": float, "lower": float, "upper": float, "state": str, "made_at": str},
+        pk="id",
+    )
+    db["decisions"].create_index(["experiment_id", "arm", "baseline", "seeds"], unique=True)
+
+
 def now_text() -> str:
     return (
         time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime())

@@ -22,12 +22,13 @@ from bfc.coordinator.store.reads.replays import Replays
 from bfc.coordinator.store.reads.run_queue import RunQueue
 from bfc.coordinator.store.reads.runs_and_events import RunsAndEvents
 from bfc.coordinator.store.reads.scores import Scores
+from bfc.coordinator.store.reads.studies import Studies
 
 #: tables a bfc database has; a file without them is not one
 _REQUIRED = {"runs", "generations", "evaluations"}
 
 
-class Reads(RunQueue, RunsAndEvents, Scores, Replays):
+class Reads(RunQueue, RunsAndEvents, Scores, Replays, Studies):
     """Every read of ``self.db`` (a sqlite_utils Database); nothing here writes."""
 
 
