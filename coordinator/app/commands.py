@@ -34,8 +34,8 @@ from bfc.coordinator.app.experiment_file import (
 )
 from bfc.coordinator.app.launch_settings import LaunchSettings, resolve_launch_settings
 from bfc.coordinator.app.limits import DEFAULT_MAX_RUNS
-from bfc.coordinator.app.plan import plan_resume, plan_runs
-from bfc.coordinator.app.seed_decider import check_design, plan_study
+from bfc.coordinator.app.plan import plan_runs
+from bfc.coordinator.app.seed_decider import check_design, plan_study, resume_study
 from bfc.coordinator.app.status_command import status
 from bfc.coordinator.critics import paper_variant_names, variant_names
 from bfc.coordinator.results.decisions import StudyDesignError
@@ -186,8 +186,10 @@ def resume(
     settings = resolve_launch_settings(asdict(options))
     _setup_logging(settings.quiet)
 
-    def load(store, begin) -> list[int]:
-        return plan_resume(store, begin, settings.db, retry_failed, settings.quiet)
+    def load(store, begin) -> list[int] | tuple:
+        # (a study that decides its seeds continues deciding: seed_decider.py)
+        return resume_study(store, begin, settings.db, retry_failed, settings.quiet,
+                            code_version())
 
     _launch(lambda launch: launch.launch_first(settings, load, code_version()))
 

@@ -24,7 +24,7 @@ from dataclasses import replace
 
 import typer
 
-from bfc.coordinator.app.plan import NothingToDo
+from bfc.coordinator.app.plan import NothingToDo, plan_resume
 from bfc.coordinator.results.decisions import (
     Comparison,
     StudyDesign,
@@ -207,4 +207,33 @@ def plan_study(store, begin, configs: list[RunConfig], design: StudyDesign, agai
         typer.echo(f"study: {len(decider.comparisons)} comparison(s), seed rounds "
                    f"{', '.join(map(str, design.rounds))}; {len(run_ids)} run(s) to compute "
                    "first", err=True)
+    return run_ids, decider
+
+
+def resume_study(store, begin, db, retry_failed: bool, quiet: bool,
+                 code_version: str) -> list[int] | tuple[list[int], SeedDecider]:
+    """``resume``: the unfinished runs (plan.plan_resume), and, when they belong to a study
+    that decides its seeds (or every run is finished but the latest study still needs
+    seeds), that study's decider, with the runs it adds now."""
+    designs = store.study_designs()
+    try:
+        run_ids = plan_resume(store, begin, db, retry_failed, quiet)
+    except NothingToDo:
+        latest = [row["id"] for row in store.experiments() if row["id"] in designs]
+        if not latest:
+            raise
+        run_ids = []
+        store.experiment_id = latest[-1]
+    if store.experiment_id not in designs:
+        return run_ids
+    design = StudyDesign.from_json(designs[store.experiment_id])
+    own = {row["id"] for row in store.db.query(
+        "select id from runs where experiment_id = ?", [store.experiment_id])}
+    decider = SeedDecider(store, design, own, code_version)
+    decider.state()
+    run_ids = sorted(set(run_ids) | set(decider.add(decider.missing_configs())))
+    decider._record()
+    if not run_ids:
+        lines = "; ".join(describe(comparison) for comparison in decider.comparisons)
+        raise StudyDecided(f"every run in {db} is finished and the study is decided: {lines}")
     return run_ids, decider

@@ -19,6 +19,14 @@ from bfc.coordinator.results.opening import (
     open_reader,
     where_filters,
 )
+from bfc.coordinator.results.study_cli import (
+    AlphaOption,
+    DecideBaselineOption,
+    EffectSizeOption,
+    MinEffectOption,
+    RoundsOption,
+    SequencesOption,
+)
 from bfc.coordinator.results.values import json_text, left_out_note, number
 from bfc.coordinator.store.reads import ResultsReader
 
@@ -153,17 +161,33 @@ def table(
         bool, typer.Option(help="Count runs that are not completed too.")
     ] = False,
     where: WhereOption = None,
+    sequences: SequencesOption = False,
+    baseline: DecideBaselineOption = None,
+    alpha: AlphaOption = None,
+    min_effect: MinEffectOption = None,
+    effect_size: EffectSizeOption = None,
+    rounds: RoundsOption = None,
 ) -> None:
     """Print the converged scores as the paper's Table 1 does.
 
     Converged score (mean ± 95 % t interval over distinct seeds), and, for runs of the
     paper's configuration, the paper's score and overlap (both ± 1.96 SE).
-    NULL, NaN and +-inf scores and evaluations are left out of every mean (n/a: none left)."""
+    NULL, NaN and +-inf scores and evaluations are left out of every mean (n/a: none left).
+    A study that decided its seeds ([decide]) shows its decisions below the table;
+    --sequences shows them alone (--json: their data) for any runs (docs/method.md §6)."""
     from bfc.coordinator.results import table as results_table
 
     _one_format(as_json, markdown)
     filters = where_filters(where)
     database = _open(db)
+    if sequences or any(value is not None for value in (baseline, alpha, min_effect,
+                                                        effect_size, rounds)):
+        from bfc.coordinator.results.study_cli import show_sequences
+
+        show_sequences(database, filters, (baseline, alpha, min_effect, effect_size, rounds),
+                       "json" if as_json else "markdown" if markdown else "terminal",
+                       _console())
+        return
     rows = results_table.table_rows(database, sensing, include_unfinished, filters)
     _note(results_table.left_out_note(rows))
     if as_json:
@@ -180,6 +204,9 @@ def table(
     from bfc.coordinator.results.table_terminal import print_table
 
     print_table(rows, str(db), _console())
+    from bfc.coordinator.results.study_cli import show_stored_study
+
+    show_stored_study(database, filters, _console())
 
 
 def _baseline_filters(items: list[str] | None) -> dict:

@@ -54,9 +54,13 @@ class StudyDesign:
     max_seeds: int = 10
     first_seed: int = 0
     baseline: str | None = None
+    #: rounds given one by one (``--rounds 3,5,7,9,10``), in place of the three counts
+    given_rounds: tuple[int, ...] = ()
 
     @property
     def rounds(self) -> list[int]:
+        if self.given_rounds:
+            return list(self.given_rounds)
         return seed_rounds(self.start_seeds, self.add_seeds, self.max_seeds)
 
     def as_json(self) -> dict[str, Any]:
