@@ -247,6 +247,11 @@ def compare(
                           "cem.population=50 against --where cem.population=30 "
                           "(repeatable); the other settings must match."),
     ] = None,
+    sequences: SequencesOption = False,
+    alpha: AlphaOption = None,
+    min_effect: MinEffectOption = None,
+    effect_size: EffectSizeOption = None,
+    rounds: RoundsOption = None,
 ) -> None:
     """Compare converged scores, paired seed by seed.
 
@@ -255,7 +260,8 @@ def compare(
     (--baseline-where); mean ± 95 % t interval of the pairs, with the p-values of a paired t
     test and a Wilcoxon signed-rank test. --where selects both sides' runs. A run with no
     finite converged score (NULL, NaN, +-inf scores) is in no pair. Two sides that select
-    the same runs are refused."""
+    the same runs are refused. --sequences adds each pair's anytime-valid confidence
+    sequence over the seeds, in seed order, and its decision (docs/method.md §6)."""
     from bfc.coordinator.results import compare as results_compare
     from bfc.coordinator.results.statistics import format_p
 
@@ -280,6 +286,11 @@ def compare(
     except BfcError as error:
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(2) from None
+    if sequences or any(value is not None for value in (alpha, min_effect, effect_size,
+                                                        rounds)):
+        from bfc.coordinator.results.study_cli import add_sequences
+
+        add_sequences(rows, database, baseline, (alpha, min_effect, effect_size, rounds))
     if as_json:
         typer.echo(json_text(rows))
         return
@@ -289,6 +300,11 @@ def compare(
         raise typer.Exit(1)
     if markdown:
         typer.echo(results_compare.markdown(rows), nl=False)
+        return
+    if "decision" in rows[0]:
+        from bfc.coordinator.results.study_cli import print_compared_sequences
+
+        print_compared_sequences(rows, _console())
         return
     view = Table(title="converged score, first minus baseline, paired by seed "
                        "(± 95 % t interval; two-sided p-values)")

@@ -7,17 +7,22 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 import typer
+from rich import box
 from rich.console import Console
+from rich.table import Table
 
 from bfc.coordinator.results.decisions import StudyDesignError
 from bfc.coordinator.results.grouping import selected_runs
-from bfc.coordinator.results.sequences import DecideRule
+from bfc.coordinator.results.sequences import DecideRule, first_decision, sequence, state_text
 from bfc.coordinator.results.study_table import (
+    INTERVAL,
     decision_rows,
     design_for,
+    interval_text,
     markdown_decisions,
     parse_rounds,
     print_decisions,
+    rounds_text,
     stored_design,
 )
 from bfc.coordinator.results.values import json_text
@@ -89,3 +94,61 @@ def show_stored_study(database, where: dict[str, Any], console: Console) -> None
     if rows:
         console.print()
         print_decisions(rows, design, True, console)
+
+
+def add_sequences(rows: list[dict[str, Any]], database, baseline_database,
+                  options: tuple) -> None:
+    """``compare --sequences``: each compared pair of groups gains its ``sequence`` (the
+    point at each round, over its seeds in order) and its ``decision`` (the first decided
+    round's point, else the last), under the rule of ``options`` (alpha, min_effect,
+    effect_size, rounds)."""
+    alpha, min_effect, effect_size, rounds = options
+    try:
+        rule = DecideRule(alpha=0.05 if alpha is None else alpha,
+                          min_effect=0.0 if min_effect is None else min_effect,
+                          effect_size=1.0 if effect_size is None else effect_size)
+        chosen = parse_rounds(rounds)
+    except ValueError as error:
+        raise typer.BadParameter(str(error)) from None
+    scores = {run["run_id"]: run["converged_score"] for run in database.run_summaries()}
+    theirs = scores if baseline_database is None else {
+        run["run_id"]: run["converged_score"] for run in baseline_database.run_summaries()}
+    for row in rows:
+        differences = [scores[ours] - theirs[base] for ours, base
+                       in zip(row["run_ids"], row["baseline_run_ids"], strict=True)]
+        counts = [count for count in (chosen or range(2, len(differences) + 1))
+                  if count <= len(differences)]
+        points = sequence(differences, rule, counts)
+        decided = first_decision(differences, rule, counts) if counts else None
+        row["sequence_rule"] = {"alpha": rule.alpha, "min_effect": rule.min_effect,
+                                "effect_size": rule.effect_size, "rounds": counts}
+        row["sequence"] = [point.as_json() for point in points]
+        row["decision"] = None if decided is None else {
+            **decided.as_json(), "text": state_text(decided.state, row["label"],
+                                                    row["baseline_label"])}
+
+
+def print_compared_sequences(rows: list[dict[str, Any]], console: Console) -> None:
+    """``compare --sequences`` in the terminal: each pair's decision and rounds."""
+    rule = rows[0]["sequence_rule"]
+    console.print(f"paired by seed, first minus baseline; anytime-valid 95 % confidence "
+                  f"sequences: alpha {rule['alpha']:g}, smallest effect "
+                  f"{rule['min_effect']:g}, effect size {rule['effect_size']:g} "
+                  "(docs/method.md §6)", markup=False, highlight=False)
+    table = Table(box=box.SIMPLE_HEAD, pad_edge=False, show_edge=False)
+    for name, justify in (("first", "left"), ("baseline", "left"), ("pairs", "right"),
+                          ("difference", "right"), ("decision", "left"),
+                          ("at seeds", "right"), (INTERVAL, "right")):
+        table.add_column(name, justify=justify, overflow="fold")  # type: ignore[arg-type]
+    for row in rows:
+        decided = row["decision"]
+        table.add_row(row["label"], row["baseline_label"], str(row["pairs"]),
+                      f"{row['difference_mean']:+.2f}",
+                      decided["text"] if decided else "-",
+                      str(decided["pairs"]) if decided else "-", interval_text(decided))
+    console.print(table)
+    console.print("by round (seeds, interval):", markup=False, highlight=False)
+    for row in rows:
+        console.print(f"  {row['label']} - {row['baseline_label']}: "
+                      f"{rounds_text({'points': row['sequence']})}",
+                      markup=False, highlight=False)
