@@ -125,14 +125,14 @@ def start(
     try:
         experiment, grid = resolved(config, assignments or [], _explicit_options(ctx),
                                     refuse_too_many=not print_config)
+        design = decide_settings.design_of(experiment) if decide_settings.enabled(
+            experiment) else None
+        if design is not None:  # its baseline must make comparisons of its arms
+            check_design(configs_of(experiment, grid), design)
         if print_config:  # says how many runs, without making them
             typer.echo(printed(experiment, grid), nl=False)
             raise typer.Exit(0)
         configs = configs_of(experiment, grid)
-        design = decide_settings.design_of(experiment) if decide_settings.enabled(
-            experiment) else None
-        if design is not None:
-            check_design(configs, design)
     except (ExperimentFileError, StudyDesignError) as error:
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(2) from None
