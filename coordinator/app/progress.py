@@ -170,11 +170,13 @@ class ProgressDisplay:
                       else "scores per variant: bfc-results table")
         rate = self.rate(done, now)
         paused = self._paused() if self._paused is not None else None
+        study = study_line(progress.decisions)
 
         def lines(width: int) -> list[str]:
             elapsed = time.monotonic() - self._started
             shown = layout(width, done, self.total, rate, elapsed, workers, score_text)
-            return shown + ([paused[:width]] if paused else [])
+            return shown + ([study[:width]] if study else []) + (
+                [paused[:width]] if paused else [])
 
         self._view.lines = lines
         if self._live is None and (now - self._last_line >= 10.0 or done == self.total):
@@ -192,6 +194,17 @@ class ProgressDisplay:
             return
         for line in summary_lines(db_path, self.run_ids, self.console.width):
             self.console.print(line, markup=False, highlight=False)
+
+
+def study_line(decisions: list) -> str | None:
+    """``study: 6 of 10 comparisons decided, 4 undecided (running to 7 seeds)``."""
+    if not decisions:
+        return None
+    decided = sum(1 for decision in decisions if decision["state"] != "undecided")
+    going = sorted({decision["needs"] for decision in decisions if decision["needs"]})
+    running = (f" (running to {', '.join(map(str, going))} seeds)" if going else "")
+    return (f"study: {decided} of {len(decisions)} comparisons decided, "
+            f"{len(decisions) - decided} undecided{running}")
 
 
 def summary_lines(db_path: Path, run_ids: list[int], width: int = 80) -> list[str]:

@@ -57,6 +57,8 @@ def status(
             typer.echo(f"  coordinator process {member.get('id')}: runs "
                        f"{', '.join(map(str, member.get('runs', []))) or '-'}, "
                        f"{member.get('rate', 0.0):.0f} gen/s")
+        for decision in body["decisions"]:
+            typer.echo(f"  study: {_decision_line(decision)}")
         for run in body["runs"]:
             name = run_name(run["arm"] or run["variant"] or "?",
                             "?" if run["seed"] is None else run["seed"])
@@ -90,7 +92,23 @@ def _status_body(body: dict) -> dict:
         "members": body.get("members", []),
         # generations/s over the last RATE_SECONDS (None from a coordinator that sends none)
         "rate": rate if isinstance(rate := body.get("rate"), (int, float)) else None,
+        # a study's comparisons (none from a sweep, or from a coordinator that sends none)
+        "decisions": [entry for entry in body.get("decisions", []) or []
+                      if isinstance(entry, dict)],
     }
+
+
+def _decision_line(decision: dict) -> str:
+    """``no_critic < stepwise at 4 seeds, [-2.10, -0.35]``, or ``... undecided at 2 seeds,
+    running to 4``."""
+    text = decision.get("text", "?")
+    if decision.get("state") == "undecided":
+        text = f"{decision.get('arm')} against {decision.get('baseline')} undecided"
+    lower, upper = decision.get("lower"), decision.get("upper")
+    span = (f", anytime-valid 95 % interval [{lower:+.2f}, {upper:+.2f}]"
+            if isinstance(lower, (int, float)) and isinstance(upper, (int, float)) else "")
+    going = (f", running to {decision['needs']} seeds" if decision.get("needs") else "")
+    return f"{text} at {decision.get('seeds', 0)} seeds{span}{going}"
 
 
 def _eta(body: dict) -> str:

@@ -47,6 +47,9 @@ class ProgressSnapshot:
     #: generations per second of the whole experiment (this process's view) over the last
     #: :data:`RATE_SECONDS`; 0 until two snapshots lie apart
     rate: float = 0.0
+    #: a study's comparisons (first coordinator only; decisions.Comparison.as_json without
+    #: its rounds): arm, baseline, state, seeds, text, and the latest interval
+    decisions: list = field(default_factory=list)
 
 
 #: the window of the rate a status answer gives
@@ -101,7 +104,21 @@ def snapshot_of(runs: dict, last_score: dict[int, float], lending_source, member
         dropped=(dropped.not_assigned, dropped.quarantined),
         quarantined=tuple(sorted(quarantined)[:100]),
         rate=0.0 if rate is None else rate.add(sum(done.values())),
+        decisions=_decisions(lending_source),
     )
+
+
+def _decisions(lending_source) -> list:
+    """A study's comparisons now, as its seed decider last saw them (none for a sweep)."""
+    grower = getattr(lending_source, "grower", None)
+    decisions = []
+    for comparison in getattr(grower, "comparisons", []):
+        body = comparison.as_json()
+        last = body["points"][-1] if body["points"] else {}
+        decisions.append({key: body[key] for key in ("arm", "baseline", "state", "seeds",
+                                                     "text", "needs")}
+                         | {key: last.get(key) for key in ("mean", "lower", "upper")})
+    return decisions
 
 
 def status_body(experiment: str, snapshot: ProgressSnapshot) -> bytes:
@@ -126,6 +143,7 @@ def status_body(experiment: str, snapshot: ProgressSnapshot) -> bytes:
         # the wire keeps the field's first name
         dropped={"not_leased": not_assigned, "quarantined": quarantined},
         quarantined=list(snapshot.quarantined),
+        decisions=snapshot.decisions,
     )
 
 
