@@ -29,7 +29,7 @@ from typing import Any
 from bfc.coordinator.results.values import json_safe
 
 #: the keys of the page data whose change makes a new version (with the fragments)
-DATA_KEYS = ("database", "table", "curves", "comparisons")
+DATA_KEYS = ("database", "table", "curves", "comparisons", "decisions")
 
 
 def page_data(page: dict[str, Any], fragments: dict[str, str] | None = None
@@ -41,6 +41,7 @@ def page_data(page: dict[str, Any], fragments: dict[str, str] | None = None
         "table": json_safe(page["table"]),
         "curves": json_safe(page.get("curves") or []),
         "comparisons": json_safe(page["comparisons"]),
+        "decisions": json_safe(page.get("decisions") or {}),
     }
     if fragments is not None:
         data["fragments"] = dict(fragments)

@@ -25,6 +25,7 @@ from bfc.coordinator.results.colours import style_of
 from bfc.coordinator.results.curves import arm_curves, curves_of, legend_label
 from bfc.coordinator.results.grouping import selected_runs
 from bfc.coordinator.results.replay import replay_generation
+from bfc.coordinator.results.report_decisions import study_of
 from bfc.coordinator.results.statistics import (
     converged_score,
     finished_note,
@@ -112,6 +113,7 @@ def gather(reader: ResultsReader, window: int = 100, include_unfinished: bool = 
             "generation", "logged score G", width=1100, height=460, chart_id="curves"),
         "variants": variants,
         "comparisons": comparisons(reader, variants, include_unfinished, where),
+        "decisions": study_of(reader, where),
         "experiments": reader.experiments(),
         "configs": sorted({run_config for run_config in _configs(
             reader, None if where is None and only_variants is None

@@ -27,6 +27,7 @@ from importlib import resources
 from typing import Any
 
 from bfc.coordinator.results import page_data, page_words, run_configs
+from bfc.coordinator.results.report_decisions import decisions_fragment
 from bfc.coordinator.results.statistics import INTERVAL_NAME, format_p
 from bfc.coordinator.results.table import format_interval, paper_cells
 from bfc.coordinator.results.values import number
@@ -63,7 +64,7 @@ _SCRIPT_NAME = "report.js"
 #: serve.py replaces this with the progress JSON of the moment of each request
 LIVE_PLACEHOLDER = "/*live-progress*/null"
 #: the parts of the page that change with the data, in page order
-FRAGMENTS = ("table", "curves", "variants", "comparisons", "provenance")
+FRAGMENTS = ("table", "curves", "decisions", "variants", "comparisons", "provenance")
 
 
 def _script() -> str:
@@ -257,6 +258,7 @@ def provenance_fragment(page: dict[str, Any]) -> str:
 
 
 _FRAGMENT_FUNCTIONS = {"table": table_fragment, "curves": curves_fragment,
+                       "decisions": decisions_fragment,
                        "variants": variants_fragment, "comparisons": comparisons_fragment,
                        "provenance": provenance_fragment}
 
@@ -300,6 +302,7 @@ def render(page: dict[str, Any], live: bool = False, refresh_seconds: float = 5.
 {live_panel}
 {part("table")}
 {part("curves")}
+{part("decisions")}
 {part("variants")}
 <h2>Paired comparisons (by seed, against the best variant)</h2>
 {part("comparisons")}
