@@ -175,3 +175,23 @@ def test_a_study_makes_the_same_runs_and_decisions_with_other_workers_and_a_resu
     assert table.returncode == 0, table.stderr
     body = json.loads(table.stdout)
     assert body["stored"] is True and len(body["comparisons"]) == 2
+
+
+def test_status_and_progress_say_each_comparison_in_one_line() -> None:
+    from bfc.coordinator.app.progress import study_line
+    from bfc.coordinator.app.status_command import _decision_line
+
+    decisions = [
+        {"arm": "no_critic", "baseline": "stepwise", "state": "below", "seeds": 4,
+         "text": "no_critic < stepwise", "needs": 0, "mean": -1.5, "lower": -2.1,
+         "upper": -0.35},
+        {"arm": "trajwise", "baseline": "stepwise", "state": "undecided", "seeds": 2,
+         "text": "undecided", "needs": 4, "mean": 0.1, "lower": None, "upper": None},
+    ]
+    assert _decision_line(decisions[0]) == (
+        "no_critic < stepwise at 4 seeds, anytime-valid 95 % interval [-2.10, -0.35]")
+    assert _decision_line(decisions[1]) == (
+        "trajwise against stepwise undecided at 2 seeds, running to 4 seeds")
+    assert study_line(decisions) == (
+        "study: 1 of 2 comparisons decided, 1 undecided (running to 4 seeds)")
+    assert study_line([]) is None
