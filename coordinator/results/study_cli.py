@@ -41,7 +41,7 @@ EffectSizeOption = Annotated[float | None, typer.Option(
     "--effect-size", help="With --sequences: the standardised effect the sequence is tuned "
     "for (default 1).")]
 RoundsOption = Annotated[str | None, typer.Option(
-    "--rounds", metavar="N,N,...", help="With --sequences: the seed counts at which to decide, "
+    "--rounds", metavar="COUNTS", help="With --sequences: the seed counts at which to decide, "
     "e.g. 3,5,7,9,10 (default: the study's rounds, else every count from 2).")]
 
 
