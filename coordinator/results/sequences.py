@@ -148,6 +148,8 @@ def log_e_value(differences: Sequence[float], hypothesised_mean: float,
                 effect_size: float) -> float:
     """ln E_n(m), the evidence against Delta = m (module docstring); 0 (E = 1) for fewer than
     2 differences, and for differences all equal to m, where rho is 0/0."""
+    if not 0 < effect_size < math.inf:
+        raise ValueError(f"effect_size must be a finite number > 0, got {effect_size!r}")
     values = _finite_array(differences) - hypothesised_mean
     n = values.size
     if n < 2:

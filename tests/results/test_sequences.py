@@ -257,3 +257,5 @@ def test_rule_errors_name_the_fix(arguments, words) -> None:
     with pytest.raises(ValueError, match=words):
         DecideRule(**arguments)
     DecideRule(alpha=0.5, min_effect=0.0, effect_size=0.1).check()  # a good rule is quiet
+    with pytest.raises(ValueError, match="effect_size must be"):
+        log_e_value([1.0, 2.0], 0.0, 0.0)
