@@ -1,5 +1,5 @@
 """The ``[decide]`` table of an experiment file: a study that decides how many seeds it
-needs (docs/method.md §6; README "Studies that decide how many seeds they need").
+needs (docs/method.md §9; README "Studies that decide how many seeds they need").
 
     [decide]
     baseline = "bidi_ens_td_lambda"   # a variant, a grid arm ("cem.population=50"), or both;

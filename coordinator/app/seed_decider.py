@@ -1,4 +1,4 @@
-"""The scheduler of a study that decides its seeds (docs/method.md §6; README "Studies that
+"""The scheduler of a study that decides its seeds (docs/method.md §9; README "Studies that
 decide how many seeds they need").
 
 ``start`` with a ``[decide]`` table plans ``start_seeds`` seeds of every arm
@@ -168,7 +168,7 @@ class SeedDecider:
                 for group in (comparison.arm, comparison.baseline)}
         fixed = len(arms) * self.design.max_seeds
         used = len(self.study_ids)
-        typer.echo("study decisions (anytime-valid, docs/method.md §6):", err=True)
+        typer.echo("study decisions (anytime-valid, docs/method.md §9):", err=True)
         for comparison in self.comparisons:
             typer.echo(f"  {describe(comparison)}", err=True)
         saved = f", {100 * (fixed - used) / fixed:.0f} % fewer" if fixed > used else ""

@@ -174,7 +174,7 @@ def table(
     paper's configuration, the paper's score and overlap (both ± 1.96 SE).
     NULL, NaN and +-inf scores and evaluations are left out of every mean (n/a: none left).
     A study that decided its seeds ([decide]) shows its decisions below the table;
-    --sequences shows them alone (--json: their data) for any runs (docs/method.md §6)."""
+    --sequences shows them alone (--json: their data) for any runs (docs/method.md §9)."""
     from bfc.coordinator.results import table as results_table
 
     _one_format(as_json, markdown)
@@ -261,7 +261,7 @@ def compare(
     test and a Wilcoxon signed-rank test. --where selects both sides' runs. A run with no
     finite converged score (NULL, NaN, +-inf scores) is in no pair. Two sides that select
     the same runs are refused. --sequences adds each pair's anytime-valid confidence
-    sequence over the seeds, in seed order, and its decision (docs/method.md §6)."""
+    sequence over the seeds, in seed order, and its decision (docs/method.md §9)."""
     from bfc.coordinator.results import compare as results_compare
     from bfc.coordinator.results.statistics import format_p
 

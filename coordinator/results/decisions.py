@@ -1,4 +1,4 @@
-"""The state of a study that decides its seeds (docs/method.md §6), from its runs alone.
+"""The state of a study that decides its seeds (docs/method.md §9), from its runs alone.
 
 A study's *design* is its ``[decide]`` table: the rule (coordinator/results/sequences.py: the
 error level, the smallest effect that matters, the effect the sequence is tuned for), the

@@ -1,4 +1,4 @@
-"""The page's part on a study that decided its seeds (docs/method.md §6): each comparison's
+"""The page's part on a study that decided its seeds (docs/method.md §9): each comparison's
 decision, seeds and anytime-valid interval, and its rounds, from the rows study_table.py
 makes for ``bfc-results table`` (one computation for both). Empty for a database that holds
 no study, so a live page shows it as soon as a study's first round is stored.

@@ -1,4 +1,4 @@
-"""The study options of ``bfc-results table`` and ``compare`` (docs/method.md §6): show the
+"""The study options of ``bfc-results table`` and ``compare`` (docs/method.md §9): show the
 decisions of a study that decided its seeds, or apply a decision rule to any finished runs.
 """
 
@@ -29,7 +29,7 @@ from bfc.coordinator.results.values import json_text
 
 SequencesOption = Annotated[bool, typer.Option(
     "--sequences", help="Show each comparison's anytime-valid confidence sequence and "
-    "decision (docs/method.md §6): a study's own design, or the options below for any runs.")]
+    "decision (docs/method.md §9): a study's own design, or the options below for any runs.")]
 DecideBaselineOption = Annotated[str | None, typer.Option(
     "--decide-baseline", metavar="ARM", help="With --sequences: the baseline, a variant or a "
     "setting such as cem.population=50 (default: the study's, else every pair of arms).")]
@@ -134,7 +134,7 @@ def print_compared_sequences(rows: list[dict[str, Any]], console: Console) -> No
     console.print(f"paired by seed, first minus baseline; anytime-valid 95 % confidence "
                   f"sequences: alpha {rule['alpha']:g}, smallest effect "
                   f"{rule['min_effect']:g}, effect size {rule['effect_size']:g} "
-                  "(docs/method.md §6)", markup=False, highlight=False)
+                  "(docs/method.md §9)", markup=False, highlight=False)
     table = Table(box=box.SIMPLE_HEAD, pad_edge=False, show_edge=False)
     for name, justify in (("first", "left"), ("baseline", "left"), ("pairs", "right"),
                           ("difference", "right"), ("decision", "left"),

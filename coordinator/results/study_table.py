@@ -1,4 +1,4 @@
-"""A study's decisions in ``bfc-results table`` and ``compare`` (docs/method.md §6).
+"""A study's decisions in ``bfc-results table`` and ``compare`` (docs/method.md §9).
 
 For a database whose experiment decided its seeds (a ``[decide]`` table), the stored design
 says the rule and the rounds; for any other finished study, ``--sequences`` applies a rule to
@@ -119,7 +119,7 @@ def describe_design(design: StudyDesign, stored: bool) -> str:
     where = "the study's [decide] design" if stored else "applied to these runs"
     return (f"decisions ({where}): alpha {rule.alpha:g} per comparison, smallest effect "
             f"{rule.min_effect:g}, effect size {rule.effect_size:g}, seed rounds "
-            f"{', '.join(map(str, design.rounds))} (docs/method.md §6)")
+            f"{', '.join(map(str, design.rounds))} (docs/method.md §9)")
 
 
 def decision_cell(row: dict[str, Any]) -> str:

@@ -1,4 +1,4 @@
-"""Studies that decide their seeds, end to end (issue 23; docs/method.md §6): a real
+"""Studies that decide their seeds, end to end (issue 23; docs/method.md §9): a real
 coordinator over real Zenoh and a real SQLite file, from an experiment file's [decide] table.
 
 The runs are short (coupling 1, so that scores differ within 40 generations) and the rounds

@@ -8,7 +8,8 @@ golden_databases/build.py with the code of that version, run from a checkout of 
 - schema 1: 8812d43 (the last commit before migration 2),
 - schema 2: 9de8613 (the last before migration 3),
 - schema 3: ecbb5eb (the last before migration 4),
-- schema 4: today's code (``python tests/store/golden_databases/build.py`` rebuilds it; a test
+- schema 4: a4eb80f (the last before migration 5),
+- schema 5: today's code (``python tests/store/golden_databases/build.py`` rebuilds it; a test
   below fails when the rebuilt dump differs, e.g. after a new migration: then commit the new
   version's dump and keep the old ones).
 """
@@ -145,3 +146,21 @@ def test_the_newest_golden_database_is_what_the_build_writes_today(tmp_path: Pat
     assert build.dump(path) == (FOLDER / f"schema_v{LATEST}.sql").read_text(), (
         "the newest golden database is out of date: python tests/store/golden_databases/"
         "build.py (a new schema version: keep the older dumps, commit the new one)")
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_a_study_reads_back_from_schema_5_and_older_files_have_none(
+        version: int, tmp_path: Path) -> None:
+    from bfc.coordinator.store.reads import open_read_only
+
+    reader = open_read_only(loaded(version, tmp_path))
+    try:
+        designs, decisions = reader.study_designs(), reader.decisions()
+    finally:
+        reader.close()
+    if version < 5:
+        assert designs == {} and decisions == []
+        return
+    assert designs == {build.EXPERIMENT: build.STUDY_DESIGN}
+    (decision,) = decisions
+    assert {key: decision[key] for key in build.STUDY_DECISION} == build.STUDY_DECISION

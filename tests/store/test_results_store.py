@@ -34,10 +34,10 @@ def test_new_database_has_the_schema_and_is_wal(tmp_path: Path) -> None:
     assert {"runs", "generations", "checkpoints", "evaluations", "events", "experiments"} <= set(
         db.table_names()
     )
-    assert schema_version(db) == 4
+    assert schema_version(db) == 5
     assert db.execute("pragma journal_mode").fetchone()[0] == "wal"
     db.close()
-    assert schema_version(open_database(tmp_path / "r.db")) == 4  # reopening migrates nothing
+    assert schema_version(open_database(tmp_path / "r.db")) == 5  # reopening migrates nothing
 
 
 def test_buffered_rows_land_in_one_flush(tmp_path: Path) -> None:

@@ -31,6 +31,11 @@ RUNS = [
     ("stepwise", 2, 6, 3, "running", None),
     ("bidi_ens_td_lambda", 3, 6, 2, "failed", None),
 ]
+#: (from schema 5) the experiment's [decide] design and one round it evaluated
+STUDY_DESIGN = {"alpha": 0.05, "min_effect": 0.0, "effect_size": 1.0, "start_seeds": 3,
+                "add_seeds": 2, "max_seeds": 10, "first_seed": 0, "baseline": "stepwise"}
+STUDY_DECISION = {"arm": "no_critic", "baseline": "stepwise", "seeds": 5, "mean": -1.25,
+                  "lower": -2.5, "upper": -0.125, "state": "below"}
 #: (kind, detail, worker id, index of the run in RUNS or None)
 EVENTS = [
     ("worker_joined", "w1 (2 threads)", "w1", None),
@@ -119,6 +124,13 @@ def _build(path: Path) -> int:
         store.add_event(kind, detail, worker_id=worker_id,
                         run_id=None if run_index is None else run_ids[run_index])
     store.flush()
+    try:  # schema 5: a study that decides its seeds, its design and one evaluated round
+        from bfc.coordinator.store import study_records
+    except ImportError:
+        study_records = None
+    if study_records is not None:
+        study_records.save_design(store, STUDY_DESIGN)
+        study_records.add_decisions(store, [STUDY_DECISION])
     version = results_store.schema_version(db)
     db.close()
     return version
