@@ -324,6 +324,59 @@ def curves(
     typer.echo(f"wrote {out} ({len(labels)} curves)")
 
 
+@app.command(epilog=examples("bfc-results diff 1 2 --db results.db",
+                             "bfc-results diff 3 3 --db old.db --db-b new.db --json"))
+def diff(
+    run_a: Annotated[int, typer.Argument(help="Run A's id (see `bfc-results runs`).")],
+    run_b: Annotated[int, typer.Argument(help="Run B's id.")],
+    db: DbOption = Path("results.db"),
+    db_b: Annotated[
+        Path | None, typer.Option("--db-b", help="Run B's database (default: --db).")
+    ] = None,
+    generation: Annotated[
+        int | None, typer.Option(min=0, help="Rebuild to this generation instead of the "
+                                             "first whose rows differ.")
+    ] = None,
+    rebuild: Annotated[
+        bool, typer.Option("--rebuild/--no-rebuild",
+                           help="Rebuild both runs from their configs (or compare rows only).")
+    ] = True,
+    as_json: JsonOption = False,
+) -> None:
+    """Find where two runs part, and in which stage.
+
+    Compares the runs' stored generations rows and final evaluations bit for bit (every
+    column but train_seconds: the first generation that differs, and each column's largest
+    difference), and their configs. Then rebuilds both from their configs to that generation,
+    exactly (docs/method.md §5.4), and names the first stage that differs: the policies, the
+    trajectories, a critic's tables or fitness, the CEM state, the logging episode or the row
+    (docs/method.md §3). A run whose stored rows this code does not compute is named as such.
+    Exit code 0: equal; 1: they differ."""
+    from bfc.coordinator.results import diff as results_diff
+    from bfc.coordinator.results.diff_output import print_report
+
+    if generation is not None and not rebuild:
+        raise typer.BadParameter("--generation needs the rebuild; leave out --no-rebuild",
+                                 param_hint="--generation")
+    other = db if db_b is None else db_b
+    if run_a == run_b and other.resolve() == db.resolve():
+        fail(f"run {run_a} of {db} twice: give two runs, or --db-b for run B's database")
+    reader_a = _open(db)
+    reader_b = reader_a if other.resolve() == db.resolve() else _open(other)
+    try:
+        sides = (results_diff.load_side(reader_a, run_a, "A"),
+                 results_diff.load_side(reader_b, run_b, "B"))
+        with results_diff.rebuild_progress(not as_json) as progress:
+            report = results_diff.diff_report(*sides, rebuild, generation, progress)
+    except BfcError as error:
+        fail(str(error))
+    if as_json:
+        typer.echo(json_text(report))
+    else:
+        print_report(report, _console())
+    raise typer.Exit(0 if report["equal"] else 1)
+
+
 # report, serve, replay and rebuild-db live in cli_report.py
 from bfc.coordinator.results import cli_report  # noqa: E402
 

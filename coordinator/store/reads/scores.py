@@ -58,6 +58,13 @@ class Scores:
         return {row["run_id"]: row["mean_return"] for row in self.db.query(
             f"select run_id, {finite('mean_return')} as mean_return from evaluations")}
 
+    def evaluation_row(self, run_id: int) -> dict[str, Any] | None:
+        """The run's ``evaluations`` row (episodes, mean_return, sd_return), or None."""
+        rows = [dict(row) for row in self.db.query(
+            "select episodes, mean_return, sd_return from evaluations where run_id = ?",
+            [run_id])]
+        return rows[0] if rows else None
+
     def completed_groups(self) -> list[tuple[str, str]]:
         """The distinct (variant, sensing) pairs of completed runs."""
         return [(row["variant"], row["sensing"]) for row in self.db.query(
