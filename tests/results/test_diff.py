@@ -3,8 +3,9 @@ runs (in this process: tests/support/processes.py start_in_process, over Zenoh o
 
 All runs have seed 5 and 30 generations (5 evaluation episodes) unless said otherwise; in
 ``one.db``: 1 ``stepwise``, 2 ``stepwise_ens``, 3 ``stepwise`` with ``cem.kl_weight=5``,
-4 ``stepwise`` of 20 generations, 5 ``stepwise`` with ``domain.steps=50``; in ``two.db``:
-1 ``stepwise`` again, the same config and seed as one.db's run 1. What each diff finds is
+4 ``stepwise`` of 20 generations, 5 ``stepwise`` with ``domain.steps=50``, 6 ``stepwise``
+with 8 evaluation episodes; in ``two.db``: 1 ``stepwise`` again, the same config and seed as
+one.db's run 1. What each diff finds is
 checked against the stored rows themselves, read here with sqlite3.
 """
 
@@ -23,7 +24,7 @@ from bfc.coordinator.results.cli import app
 from tests.support.processes import start_in_process
 
 runner = CliRunner()
-RUN = ("--seed", "5", "--evaluation-episodes", "5", "--workers", "1")
+RUN = ("--seed", "5", "--workers", "1")
 COLUMNS = ("score", "trace_lambda", "mean_fitness", "best_fitness", "mean_return",
            "best_return", "critic_f", "critic_error")
 
@@ -37,14 +38,17 @@ def databases(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
             (one, ("--variant", "stepwise", "--generations", "30", "--set", "cem.kl_weight=5")),
             (one, ("--variant", "stepwise", "--generations", "20")),
             (one, ("--variant", "stepwise", "--generations", "30", "--set", "domain.steps=50")),
+            (one, ("--variant", "stepwise", "--generations", "30", "--evaluation-episodes", "8")),
             (two, ("--variant", "stepwise", "--generations", "30"))):
+        if "--evaluation-episodes" not in arguments:
+            arguments += ("--evaluation-episodes", "5")
         code, stderr = start_in_process(db, *arguments, *RUN)
         assert code == 0, stderr
     with sqlite3.connect(one) as connection:
         assert connection.execute("select id, variant, generations from runs order by id"
                                   ).fetchall() == [
             (1, "stepwise", 30), (2, "stepwise_ens", 30), (3, "stepwise", 30),
-            (4, "stepwise", 20), (5, "stepwise", 30)]
+            (4, "stepwise", 20), (5, "stepwise", 30), (6, "stepwise", 30)]
     return one, two
 
 
@@ -194,6 +198,25 @@ def test_runs_of_other_domains_say_what_cannot_be_compared(databases) -> None:
     assert rebuild["first_stage"]["largest"] is None  # 100 steps against 50
     assert rebuild["first_stage"]["a"] == "uint8[50, 4, 100]"
     assert rebuild["first_stage"]["b"] == "uint8[50, 4, 50]"
+
+
+def test_equal_rows_and_other_evaluations_rebuild_to_the_evaluation(databases) -> None:
+    """8 evaluation episodes instead of 5 change no row (docs/method.md §5.3: the
+    evaluation's teams are fresh samples after the last generation), only the evaluation."""
+    one, _ = databases
+    assert rows(one, 6) == rows(one, 1)
+    code, out, _ = diff("1", "6", "--db", str(one))
+    assert code == 1
+    assert "the final evaluation, stage by stage" in out
+    _, report = diff_json("1", "6", "--db", str(one))
+    assert report["rows"]["first_differing_generation"] is None
+    assert {"column": "episodes", "a": "5", "b": "8"} in report["evaluation"]
+    rebuild = report["rebuild"]
+    assert rebuild["evaluation"] and rebuild["generation"] == 30 and rebuild["steps"] == 31
+    first = rebuild["first_stage"]
+    assert (first["stage"], first["what"]) == ("evaluation policies", "move policies")
+    assert first["largest"] is None  # 5 teams against 8: not comparable element by element
+    assert rebuild["earliest"] == first  # every generation before it is equal inside
 
 
 def test_rows_this_code_does_not_compute_are_named(databases, tmp_path: Path) -> None:
