@@ -18,7 +18,7 @@ COMMANDS = [("bfc-coordinator", coordinator_app, name) for name in ("start", "re
 COMMANDS += [("bfc-results", results_app, name) for name in ("runs", "generations", "table",
                                                              "compare", "curves")]
 COMMANDS += [("bfc-results", results_app, name) for name in ("report", "serve", "replay",
-                                                             "rebuild-db")]
+                                                             "rebuild-db", "diff")]
 
 
 @pytest.mark.parametrize("program, app, command", COMMANDS)
