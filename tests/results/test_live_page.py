@@ -117,8 +117,9 @@ def test_serve_waits_for_the_database_then_follows_its_rows(server, tmp_path: Pa
     assert first["table"] == table_json(db) == table_json(db, "--include-unfinished")
     assert converged(first["table"], "no_critic") == 0.5  # 10 generations of 0.5
     assert converged(first["table"], "stepwise") == 3.0  # runs of 2.0 and 4.0
-    assert set(first["fragments"]) == {"table", "curves", "variants", "comparisons",
-                                       "provenance"}
+    assert set(first["fragments"]) == {"table", "curves", "decisions", "variants",
+                                       "comparisons", "provenance"}
+    assert first["fragments"]["decisions"] == "" and first["decisions"] == {}  # no study
     assert 'id=results-table' in first["fragments"]["table"]
     progress = fetch_json(url + "progress.json")
     assert progress["waiting"] is None and progress["data_version"] == first["version"]
