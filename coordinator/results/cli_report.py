@@ -157,6 +157,9 @@ def rebuild_db(
     replays: Annotated[Path | None, typer.Option(
         help="Stored logging teams to load (JSON, docs/results/published-replays.json).")
     ] = None,
+    study: Annotated[Path | None, typer.Option(
+        help="A study's [decide] design to store (JSON, deploy/examples/seed-study-design.json)."
+    )] = None,
 ) -> None:
     """Rebuild a results database from a sweep's committed CSVs.
 
@@ -166,7 +169,7 @@ def rebuild_db(
 
     try:
         counts = rebuild(out, runs, scores, evaluations, command, code_version, host,
-                         replays=replays)
+                         replays=replays, study=study)
     except BfcError as error:
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(2) from None

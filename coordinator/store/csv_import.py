@@ -39,7 +39,7 @@ def _rows(path: Path):
 
 def rebuild(out: Path, runs: Path, scores: Path, evaluations: Path | None, command: str,
             code_version: str, host: str, experiment_id: str = "rebuilt-from-csv",
-            replays: Path | None = None) -> dict[str, int]:
+            replays: Path | None = None, study: Path | None = None) -> dict[str, int]:
     """Write a new database at ``out`` (which must not exist); returns row counts. The
     experiment is dated by its first run's ``created_at`` (the same file gives the same
     database, and pages built from it)."""
@@ -74,6 +74,12 @@ def rebuild(out: Path, runs: Path, scores: Path, evaluations: Path | None, comma
                 counts["evaluations"] += 1
         if replays is not None:
             counts["replays"] = _load_replays(db, replays)
+        if study is not None:  # a study's [decide] design (docs/method.md §9), as JSON
+            design = json.loads(Path(study).read_text())
+            db["studies"].insert({"experiment_id": experiment_id,
+                                  "design": json.dumps(design, sort_keys=True),
+                                  "created_at": first})
+            counts["study designs"] = 1
     db.close()
     return counts
 

@@ -182,3 +182,31 @@ def test_committed_pages_name_no_scratch_path_and_no_dirty_build():
     pages = sorted((REPOSITORY / "docs/results").glob("*.html"))
     assert len(pages) == 2
     assert [leak for page in pages for leak in compare_outputs.leaks(page)] == []
+
+
+def _scores_by_run(prefix: Path) -> dict[tuple[str, int], list[str]]:
+    """(variant, seed) -> every logged score of that run, as committed text, in order."""
+    import csv
+    import gzip
+
+    with open(f"{prefix}-runs.csv", newline="") as handle:
+        runs = {row["run_id"]: (row["variant"], int(row["seed"]))
+                for row in csv.DictReader(handle)}
+    scores: dict[tuple[str, int], list[tuple[int, str]]] = {}
+    with gzip.open(f"{prefix}-scores.csv.gz", "rt", newline="") as handle:
+        for row in csv.DictReader(handle):
+            scores.setdefault(runs[row["run_id"]], []).append(
+                (int(row["generation"]), row["score"]))
+    return {key: [score for _, score in sorted(rows)] for key, rows in scores.items()}
+
+
+def test_the_seed_study_ran_the_committed_sweeps_runs_bit_for_bit():
+    """Each run of the study that decided its seeds (deploy/examples/seed-study.*) equals the
+    10-seed sweep's run of the same variant and seed, every logged score: a study of the
+    same configuration makes the same runs, it only makes fewer of them."""
+    root = Path(__file__).resolve().parents[2]
+    study = _scores_by_run(root / "deploy/examples/seed-study")
+    sweep = _scores_by_run(root / "docs/results/published")
+    assert study and set(study) <= set(sweep)
+    for key, scores in study.items():
+        assert len(scores) == 6000 and scores == sweep[key], key

@@ -57,6 +57,7 @@ class Database:
     host: str
     replays: str | None = None
     only_run: int | None = None  #: only this run of the runs and evaluations CSVs
+    study: str | None = None  #: a study's [decide] design (JSON)
 
 
 SWEEP_HOST = "2-vCPU KVM (this project's machine)"
@@ -86,6 +87,10 @@ DATABASES = [
              f"{EXAMPLES}/population-study-scores.csv.gz",
              f"{EXAMPLES}/population-study-evaluations.csv",
              "bfc-coordinator start --config deploy/examples/population-study.toml", "", "vm"),
+    Database("seed-study.db", f"{EXAMPLES}/seed-study-runs.csv",
+             f"{EXAMPLES}/seed-study-scores.csv.gz", f"{EXAMPLES}/seed-study-evaluations.csv",
+             "bfc-coordinator start --config deploy/examples/seed-study.toml", "", "vm",
+             study=f"{EXAMPLES}/seed-study-design.json"),
 ]
 
 
@@ -179,6 +184,14 @@ DOCUMENTS = [
             ["compare", "--db", "population-study.db", "--variant", "bidi_ens_td_lambda",
              "--baseline-variant", "sarsa_td_lambda", "--markdown"],
     }),
+    Document(f"{EXAMPLES}/seed-study.md", {
+        "seed study decisions": ["table", "--db", "seed-study.db", "--sequences",
+                                 "--markdown"],
+        "seed study table": ["table", "--db", "seed-study.db", "--markdown"],
+        "10-seed sweep, the same rule": [
+            "table", "--db", "published.db", "--sequences", "--decide-baseline",
+            "bidi_ens_td_lambda", "--rounds", "3,5,7,9,10", "--markdown"],
+    }),
     # README.md's results section is prose only: its numbers are checked (--check), not made
     Document("README.md"),
 ]
@@ -225,6 +238,8 @@ def build_database(database: Database, scratch: Path) -> None:
                  database.host]
     if database.replays is not None:
         arguments += ["--replays", str(REPOSITORY / database.replays)]
+    if database.study is not None:
+        arguments += ["--study", str(REPOSITORY / database.study)]
     bfc_results(arguments, scratch)
 
 
