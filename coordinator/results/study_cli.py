@@ -15,14 +15,13 @@ from bfc.coordinator.results.decisions import StudyDesignError
 from bfc.coordinator.results.grouping import selected_runs
 from bfc.coordinator.results.sequences import DecideRule, first_decision, sequence, state_text
 from bfc.coordinator.results.study_table import (
-    INTERVAL,
     decision_rows,
     design_for,
     interval_text,
     markdown_decisions,
     parse_rounds,
     print_decisions,
-    rounds_text,
+    print_rounds,
     stored_design,
 )
 from bfc.coordinator.results.values import json_text
@@ -138,8 +137,9 @@ def print_compared_sequences(rows: list[dict[str, Any]], console: Console) -> No
     table = Table(box=box.SIMPLE_HEAD, pad_edge=False, show_edge=False)
     for name, justify in (("first", "left"), ("baseline", "left"), ("pairs", "right"),
                           ("difference", "right"), ("decision", "left"),
-                          ("at seeds", "right"), (INTERVAL, "right")):
-        table.add_column(name, justify=justify, overflow="fold")  # type: ignore[arg-type]
+                          ("at seeds", "right"), ("interval", "right")):
+        table.add_column(name, justify=justify, overflow="fold",  # type: ignore[arg-type]
+                         no_wrap=name in ("first", "baseline", "interval"))
     for row in rows:
         decided = row["decision"]
         table.add_row(row["label"], row["baseline_label"], str(row["pairs"]),
@@ -147,8 +147,5 @@ def print_compared_sequences(rows: list[dict[str, Any]], console: Console) -> No
                       decided["text"] if decided else "-",
                       str(decided["pairs"]) if decided else "-", interval_text(decided))
     console.print(table)
-    console.print("by round (seeds, interval):", markup=False, highlight=False)
-    for row in rows:
-        console.print(f"  {row['label']} - {row['baseline_label']}: "
-                      f"{rounds_text({'points': row['sequence']})}",
-                      markup=False, highlight=False)
+    print_rounds([(row["label"], row["baseline_label"], row["sequence"]) for row in rows],
+                 console)

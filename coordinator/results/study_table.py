@@ -117,7 +117,8 @@ def rounds_text(row: dict[str, Any]) -> str:
 def describe_design(design: StudyDesign, stored: bool) -> str:
     rule = design.rule
     where = "the study's [decide] design" if stored else "applied to these runs"
-    return (f"decisions ({where}): alpha {rule.alpha:g} per comparison, smallest effect "
+    return (f"decisions ({where}), each with its {INTERVAL}: alpha {rule.alpha:g} per "
+            f"comparison, smallest effect "
             f"{rule.min_effect:g}, effect size {rule.effect_size:g}, seed rounds "
             f"{', '.join(map(str, design.rounds))} (docs/method.md §9)")
 
@@ -134,17 +135,24 @@ def print_decisions(rows: list[dict[str, Any]], design: StudyDesign, stored: boo
     console.print(describe_design(design, stored), markup=False, highlight=False)
     table = Table(box=box.SIMPLE_HEAD, pad_edge=False, show_edge=False)
     for name, justify in (("arm", "left"), ("", "center"), ("baseline", "left"),
-                          ("seeds", "right"), ("difference", "right"), (INTERVAL, "right")):
-        table.add_column(name, justify=justify, overflow="fold")  # type: ignore[arg-type]
+                          ("seeds", "right"), ("difference", "right"), ("interval", "right")):
+        table.add_column(name, justify=justify, overflow="fold",  # type: ignore[arg-type]
+                         no_wrap=name in ("arm", "baseline", "interval"))
     for row in rows:
         point = row["points"][-1] if row["points"] else None
         table.add_row(row["arm"], decision_cell(row), row["baseline"], str(row["seeds"]),
                       _number(point["mean"]) if point else "-", interval_text(point))
     console.print(table)
-    console.print("by round (seeds, interval):", markup=False, highlight=False)
-    for row in rows:
-        console.print(f"  {row['arm']} - {row['baseline']}: {rounds_text(row)}",
-                      markup=False, highlight=False)
+    print_rounds([(row["arm"], row["baseline"], row["points"]) for row in rows], console)
+
+
+def print_rounds(rows: list[tuple[str, str, list[dict[str, Any]]]], console: Console) -> None:
+    """Each comparison's rounds, its names on one line and its intervals indented below."""
+    console.print(f"by round (seeds, {INTERVAL}):", markup=False, highlight=False)
+    for arm, baseline, points in rows:
+        console.print(f"  {arm} - {baseline}:", markup=False, highlight=False)
+        console.print(f"    {rounds_text({'points': points})}", markup=False,
+                      highlight=False)
 
 
 def markdown_decisions(rows: list[dict[str, Any]], design: StudyDesign, stored: bool) -> str:
