@@ -266,29 +266,38 @@ class _WarmUpView:
     def __rich_console__(self, console: Console, options: ConsoleOptions) -> RenderResult:
         elapsed = time.monotonic() - self.started
         self.spinner.text = Text(
-            f"preparing kernels: {self.what}, {elapsed:.0f} s (compiled on the first start, "
-            "about a minute on 2 cores; later starts load them from numba's cache in seconds)"
+            f"{self.what}, {elapsed:.0f} s (compiled on the first start, on every core; "
+            "later starts load them from numba's cache in seconds)"[:max(20, options.max_width - 2)]
         )
         yield self.spinner
 
 
+def compile_line(done: int, total: int, running: list[str], compiling: bool = True) -> str:
+    """The compile progress: ``compiling kernels: 3 of 7 (critics of X, CEM update)``."""
+    text = f"{'compiling' if compiling else 'loading'} kernels: {done} of {total}"
+    return f"{text} ({', '.join(running)})" if running else text
+
+
 def warm_up_with_status(variants: list[str], enabled: bool, domains: list | None = None
                         ) -> None:
-    """:func:`bfc.coordinator.warm_up.warm_up` with a spinner, the variant count and the time."""
+    """:func:`bfc.coordinator.warm_up.warm_up` with a spinner, the groups compiling (on
+    stderr, on one line) and the time."""
     console = Console(stderr=True)
     if not enabled:
         warm_up(variants, domains=domains)
         return
     view = _WarmUpView()
+    said: list[str] = []
 
-    def on_variant(index: int, count: int, name: str) -> None:
-        view.what = f"variant {index + 1}/{count} ({name})"
-        if not console.is_terminal:
-            console.print(f"preparing kernels: {view.what}")
+    def on_progress(done: int, total: int, running: list[str], compiling: bool) -> None:
+        view.what = compile_line(done, total, running, compiling)
+        if not console.is_terminal and compiling and running and running != said:
+            said[:] = running
+            console.print(view.what, markup=False, highlight=False)
 
     if console.is_terminal:
         with Live(view, console=console, refresh_per_second=8, transient=True):
-            warm_up(variants, on_variant, domains)
+            warm_up(variants, on_progress, domains)
     else:
-        warm_up(variants, on_variant, domains)
+        warm_up(variants, on_progress, domains)
     console.print(f"kernels ready in {time.monotonic() - view.started:.1f} s")

@@ -158,6 +158,9 @@ def train_single_generation(
     True: Step-Wise, z_t = G at every step (lam unused). noise: q; omega: every update's
     weight, 1 / measurement variance (1 in method §4.3); n_target_types: 4 in docs/method.md.
     """
+    # A runtime flag and size, not literals: numba compiles a callee once per argument
+    # types, and a literal False or 5 is a type of its own (train_combined_generation).
+    no, n_moves = bool(False), int(N_MOVES)  # noqa: UP018 (runtime values)
     episodes, _, steps = observations.shape
     keys = np.empty(steps, dtype=np.int64)
     step_rewards = np.empty(steps)
@@ -174,16 +177,16 @@ def train_single_generation(
             for policy in range(2):
                 if policy == 0:
                     aggregate, subs = move_aggregate, move_subs
-                    _fill_keys(observations, moves, episode, rover, N_MOVES, keys)
+                    _fill_keys(observations, moves, episode, rover, n_moves, keys)
                 else:
                     aggregate, subs = target_aggregate, target_subs
                     _fill_keys(observations, target_types, episode, rover, n_target_types, keys)
                 if stepwise:
                     targets[:] = score
                 else:
-                    _lambda_targets(subs, rover, keys, step_rewards, lam, False, bootstrap, targets)
+                    _lambda_targets(subs, rover, keys, step_rewards, lam, no, bootstrap, targets)
                 update_trajectory(
-                    aggregate, subs, rover, keys, targets, weights, False, generation, noise,
+                    aggregate, subs, rover, keys, targets, weights, no, generation, noise,
                     scratch,
                 )
                 fitness = mean_value(aggregate, rover, keys)
@@ -228,6 +231,11 @@ def train_combined_generation(
     combined_noise: the combined ensemble's own q; omega: the weight of a Q or U (V) update,
     1 / measurement variance (1 in method §4.3); n_target_types: 4 in docs/method.md.
     """
+    # Runtime flags and sizes, not literals, and the obs tables as strided ('A') views like
+    # the Q tables: numba compiles a callee once per argument types, and a literal False,
+    # True or 5 is a type of its own (bench/README.md, "Compile times"). Same operations.
+    no, yes, n_moves = bool(False), bool(True), int(N_MOVES)  # noqa: UP018 (runtime values)
+    obs_aggregate, obs_subs = obs_aggregate[:, :, :], obs_subs[:, :, :, :]
     episodes, _, steps = observations.shape
     keys = np.empty(steps, dtype=np.int64)
     obs_keys = np.empty(steps, dtype=np.int64)
@@ -254,7 +262,7 @@ def train_combined_generation(
                 obs_keys,
                 targets,
                 weights,
-                False,
+                no,
                 generation,
                 noise,
                 scratch,
@@ -264,13 +272,13 @@ def train_combined_generation(
                     q_aggregate, q_subs = move_q_aggregate, move_q_subs
                     combined_aggregate = move_combined_aggregate
                     combined_subs = move_combined_subs
-                    _fill_keys(observations, moves, episode, rover, N_MOVES, keys)
+                    _fill_keys(observations, moves, episode, rover, n_moves, keys)
                 else:
                     q_aggregate, q_subs = target_q_aggregate, target_q_subs
                     combined_aggregate = target_combined_aggregate
                     combined_subs = target_combined_subs
                     _fill_keys(observations, target_types, episode, rover, n_target_types, keys)
-                _lambda_targets(q_subs, rover, keys, step_rewards, lam, False, bootstrap, targets)
+                _lambda_targets(q_subs, rover, keys, step_rewards, lam, no, bootstrap, targets)
                 update_trajectory(
                     q_aggregate,
                     q_subs,
@@ -278,7 +286,7 @@ def train_combined_generation(
                     keys,
                     targets,
                     weights,
-                    False,
+                    no,
                     generation,
                     noise,
                     scratch,
@@ -304,7 +312,7 @@ def train_combined_generation(
                     keys,
                     targets,
                     omegas,
-                    True,
+                    yes,
                     generation,
                     combined_noise,
                     scratch,

@@ -36,6 +36,7 @@ from bfc.common.parameters import (
 )
 from bfc.coordinator.science.cem_state import CemState, state_shapes
 from bfc.coordinator.science.dirichlet_fit import sample_into, solve_rows
+from bfc.coordinator.science.dirichlet_sampling import sample_into_kernel
 from bfc.coordinator.science.pieces import Split, run_pieces
 
 #: The smallest positive double (subnormal), added before taking logs of policy entries.
@@ -178,11 +179,19 @@ def _update_kind(
     for row in range(rows):
         if not residual[row] <= largest:
             largest = residual[row]
-    alpha_new[:] = alpha.reshape(n_rovers, n_obs, n_actions)
+    # Element loops, not slice assignments from arrays (the same stores): numba compiles a
+    # shape-mismatch error path with string formatting for each of those (bench/README.md).
+    flat_alpha = alpha_new.reshape(rows * n_actions)
+    for entry, value in enumerate(alpha.reshape(rows * n_actions)):
+        flat_alpha[entry] = value
     for rover in range(n_rovers):
         for rank in range(n_survivors):
-            policies_new[rover, rank] = policies[rover, kept[rover, rank]]
-        sample_into(alpha_new[rover], seeds[rover], policies_new[rover, n_survivors:])
+            source = policies[rover, kept[rover, rank]]
+            target = policies_new[rover, rank]
+            for o in range(n_obs):
+                for k in range(n_actions):
+                    target[o, k] = source[o, k]
+        sample_into_kernel(alpha_new[rover], seeds[rover], policies_new[rover, n_survivors:])
     return largest
 
 

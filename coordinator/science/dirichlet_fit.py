@@ -310,7 +310,8 @@ def solve_row(
     alpha_old, mean_log: float64[K]. Returns (final max residual, Newton steps, safeguard used).
     """
     values = _psi_at(alpha_old)
-    alpha[:] = alpha_old
+    for k in range(alpha_old.shape[0]):  # not alpha[:] = alpha_old (cem.py's _update_kind)
+        alpha[k] = alpha_old[k]
     largest = _start(alpha_old, mean_log, smoothing, values[1], values[2], work)
     n_actions = alpha_old.shape[0]
     return _iterate(alpha, values[0, n_actions], values[2, n_actions], largest, 0, work)

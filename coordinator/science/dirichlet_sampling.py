@@ -307,11 +307,23 @@ def gamma_batch(
         full = not full  # a full attempt leaves fresh ones open, a quick one unfinished ones
 
 
+def sample_into(alpha: np.ndarray, seed: np.uint64 | int, out: np.ndarray) -> None:
+    """Fill out (float64[count, O, K], C-contiguous) with count draws from Dir(alpha) (alpha
+    float64[O, K] > 0), from Python: :func:`sample_into_kernel` on a writable C-contiguous
+    alpha (a read-only one, such as a CemState's, is copied first). numba compiles one
+    specialisation per argument type, read-only arrays included, and the kernel's compile is
+    about 8 s of CPU: so every caller, compiled (science/cem.py) or not, shares one.
+    """
+    alpha = np.require(alpha, np.float64, ("C_CONTIGUOUS", "WRITEABLE"))
+    sample_into_kernel(alpha, np.uint64(seed), out)
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def sample_into(alpha: np.ndarray, seed: np.uint64, out: np.ndarray) -> None:
+def sample_into_kernel(alpha: np.ndarray, seed: np.uint64, out: np.ndarray) -> None:
     """Fill out (float64[count, O, K]) with count draws from Dir(alpha) (alpha float64[O, K] > 0).
 
     Uses stream ``seed`` as coordinator/science/dirichlet_fit.py's module docstring lays out.
+    Call it with a writable C-contiguous alpha and a C-contiguous out (:func:`sample_into`).
     """
     n_obs, n_actions = alpha.shape
     size = n_obs * n_actions
@@ -361,9 +373,12 @@ def sample_into(alpha: np.ndarray, seed: np.uint64, out: np.ndarray) -> None:
     open_w = np.empty(n_pending)
     open_first = pending.astype(np.uint64) << COMPONENT_SHIFT
     gamma_batch(d[pending % size], c[pending % size], seed, open_first, open_value, open_w)
-    flat_value[pending] = open_value
-    flat_slack[pending] = open_w
-    flat_squeeze[pending] = 1.0
+    # Element loops, not fancy assignments from arrays (the same stores): numba compiles a
+    # shape-mismatch error path with string formatting for each of those (bench/README.md).
+    for i in range(n_pending):
+        flat_value[pending[i]] = open_value[i]
+        flat_slack[pending[i]] = open_w[i]
+        flat_squeeze[pending[i]] = 1.0
     factor = np.empty(n_boosted)
     divisor = np.empty(n_boosted)
     for n in range(count):
