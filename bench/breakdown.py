@@ -267,7 +267,7 @@ def _compile_child(variant: str) -> dict[str, object]:
 
     started = time.perf_counter()
     with event.install_recorder("numba:compile") as recorder:
-        warm_up([variant])
+        warm_up([variant], processes=1)  # every compile in this process, so all are recorded
     total = time.perf_counter() - started
     inclusive: dict[str, float] = {}
     exclusive: dict[str, float] = {}

@@ -12,6 +12,7 @@ each arm's mean converged score with its 95 % t interval, and the next command t
 
 from __future__ import annotations
 
+import os
 import shlex
 import textwrap
 import time
@@ -123,6 +124,7 @@ class ProgressDisplay:
         self._last_line = 0.0
         self._live: Live | None = None
         self._view = _View()
+        self._first_said = False
         if enabled:
             resumed = f", {self.baseline} generations restored" if self.baseline else ""
             self.console.print(
@@ -157,6 +159,12 @@ class ProgressDisplay:
             return
         now = time.monotonic()
         done = sum(progress.done.values())
+        if not self._first_said and done > self.baseline:
+            self._first_said = True
+            since = seconds_since_start()
+            self.console.print(f"first generation {since:.1f} s after the command started"
+                               if since is not None else "first generation done",
+                               markup=False, highlight=False)
         if self._recent_score is not None and now - self._score_read >= SCORE_SECONDS:
             self._score_read = now
             self._score = self._recent_score()
@@ -255,6 +263,16 @@ def _plain(done: int, total: int, rate: float | None, elapsed: float, workers: s
     eta = clock((total - done) / rate if rate else None)
     return (f"{done}/{total} generations, {rate_text} gen/s, {clock(elapsed)} elapsed, "
             f"ETA {eta}, {workers}, {score}")
+
+
+def seconds_since_start() -> float | None:
+    """Seconds since this process started (Linux's /proc), for the first-generation line."""
+    try:
+        fields = Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()
+        uptime = float(Path("/proc/uptime").read_text().split()[0])
+        return uptime - int(fields[19]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 class _WarmUpView:
