@@ -5,7 +5,7 @@ the README's main command, from its start to the first generation row and to its
 
 Each run: ``git clone`` of this repository at REF into a temporary folder, ``python3 -m venv``
 and ``pip install -e .`` there (not timed), then ``bfc-coordinator start --variant
-bidi_ens_td_lambda`` (``--generations`` to shorten it) in an empty folder, with
+bidi_ens_td_lambda`` on a free port (``--generations`` to shorten it) in an empty folder, with
 ``XDG_CACHE_HOME`` pointing at an empty folder (so bfc's default numba cache folder is cold)
 and ``NUMBA_CACHE_DIR`` unset. A poller reads ``results.db`` every 0.1 s for the first row
 of ``generations``. Printed per run: seconds to the first row, to the exit, the command's CPU
@@ -19,6 +19,7 @@ import json
 import os
 import resource
 import shutil
+import socket
 import sqlite3
 import subprocess
 import sys
@@ -58,8 +59,12 @@ def one_run(ref: str, generations: int | None, keep: bool = False) -> dict[str, 
         environment = {key: value for key, value in os.environ.items()
                        if key not in ("NUMBA_CACHE_DIR", "VIRTUAL_ENV", "PYTHONPATH")}
         environment["XDG_CACHE_HOME"] = str(cache)
+        # A free port: another coordinator on this machine may hold the default 7447.
+        with socket.socket() as probe:
+            probe.bind(("127.0.0.1", 0))
+            port = probe.getsockname()[1]
         command = [str(clone / ".venv" / "bin" / "bfc-coordinator"), "start",
-                   "--variant", "bidi_ens_td_lambda"]
+                   "--variant", "bidi_ens_td_lambda", "--listen", f"tcp/127.0.0.1:{port}"]
         if generations is not None:
             command += ["--generations", str(generations)]
         load = os.getloadavg()[0]
