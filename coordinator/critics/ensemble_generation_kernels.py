@@ -231,11 +231,12 @@ def train_combined_generation(
     combined_noise: the combined ensemble's own q; omega: the weight of a Q or U (V) update,
     1 / measurement variance (1 in method §4.3); n_target_types: 4 in docs/method.md.
     """
-    # Runtime flags and sizes, not literals, and the obs tables as strided ('A') views like
-    # the Q tables: numba compiles a callee once per argument types, and a literal False,
-    # True or 5 is a type of its own (bench/README.md, "Compile times"). Same operations.
+    # Runtime flags and sizes, not literals: numba compiles a callee once per argument types,
+    # and a literal False, True or 5 is a type of its own (bench/README.md, "Compile times").
+    # Same operations. (The obs tables stay C-contiguous, the Q tables are strided: viewing
+    # the obs tables as strided too would save one more compile of update_trajectory, but
+    # its strided indexing may cost run time.)
     no, yes, n_moves = bool(False), bool(True), int(N_MOVES)  # noqa: UP018 (runtime values)
-    obs_aggregate, obs_subs = obs_aggregate[:, :, :], obs_subs[:, :, :, :]
     episodes, _, steps = observations.shape
     keys = np.empty(steps, dtype=np.int64)
     obs_keys = np.empty(steps, dtype=np.int64)
