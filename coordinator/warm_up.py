@@ -88,7 +88,7 @@ class _Scheduler:
     def run(self) -> None:
         from numba.core import event
 
-        listener = _FirstCompile(self._start_children)
+        listener = _FirstCompile(self._start_children, threading.current_thread())
         try:
             with event.install_listener("numba:compile", listener):
                 self._work(None)
@@ -150,7 +150,7 @@ class _Scheduler:
             self._finish(group)
 
     def _start_children(self) -> None:
-        """At the first real compile (called from numba, in this thread, at most once)."""
+        """At the first real compile (called from numba, in the scheduler's thread, once)."""
         self.compiling = True
         for _ in range(self.children_wanted):
             child = subprocess.Popen([sys.executable, "-m", "bfc.coordinator.kernel_groups"],
@@ -164,9 +164,10 @@ class _Scheduler:
 
 
 class _FirstCompile:
-    """A numba:compile listener that calls ``action`` once, at the first compile."""
+    """A numba:compile listener that calls ``action`` once, at the first compile in
+    ``thread`` (the one that runs the scheduler; warm_up may run in any thread)."""
 
-    def __new__(cls, action: Callable[[], None]):
+    def __new__(cls, action: Callable[[], None], thread: threading.Thread):
         from numba.core import event
 
         class Listener(event.Listener):
@@ -174,7 +175,7 @@ class _FirstCompile:
                 self.fired = False
 
             def on_start(self, compiled) -> None:
-                if not self.fired and threading.current_thread() is threading.main_thread():
+                if not self.fired and threading.current_thread() is thread:
                     self.fired = True
                     action()
 
