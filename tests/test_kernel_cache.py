@@ -71,10 +71,13 @@ def test_an_edit_to_a_results_module_keeps_the_key(tree: Path) -> None:
 
 def test_a_new_kernel_anywhere_joins_the_key(tree: Path) -> None:
     """A results module that defines a kernel, and the module it imports, are then covered."""
+    results = tree / "coordinator" / "results"
+    kernel, helper = results / "fast_sums.txt", results / "helper_constants.txt"
+    kernel, helper = kernel.with_suffix(".py"), helper.with_suffix(".py")  # new files
     before = source_digest(tree)
-    (tree / "coordinator" / "results" / "helper_constants.py").write_text("SCALE = 2.0\n")
+    helper.write_text("SCALE = 2.0\n")
     assert source_digest(tree) == before  # nothing compiled imports it yet
-    (tree / "coordinator" / "results" / "fast_sums.py").write_text(textwrap.dedent("""\
+    kernel.write_text(textwrap.dedent("""\
         import numba
 
         from bfc.coordinator.results.helper_constants import SCALE
@@ -86,9 +89,8 @@ def test_a_new_kernel_anywhere_joins_the_key(tree: Path) -> None:
         """))
     with_kernel = source_digest(tree)
     assert with_kernel != before
-    names = {path.name for path in kernel_sources(tree)}
-    assert {"fast_sums.py", "helper_constants.py", "__init__.py"} <= names
-    (tree / "coordinator" / "results" / "helper_constants.py").write_text("SCALE = 3.0\n")
+    assert {kernel, helper, results / "__init__.py"} <= set(kernel_sources(tree))
+    helper.write_text("SCALE = 3.0\n")
     assert source_digest(tree) != with_kernel
 
 
