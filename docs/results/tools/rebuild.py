@@ -191,6 +191,9 @@ DOCUMENTS = [
         "10-seed sweep, the same rule": [
             "table", "--db", "published.db", "--sequences", "--decide-baseline",
             "bidi_ens_td_lambda", "--rounds", "3,5,7,9,10", "--markdown"],
+        "10-seed sweep, all 10 seeds": [
+            "table", "--db", "published.db", "--sequences", "--decide-baseline",
+            "bidi_ens_td_lambda", "--rounds", "10", "--markdown"],
     }),
     # README.md's results section is prose only: its numbers are checked (--check), not made
     Document("README.md"),
