@@ -35,10 +35,8 @@ from bfc.coordinator.app.experiment_file import (
 from bfc.coordinator.app.launch_settings import LaunchSettings, resolve_launch_settings
 from bfc.coordinator.app.limits import DEFAULT_MAX_RUNS
 from bfc.coordinator.app.plan import plan_runs
-from bfc.coordinator.app.seed_decider import check_design, plan_study, resume_study
 from bfc.coordinator.app.status_command import status
 from bfc.coordinator.critics import paper_variant_names, variant_names
-from bfc.coordinator.results.decisions import StudyDesignError
 
 app = typer.Typer(
     help="Run the bootstrapped fitness critics experiment: coordinator with local workers.",
@@ -128,12 +126,14 @@ def start(
         design = decide_settings.design_of(experiment) if decide_settings.enabled(
             experiment) else None
         if design is not None:  # its baseline must make comparisons of its arms
+            from bfc.coordinator.app.seed_decider import check_design
+
             check_design(configs_of(experiment, grid), design)
         if print_config:  # says how many runs, without making them
             typer.echo(printed(experiment, grid), nl=False)
             raise typer.Exit(0)
         configs = configs_of(experiment, grid)
-    except (ExperimentFileError, StudyDesignError) as error:
+    except (ExperimentFileError, ValueError) as error:  # (StudyDesignError: a ValueError)
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(2) from None
     service = {key[len("service."):]: value for key, value in experiment.items()
@@ -143,6 +143,8 @@ def start(
 
     def create(store, begin) -> list[int] | tuple:
         if design is not None:  # a study that decides its seeds: (run ids, its decider)
+            from bfc.coordinator.app.seed_decider import plan_study
+
             return plan_study(store, begin, configs, design, service["again"],
                               code_version(), settings.quiet)
         return plan_runs(store, begin, configs, service["again"], code_version(),
@@ -188,6 +190,8 @@ def resume(
 
     def load(store, begin) -> list[int] | tuple:
         # (a study that decides its seeds continues deciding: seed_decider.py)
+        from bfc.coordinator.app.seed_decider import resume_study
+
         return resume_study(store, begin, settings.db, retry_failed, settings.quiet,
                             code_version())
 

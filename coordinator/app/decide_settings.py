@@ -19,8 +19,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from bfc.coordinator.results.decisions import StudyDesign
-from bfc.coordinator.results.sequences import DecideRule, seed_rounds
+# (the study's modules are imported where a study is used: they bring scipy, which every
+# bfc-coordinator command would otherwise load at start)
 
 
 def enabled(settings: dict[str, Any]) -> bool:
@@ -35,6 +35,8 @@ def problem(settings: dict[str, Any], given: set[str]) -> str | None:
     if "runs" in given:
         return ("runs cannot be given with [decide]: a study decides its seeds (start_seeds, "
                 "add_seeds, max_seeds); remove runs")
+    from bfc.coordinator.results.sequences import seed_rounds
+
     baseline = settings["decide.baseline"]
     if baseline is not None and not isinstance(baseline, str):
         return f"decide.baseline must be a text, got {baseline!r}"
@@ -51,13 +53,19 @@ def problem(settings: dict[str, Any], given: set[str]) -> str | None:
     return None
 
 
-def rule_of(settings: dict[str, Any]) -> DecideRule:
+def rule_of(settings: dict[str, Any]):
+    """The study's decision rule (sequences.DecideRule)."""
+    from bfc.coordinator.results.sequences import DecideRule
+
     return DecideRule(alpha=settings["decide.alpha"], min_effect=settings["decide.min_effect"],
                       effect_size=settings["decide.effect_size"])
 
 
-def design_of(settings: dict[str, Any]) -> StudyDesign:
-    """The study's design, from checked settings (:func:`problem` found nothing)."""
+def design_of(settings: dict[str, Any]):
+    """The study's design (decisions.StudyDesign), from checked settings (:func:`problem`
+    found nothing)."""
+    from bfc.coordinator.results.decisions import StudyDesign
+
     return StudyDesign(rule_of(settings), settings["decide.start_seeds"],
                        settings["decide.add_seeds"], settings["decide.max_seeds"],
                        settings["seed"], settings["decide.baseline"])

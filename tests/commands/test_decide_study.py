@@ -195,3 +195,16 @@ def test_status_and_progress_say_each_comparison_in_one_line() -> None:
     assert study_line(decisions) == (
         "study: 1 of 2 comparisons decided, 1 undecided (running to 4 seeds)")
     assert study_line([]) is None
+
+
+def test_the_coordinator_commands_load_no_study_module_until_a_study_runs() -> None:
+    """``join`` and ``start`` of a plain sweep must start as fast as before studies existed:
+    the study's modules bring scipy.stats (about 1 s of imports), and a joined process that starts
+    late finds the runs taken (tests/end_to_end/test_hostile_members.py)."""
+    loaded = subprocess.run(
+        [sys.executable, "-c", "import sys, bfc.coordinator.app.commands; "
+         "print(sorted(name for name in sys.modules if name.startswith('scipy.stats') or "
+         "name.endswith(('seed_decider', 'results.decisions', 'results.sequences'))))"],
+        capture_output=True, text=True, timeout=120, env=environment())
+    assert loaded.returncode == 0, loaded.stderr
+    assert loaded.stdout.strip() == "[]"

@@ -26,7 +26,9 @@ from tests.support.processes import wait_for
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 MESSAGES = 10_000
-SHORT, LONG = 20, 6000  # generations of the two runs; LONG outlasts the fuzzing
+SHORT, LONG = 300, 6000  # generations of the two runs; LONG outlasts the fuzzing
+# (SHORT keeps the first coordinator busy while its joined process starts and leases LONG:
+# with 20, a first coordinator whose kernels load in under a second took both runs)
 EXPERIMENT = f"""
 variant = "stepwise"
 seed = 11
