@@ -180,11 +180,13 @@ def _measure(folder: Path, first: subprocess.Popen, member_processes: list[subpr
         earlier = threads_before.get(tid, (name, 0.0))[1]
         group = "main" if tid == first.pid else name.rstrip("0123456789-") or name
         by_thread[group] = by_thread.get(group, 0.0) + seconds - earlier
-    samples = []
+    samples, lifetime = [], []
     for index in range(members):
         body = _read_json(folder / f"member-{index}.json")
         if body is not None:
+            lifetime += [tuple(sample) for sample in body["latencies"]]
             samples += [tuple(sample) for sample in body["latencies"] if t0 <= sample[1] <= t1]
+    whole = after["counters"]
     member_cpu = sum(b[1] - a[1] for a, b in zip(members_before, members_after, strict=True)
                      if a is not None and b is not None)
     machine = (busy_after[0] - busy_before[0]) / max(1, busy_after[1] - busy_before[1])
@@ -221,12 +223,81 @@ def _measure(folder: Path, first: subprocess.Popen, member_processes: list[subpr
         "spans_waiting_at_end": after["counters"].get("spans_waiting", 0),
         "spans_skipped": counters.get("spans_skipped", 0),
         "verifier_cpu_s": round(counters.get("verifier_cpu_s", 0), 3),
+        # span_checks.verify: its wall time includes the stand-in steps' sleeps (the kernels'
+        # time), its CPU is the rest (restoring the start, batches, digests)
+        "verify_wall_share": round(counters.get("verify_wall_s", 0) / span, 4),
+        "verify_cpu_s": round(counters.get("verify_cpu_s", 0), 3),
+        "verify_generations": counters.get("verify_generations", 0),
+        "verify_cpu_ms_per_span": round(counters.get("verify_cpu_s", 0)
+                                        / counters["verify_calls"] * 1e3, 2)
+        if counters.get("verify_calls") else None,
         "lease_latency": _latency_figures(samples, "lease"),
         "report_latency": _latency_figures(samples, "report"),
+        # from each member's start: its join and first leases all come at once
+        "join_latency_from_start": _latency_figures(lifetime, "join"),
+        "lease_latency_from_start": _latency_figures(lifetime, "lease"),
+        "lease_handling_cpu_ms_from_start": round(
+            whole.get("lease_cpu_s", 0) / whole["lease_calls"] * 1e3, 3)
+        if whole.get("lease_calls") else None,
+        "leases_answered_from_start": whole.get("lease_calls", 0),
+        "members_quarantined": whole.get("members_quarantined", 0),
         "members_cpu_s": round(member_cpu, 2),
         "members_cpu_ms_per_generation": round(member_cpu / rows * 1e3, 4) if rows else None,
         "machine_busy_share": round(machine, 3),
     }
+
+
+def sweep_figures(runs: int, generations: int) -> dict:
+    """A short real sweep of Table 1's variants (``bfc-coordinator start --variant all``,
+    bench/processes.py's run_coordinator): CPU per generation over the serving window and
+    start to exit, and the cores used."""
+    from bench.processes import run_coordinator
+
+    with tempfile.TemporaryDirectory(prefix="bfc-scale-sweep-") as folder:
+        measured = run_coordinator(["--variant", "all", "--runs", str(runs),
+                                    "--generations", str(generations)], Path(folder))
+    rows = int(measured["generation_rows"])
+    wall = measured["wall_start_to_exit_s"]
+    return {
+        "command": " ".join(str(word) for word in measured["command"]),
+        "generation_rows": rows,
+        "serving_cpu_ms_per_generation": round(
+            measured["serving_coordinator_cpu_ms_per_generation"], 3),
+        "start_to_exit_cpu_ms_per_generation": round(
+            1e3 * measured["cpu_total_wait4_s"] / rows, 3),
+        "serving_cores_used": round(measured["serving_coordinator_cores_used"], 3),
+        "cores_used_start_to_exit": round(measured["cpu_total_wait4_s"] / wall, 3),
+        "wall_s": round(wall, 1),
+        "time_to_first_generation_s": round(measured["time_to_first_generation_s"], 2),
+    }
+
+
+def absorb_split() -> dict:
+    """bench/scale.py's ``absorb`` (run reports of 100 rows decoded, checked against their
+    lease and written to SQLite on one thread, a flush per 10,000 rows), with the time of the
+    flushes apart: the first coordinator's cost per row at high rates."""
+    from bench.scale import absorb
+    from bfc.coordinator.store import results_store
+
+    real = results_store.ResultsStore.flush
+    spent = [0.0, 0]
+
+    def flush(self):
+        started = time.perf_counter()
+        try:
+            return real(self)
+        finally:
+            spent[0] += time.perf_counter() - started
+            spent[1] += 1
+
+    results_store.ResultsStore.flush = flush
+    try:
+        figures = absorb()
+    finally:
+        results_store.ResultsStore.flush = real
+    figures["sqlite_us_per_row"] = 1e6 * spent[0] / figures["rows"]
+    figures["flushes"] = spent[1]
+    return figures
 
 
 def main() -> None:
@@ -244,6 +315,10 @@ def main() -> None:
                         help="JSON of bench.simulated_runs.calibrate (default: measure it)")
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--keep", action="store_true", help="keep each N's temp folder")
+    parser.add_argument("--sweep-runs", type=int, default=2,
+                        help="seeds per variant of the short real sweep measured first")
+    parser.add_argument("--sweep-generations", type=int, default=300,
+                        help="its generations per run (0: no sweep)")
     arguments = parser.parse_args()
     if arguments.calibration is not None:
         calibration = json.loads(arguments.calibration.read_text())
@@ -256,7 +331,11 @@ def main() -> None:
                "mean_calibrated_ms": round(statistics.fmean(costs.values()) * 1e3, 3),
                "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                            "load_at_start": os.getloadavg()},
-               "command": " ".join(sys.argv), "by_members": {}}
+               "command": " ".join(sys.argv),
+               "absorb": absorb_split(), "by_members": {}}
+    if arguments.sweep_generations > 0:
+        results["sweep"] = sweep_figures(arguments.sweep_runs, arguments.sweep_generations)
+        print(json.dumps({"sweep": results["sweep"]}), file=sys.stderr, flush=True)
     for count in (int(text) for text in arguments.members.split(",")):
         figures = simulate(count, costs, arguments.rate, arguments.window,
                            arguments.generations, arguments.checkpoint_seconds,

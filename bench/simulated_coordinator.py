@@ -91,8 +91,13 @@ def _count_accept(arguments) -> None:
         _counters["final_state_bytes"] += len(report.final_state[1])
 
 
+def _count_span(arguments) -> None:
+    span = arguments[0]
+    _counters["verify_generations"] += span.end_step - span.start_step
+
+
 def _instrument_first() -> None:
-    from bfc.coordinator.service import leased_run_rows, run_lending
+    from bfc.coordinator.service import leased_run_rows, run_lending, span_checks
     from bfc.coordinator.store import results_store
 
     _timed(run_lending.RunLending, "answer_lease", "lease")
@@ -100,6 +105,7 @@ def _instrument_first() -> None:
     _timed(leased_run_rows.LeasedRuns, "accept", _accept_kind, _count_accept)
     _timed(results_store.ResultsStore, "_flush_now", _flush_kind)
     _timed(results_store.ResultsStore, "run_config_and_checkpoint", "sqlite_lease_read")
+    _timed(span_checks, "verify", "verify", _count_span)
     real_init = run_lending.RunLending.__init__
 
     def init(self, *arguments, **keywords):

@@ -126,13 +126,18 @@ def install(seconds_by_variant: dict[str, float],
     """Patch this process's rollout and step with the stand-ins (see the module). A first
     coordinator gives ``owner_seconds`` (what a step of its own runs sleeps) and
     ``verify_seconds`` (what a step of a span it verifies sleeps, by variant)."""
+    _set_sleeps(seconds_by_variant, verify_seconds, owner_seconds)
+    rollout_threads._roll_out_range = stand_in_roll_out
+    generation.advance = stand_in_advance
+
+
+def _set_sleeps(seconds_by_variant: dict[str, float], verify_seconds: dict[str, float] | None,
+                owner_seconds: float | None) -> None:
     _SECONDS.clear()
     _SECONDS.update(seconds_by_variant)
     _VERIFY_SECONDS.clear()
     _VERIFY_SECONDS.update(verify_seconds or {})
     _OWNER_SECONDS[0] = owner_seconds
-    rollout_threads._roll_out_range = stand_in_roll_out
-    generation.advance = stand_in_advance
 
 
 @contextlib.contextmanager
@@ -144,7 +149,7 @@ def installed(seconds_by_variant: dict[str, float], **keywords):
         yield
     finally:
         rollout_threads._roll_out_range, generation.advance = real_rollout, real_advance
-        install({})
+        _set_sleeps({}, None, None)
 
 
 def calibrate(variants: list[str], generations: int = 30, warm: int = 10) -> dict[str, dict]:
