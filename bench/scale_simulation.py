@@ -90,7 +90,7 @@ def plan(members: int, rate: float, mean_seconds: float) -> dict:
 
 def simulate(members: int, costs: dict[str, float], rate: float, window: float,
              generations: int, checkpoint_seconds: float, settle: float,
-             join_timeout: float, keep: bool = False) -> dict:
+             join_timeout: float, keep: bool = False, workers: int | None = None) -> dict:
     mean_seconds = statistics.fmean(costs.values())
     shape = plan(members, rate, mean_seconds)
     threads, slowdown = shape["threads_per_member"], shape["slowdown"]
@@ -114,7 +114,8 @@ def simulate(members: int, costs: dict[str, float], rate: float, window: float,
         started = time.monotonic()
         for index in range(members):
             processes.append(subprocess.Popen(
-                _command(["join", "--connect", listen, "--quiet", "--workers", "1",
+                _command(["join", "--connect", listen, "--quiet", "--workers",
+                          str(workers or threads),
                           "--apply-threads", str(threads), "--max-active-runs", str(threads),
                           "--checkpoint-seconds", str(checkpoint_seconds)]),
                 env=dict(base, BFC_SIM_STATS=str(folder / f"member-{index}.json"),
@@ -315,6 +316,9 @@ def main() -> None:
                         help="JSON of bench.simulated_runs.calibrate (default: measure it)")
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--keep", action="store_true", help="keep each N's temp folder")
+    parser.add_argument("--member-workers", type=int, default=None,
+                        help="each member's local rollout threads (--workers; default: one "
+                             "per apply thread, as one per core by default)")
     parser.add_argument("--sweep-runs", type=int, default=2,
                         help="seeds per variant of the short real sweep measured first")
     parser.add_argument("--sweep-generations", type=int, default=300,
@@ -327,7 +331,10 @@ def main() -> None:
         from bfc.coordinator.critics.registry import paper_variant_names
         calibration = calibrate(paper_variant_names(), CALIBRATION_GENERATIONS)
     costs = {name: figures["median_ms"] / 1e3 for name, figures in calibration.items()}
+    from bench.machine import calibrate as machine_calibration
+
     results = {"calibration_ms_per_generation": calibration,
+               "machine_calibration_at_start": machine_calibration(),
                "mean_calibrated_ms": round(statistics.fmean(costs.values()) * 1e3, 3),
                "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                            "load_at_start": os.getloadavg()},
@@ -339,7 +346,8 @@ def main() -> None:
     for count in (int(text) for text in arguments.members.split(",")):
         figures = simulate(count, costs, arguments.rate, arguments.window,
                            arguments.generations, arguments.checkpoint_seconds,
-                           arguments.settle, arguments.join_timeout, arguments.keep)
+                           arguments.settle, arguments.join_timeout, arguments.keep,
+                           arguments.member_workers)
         figures["load_at_end"] = os.getloadavg()
         results["by_members"][str(count)] = figures
         print(json.dumps({str(count): figures}), file=sys.stderr, flush=True)
