@@ -100,6 +100,18 @@ def load(members: int, units: dict[str, float], cpu_ms: float, member_cores: int
     }
 
 
+def table_1_seconds(members: int, cpu_ms: float, member_cores: int, efficiency: float,
+                    check_ratio: float, span_generations: int,
+                    generations: int = 660_000) -> tuple[float, float]:
+    """(compute, verification) seconds of Table 1 on ``members`` members: its generations over
+    their cores, and what the one verifier thread must compute again before the experiment
+    ends: every member's first 2 spans (of ``span_generations``), then 1 in 40 of the rest."""
+    compute = generations * cpu_ms / 1e3 / (members * member_cores * efficiency)
+    probation = min(generations, members * 2 * span_generations)
+    checked = probation + (generations - probation) * CHECK_FRACTION
+    return compute, checked * cpu_ms / 1e3 * check_ratio
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m bench.scale_projection", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -112,6 +124,9 @@ def main() -> None:
     parser.add_argument("--checkpoint-mb", type=float, default=7.85)
     parser.add_argument("--check-ratio", type=float, default=1.25)
     parser.add_argument("--study-runs", type=int, default=None)
+    parser.add_argument("--span-generations", type=int, default=4900,
+                        help="a member's span in generations (Table 1: about 4,900 of a "
+                             "run's 6000 before its first 300-s checkpoint)")
     arguments = parser.parse_args()
     results = json.loads(arguments.results.read_text())
     key = arguments.members_figures or max(results["by_members"], key=int)
@@ -121,15 +136,19 @@ def main() -> None:
                      indent=1))
     limits = ("rows_cpu", "members_cpu", "checkpoints_cpu", "sqlite_loop_wall", "first_cpu",
               "loop_wall", "verifier_thread")
-    print("| members | cores | rows/s | checkpoint MB/s | " + " | ".join(limits) + " |")
-    print("|" + "---:|" * (4 + len(limits)))
+    print("| members | cores | rows/s | checkpoint MB/s | " + " | ".join(limits)
+          + " | Table 1 compute s | Table 1 verification s |")
+    print("|" + "---:|" * (6 + len(limits)))
     for members in (1, 4, 16, 64, 128, 256):
         figures = load(members, units, arguments.cpu_ms, arguments.member_cores,
                        arguments.efficiency, arguments.checkpoint_mb, arguments.check_ratio,
                        arguments.study_runs)
         print(f"| {members} | {members * arguments.member_cores} | "
               f"{figures['rows_per_s']:,.0f} | {figures['checkpoint_mb_per_s']:.1f} | "
-              + " | ".join(f"{figures[name]:.3f}" for name in limits) + " |")
+              + " | ".join(f"{figures[name]:.3f}" for name in limits)
+              + " | {:,.0f} | {:,.0f} |".format(*table_1_seconds(
+                  members, arguments.cpu_ms, arguments.member_cores, arguments.efficiency,
+                  arguments.check_ratio, arguments.span_generations)))
     for name in limits:
         print(f"{name}: one core (or one loop) at about "
               f"{saturating_members(name, units, arguments)} members")

@@ -42,8 +42,8 @@ from bench.messaging import free_port
 from bench.processes import read_stat, threads_of
 
 REPOSITORY = Path(__file__).resolve().parent.parent
-#: one member's apply threads and runs held (N = 1 gets more, to send the same rows)
-CALIBRATION_GENERATIONS = 40
+#: generations timed per variant by the calibration (after 10 untimed)
+CALIBRATION_GENERATIONS = 100
 
 
 def _machine_busy() -> tuple[float, float]:
