@@ -197,6 +197,7 @@ def test_status_and_progress_say_each_comparison_in_one_line() -> None:
     assert study_line([]) is None
 
 
+@pytest.mark.integration  # (a Python process of its own)
 def test_the_coordinator_commands_load_no_study_module_until_a_study_runs() -> None:
     """``join`` and ``start`` of a plain sweep must start as fast as before studies existed:
     the study's modules bring scipy.stats (about 1 s of imports), and a joined process that starts
