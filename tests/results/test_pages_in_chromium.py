@@ -388,7 +388,9 @@ def test_the_waiting_page_turns_into_the_report(database: Path, tmp_path: Path) 
         os.replace(copy, db)  # the database appears, with its runs
         assert browser.wait_until("document.querySelectorAll('#results-table tr[data-label]')"
                                   ".length === 2", 60)
-        assert browser.evaluate("document.getElementById('waiting').style.display") == "none"
+        # (the waiting line goes with the next progress poll, which may come just after)
+        assert browser.wait_until("document.getElementById('waiting').style.display === "
+                                  "'none'", 10)
         assert browser.evaluate("window.notReloaded === true"), "the page was reloaded"
         assert browser.evaluate(TABLE_CELLS) == _expected_cells(db)
         assert browser.wait_until("document.querySelectorAll('#replays .rover').length === 8",
