@@ -82,7 +82,9 @@ def test_status_prints_the_coordinators_answer_and_says_it_ignored_the_others(
     headlines = [line for line in result.stdout.splitlines() if line.startswith("experiment ")]
     assert headlines == [f"experiment {experiment}: 1 run(s), 0/5 generations, "
                          "0 local and 0 remote worker(s)"], result.stdout
-    assert "99" not in result.stdout and FAKE_EXPERIMENT not in result.stdout
+    # (the fake's figures are 99s; the real experiment's random id may hold "99" too)
+    assert "99" not in result.stdout.replace(experiment, "") and \
+        FAKE_EXPERIMENT not in result.stdout
     assert result.stderr.strip().splitlines() == [
         f"ignored 2 answer(s) from other sessions, not the coordinator at {connect}"]
 
