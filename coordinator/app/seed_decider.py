@@ -83,7 +83,8 @@ class SeedDecider:
         self.comparisons = study_state(runs, self.design)
         return self.comparisons
 
-    def _record(self) -> None:
+    def record(self) -> None:
+        """Store each evaluated round not stored yet, and log each comparison's latest."""
         rows = []
         for comparison in self.comparisons:
             for point in comparison.points:
@@ -106,9 +107,10 @@ class SeedDecider:
         groups = {id(group): group for comparison in self.comparisons
                   for group in (comparison.arm, comparison.baseline)}
         missing: list[RunConfig] = []
+        configs = self.store.run_configs() if groups else {}  # (one read for every arm)
         for key, group in groups.items():
             have = {run["seed"] for run in group.runs if run["status"] != "failed"}
-            template = config_from_json(self.store.run_configs()[group.runs[0]["run_id"]])
+            template = config_from_json(configs[group.runs[0]["run_id"]])
             for seed in range(self.design.first_seed, self.design.first_seed + needed[key]):
                 if seed not in have:
                     missing.append(replace(template, seed=seed))
@@ -123,7 +125,7 @@ class SeedDecider:
             return []  # no run finished since the last look: nothing can have changed
         self._finished_seen = finished_now
         self.state()
-        self._record()
+        self.record()
         return self.add(self.missing_configs())
 
     def add(self, configs: list[RunConfig]) -> list[int]:
@@ -194,12 +196,12 @@ def plan_study(store, begin, configs: list[RunConfig], design: StudyDesign, agai
     decider; StudyDecided if the database's runs already decide it."""
     decider = SeedDecider(store, design, set(), code_version, again)
     begin()
-    study_records.save_design(store, {**design.as_json()})
+    study_records.save_design(store, design.as_json())
     run_ids = decider.add(configs)
     decider.state()
     more = decider.add(decider.missing_configs())
     run_ids = sorted(set(run_ids) | set(more))
-    decider._record()
+    decider.record()
     if not run_ids:
         lines = "; ".join(describe(comparison) for comparison in decider.comparisons)
         raise StudyDecided(f"the study is decided with the runs the database has: {lines}")
@@ -232,7 +234,7 @@ def resume_study(store, begin, db, retry_failed: bool, quiet: bool,
     decider = SeedDecider(store, design, own, code_version)
     decider.state()
     run_ids = sorted(set(run_ids) | set(decider.add(decider.missing_configs())))
-    decider._record()
+    decider.record()
     if not run_ids:
         lines = "; ".join(describe(comparison) for comparison in decider.comparisons)
         raise StudyDecided(f"every run in {db} is finished and the study is decided: {lines}")
